@@ -1,0 +1,1 @@
+//! Module `delay_line` (being written).

@@ -1,0 +1,25 @@
+//! # omniadrc-core
+//!
+//! Trajectory tracking for omnidirectional robots whose commands arrive late: the active
+//! disturbance rejection controller with a Taylor forward disturbance predictor of
+//! Luviano-Juárez, Ramírez-Neria and González-Sierra (Mathematics 2026, 14(2), 266), the
+//! baseline controllers it is compared with, and the wire protocol between host and board.
+//!
+//! The crate is `no_std` and never allocates: observer order and delay-line capacity are fixed
+//! upper bounds or const generics, so the same code runs on the STM32F4 (f32, Cortex-M4F FPU)
+//! and on the host (simulator, Python bindings). Transcendental functions always come from
+//! `libm`, on the chip and on the host alike, so both give the same numbers.
+//!
+//! Data flows one way: pose in, command out.
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
+
+pub mod angle;
+pub mod controller;
+pub mod delay_line;
+pub mod kinematics;
+pub mod metrics;
+pub mod observer;
+pub mod predictor;
+pub mod protocol;
+pub mod reference;
+pub mod stability;

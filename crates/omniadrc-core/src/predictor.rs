@@ -1,0 +1,1 @@
+//! Module `predictor` (being written).

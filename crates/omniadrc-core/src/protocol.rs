@@ -1,0 +1,1 @@
+//! Module `protocol` (being written).

@@ -1,0 +1,1 @@
+//! Module `stability` (being written).

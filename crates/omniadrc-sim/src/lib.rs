@@ -1,0 +1,1 @@
+//! omniadrc-sim (being written).
