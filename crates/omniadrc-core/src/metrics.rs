@@ -1,1 +1,154 @@
-//! Module `metrics` (being written).
+//! Streaming tracking metrics per axis (spec `method.md` §7).
+//!
+//! For the error `e = ξ − ξ*` (ψ wrapped to `(−π, π]` by the caller, e.g. with
+//! [`crate::angle::pose_error`]) and each axis `j ∈ {x, y, ψ}`:
+//!
+//! ```text
+//! RMSE_j = sqrt( (1/n) Σ_k e_j,k² )         (the paper calls it MSE; the formula is RMSE)
+//! IAE_j  = Σ_k |e_j,k| Δt_k                 (rectangle rule for ∫|e_j| dt)
+//! peak_j = max_k |e_j,k|
+//! ```
+//!
+//! Units: m for x and y, rad for ψ (IAE: m·s and rad·s). RMSE weighs every sample equally (the
+//! runs are uniformly sampled); IAE uses the `dt` given with each sample. The metrics are not
+//! part of the control loop, so they accumulate in f64 for accuracy over long runs. A
+//! non-finite error makes all three metrics of its axis NaN, so a diverged run never looks good.
+//! The paper does not state its horizon: always report [`TrackingMetrics::duration`] with them.
+
+use crate::angle::Pose;
+
+/// Streaming RMSE, IAE and peak absolute error per axis (see the module documentation).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TrackingMetrics {
+    samples: u64,
+    duration: f64,
+    sum_squares: [f64; 3],
+    integral_abs: [f64; 3],
+    peak: [f64; 3],
+}
+
+impl TrackingMetrics {
+    /// Empty metrics.
+    pub const fn new() -> Self {
+        Self {
+            samples: 0,
+            duration: 0.0,
+            sum_squares: [0.0; 3],
+            integral_abs: [0.0; 3],
+            peak: [0.0; 3],
+        }
+    }
+
+    /// Adds one error sample `e = [e_x, e_y, e_ψ]` (m, m, rad; ψ already wrapped) that holds for
+    /// `dt` seconds (the IAE weight, ≥ 0).
+    pub fn update(&mut self, error: &Pose, dt: f32) {
+        let dt = f64::from(dt);
+        self.samples += 1;
+        self.duration += dt;
+        for j in 0..3 {
+            let e = f64::from(error[j]);
+            self.sum_squares[j] += e * e;
+            self.integral_abs[j] += e.abs() * dt;
+            // f64::max ignores NaN; propagate it explicitly.
+            if e.is_nan() || self.peak[j].is_nan() {
+                self.peak[j] = f64::NAN;
+            } else {
+                self.peak[j] = self.peak[j].max(e.abs());
+            }
+        }
+    }
+
+    /// `sqrt(mean e_j²)` per axis; NaN for every axis before the first sample.
+    pub fn rmse(&self) -> [f64; 3] {
+        if self.samples == 0 {
+            return [f64::NAN; 3];
+        }
+        let n = self.samples as f64;
+        self.sum_squares.map(|s| libm::sqrt(s / n))
+    }
+
+    /// `Σ |e_j| Δt` per axis (m·s, m·s, rad·s); 0 before the first sample.
+    pub fn iae(&self) -> [f64; 3] {
+        self.integral_abs
+    }
+
+    /// `max |e_j|` per axis (m, m, rad); 0 before the first sample.
+    pub fn peak(&self) -> [f64; 3] {
+        self.peak
+    }
+
+    /// Number of samples added.
+    pub fn samples(&self) -> u64 {
+        self.samples
+    }
+
+    /// Sum of the `dt` of all samples (s).
+    pub fn duration(&self) -> f64 {
+        self.duration
+    }
+
+    /// Forgets everything.
+    pub fn reset(&mut self) {
+        *self = Self::new();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+    use proptest::prelude::*;
+
+    #[test]
+    fn empty() {
+        let m = TrackingMetrics::new();
+        assert!(m.rmse().iter().all(|v| v.is_nan()));
+        assert_eq!(m.iae(), [0.0; 3]);
+        assert_eq!(m.peak(), [0.0; 3]);
+        assert_eq!(m.samples(), 0);
+    }
+
+    #[test]
+    fn small_example_by_hand() {
+        let mut m = TrackingMetrics::new();
+        m.update(&Vector3::new(3.0, 0.0, -1.0), 0.5);
+        m.update(&Vector3::new(-4.0, 0.0, 1.0), 0.5);
+        let r = m.rmse();
+        assert!((r[0] - (12.5f64).sqrt()).abs() < 1e-12);
+        assert_eq!(r[1], 0.0);
+        assert!((r[2] - 1.0).abs() < 1e-12);
+        assert_eq!(m.iae(), [3.5, 0.0, 1.0]);
+        assert_eq!(m.peak(), [4.0, 0.0, 1.0]);
+        assert_eq!(m.duration(), 1.0);
+        m.update(&Vector3::new(f32::NAN, 0.0, 0.0), 0.5);
+        assert!(m.rmse()[0].is_nan() && m.iae()[0].is_nan() && m.peak()[0].is_nan());
+        assert_eq!(m.peak()[2], 1.0);
+        m.reset();
+        assert_eq!(m.samples(), 0);
+    }
+
+    proptest! {
+        #[test]
+        fn matches_direct_computation(
+            errs in proptest::collection::vec((-2.0f32..2.0, -2.0f32..2.0, -3.0f32..3.0), 1..300),
+            dt in 0.001f32..0.1,
+        ) {
+            let mut m = TrackingMetrics::new();
+            for (a, b, c) in &errs {
+                m.update(&Vector3::new(*a, *b, *c), dt);
+            }
+            let n = errs.len() as f64;
+            for j in 0..3 {
+                let col: Vec<f64> = errs.iter().map(|e| f64::from([e.0, e.1, e.2][j])).collect();
+                let rmse = (col.iter().map(|v| v * v).sum::<f64>() / n).sqrt();
+                let iae: f64 = col.iter().map(|v| v.abs() * f64::from(dt)).sum();
+                let peak = col.iter().fold(0.0f64, |p, v| p.max(v.abs()));
+                prop_assert!((m.rmse()[j] - rmse).abs() < 1e-9);
+                prop_assert!((m.iae()[j] - iae).abs() < 1e-9);
+                prop_assert_eq!(m.peak()[j], peak);
+            }
+            prop_assert_eq!(m.samples(), errs.len() as u64);
+            prop_assert!((m.duration() - n * f64::from(dt)).abs() < 1e-9);
+        }
+    }
+}

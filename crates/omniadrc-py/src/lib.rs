@@ -1,1 +1,70 @@
-//! Python bindings (being written).
+//! # omniadrc-py
+//!
+//! The pyo3 module `omniadrc._native`: thin adapters from Python (numpy float64 arrays in and
+//! out, SI units, radians) to the core crate `omniadrc-core` and the simulator
+//! `omniadrc-sim`. No control math lives here: every number comes from the core's own code, the
+//! same that runs on the board.
+//!
+//! Errors: a core or simulator configuration error becomes `ValueError` carrying the error's
+//! `Display` text (one line); a wrong argument type is `TypeError`.
+
+use pyo3::prelude::*;
+
+mod angle;
+mod controller;
+mod convert;
+mod delay_line;
+mod kinematics;
+mod observer;
+mod protocol;
+mod reference;
+mod sim;
+mod stability;
+
+/// Native core of omniadrc (Rust): observer, predictor, controllers, references, kinematics,
+/// delay line, stability test, the closed-loop simulator and the wire protocol.
+#[pymodule]
+mod _native {
+    #[pymodule_export]
+    use super::angle::{
+        body_to_world, pose_error, rotation, unwrap_near, world_to_body, wrap_angle,
+    };
+    #[pymodule_export]
+    use super::controller::Controller;
+    #[pymodule_export]
+    use super::delay_line::{delay_samples, DelayLine};
+    #[pymodule_export]
+    use super::kinematics::{OmniKinematics, VelocityLimits};
+    #[pymodule_export]
+    use super::observer::{design_observer_gains, ExtendedStateObserver};
+    #[pymodule_export]
+    use super::reference::Reference;
+    #[pymodule_export]
+    use super::sim::{
+        builtin_scenario_names, disturbance_preset, integrate_plant, largest_tracked_delay,
+        normalize_scenario, scenario_from_toml, scenario_with_delay, simulate, simulate_batch,
+    };
+    #[pymodule_export]
+    use super::stability::{closed_loop_eigenvalues, closed_loop_matrix, is_hurwitz};
+
+    use pyo3::prelude::*;
+
+    #[pymodule_init]
+    fn init(m: &Bound<'_, PyModule>) -> PyResult<()> {
+        m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+        m.add(
+            "MAX_EXTENDED_STATES",
+            omniadrc_core::observer::MAX_EXTENDED_STATES,
+        )?;
+        m.add(
+            "HOST_DELAY_CAPACITY",
+            omniadrc_core::controller::HOST_DELAY_CAPACITY,
+        )?;
+        m.add(
+            "CONTROLLER_KINDS",
+            super::controller::CONTROLLER_KINDS.to_vec(),
+        )?;
+        super::protocol::register(m)?;
+        Ok(())
+    }
+}

@@ -1,1 +1,38 @@
-//! omniadrc-sim (being written).
+//! # omniadrc-sim
+//!
+//! The closed-loop simulator of omniadrc: the core crate's own controllers (the same code that
+//! runs on the board) against a simulated omnidirectional robot,
+//!
+//! ```text
+//! ξ̇(t) = R(ψ) U(t − τ_plant(t)) + F(t)
+//! ```
+//!
+//! integrated in f64 with RK4 ([`plant`]), with a plant delay of its own that may differ from
+//! the controller's and vary in time ([`delay`]), external disturbances ([`disturbance`]),
+//! motion-capture noise and dropouts ([`measurement`]), all described by a [`Scenario`] read
+//! from TOML ([`scenario`]). [`run`] returns the time series and metrics of one run,
+//! [`run_metrics_only`] the metrics alone, [`run_batch`] many runs in parallel (rayon), and
+//! [`largest_tracked_delay`] searches the largest delay a controller tracks ([`sweep`]).
+//!
+//! Every random source is seeded from `run.seed`: a run is a pure function of its scenario.
+
+pub mod delay;
+pub mod disturbance;
+pub mod error;
+pub mod measurement;
+pub mod plant;
+mod rng;
+pub mod runner;
+pub mod scenario;
+pub mod sweep;
+
+pub use delay::{DelayModel, JitterDistribution};
+pub use disturbance::{Disturbance, DisturbanceTerm};
+pub use error::SimError;
+pub use measurement::MeasurementConfig;
+pub use runner::{run, run_metrics_only, AxisMetrics, RunMetrics, RunResult, TimeSeries};
+pub use scenario::{ControllerKind, Scenario};
+pub use sweep::{
+    largest_tracked_delay, run_batch, run_batch_metrics_only, DelaySearch, DelaySearchResult,
+    TrackingCriterion,
+};

@@ -1,0 +1,637 @@
+//! Trajectory-tracking controllers for the delayed omnidirectional plant
+//! `ξ̇(t) = R(ψ) U(t − τ) + F(t)` (spec `method.md` §5, `baselines.md` B0–B2).
+//!
+//! * [`PredictiveAdrc`]: the paper's scheme (ESO + Taylor disturbance prediction + predicted
+//!   error feedback).
+//! * [`AdrcNoPrediction`]: baseline B0, the same ESO, control law ignoring the delay.
+//! * [`StatePredictorController`]: baseline B1, model-based (Smith-like) pose prediction over
+//!   the commands in flight, no disturbance prediction.
+//! * [`SubPredictorController`]: baseline B2, a chain of sequential sub-predictors (the paper's
+//!   comparison [4], reconstructed).
+//!
+//! All four are generic over the capacity `N` of their delay line of past commands
+//! ([`HOST_DELAY_CAPACITY`], [`BOARD_DELAY_CAPACITY`]), never allocate, run in f32 and are built
+//! with `new(&ControllerConfig, Reference) -> Result<Self, ConfigError>`. They implement
+//! [`TrackingController`]; the simulator and the firmware only call
+//! [`TrackingController::step`] once per sample time `T_s`, with `t = k T_s`.
+//!
+//! # Timing and the exact order of operations in `step`
+//!
+//! The plant is sampled: over `[t_k, t_(k+1))` it receives the command computed `d` samples
+//! earlier, `U_(k−d)` (zero-order hold), with `τ = d T_s` (`d = ControllerConfig::delay_samples`).
+//! Every controller runs the same shared code for everything but the prediction and the control
+//! law, in this order, at `t = t_k` with the measurement `y_k = ξ(t_k)` (or `None`):
+//!
+//! 1. **Applied command.** Read `applied = U(t − τ) = U_(k−d)` from the delay line (the command
+//!    the plant receives over the coming sample; for `d = 0` it is the command computed in
+//!    step 5, known only then).
+//! 2. **Observer update.** The ESO advances from `t_(k−1)` to `t_k` with the *previous* sample's
+//!    measurement `y_(k−1)` and the command applied over `[t_(k−1), t_k)`:
+//!    `x_k = Φ x_(k−1) + Γ R(ψ̂_(k−1)) U_(k−1−d) + L (y_(k−1) − C x_(k−1))` (see
+//!    [`ExtendedStateObserver::update`]). So `ξ̂(t_k)` is the observer's one-step prediction from
+//!    the measurements up to `t_(k−1)`, consistent with its predictor-form update; `y_k` is kept
+//!    for the next step. A missing (or non-finite) measurement makes that update open loop.
+//!    The first finite measurement, on an observer that [`TrackingController::reset`] did not
+//!    initialise, initialises it instead (`ξ̂ = y_k`, `ρ̂ = 0`, no update in that step); `reset`
+//!    sets `ξ̂(0)` to a given value (the paper starts `ξ̂(0) ≠ ξ(0)`). B2 advances its
+//!    sub-predictor chain here too.
+//! 3. **Prediction**, controller-specific (`F̂(t + τ)`, the predicted pose, or nothing).
+//! 4. **Control law**, controller-specific: `command_unsaturated`.
+//! 5. **Saturation** with [`VelocityLimits::saturate`] (box, then wheel speeds; a non-finite
+//!    command becomes zero): `command`.
+//! 6. **Delay line.** `command` is pushed into the delay line; the applied command of this
+//!    sample (step 1) is what the observer is fed in the next step's update, so the observer
+//!    always sees the *saturated* command actually applied.
+//!
+//! Before the first measurement (and without `reset`) there is no estimate: the controllers
+//! send their pure feedforward and report `pose_estimate = ξ*(t)`.
+//!
+//! # Heading
+//!
+//! The controllers use the reference heading `ψ*` only through `R(ψ*)` and through wrapped
+//! differences ([`pose_error`]), so the wrapped tangent heading of [`Reference::sample`] is
+//! safe; the estimate `ψ̂` is continuous.
+//!
+//! # Default tracking gain
+//!
+//! [`DEFAULT_TRACKING_GAIN`] `K = diag(1.5, 1.5, 1.5)` 1/s (the paper gives no K; see the
+//! constant for the evidence).
+
+mod no_prediction;
+mod proposed;
+mod state_predictor;
+mod sub_predictors;
+
+pub use no_prediction::AdrcNoPrediction;
+pub use proposed::PredictiveAdrc;
+pub use state_predictor::{predict_pose, StatePredictorController};
+pub use sub_predictors::{
+    SubPredictorController, SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_STAGE_HORIZON,
+    MAX_SUB_PREDICTOR_STAGES,
+};
+
+use crate::angle::{pose_error, BodyVelocity, Pose};
+use crate::delay_line::{DelayError, DelayLine};
+use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
+use crate::observer::{Discretization, ExtendedStateObserver, ObserverDesign, ObserverError};
+use crate::reference::{Reference, ReferenceError, ReferenceSample};
+use core::fmt;
+use nalgebra::Vector3;
+
+/// Delay-line capacity for host runs: 2048 samples, 10.24 s at 200 Hz.
+pub const HOST_DELAY_CAPACITY: usize = 2048;
+
+/// Delay-line capacity on the board: 256 samples, 1.28 s at 200 Hz.
+pub const BOARD_DELAY_CAPACITY: usize = 256;
+
+/// Default tracking gain `K = diag(k_x, k_y, k_ψ)` (1/s).
+///
+/// The paper does not give K. With the predicted error `ε(t + τ) = e^(−Kτ) ε(t)` the ideal
+/// closed loop of [`PredictiveAdrc`] is `ė(t) = −K e^(−Kτ) e(t − τ)`, stable for every K > 0
+/// (`K e^(−Kτ) τ ≤ 1/e < π/2`), and its effective gain `K e^(−Kτ)` peaks at `K = 1/τ`;
+/// baseline B0 (`ė = −K e(t − τ)`) needs `K τ < π/2`. 1.5 1/s is fast relative to the paper's
+/// curves (periods 25 s and 40 s) and leaves B0 stable up to τ ≈ 1 s, so the baselines are not
+/// handicapped by the default. The closed-loop tests of this module run with it (proposed scheme
+/// at τ = 0.2 s with a constant disturbance; B2 at τ = 0.5 s on the paper's simulation curve).
+pub const DEFAULT_TRACKING_GAIN: [f32; 3] = [1.5, 1.5, 1.5];
+
+/// Everything a controller needs besides its reference.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControllerConfig {
+    /// ESO design (p, ζ, ω_n, p_d).
+    pub observer: ObserverDesign,
+    /// ESO discretisation ([`Discretization::Exact`] by default).
+    pub discretization: Discretization,
+    /// Sample time `T_s` (s), finite and > 0 (the paper: 0.005 s).
+    pub sample_time: f32,
+    /// The input delay `d = τ / T_s` (samples), `d ≤ N`; see [`crate::delay_line::delay_samples`].
+    pub delay_samples: usize,
+    /// Tracking gain `K = diag(k_x, k_y, k_ψ)` (1/s), each finite and > 0.
+    pub tracking_gain: [f32; 3],
+    /// Command limits (box and wheel speed).
+    pub limits: VelocityLimits,
+    /// Wheel kinematics (wheel speeds of the command, wheel-speed saturation).
+    pub kinematics: OmniKinematics,
+}
+
+impl ControllerConfig {
+    /// A configuration with the defaults: exact discretisation, [`DEFAULT_TRACKING_GAIN`] and
+    /// the paper's experimental limits ([`VelocityLimits::paper_experiment`]).
+    pub fn with_defaults(
+        observer: ObserverDesign,
+        sample_time: f32,
+        delay_samples: usize,
+        kinematics: OmniKinematics,
+    ) -> Self {
+        Self {
+            observer,
+            discretization: Discretization::Exact,
+            sample_time,
+            delay_samples,
+            tracking_gain: DEFAULT_TRACKING_GAIN,
+            limits: VelocityLimits::paper_experiment(),
+            kinematics,
+        }
+    }
+
+    /// The delay `τ = d T_s` (s) the controllers compensate.
+    pub fn delay(&self) -> f32 {
+        (f64::from(self.sample_time) * self.delay_samples as f64) as f32
+    }
+
+    /// Checks every field except the delay-line capacity (checked by the controllers, which
+    /// know `N`).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if !(self.sample_time.is_finite() && self.sample_time > 0.0) {
+            return Err(ConfigError::InvalidSampleTime(self.sample_time));
+        }
+        for (axis, &k) in self.tracking_gain.iter().enumerate() {
+            if !(k.is_finite() && k > 0.0) {
+                return Err(ConfigError::InvalidTrackingGain { axis, value: k });
+            }
+        }
+        self.kinematics.validate()?;
+        self.limits.validate()?;
+        self.observer.validate()?;
+        Ok(())
+    }
+}
+
+/// A controller configuration that cannot run. Each variant names the problem.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ConfigError {
+    /// The observer design or its discretisation failed.
+    Observer(ObserverError),
+    /// The delay does not fit the delay line.
+    Delay(DelayError),
+    /// Invalid kinematic parameters or velocity limits.
+    Kinematics(KinematicsError),
+    /// Invalid reference parameters.
+    Reference(ReferenceError),
+    /// `sample_time` (s) is not finite and > 0.
+    InvalidSampleTime(f32),
+    /// A tracking gain (1/s) is not finite and > 0.
+    InvalidTrackingGain {
+        /// 0 = x, 1 = y, 2 = ψ.
+        axis: usize,
+        /// The rejected value.
+        value: f32,
+    },
+    /// A sub-predictor stage gain (1/s) is not finite and > 0.
+    InvalidStageGain {
+        /// 0 = x, 1 = y, 2 = ψ.
+        axis: usize,
+        /// The rejected value.
+        value: f32,
+    },
+    /// The sub-predictor stage count must be in `1..=MAX_SUB_PREDICTOR_STAGES`.
+    InvalidStageCount {
+        /// The rejected value.
+        stages: usize,
+    },
+    /// `τ / (m T_s)` must be an integer: the delay in samples must be a multiple of the stages.
+    StagesDoNotDivideDelay {
+        /// The stage count m.
+        stages: usize,
+        /// The delay (samples).
+        delay_samples: usize,
+    },
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Observer(e) => write!(f, "observer: {e}"),
+            Self::Delay(e) => write!(f, "delay: {e}"),
+            Self::Kinematics(e) => write!(f, "kinematics: {e}"),
+            Self::Reference(e) => write!(f, "reference: {e}"),
+            Self::InvalidSampleTime(ts) => {
+                write!(f, "sample time must be finite and > 0 s, got {ts}")
+            }
+            Self::InvalidTrackingGain { axis, value } => write!(
+                f,
+                "tracking gain on axis {} must be finite and > 0 1/s, got {value}",
+                axis_name(*axis)
+            ),
+            Self::InvalidStageGain { axis, value } => write!(
+                f,
+                "sub-predictor stage gain on axis {} must be finite and > 0 1/s, got {value}",
+                axis_name(*axis)
+            ),
+            Self::InvalidStageCount { stages } => write!(
+                f,
+                "sub-predictor stages must be in 1..={MAX_SUB_PREDICTOR_STAGES}, got {stages}"
+            ),
+            Self::StagesDoNotDivideDelay {
+                stages,
+                delay_samples,
+            } => write!(
+                f,
+                "the delay of {delay_samples} samples is not a multiple of the {stages} \
+                 sub-predictor stages (tau / (m T_s) must be an integer)"
+            ),
+        }
+    }
+}
+
+fn axis_name(axis: usize) -> &'static str {
+    match axis {
+        0 => "x",
+        1 => "y",
+        2 => "psi",
+        _ => "?",
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for ConfigError {}
+
+impl From<ObserverError> for ConfigError {
+    fn from(e: ObserverError) -> Self {
+        Self::Observer(e)
+    }
+}
+
+impl From<DelayError> for ConfigError {
+    fn from(e: DelayError) -> Self {
+        Self::Delay(e)
+    }
+}
+
+impl From<KinematicsError> for ConfigError {
+    fn from(e: KinematicsError) -> Self {
+        Self::Kinematics(e)
+    }
+}
+
+impl From<ReferenceError> for ConfigError {
+    fn from(e: ReferenceError) -> Self {
+        Self::Reference(e)
+    }
+}
+
+/// What one control step produces (all f32, SI units).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    /// `U(t)` before saturation (m/s, m/s, rad/s).
+    pub command_unsaturated: BodyVelocity,
+    /// `U(t)` after saturation: what is sent and stored in the delay line.
+    pub command: BodyVelocity,
+    /// `U(t − τ)` from the delay line: what the plant receives over the coming sample.
+    pub applied: BodyVelocity,
+    /// Wheel speeds of `command` (rad/s).
+    pub wheel_speeds: [f32; 3],
+    /// `ξ̂(t)` (m, m, rad; ψ̂ continuous).
+    pub pose_estimate: Pose,
+    /// `ρ̂0(t)`, the ESO's disturbance estimate (world frame: m/s, m/s, rad/s).
+    pub disturbance_estimate: Vector3<f32>,
+    /// `F̂(t + τ)` (world frame); zero for controllers without disturbance prediction.
+    pub predicted_disturbance: Vector3<f32>,
+    /// `ξ*(t)`, `ξ̇*(t)`.
+    pub reference: ReferenceSample,
+}
+
+/// A sampled trajectory-tracking controller for the delayed plant.
+pub trait TrackingController {
+    /// One control step at `t = k T_s` (s since the trajectory started) with the measured pose
+    /// (or `None` when no measurement arrived: the observer runs open loop). See the module
+    /// documentation for the exact order of operations.
+    fn step(&mut self, t: f32, measured: Option<&Pose>) -> ControlOutput;
+
+    /// Restarts the controller: the observer is set to `ξ̂ = initial_estimate`, `ρ̂ = 0`, the
+    /// delay line to zero commands, and the next step runs as the first one (no observer update
+    /// before its control law).
+    fn reset(&mut self, initial_estimate: &Pose);
+}
+
+/// The part of a step computed by the shared code before the prediction (steps 1 and 2).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct StepStart {
+    /// `U(t − τ)`, `None` for `d = 0` (the command of this step).
+    applied: Option<BodyVelocity>,
+    /// The measurement of this step, if finite.
+    measured: Option<Pose>,
+    /// `ξ*(t)`.
+    pub(crate) reference_now: ReferenceSample,
+    /// `ξ*(t + τ)`.
+    pub(crate) reference_ahead: ReferenceSample,
+    /// `ξ̂(t)`, or `ξ*(t)` if there is no estimate yet.
+    pub(crate) estimate: Pose,
+    /// Whether `estimate` comes from the observer.
+    pub(crate) estimated: bool,
+    /// Whether the observer was advanced in this step (false on the first step after an
+    /// initialisation).
+    pub(crate) observer_updated: bool,
+    /// The pose the previous sample's innovation used: `y_(k−1)`, or `ξ̂(t_(k−1))` without it.
+    pub(crate) previous_pose: Pose,
+}
+
+/// The state and code shared by the four controllers: observer, delay line, reference, limits.
+#[derive(Debug, Clone)]
+pub(crate) struct LoopCore<const N: usize> {
+    pub(crate) observer: ExtendedStateObserver,
+    pub(crate) commands: DelayLine<BodyVelocity, N>,
+    pub(crate) reference: Reference,
+    pub(crate) kinematics: OmniKinematics,
+    pub(crate) limits: VelocityLimits,
+    pub(crate) gain: Vector3<f32>,
+    pub(crate) sample_time: f32,
+    pub(crate) delay_samples: usize,
+    /// `τ = d T_s` (s).
+    pub(crate) delay: f32,
+    /// The command applied over the last sample, fed to the next observer update.
+    previous_applied: BodyVelocity,
+    /// The measurement of the last step, used by the next observer update.
+    pending: Option<Pose>,
+    /// Whether a step has run since the observer was initialised.
+    started: bool,
+}
+
+impl<const N: usize> LoopCore<N> {
+    pub(crate) fn new(
+        config: &ControllerConfig,
+        reference: Reference,
+    ) -> Result<Self, ConfigError> {
+        config.validate()?;
+        reference.validate()?;
+        if config.delay_samples > N {
+            return Err(ConfigError::Delay(DelayError::DelayTooLong {
+                delay_samples: config.delay_samples,
+                capacity: N,
+            }));
+        }
+        let observer = ExtendedStateObserver::new(
+            &config.observer,
+            config.sample_time,
+            config.discretization,
+        )?;
+        Ok(Self {
+            observer,
+            commands: DelayLine::new(BodyVelocity::zeros()),
+            reference,
+            kinematics: config.kinematics,
+            limits: config.limits,
+            gain: Vector3::from(config.tracking_gain),
+            sample_time: config.sample_time,
+            delay_samples: config.delay_samples,
+            delay: config.delay(),
+            previous_applied: BodyVelocity::zeros(),
+            pending: None,
+            started: false,
+        })
+    }
+
+    /// Steps 1 and 2 of the module documentation.
+    pub(crate) fn begin(&mut self, t: f32, measured: Option<&Pose>) -> StepStart {
+        let measured = measured
+            .filter(|y| y.iter().all(|v| v.is_finite()))
+            .copied();
+        // (1) U(t − τ) = U_(k−d): d − 1 pushes before the newest (this step's is not pushed yet).
+        let applied = match self.delay_samples {
+            0 => None,
+            d => self.commands.get(d - 1).ok(),
+        };
+        // (2) Observer: y_(k−1) and U_(k−1−d) advance ξ̂ from t_(k−1) to t_k.
+        let before = self.observer.pose_estimate();
+        let previous_pose = self.pending.unwrap_or(before);
+        let mut observer_updated = false;
+        if self.observer.is_initialized() {
+            if self.started {
+                self.observer
+                    .update(self.pending.as_ref(), &self.previous_applied);
+                observer_updated = true;
+            }
+        } else if let Some(y) = measured {
+            self.observer.initialize(&y);
+        }
+        self.started = self.observer.is_initialized();
+        let reference_now = self.reference.sample(t);
+        let reference_ahead = self.reference.sample(t + self.delay);
+        let estimated = self.observer.is_initialized();
+        StepStart {
+            applied,
+            measured,
+            reference_now,
+            reference_ahead,
+            estimate: if estimated {
+                self.observer.pose_estimate()
+            } else {
+                reference_now.pose
+            },
+            estimated,
+            observer_updated,
+            previous_pose,
+        }
+    }
+
+    /// Steps 5 and 6 of the module documentation.
+    pub(crate) fn finish(
+        &mut self,
+        start: &StepStart,
+        command_unsaturated: BodyVelocity,
+        predicted_disturbance: Vector3<f32>,
+    ) -> ControlOutput {
+        // (5) Saturation (box, then wheel speeds; non-finite → zero).
+        let command = self.limits.saturate(&command_unsaturated, &self.kinematics);
+        // (6) Delay line; the applied command feeds the next observer update.
+        let applied = start.applied.unwrap_or(command);
+        self.commands.push(command);
+        self.previous_applied = applied;
+        self.pending = start.measured;
+        ControlOutput {
+            command_unsaturated,
+            command,
+            applied,
+            wheel_speeds: self.kinematics.wheel_speeds(&command),
+            pose_estimate: start.estimate,
+            disturbance_estimate: self.observer.extended_state(0),
+            predicted_disturbance,
+            reference: start.reference_now,
+        }
+    }
+
+    pub(crate) fn reset(&mut self, initial_estimate: &Pose) {
+        self.observer.initialize(initial_estimate);
+        self.commands.fill(BodyVelocity::zeros());
+        self.previous_applied = BodyVelocity::zeros();
+        self.pending = None;
+        self.started = false;
+    }
+
+    /// The tracking error `ε = ξ̂(t) − ξ*(t)` (ψ wrapped).
+    pub(crate) fn tracking_error(start: &StepStart) -> Pose {
+        pose_error(&start.estimate, &start.reference_now.pose)
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod test_support {
+    //! A plant for closed-loop tests, independent of the controllers' internals: its own queue
+    //! of commands (the delay) and its own integrator (fine Euler sub-steps of
+    //! `ξ̇ = R(ψ) U(t − τ) + F`, in f64).
+    use super::*;
+    use crate::angle::wrap_angle;
+    use crate::kinematics::PAPER_DELTA;
+    use crate::metrics::TrackingMetrics;
+    use std::collections::VecDeque;
+
+    pub const TS: f32 = 0.005;
+
+    pub fn kinematics() -> OmniKinematics {
+        OmniKinematics::new(0.05, 0.2, PAPER_DELTA).unwrap()
+    }
+
+    pub fn config(observer: ObserverDesign, delay_samples: usize) -> ControllerConfig {
+        ControllerConfig::with_defaults(observer, TS, delay_samples, kinematics())
+    }
+
+    /// Result of a closed-loop run.
+    pub struct Run {
+        /// Metrics over the whole run.
+        pub all: TrackingMetrics,
+        /// Metrics over the last `tail` seconds.
+        pub tail: TrackingMetrics,
+        /// Final ρ̂0.
+        pub disturbance_estimate: Vector3<f32>,
+        /// Largest |command| component seen, per axis, and the largest wheel speed.
+        pub peak_command: [f32; 3],
+        pub peak_wheel: f32,
+    }
+
+    /// Runs `seconds` of closed loop; the plant starts at `x0`, the delay is `delay` samples,
+    /// `disturbance(t)` is the world-frame F. Panics if the controller's `applied` differs from
+    /// the plant's own delay queue.
+    pub fn run<C: TrackingController>(
+        controller: &mut C,
+        reference: &Reference,
+        x0: Pose,
+        delay: usize,
+        disturbance: impl Fn(f64) -> [f64; 3],
+        seconds: f32,
+        tail: f32,
+    ) -> Run {
+        let steps = (seconds / TS).round() as usize;
+        let tail_start = ((seconds - tail) / TS).round() as usize;
+        let mut queue: VecDeque<BodyVelocity> =
+            std::iter::repeat_n(BodyVelocity::zeros(), delay).collect();
+        let mut x = [f64::from(x0.x), f64::from(x0.y), f64::from(x0.z)];
+        let mut all = TrackingMetrics::new();
+        let mut tail_m = TrackingMetrics::new();
+        let mut peak_command = [0.0f32; 3];
+        let mut peak_wheel = 0.0f32;
+        let mut last = Vector3::zeros();
+        let sub = 10;
+        let h = f64::from(TS) / sub as f64;
+        for k in 0..steps {
+            let t = k as f32 * TS;
+            let pose = Vector3::new(x[0] as f32, x[1] as f32, x[2] as f32);
+            let out = controller.step(t, Some(&pose));
+            queue.push_back(out.command);
+            let applied = queue.pop_front().unwrap();
+            assert_eq!(applied, out.applied, "applied command at step {k}");
+            let r = reference.sample(t).pose;
+            let e = Vector3::new(pose.x - r.x, pose.y - r.y, wrap_angle(pose.z - r.z));
+            all.update(&e, TS);
+            if k >= tail_start {
+                tail_m.update(&e, TS);
+            }
+            for (peak, c) in peak_command.iter_mut().zip(out.command.iter()) {
+                *peak = peak.max(c.abs());
+            }
+            peak_wheel = out
+                .wheel_speeds
+                .iter()
+                .fold(peak_wheel, |m, w| m.max(w.abs()));
+            last = out.disturbance_estimate;
+            let u = [
+                f64::from(applied.x),
+                f64::from(applied.y),
+                f64::from(applied.z),
+            ];
+            for s in 0..sub {
+                let ts = f64::from(t) + s as f64 * h;
+                let f = disturbance(ts);
+                let (sn, cs) = x[2].sin_cos();
+                x[0] += h * (cs * u[0] - sn * u[1] + f[0]);
+                x[1] += h * (sn * u[0] + cs * u[1] + f[1]);
+                x[2] += h * (u[2] + f[2]);
+            }
+        }
+        Run {
+            all,
+            tail: tail_m,
+            disturbance_estimate: last,
+            peak_command,
+            peak_wheel,
+        }
+    }
+
+    pub fn max3(v: [f64; 3]) -> f64 {
+        v[0].max(v[1]).max(v[2])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_support::*;
+    use super::*;
+
+    #[test]
+    fn config_errors_name_the_problem() {
+        let ok = config(ObserverDesign::paper_simulation(), 40);
+        assert!(ok.validate().is_ok());
+        assert!((ok.delay() - 0.2).abs() < 1e-7);
+        let mut c = ok;
+        c.tracking_gain[1] = 0.0;
+        let e = PredictiveAdrc::<256>::new(&c, Reference::paper_experiment()).unwrap_err();
+        assert_eq!(
+            e,
+            ConfigError::InvalidTrackingGain {
+                axis: 1,
+                value: 0.0
+            }
+        );
+        assert!(e.to_string().contains("axis y"));
+        let mut c = ok;
+        c.sample_time = -1.0;
+        assert!(matches!(
+            AdrcNoPrediction::<256>::new(&c, Reference::paper_experiment()),
+            Err(ConfigError::InvalidSampleTime(_))
+        ));
+        let mut c = ok;
+        c.delay_samples = 257;
+        let e =
+            StatePredictorController::<256>::new(&c, Reference::paper_experiment()).unwrap_err();
+        assert!(
+            e.to_string().contains("257") && e.to_string().contains("256"),
+            "{e}"
+        );
+        let mut c = ok;
+        c.observer.extended_states = 0;
+        assert!(matches!(
+            PredictiveAdrc::<256>::new(&c, Reference::paper_experiment()),
+            Err(ConfigError::Observer(_))
+        ));
+        let mut c = ok;
+        c.kinematics.wheel_radius = 0.0;
+        assert!(matches!(
+            PredictiveAdrc::<256>::new(&c, Reference::paper_experiment()),
+            Err(ConfigError::Kinematics(
+                KinematicsError::InvalidWheelRadius(_)
+            ))
+        ));
+        let mut c = ok;
+        c.limits.max_w = -1.0;
+        let e = PredictiveAdrc::<256>::new(&c, Reference::paper_experiment()).unwrap_err();
+        assert!(e.to_string().contains("max_w"), "{e}");
+        let bad_ref = Reference::Constant(Vector3::new(f32::NAN, 0.0, 0.0));
+        assert!(matches!(
+            PredictiveAdrc::<256>::new(&ok, bad_ref),
+            Err(ConfigError::Reference(_))
+        ));
+        // The full capacity is usable.
+        let mut c = ok;
+        c.delay_samples = 256;
+        assert!(PredictiveAdrc::<256>::new(&c, Reference::paper_experiment()).is_ok());
+    }
+}

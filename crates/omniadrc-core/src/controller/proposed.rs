@@ -1,0 +1,230 @@
+//! The paper's controller: ESO + Taylor disturbance prediction + predicted error feedback
+//! (spec `method.md` §4, §5).
+
+use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};
+use crate::angle::{world_to_body, Pose};
+use crate::observer::ExtendedStateObserver;
+use crate::predictor::predict_disturbance;
+use crate::reference::Reference;
+use nalgebra::Vector3;
+
+/// The proposed predictor-based ADRC (paper sec. 3, spec `method.md` §5).
+///
+/// With `τ = d T_s`, in step 3 and 4 of the shared order (see [`crate::controller`]):
+///
+/// ```text
+/// F̂(t + τ)  = Σ_(i<p) ρ̂i(t) τ^i / i!                     (predict_disturbance)
+/// U*(t)     = R(ψ*(t + τ))ᵀ ξ̇*(t + τ)                     (nominal feedforward)
+/// ε(t)      = ξ̂(t) − ξ*(t)                                 (ψ wrapped)
+/// ε(t + τ)  = e^(−K τ) ε(t)                                (per axis; decision of the spec)
+/// U(t)      = U*(t) − R(ψ*(t + τ))ᵀ [K ε(t + τ) + F̂(t + τ)]
+/// ```
+///
+/// then saturation, and `U(t)` enters the delay line; the ESO is fed the applied `U(t − τ)`.
+/// `e^(−Kτ)` is computed once, at configuration, in f64.
+#[derive(Debug, Clone)]
+pub struct PredictiveAdrc<const N: usize> {
+    core: LoopCore<N>,
+    /// `e^(−k_j τ)` per axis.
+    decay: Vector3<f32>,
+}
+
+impl<const N: usize> PredictiveAdrc<N> {
+    /// Builds the controller; errors if the configuration or the reference is invalid or the
+    /// delay exceeds the capacity `N`.
+    pub fn new(config: &ControllerConfig, reference: Reference) -> Result<Self, ConfigError> {
+        let core = LoopCore::new(config, reference)?;
+        let tau = f64::from(config.sample_time) * config.delay_samples as f64;
+        let decay = Vector3::from(
+            config
+                .tracking_gain
+                .map(|k| libm::exp(-f64::from(k) * tau) as f32),
+        );
+        Ok(Self { core, decay })
+    }
+
+    /// The observer (read-only).
+    pub fn observer(&self) -> &ExtendedStateObserver {
+        &self.core.observer
+    }
+
+    /// The delay `τ = d T_s` (s) being compensated.
+    pub fn delay(&self) -> f32 {
+        self.core.delay
+    }
+}
+
+impl<const N: usize> TrackingController for PredictiveAdrc<N> {
+    fn step(&mut self, t: f32, measured: Option<&Pose>) -> ControlOutput {
+        let start = self.core.begin(t, measured);
+        // (3) Prediction: F̂(t + τ).
+        let predicted = predict_disturbance(&self.core.observer, self.core.delay);
+        // (4) Control law.
+        let ahead = &start.reference_ahead;
+        let predicted_error = LoopCore::<N>::tracking_error(&start).component_mul(&self.decay);
+        let world = ahead.velocity - self.core.gain.component_mul(&predicted_error) - predicted;
+        let command = world_to_body(ahead.pose.z, &world);
+        self.core.finish(&start, command, predicted)
+    }
+
+    fn reset(&mut self, initial_estimate: &Pose) {
+        self.core.reset(initial_estimate);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_support::*;
+    use super::super::AdrcNoPrediction;
+    use super::*;
+    use crate::angle::{integrate_body_velocity, pose_error};
+    use crate::kinematics::VelocityLimits;
+    use crate::observer::ObserverDesign;
+
+    #[test]
+    fn zero_delay_feedforward_reproduces_the_reference() {
+        // No delay, no disturbance, plant starting on the reference, observer initialised
+        // there: the command is the feedforward R(ψ*)ᵀ ξ̇* and the plant, integrated exactly
+        // over each held sample, stays on the reference. The only error left is the
+        // sample-and-hold lag, below |ξ̇*| T_s / 2 (0.63 mm for the experiment curve, 1.1 mm
+        // for the simulation curve); a wrong rotation, sign or time shift is far above it.
+        for (reference, observer, bound) in [
+            (
+                Reference::paper_experiment(),
+                ObserverDesign::paper_experiment(),
+                6.3e-4f32,
+            ),
+            (
+                Reference::paper_simulation(),
+                ObserverDesign::paper_simulation(),
+                1.1e-3,
+            ),
+        ] {
+            let mut cfg = config(observer, 0);
+            cfg.limits = VelocityLimits::unlimited();
+            let mut c = PredictiveAdrc::<8>::new(&cfg, reference).unwrap();
+            let mut x = reference.sample(0.0).pose;
+            let mut worst = 0.0f32;
+            let mut worst_ff = 0.0f32;
+            for k in 0..(40.0 / TS) as usize {
+                let t = k as f32 * TS;
+                let out = c.step(t, Some(&x));
+                assert_eq!(out.applied, out.command);
+                let r = reference.sample(t);
+                let ff = world_to_body(r.pose.z, &r.velocity);
+                worst_ff = worst_ff.max((out.command - ff).norm());
+                x = integrate_body_velocity(&x, &out.applied, TS);
+                worst = worst.max(pose_error(&x, &reference.sample(t + TS).pose).abs().max());
+            }
+            std::println!("zero delay: worst error {worst}, command − feedforward {worst_ff}");
+            assert!(worst < bound, "tracking error {worst}");
+            // The feedback share of the command stays at the level K · error.
+            assert!(
+                worst_ff < 3.0 * bound,
+                "command departs from the feedforward by {worst_ff}"
+            );
+        }
+    }
+
+    #[test]
+    fn delayed_loop_with_constant_disturbance_converges_and_beats_b0() {
+        let reference = Reference::paper_experiment();
+        let d = 40; // τ = 0.2 s
+        let cfg = config(ObserverDesign::paper_experiment(), d);
+        let x0 = Vector3::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
+        let f = |_t: f64| [0.05, -0.04, 0.1];
+        let mut proposed = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
+        proposed.reset(&Vector3::new(0.5, 0.0, 0.0));
+        let p = run(&mut proposed, &reference, x0, d, f, 50.0, 25.0);
+        let mut b0 = AdrcNoPrediction::<256>::new(&cfg, reference).unwrap();
+        b0.reset(&Vector3::new(0.5, 0.0, 0.0));
+        let b = run(&mut b0, &reference, x0, d, f, 50.0, 25.0);
+        let (pr, br) = (p.tail.rmse(), b.tail.rmse());
+        std::println!("proposed tail RMSE {pr:?} peak {:?}", p.tail.peak());
+        std::println!("B0       tail RMSE {br:?} peak {:?}", b.tail.peak());
+        assert!(
+            max3(p.tail.peak()) < 0.01,
+            "proposed does not converge: {:?}",
+            p.tail.peak()
+        );
+        assert!((p.disturbance_estimate - Vector3::new(0.05, -0.04, 0.1)).norm() < 2e-3);
+        // ψ* is constant here, so both reject the ψ disturbance; the moving axes show the gap.
+        for j in 0..2 {
+            assert!(
+                br[j] > 5.0 * pr[j],
+                "axis {j}: B0 {br:?} vs proposed {pr:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn saturation_limits_hold_and_observer_is_fed_the_applied_command() {
+        // A far-away start saturates the command; the plant (driven by the saturated, delayed
+        // command) still converges, which it would not if the observer saw the unsaturated one.
+        let reference = Reference::paper_experiment();
+        let d = 20;
+        let mut cfg = config(ObserverDesign::paper_experiment(), d);
+        cfg.limits.max_wheel_speed = Some(10.0);
+        let mut c = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
+        let r = run(
+            &mut c,
+            &reference,
+            Vector3::new(2.0, -1.5, 2.0),
+            d,
+            |_| [0.0; 3],
+            60.0,
+            20.0,
+        );
+        assert!(r.peak_command[0] <= 0.4 && r.peak_command[1] <= 0.4 && r.peak_command[2] <= 3.5);
+        assert!(r.peak_wheel <= 10.0 * (1.0 + 1e-5), "{}", r.peak_wheel);
+        assert!(max3(r.all.peak()) > 1.0, "the start must be far away");
+        assert!(max3(r.tail.peak()) < 0.01, "{:?}", r.tail.peak());
+
+        // Direct check: with a saturated command, the observer's prediction equals the exact
+        // integral of the applied (saturated) command, not of the unsaturated one.
+        let mut cfg = config(ObserverDesign::paper_experiment(), 0);
+        cfg.limits = VelocityLimits {
+            max_vx: 0.1,
+            max_vy: 0.1,
+            max_w: 0.1,
+            max_wheel_speed: None,
+        };
+        let mut c =
+            PredictiveAdrc::<8>::new(&cfg, Reference::Constant(Vector3::new(5.0, 0.0, 0.0)))
+                .unwrap();
+        let start = Vector3::zeros();
+        let out = c.step(0.0, Some(&start));
+        assert!(out.command_unsaturated.x > 0.1);
+        assert_eq!(out.command, Vector3::new(0.1, 0.0, 0.0));
+        let out2 = c.step(TS, None);
+        assert!(
+            (out2.pose_estimate.x - 0.1 * TS).abs() < 1e-7,
+            "{:?}",
+            out2.pose_estimate
+        );
+    }
+
+    #[test]
+    fn runs_open_loop_without_measurements() {
+        let reference = Reference::paper_experiment();
+        let cfg = config(ObserverDesign::paper_experiment(), 10);
+        let mut c = PredictiveAdrc::<64>::new(&cfg, reference).unwrap();
+        // No measurement and no reset: pure feedforward, estimate reported as the reference.
+        let out = c.step(0.0, None);
+        assert_eq!(out.pose_estimate, reference.sample(0.0).pose);
+        let ahead = reference.sample(10.0 * TS);
+        let ff = world_to_body(ahead.pose.z, &ahead.velocity);
+        assert!((out.command - ff).norm() < 1e-6);
+        assert!(!c.observer().is_initialized());
+        // A measurement initialises the observer at it.
+        let y = Vector3::new(0.4, 0.1, 0.2);
+        let out = c.step(TS, Some(&y));
+        assert_eq!(out.pose_estimate, y);
+        // NaN measurements are ignored (open loop), and the output stays finite.
+        for k in 2..100 {
+            let out = c.step(k as f32 * TS, Some(&Vector3::new(f32::NAN, 0.0, 0.0)));
+            assert!(out.command.iter().all(|v| v.is_finite()));
+        }
+        assert!((c.delay() - 0.05).abs() < 1e-7);
+    }
+}

@@ -1,0 +1,271 @@
+//! The wire protocol between the host and the board: framing, integrity check, messages.
+//!
+//! This header is the protocol reference. One implementation serves the firmware (`no_std`,
+//! no heap) and, through the pyo3 module, Python; there is no second implementation.
+//!
+//! # Frame
+//!
+//! ```text
+//! payload = [version u8][type u8][body …][crc u32 LE]      (6 + body bytes, ≤ MAX_PAYLOAD)
+//! frame   = COBS(payload) 0x00                             (payload + 2 bytes, ≤ MAX_FRAME)
+//! ```
+//!
+//! | field | bytes | meaning |
+//! |---|---|---|
+//! | version | 1 | [`PROTOCOL_VERSION`] = 1 |
+//! | type | 1 | [`MessageType`] code; host → board `< 0x80`, board → host `≥ 0x80` |
+//! | body | fixed per type | little-endian fields, tables below |
+//! | crc | 4 | CRC-32/ISO-HDLC of version, type and body, little-endian |
+//!
+//! - **COBS** ([`cobs`]) removes every zero from the payload; `0x00` only ever delimits frames.
+//!   Payloads of at most 254 bytes cost exactly one byte of overhead. The decoder accepts only
+//!   the canonical encoding, so decoding is injective.
+//! - **CRC** ([`crc`]): CRC-32/ISO-HDLC, poly `0x04C11DB7` (reflected `0xEDB88320`), init
+//!   `0xFFFFFFFF`, refin = refout = true, xorout `0xFFFFFFFF`, check("123456789") =
+//!   `0xCBF43926`; 256-entry const table. Chosen over CRC-16 because a flipped COBS code byte
+//!   re-parses the rest of the frame into an arbitrary error pattern, which a CRC-16 lets
+//!   through with probability 2⁻¹⁶ (a long fuzz campaign would eventually hit one); with
+//!   CRC-32 it is 2⁻³², on top of the exact length check. Errors inside the payload of up to
+//!   4 bits, and bursts of up to 32 bits, are always detected (Hamming distance 5 up to 2974
+//!   data bits).
+//! - **Sizes**: [`MAX_PAYLOAD`] = 128 bytes (largest message: telemetry, 120), [`MAX_FRAME`] =
+//!   130 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
+//! - **Delimiters**: the encoder writes only the trailing `0x00`. Extra zeros are idle fill and
+//!   are ignored, so a sender may also send a leading `0x00` after opening the port to close any
+//!   garbage the receiver holds.
+//!
+//! # Messages
+//!
+//! | type | code | direction | body | payload | frame | acked |
+//! |---|---|---|---|---|---|---|
+//! | Pose | `0x01` | host → board | 25 | 31 | 33 | no (telemetry answers) |
+//! | Heartbeat | `0x02` | host → board | 4 | 10 | 12 | HeartbeatEcho |
+//! | Arm | `0x10` | host → board | 2 | 8 | 10 | Ack |
+//! | Disarm | `0x11` | host → board | 2 | 8 | 10 | Ack |
+//! | StartTrajectory | `0x12` | host → board | 61 | 67 | 69 | Ack |
+//! | Stop | `0x13` | host → board | 2 | 8 | 10 | Ack |
+//! | SetConfig | `0x14` | host → board | 77 | 83 | 85 | Ack |
+//! | Telemetry | `0x81` | board → host | 114 | 120 | 122 | — |
+//! | HeartbeatEcho | `0x82` | board → host | 14 | 20 | 22 | — |
+//! | Ack | `0x83` | board → host | 4 | 10 | 12 | — |
+//!
+//! Body layouts (offsets in the body, i.e. payload offset − 2; all little-endian; `f32` is
+//! IEEE 754 binary32 bits; `bool` is one byte 0 or 1):
+//!
+//! **Pose** ([`PoseSample`]): 0 `seq` u32 · 4 `host_time_us` u64 · 12 `x` f32 m · 16 `y` f32 m ·
+//! 20 `psi` f32 rad · 24 `valid` bool.
+//!
+//! **Heartbeat**: 0 `seq` u32. **Arm / Disarm / Stop**: 0 `cmd_seq` u16.
+//!
+//! **StartTrajectory**: 0 `cmd_seq` u16 · 2 `start_time_us` u64 · 10 `kind` u8
+//! (0 paper_experiment, 1 paper_simulation, 2 lissajous, 3 constant) · 11 `heading` u8
+//! (0 fixed, 1 tangent; 1 only for lissajous) · 12 `params` 9 × f32 · 48 `has_initial_estimate`
+//! bool · 49 `initial_estimate` 3 × f32 (x m, y m, ψ rad). `params`: lissajous = `cx, cy, ax,
+//! ay, wx, wy, phx, phy, ψ_fixed` (m, m, m, m, rad/s, rad/s, rad, rad, rad); constant =
+//! `x, y, ψ`; the paper kinds none. Unused slots (and the estimate when absent) must be
+//! all-zero bits.
+//!
+//! **SetConfig** ([`BoardConfig`]): 0 `cmd_seq` u16 · 2 `delay_samples` u16 · 4
+//! `extended_states` u8 · 5 `discretization` u8 ([`discretization_code`]) · 6 `controller` u8
+//! ([`controller_code`]) · 7 `predictor_stages` u8 · 8 `sample_time` f32 s · 12 `damping` f32 ·
+//! 16 `natural_frequency` f32 rad/s · 20 `extra_pole` f32 rad/s · 24 `tracking_gain` 3 × f32 1/s
+//! · 36 `max_vx` f32 m/s · 40 `max_vy` f32 m/s · 44 `max_w` f32 rad/s · 48 `max_wheel_speed` f32
+//! rad/s (0 = none) · 52 `wheel_radius` f32 m · 56 `base_radius` f32 m · 60 `wheel_angle` f32 rad
+//! · 64 `speed_kp` f32 · 68 `speed_ki` f32 · 72 `speed_ff` f32 · 76 `telemetry_divider` u8.
+//!
+//! **Telemetry** ([`Telemetry`]): 0 `pose_seq` u32 · 4 `step` u32 · 8 `board_time_us` u64 ·
+//! 16 `estimate` · 28 `predicted_disturbance` · 40 `command_unsaturated` · 52 `command` ·
+//! 64 `applied` · 76 `wheel_speeds` (each 3 × f32) · 88 `state_flags` u16 ([`state_flags`]) ·
+//! 90 `crc_errors` · 94 `decode_errors` · 98 `rejected_poses` · 102 `stale_poses` ·
+//! 106 `dropped_bytes` · 110 `step_cost` (each u32).
+//!
+//! **HeartbeatEcho**: 0 `seq` u32 · 4 `board_time_us` u64 · 12 `state_flags` u16.
+//!
+//! **Ack**: 0 `cmd_seq` u16 · 2 `accepted` bool · 3 `reason` u8 ([`AckReason`] code).
+//!
+//! # Decoding rules
+//!
+//! Checked in this order; the first failure is the error and the counter
+//! ([`DecoderCounters`]): COBS ([`ProtocolError::Cobs`]), capacity ([`ProtocolError::Overflow`]),
+//! minimum length ([`ProtocolError::TooShort`]), CRC ([`ProtocolError::Crc`]), version
+//! ([`ProtocolError::BadVersion`]), type of the expected direction
+//! ([`ProtocolError::UnknownType`]), exact body length ([`ProtocolError::BadLength`]),
+//! structural codes ([`ProtocolError::BadField`]). Numeric fields take any bit pattern (NaN
+//! too): range checks are separate, [`validate_pose`] / [`PoseGate`] for poses (the board
+//! counts rejections in `rejected_poses` and `stale_poses`) and [`BoardConfig::check`] for a
+//! configuration. Every accepted payload re-encodes to the same bytes.
+//!
+//! The [`FrameDecoder`] takes one byte at a time (O(1) per byte, O(frame) at the delimiter),
+//! holds at most `CAP` decoded bytes, never allocates, never panics, and after any error
+//! discards up to the next `0x00`, then decodes the following frame normally.
+//!
+//! # Commands and acknowledgements
+//!
+//! Arm, Disarm, StartTrajectory, Stop and SetConfig carry a `cmd_seq: u16`: the host takes a
+//! new one (+1) for each new command and reuses it when it retries the same command after a
+//! lost answer. Each received command is answered by exactly one
+//! `Ack { cmd_seq, accepted, reason }`; the board should remember the last `cmd_seq` and its
+//! ack, and answer a repeat of it with the same ack without executing it again (so a retried
+//! `Arm` is not refused as `AlreadyArmed`). A command frame that passes the CRC but fails to decode
+//! is refused with the reason [`AckReason::for_error`] (its `cmd_seq` is in
+//! [`Rejection::cmd_seq`]); a frame that fails COBS or CRC is never answered (nothing in it
+//! can be trusted): the host retries after a timeout. Poses are answered by telemetry, whose
+//! `pose_seq` names the pose used; heartbeats by `HeartbeatEcho` with the same `seq`.
+//!
+//! # Link budget (UART 8N1: 10 bits per byte)
+//!
+//! At 200 Hz the poses need 33 × 200 = 6.6 kB/s (57 % of 115200 baud). Telemetry after every
+//! step needs 122 × 200 = 24.4 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥ 460800
+//! baud for telemetry at every step, or [`BoardConfig::telemetry_divider`] ≥ 3 at 115200 baud.
+//! The emulator's serial port is not paced by the baud rate.
+//!
+//! # Versioning
+//!
+//! Any change of a layout, a code or a meaning increments [`PROTOCOL_VERSION`]; a frame of
+//! another version is refused as a whole ([`AckReason::BadVersion`]).
+
+pub mod cobs;
+pub mod crc;
+mod decoder;
+mod frame;
+pub mod fuzz;
+mod message;
+mod validate;
+
+pub use decoder::{
+    BoardMessages, DecoderCounters, FrameDecoder, HostMessages, PayloadDecoder, Rejection,
+};
+pub use frame::{
+    decode_board, decode_board_frame, decode_host, decode_host_frame, encode_board,
+    encode_board_payload, encode_frame, encode_host, encode_host_payload, Frame,
+};
+pub use message::{
+    controller_code, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
+    HeadingSpec, HostMessage, LinkCounters, LissajousParams, MessageType, PoseSample, Telemetry,
+    TrajectoryKind, POSE_BODY_LEN, SET_CONFIG_BODY_LEN, START_TRAJECTORY_BODY_LEN,
+    TELEMETRY_BODY_LEN,
+};
+pub use validate::{validate_pose, PoseGate, PoseLimits, PoseRejection, PoseUse};
+
+/// Protocol version, first byte of every payload.
+pub const PROTOCOL_VERSION: u8 = 1;
+/// Header bytes before the body: version and type.
+pub const HEADER_LEN: usize = 2;
+/// Smallest possible payload: header and CRC, empty body (no message is that short).
+pub const MIN_PAYLOAD: usize = HEADER_LEN + crc::CRC_LEN;
+/// Largest payload in bytes (version … CRC). The largest message, telemetry, has 120.
+pub const MAX_PAYLOAD: usize = 128;
+/// Largest frame in bytes: COBS of [`MAX_PAYLOAD`] bytes (one overhead byte) plus the `0x00`.
+pub const MAX_FRAME: usize = cobs::max_encoded_len(MAX_PAYLOAD) + 1;
+
+const _: () = assert!(HEADER_LEN + TELEMETRY_BODY_LEN + crc::CRC_LEN <= MAX_PAYLOAD);
+const _: () = assert!(MAX_FRAME == MAX_PAYLOAD + 2);
+
+/// Everything that can go wrong encoding or decoding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ProtocolError {
+    /// The output buffer is too small.
+    BufferTooSmall {
+        /// Bytes required.
+        needed: usize,
+        /// Bytes given.
+        available: usize,
+    },
+    /// Invalid COBS encoding.
+    Cobs(cobs::CobsError),
+    /// The frame is longer than the decoder's capacity (bytes of decoded payload).
+    Overflow {
+        /// The capacity.
+        capacity: usize,
+    },
+    /// Payload shorter than [`MIN_PAYLOAD`].
+    TooShort {
+        /// Its length.
+        len: usize,
+    },
+    /// CRC mismatch.
+    Crc {
+        /// CRC in the frame.
+        received: u32,
+        /// CRC computed over the frame.
+        computed: u32,
+    },
+    /// Valid CRC, other protocol version.
+    BadVersion {
+        /// The version byte.
+        version: u8,
+    },
+    /// Unknown type code, or a type of the other direction.
+    UnknownType {
+        /// The type byte.
+        message_type: u8,
+    },
+    /// Body length wrong for the type.
+    BadLength {
+        /// The type byte.
+        message_type: u8,
+        /// Length the type requires.
+        expected: usize,
+        /// Length received.
+        actual: usize,
+    },
+    /// A structural byte holds an undefined code, or an unused slot is not zero.
+    BadField {
+        /// The type byte.
+        message_type: u8,
+        /// Offset of the field in the body.
+        offset: usize,
+    },
+}
+
+impl core::fmt::Display for ProtocolError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::BufferTooSmall { needed, available } => {
+                write!(f, "buffer too small: {needed} bytes needed, {available} given")
+            }
+            Self::Cobs(e) => write!(f, "bad frame: {e}"),
+            Self::Overflow { capacity } => {
+                write!(f, "frame longer than the decoder's {capacity}-byte capacity")
+            }
+            Self::TooShort { len } => {
+                write!(f, "payload of {len} bytes is shorter than {MIN_PAYLOAD}")
+            }
+            Self::Crc { received, computed } => write!(
+                f,
+                "CRC mismatch: frame says {received:#010x}, computed {computed:#010x}"
+            ),
+            Self::BadVersion { version } => write!(
+                f,
+                "protocol version {version}, expected {PROTOCOL_VERSION}"
+            ),
+            Self::UnknownType { message_type } => {
+                write!(f, "unknown message type {message_type:#04x} for this direction")
+            }
+            Self::BadLength {
+                message_type,
+                expected,
+                actual,
+            } => write!(
+                f,
+                "message type {message_type:#04x}: body of {actual} bytes, expected {expected}"
+            ),
+            Self::BadField {
+                message_type,
+                offset,
+            } => write!(
+                f,
+                "message type {message_type:#04x}: undefined value at body offset {offset}"
+            ),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for ProtocolError {}
+
+#[cfg(feature = "std")]
+impl std::error::Error for cobs::CobsError {}
+
+#[cfg(test)]
+mod tests;

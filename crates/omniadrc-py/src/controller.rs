@@ -1,0 +1,286 @@
+//! Bindings of `omniadrc_core::controller`: the four tracking controllers behind one Python
+//! class, configured by keywords.
+
+use omniadrc_core::controller::{
+    AdrcNoPrediction, ControlOutput, ControllerConfig, PredictiveAdrc, StatePredictorController,
+    SubPredictorController, SubPredictorDesign, TrackingController, DEFAULT_STAGE_GAIN,
+    DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
+};
+use omniadrc_core::delay_line::delay_samples;
+use omniadrc_core::kinematics as core_kin;
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::convert::{array3, array3_from, discretization_name, value_error, vec3, ArrayLike1};
+use crate::kinematics::{OmniKinematics, VelocityLimits};
+use crate::observer::design;
+use crate::reference::Reference;
+
+/// Controller names accepted by `Controller(kind=…)`, as on the command line.
+pub const CONTROLLER_KINDS: [&str; 4] = [
+    "proposed",
+    "no-prediction",
+    "state-predictor",
+    "sub-predictors",
+];
+
+/// Default wheel radius r (m) when no kinematics are given (the paper does not state it).
+pub const DEFAULT_WHEEL_RADIUS: f64 = 0.03;
+/// Default centre-to-wheel distance L (m) when no kinematics are given.
+pub const DEFAULT_BASE_RADIUS: f64 = 0.15;
+
+enum AnyController {
+    Proposed(Box<PredictiveAdrc<HOST_DELAY_CAPACITY>>),
+    NoPrediction(Box<AdrcNoPrediction<HOST_DELAY_CAPACITY>>),
+    StatePredictor(Box<StatePredictorController<HOST_DELAY_CAPACITY>>),
+    SubPredictors(Box<SubPredictorController<HOST_DELAY_CAPACITY>>),
+}
+
+impl AnyController {
+    fn as_dyn(&mut self) -> &mut dyn TrackingController {
+        match self {
+            Self::Proposed(c) => c.as_mut(),
+            Self::NoPrediction(c) => c.as_mut(),
+            Self::StatePredictor(c) => c.as_mut(),
+            Self::SubPredictors(c) => c.as_mut(),
+        }
+    }
+}
+
+/// A gain given as one float (all axes) or three floats `[k_x, k_y, k_ψ]`.
+fn gain3(obj: Option<&Bound<'_, PyAny>>, default: [f32; 3], name: &str) -> PyResult<[f32; 3]> {
+    let Some(obj) = obj else {
+        return Ok(default);
+    };
+    if let Ok(k) = obj.extract::<f64>() {
+        return Ok([k as f32; 3]);
+    }
+    let arr: ArrayLike1<'_> = obj
+        .extract()
+        .map_err(|_| PyTypeError::new_err(format!("{name} must be a float or three floats")))?;
+    let v = vec3(&arr, name)?;
+    Ok([v.x, v.y, v.z])
+}
+
+/// One of the four tracking controllers of the project (the core's code, f32, host delay-line
+/// capacity 2048 samples), stepped once per sample time.
+///
+/// `Controller(kind="proposed", reference=None, *, order=5, zeta=1.0, wn=2.0, pd=20.0,
+/// ts=0.005, tau=0.0, k=1.5, discretization="exact", limits=None, kinematics=None,
+/// stages=None, stage_gain=None)`:
+///
+/// * `kind`: `"proposed"`, `"no-prediction"` (B0), `"state-predictor"` (B1) or
+///   `"sub-predictors"` (B2);
+/// * `reference`: a `Reference` (default: the paper's experiment curve);
+/// * observer (p = `order`, ζ, ω_n, p_d), sample time `ts` (s), delay `tau` (s, rounded to
+///   samples), tracking gain `k` (1/s, one float or three);
+/// * `limits`: `VelocityLimits` (default: the paper's experimental limits), `kinematics`:
+///   `OmniKinematics` (default r = 0.03 m, L = 0.15 m, δ = π/6);
+/// * B2 only: `stages` m (default: h = τ/m ≤ 0.1 s), `stage_gain` (1/s, default 3).
+#[pyclass(module = "omniadrc._native")]
+pub struct Controller {
+    inner: AnyController,
+    kind: &'static str,
+    config: ControllerConfig,
+}
+
+#[pymethods]
+impl Controller {
+    #[new]
+    #[pyo3(signature = (kind = "proposed", reference = None, *, order = None, zeta = 1.0, wn = 2.0, pd = 20.0, ts = 0.005, tau = 0.0, k = None, discretization = "exact", limits = None, kinematics = None, stages = None, stage_gain = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn new(
+        py: Python<'_>,
+        kind: &str,
+        reference: Option<PyRef<'_, Reference>>,
+        order: Option<&Bound<'_, PyAny>>,
+        zeta: f64,
+        wn: f64,
+        pd: f64,
+        ts: f64,
+        tau: f64,
+        k: Option<&Bound<'_, PyAny>>,
+        discretization: &str,
+        limits: Option<PyRef<'_, VelocityLimits>>,
+        kinematics: Option<PyRef<'_, OmniKinematics>>,
+        stages: Option<usize>,
+        stage_gain: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let kind = CONTROLLER_KINDS
+            .iter()
+            .copied()
+            .find(|&k| k == kind)
+            .ok_or_else(|| {
+                PyValueError::new_err(format!(
+                    "controller kind must be one of {}, got {kind:?}",
+                    CONTROLLER_KINDS.join(", ")
+                ))
+            })?;
+        let default_order = 5usize.into_pyobject(py)?.into_any();
+        let observer = design(order.unwrap_or(&default_order), zeta, wn, pd)?;
+        let disc = crate::convert::discretization(discretization)?;
+        let sample_time = ts as f32;
+        let d = delay_samples(tau as f32, sample_time, HOST_DELAY_CAPACITY).map_err(value_error)?;
+        let kin = match kinematics {
+            Some(k) => k.inner,
+            None => core_kin::OmniKinematics::new(
+                DEFAULT_WHEEL_RADIUS as f32,
+                DEFAULT_BASE_RADIUS as f32,
+                core_kin::PAPER_DELTA,
+            )
+            .map_err(value_error)?,
+        };
+        let config = ControllerConfig {
+            observer,
+            discretization: disc,
+            sample_time,
+            delay_samples: d,
+            tracking_gain: gain3(k, DEFAULT_TRACKING_GAIN, "k")?,
+            limits: limits
+                .map(|l| l.inner)
+                .unwrap_or_else(core_kin::VelocityLimits::paper_experiment),
+            kinematics: kin,
+        };
+        let reference = reference
+            .map(|r| r.inner)
+            .unwrap_or_else(omniadrc_core::reference::Reference::paper_experiment);
+        if kind != "sub-predictors" && (stages.is_some() || stage_gain.is_some()) {
+            return Err(PyValueError::new_err(
+                "stages and stage_gain apply to the sub-predictors controller only",
+            ));
+        }
+        let inner = match kind {
+            "proposed" => AnyController::Proposed(Box::new(
+                PredictiveAdrc::new(&config, reference).map_err(value_error)?,
+            )),
+            "no-prediction" => AnyController::NoPrediction(Box::new(
+                AdrcNoPrediction::new(&config, reference).map_err(value_error)?,
+            )),
+            "state-predictor" => AnyController::StatePredictor(Box::new(
+                StatePredictorController::new(&config, reference).map_err(value_error)?,
+            )),
+            _ => {
+                let mut design = SubPredictorDesign::for_delay(d, sample_time);
+                if let Some(m) = stages {
+                    design.stages = m;
+                }
+                design.stage_gain = gain3(stage_gain, DEFAULT_STAGE_GAIN, "stage_gain")?;
+                AnyController::SubPredictors(Box::new(
+                    SubPredictorController::with_design(&config, &design, reference)
+                        .map_err(value_error)?,
+                ))
+            }
+        };
+        Ok(Self {
+            inner,
+            kind,
+            config,
+        })
+    }
+
+    /// One control step at time `t` (s, `k·ts`) with the measured pose (or None: no
+    /// measurement). Returns a dict of float64 (3,) arrays: `command_unsaturated`, `command`,
+    /// `applied`, `wheel_speeds`, `pose_estimate`, `disturbance_estimate`,
+    /// `predicted_disturbance`, `reference_pose`, `reference_velocity`.
+    #[pyo3(signature = (t, measured = None))]
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        t: f64,
+        measured: Option<ArrayLike1<'py>>,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let measured = measured.map(|m| vec3(&m, "measured")).transpose()?;
+        let out = self.inner.as_dyn().step(t as f32, measured.as_ref());
+        output_dict(py, &out)
+    }
+
+    /// Restarts the controller with ξ̂ = `initial_estimate`, ρ̂ = 0 and zero past commands.
+    fn reset(&mut self, initial_estimate: ArrayLike1<'_>) -> PyResult<()> {
+        let pose = vec3(&initial_estimate, "initial_estimate")?;
+        self.inner.as_dyn().reset(&pose);
+        Ok(())
+    }
+
+    /// The controller kind.
+    #[getter]
+    fn kind(&self) -> &'static str {
+        self.kind
+    }
+
+    /// The delay compensated, `d·ts` (s).
+    #[getter]
+    fn tau(&self) -> f64 {
+        f64::from(self.config.delay())
+    }
+
+    /// The delay in samples d.
+    #[getter]
+    fn delay_samples(&self) -> usize {
+        self.config.delay_samples
+    }
+
+    /// Sample time (s).
+    #[getter]
+    fn ts(&self) -> f64 {
+        f64::from(self.config.sample_time)
+    }
+
+    /// Observer extended states p.
+    #[getter]
+    fn order(&self) -> usize {
+        self.config.observer.extended_states
+    }
+
+    /// Tracking gain [k_x, k_y, k_ψ] (1/s).
+    #[getter]
+    fn k(&self) -> [f64; 3] {
+        self.config.tracking_gain.map(f64::from)
+    }
+
+    /// Observer discretisation, "exact" or "euler".
+    #[getter]
+    fn discretization(&self) -> &'static str {
+        discretization_name(self.config.discretization)
+    }
+
+    /// Number of sub-predictor stages m (None for the other controllers).
+    #[getter]
+    fn stages(&self) -> Option<usize> {
+        match &self.inner {
+            AnyController::SubPredictors(c) => Some(c.design().stages),
+            _ => None,
+        }
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Controller(kind={:?}, order={}, ts={}, tau={}, k={:?})",
+            self.kind,
+            self.config.observer.extended_states,
+            self.config.sample_time,
+            self.config.delay(),
+            self.config.tracking_gain
+        )
+    }
+}
+
+fn output_dict<'py>(py: Python<'py>, out: &ControlOutput) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("command_unsaturated", array3(py, &out.command_unsaturated))?;
+    d.set_item("command", array3(py, &out.command))?;
+    d.set_item("applied", array3(py, &out.applied))?;
+    d.set_item("wheel_speeds", array3_from(py, &out.wheel_speeds))?;
+    d.set_item("pose_estimate", array3(py, &out.pose_estimate))?;
+    d.set_item(
+        "disturbance_estimate",
+        array3(py, &out.disturbance_estimate),
+    )?;
+    d.set_item(
+        "predicted_disturbance",
+        array3(py, &out.predicted_disturbance),
+    )?;
+    d.set_item("reference_pose", array3(py, &out.reference.pose))?;
+    d.set_item("reference_velocity", array3(py, &out.reference.velocity))?;
+    Ok(d)
+}

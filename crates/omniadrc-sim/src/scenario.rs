@@ -1,0 +1,893 @@
+//! The scenario: everything one closed-loop run needs, as read from a TOML file (Python:
+//! `tomllib` → dict → `pythonize::depythonize`; Rust: [`Scenario::from_toml_str`]).
+//!
+//! Keys are `snake_case`; enumerated values (`kind`, `discretization`, …) are `kebab-case`,
+//! the same spelling as the command line (`--controller sub-predictors`). Every table and every
+//! field has a default (documented on the field), so an empty file is a valid scenario: the
+//! paper's experiment settings with no delay, no disturbance and no noise. An unknown field is
+//! a parse error naming it (`deny_unknown_fields`); a value out of range is a
+//! [`SimError::Invalid`] naming its dotted path (`observer.order: must be in 1..=6, got 0`),
+//! see [`Scenario::validate`].
+//!
+//! | table | fields (default) |
+//! |---|---|
+//! | top level | `name` (""), `description` ("") |
+//! | `[robot]` | `wheel_radius` (0.03 m), `base_radius` (0.15 m), `delta` (π/6 rad) |
+//! | `[reference]` | `kind` (`paper-experiment`) + the kind's parameters, see [`ReferenceConfig`] |
+//! | `[observer]` | `order` p (5), `damping` ζ (1), `natural_frequency` ω_n (2 rad/s), `extra_pole` p_d (20 rad/s), `discretization` (`exact`) |
+//! | `[controller]` | `kind` (`proposed`), `tracking_gain` (1.5 1/s, scalar or `[kx, ky, kpsi]`), `delay` τ (0 s), `stages` m (automatic), `stage_gain` (3 1/s) |
+//! | `[limits]` | `max_vx`, `max_vy` (m/s), `max_w` (rad/s), `max_wheel_speed` (rad/s): all absent = unlimited |
+//! | `[plant]` | `delay` (absent = constant, equal to `controller.delay`; else a [`DelayModel`] table), `substeps` (4), `initial_pose` (absent = `ξ*(0)`), `max_wheel_speed` (absent = no motor clamp) |
+//! | `[estimator]` | `initial_estimate` (absent = the plant's initial pose) |
+//! | `[disturbance]` | `terms` (none): `[[disturbance.terms]]` tables, see [`DisturbanceTerm`](crate::disturbance::DisturbanceTerm) |
+//! | `[measurement]` | `position_noise` (0 m), `heading_noise` (0 rad), `dropout_probability` (0) |
+//! | `[run]` | `duration` (50 s), `sample_time` (0.005 s), `seed` (0), `divergence_threshold` (1.0 m) |
+//!
+//! The **robot constants** `r = 0.03 m` and `L = 0.15 m` are not in the paper: they are
+//! assumptions for a small three-wheel omni base with 60 mm omni wheels on Pololu 37D gear
+//! motors. The closed loop does not depend on them unless a wheel-speed limit is set.
+
+use core::f64::consts::FRAC_PI_6;
+
+use omniadrc_core::controller::{
+    SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
+    MAX_SUB_PREDICTOR_STAGES,
+};
+use omniadrc_core::kinematics::{OmniKinematics, VelocityLimits};
+use omniadrc_core::observer::{Discretization, ObserverDesign, MAX_EXTENDED_STATES};
+use omniadrc_core::reference::{Heading, Reference};
+use serde::{Deserialize, Serialize};
+
+use crate::delay::DelayModel;
+use crate::disturbance::Disturbance;
+use crate::error::{check_finite, check_positive, SimError};
+use crate::measurement::MeasurementConfig;
+
+/// Largest number of RK4 sub-steps per control period.
+pub const MAX_SUBSTEPS: usize = 1000;
+
+/// One closed-loop experiment (see the module documentation for the tables and defaults).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scenario {
+    /// Short name (reports, plots). Default "".
+    pub name: String,
+    /// What the scenario is for. Default "".
+    pub description: String,
+    /// Wheel geometry.
+    pub robot: RobotConfig,
+    /// The trajectory to track.
+    pub reference: ReferenceConfig,
+    /// Extended-state observer design.
+    pub observer: ObserverConfig,
+    /// Which controller, its gain and its assumed delay.
+    pub controller: ControllerSettings,
+    /// The controller's saturation.
+    pub limits: LimitsConfig,
+    /// The simulated robot: true delay, integration, initial pose, motor clamp.
+    pub plant: PlantConfig,
+    /// The controller's initial pose estimate.
+    pub estimator: EstimatorConfig,
+    /// External disturbance `F(t)`.
+    pub disturbance: Disturbance,
+    /// Measurement noise and dropout.
+    pub measurement: MeasurementConfig,
+    /// Horizon, sample time, seed, divergence threshold.
+    pub run: RunConfig,
+}
+
+/// `[robot]`: the three-wheel omni base (method.md §2).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Wheel radius r, m (default 0.03, an assumption: not in the paper).
+    pub wheel_radius: f64,
+    /// Centre-to-wheel distance L, m (default 0.15, an assumption: not in the paper).
+    pub base_radius: f64,
+    /// Wheel mounting angle δ, rad (default π/6, the paper's).
+    pub delta: f64,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            wheel_radius: 0.03,
+            base_radius: 0.15,
+            delta: FRAC_PI_6,
+        }
+    }
+}
+
+/// How the reference heading is chosen.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum HeadingRule {
+    /// `ψ* = heading_angle`, constant (the default).
+    #[default]
+    Fixed,
+    /// `ψ* = atan2(ẏ*, ẋ*)`, tangent to the path.
+    Tangent,
+}
+
+/// `[reference]`: the trajectory `ξ*(t)` (TOML: `kind` plus the kind's fields). Angular
+/// frequencies are in rad/s (`2π / period`), positions in m, angles in rad. `center` defaults
+/// to `[0, 0]`, phases to 0, `heading` to `fixed` with `heading_angle = 0`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum ReferenceConfig {
+    /// The paper's simulation curve: `x* = 2 cos(πt/20)`, `y* = sin(πt/10)`, tangent heading.
+    PaperSimulation,
+    /// The paper's experiment curve: `x* = 0.5 cos(2πt/25)`, `y* = 0.5 sin(4πt/25)`, `ψ* = 0`.
+    PaperExperiment,
+    /// Stand still at `pose`.
+    Constant {
+        /// `[x, y, ψ]`, m, m, rad.
+        pose: [f64; 3],
+    },
+    /// `x* = c_x + a_x cos(ω_x t + φ_x)`, `y* = c_y + a_y sin(ω_y t + φ_y)`.
+    Lissajous {
+        /// `[c_x, c_y]`, m.
+        #[serde(default)]
+        center: [f64; 2],
+        /// `[a_x, a_y]`, m.
+        amplitudes: [f64; 2],
+        /// `[ω_x, ω_y]`, rad/s.
+        angular_frequencies: [f64; 2],
+        /// `[φ_x, φ_y]`, rad.
+        #[serde(default)]
+        phases: [f64; 2],
+        /// Heading rule.
+        #[serde(default)]
+        heading: HeadingRule,
+        /// ψ* for `heading = "fixed"`, rad.
+        #[serde(default)]
+        heading_angle: f64,
+    },
+    /// Ellipse `x* = c_x + a cos(ωt + φ)`, `y* = c_y + b sin(ωt + φ)`.
+    Ellipse {
+        /// `[c_x, c_y]`, m.
+        #[serde(default)]
+        center: [f64; 2],
+        /// `[a, b]`, m.
+        semi_axes: [f64; 2],
+        /// ω, rad/s (counterclockwise for ω > 0).
+        angular_frequency: f64,
+        /// φ, rad.
+        #[serde(default)]
+        phase: f64,
+        /// Heading rule.
+        #[serde(default)]
+        heading: HeadingRule,
+        /// ψ* for `heading = "fixed"`, rad.
+        #[serde(default)]
+        heading_angle: f64,
+    },
+    /// Circle of `radius` about `center`.
+    Circle {
+        /// `[c_x, c_y]`, m.
+        #[serde(default)]
+        center: [f64; 2],
+        /// Radius, m.
+        radius: f64,
+        /// ω, rad/s.
+        angular_frequency: f64,
+        /// φ, rad.
+        #[serde(default)]
+        phase: f64,
+        /// Heading rule.
+        #[serde(default)]
+        heading: HeadingRule,
+        /// ψ* for `heading = "fixed"`, rad.
+        #[serde(default)]
+        heading_angle: f64,
+    },
+    /// Figure-eight `x* = c_x + a_x cos(ωt)`, `y* = c_y + a_y sin(2ωt)`.
+    FigureEight {
+        /// `[c_x, c_y]`, m.
+        #[serde(default)]
+        center: [f64; 2],
+        /// `[a_x, a_y]`, m.
+        amplitudes: [f64; 2],
+        /// ω, rad/s (the x period is 2π/ω).
+        angular_frequency: f64,
+        /// Heading rule.
+        #[serde(default)]
+        heading: HeadingRule,
+        /// ψ* for `heading = "fixed"`, rad.
+        #[serde(default)]
+        heading_angle: f64,
+    },
+}
+
+impl Default for ReferenceConfig {
+    fn default() -> Self {
+        Self::PaperExperiment
+    }
+}
+
+fn heading(rule: HeadingRule, angle: f64) -> Heading {
+    match rule {
+        HeadingRule::Fixed => Heading::Fixed(angle as f32),
+        HeadingRule::Tangent => Heading::Tangent,
+    }
+}
+
+impl ReferenceConfig {
+    /// The core reference this configuration describes (parameters cast to f32).
+    pub fn to_reference(&self) -> Reference {
+        match *self {
+            Self::PaperSimulation => Reference::paper_simulation(),
+            Self::PaperExperiment => Reference::paper_experiment(),
+            Self::Constant { pose } => {
+                Reference::Constant(nalgebra::Vector3::new(
+                    pose[0] as f32,
+                    pose[1] as f32,
+                    pose[2] as f32,
+                ))
+            }
+            Self::Lissajous {
+                center,
+                amplitudes,
+                angular_frequencies,
+                phases,
+                heading: rule,
+                heading_angle,
+            } => Reference::Lissajous {
+                center_x: center[0] as f32,
+                center_y: center[1] as f32,
+                amplitude_x: amplitudes[0] as f32,
+                amplitude_y: amplitudes[1] as f32,
+                frequency_x: angular_frequencies[0] as f32,
+                frequency_y: angular_frequencies[1] as f32,
+                phase_x: phases[0] as f32,
+                phase_y: phases[1] as f32,
+                heading: heading(rule, heading_angle),
+            },
+            Self::Ellipse {
+                center,
+                semi_axes,
+                angular_frequency,
+                phase,
+                heading: rule,
+                heading_angle,
+            } => Reference::ellipse(
+                center[0] as f32,
+                center[1] as f32,
+                semi_axes[0] as f32,
+                semi_axes[1] as f32,
+                angular_frequency as f32,
+                phase as f32,
+                heading(rule, heading_angle),
+            ),
+            Self::Circle {
+                center,
+                radius,
+                angular_frequency,
+                phase,
+                heading: rule,
+                heading_angle,
+            } => Reference::circle(
+                center[0] as f32,
+                center[1] as f32,
+                radius as f32,
+                angular_frequency as f32,
+                phase as f32,
+                heading(rule, heading_angle),
+            ),
+            Self::FigureEight {
+                center,
+                amplitudes,
+                angular_frequency,
+                heading: rule,
+                heading_angle,
+            } => Reference::figure_eight(
+                center[0] as f32,
+                center[1] as f32,
+                amplitudes[0] as f32,
+                amplitudes[1] as f32,
+                angular_frequency as f32,
+                heading(rule, heading_angle),
+            ),
+        }
+    }
+
+    fn validate(&self) -> Result<(), SimError> {
+        let f = |name: &str, v: f64| check_finite(&format!("reference.{name}"), v);
+        let pair = |name: &str, v: &[f64; 2]| -> Result<(), SimError> {
+            for (i, &x) in v.iter().enumerate() {
+                check_finite(&format!("reference.{name}[{i}]"), x)?;
+            }
+            Ok(())
+        };
+        match self {
+            Self::PaperSimulation | Self::PaperExperiment => Ok(()),
+            Self::Constant { pose } => {
+                for (i, &x) in pose.iter().enumerate() {
+                    check_finite(&format!("reference.pose[{i}]"), x)?;
+                }
+                Ok(())
+            }
+            Self::Lissajous {
+                center,
+                amplitudes,
+                angular_frequencies,
+                phases,
+                heading_angle,
+                ..
+            } => {
+                pair("center", center)?;
+                pair("amplitudes", amplitudes)?;
+                pair("angular_frequencies", angular_frequencies)?;
+                pair("phases", phases)?;
+                f("heading_angle", *heading_angle)
+            }
+            Self::Ellipse {
+                center,
+                semi_axes,
+                angular_frequency,
+                phase,
+                heading_angle,
+                ..
+            } => {
+                pair("center", center)?;
+                pair("semi_axes", semi_axes)?;
+                f("angular_frequency", *angular_frequency)?;
+                f("phase", *phase)?;
+                f("heading_angle", *heading_angle)
+            }
+            Self::Circle {
+                center,
+                radius,
+                angular_frequency,
+                phase,
+                heading_angle,
+                ..
+            } => {
+                pair("center", center)?;
+                f("radius", *radius)?;
+                f("angular_frequency", *angular_frequency)?;
+                f("phase", *phase)?;
+                f("heading_angle", *heading_angle)
+            }
+            Self::FigureEight {
+                center,
+                amplitudes,
+                angular_frequency,
+                heading_angle,
+                ..
+            } => {
+                pair("center", center)?;
+                pair("amplitudes", amplitudes)?;
+                f("angular_frequency", *angular_frequency)?;
+                f("heading_angle", *heading_angle)
+            }
+        }
+    }
+}
+
+/// Observer discretisation (method.md §3): `exact` (default) or `euler` (the paper's).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DiscretizationConfig {
+    /// Exact discretisation, discrete poles at `e^(s T_s)`.
+    #[default]
+    Exact,
+    /// Forward Euler with the continuous gains.
+    Euler,
+}
+
+impl From<DiscretizationConfig> for Discretization {
+    fn from(d: DiscretizationConfig) -> Self {
+        match d {
+            DiscretizationConfig::Exact => Discretization::Exact,
+            DiscretizationConfig::Euler => Discretization::Euler,
+        }
+    }
+}
+
+/// `[observer]`: the ESO's error poles are those of `(s² + 2ζω_n s + ω_n²)(s + p_d)^(p−1)`.
+/// Defaults: the paper's experiment observer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObserverConfig {
+    /// Number of extended states p, `1..=6` (default 5).
+    pub order: usize,
+    /// Damping ζ > 0 (default 1).
+    pub damping: f64,
+    /// Natural frequency ω_n > 0, rad/s (default 2).
+    pub natural_frequency: f64,
+    /// Extra pole p_d > 0, rad/s (default 20).
+    pub extra_pole: f64,
+    /// `exact` (default) or `euler`.
+    pub discretization: DiscretizationConfig,
+}
+
+impl Default for ObserverConfig {
+    fn default() -> Self {
+        Self {
+            order: 5,
+            damping: 1.0,
+            natural_frequency: 2.0,
+            extra_pole: 20.0,
+            discretization: DiscretizationConfig::Exact,
+        }
+    }
+}
+
+impl ObserverConfig {
+    /// The core design.
+    pub fn design(&self) -> ObserverDesign {
+        ObserverDesign {
+            extended_states: self.order,
+            damping: self.damping,
+            natural_frequency: self.natural_frequency,
+            extra_pole: self.extra_pole,
+        }
+    }
+}
+
+/// Which controller runs (the names of the command line's `--controller`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ControllerKind {
+    /// The paper's predictive ADRC (Taylor disturbance predictor).
+    #[default]
+    Proposed,
+    /// B0: the same ADRC without prediction.
+    NoPrediction,
+    /// B1: model-based state predictor.
+    StatePredictor,
+    /// B2: sequential sub-predictors (the paper's comparison).
+    SubPredictors,
+}
+
+impl ControllerKind {
+    /// All kinds, in the order of the reports.
+    pub const ALL: [ControllerKind; 4] = [
+        Self::Proposed,
+        Self::NoPrediction,
+        Self::StatePredictor,
+        Self::SubPredictors,
+    ];
+
+    /// The command-line / file name (`"sub-predictors"`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Proposed => "proposed",
+            Self::NoPrediction => "no-prediction",
+            Self::StatePredictor => "state-predictor",
+            Self::SubPredictors => "sub-predictors",
+        }
+    }
+
+    /// The kind called `name`, if any.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+}
+
+/// A gain given as one number for the three axes or as `[kx, ky, kpsi]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum AxisGain {
+    /// The same gain on x, y and ψ.
+    Uniform(f64),
+    /// `[kx, ky, kpsi]`.
+    PerAxis([f64; 3]),
+}
+
+impl AxisGain {
+    /// The three gains.
+    pub fn per_axis(self) -> [f64; 3] {
+        match self {
+            Self::Uniform(k) => [k; 3],
+            Self::PerAxis(k) => k,
+        }
+    }
+}
+
+impl Default for AxisGain {
+    /// The core's [`DEFAULT_TRACKING_GAIN`] (1.5 1/s on every axis).
+    fn default() -> Self {
+        Self::Uniform(f64::from(DEFAULT_TRACKING_GAIN[0]))
+    }
+}
+
+/// `[controller]`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControllerSettings {
+    /// `proposed` (default), `no-prediction`, `state-predictor` or `sub-predictors`.
+    pub kind: ControllerKind,
+    /// Tracking gain K = diag(kx, ky, kψ) > 0, 1/s (default 1.5, the core's
+    /// `DEFAULT_TRACKING_GAIN`; not given in the paper).
+    pub tracking_gain: AxisGain,
+    /// The delay τ the controller assumes, s (default 0): a multiple of `run.sample_time`, at
+    /// most `HOST_DELAY_CAPACITY` samples (10.24 s at 200 Hz).
+    pub delay: f64,
+    /// Sub-predictor stages m (only `sub-predictors`), `1..=32`, must divide the delay in
+    /// samples. Absent: chosen automatically (see [`Scenario::sub_predictor_stages`]).
+    pub stages: Option<usize>,
+    /// Sub-predictor stage gain K_i > 0, 1/s (only `sub-predictors`; scalar or per axis).
+    /// Absent: the core's `DEFAULT_STAGE_GAIN` (3 1/s).
+    pub stage_gain: Option<AxisGain>,
+}
+
+impl ControllerSettings {
+    /// The stage gain in use: `stage_gain` or the core's default.
+    pub fn stage_gain(&self) -> [f64; 3] {
+        self.stage_gain
+            .map_or(DEFAULT_STAGE_GAIN.map(f64::from), AxisGain::per_axis)
+    }
+}
+
+/// `[limits]`: the controller's saturation. Absent fields are unlimited. The experiment
+/// limits are `max_vx = max_vy = 0.4`, `max_w = 3.5`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsConfig {
+    /// Largest |Vx|, m/s.
+    pub max_vx: Option<f64>,
+    /// Largest |Vy|, m/s.
+    pub max_vy: Option<f64>,
+    /// Largest |W|, rad/s.
+    pub max_w: Option<f64>,
+    /// Largest wheel speed, rad/s (the command is scaled down uniformly to meet it).
+    pub max_wheel_speed: Option<f64>,
+}
+
+impl LimitsConfig {
+    /// The core limits (absent = `+∞`).
+    pub fn to_limits(&self) -> VelocityLimits {
+        let inf = |v: Option<f64>| v.map_or(f32::INFINITY, |x| x as f32);
+        VelocityLimits {
+            max_vx: inf(self.max_vx),
+            max_vy: inf(self.max_vy),
+            max_w: inf(self.max_w),
+            max_wheel_speed: self.max_wheel_speed.map(|x| x as f32),
+        }
+    }
+}
+
+/// `[plant]`: the simulated robot.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlantConfig {
+    /// The plant's true input delay (`[plant.delay]` with `kind = "constant" | "jitter" |
+    /// "trace"`). Absent (default): constant and equal to `controller.delay`, no mismatch.
+    pub delay: Option<DelayModel>,
+    /// RK4 sub-steps per control period, `1..=1000` (default 4).
+    pub substeps: usize,
+    /// True initial pose `[x, y, ψ]` (m, m, rad). Absent: the reference at `t = 0`.
+    pub initial_pose: Option<[f64; 3]>,
+    /// Motor limit, rad/s: each wheel of the arriving command is clamped to `±max` on its
+    /// own (a motor saturates by itself; this may change the direction of motion). Absent
+    /// (default): no clamp in the plant, only the controller's `[limits]`.
+    pub max_wheel_speed: Option<f64>,
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        Self {
+            delay: None,
+            substeps: 4,
+            initial_pose: None,
+            max_wheel_speed: None,
+        }
+    }
+}
+
+/// `[estimator]`: the controller's initial state.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimatorConfig {
+    /// Initial pose estimate ξ̂(0) (extended states start at zero). Absent: the plant's
+    /// initial pose.
+    pub initial_estimate: Option<[f64; 3]>,
+}
+
+/// `[run]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Simulated time, s (default 50: two periods of the experiment curve). The run has
+    /// `round(duration / sample_time)` control steps.
+    pub duration: f64,
+    /// Control / measurement period T_s, s (default 0.005, the paper's 200 Hz).
+    pub sample_time: f64,
+    /// Seed of every random source (noise, dropout, jitter, random walks). Default 0.
+    pub seed: u64,
+    /// The run stops and is marked diverged when the position error `√(e_x² + e_y²)`
+    /// exceeds this, m (default 1.0), or when any state becomes non-finite.
+    pub divergence_threshold: f64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            duration: 50.0,
+            sample_time: 0.005,
+            seed: 0,
+            divergence_threshold: 1.0,
+        }
+    }
+}
+
+/// A built-in scenario file: `(name, TOML text)`. These are the files of the Python package
+/// (`python/omniadrc/scenarios/`), compiled in so both sides read the same text.
+pub const BUILTIN_SCENARIOS: [(&str, &str); 3] = [
+    (
+        "paper-simulation",
+        include_str!("../../../python/omniadrc/scenarios/paper-simulation.toml"),
+    ),
+    (
+        "paper-experiment",
+        include_str!("../../../python/omniadrc/scenarios/paper-experiment.toml"),
+    ),
+    (
+        "paper-experiment-disturbed",
+        include_str!("../../../python/omniadrc/scenarios/paper-experiment-disturbed.toml"),
+    ),
+];
+
+impl Scenario {
+    /// Parses and validates TOML text. Unknown or ill-typed fields give
+    /// [`SimError::Parse`] with the parser's message (which names the field).
+    pub fn from_toml_str(text: &str) -> Result<Self, SimError> {
+        let s: Self = toml::from_str(text).map_err(|e| SimError::Parse(e.to_string()))?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// The built-in scenario `name` (`paper-simulation`, `paper-experiment`,
+    /// `paper-experiment-disturbed`).
+    pub fn builtin(name: &str) -> Result<Self, SimError> {
+        let (_, text) = BUILTIN_SCENARIOS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .ok_or_else(|| {
+                let names: Vec<&str> = BUILTIN_SCENARIOS.iter().map(|(n, _)| *n).collect();
+                SimError::invalid(
+                    "scenario",
+                    format!("no built-in scenario {name:?}; expected one of {}", names.join(", ")),
+                )
+            })?;
+        Self::from_toml_str(text)
+    }
+
+    /// The scenario as TOML text (round-trips through [`Scenario::from_toml_str`]).
+    pub fn to_toml_string(&self) -> Result<String, SimError> {
+        toml::to_string(self).map_err(|e| SimError::Parse(e.to_string()))
+    }
+
+    /// Number of control steps, `round(duration / sample_time)`.
+    pub fn steps(&self) -> usize {
+        (self.run.duration / self.run.sample_time).round() as usize
+    }
+
+    /// The controller's delay in samples, `round(τ / T_s)`.
+    pub fn delay_samples(&self) -> usize {
+        (self.controller.delay / self.run.sample_time).round() as usize
+    }
+
+    /// The plant's delay model: `plant.delay` (an absent jitter nominal replaced by
+    /// `controller.delay`), or a constant equal to `controller.delay`.
+    pub fn plant_delay(&self) -> DelayModel {
+        match &self.plant.delay {
+            Some(model) => model.resolved(self.controller.delay),
+            None => DelayModel::Constant {
+                value: self.controller.delay,
+            },
+        }
+    }
+
+    /// Sub-predictor stages m: `controller.stages`, or the core's automatic choice
+    /// ([`SubPredictorDesign::for_delay`]: the smallest divisor of the delay in samples whose
+    /// stage horizon `τ/m` is at most 0.1 s; at 200 Hz 0.5 s → 5, 1 s → 10, 0 s → 1).
+    pub fn sub_predictor_stages(&self) -> usize {
+        self.controller.stages.unwrap_or_else(|| {
+            SubPredictorDesign::for_delay(self.delay_samples(), self.run.sample_time as f32)
+                .stages
+        })
+    }
+
+    /// The true initial pose: `plant.initial_pose` or `ξ*(0)`.
+    pub fn initial_pose(&self) -> [f64; 3] {
+        self.plant.initial_pose.unwrap_or_else(|| {
+            let p = self.reference.to_reference().sample(0.0).pose;
+            [f64::from(p.x), f64::from(p.y), f64::from(p.z)]
+        })
+    }
+
+    /// The controller's initial estimate: `estimator.initial_estimate` or the initial pose.
+    pub fn initial_estimate(&self) -> [f64; 3] {
+        self.estimator
+            .initial_estimate
+            .unwrap_or_else(|| self.initial_pose())
+    }
+
+    /// The same scenario with controller delay τ, and the plant's delay moved with it: a
+    /// constant plant delay becomes τ, a jitter model's nominal becomes τ, an absent one
+    /// (or a jitter model without nominal) follows the controller anyway. A trace cannot be moved (error naming `plant.delay`).
+    pub fn with_delay(&self, tau: f64) -> Result<Self, SimError> {
+        let mut s = self.clone();
+        s.controller.delay = tau;
+        match &mut s.plant.delay {
+            None => {}
+            Some(DelayModel::Constant { value }) => *value = tau,
+            Some(DelayModel::Jitter { nominal, .. }) => {
+                if nominal.is_some() {
+                    *nominal = Some(tau);
+                }
+            }
+            Some(DelayModel::Trace { .. }) => {
+                return Err(SimError::invalid(
+                    "plant.delay",
+                    "a delay trace cannot be moved to another delay; use a constant or jitter model",
+                ))
+            }
+        }
+        Ok(s)
+    }
+
+    /// Checks every value beyond its type; the error names the dotted field path.
+    pub fn validate(&self) -> Result<(), SimError> {
+        // [run]
+        check_positive("run.sample_time", self.run.sample_time)?;
+        check_positive("run.duration", self.run.duration)?;
+        if self.steps() == 0 {
+            return Err(SimError::invalid(
+                "run.duration",
+                format!(
+                    "must cover at least one sample of {} s, got {}",
+                    self.run.sample_time, self.run.duration
+                ),
+            ));
+        }
+        check_positive("run.divergence_threshold", self.run.divergence_threshold)?;
+
+        // [robot]
+        check_positive("robot.wheel_radius", self.robot.wheel_radius)?;
+        check_positive("robot.base_radius", self.robot.base_radius)?;
+        check_finite("robot.delta", self.robot.delta)?;
+        OmniKinematics::new(
+            self.robot.wheel_radius as f32,
+            self.robot.base_radius as f32,
+            self.robot.delta as f32,
+        )
+        .map_err(|e| SimError::invalid("robot", e.to_string()))?;
+
+        // [reference]
+        self.reference.validate()?;
+
+        // [observer]
+        let o = &self.observer;
+        if !(1..=MAX_EXTENDED_STATES).contains(&o.order) {
+            return Err(SimError::invalid(
+                "observer.order",
+                format!("must be in 1..={MAX_EXTENDED_STATES}, got {}", o.order),
+            ));
+        }
+        check_positive("observer.damping", o.damping)?;
+        check_positive("observer.natural_frequency", o.natural_frequency)?;
+        check_positive("observer.extra_pole", o.extra_pole)?;
+        o.design()
+            .discrete_gains(self.run.sample_time, o.discretization.into())
+            .map_err(|e| SimError::invalid("observer", e.to_string()))?;
+
+        // [controller]
+        let c = &self.controller;
+        for (i, k) in c.tracking_gain.per_axis().iter().enumerate() {
+            let field = match c.tracking_gain {
+                AxisGain::Uniform(_) => "controller.tracking_gain".to_string(),
+                AxisGain::PerAxis(_) => format!("controller.tracking_gain[{i}]"),
+            };
+            check_positive(&field, *k)?;
+        }
+        if !(c.delay.is_finite() && c.delay >= 0.0) {
+            return Err(SimError::invalid(
+                "controller.delay",
+                format!("must be a finite number of seconds >= 0, got {}", c.delay),
+            ));
+        }
+        let d = self.delay_samples();
+        if (d as f64 * self.run.sample_time - c.delay).abs() > 1e-9 * (1.0 + c.delay) {
+            return Err(SimError::invalid(
+                "controller.delay",
+                format!(
+                    "must be a multiple of run.sample_time ({} s), got {} s; the plant's own \
+                     delay (plant.delay) may take any value",
+                    self.run.sample_time, c.delay
+                ),
+            ));
+        }
+        if d > HOST_DELAY_CAPACITY {
+            return Err(SimError::invalid(
+                "controller.delay",
+                format!(
+                    "{} s is {d} samples, more than the delay line holds ({HOST_DELAY_CAPACITY} \
+                     samples = {} s)",
+                    c.delay,
+                    HOST_DELAY_CAPACITY as f64 * self.run.sample_time
+                ),
+            ));
+        }
+        if let Some(m) = c.stages {
+            if !(1..=MAX_SUB_PREDICTOR_STAGES).contains(&m) || d % m != 0 {
+                return Err(SimError::invalid(
+                    "controller.stages",
+                    format!(
+                        "must be in 1..={MAX_SUB_PREDICTOR_STAGES} and divide the delay in \
+                         samples ({d}), got {m}"
+                    ),
+                ));
+            }
+        }
+        if let Some(g) = c.stage_gain {
+            for (i, k) in g.per_axis().iter().enumerate() {
+                let field = match g {
+                    AxisGain::Uniform(_) => "controller.stage_gain".to_string(),
+                    AxisGain::PerAxis(_) => format!("controller.stage_gain[{i}]"),
+                };
+                check_positive(&field, *k)?;
+            }
+        }
+
+        // [limits]
+        let l = &self.limits;
+        for (name, v) in [
+            ("limits.max_vx", l.max_vx),
+            ("limits.max_vy", l.max_vy),
+            ("limits.max_w", l.max_w),
+            ("limits.max_wheel_speed", l.max_wheel_speed),
+        ] {
+            if let Some(v) = v {
+                if !(v > 0.0) {
+                    return Err(SimError::invalid(
+                        name,
+                        format!("must be positive (omit it for no limit), got {v}"),
+                    ));
+                }
+            }
+        }
+
+        // [plant]
+        let p = &self.plant;
+        if let Some(model) = &p.delay {
+            model.validate("plant.delay")?;
+        }
+        let max_plant_delay = self.plant_delay().max_delay();
+        if max_plant_delay > 3600.0 {
+            return Err(SimError::invalid(
+                "plant.delay",
+                format!("delays above 3600 s are not simulated, got {max_plant_delay} s"),
+            ));
+        }
+        if !(1..=MAX_SUBSTEPS).contains(&p.substeps) {
+            return Err(SimError::invalid(
+                "plant.substeps",
+                format!("must be in 1..={MAX_SUBSTEPS}, got {}", p.substeps),
+            ));
+        }
+        if let Some(pose) = p.initial_pose {
+            for (i, &x) in pose.iter().enumerate() {
+                check_finite(&format!("plant.initial_pose[{i}]"), x)?;
+            }
+        }
+        if let Some(m) = p.max_wheel_speed {
+            check_positive("plant.max_wheel_speed", m)?;
+        }
+
+        // [estimator]
+        if let Some(pose) = self.estimator.initial_estimate {
+            for (i, &x) in pose.iter().enumerate() {
+                check_finite(&format!("estimator.initial_estimate[{i}]"), x)?;
+            }
+        }
+
+        // [disturbance], [measurement]
+        self.disturbance.validate()?;
+        self.measurement.validate()?;
+        Ok(())
+    }
+}

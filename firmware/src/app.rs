@@ -1,0 +1,583 @@
+//! The firmware's main loop: link frames in, one core control step per pose, motors and
+//! telemetry out, and the safety rules. Everything board-specific goes through [`Board`];
+//! everything mathematical is the core's (`PredictiveAdrc` and the baselines, kinematics,
+//! pose validation, framing).
+//!
+//! # States
+//!
+//! ```text
+//!   Disarmed ──Arm──▶ Armed (zero command) ──StartTrajectory──▶ Running ──Stop──▶ Armed
+//!       ▲                 │                                        │
+//!       └─ Disarm, or no valid pose for 150 ms (LINK_LOST_DISARMED) ┘
+//! ```
+//!
+//! A board fault (clock set-up failed) refuses `Arm`. `Arm` also needs a configuration and a
+//! valid pose within the last 50 ms; it resets the pose gate. `StartTrajectory` needs the
+//! board armed and not running; the trajectory's first step is the first measured pose with
+//! `host_time_us ≥ start_time_us`, at t = 0, then t = k·T_s with k + 1 per accepted pose.
+//! `SetConfig` is refused while running. A repeated command (`cmd_seq` equal to the last one)
+//! is answered with the same ack and not executed again.
+//!
+//! # One step per pose
+//!
+//! Every pose sample accepted by the core's [`PoseGate`] (strictly newer `seq`, finite,
+//! within range; occluded samples run the step without a measurement) triggers one
+//! [`TrackingController::step`] while running. Its `applied` command, U(t − τ) from the
+//! controller's delay line (the imposed input delay lives there), goes through the core's
+//! inverse kinematics and the wheel-speed loop to the motors. Then one telemetry frame
+//! (every `telemetry_divider`-th accepted pose; idle poses are answered too, with zero
+//! commands and the last measured pose as the estimate).
+//!
+//! # Safety
+//!
+//! Nothing moves unless armed and running. No valid (measured) pose for 50 ms: the motors get
+//! a zero command (`ZERO_COMMAND`); for 150 ms: motors disabled, trajectory stopped, disarmed
+//! (`LINK_LOST_DISARMED` until the next `Arm`). Duplicate and older poses are not used
+//! (`stale_poses`), non-finite or out-of-range ones neither (`rejected_poses`). The
+//! independent watchdog is fed once per main-loop pass. The link-loss clock is the board's
+//! [`SafetyClock`]: SysTick on the real board, the newest pose timestamp on the emulator.
+//!
+//! # Step cost
+//!
+//! SysTick ticks from just before `step` to the motor update, converted by
+//! [`Board::step_cost`] (cycles on the board, instructions on QEMU with `-icount shift=0`).
+
+use omniadrc_core::angle::Pose;
+use omniadrc_core::controller::{ControlOutput, TrackingController};
+use omniadrc_core::protocol::{
+    encode_board, state_flags, AckReason, BoardMessage, HostMessage, LinkCounters,
+    PayloadDecoder, PoseGate, PoseLimits, PoseSample, PoseUse, Rejection, Telemetry,
+    TrajectoryKind, MAX_FRAME,
+};
+
+use crate::board::{Board, BoardFault, Leds, MotorDriver, SafetyClock};
+use crate::config::{reference_of, BoardController, BoardSettings};
+use crate::wheel_speed::{WheelSpeedGains, WheelSpeedLoop};
+
+/// No valid pose for this long (µs of the safety clock): zero command.
+pub const ZERO_COMMAND_AFTER_US: u64 = 50_000;
+/// No valid pose for this long (µs): motors disabled, disarmed.
+pub const DISARM_AFTER_US: u64 = 150_000;
+/// Heartbeat LED half period (µs of the board clock).
+const HEARTBEAT_HALF_PERIOD_US: u64 = 500_000;
+/// Bytes decoded per main-loop pass at most (bounded work between watchdog refreshes).
+const BYTES_PER_PASS: usize = 1024;
+
+/// Trajectory state.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Run {
+    /// No trajectory.
+    Idle,
+    /// Started, waiting for the first measured pose at or after `start_time_us`.
+    Waiting {
+        start_time_us: u64,
+        initial_estimate: Option<[f32; 3]>,
+    },
+    /// Running; `step` is the index k of the next step.
+    Running { step: u32 },
+}
+
+/// The application state (one instance, in static RAM).
+pub struct App {
+    decoder: PayloadDecoder,
+    gate: PoseGate,
+    settings: Option<BoardSettings>,
+    controller: Option<BoardController>,
+    run: Run,
+    armed: bool,
+    link_lost_disarmed: bool,
+    fault: Option<BoardFault>,
+    watchdog_reset: bool,
+    wheels: WheelSpeedLoop,
+    last_ack: Option<(u16, AckReason)>,
+    /// The safety clock's newest reading, µs.
+    clock_us: u64,
+    /// Safety clock at the last measured pose.
+    last_valid_us: Option<u64>,
+    /// The last measured pose (reported as the estimate while idle).
+    last_measured: [f32; 3],
+    rejected_poses: u32,
+    stale_poses: u32,
+    accepted_poses: u32,
+    /// Board time (µs) and encoder reading of the previous step.
+    last_step_board_us: Option<u64>,
+}
+
+impl App {
+    /// A fresh state: disarmed, not configured.
+    pub const fn new() -> Self {
+        App {
+            decoder: PayloadDecoder::new(),
+            gate: PoseGate::new(PoseLimits::DEFAULT),
+            settings: None,
+            controller: None,
+            run: Run::Idle,
+            armed: false,
+            link_lost_disarmed: false,
+            fault: None,
+            watchdog_reset: false,
+            wheels: WheelSpeedLoop::new(WheelSpeedGains {
+                kp: 0.0,
+                ki: 0.0,
+                feed_forward: 0.0,
+            }),
+            last_ack: None,
+            clock_us: 0,
+            last_valid_us: None,
+            last_measured: [0.0; 3],
+            rejected_poses: 0,
+            stale_poses: 0,
+            accepted_poses: 0,
+            last_step_board_us: None,
+        }
+    }
+
+    /// Takes the board's start-up state (fault, reset cause), disables the motors and starts
+    /// the independent watchdog.
+    pub fn start<B: Board>(&mut self, board: &mut B) {
+        self.fault = board.fault();
+        self.watchdog_reset = board.reset_by_watchdog();
+        board.motors().set_enabled(false);
+        board.start_watchdog();
+        self.show_leds(board);
+    }
+
+    /// One pass of the main loop: feed the watchdog, handle the received bytes, apply the
+    /// link-loss rules on the board clock, show the state. Sleeps until the next interrupt
+    /// when nothing arrived.
+    pub fn poll<B: Board>(&mut self, board: &mut B) {
+        board.feed_watchdog();
+        let mut handled = 0;
+        while handled < BYTES_PER_PASS {
+            let Some(byte) = board.link_read() else { break };
+            handled += 1;
+            if let Some(result) = self.decoder.push_host(byte) {
+                match result {
+                    Ok(message) => self.on_message(board, message),
+                    Err(rejection) => self.on_rejection(board, rejection),
+                }
+            }
+        }
+        if B::SAFETY_CLOCK == SafetyClock::BoardTimer {
+            self.clock_us = board.micros();
+            self.apply_link_rules(board);
+        }
+        self.show_leds(board);
+        if handled == 0 {
+            board.wait_for_interrupt();
+        }
+    }
+
+    fn on_message<B: Board>(&mut self, board: &mut B, message: HostMessage) {
+        match message {
+            HostMessage::Pose(pose) => self.on_pose(board, &pose),
+            HostMessage::Heartbeat { seq } => {
+                let echo = BoardMessage::HeartbeatEcho {
+                    seq,
+                    board_time_us: board.micros(),
+                    state_flags: self.flags::<B>(),
+                };
+                send(board, &echo);
+            }
+            command => {
+                // Every other message is a command with a cmd_seq.
+                let Some(cmd_seq) = command.cmd_seq() else {
+                    return;
+                };
+                let reason = match self.last_ack {
+                    Some((seq, reason)) if seq == cmd_seq => reason,
+                    _ => {
+                        let reason = self.execute(board, &command);
+                        self.last_ack = Some((cmd_seq, reason));
+                        reason
+                    }
+                };
+                send_ack(board, cmd_seq, reason);
+            }
+        }
+    }
+
+    fn on_rejection<B: Board>(&mut self, board: &mut B, rejection: Rejection) {
+        // Only CRC-verified command frames are answered; the rest cannot be trusted.
+        if let Some(cmd_seq) = rejection.cmd_seq {
+            send_ack(board, cmd_seq, AckReason::for_error(&rejection.error));
+        }
+    }
+
+    /// Runs a command; the reason to acknowledge it with.
+    fn execute<B: Board>(&mut self, board: &mut B, command: &HostMessage) -> AckReason {
+        match *command {
+            HostMessage::Arm { .. } => {
+                if self.fault.is_some() {
+                    AckReason::Fault
+                } else if self.armed {
+                    AckReason::AlreadyArmed
+                } else if self.settings.is_none() {
+                    AckReason::NotConfigured
+                } else if !self.link_ok() {
+                    AckReason::LinkDown
+                } else {
+                    self.armed = true;
+                    self.link_lost_disarmed = false;
+                    self.gate.reset();
+                    self.wheels.reset();
+                    board.motors().set_enabled(true);
+                    board.motors().set_duties([0.0; 3]);
+                    AckReason::Ok
+                }
+            }
+            HostMessage::Disarm { .. } => {
+                self.disarm(board);
+                AckReason::Ok
+            }
+            HostMessage::StartTrajectory {
+                kind,
+                start_time_us,
+                initial_estimate,
+                ..
+            } => self.start_trajectory(&kind, start_time_us, initial_estimate),
+            HostMessage::Stop { .. } => {
+                if self.run == Run::Idle {
+                    AckReason::NotRunning
+                } else {
+                    self.stop(board);
+                    AckReason::Ok
+                }
+            }
+            HostMessage::SetConfig { config, .. } => {
+                if self.run != Run::Idle {
+                    return AckReason::Busy;
+                }
+                match BoardSettings::from_wire(&config) {
+                    Ok(settings) => {
+                        self.wheels = WheelSpeedLoop::new(settings.wheel);
+                        self.settings = Some(settings);
+                        self.controller = None;
+                        AckReason::Ok
+                    }
+                    Err(reason) => reason,
+                }
+            }
+            HostMessage::Pose(_) | HostMessage::Heartbeat { .. } => AckReason::Ok,
+        }
+    }
+
+    fn start_trajectory(
+        &mut self,
+        kind: &TrajectoryKind,
+        start_time_us: u64,
+        initial_estimate: Option<[f32; 3]>,
+    ) -> AckReason {
+        if self.fault.is_some() {
+            return AckReason::Fault;
+        }
+        let Some(settings) = self.settings else {
+            return AckReason::NotConfigured;
+        };
+        if !self.armed {
+            return AckReason::NotArmed;
+        }
+        if self.run != Run::Idle {
+            return AckReason::Busy;
+        }
+        if initial_estimate.is_some_and(|e| !e.iter().all(|v| v.is_finite())) {
+            return AckReason::InvalidConfig;
+        }
+        // Drop the previous controller first: at most one lives in RAM.
+        self.controller = None;
+        match BoardController::new(&settings, reference_of(kind)) {
+            Ok(controller) => {
+                self.controller = Some(controller);
+                self.run = Run::Waiting {
+                    start_time_us,
+                    initial_estimate,
+                };
+                self.wheels.reset();
+                AckReason::Ok
+            }
+            Err(_) => AckReason::InvalidConfig,
+        }
+    }
+
+    fn stop<B: Board>(&mut self, board: &mut B) {
+        self.run = Run::Idle;
+        self.controller = None;
+        self.wheels.reset();
+        board.motors().set_duties([0.0; 3]);
+    }
+
+    fn disarm<B: Board>(&mut self, board: &mut B) {
+        self.stop(board);
+        self.armed = false;
+        board.motors().set_enabled(false);
+    }
+
+    fn link_ok(&self) -> bool {
+        self.since_valid_us()
+            .is_some_and(|since| since < ZERO_COMMAND_AFTER_US)
+    }
+
+    fn since_valid_us(&self) -> Option<u64> {
+        self.last_valid_us
+            .map(|at| self.clock_us.saturating_sub(at))
+    }
+
+    /// 150 ms without a valid pose while armed: disarm.
+    fn apply_link_rules<B: Board>(&mut self, board: &mut B) {
+        let lost = self
+            .since_valid_us()
+            .is_none_or(|since| since >= DISARM_AFTER_US);
+        if self.armed && lost {
+            self.disarm(board);
+            self.link_lost_disarmed = true;
+        } else if self.armed && !self.link_ok() {
+            board.motors().set_duties([0.0; 3]);
+        }
+    }
+
+    fn on_pose<B: Board>(&mut self, board: &mut B, pose: &PoseSample) {
+        self.clock_us = match B::SAFETY_CLOCK {
+            SafetyClock::BoardTimer => board.micros(),
+            SafetyClock::HostTimestamps => self.clock_us.max(pose.host_time_us),
+        };
+        let used = match self.gate.check(pose) {
+            Ok(used) => used,
+            Err(rejection) => {
+                if rejection.is_stale() {
+                    self.stale_poses = self.stale_poses.wrapping_add(1);
+                } else {
+                    self.rejected_poses = self.rejected_poses.wrapping_add(1);
+                }
+                self.apply_link_rules(board);
+                return;
+            }
+        };
+        if used == PoseUse::Measured {
+            self.last_valid_us = Some(self.clock_us);
+            self.last_measured = [pose.x, pose.y, pose.psi];
+        }
+        self.apply_link_rules(board);
+        self.accepted_poses = self.accepted_poses.wrapping_add(1);
+
+        if let Run::Waiting {
+            start_time_us,
+            initial_estimate,
+        } = self.run
+        {
+            if used == PoseUse::Measured && pose.host_time_us >= start_time_us {
+                if let (Some(e), Some(c)) = (initial_estimate, self.controller.as_mut()) {
+                    c.reset(&Pose::new(e[0], e[1], e[2]));
+                }
+                self.run = Run::Running { step: 0 };
+            }
+        }
+
+        let measured = (used == PoseUse::Measured).then(|| Pose::new(pose.x, pose.y, pose.psi));
+        let report = match (self.run, self.controller.as_mut(), self.settings) {
+            (Run::Running { step }, Some(controller), Some(settings)) => {
+                let t = (f64::from(step) * f64::from(settings.controller.sample_time)) as f32;
+                let ticks_before = board.ticks();
+                let output = controller.step(t, measured.as_ref());
+                let zero = !self.link_ok();
+                let applied = if zero {
+                    [0.0; 3]
+                } else {
+                    [output.applied.x, output.applied.y, output.applied.z]
+                };
+                let targets = settings
+                    .controller
+                    .kinematics
+                    .wheel_speeds(&omniadrc_core::angle::BodyVelocity::from(applied));
+                self.drive_wheels(board, targets, settings.controller.sample_time);
+                let cost = B::step_cost(board.ticks().saturating_sub(ticks_before));
+                self.run = Run::Running {
+                    step: step.wrapping_add(1),
+                };
+                Report::Step {
+                    step,
+                    output,
+                    applied,
+                    targets,
+                    zero,
+                    cost,
+                }
+            }
+            _ => Report::Idle,
+        };
+
+        let divider = self.settings.map_or(1, |s| u32::from(s.telemetry_divider.max(1)));
+        if self.accepted_poses % divider == 0 {
+            let telemetry = self.telemetry::<B>(board, pose.seq, used, &report);
+            send(board, &BoardMessage::Telemetry(telemetry));
+        }
+    }
+
+    /// Wheel-speed loop and motor outputs for the set-points `targets` (rad/s).
+    fn drive_wheels<B: Board>(&mut self, board: &mut B, targets: [f32; 3], sample_time: f32) {
+        let now = board.micros();
+        // Encoder speed over the time since the previous step (the board's own clock), or the
+        // nominal period for the first one.
+        let dt = self
+            .last_step_board_us
+            .map_or(sample_time, |before| now.saturating_sub(before) as f32 * 1e-6);
+        self.last_step_board_us = Some(now);
+        let measured = board.encoder_counts().and_then(|counts| {
+            let cpr = crate::board::build_config::ENCODER_COUNTS_PER_REV as f32;
+            self.wheels.measure(counts, dt, cpr)
+        });
+        let duties = self.wheels.duties(targets, measured, dt);
+        if self.armed {
+            board.motors().set_duties(duties);
+        }
+    }
+
+    fn flags<B: Board>(&self) -> u16 {
+        let mut f = 0;
+        let mut set = |bit: u16, on: bool| {
+            if on {
+                f |= bit;
+            }
+        };
+        set(state_flags::ARMED, self.armed);
+        set(state_flags::RUNNING, matches!(self.run, Run::Running { .. }));
+        set(state_flags::LINK_OK, self.link_ok());
+        set(
+            state_flags::ZERO_COMMAND,
+            !matches!(self.run, Run::Running { .. }) || !self.link_ok(),
+        );
+        set(state_flags::FAULT, self.fault.is_some());
+        set(state_flags::CONFIGURED, self.settings.is_some());
+        set(state_flags::LINK_LOST_DISARMED, self.link_lost_disarmed);
+        set(
+            state_flags::OPEN_LOOP,
+            B::EMULATED || self.wheels.gains().is_open_loop(),
+        );
+        set(state_flags::EMULATOR, B::EMULATED);
+        set(state_flags::WATCHDOG_RESET, self.watchdog_reset);
+        set(state_flags::STEP_COST_INSTRUCTIONS, B::EMULATED);
+        f
+    }
+
+    fn counters<B: Board>(&self, board: &B) -> LinkCounters {
+        let d = self.decoder.counters();
+        let uart = board.link_errors();
+        LinkCounters {
+            crc_errors: d.crc_errors,
+            decode_errors: d.decode_errors(),
+            rejected_poses: self.rejected_poses,
+            stale_poses: self.stale_poses,
+            // Bytes lost before the decoder (ring full, framing/noise errors, overruns) too.
+            dropped_bytes: d
+                .dropped_bytes
+                .wrapping_add(uart.rx_dropped)
+                .wrapping_add(uart.rx_framing)
+                .wrapping_add(uart.rx_overruns),
+        }
+    }
+
+    fn telemetry<B: Board>(
+        &self,
+        board: &B,
+        pose_seq: u32,
+        used: PoseUse,
+        report: &Report,
+    ) -> Telemetry {
+        let mut flags = self.flags::<B>();
+        if used == PoseUse::Occluded {
+            flags |= state_flags::OCCLUDED;
+        }
+        let v = |v: &nalgebra::Vector3<f32>| [v.x, v.y, v.z];
+        let mut t = Telemetry {
+            pose_seq,
+            step: 0,
+            board_time_us: board.micros(),
+            estimate: self.last_measured,
+            predicted_disturbance: [0.0; 3],
+            command_unsaturated: [0.0; 3],
+            command: [0.0; 3],
+            applied: [0.0; 3],
+            wheel_speeds: [0.0; 3],
+            state_flags: flags,
+            counters: self.counters(board),
+            step_cost: 0,
+        };
+        if let Report::Step {
+            step,
+            output,
+            applied,
+            targets,
+            zero,
+            cost,
+        } = report
+        {
+            t.step = *step;
+            t.estimate = v(&output.pose_estimate);
+            t.predicted_disturbance = v(&output.predicted_disturbance);
+            t.command_unsaturated = v(&output.command_unsaturated);
+            t.command = v(&output.command);
+            t.applied = *applied;
+            t.wheel_speeds = *targets;
+            t.step_cost = *cost;
+            if output.command != output.command_unsaturated {
+                t.state_flags |= state_flags::SATURATED;
+            }
+            if *zero {
+                t.state_flags |= state_flags::ZERO_COMMAND;
+            }
+        }
+        t
+    }
+
+    fn show_leds<B: Board>(&self, board: &mut B) {
+        let heartbeat = (board.micros() / HEARTBEAT_HALF_PERIOD_US) % 2 == 1;
+        board.set_leds(Leds {
+            link_ok: self.link_ok(),
+            armed: self.armed,
+            fault: self.fault.is_some() || self.link_lost_disarmed,
+            heartbeat,
+        });
+    }
+}
+
+impl Default for App {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// What a pose produced, for its telemetry.
+enum Report {
+    /// No trajectory running.
+    Idle,
+    /// One control step.
+    Step {
+        step: u32,
+        output: ControlOutput,
+        /// What the wheels got (the controller's `applied`, or zero after a link timeout).
+        applied: [f32; 3],
+        /// Wheel-speed set-points of `applied`, rad/s.
+        targets: [f32; 3],
+        zero: bool,
+        cost: u32,
+    },
+}
+
+/// Encodes and queues one board → host frame (dropped and counted when the link's transmit
+/// ring is full).
+fn send<B: Board>(board: &mut B, message: &BoardMessage) {
+    let mut frame = [0u8; MAX_FRAME];
+    if let Ok(n) = encode_board(message, &mut frame) {
+        board.link_write(&frame[..n]);
+    }
+}
+
+fn send_ack<B: Board>(board: &mut B, cmd_seq: u16, reason: AckReason) {
+    send(
+        board,
+        &BoardMessage::Ack {
+            cmd_seq,
+            accepted: reason == AckReason::Ok,
+            reason,
+        },
+    );
+}

@@ -1,0 +1,166 @@
+//! QEMU's `netduinoplus2` (STM32F405RG model, QEMU 7.2): the emulator build of the firmware.
+//!
+//! QEMU models the USARTs, TIM2–5, SysTick (processor clock 168 MHz) and semihosting, but no
+//! RCC, GPIO, TIM1/TIM8 or IWDG (reads 0, writes ignored). So this board skips the clock
+//! set-up, takes the link on USART1 (QEMU's first `-serial`, IRQ 37), keeps LEDs and motor
+//! duties in memory, has no encoders (the wheel-speed loop runs open loop) and uses the pose
+//! timestamps as its safety clock (see [`SafetyClock::HostTimestamps`]).
+
+use super::regs::usart;
+use super::semihosting;
+use super::stm32;
+use super::{clamp_duty, Board, BoardFault, Fatal, Leds, MotorDriver, SafetyClock};
+
+/// The emulated board.
+pub struct Emulator {
+    motors: RecordedMotors,
+    leds: Leds,
+}
+
+impl Emulator {
+    /// NVIC position of USART1 (RM0090 Table 61).
+    pub(super) const LINK_IRQ: u32 = 37;
+
+    /// Prints what happened and ends QEMU: exit status 101 (panic), 102 (hard fault),
+    /// 103 (unexpected interrupt).
+    pub(super) fn fatal(what: Fatal<'_>) -> ! {
+        use core::fmt::Write;
+        let mut console = semihosting::Console;
+        let code = match what {
+            Fatal::Panic(info) => {
+                let _ = writeln!(console, "FATAL: {info}");
+                101
+            }
+            Fatal::HardFault => {
+                let _ = writeln!(console, "FATAL: hard fault");
+                102
+            }
+            Fatal::UnexpectedInterrupt(irqn) => {
+                let _ = writeln!(console, "FATAL: unexpected interrupt {irqn}");
+                103
+            }
+        };
+        semihosting::exit(code)
+    }
+
+    /// The LEDs as last set (there is no GPIO model to show them).
+    pub fn leds(&self) -> Leds {
+        self.leds
+    }
+}
+
+impl Board for Emulator {
+    const NAME: &'static str = "qemu-netduinoplus2";
+    const SAFETY_CLOCK: SafetyClock = SafetyClock::HostTimestamps;
+    const EMULATED: bool = true;
+    type Motors = RecordedMotors;
+
+    fn init() -> Self {
+        super::claim_board();
+        stm32::systick_init();
+        // QEMU ignores the baud rate; the value is the real one for an 84 MHz APB2.
+        stm32::link_init(
+            usart::USART1,
+            stm32::usart_brr(84_000_000, 115_200),
+            Self::LINK_IRQ,
+        );
+        Emulator {
+            motors: RecordedMotors::default(),
+            leds: Leds::default(),
+        }
+    }
+
+    fn fault(&self) -> Option<BoardFault> {
+        None
+    }
+
+    fn reset_by_watchdog(&self) -> bool {
+        false
+    }
+
+    fn motors(&mut self) -> &mut RecordedMotors {
+        &mut self.motors
+    }
+
+    fn encoder_counts(&mut self) -> Option<[u16; 3]> {
+        None
+    }
+
+    fn set_leds(&mut self, leds: Leds) {
+        self.leds = leds;
+    }
+
+    fn start_watchdog(&mut self) {
+        // Not modelled by QEMU 7.2; written anyway so both builds run the same sequence.
+        stm32::iwdg_start(1, 1_000);
+    }
+
+    fn console(&mut self, text: &str) {
+        semihosting::write_str(text);
+    }
+
+    fn step_cost(ticks: u64) -> u32 {
+        // Under `-icount shift=0` one instruction is one virtual nanosecond and SysTick counts
+        // 0.168 ticks per nanosecond: instructions = ticks · 1000 / 168.
+        (ticks * 1_000 / u64::from(super::SYSTICK_HZ / 1_000_000)).min(u64::from(u32::MAX)) as u32
+    }
+
+    fn exit(code: u32) -> ! {
+        semihosting::exit(code)
+    }
+
+    fn stack_used() -> Option<usize> {
+        extern "C" {
+            static _stack_start: u32;
+            static _stack_end: u32;
+        }
+        let top = core::ptr::addr_of!(_stack_start) as usize;
+        let mut at = core::ptr::addr_of!(_stack_end) as usize;
+        // The paint is scrubbed from the top down; the first unpainted word from the bottom
+        // is the deepest point reached.
+        while at < top {
+            // SAFETY: [_stack_end, _stack_start) is the RAM reserved for the stack.
+            let word = unsafe { core::ptr::read_volatile(at as *const u32) };
+            if word != cortex_m_rt::STACK_PAINT_VALUE {
+                break;
+            }
+            at += 4;
+        }
+        Some(top - at)
+    }
+}
+
+/// Motor outputs kept in memory (TIM1 and GPIO are not modelled by QEMU).
+#[derive(Debug, Default)]
+pub struct RecordedMotors {
+    enabled: bool,
+    duties: [f32; 3],
+    /// Number of `set_duties` calls (diagnostics).
+    pub updates: u32,
+}
+
+impl MotorDriver for RecordedMotors {
+    fn set_enabled(&mut self, enabled: bool) {
+        if !enabled {
+            self.duties = [0.0; 3];
+        }
+        self.enabled = enabled;
+    }
+
+    fn is_enabled(&self) -> bool {
+        self.enabled
+    }
+
+    fn set_duties(&mut self, duties: [f32; 3]) {
+        self.updates = self.updates.wrapping_add(1);
+        self.duties = if self.enabled {
+            duties.map(clamp_duty)
+        } else {
+            [0.0; 3]
+        };
+    }
+
+    fn duties(&self) -> [f32; 3] {
+        self.duties
+    }
+}

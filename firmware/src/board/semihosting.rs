@@ -1,0 +1,51 @@
+//! ARM semihosting (the debugger's or QEMU's console and exit code), used by the emulator build
+//! and the on-chip test image. On a real board without a debugger attached a semihosting call
+//! is a `bkpt` that hard-faults, so the Discovery build never calls these.
+//!
+//! Operations (ARM "Semihosting for AArch32 and AArch64", v3.0): `SYS_WRITE0` (0x04) prints a
+//! NUL-terminated string; `SYS_EXIT_EXTENDED` (0x20) ends the session with an exit code, which
+//! QEMU (`-semihosting-config enable=on`) returns as its own exit status.
+
+/// SYS_WRITE0: print a NUL-terminated string.
+const SYS_WRITE0: u32 = 0x04;
+/// SYS_EXIT_EXTENDED: exit with reason and sub-code.
+const SYS_EXIT_EXTENDED: u32 = 0x20;
+/// ADP_Stopped_ApplicationExit: the application finished; the sub-code is the exit status.
+const ADP_STOPPED_APPLICATION_EXIT: u32 = 0x2_0026;
+
+/// Prints `text` on the semihosting console.
+pub fn write_str(text: &str) {
+    let mut chunk = [0u8; 65];
+    for piece in text.as_bytes().chunks(64) {
+        let mut n = 0;
+        for &b in piece {
+            // A NUL inside the text would end SYS_WRITE0 early.
+            chunk[n] = if b == 0 { b'?' } else { b };
+            n += 1;
+        }
+        chunk[n] = 0;
+        // SAFETY: `chunk` is a NUL-terminated buffer that lives across the call.
+        unsafe { cortex_m::asm::semihosting_syscall(SYS_WRITE0, chunk.as_ptr() as u32) };
+    }
+}
+
+/// Ends the program with `code` as QEMU's exit status (0 = success).
+pub fn exit(code: u32) -> ! {
+    let block = [ADP_STOPPED_APPLICATION_EXIT, code];
+    // SAFETY: `block` is the two-word parameter block SYS_EXIT_EXTENDED reads.
+    unsafe { cortex_m::asm::semihosting_syscall(SYS_EXIT_EXTENDED, block.as_ptr() as u32) };
+    // Only reached when no semihosting host took the call.
+    loop {
+        cortex_m::asm::wfi();
+    }
+}
+
+/// `core::fmt::Write` onto the semihosting console.
+pub struct Console;
+
+impl core::fmt::Write for Console {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        write_str(s);
+        Ok(())
+    }
+}

@@ -1,0 +1,378 @@
+"""Type stubs of ``omniadrc._native``, the Rust core (pyo3).
+
+Units are SI (m, s, rad, m/s, rad/s). Vectors go in as anything numpy turns into float64 of
+the right length and come out as new float64 ``ndarray``s. A bad value raises ``ValueError``
+carrying the core's message (one line, naming the parameter or scenario field); a wrong type
+raises ``TypeError``.
+"""
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, ClassVar, Literal, TypedDict
+
+import numpy as np
+import numpy.typing as npt
+
+__version__: str
+#: Largest number of extended states p of the observer.
+MAX_EXTENDED_STATES: int
+#: Delay-line capacity of the host controllers (samples; 10.24 s at 200 Hz).
+HOST_DELAY_CAPACITY: int
+#: The controller kinds, as on the command line.
+CONTROLLER_KINDS: list[str]
+
+ArrayLike = npt.ArrayLike
+Vec3 = npt.NDArray[np.float64]
+Discretization = Literal["exact", "euler"]
+ControllerKind = Literal["proposed", "no-prediction", "state-predictor", "sub-predictors"]
+
+class AxisValues(TypedDict):
+    """One value per axis: x and y in m (or m·s), ψ in rad (or rad·s)."""
+
+    x: float
+    y: float
+    psi: float
+
+class Metrics(TypedDict):
+    """Tracking metrics of one run, error e = ξ − ξ* with ψ wrapped."""
+
+    rmse: AxisValues
+    iae: AxisValues
+    peak: AxisValues
+    rmse_steady: AxisValues
+    iae_steady: AxisValues
+    peak_steady: AxisValues
+    diverged: bool
+    divergence_time: float | None
+    horizon_s: float
+    steady_start_s: float
+    steps: int
+
+# --- angles -------------------------------------------------------------------------------
+
+def wrap_angle(angle: float | ArrayLike) -> Any:
+    """Wraps angles (rad) to (−π, π] (float → float, array → array); non-finite → NaN."""
+
+def unwrap_near(a: float, previous: float) -> float:
+    """``a + 2πk`` closest to ``previous`` (rad)."""
+
+def rotation(psi: float) -> npt.NDArray[np.float64]:
+    """The 3×3 rotation R(ψ) of the plant ξ̇ = R(ψ) U + F."""
+
+def body_to_world(psi: float, u: ArrayLike) -> Vec3:
+    """R(ψ) u."""
+
+def world_to_body(psi: float, v: ArrayLike) -> Vec3:
+    """R(ψ)ᵀ v."""
+
+def pose_error(a: ArrayLike, b: ArrayLike) -> Vec3:
+    """a − b with the ψ component wrapped to (−π, π]."""
+
+# --- kinematics ---------------------------------------------------------------------------
+
+class OmniKinematics:
+    """Three-wheel omni base: wheel radius r (m), centre-to-wheel L (m), angle δ (rad)."""
+
+    def __init__(self, wheel_radius: float, base_radius: float, delta: float = ...) -> None: ...
+    @property
+    def wheel_radius(self) -> float: ...
+    @property
+    def base_radius(self) -> float: ...
+    @property
+    def delta(self) -> float: ...
+    def wheel_speeds(self, body_velocity: ArrayLike) -> Vec3:
+        """[ω1, ω2, ω3] (rad/s) for [Vx, Vy, W]."""
+    def body_velocity(self, wheel_speeds: ArrayLike) -> Vec3:
+        """[Vx, Vy, W] for [ω1, ω2, ω3] (rad/s)."""
+
+class VelocityLimits:
+    """Box limits |Vx|, |Vy| (m/s), |W| (rad/s) and an optional wheel-speed limit (rad/s)."""
+
+    def __init__(
+        self,
+        max_vx: float = ...,
+        max_vy: float = ...,
+        max_w: float = ...,
+        max_wheel_speed: float | None = None,
+    ) -> None: ...
+    @staticmethod
+    def paper_experiment() -> VelocityLimits:
+        """0.4 m/s, 0.4 m/s, 3.5 rad/s."""
+    @staticmethod
+    def unlimited() -> VelocityLimits: ...
+    @property
+    def max_vx(self) -> float: ...
+    @property
+    def max_vy(self) -> float: ...
+    @property
+    def max_w(self) -> float: ...
+    @property
+    def max_wheel_speed(self) -> float | None: ...
+    def saturate(self, body_velocity: ArrayLike, kinematics: OmniKinematics) -> Vec3:
+        """Non-finite → zero; clamp per component; scale down to the wheel limit."""
+
+# --- delay line ---------------------------------------------------------------------------
+
+class DelayLine:
+    """Ring buffer of the last ``CAPACITY`` pushed 3-vectors; ``get(0)`` is the newest."""
+
+    CAPACITY: ClassVar[int]
+    def __init__(self, fill: ArrayLike | None = None) -> None: ...
+    def push(self, value: ArrayLike) -> None: ...
+    def get(self, samples_ago: int) -> Vec3:
+        """The value pushed ``samples_ago`` pushes before the newest (ValueError ≥ CAPACITY)."""
+    def fill(self, value: ArrayLike) -> None: ...
+    def recent(self, count: int) -> npt.NDArray[np.float64]:
+        """The last ``count`` values, (count, 3), oldest first."""
+    def __len__(self) -> int: ...
+
+def delay_samples(tau: float, ts: float, capacity: int = ...) -> int:
+    """round(τ / T_s); ValueError if negative, non-finite or beyond ``capacity``."""
+
+# --- observer -----------------------------------------------------------------------------
+
+class GainDesign(TypedDict, total=False):
+    """Result of :func:`design_observer_gains`."""
+
+    order: int
+    continuous: list[float]
+    poles: list[list[float]]
+    discrete: list[float]
+    error_transition: npt.NDArray[np.float64]
+    ts: float
+    discretization: Discretization
+
+def design_observer_gains(
+    order: int,
+    zeta: float,
+    wn: float,
+    pd: float,
+    ts: float | None = None,
+    discretization: Discretization = "exact",
+) -> GainDesign:
+    """ESO gains for p = ``order`` extended states, ζ, ω_n (rad/s), p_d (rad/s).
+
+    ``continuous``: ``[l_ξ, l_0, …, l_(p−1)]``, the coefficients s^p … s^0 of
+    (s² + 2ζω_n s + ω_n²)(s + p_d)^(p−1); ``poles``: ``[re, im]`` pairs. With ``ts`` (s):
+    ``discrete`` (gains L of x_(k+1) = Φ x_k + Γ v_k + L (y_k − C x_k)) and
+    ``error_transition`` (Φ − L C of one axis, of the observer as built with ``ts`` in f32).
+    """
+
+class ExtendedStateObserver:
+    """The three-axis ESO of the paper (f32 state); p = ``order`` extended states per axis."""
+
+    def __init__(
+        self,
+        order: int,
+        zeta: float,
+        wn: float,
+        pd: float,
+        ts: float,
+        discretization: Discretization = "exact",
+    ) -> None: ...
+    def initialize(self, pose: ArrayLike) -> None:
+        """ξ̂ = pose, ρ̂ = 0."""
+    def reset(self) -> None: ...
+    def update(self, measured: ArrayLike | None, applied: ArrayLike) -> None:
+        """One sample step with the measured pose (None: open loop) and the applied command."""
+    def update_many(
+        self, measured: ArrayLike, applied: ArrayLike
+    ) -> dict[str, npt.NDArray[np.float64]]:
+        """``update`` over rows ((n, 3) each; NaN rows = lost samples): ``pose_estimate``,
+        ``disturbance_estimate`` (n, 3) and ``extended_states`` (n, p, 3) after each step."""
+    @property
+    def pose_estimate(self) -> Vec3: ...
+    @property
+    def disturbance_estimate(self) -> Vec3: ...
+    def extended_state(self, i: int) -> Vec3:
+        """ρ̂i (world frame); zero for i ≥ p."""
+    def predict_disturbance(self, horizon: float) -> Vec3:
+        """F̂(t + τ) = Σ ρ̂i τ^i / i!."""
+    @property
+    def order(self) -> int: ...
+    @property
+    def ts(self) -> float: ...
+    @property
+    def discretization(self) -> Discretization: ...
+    @property
+    def is_initialized(self) -> bool: ...
+    @property
+    def gains(self) -> list[float]: ...
+    def error_transition(self) -> npt.NDArray[np.float64]:
+        """Φ − L C of one axis, (p+1)×(p+1)."""
+
+# --- references ---------------------------------------------------------------------------
+
+Heading = Literal["tangent"] | float
+
+class Reference:
+    """A reference trajectory ξ*(t) with its exact derivative (world frame)."""
+
+    @staticmethod
+    def paper_simulation() -> Reference: ...
+    @staticmethod
+    def paper_experiment() -> Reference: ...
+    @staticmethod
+    def lissajous(
+        amplitude_x: float,
+        amplitude_y: float,
+        frequency_x: float,
+        frequency_y: float,
+        *,
+        center_x: float = 0.0,
+        center_y: float = 0.0,
+        phase_x: float = 0.0,
+        phase_y: float = 0.0,
+        heading: Heading | None = None,
+    ) -> Reference: ...
+    @staticmethod
+    def ellipse(
+        semi_axis_x: float,
+        semi_axis_y: float,
+        frequency: float,
+        *,
+        center_x: float = 0.0,
+        center_y: float = 0.0,
+        phase: float = 0.0,
+        heading: Heading | None = None,
+    ) -> Reference: ...
+    @staticmethod
+    def circle(
+        radius: float,
+        frequency: float,
+        *,
+        center_x: float = 0.0,
+        center_y: float = 0.0,
+        phase: float = 0.0,
+        heading: Heading | None = None,
+    ) -> Reference: ...
+    @staticmethod
+    def figure_eight(
+        amplitude_x: float,
+        amplitude_y: float,
+        frequency: float,
+        *,
+        center_x: float = 0.0,
+        center_y: float = 0.0,
+        heading: Heading | None = None,
+    ) -> Reference: ...
+    @staticmethod
+    def constant(pose: ArrayLike) -> Reference: ...
+    def sample(self, t: float) -> tuple[Vec3, Vec3]:
+        """(ξ*(t), ξ̇*(t)); a tangent heading is wrapped to (−π, π]."""
+    def sample_many(
+        self, ts: ArrayLike, continuous: bool = True
+    ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+        """Poses and velocities (n, 3) at the times ``ts``; heading unwrapped if continuous."""
+
+# --- controllers --------------------------------------------------------------------------
+
+class Controller:
+    """One of the four tracking controllers, stepped once per sample time."""
+
+    def __init__(
+        self,
+        kind: ControllerKind = "proposed",
+        reference: Reference | None = None,
+        *,
+        order: int | None = None,
+        zeta: float = 1.0,
+        wn: float = 2.0,
+        pd: float = 20.0,
+        ts: float = 0.005,
+        tau: float = 0.0,
+        k: float | Sequence[float] | None = None,
+        discretization: Discretization = "exact",
+        limits: VelocityLimits | None = None,
+        kinematics: OmniKinematics | None = None,
+        stages: int | None = None,
+        stage_gain: float | Sequence[float] | None = None,
+    ) -> None: ...
+    def step(self, t: float, measured: ArrayLike | None = None) -> dict[str, Vec3]:
+        """One control step; keys ``command_unsaturated``, ``command``, ``applied``,
+        ``wheel_speeds``, ``pose_estimate``, ``disturbance_estimate``,
+        ``predicted_disturbance``, ``reference_pose``, ``reference_velocity``."""
+    def reset(self, initial_estimate: ArrayLike) -> None: ...
+    @property
+    def kind(self) -> ControllerKind: ...
+    @property
+    def tau(self) -> float: ...
+    @property
+    def delay_samples(self) -> int: ...
+    @property
+    def ts(self) -> float: ...
+    @property
+    def order(self) -> int: ...
+    @property
+    def k(self) -> list[float]: ...
+    @property
+    def discretization(self) -> Discretization: ...
+    @property
+    def stages(self) -> int | None: ...
+
+# --- stability (Proposition 1) ------------------------------------------------------------
+
+def closed_loop_matrix(
+    order: int, zeta: float, wn: float, pd: float, k: float
+) -> npt.NDArray[np.float64]:
+    """Per-axis A0, (p+2)×(p+2), state order [Δ, δ0 … δ(p−1), ε]."""
+
+def closed_loop_eigenvalues(
+    order: int, zeta: float, wn: float, pd: float, k: float
+) -> npt.NDArray[np.complex128]:
+    """Eigenvalues of the per-axis A0 (computed by the core)."""
+
+def is_hurwitz(order: int, zeta: float, wn: float, pd: float, k: float) -> bool: ...
+
+# --- simulator ----------------------------------------------------------------------------
+
+def simulate(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """One closed-loop run of a scenario dict (TOML structure). Keys: ``t`` (n,), the (n, 3)
+    series ``pose``, ``reference``, ``reference_velocity``, ``measured``, ``estimate``,
+    ``disturbance``, ``disturbance_estimate``, ``predicted_disturbance``,
+    ``command_unsaturated``, ``command``, ``applied``, ``wheel_speeds``, ``error``, and
+    ``metrics`` (:class:`Metrics`)."""
+
+def simulate_batch(
+    scenarios: Iterable[Mapping[str, Any]], metrics_only: bool = True
+) -> list[Any]:
+    """Many runs in parallel, GIL released; metrics dicts (or full results)."""
+
+def normalize_scenario(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """The validated scenario with every default filled in."""
+
+def scenario_from_toml(text: str) -> dict[str, Any]:
+    """Parses scenario TOML with the simulator's parser (normalised dict)."""
+
+def scenario_with_delay(scenario: Mapping[str, Any], tau: float) -> dict[str, Any]:
+    """The scenario with controller delay τ, the plant's delay moved with it."""
+
+def disturbance_preset(name: str, magnitude: float | None = None) -> dict[str, Any]:
+    """The ``disturbance`` table of a preset (none, constant, sinusoid, step, slope,
+    random-walk)."""
+
+def builtin_scenario_names() -> list[str]: ...
+
+class DelaySearchResult(TypedDict):
+    controller: ControllerKind
+    largest_tracked_delay: float | None
+    first_failed_delay: float | None
+    trials: list[dict[str, Any]]
+
+def largest_tracked_delay(
+    scenario: Mapping[str, Any],
+    controller: ControllerKind,
+    search: Mapping[str, Any] | None = None,
+    criterion: Mapping[str, Any] | None = None,
+) -> DelaySearchResult:
+    """Largest delay the controller tracks (bisection over [0, 2] s by default)."""
+
+def integrate_plant(
+    initial_pose: ArrayLike,
+    commands: ArrayLike,
+    ts: float,
+    substeps: int = 4,
+    delay: float = 0.0,
+    disturbance: Mapping[str, Any] | None = None,
+    seed: int = 0,
+) -> npt.NDArray[np.float64]:
+    """The simulator's plant (RK4) driven by held commands; poses at 0, ts, …, n·ts."""

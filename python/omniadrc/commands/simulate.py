@@ -1,0 +1,212 @@
+"""Simulate one closed loop on a scenario and report its tracking metrics.
+
+The scenario is a shipped name (``paper-simulation``, ``paper-experiment``,
+``paper-experiment-disturbed``) or a TOML file; the options override its values. With
+``--json`` one JSON object is printed with the keys ``rmse``, ``iae``, ``peak``,
+``rmse_steady`` (each ``{"x", "y", "psi"}``, metres and radians), ``diverged``,
+``divergence_time``, ``horizon_s`` and more; without it a readable table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from omniadrc import _native
+from omniadrc.scenario import apply_overrides, load_scenario, scenario_names, validate_scenario
+
+NAME = "simulate"
+HELP = "simulate one closed loop on a scenario and print its metrics"
+
+CONTROLLERS = ("proposed", "no-prediction", "state-predictor", "sub-predictors")
+DISTURBANCES = ("none", "constant", "sinusoid", "step", "slope", "random-walk")
+
+
+def gain_argument(text: str) -> float | list[float]:
+    """``K``: one number (all axes) or three comma-separated numbers ``kx,ky,kpsi`` (1/s)."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a number or kx,ky,kpsi, got {text!r}"
+        ) from None
+    if len(values) == 1:
+        return values[0]
+    if len(values) == 3:
+        return values
+    raise argparse.ArgumentTypeError(f"expected 1 or 3 numbers, got {len(values)}")
+
+
+def add_scenario_arguments(parser: argparse.ArgumentParser, default: str) -> None:
+    """The scenario selection and override options shared with ``sweep``."""
+    parser.add_argument(
+        "--scenario", default=default, metavar="NAME|FILE",
+        help=f"shipped scenario ({', '.join(scenario_names())}) or a TOML file "
+        f"(default: {default})",
+    )
+    parser.add_argument(
+        "--discretization", choices=("exact", "euler"), default=None,
+        help="observer discretisation (observer.discretization)",
+    )
+    parser.add_argument(
+        "--noise", type=float, default=None, metavar="M",
+        help="position noise standard deviation, m (measurement.position_noise)",
+    )
+    parser.add_argument(
+        "--duration", type=float, default=None, metavar="S", help="simulated time, s (run.duration)"
+    )
+    parser.add_argument(
+        "--seed", type=int, default=None, metavar="N", help="seed of every random source (run.seed)"
+    )
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``omniadrc simulate``."""
+    add_scenario_arguments(parser, default="paper-experiment")
+    parser.add_argument(
+        "--controller", choices=CONTROLLERS, default=None,
+        help="controller (controller.kind): the proposed scheme or a baseline",
+    )
+    parser.add_argument(
+        "--tau", type=float, default=None, metavar="S",
+        help="input delay, s, for the controller and the plant (controller.delay)",
+    )
+    parser.add_argument(
+        "--order", "-p", type=int, default=None, metavar="P",
+        help="observer extended states p (observer.order)",
+    )
+    parser.add_argument(
+        "--k", type=gain_argument, default=None, metavar="K",
+        help="tracking gain, 1/s: K or kx,ky,kpsi (controller.tracking_gain)",
+    )
+    parser.add_argument(
+        "--disturbance", choices=DISTURBANCES, default=None,
+        help="replace the disturbance with a preset of size 0.05 m/s, rad/s",
+    )
+    parser.add_argument(
+        "--plot", metavar="FILE.png", default=None, help="write a figure of the run"
+    )
+    parser.add_argument(
+        "--log", metavar="FILE.csv", default=None, help="write the time series as CSV"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """Loads ``args.scenario`` and applies every override given on the command line."""
+    base = load_scenario(args.scenario)
+    overrides = {
+        key: getattr(args, key, None)
+        for key in (
+            "controller", "tau", "order", "k", "discretization", "disturbance", "noise",
+            "duration", "seed",
+        )
+    }
+    return validate_scenario(apply_overrides(base, **overrides))
+
+
+def json_safe(value: Any) -> Any:
+    """NaN and ±inf become None (JSON has no such numbers); tuples become lists."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, Mapping):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    return value
+
+
+SERIES = (
+    "pose", "reference", "reference_velocity", "measured", "estimate", "error", "disturbance",
+    "disturbance_estimate", "predicted_disturbance", "command_unsaturated", "command",
+    "applied", "wheel_speeds",
+)
+_AXES = {
+    "command": ("vx", "vy", "w"),
+    "command_unsaturated": ("vx", "vy", "w"),
+    "applied": ("vx", "vy", "w"),
+    "wheel_speeds": ("w1", "w2", "w3"),
+}
+
+
+def write_log(run: Mapping[str, Any], path: str | os.PathLike[str]) -> None:
+    """The run's time series as CSV: ``t`` then three columns per series (SI units)."""
+    header = ["t"]
+    columns = [np.asarray(run["t"])[:, None]]
+    for name in SERIES:
+        axes = _AXES.get(name, ("x", "y", "psi"))
+        header += [f"{name}_{a}" for a in axes]
+        columns.append(np.asarray(run[name]))
+    data = np.hstack(columns)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(header)
+        writer.writerows(data.tolist())
+
+
+def format_table(scenario: Mapping[str, Any], metrics: Mapping[str, Any]) -> str:
+    """The metrics as a readable text table."""
+    c = scenario["controller"]
+    o = scenario["observer"]
+    lines = [
+        f"scenario {scenario.get('name') or '(unnamed)'}: controller {c['kind']}, "
+        f"tau = {c['delay']:g} s, p = {o['order']}, K = {c['tracking_gain']}, "
+        f"observer {o['discretization']}",
+        f"horizon {metrics['horizon_s']:g} s ({metrics['steps']} steps), steady window from "
+        f"{metrics['steady_start_s']:g} s",
+        "",
+        f"{'metric':<24}{'x [m]':>14}{'y [m]':>14}{'psi [rad]':>14}",
+    ]
+    labels = (
+        ("rmse", "RMSE"), ("iae", "IAE [·s]"), ("peak", "peak |e|"),
+        ("rmse_steady", "RMSE (steady)"), ("peak_steady", "peak |e| (steady)"),
+    )
+    for key, label in labels:
+        m = metrics[key]
+        lines.append(f"{label:<24}{m['x']:>14.6g}{m['y']:>14.6g}{m['psi']:>14.6g}")
+    if metrics["diverged"]:
+        lines.append(f"DIVERGED at t = {metrics['divergence_time']:g} s")
+    else:
+        lines.append("diverged: no")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the scenario and print/write what was asked."""
+    scenario = scenario_from_args(args)
+    result = _native.simulate(scenario)
+    metrics = result["metrics"]
+    if args.log:
+        write_log(result, args.log)
+    if args.plot:
+        from omniadrc import plots
+
+        c = scenario["controller"]
+        plots.plot_run(
+            result, args.plot,
+            title=f"{scenario.get('name') or args.scenario}: {c['kind']}, τ = {c['delay']:g} s, "
+            f"p = {scenario['observer']['order']}",
+        )
+    if args.json:
+        out = dict(metrics)
+        out["scenario"] = scenario.get("name") or str(args.scenario)
+        out["controller"] = scenario["controller"]["kind"]
+        out["tau"] = scenario["controller"]["delay"]
+        print(json.dumps(json_safe(out)))
+    else:
+        print(format_table(scenario, metrics))
+        for label, path in (("log", args.log), ("plot", args.plot)):
+            if path:
+                print(f"{label}: {path}")
+    return 0

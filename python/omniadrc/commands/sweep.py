@@ -1,0 +1,208 @@
+"""Sweep a grid over τ, p, K, controller and disturbance, and search the largest tracked delay.
+
+Every grid point is one simulation (run in parallel on all cores, without a Python call per
+step); the results go to ``sweep.csv`` and ``sweep.png`` (a metric against τ, one line per
+combination of the other parameters). Then, for each controller (and disturbance) of the
+grid, the simulator bisects the largest delay it tracks with bounded error (steady position
+RMSE ≤ ``--criterion`` m, no divergence), written as ``largest_tracked_delay.md``/``.csv``
+and printed as a table.
+
+Lists are comma-separated (``0.1,0.2,0.5``) or ranges ``start:stop:step`` (stop included).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import itertools
+import math
+from pathlib import Path
+from typing import Any
+
+from omniadrc import _native
+from omniadrc.commands.reproduce import _flat_metrics, _markdown_table
+from omniadrc.commands.simulate import CONTROLLERS, DISTURBANCES, add_scenario_arguments
+from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
+
+NAME = "sweep"
+HELP = "grid sweep over tau, p, K, controller, disturbance; largest tracked delay per controller"
+
+
+def float_list(text: str) -> list[float]:
+    """``a,b,c`` or ``start:stop:step`` (inclusive) as floats."""
+    try:
+        if ":" in text:
+            parts = [float(x) for x in text.split(":")]
+            if len(parts) != 3 or parts[2] <= 0 or parts[1] < parts[0]:
+                raise ValueError
+            n = int(math.floor((parts[1] - parts[0]) / parts[2] + 1e-9)) + 1
+            return [round(parts[0] + i * parts[2], 12) for i in range(n)]
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected a,b,c or start:stop:step with step > 0, got {text!r}"
+        ) from None
+
+
+def int_list(text: str) -> list[int]:
+    """``3,4,5`` or ``1:6:1`` as ints."""
+    values = float_list(text)
+    if any(v != int(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected integers, got {text!r}")
+    return [int(v) for v in values]
+
+
+def choice_list(choices: tuple[str, ...]):
+    """A comma-separated subset of ``choices`` (``all`` for every one)."""
+
+    def parse(text: str) -> list[str]:
+        if text == "all":
+            return list(choices)
+        items = [x.strip() for x in text.split(",") if x.strip()]
+        bad = [x for x in items if x not in choices]
+        if bad or not items:
+            raise argparse.ArgumentTypeError(
+                f"expected a comma-separated list of {', '.join(choices)} (or all), got {text!r}"
+            )
+        return items
+
+    return parse
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``omniadrc sweep``."""
+    add_scenario_arguments(parser, default="paper-experiment-disturbed")
+    parser.add_argument(
+        "--controllers", type=choice_list(CONTROLLERS), default=list(CONTROLLERS),
+        metavar="LIST", help="controllers (default: all four)",
+    )
+    parser.add_argument(
+        "--tau", type=float_list, default=float_list("0:1.0:0.1"), metavar="LIST",
+        help="delays, s (default 0:1.0:0.1)",
+    )
+    parser.add_argument(
+        "--order", type=int_list, default=None, metavar="LIST",
+        help="observer extended states p (default: the scenario's)",
+    )
+    parser.add_argument(
+        "--k", type=float_list, default=None, metavar="LIST",
+        help="tracking gains K, 1/s (default: the scenario's)",
+    )
+    parser.add_argument(
+        "--disturbance", type=choice_list(DISTURBANCES), default=None, metavar="LIST",
+        help="disturbance presets (default: the scenario's own disturbance)",
+    )
+    parser.add_argument(
+        "--metric", default="rmse_steady_x", help="metric plotted (default rmse_steady_x)"
+    )
+    parser.add_argument(
+        "--criterion", type=float, default=0.05, metavar="M",
+        help="tracking: steady position RMSE at most M metres (default 0.05)",
+    )
+    parser.add_argument(
+        "--max-delay", type=float, default=2.0, metavar="S",
+        help="upper end of the delay search, s (default 2.0)",
+    )
+    parser.add_argument(
+        "--tolerance", type=float, default=0.01, metavar="S",
+        help="resolution of the delay search, s (default 0.01)",
+    )
+    parser.add_argument("--no-search", action="store_true", help="skip the delay search")
+    parser.add_argument(
+        "--out", default="out/sweep", metavar="DIR", help="output directory (default out/sweep)"
+    )
+
+
+def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str, Any], dict]]:
+    orders = args.order or [None]
+    gains = args.k or [None]
+    disturbances = args.disturbance or [None]
+    points = []
+    for c, tau, p, k, dist in itertools.product(
+        args.controllers, args.tau, orders, gains, disturbances
+    ):
+        scenario = validate_scenario(
+            apply_overrides(
+                base, controller=c, tau=tau, order=p, k=k, disturbance=dist,
+                discretization=args.discretization, noise=args.noise,
+                duration=args.duration, seed=args.seed,
+            )
+        )
+        params = {
+            "controller": c,
+            "tau": scenario["controller"]["delay"],
+            "order": scenario["observer"]["order"],
+            "k": scenario["controller"]["tracking_gain"],
+            "disturbance": dist or "scenario",
+        }
+        points.append((params, scenario))
+    return points
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the grid and the delay search; write CSV, PNG and the table."""
+    from omniadrc import plots
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = load_scenario(args.scenario)
+    points = _grid(args, base)
+    print(f"sweep: {len(points)} runs on {args.scenario} …", flush=True)
+    metrics = _native.simulate_batch([s for _, s in points], True)
+    rows = [{**params, **_flat_metrics(m)} for (params, _), m in zip(points, metrics, strict=True)]
+    if args.metric not in rows[0]:
+        raise ValueError(
+            f"unknown metric {args.metric!r}; expected one of "
+            + ", ".join(k for k in rows[0] if k.startswith(("rmse", "iae", "peak")))
+        )
+    header = list(rows[0])
+    with open(out / "sweep.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=header)
+        w.writeheader()
+        w.writerows(rows)
+    varying = [
+        g for g in ("controller", "order", "k", "disturbance")
+        if len({str(r[g]) for r in rows}) > 1
+    ] or ["controller"]
+    plots.plot_sweep(
+        rows, out / "sweep.png", x="tau", metric=args.metric, group=varying,
+        title=f"{args.metric} against τ on {args.scenario} (× = diverged)",
+    )
+    print(f"wrote {out / 'sweep.csv'} and {out / 'sweep.png'}")
+    if args.no_search:
+        return 0
+
+    search = {"kind": "bisection", "low": 0.0, "high": args.max_delay,
+              "tolerance": args.tolerance}
+    criterion = {"max_steady_position_rmse": args.criterion}
+    table = []
+    for dist in args.disturbance or [None]:
+        scenario = validate_scenario(
+            apply_overrides(
+                base, disturbance=dist, order=(args.order or [None])[0],
+                k=(args.k or [None])[0], discretization=args.discretization,
+                noise=args.noise, duration=args.duration, seed=args.seed,
+            )
+        )
+        for c in args.controllers:
+            r = _native.largest_tracked_delay(scenario, c, search, criterion)
+            table.append([
+                c, dist or "scenario", r["largest_tracked_delay"], r["first_failed_delay"],
+                len(r["trials"]),
+            ])
+    header = ["controller", "disturbance", "largest_tracked_delay_s", "first_failed_delay_s",
+              "runs"]
+    with open(out / "largest_tracked_delay.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows([["" if v is None else v for v in row] for row in table])
+    md = _markdown_table(header, table)
+    (out / "largest_tracked_delay.md").write_text(
+        f"# Largest tracked delay on {args.scenario}\n\n"
+        f"Tracked: no divergence and steady (second-half) position RMSE ≤ {args.criterion:g} m; "
+        f"bisection over [0, {args.max_delay:g}] s to {args.tolerance:g} s.\n\n" + md + "\n"
+    )
+    print()
+    print(md)
+    print(f"\nwrote {out / 'largest_tracked_delay.md'} and {out / 'largest_tracked_delay.csv'}")
+    return 0

@@ -1,0 +1,275 @@
+"""The firmware's emulator image running in QEMU, its link UART on a loopback TCP port.
+
+QEMU's ``netduinoplus2`` machine (STM32F405, the same Cortex-M4F core and memory layout as the
+STM32F4 Discovery's STM32F407) runs the emulator build of the firmware; the link UART (USART1,
+QEMU's first ``-serial``) is a TCP server on ``127.0.0.1:PORT`` that pyserial opens as
+``socket://127.0.0.1:PORT``. Semihosting output of the firmware (its console) goes to a log file.
+
+>>> with Emulator(port=0) as emu:          # doctest: +SKIP
+...     link = SerialLink(emu.url)
+
+The image is built by ``make firmware`` (or ``bash scripts/firmware.sh build --board
+emulator``); its path is found by :func:`default_image` unless given.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from types import TracebackType
+
+from omniadrc.link.errors import EmulatorError
+
+#: Environment variable that overrides the image path.
+IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
+
+#: Where ``scripts/firmware.sh build --board emulator`` leaves the image, relative to the
+#: repository root (first match wins).
+IMAGE_CANDIDATES: tuple[str, ...] = (
+    "target/firmware/emulator/omniadrc-firmware.elf",
+    "target/firmware/emulator/firmware.elf",
+    "firmware/target/emulator/omniadrc-firmware.elf",
+    "firmware/target/thumbv7em-none-eabihf/release/omniadrc-firmware",
+)
+
+#: ``-icount`` argument giving one virtual nanosecond per instruction (so the firmware's
+#: SysTick counts instructions; see ``../shared/notes/firmware-toolchain.md``).
+ICOUNT_INSTRUCTIONS = "shift=0,align=off,sleep=off"
+
+BUILD_HINT = "build it with `make firmware` (or `bash scripts/firmware.sh build --board emulator`)"
+
+
+def repository_root() -> Path | None:
+    """The source checkout this package runs from (the folder holding ``firmware/``), if any.
+
+    Looks upwards from this file (an editable install) and from the current directory.
+    """
+    starts = [Path(__file__).resolve().parent, Path.cwd().resolve()]
+    for start in starts:
+        for folder in (start, *start.parents):
+            if (folder / "firmware" / "Cargo.toml").is_file():
+                return folder
+    return None
+
+
+def default_image() -> Path:
+    """Path of the emulator image: ``$OMNIADRC_EMULATOR_IMAGE``, else the build output.
+
+    Raises :class:`EmulatorError` (saying how to build it) when there is none.
+    """
+    env = os.environ.get(IMAGE_ENV)
+    if env:
+        path = Path(env)
+        if not path.is_file():
+            raise EmulatorError(f"{IMAGE_ENV}={env}: no such file; {BUILD_HINT}")
+        return path
+    root = repository_root()
+    if root is not None:
+        for candidate in IMAGE_CANDIDATES:
+            path = root / candidate
+            if path.is_file():
+                return path
+    where = f" under {root}" if root is not None else ""
+    raise EmulatorError(f"the firmware emulator image was not found{where}; {BUILD_HINT}")
+
+
+def find_qemu() -> str:
+    """Path of ``qemu-system-arm``; :class:`EmulatorError` naming the package if missing."""
+    path = shutil.which("qemu-system-arm")
+    if path is None:
+        raise EmulatorError(
+            "qemu-system-arm was not found on PATH; install it "
+            "(Debian/Ubuntu: apt-get install qemu-system-arm)"
+        )
+    return path
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def qemu_command(
+    image: Path, port: int, icount: str | None = None, qemu: str = "qemu-system-arm"
+) -> list[str]:
+    """The QEMU command line that runs ``image`` with its link UART on ``127.0.0.1:port``.
+
+    ``icount`` (e.g. :data:`ICOUNT_INSTRUCTIONS`) adds ``-icount`` for instruction counting.
+    """
+    cmd = [
+        qemu,
+        "-M",
+        "netduinoplus2",
+        "-nographic",
+        "-monitor",
+        "none",
+        "-semihosting-config",
+        "enable=on,target=native",
+        "-serial",
+        f"tcp:127.0.0.1:{port},server=on,wait=off",
+        "-kernel",
+        str(image),
+    ]
+    if icount:
+        cmd[1:1] = ["-icount", icount]
+    return cmd
+
+
+class Emulator:
+    """Context manager that boots the emulator image in QEMU and stops it on exit.
+
+    Parameters
+    ----------
+    port:
+        TCP port of the link UART on 127.0.0.1; 0 picks a free one.
+    image:
+        Emulator ELF; :func:`default_image` when ``None``.
+    icount:
+        ``-icount`` argument (``None``: QEMU's default, virtual time follows the wall clock).
+    console_log:
+        File receiving the firmware's semihosting console and QEMU's messages; a temporary
+        file when ``None`` (its path is :attr:`console_log`).
+    start_timeout:
+        Seconds to wait for the TCP port to accept.
+    """
+
+    def __init__(
+        self,
+        port: int = 0,
+        image: str | Path | None = None,
+        icount: str | None = None,
+        console_log: str | Path | None = None,
+        start_timeout: float = 10.0,
+    ) -> None:
+        self.qemu = find_qemu()
+        self.image = Path(image) if image is not None else default_image()
+        if not self.image.is_file():
+            raise EmulatorError(f"emulator image {self.image}: no such file; {BUILD_HINT}")
+        if port < 0 or port > 65535:
+            raise ValueError(f"port must be in 0..65535, got {port}")
+        self.requested_port = port
+        self.port = port
+        self.icount = icount
+        self.start_timeout = start_timeout
+        self._own_log = console_log is None
+        if console_log is None:
+            fd, name = tempfile.mkstemp(prefix="omniadrc-qemu-", suffix=".log")
+            os.close(fd)
+            console_log = name
+        self.console_log = Path(console_log)
+        self.process: subprocess.Popen[bytes] | None = None
+
+    @property
+    def url(self) -> str:
+        """The pyserial URL of the link UART (``socket://127.0.0.1:PORT``)."""
+        return f"socket://127.0.0.1:{self.port}"
+
+    @property
+    def command(self) -> list[str]:
+        """The QEMU command line (with the port in use)."""
+        return qemu_command(self.image, self.port, self.icount, self.qemu)
+
+    def start(self) -> Emulator:
+        """Starts QEMU and waits until the link port accepts connections."""
+        if self.process is not None:
+            raise RuntimeError("emulator already started")
+        attempts = 3 if self.requested_port == 0 else 1
+        last_error = ""
+        for _ in range(attempts):
+            self.port = self.requested_port or free_port()
+            with open(self.console_log, "wb") as log:
+                self.process = subprocess.Popen(
+                    self.command,
+                    stdin=subprocess.DEVNULL,
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    start_new_session=True,
+                )
+            ok, last_error = self._wait_ready()
+            if ok:
+                return self
+            self.stop()
+        raise EmulatorError(f"QEMU did not start: {last_error}")
+
+    def _wait_ready(self) -> tuple[bool, str]:
+        assert self.process is not None
+        deadline = time.monotonic() + self.start_timeout
+        while time.monotonic() < deadline:
+            code = self.process.poll()
+            if code is not None:
+                return False, f"exit status {code}: {self.console_text().strip()[-500:]}"
+            try:
+                with socket.create_connection(("127.0.0.1", self.port), timeout=0.2):
+                    return True, ""
+            except OSError:
+                time.sleep(0.05)
+        return False, f"port {self.port} did not accept within {self.start_timeout} s"
+
+    def running(self) -> bool:
+        """True while QEMU runs."""
+        return self.process is not None and self.process.poll() is None
+
+    def console_text(self) -> str:
+        """What the firmware printed on its semihosting console so far."""
+        try:
+            return self.console_log.read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def stop(self) -> None:
+        """Stops QEMU (SIGTERM, then SIGKILL after 2 s); idempotent."""
+        proc = self.process
+        self.process = None
+        if proc is None:
+            return
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=2.0)
+
+    def close(self) -> None:
+        """Stops QEMU and removes the temporary console log."""
+        self.stop()
+        if self._own_log:
+            self.console_log.unlink(missing_ok=True)
+
+    def __enter__(self) -> Emulator:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def run_until_interrupted(emulator: Emulator) -> int:
+    """Runs ``emulator`` until Ctrl-C (returns 0); prints the URL to connect to.
+
+    Raises :class:`EmulatorError` with the end of the firmware's console if QEMU exits on its
+    own (a firmware fault).
+    """
+    with emulator:
+        print(f"emulator running: {emulator.url}  (image {emulator.image})", flush=True)
+        print(f"firmware console: {emulator.console_log}", flush=True)
+        print("press Ctrl-C to stop", flush=True)
+        try:
+            while emulator.running():
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            print("stopping the emulator", flush=True)
+            return 0
+        text = emulator.console_text().strip()
+        raise EmulatorError(f"QEMU exited on its own; console: {text[-500:] or '(empty)'}")

@@ -1,0 +1,139 @@
+"""Scenario files: loading (``tomllib``), command-line overrides, validation by the simulator.
+
+A scenario is a dict with the structure of a TOML file in ``omniadrc/scenarios/`` (tables
+``robot``, ``reference``, ``observer``, ``controller``, ``limits``, ``plant``, ``estimator``,
+``disturbance``, ``measurement``, ``run``; every field optional, defaults documented in
+``crates/omniadrc-sim/src/scenario.rs`` and in the shipped files). Python only reads the file
+and edits the dict; the simulator (Rust) validates it, and an unknown or ill-typed field is a
+``ValueError`` naming its dotted path.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+import tomllib
+from collections.abc import Mapping
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from omniadrc import _native
+
+__all__ = [
+    "scenario_names",
+    "load_scenario",
+    "apply_overrides",
+    "validate_scenario",
+    "OVERRIDE_FIELDS",
+]
+
+#: Where each command-line override goes in the scenario (dotted path), for the help texts.
+OVERRIDE_FIELDS = {
+    "controller": "controller.kind",
+    "tau": "controller.delay (and the plant's delay, which follows it)",
+    "order": "observer.order",
+    "k": "controller.tracking_gain",
+    "discretization": "observer.discretization",
+    "disturbance": "disturbance (a preset of the simulator)",
+    "noise": "measurement.position_noise",
+    "duration": "run.duration",
+    "seed": "run.seed",
+}
+
+
+def _scenario_dir() -> Any:
+    return resources.files("omniadrc").joinpath("scenarios")
+
+
+def scenario_names() -> list[str]:
+    """Names of the scenario files shipped with the package (without ``.toml``), sorted."""
+    return sorted(
+        entry.name[: -len(".toml")]
+        for entry in _scenario_dir().iterdir()
+        if entry.name.endswith(".toml")
+    )
+
+
+def load_scenario(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Reads a scenario: a shipped name (``paper-experiment``) or a path to a TOML file.
+
+    Raises ``ValueError`` for an unknown name or invalid TOML, ``OSError`` for an unreadable
+    file. The dict is returned as parsed (not yet validated: see :func:`validate_scenario`).
+    """
+    text_name = os.fspath(name_or_path)
+    path = Path(text_name)
+    if path.suffix == ".toml" or os.sep in text_name or path.exists():
+        if not path.is_file():
+            raise ValueError(f"scenario file {text_name!r} does not exist")
+        data = path.read_bytes()
+        origin = text_name
+    else:
+        entry = _scenario_dir().joinpath(f"{text_name}.toml")
+        if not entry.is_file():
+            names = ", ".join(scenario_names())
+            raise ValueError(
+                f"unknown scenario {text_name!r}: not a file, and not one of {names}"
+            )
+        data = entry.read_bytes()
+        origin = f"{text_name}.toml"
+    try:
+        return tomllib.loads(data.decode("utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{origin}: invalid TOML: {exc}") from None
+
+
+def _table(scenario: dict[str, Any], name: str) -> dict[str, Any]:
+    table = scenario.setdefault(name, {})
+    if not isinstance(table, dict):
+        raise ValueError(f"scenario field {name}: must be a table, got {type(table).__name__}")
+    return table
+
+
+def apply_overrides(
+    scenario: Mapping[str, Any],
+    *,
+    controller: str | None = None,
+    tau: float | None = None,
+    order: int | None = None,
+    k: float | list[float] | None = None,
+    discretization: str | None = None,
+    disturbance: str | None = None,
+    noise: float | None = None,
+    duration: float | None = None,
+    seed: int | None = None,
+) -> dict[str, Any]:
+    """A copy of ``scenario`` with the given values set (None leaves a value as it is).
+
+    See :data:`OVERRIDE_FIELDS` for where each goes. ``tau`` moves the plant's delay with the
+    controller's (the simulator's rule: a constant plant delay becomes τ, a jitter model's
+    nominal follows). ``disturbance`` replaces the scenario's disturbance with the simulator's
+    preset of that name (``none``, ``constant``, ``sinusoid``, ``step``, ``slope``,
+    ``random-walk``).
+    """
+    s = copy.deepcopy(dict(scenario))
+    if controller is not None:
+        _table(s, "controller")["kind"] = controller
+    if order is not None:
+        _table(s, "observer")["order"] = order
+    if k is not None:
+        _table(s, "controller")["tracking_gain"] = k
+    if discretization is not None:
+        _table(s, "observer")["discretization"] = discretization
+    if disturbance is not None:
+        s["disturbance"] = _native.disturbance_preset(disturbance)
+    if noise is not None:
+        _table(s, "measurement")["position_noise"] = noise
+    if duration is not None:
+        _table(s, "run")["duration"] = duration
+    if seed is not None:
+        _table(s, "run")["seed"] = seed
+    if tau is not None:
+        s = _native.scenario_with_delay(s, tau)
+    return s
+
+
+def validate_scenario(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """The scenario validated by the simulator, every default filled in (``ValueError``
+    naming the field otherwise)."""
+    return _native.normalize_scenario(dict(scenario))

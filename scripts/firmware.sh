@@ -1,0 +1,238 @@
+#!/usr/bin/env bash
+# Build, test and emulate the omniadrc firmware (firmware/, its own cargo project).
+#
+#   scripts/firmware.sh build [--board discovery|emulator|all] [--release] [--bin NAME]
+#   scripts/firmware.sh test  [--debug]                 on-chip tests of the core in QEMU
+#   scripts/firmware.sh emulate [--port N] [--icount] [--image NAME] [--debug] [--no-build]
+#   scripts/firmware.sh size ELF                        flash / static RAM of an image
+#   scripts/firmware.sh toolchain                       say which toolchain would be used
+#
+# Toolchain: with `rustup target add thumbv7em-none-eabihf` done, plain `cargo build`. Without
+# it (no network for rustup), the fallback of ../shared/notes/firmware-toolchain.md: Debian's
+# rustc-web (/usr/bin/rustc, /usr/bin/cargo) builds `core` from rust-web-src with
+# `-Zbuild-std=core` (RUSTC_BOOTSTRAP=1, for this build only) and links with ld.lld when
+# rust-lld is not runnable. Debian packages: rustc-web cargo-web rust-web-src lld
+# qemu-system-arm (plus any llvm-objcopy for the BIN; without one a Python extractor is used).
+#
+# Images land in firmware/out/<board>/<bin>.elf and .bin. The emulator images are built with
+# `--no-default-features --features board-emulator`.
+#
+# emulate: QEMU netduinoplus2 with the firmware's link UART, USART1 (QEMU's first -serial), on
+# tcp:127.0.0.1:PORT (server, no wait; reconnecting is fine); the semihosting console on
+# stderr. --icount adds `-icount shift=0,align=off,sleep=off`: one instruction per virtual
+# nanosecond, so SysTick counts instructions (the firmware's step_cost) and idle time is
+# skipped. It runs until interrupted (or the firmware exits through semihosting).
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+FW="$ROOT/firmware"
+TARGET=thumbv7em-none-eabihf
+QEMU="${QEMU:-qemu-system-arm}"
+TEST_TIMEOUT="${FIRMWARE_TEST_TIMEOUT:-300}"
+
+die() {
+    echo "firmware.sh: error: $*" >&2
+    exit 2
+}
+say() { echo "firmware.sh: $*" >&2; }
+
+# ------------------------------------------------------------------------------ toolchain
+CARGO=()
+BUILD_STD=()
+TOOLCHAIN=""
+choose_toolchain() {
+    [[ -n "$TOOLCHAIN" ]] && return 0
+    if command -v rustup >/dev/null 2>&1 &&
+        rustup target list --installed 2>/dev/null | grep -qx "$TARGET"; then
+        TOOLCHAIN="rustup (target $TARGET installed): cargo build --target $TARGET"
+        CARGO=(cargo)
+        return 0
+    fi
+    local lib=/usr/lib/rustlib/src/rust/library
+    if [[ ! -x /usr/bin/rustc || ! -x /usr/bin/cargo || ! -d "$lib/core" ]]; then
+        die "no toolchain for $TARGET: either 'rustup target add $TARGET', or install the" \
+            "Debian packages: apt-get install -y rustc-web cargo-web rust-web-src lld qemu-system-arm"
+    fi
+    local linker="rust-lld"
+    if ! PATH="/usr/bin:$PATH" rust-lld -flavor gnu --version >/dev/null 2>&1; then
+        command -v ld.lld >/dev/null 2>&1 ||
+            die "neither rust-lld nor ld.lld runs: apt-get install -y lld"
+        linker="ld.lld"
+        export CARGO_TARGET_THUMBV7EM_NONE_EABIHF_LINKER=ld.lld
+    fi
+    TOOLCHAIN="fallback: Debian $(/usr/bin/rustc --version | cut -d' ' -f1-2), core from source (-Zbuild-std=core, RUSTC_BOOTSTRAP=1), linker $linker"
+    CARGO=(env "PATH=/usr/bin:$PATH" RUSTC=/usr/bin/rustc RUSTC_BOOTSTRAP=1 /usr/bin/cargo)
+    BUILD_STD=(-Zbuild-std=core)
+}
+
+find_objcopy() {
+    local c
+    for c in llvm-objcopy rust-objcopy arm-none-eabi-objcopy; do
+        if command -v "$c" >/dev/null 2>&1; then
+            echo "$c"
+            return 0
+        fi
+    done
+    # Versioned Debian LLVM packages (llvm-14, llvm-22 from rust-web-llvm, ...).
+    for c in /usr/bin/llvm-objcopy-*; do
+        if [[ -x "$c" ]]; then
+            echo "$c"
+            return 0
+        fi
+    done
+    return 1
+}
+
+# ------------------------------------------------------------------------------ build
+board_features() {
+    case "$1" in
+    discovery) echo "--features board-discovery" ;;
+    emulator) echo "--no-default-features --features board-emulator" ;;
+    *) die "unknown board '$1' (discovery, emulator, all)" ;;
+    esac
+}
+
+# build_board BOARD PROFILE [BIN...]: builds, copies ELF + BIN to firmware/out/BOARD/.
+build_board() {
+    local board="$1" profile="$2"
+    shift 2
+    local bins=("$@")
+    choose_toolchain
+    local args=(build --target "$TARGET" "${BUILD_STD[@]}")
+    # shellcheck disable=SC2207
+    args+=($(board_features "$board"))
+    [[ "$profile" == release ]] && args+=(--release)
+    local b
+    for b in "${bins[@]}"; do args+=(--bin "$b"); done
+    say "toolchain: $TOOLCHAIN"
+    say "building $board ($profile)${bins[*]:+: ${bins[*]}}"
+    (cd "$FW" && "${CARGO[@]}" "${args[@]}")
+
+    local dir="$FW/target/$TARGET/$profile" out="$FW/out/$board" objcopy
+    mkdir -p "$out"
+    if [[ ${#bins[@]} -eq 0 ]]; then
+        bins=(omniadrc link_echo)
+        [[ "$board" == emulator ]] && bins+=(core_tests)
+    fi
+    objcopy="$(find_objcopy || true)"
+    for b in "${bins[@]}"; do
+        [[ -f "$dir/$b" ]] || continue
+        cp "$dir/$b" "$out/$b.elf"
+        if [[ -n "$objcopy" ]]; then
+            "$objcopy" -O binary "$out/$b.elf" "$out/$b.bin"
+        else
+            python3 "$FW/tools/elf_image.py" bin "$out/$b.elf" "$out/$b.bin"
+        fi
+    done
+    say "BIN written with ${objcopy:-firmware/tools/elf_image.py (no objcopy found)}"
+    for b in "${bins[@]}"; do
+        [[ -f "$out/$b.elf" ]] || continue
+        if [[ "$b" == omniadrc ]]; then
+            # The goal of issue 4: flash <= 64 KiB, static RAM <= 32 KiB (1.28 s delay line).
+            python3 "$FW/tools/elf_image.py" size "$out/$b.elf" --flash-goal 64 --ram-goal 32 || true
+        else
+            python3 "$FW/tools/elf_image.py" size "$out/$b.elf"
+        fi
+        echo "  bin: $out/$b.bin ($(wc -c <"$out/$b.bin") bytes)"
+    done
+}
+
+cmd_build() {
+    local board=all profile=debug bins=()
+    while [[ $# -gt 0 ]]; do
+        case "$1" in
+        --board) board="${2:?--board needs a value}"; shift 2 ;;
+        --release) profile=release; shift ;;
+        --bin) bins+=("${2:?--bin needs a value}"); shift 2 ;;
+        *) die "build: unknown argument '$1'" ;;
+        esac
+    done
+    case "$board" in
+    all)
+        build_board discovery "$profile" "${bins[@]}"
+        build_board emulator "$profile" "${bins[@]}"
+        ;;
+    discovery | emulator) build_board "$board" "$profile" "${bins[@]}" ;;
+    *) die "unknown board '$board' (discovery, emulator, all)" ;;
+    esac
+}
+
+# ------------------------------------------------------------------------------ QEMU
+need_qemu() {
+    command -v "$QEMU" >/dev/null 2>&1 ||
+        die "$QEMU not found: apt-get install -y qemu-system-arm"
+}
+
+qemu_base=(-M netduinoplus2 -nographic -monitor none
+    -semihosting-config enable=on,target=native)
+
+cmd_test() {
+    local profile=release
+    while [[ $# -gt 0 ]]; do
+        case "$1" in
+        --debug) profile=debug; shift ;;
+        *) die "test: unknown argument '$1'" ;;
+        esac
+    done
+    need_qemu
+    build_board emulator "$profile" core_tests
+    local elf="$FW/out/emulator/core_tests.elf" status=0
+    say "running $elf in QEMU netduinoplus2 (timeout ${TEST_TIMEOUT}s)"
+    # The semihosting console goes to QEMU's stderr; send it to stdout for test logs.
+    timeout "$TEST_TIMEOUT" "$QEMU" "${qemu_base[@]}" -serial null -kernel "$elf" 2>&1 || status=$?
+    if [[ $status -eq 124 ]]; then
+        say "on-chip tests timed out after ${TEST_TIMEOUT}s"
+    elif [[ $status -ne 0 ]]; then
+        say "on-chip tests failed (QEMU exit status $status)"
+    else
+        say "on-chip tests passed"
+    fi
+    return "$status"
+}
+
+cmd_emulate() {
+    local port=4550 icount=0 image=omniadrc profile=release build=1
+    while [[ $# -gt 0 ]]; do
+        case "$1" in
+        --port) port="${2:?--port needs a value}"; shift 2 ;;
+        --icount) icount=1; shift ;;
+        --image) image="${2:?--image needs a value}"; shift 2 ;;
+        --debug) profile=debug; shift ;;
+        --no-build) build=0; shift ;;
+        *) die "emulate: unknown argument '$1'" ;;
+        esac
+    done
+    [[ "$port" =~ ^[0-9]+$ && "$port" -ge 1 && "$port" -le 65535 ]] ||
+        die "--port must be a TCP port number, got '$port'"
+    need_qemu
+    local elf="$FW/out/emulator/$image.elf"
+    if [[ $build -eq 1 ]]; then
+        build_board emulator "$profile" "$image" >&2
+    fi
+    [[ -f "$elf" ]] || die "no emulator image $elf (scripts/firmware.sh build --board emulator --release)"
+    local args=("${qemu_base[@]}" -serial "tcp:127.0.0.1:$port,server=on,wait=off" -kernel "$elf")
+    [[ $icount -eq 1 ]] && args+=(-icount shift=0,align=off,sleep=off)
+    say "link UART (USART1) on tcp:127.0.0.1:$port (pyserial: socket://127.0.0.1:$port)"
+    exec "$QEMU" "${args[@]}"
+}
+
+main() {
+    local cmd="${1:-}"
+    [[ $# -gt 0 ]] && shift
+    case "$cmd" in
+    build) cmd_build "$@" ;;
+    test) cmd_test "$@" ;;
+    emulate) cmd_emulate "$@" ;;
+    size) python3 "$FW/tools/elf_image.py" size "${1:?size needs an ELF}" ;;
+    toolchain)
+        choose_toolchain
+        echo "$TOOLCHAIN"
+        ;;
+    *)
+        sed -n '2,25p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'
+        [[ -z "$cmd" || "$cmd" == -h || "$cmd" == --help ]] || exit 2
+        ;;
+    esac
+}
+
+main "$@"
