@@ -1,11 +1,17 @@
 #!/usr/bin/env bash
 # Build, test and emulate the omniadrc firmware (firmware/, its own cargo project).
 #
-#   scripts/firmware.sh build [--board discovery|emulator|all] [--release] [--bin NAME]
+#   scripts/firmware.sh build [--board discovery|emulator|all] [--debug] [--bin NAME]
 #   scripts/firmware.sh test  [--debug]                 on-chip tests of the core in QEMU
+#   scripts/firmware.sh bench                           instructions per control step (QEMU -icount)
+#   scripts/firmware.sh link-check [--steps N]          the firmware image end to end over its UART
+#                                                      (needs the built Python module, make develop)
 #   scripts/firmware.sh emulate [--port N] [--icount] [--image NAME] [--debug] [--no-build]
+#   scripts/firmware.sh core                            the core crate alone for the chip (no_std check)
 #   scripts/firmware.sh size ELF                        flash / static RAM of an image
 #   scripts/firmware.sh toolchain                       say which toolchain would be used
+#
+# Images are release builds unless --debug (--release is accepted and is the default).
 #
 # Toolchain: with `rustup target add thumbv7em-none-eabihf` done, plain `cargo build`. Without
 # it (no network for rustup), the fallback of ../shared/notes/firmware-toolchain.md: Debian's
@@ -112,7 +118,7 @@ build_board() {
     mkdir -p "$out"
     if [[ ${#bins[@]} -eq 0 ]]; then
         bins=(omniadrc link_echo)
-        [[ "$board" == emulator ]] && bins+=(core_tests)
+        [[ "$board" == emulator ]] && bins+=(core_tests step_bench)
     fi
     objcopy="$(find_objcopy || true)"
     for b in "${bins[@]}"; do
@@ -138,11 +144,12 @@ build_board() {
 }
 
 cmd_build() {
-    local board=all profile=debug bins=()
+    local board=all profile=release bins=()
     while [[ $# -gt 0 ]]; do
         case "$1" in
         --board) board="${2:?--board needs a value}"; shift 2 ;;
         --release) profile=release; shift ;;
+        --debug) profile=debug; shift ;;
         --bin) bins+=("${2:?--bin needs a value}"); shift 2 ;;
         *) die "build: unknown argument '$1'" ;;
         esac
@@ -190,6 +197,38 @@ cmd_test() {
     return "$status"
 }
 
+cmd_bench() {
+    [[ $# -eq 0 ]] || die "bench: no arguments expected"
+    need_qemu
+    build_board emulator release step_bench >&2
+    local elf="$FW/out/emulator/step_bench.elf" status=0
+    say "running $elf under -icount shift=0 (one instruction per virtual ns)"
+    # stdout: the figures only (fw_instructions_per_step...: N), for make bench.
+    timeout "$TEST_TIMEOUT" "$QEMU" "${qemu_base[@]}" -icount shift=0,align=off,sleep=off \
+        -serial null -kernel "$elf" 2>&1 | grep -E '^(fw_|step_bench)' || status=$?
+    [[ $status -eq 0 ]] || say "step benchmark failed (status $status)"
+    return "$status"
+}
+
+cmd_link_check() {
+    need_qemu
+    build_board emulator release omniadrc >&2
+    local py="${PYTHON:-}"
+    if [[ -z "$py" ]]; then
+        if [[ -x "$ROOT/.venv/bin/python" ]]; then py="$ROOT/.venv/bin/python"; else py=python3; fi
+    fi
+    "$py" "$FW/tools/emulator_check.py" --image "$FW/out/emulator/omniadrc.elf" "$@"
+}
+
+# The core crate alone for the chip: proves it is no_std and allocation-free (built from the
+# root workspace, into its target directory).
+cmd_core() {
+    choose_toolchain
+    say "toolchain: $TOOLCHAIN"
+    (cd "$ROOT" && "${CARGO[@]}" build -p omniadrc-core --release --target "$TARGET" "${BUILD_STD[@]}")
+    say "omniadrc-core builds for $TARGET"
+}
+
 cmd_emulate() {
     local port=4550 icount=0 image=omniadrc profile=release build=1
     while [[ $# -gt 0 ]]; do
@@ -210,7 +249,7 @@ cmd_emulate() {
         build_board emulator "$profile" "$image" >&2
     fi
     [[ -f "$elf" ]] || die "no emulator image $elf (scripts/firmware.sh build --board emulator --release)"
-    local args=("${qemu_base[@]}" -serial "tcp:127.0.0.1:$port,server=on,wait=off" -kernel "$elf")
+    local args=("${qemu_base[@]}" -serial "tcp:127.0.0.1:$port,server=on,wait=off,nodelay=on" -kernel "$elf")
     [[ $icount -eq 1 ]] && args+=(-icount shift=0,align=off,sleep=off)
     say "link UART (USART1) on tcp:127.0.0.1:$port (pyserial: socket://127.0.0.1:$port)"
     exec "$QEMU" "${args[@]}"
@@ -223,13 +262,16 @@ main() {
     build) cmd_build "$@" ;;
     test) cmd_test "$@" ;;
     emulate) cmd_emulate "$@" ;;
+    bench) cmd_bench "$@" ;;
+    link-check) cmd_link_check "$@" ;;
+    core) cmd_core "$@" ;;
     size) python3 "$FW/tools/elf_image.py" size "${1:?size needs an ELF}" ;;
     toolchain)
         choose_toolchain
         echo "$TOOLCHAIN"
         ;;
     *)
-        sed -n '2,25p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'
+        sed -n '2,30p' "${BASH_SOURCE[0]}" | sed 's/^# \{0,1\}//'
         [[ -z "$cmd" || "$cmd" == -h || "$cmd" == --help ]] || exit 2
         ;;
     esac

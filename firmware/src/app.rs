@@ -45,9 +45,8 @@
 use omniadrc_core::angle::Pose;
 use omniadrc_core::controller::{ControlOutput, TrackingController};
 use omniadrc_core::protocol::{
-    encode_board, state_flags, AckReason, BoardMessage, HostMessage, LinkCounters,
-    PayloadDecoder, PoseGate, PoseLimits, PoseSample, PoseUse, Rejection, Telemetry,
-    TrajectoryKind, MAX_FRAME,
+    encode_board, state_flags, AckReason, BoardMessage, HostMessage, LinkCounters, PayloadDecoder,
+    PoseGate, PoseLimits, PoseSample, PoseUse, Rejection, Telemetry, TrajectoryKind, MAX_FRAME,
 };
 
 use crate::board::{Board, BoardFault, Leds, MotorDriver, SafetyClock};
@@ -99,8 +98,23 @@ pub struct App {
     rejected_poses: u32,
     stale_poses: u32,
     accepted_poses: u32,
-    /// Board time (µs) and encoder reading of the previous step.
+    /// Board time (µs) of the previous step (encoder speed interval).
     last_step_board_us: Option<u64>,
+    /// `step_cost` of the last control step.
+    last_step_cost: u32,
+}
+
+/// A snapshot of the application state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Status {
+    /// Armed.
+    pub armed: bool,
+    /// A trajectory is running.
+    pub running: bool,
+    /// Steps run in the current trajectory.
+    pub steps: u32,
+    /// Cost of the last control step (see [`Board::step_cost`]).
+    pub last_step_cost: u32,
 }
 
 impl App {
@@ -129,6 +143,7 @@ impl App {
             stale_poses: 0,
             accepted_poses: 0,
             last_step_board_us: None,
+            last_step_cost: 0,
         }
     }
 
@@ -151,12 +166,7 @@ impl App {
         while handled < BYTES_PER_PASS {
             let Some(byte) = board.link_read() else { break };
             handled += 1;
-            if let Some(result) = self.decoder.push_host(byte) {
-                match result {
-                    Ok(message) => self.on_message(board, message),
-                    Err(rejection) => self.on_rejection(board, rejection),
-                }
-            }
+            self.receive(board, byte);
         }
         if B::SAFETY_CLOCK == SafetyClock::BoardTimer {
             self.clock_us = board.micros();
@@ -165,6 +175,29 @@ impl App {
         self.show_leds(board);
         if handled == 0 {
             board.wait_for_interrupt();
+        }
+    }
+
+    /// Handles one received link byte (what `poll` does with each byte of the ring).
+    pub fn receive<B: Board>(&mut self, board: &mut B, byte: u8) {
+        if let Some(result) = self.decoder.push_host(byte) {
+            match result {
+                Ok(message) => self.on_message(board, message),
+                Err(rejection) => self.on_rejection(board, rejection),
+            }
+        }
+    }
+
+    /// A snapshot of the state (diagnostics and the step-cost benchmark).
+    pub fn status(&self) -> Status {
+        Status {
+            armed: self.armed,
+            running: matches!(self.run, Run::Running { .. }),
+            steps: match self.run {
+                Run::Running { step } => step,
+                _ => 0,
+            },
+            last_step_cost: self.last_step_cost,
         }
     }
 
@@ -390,6 +423,7 @@ impl App {
                     .wheel_speeds(&omniadrc_core::angle::BodyVelocity::from(applied));
                 self.drive_wheels(board, targets, settings.controller.sample_time);
                 let cost = B::step_cost(board.ticks().saturating_sub(ticks_before));
+                self.last_step_cost = cost;
                 self.run = Run::Running {
                     step: step.wrapping_add(1),
                 };
@@ -405,7 +439,9 @@ impl App {
             _ => Report::Idle,
         };
 
-        let divider = self.settings.map_or(1, |s| u32::from(s.telemetry_divider.max(1)));
+        let divider = self
+            .settings
+            .map_or(1, |s| u32::from(s.telemetry_divider.max(1)));
         if self.accepted_poses % divider == 0 {
             let telemetry = self.telemetry::<B>(board, pose.seq, used, &report);
             send(board, &BoardMessage::Telemetry(telemetry));
@@ -417,9 +453,9 @@ impl App {
         let now = board.micros();
         // Encoder speed over the time since the previous step (the board's own clock), or the
         // nominal period for the first one.
-        let dt = self
-            .last_step_board_us
-            .map_or(sample_time, |before| now.saturating_sub(before) as f32 * 1e-6);
+        let dt = self.last_step_board_us.map_or(sample_time, |before| {
+            now.saturating_sub(before) as f32 * 1e-6
+        });
         self.last_step_board_us = Some(now);
         let measured = board.encoder_counts().and_then(|counts| {
             let cpr = crate::board::build_config::ENCODER_COUNTS_PER_REV as f32;
@@ -439,7 +475,10 @@ impl App {
             }
         };
         set(state_flags::ARMED, self.armed);
-        set(state_flags::RUNNING, matches!(self.run, Run::Running { .. }));
+        set(
+            state_flags::RUNNING,
+            matches!(self.run, Run::Running { .. }),
+        );
         set(state_flags::LINK_OK, self.link_ok());
         set(
             state_flags::ZERO_COMMAND,

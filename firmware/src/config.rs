@@ -61,12 +61,9 @@ impl BoardSettings {
             discretization_code::EULER => Discretization::Euler,
             _ => Discretization::Exact,
         };
-        let kinematics = OmniKinematics::new(
-            config.wheel_radius,
-            config.base_radius,
-            config.wheel_angle,
-        )
-        .map_err(invalid)?;
+        let kinematics =
+            OmniKinematics::new(config.wheel_radius, config.base_radius, config.wheel_angle)
+                .map_err(invalid)?;
         let limits = VelocityLimits {
             max_vx: config.max_vx,
             max_vy: config.max_vy,

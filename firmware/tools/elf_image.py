@@ -77,20 +77,22 @@ def size(path: str, flash_goal: float | None, ram_goal: float | None) -> int:
     ram_sections = [s for s in alloc if inside(s.addr, RAM)]
     ram = {s.name: s.size for s in ram_sections}
     # .data lives in RAM and its initial values in flash.
-    flash_total = sum(flash.values()) + sum(
-        s.size for s in ram_sections if s.kind != SHT_NOBITS
-    )
+    flash_total = sum(flash.values()) + sum(s.size for s in ram_sections if s.kind != SHT_NOBITS)
     ram_total = sum(ram.values())
     ram_end = max((s.addr + s.size for s in ram_sections), default=RAM[0])
     stack_room = RAM[0] + RAM[1] - ram_end
     detail_flash = ", ".join(f"{k} {v}" for k, v in flash.items())
     detail_ram = ", ".join(f"{k} {v}" for k, v in ram.items()) or "none"
     print(f"{path}:")
-    print(f"  flash: {flash_total} bytes ({flash_total / 1024:.1f} KiB) [{detail_flash}"
-          f"{', .data init ' + str(ram.get('.data', 0)) if '.data' in ram else ''}]")
+    print(
+        f"  flash: {flash_total} bytes ({flash_total / 1024:.1f} KiB) [{detail_flash}"
+        f"{', .data init ' + str(ram.get('.data', 0)) if '.data' in ram else ''}]"
+    )
     print(f"  static RAM: {ram_total} bytes ({ram_total / 1024:.1f} KiB) [{detail_ram}]")
-    print(f"  stack: grows down from 0x{RAM[0] + RAM[1]:08x}, {stack_room} bytes"
-          f" ({stack_room / 1024:.1f} KiB) above static RAM")
+    print(
+        f"  stack: grows down from 0x{RAM[0] + RAM[1]:08x}, {stack_room} bytes"
+        f" ({stack_room / 1024:.1f} KiB) above static RAM"
+    )
     status = 0
     if flash_goal is not None:
         ok = flash_total <= flash_goal * 1024

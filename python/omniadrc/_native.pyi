@@ -376,3 +376,108 @@ def integrate_plant(
     seed: int = 0,
 ) -> npt.NDArray[np.float64]:
     """The simulator's plant (RK4) driven by held commands; poses at 0, ts, …, n·ts."""
+
+# --- wire protocol (host ↔ board; the core's one implementation) --------------------------
+# Messages are dicts with a "type" key. Host → board: "pose", "heartbeat", "arm", "disarm",
+# "stop", "start_trajectory", "set_config"; board → host: "telemetry", "heartbeat_echo",
+# "ack". The field layouts are those of omniadrc_core::protocol::message (documented in
+# crates/omniadrc-py/src/protocol.rs).
+
+#: Protocol version byte of every frame.
+PROTOCOL_VERSION: int
+#: Largest payload and largest encoded frame (bytes).
+MAX_PAYLOAD: int
+MAX_FRAME: int
+#: State flag name → bit of the telemetry ``state`` field.
+STATE_FLAGS: dict[str, int]
+#: Ack reason name → wire code, and → explanation text.
+ACK_REASONS: dict[str, int]
+ACK_REASON_TEXT: dict[str, str]
+#: Controller name → wire code.
+PROTOCOL_CONTROLLERS: dict[str, int]
+#: Message type name → body length (bytes).
+MESSAGE_BODY_LEN: dict[str, int]
+
+Message = dict[str, Any]
+
+def encode_host(message: Mapping[str, Any]) -> bytes:
+    """A host → board message dict as one whole frame (COBS + CRC, 0x00 delimiter included)."""
+
+def encode_board(message: Mapping[str, Any]) -> bytes:
+    """A board → host message dict as one whole frame."""
+
+def decode_host(frame: bytes) -> Message:
+    """One host → board frame (with or without its trailing 0x00) as a message dict."""
+
+def decode_board(frame: bytes) -> Message:
+    """One board → host frame as a message dict."""
+
+def state_flag_names(flags: int) -> list[str]:
+    """The names of the state flag bits set in ``flags``."""
+
+class FrameDecoder:
+    """Streaming decoder: splits bytes into messages (resynchronises after corruption)."""
+
+    def __init__(self, direction: Literal["board", "host"] = "board") -> None: ...
+    @property
+    def direction(self) -> Literal["board", "host"]: ...
+    def feed(self, data: bytes) -> list[Message]:
+        """Decoded messages, and error records ``{"type": "error", "error": kind,
+        "message": text, "cmd_seq": int | None}``, for every frame completed by ``data``."""
+    @property
+    def counters(self) -> dict[str, int]:
+        """frames, cobs_errors, overflow_errors, too_short_errors, crc_errors,
+        version_errors, type_errors, length_errors, field_errors, dropped_bytes,
+        decode_errors."""
+    @property
+    def in_frame(self) -> bool: ...
+    def reset(self) -> None: ...
+    def reset_counters(self) -> None: ...
+
+class PoseGate:
+    """The board's pose acceptance rule (increasing seq, non-decreasing time, finite, in range)."""
+
+    def __init__(
+        self,
+        max_abs_x: float | None = None,
+        max_abs_y: float | None = None,
+        max_abs_psi: float | None = None,
+    ) -> None: ...
+    def check(
+        self, pose: Mapping[str, Any]
+    ) -> Literal["measured", "occluded", "duplicate", "older", "non_finite", "out_of_range"]: ...
+    @property
+    def last(self) -> tuple[int, int] | None:
+        """(seq, host_time_us) of the last accepted sample."""
+    def reset(self) -> None: ...
+
+class SimWorld:
+    """The simulated robot of a scenario, stepped by a caller that gets its commands
+    elsewhere (a board over the link)."""
+
+    def __init__(self, scenario: Mapping[str, Any]) -> None: ...
+    @property
+    def sample_time(self) -> float: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def k(self) -> int: ...
+    @property
+    def time(self) -> float: ...
+    @property
+    def pose(self) -> list[float]: ...
+    @property
+    def reference(self) -> list[float]: ...
+    @property
+    def error(self) -> list[float]: ...
+    @property
+    def diverged(self) -> bool: ...
+    @property
+    def done(self) -> bool: ...
+    def measure(self) -> list[float] | None:
+        """The sensor's sample of ξ(t_k) (ψ wrapped) or None (dropped); once per step."""
+    def advance(self, applied: Sequence[float]) -> bool:
+        """Records the error at t_k, integrates to t_(k+1) with ``applied`` held."""
+    def metrics(self) -> Metrics: ...
+    def disturbance(self) -> list[float]:
+        """F(t_k) (m/s, m/s, rad/s)."""

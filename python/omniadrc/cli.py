@@ -16,10 +16,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from omniadrc.commands import gains, reproduce, simulate, sweep
+from omniadrc.commands import demo, gains, reproduce, simulate, sweep
 
 #: Subcommand modules; each has ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``.
-COMMANDS = (gains, simulate, reproduce, sweep)
+COMMANDS = (gains, simulate, reproduce, sweep, demo)
 
 
 class UsageError(Exception):
@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
         )
         module.add_arguments(p)
         p.set_defaults(_run=module.run, _prog=p.prog)
+    from omniadrc.link.cli import add_subcommands
+
+    add_subcommands(sub)
     return parser
 
 

@@ -1165,14 +1165,19 @@ impl PySimWorld {
             self.steady.update(&error, ts);
         }
         let finite = pose.iter().all(|v| v.is_finite()) && applied.iter().all(|v| v.is_finite());
-        if !finite || !(e[0].hypot(e[1]) <= self.threshold) {
+        // NaN compares false: a non-finite error counts as diverged.
+        let within = e[0].hypot(e[1]) <= self.threshold;
+        if !finite || !within {
             self.divergence_time = Some(t);
             self.k += 1;
             return Ok(false);
         }
         let mut u = nalgebra::Vector3::new(applied[0] as f32, applied[1] as f32, applied[2] as f32);
         if let Some(limit) = self.motor_limit {
-            let wheels = self.kinematics.wheel_speeds(&u).map(|w| w.clamp(-limit, limit));
+            let wheels = self
+                .kinematics
+                .wheel_speeds(&u)
+                .map(|w| w.clamp(-limit, limit));
             u = self.kinematics.body_velocity(&wheels);
         }
         let command = if self.motor_limit.is_some() {
@@ -1181,8 +1186,13 @@ impl PySimWorld {
             applied
         };
         let mut channel = omniadrc_sim::delay::CommandChannel::new(command, 2);
-        self.plant
-            .advance(t, self.sample_time, self.substeps, &mut channel, &self.field);
+        self.plant.advance(
+            t,
+            self.sample_time,
+            self.substeps,
+            &mut channel,
+            &self.field,
+        );
         self.k += 1;
         Ok(true)
     }

@@ -7,7 +7,9 @@ use omniadrc_sim::{run_batch_metrics_only, ControllerKind, Scenario};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut args = std::env::args().skip(1);
-    let name = args.next().unwrap_or_else(|| "paper-simulation".to_string());
+    let name = args
+        .next()
+        .unwrap_or_else(|| "paper-simulation".to_string());
     let mut taus: Vec<f64> = args.map(|a| a.parse()).collect::<Result<_, _>>()?;
     if taus.is_empty() {
         taus = vec![0.5, 1.0];

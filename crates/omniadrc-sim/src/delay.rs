@@ -125,8 +125,8 @@ impl DelayModel {
             } => {
                 let nominal = nominal.unwrap_or(0.0);
                 match distribution {
-                JitterDistribution::Uniform => nominal + spread,
-                JitterDistribution::Gaussian => nominal + 3.0 * spread,
+                    JitterDistribution::Uniform => nominal + spread,
+                    JitterDistribution::Gaussian => nominal + 3.0 * spread,
                 }
             }
             Self::Trace { delays, .. } => delays.iter().copied().fold(0.0, f64::max),
@@ -303,7 +303,11 @@ mod tests {
         ch.deliver_until(0.2);
         assert_eq!(ch.current(), [2.0, 0.0, 0.0]);
         ch.deliver_until(1.0);
-        assert_eq!(ch.current(), [2.0, 0.0, 0.0], "the stale command never applies");
+        assert_eq!(
+            ch.current(),
+            [2.0, 0.0, 0.0],
+            "the stale command never applies"
+        );
     }
 
     #[test]
@@ -329,7 +333,11 @@ mod tests {
                 JitterDistribution::Uniform => 0.01 / 3f64.sqrt(),
                 JitterDistribution::Gaussian => 0.01 * 0.986, // N(0,1) clipped at ±3
             };
-            assert!((var.sqrt() / expected_sd - 1.0).abs() < 0.05, "sd {}", var.sqrt());
+            assert!(
+                (var.sqrt() / expected_sd - 1.0).abs() < 0.05,
+                "sd {}",
+                var.sqrt()
+            );
             let mut same = DelaySampler::new(&model, 5);
             let mut other = DelaySampler::new(&model, 6);
             let again: Vec<f64> = (0..5000).map(|k| same.delay_at(k as f64 * TS)).collect();

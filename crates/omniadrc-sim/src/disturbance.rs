@@ -85,8 +85,14 @@ pub struct Disturbance {
 
 impl Disturbance {
     /// Names accepted by [`Disturbance::preset`] (the command line's `--disturbance NAME`).
-    pub const PRESET_NAMES: [&'static str; 6] =
-        ["none", "constant", "sinusoid", "step", "slope", "random-walk"];
+    pub const PRESET_NAMES: [&'static str; 6] = [
+        "none",
+        "constant",
+        "sinusoid",
+        "step",
+        "slope",
+        "random-walk",
+    ];
 
     /// Default size of the presets, 0.05 (m/s on x and y, rad/s on ψ): a few cm/s is what an
     /// uneven floor, a wheel that slips or a pulling cable push a small omni robot by.
@@ -113,7 +119,11 @@ impl Disturbance {
             "sinusoid" => DisturbanceTerm::Sinusoid {
                 amplitude: all,
                 frequency: 0.1,
-                phase: [0.0, core::f64::consts::FRAC_PI_2, core::f64::consts::FRAC_PI_4],
+                phase: [
+                    0.0,
+                    core::f64::consts::FRAC_PI_2,
+                    core::f64::consts::FRAC_PI_4,
+                ],
             },
             "step" => DisturbanceTerm::Step {
                 time: 10.0,
@@ -202,10 +212,12 @@ impl Disturbance {
 #[derive(Clone, Debug)]
 enum PreparedTerm {
     Constant([f64; 3]),
+    /// `A_a sin(ωt + φ_a) = A_a cos φ_a · sin ωt + A_a sin φ_a · cos ωt`: one `sin_cos`
+    /// per evaluation for the three axes.
     Sinusoid {
-        amplitude: [f64; 3],
         omega: f64,
-        phase: [f64; 3],
+        sin_weight: [f64; 3],
+        cos_weight: [f64; 3],
     },
     Step {
         time: f64,
@@ -250,9 +262,9 @@ impl DisturbanceField {
                     frequency,
                     phase,
                 } => Some(PreparedTerm::Sinusoid {
-                    amplitude: *amplitude,
                     omega: core::f64::consts::TAU * frequency,
-                    phase: *phase,
+                    sin_weight: core::array::from_fn(|a| amplitude[a] * phase[a].cos()),
+                    cos_weight: core::array::from_fn(|a| amplitude[a] * phase[a].sin()),
                 }),
                 DisturbanceTerm::Step { time, size } => Some(PreparedTerm::Step {
                     time: *time,
@@ -273,8 +285,8 @@ impl DisturbanceField {
                     path.push(w);
                     for _ in 1..knots {
                         for a in 0..3 {
-                            w[a] = (w[a] + sigma[a] * scale * rng.normal())
-                                .clamp(-limit[a], limit[a]);
+                            w[a] =
+                                (w[a] + sigma[a] * scale * rng.normal()).clamp(-limit[a], limit[a]);
                         }
                         path.push(w);
                     }
@@ -304,12 +316,13 @@ impl DisturbanceField {
             match term {
                 PreparedTerm::Constant(v) => add(&mut f, v),
                 PreparedTerm::Sinusoid {
-                    amplitude,
                     omega,
-                    phase,
+                    sin_weight,
+                    cos_weight,
                 } => {
+                    let (s, c) = (omega * t).sin_cos();
                     for a in 0..3 {
-                        f[a] += amplitude[a] * (omega * t + phase[a]).sin();
+                        f[a] += sin_weight[a] * s + cos_weight[a] * c;
                     }
                 }
                 PreparedTerm::Step { time, size } => {

@@ -30,7 +30,7 @@ pub use delay::{DelayModel, JitterDistribution};
 pub use disturbance::{Disturbance, DisturbanceTerm};
 pub use error::SimError;
 pub use measurement::MeasurementConfig;
-pub use runner::{run, run_metrics_only, AxisMetrics, RunMetrics, RunResult, TimeSeries};
+pub use runner::{run, run_metrics_only, AxisMetrics, RunMetrics, RunResult, SimWorld, TimeSeries};
 pub use scenario::{ControllerKind, Scenario};
 pub use sweep::{
     largest_tracked_delay, run_batch, run_batch_metrics_only, DelaySearch, DelaySearchResult,

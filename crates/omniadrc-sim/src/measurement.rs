@@ -146,7 +146,9 @@ mod tests {
         };
         let mut s = PoseSensor::new(&cfg, 1);
         let n = 20_000;
-        let lost = (0..n).filter(|_| s.measure(&[0.0, 0.0, 4.0]).is_none()).count();
+        let lost = (0..n)
+            .filter(|_| s.measure(&[0.0, 0.0, 4.0]).is_none())
+            .count();
         assert!((lost as f64 / n as f64 - 0.2).abs() < 0.01);
         let mut clean = PoseSensor::new(&MeasurementConfig::default(), 1);
         let m = clean.measure(&[0.5, 0.25, 4.0]).unwrap();

@@ -18,6 +18,8 @@ pub struct Plant {
     sin_cos: (f64, f64),
     /// The last small angle δ given to the series and its `(sin δ, cos δ)`.
     cache: (f64, (f64, f64)),
+    /// The last `F(t)` evaluated, `(t, F)`: a sub-step starts where the previous one ended.
+    last_disturbance: (f64, [f64; 3]),
 }
 
 /// `R(ψ) u + F` for body velocity `u`, given `(sin ψ, cos ψ)`.
@@ -48,8 +50,7 @@ fn small_sin_cos(d: f64) -> (f64, f64) {
     let cos = 1.0
         + d2 * (-0.5
             + d2 * (1.0 / 24.0
-                + d2 * (-1.0 / 720.0
-                    + d2 * (1.0 / 40_320.0 + d2 * (-1.0 / 3_628_800.0)))));
+                + d2 * (-1.0 / 720.0 + d2 * (1.0 / 40_320.0 + d2 * (-1.0 / 3_628_800.0)))));
     (sin, cos)
 }
 
@@ -66,6 +67,7 @@ impl Plant {
             pose,
             sin_cos: pose[2].sin_cos(),
             cache: (0.0, (0.0, 1.0)),
+            last_disturbance: (f64::NAN, [0.0; 3]),
         }
     }
 
@@ -92,20 +94,37 @@ impl Plant {
     /// [`small_sin_cos`]), and so does `(sin ψ, cos ψ)` of the end pose: no transcendental call
     /// inside a control period ([`Plant::advance`] refreshes `sin ψ`, `cos ψ` exactly once per
     /// period, so rounding cannot accumulate).
+    #[inline]
     pub fn rk4_step(&mut self, t: f64, h: f64, u: &[f64; 3], disturbance: &DisturbanceField) {
         let zero = disturbance.is_zero();
-        let f_at = |time: f64| {
-            if zero {
-                [0.0; 3]
-            } else {
-                disturbance.eval(time)
-            }
-        };
+        if zero {
+            // F ≡ 0: the stage angles are ψ, ψ + δ, ψ + δ, ψ + 2δ with δ = h W / 2, so
+            // k2 = k3 and RK4 reads x ← x + h/6 (k1 + 4 k2 + k4), ψ ← ψ + h W.
+            let sc = self.sin_cos;
+            let r = self.small(0.5 * h * u[2]);
+            let (s, c) = r;
+            let sc2 = rotate(sc, r);
+            let sc4 = rotate(sc, (2.0 * s * c, c * c - s * s));
+            let k1 = pose_rate(sc, u, &[0.0; 3]);
+            let k2 = pose_rate(sc2, u, &[0.0; 3]);
+            let k4 = pose_rate(sc4, u, &[0.0; 3]);
+            self.pose[0] += h / 6.0 * (k1[0] + 4.0 * k2[0] + k4[0]);
+            self.pose[1] += h / 6.0 * (k1[1] + 4.0 * k2[1] + k4[1]);
+            self.pose[2] += h * u[2];
+            self.sin_cos = sc4;
+            return;
+        }
         let p = self.pose;
         let sc = self.sin_cos;
-        let f0 = f_at(t);
-        let fm = f_at(t + 0.5 * h);
-        let f1 = f_at(t + h);
+        // Same instant up to rounding of `t + h` (the sub-step grid): reuse.
+        let f0 = if (self.last_disturbance.0 - t).abs() <= 1e-12 {
+            self.last_disturbance.1
+        } else {
+            disturbance.eval(t)
+        };
+        let fm = disturbance.eval(t + 0.5 * h);
+        let f1 = disturbance.eval(t + h);
+        self.last_disturbance = (t + h, f1);
         let k1 = pose_rate(sc, u, &f0);
         let d2 = 0.5 * h * k1[2];
         let r2 = self.small(d2);
@@ -248,7 +267,10 @@ mod tests {
             ((g[0] - e[0]).powi(2) + (g[1] - e[1]).powi(2)).sqrt()
         };
         let ratio = err(1) / err(2);
-        assert!((12.0..20.0).contains(&ratio), "halving h divides the error by {ratio}");
+        assert!(
+            (12.0..20.0).contains(&ratio),
+            "halving h divides the error by {ratio}"
+        );
     }
 
     #[test]

@@ -243,12 +243,8 @@ fn config_error(e: ConfigError) -> SimError {
 /// The wheel kinematics of the scenario.
 pub fn kinematics(scenario: &Scenario) -> Result<OmniKinematics, SimError> {
     let r = &scenario.robot;
-    OmniKinematics::new(
-        r.wheel_radius as f32,
-        r.base_radius as f32,
-        r.delta as f32,
-    )
-    .map_err(|e| SimError::invalid("robot", e.to_string()))
+    OmniKinematics::new(r.wheel_radius as f32, r.base_radius as f32, r.delta as f32)
+        .map_err(|e| SimError::invalid("robot", e.to_string()))
 }
 
 /// The core controller configuration of a validated scenario.
@@ -258,7 +254,11 @@ pub fn controller_config(scenario: &Scenario) -> Result<ControllerConfig, SimErr
         discretization: scenario.observer.discretization.into(),
         sample_time: scenario.run.sample_time as f32,
         delay_samples: scenario.delay_samples(),
-        tracking_gain: scenario.controller.tracking_gain.per_axis().map(|k| k as f32),
+        tracking_gain: scenario
+            .controller
+            .tracking_gain
+            .per_axis()
+            .map(|k| k as f32),
         limits: scenario.limits.to_limits(),
         kinematics: kinematics(scenario)?,
     })
@@ -277,9 +277,9 @@ pub fn build_controller(scenario: &Scenario) -> Result<BoxedController, SimError
         ControllerKind::NoPrediction => {
             Box::new(AdrcNoPrediction::<N>::new(&config, reference).map_err(config_error)?)
         }
-        ControllerKind::StatePredictor => Box::new(
-            StatePredictorController::<N>::new(&config, reference).map_err(config_error)?,
-        ),
+        ControllerKind::StatePredictor => {
+            Box::new(StatePredictorController::<N>::new(&config, reference).map_err(config_error)?)
+        }
         ControllerKind::SubPredictors => {
             let design = SubPredictorDesign {
                 stages: scenario.sub_predictor_stages(),
@@ -315,94 +315,579 @@ fn unwrap_near(a: f64, previous: f64) -> f64 {
     previous + wrap_angle(a - previous)
 }
 
-fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMetrics, SimError> {
-    let steps = scenario.steps();
-    let ts = scenario.run.sample_time;
-    let substeps = scenario.plant.substeps;
-    let threshold_squared = scenario.run.divergence_threshold.powi(2);
-    let seed = scenario.run.seed;
-    let kin = kinematics(scenario)?;
-    let mut controller = build_controller(scenario)?;
+/// The simulated world of a scenario (plant, disturbance, sensor, metrics), stepped one
+/// control period at a time. [`run`] drives it with the scenario's controller and the
+/// plant's delay model; a caller with its own commands (a board over the serial link, in
+/// lockstep) drives it with [`SimWorld::measure`] and [`SimWorld::advance`], and gets exactly
+/// the plant, disturbance, noise sequence, metrics and divergence rule of [`run`].
+///
+/// Per step `k` (`t_k = k·T_s`): [`SimWorld::measure`] once (the sensor's sample of
+/// `ξ(t_k)`), then [`SimWorld::advance`] with the command the wheels receive from `t_k` on:
+/// it records `e = ξ(t_k) − ξ*(t_k)` (ψ wrapped) in the metrics, stops the world if the run
+/// diverged, and integrates to `t_(k+1)` with that command held (after the plant's motor
+/// clamp). In this mode the plant's own delay model is not used: the caller's commands are
+/// already delayed.
+#[derive(Clone, Debug)]
+pub struct SimWorld {
+    plant: Plant,
+    sensor: PoseSensor,
+    field: DisturbanceField,
+    reference: omniadrc_core::reference::Reference,
+    kinematics: OmniKinematics,
+    motor_limit: Option<f32>,
+    sample_time: f64,
+    substeps: usize,
+    steps: usize,
+    threshold_squared: f64,
+    k: usize,
+    previous_reference_psi: Option<f64>,
+    overall: TrackingMetrics,
+    steady: TrackingMetrics,
+    divergence_time: Option<f64>,
+    last_error: [f64; 3],
+    last_reference: [f64; 3],
+    /// Holds the command of [`SimWorld::advance`] for one period.
+    hold: CommandChannel,
+}
 
-    let delay_model = scenario.plant_delay();
-    let mut delays = DelaySampler::new(&delay_model, seed);
-    let in_flight = (delay_model.max_delay() / ts).ceil() as usize + 2;
-    let mut channel = CommandChannel::new([0.0; 3], in_flight);
-    let field = DisturbanceField::new(&scenario.disturbance, scenario.run.duration, ts, seed);
-    let mut sensor = PoseSensor::new(&scenario.measurement, seed);
-    let mut plant = Plant::new(scenario.initial_pose());
-    let motor_limit = scenario.plant.max_wheel_speed.map(|m| m as f32);
+impl SimWorld {
+    /// The world of `scenario` (validated here).
+    pub fn new(scenario: &Scenario) -> Result<Self, SimError> {
+        scenario.validate()?;
+        Self::new_validated(scenario)
+    }
 
-    let steady_from = steps / 2;
-    let mut overall = TrackingMetrics::new();
-    let mut steady = TrackingMetrics::new();
-    let mut divergence_time = None;
-    let mut previous_reference_psi: Option<f64> = None;
-    let mut steps_run = 0;
+    fn new_validated(scenario: &Scenario) -> Result<Self, SimError> {
+        let ts = scenario.run.sample_time;
+        let seed = scenario.run.seed;
+        Ok(Self {
+            plant: Plant::new(scenario.initial_pose()),
+            sensor: PoseSensor::new(&scenario.measurement, seed),
+            field: DisturbanceField::new(&scenario.disturbance, scenario.run.duration, ts, seed),
+            reference: scenario.reference.to_reference(),
+            kinematics: kinematics(scenario)?,
+            motor_limit: scenario.plant.max_wheel_speed.map(|m| m as f32),
+            sample_time: ts,
+            substeps: scenario.plant.substeps,
+            steps: scenario.steps(),
+            threshold_squared: scenario.run.divergence_threshold.powi(2),
+            k: 0,
+            previous_reference_psi: None,
+            overall: TrackingMetrics::new(),
+            steady: TrackingMetrics::new(),
+            divergence_time: None,
+            last_error: [f64::NAN; 3],
+            last_reference: [f64::NAN; 3],
+            hold: CommandChannel::new([0.0; 3], 2),
+        })
+    }
 
-    for k in 0..steps {
-        let t = k as f64 * ts;
-        let pose = plant.pose();
-        let measured = sensor.measure(&pose);
-        let measured_f32 = measured.map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
-        let out = controller.step(t as f32, measured_f32.as_ref());
+    /// `T_s`, s.
+    pub fn sample_time(&self) -> f64 {
+        self.sample_time
+    }
 
-        // Send: the motors clamp each wheel on its own when a limit is set.
-        let mut sent = out.command;
-        if let Some(limit) = motor_limit {
-            let wheels = kin.wheel_speeds(&sent).map(|w| w.clamp(-limit, limit));
-            sent = kin.body_velocity(&wheels);
+    /// Control steps of the scenario, `round(duration / T_s)`.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// Index `k` of the current step (steps completed so far).
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// `t_k = k·T_s`, s.
+    pub fn time(&self) -> f64 {
+        self.k as f64 * self.sample_time
+    }
+
+    /// The true pose `ξ(t_k)` (ψ continuous).
+    pub fn pose(&self) -> [f64; 3] {
+        self.plant.pose()
+    }
+
+    /// `ξ*` of the last recorded step (ψ* continuous); NaN before the first.
+    pub fn reference(&self) -> [f64; 3] {
+        self.last_reference
+    }
+
+    /// `e = ξ − ξ*` of the last recorded step (ψ wrapped); NaN before the first.
+    pub fn error(&self) -> [f64; 3] {
+        self.last_error
+    }
+
+    /// Whether the run diverged (then the world no longer advances).
+    pub fn diverged(&self) -> bool {
+        self.divergence_time.is_some()
+    }
+
+    /// Whether every step ran or the run diverged.
+    pub fn done(&self) -> bool {
+        self.k >= self.steps || self.diverged()
+    }
+
+    /// The true disturbance `F(t)`.
+    pub fn disturbance(&self, t: f64) -> [f64; 3] {
+        self.field.eval(t)
+    }
+
+    /// The sensor's sample of `ξ(t_k)`: `None` if lost, else noisy with ψ wrapped. Call it
+    /// once per step: each call draws the next noise sample.
+    pub fn measure(&mut self) -> Option<[f64; 3]> {
+        self.sensor.measure(&self.plant.pose())
+    }
+
+    /// The body command the wheels really produce for `u`: each wheel clamped to the plant's
+    /// `max_wheel_speed` on its own; `u` unchanged without a limit.
+    pub fn motor_clamp(&self, u: [f64; 3]) -> [f64; 3] {
+        match self.motor_limit {
+            None => u,
+            Some(limit) => {
+                let v = Pose::new(u[0] as f32, u[1] as f32, u[2] as f32);
+                let wheels = self
+                    .kinematics
+                    .wheel_speeds(&v)
+                    .map(|w| w.clamp(-limit, limit));
+                v3(&self.kinematics.body_velocity(&wheels))
+            }
         }
-        channel.send(t + delays.delay_at(t), v3(&sent));
-        channel.deliver_until(t);
-        let applied = channel.current();
+    }
 
-        let r = &out.reference.pose;
-        let psi_ref = match previous_reference_psi {
+    /// Records the error at `t_k` against the reference sample `r` (ψ* possibly wrapped);
+    /// `finite` says whether the caller's own values (command, estimate) are finite. Returns
+    /// `false`, and marks the run diverged at `t_k`, if the position error exceeds the
+    /// threshold or anything is non-finite; the step then counts as run.
+    fn record(&mut self, r: &Pose, finite: bool) -> bool {
+        let t = self.time();
+        let pose = self.plant.pose();
+        let psi_ref = match self.previous_reference_psi {
             None => f64::from(r.z),
             Some(prev) => unwrap_near(f64::from(r.z), prev),
         };
-        previous_reference_psi = Some(psi_ref);
+        self.previous_reference_psi = Some(psi_ref);
         let reference = [f64::from(r.x), f64::from(r.y), psi_ref];
         let e = [
             pose[0] - reference[0],
             pose[1] - reference[1],
             wrap_angle(pose[2] - reference[2]),
         ];
+        self.last_error = e;
+        self.last_reference = reference;
         let error = Pose::new(e[0] as f32, e[1] as f32, e[2] as f32);
-        overall.update(&error, ts as f32);
-        if k >= steady_from {
-            steady.update(&error, ts as f32);
+        let ts = self.sample_time as f32;
+        self.overall.update(&error, ts);
+        if self.k >= self.steps / 2 {
+            self.steady.update(&error, ts);
         }
+        let finite = finite && pose.iter().all(|v| v.is_finite());
+        let distance_squared = e[0] * e[0] + e[1] * e[1];
+        if !finite || distance_squared.is_nan() || distance_squared > self.threshold_squared {
+            self.divergence_time = Some(t);
+            self.k += 1;
+            return false;
+        }
+        true
+    }
+
+    /// Integrates from `t_k` to `t_(k+1)` with the commands of `channel`.
+    fn integrate(&mut self, channel: &mut CommandChannel) {
+        let t = self.time();
+        self.plant
+            .advance(t, self.sample_time, self.substeps, channel, &self.field);
+        self.k += 1;
+    }
+
+    /// One step driven from outside: records the error at `t_k` and integrates to `t_(k+1)`
+    /// with the body command `applied` (m/s, m/s, rad/s) held, after the motor clamp. Returns
+    /// `false` (and does not integrate) once the run diverged or is done.
+    pub fn advance(&mut self, applied: [f64; 3]) -> bool {
+        if self.done() {
+            return false;
+        }
+        let r = self.reference.sample(self.time() as f32).pose;
+        if !self.record(&r, applied.iter().all(|v| v.is_finite())) {
+            return false;
+        }
+        let t = self.time();
+        let u = self.motor_clamp(applied);
+        self.hold.send(t, u);
+        self.plant.advance(
+            t,
+            self.sample_time,
+            self.substeps,
+            &mut self.hold,
+            &self.field,
+        );
+        self.k += 1;
+        true
+    }
+
+    /// The metrics of the steps run so far.
+    pub fn metrics(&self) -> RunMetrics {
+        let steps = self.k.min(self.steps);
+        RunMetrics {
+            overall: AxisMetrics::from_core(&self.overall),
+            steady: AxisMetrics::from_core(&self.steady),
+            diverged: self.diverged(),
+            divergence_time: self.divergence_time,
+            horizon_s: steps as f64 * self.sample_time,
+            steady_start_s: (self.steps / 2) as f64 * self.sample_time,
+            steps,
+        }
+    }
+}
+
+fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMetrics, SimError> {
+    let ts = scenario.run.sample_time;
+    let seed = scenario.run.seed;
+    let mut world = SimWorld::new_validated(scenario)?;
+    let mut controller = build_controller(scenario)?;
+    let delay_model = scenario.plant_delay();
+    let mut delays = DelaySampler::new(&delay_model, seed);
+    let in_flight = (delay_model.max_delay() / ts).ceil() as usize + 2;
+    let mut channel = CommandChannel::new([0.0; 3], in_flight);
+
+    while !world.done() {
+        let t = world.time();
+        let pose = world.pose();
+        let measured = world.measure();
+        let measured_f32 = measured.map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
+        let out = controller.step(t as f32, measured_f32.as_ref());
+
+        // Send: the command reaches the wheels after its delay, through the motor clamp.
+        let sent = world.motor_clamp(v3(&out.command));
+        channel.send(t + delays.delay_at(t), sent);
+        channel.deliver_until(t);
+
+        let finite = out.command.iter().all(|v| v.is_finite())
+            && out.pose_estimate.iter().all(|v| v.is_finite());
+        let running = world.record(&out.reference.pose, finite);
         recorder.record(&Sample {
             t,
             pose,
-            reference,
+            reference: world.reference(),
             measured,
             out: &out,
-            applied,
-            kinematics: &kin,
-            disturbance: &field,
+            applied: channel.current(),
+            kinematics: &world.kinematics,
+            disturbance: &world.field,
         });
-        steps_run = k + 1;
-
-        let finite = pose.iter().all(|v| v.is_finite())
-            && out.command.iter().all(|v| v.is_finite())
-            && out.pose_estimate.iter().all(|v| v.is_finite());
-        if !finite || !(e[0] * e[0] + e[1] * e[1] <= threshold_squared) {
-            divergence_time = Some(t);
+        if !running {
             break;
         }
-        plant.advance(t, ts, substeps, &mut channel, &field);
+        world.integrate(&mut channel);
+    }
+    Ok(world.metrics())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::delay::{DelayModel, JitterDistribution};
+    use crate::disturbance::Disturbance;
+    use crate::scenario::AxisGain;
+
+    fn scenario(name: &str) -> Scenario {
+        Scenario::builtin(name).unwrap()
     }
 
-    Ok(RunMetrics {
-        overall: AxisMetrics::from_core(&overall),
-        steady: AxisMetrics::from_core(&steady),
-        diverged: divergence_time.is_some(),
-        divergence_time,
-        horizon_s: steps_run as f64 * ts,
-        steady_start_s: steady_from as f64 * ts,
-        steps: steps_run,
-    })
+    fn with(base: &Scenario, kind: ControllerKind, tau: f64) -> Scenario {
+        let mut s = base.with_delay(tau).unwrap();
+        s.controller.kind = kind;
+        s
+    }
+
+    #[test]
+    fn plant_receives_the_commands_delayed_by_its_own_delay() {
+        let mut s = scenario("paper-experiment");
+        s.run.duration = 2.0;
+        for (plant_delay, shift) in [(None, 20usize), (Some(0.15), 30), (Some(0.0), 0)] {
+            s.plant.delay = plant_delay.map(|value| DelayModel::Constant { value });
+            let r = run(&s).unwrap();
+            let c = &r.series.command;
+            let a = &r.series.applied;
+            for k in 0..r.series.len() {
+                let expected = if k >= shift { c[k - shift] } else { [0.0; 3] };
+                assert_eq!(a[k], expected, "delay {plant_delay:?}, step {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn matched_delay_agrees_with_the_controllers_delay_line() {
+        // The core's ControlOutput::applied (its own delay line) and the plant's channel
+        // deliver the same command at every step when the delays match.
+        let mut s = scenario("paper-experiment");
+        s.run.duration = 2.0;
+        let mut controller = build_controller(&s).unwrap();
+        let r = run(&s).unwrap();
+        for k in 0..r.series.len() {
+            let m = r.series.measured[k];
+            let y = Pose::new(m[0] as f32, m[1] as f32, m[2] as f32);
+            let out = controller.step(r.series.t[k] as f32, Some(&y));
+            assert_eq!(v3(&out.command), r.series.command[k], "step {k}");
+            assert_eq!(v3(&out.applied), r.series.applied[k], "step {k}");
+        }
+    }
+
+    #[test]
+    fn same_seed_same_run_other_seed_other_run() {
+        let mut s = scenario("paper-experiment-disturbed");
+        s.run.duration = 3.0;
+        let a = run(&s).unwrap();
+        let b = run(&s).unwrap();
+        // Bitwise (lost samples are NaN rows, and NaN != NaN).
+        let bits = |r: &RunResult| -> Vec<u64> {
+            r.series
+                .vector_series()
+                .iter()
+                .flat_map(|(_, v)| v.iter().flatten().map(|x| x.to_bits()))
+                .collect()
+        };
+        assert!(bits(&a) == bits(&b), "same seed, different series");
+        assert_eq!(a.metrics, b.metrics);
+        assert_eq!(run_metrics_only(&s).unwrap(), a.metrics);
+        s.run.seed += 1;
+        let c = run(&s).unwrap();
+        assert!(bits(&a) != bits(&c), "other seed, same series");
+        assert_ne!(a.series.pose, c.series.pose);
+        assert_ne!(a.series.disturbance, c.series.disturbance);
+        assert_ne!(a.metrics, c.metrics);
+    }
+
+    #[test]
+    fn measurement_noise_dropout_and_wrapping_reach_the_controller() {
+        let mut s = scenario("paper-experiment");
+        s.run.duration = 20.0;
+        s.measurement.position_noise = 0.001;
+        s.measurement.heading_noise = 0.01;
+        s.measurement.dropout_probability = 0.1;
+        s.reference = crate::scenario::ReferenceConfig::Circle {
+            center: [0.0, 0.0],
+            radius: 0.5,
+            angular_frequency: 0.5,
+            phase: 0.0,
+            heading: crate::scenario::HeadingRule::Tangent,
+            heading_angle: 0.0,
+        };
+        s.plant.initial_pose = None;
+        s.estimator.initial_estimate = None;
+        let r = run(&s).unwrap();
+        let n = r.series.len();
+        let lost = r.series.measured.iter().filter(|m| m[0].is_nan()).count();
+        assert!(
+            (lost as f64 / n as f64 - 0.1).abs() < 0.02,
+            "lost {lost} of {n}"
+        );
+        let (mut sx, mut count) = (0.0, 0);
+        for (m, p) in r.series.measured.iter().zip(&r.series.pose) {
+            if m[0].is_nan() {
+                continue;
+            }
+            assert!(m[2] > -core::f64::consts::PI && m[2] <= core::f64::consts::PI);
+            sx += (m[0] - p[0]).powi(2);
+            count += 1;
+        }
+        assert!(((sx / count as f64).sqrt() / 0.001 - 1.0).abs() < 0.05);
+        // The tangent heading turns by more than 2π: the true pose is continuous, the
+        // measurement wrapped, and the loop still tracks.
+        let last = r.series.pose[n - 1][2];
+        assert!(last > 1.2 * core::f64::consts::TAU, "ψ = {last}");
+        assert!(!r.metrics.diverged);
+        assert!(r.metrics.steady.position_rmse() < 0.01);
+    }
+
+    #[test]
+    fn plant_motor_limit_clamps_each_wheel() {
+        let mut s = scenario("paper-experiment");
+        s.run.duration = 5.0;
+        s.plant.max_wheel_speed = Some(8.0);
+        let r = run(&s).unwrap();
+        let peak = r
+            .series
+            .wheel_speeds
+            .iter()
+            .flatten()
+            .fold(0.0f64, |m, w| m.max(w.abs()));
+        assert!(peak <= 8.0 + 1e-4 && peak > 7.9, "peak wheel speed {peak}");
+        let free = run(&Scenario {
+            plant: crate::scenario::PlantConfig {
+                max_wheel_speed: None,
+                ..s.plant.clone()
+            },
+            ..s.clone()
+        })
+        .unwrap();
+        let free_peak = free
+            .series
+            .wheel_speeds
+            .iter()
+            .flatten()
+            .fold(0.0f64, |m, w| m.max(w.abs()));
+        assert!(
+            free_peak > 9.0,
+            "without the clamp the wheels exceed it: {free_peak}"
+        );
+    }
+
+    #[test]
+    fn divergence_stops_the_run_and_is_reported() {
+        // B0 ignores the delay: ė = −K e(t − τ) is unstable for K τ > π/2.
+        let mut s = with(
+            &scenario("paper-simulation"),
+            ControllerKind::NoPrediction,
+            1.0,
+        );
+        s.controller.tracking_gain = AxisGain::Uniform(4.0);
+        let r = run(&s).unwrap();
+        let m = r.metrics;
+        assert!(m.diverged);
+        let t = m.divergence_time.unwrap();
+        assert!(t > 0.0 && t < 40.0);
+        assert_eq!(r.series.len(), m.steps);
+        assert!((m.horizon_s - m.steps as f64 * 0.005).abs() < 1e-9);
+        let e = r.series.pose[m.steps - 1];
+        let rf = r.series.reference[m.steps - 1];
+        assert!((e[0] - rf[0]).hypot(e[1] - rf[1]) > 3.0);
+        // The same gain with the proposed scheme is fine (K τ e^(−K τ) ≤ 1/e).
+        s.controller.kind = ControllerKind::Proposed;
+        assert!(!run_metrics_only(&s).unwrap().diverged);
+    }
+
+    #[test]
+    fn disturbance_series_is_the_true_disturbance() {
+        let mut s = scenario("paper-experiment");
+        s.run.duration = 1.0;
+        s.disturbance = Disturbance::preset("step", Some(0.03)).unwrap();
+        s.disturbance.terms[0] = crate::disturbance::DisturbanceTerm::Step {
+            time: 0.5,
+            size: [0.03, -0.01, 0.0],
+        };
+        let r = run(&s).unwrap();
+        assert_eq!(r.series.disturbance[99], [0.0; 3]);
+        assert_eq!(r.series.disturbance[100], [0.03, -0.01, 0.0]);
+        let _ = JitterDistribution::Uniform;
+    }
+
+    #[test]
+    fn world_stepped_from_outside_reproduces_run() {
+        // A caller that applies the controller's own delayed command (ControlOutput::applied,
+        // from the core's delay line) gets the run's metrics exactly, noise and clamp included.
+        let mut s = scenario("paper-experiment");
+        s.run.duration = 8.0;
+        s.measurement.position_noise = 0.0005;
+        s.measurement.dropout_probability = 0.05;
+        s.plant.max_wheel_speed = Some(12.0);
+        let expected = run_metrics_only(&s).unwrap();
+        let mut world = SimWorld::new(&s).unwrap();
+        let mut controller = build_controller(&s).unwrap();
+        let mut steps = 0;
+        while !world.done() {
+            let m = world
+                .measure()
+                .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
+            let out = controller.step(world.time() as f32, m.as_ref());
+            assert!(world.advance(v3(&out.applied)));
+            steps += 1;
+        }
+        assert_eq!(steps, s.steps());
+        assert!(
+            !world.advance([0.0; 3]),
+            "a finished world does not advance"
+        );
+        assert_eq!(world.metrics(), expected);
+        // Divergence: a command that drives away stops the world.
+        let mut w = SimWorld::new(&s).unwrap();
+        while w.advance([0.4, 0.0, 0.0]) {}
+        assert!(w.diverged());
+        let m = w.metrics();
+        assert!(m.diverged && m.steps < s.steps());
+        assert!(w.error()[0].hypot(w.error()[1]) > 1.0);
+    }
+
+    // Closed loop: the qualitative picture of the paper and of the baselines.
+
+    fn steady_position(s: &Scenario) -> f64 {
+        let m = run_metrics_only(s).unwrap();
+        assert!(
+            !m.diverged,
+            "{} diverged at {:?}",
+            s.controller.kind.name(),
+            m.divergence_time
+        );
+        m.steady.position_rmse()
+    }
+
+    #[test]
+    fn proposed_stays_bounded_at_one_second_delay() {
+        let s = with(&scenario("paper-simulation"), ControllerKind::Proposed, 1.0);
+        let m = run_metrics_only(&s).unwrap();
+        assert!(!m.diverged);
+        assert!(m.steady.position_rmse() < 0.005, "{:?}", m.steady);
+        assert!(
+            m.steady.peak[0] < 0.01 && m.steady.peak[1] < 0.01,
+            "{:?}",
+            m.steady
+        );
+        assert!(m.steady.rmse[2] < 0.01, "{:?}", m.steady);
+    }
+
+    #[test]
+    fn sub_predictors_track_at_half_a_second_and_beat_the_proposed_without_disturbance() {
+        let base = scenario("paper-simulation");
+        let b2 = run_metrics_only(&with(&base, ControllerKind::SubPredictors, 0.5)).unwrap();
+        let proposed = run_metrics_only(&with(&base, ControllerKind::Proposed, 0.5)).unwrap();
+        assert!(!b2.diverged);
+        assert!(b2.steady.position_rmse() < 0.005, "{:?}", b2.steady);
+        // Paper, Fig. 3: without disturbance the comparison scheme follows the curve better.
+        assert!(
+            b2.overall.position_rmse() < proposed.overall.position_rmse(),
+            "B2 {:?} vs proposed {:?}",
+            b2.overall,
+            proposed.overall
+        );
+    }
+
+    #[test]
+    fn sub_predictors_designed_for_half_a_second_lose_the_trajectory_at_one_second() {
+        // Paper, Fig. 4. A sub-predictor chain fixed at its τ = 0.5 s design (one stage, gain
+        // 3 1/s: K_i h = 1.5 < π/2) tracks at 0.5 s; at 1 s the same stage bridges h = 1 s,
+        // K_i h = 3 > π/2, and the loop diverges. The proposed scheme tracks both.
+        let base = scenario("paper-simulation");
+        let fixed = |tau: f64| {
+            let mut s = with(&base, ControllerKind::SubPredictors, tau);
+            s.controller.stages = Some(1);
+            s.controller.stage_gain = Some(AxisGain::Uniform(3.0));
+            run_metrics_only(&s).unwrap()
+        };
+        let at_half = fixed(0.5);
+        assert!(!at_half.diverged && at_half.steady.position_rmse() < 0.005);
+        let at_one = fixed(1.0);
+        assert!(at_one.diverged, "{at_one:?}");
+        assert!(steady_position(&with(&base, ControllerKind::Proposed, 1.0)) < 0.005);
+        // With the automatic design (stages of at most 0.1 s: m = 10 at 1 s) the chain still
+        // tracks at 1 s in this noise- and disturbance-free simulation.
+        assert!(steady_position(&with(&base, ControllerKind::SubPredictors, 1.0)) < 0.005);
+    }
+
+    #[test]
+    fn under_a_persistent_disturbance_the_proposed_scheme_beats_the_baselines() {
+        let base = scenario("paper-experiment-disturbed");
+        let proposed = steady_position(&with(&base, ControllerKind::Proposed, 0.1));
+        let b0 = steady_position(&with(&base, ControllerKind::NoPrediction, 0.1));
+        let b1 = steady_position(&with(&base, ControllerKind::StatePredictor, 0.1));
+        let b2 = steady_position(&with(&base, ControllerKind::SubPredictors, 0.1));
+        assert!(b0 > 4.0 * proposed, "B0 {b0} vs proposed {proposed}");
+        // B1 and B2 have no disturbance estimate: a steady error of the disturbance's size.
+        assert!(b1 > 10.0 * proposed, "B1 {b1} vs proposed {proposed}");
+        assert!(b2 > 10.0 * proposed, "B2 {b2} vs proposed {proposed}");
+        // The same with a pure slow sinusoid and nothing else (no noise, no jitter).
+        let mut clean = with(&scenario("paper-experiment"), ControllerKind::Proposed, 0.2);
+        clean.disturbance = Disturbance::preset("sinusoid", None).unwrap();
+        let proposed = steady_position(&clean);
+        clean.controller.kind = ControllerKind::NoPrediction;
+        let b0 = steady_position(&clean);
+        assert!(b0 > 4.0 * proposed, "B0 {b0} vs proposed {proposed}");
+    }
 }

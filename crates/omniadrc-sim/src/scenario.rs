@@ -112,12 +112,14 @@ pub enum HeadingRule {
 /// `[reference]`: the trajectory `ξ*(t)` (TOML: `kind` plus the kind's fields). Angular
 /// frequencies are in rad/s (`2π / period`), positions in m, angles in rad. `center` defaults
 /// to `[0, 0]`, phases to 0, `heading` to `fixed` with `heading_angle = 0`.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
 pub enum ReferenceConfig {
     /// The paper's simulation curve: `x* = 2 cos(πt/20)`, `y* = sin(πt/10)`, tangent heading.
     PaperSimulation,
-    /// The paper's experiment curve: `x* = 0.5 cos(2πt/25)`, `y* = 0.5 sin(4πt/25)`, `ψ* = 0`.
+    /// The paper's experiment curve: `x* = 0.5 cos(2πt/25)`, `y* = 0.5 sin(4πt/25)`, `ψ* = 0`
+    /// (the default).
+    #[default]
     PaperExperiment,
     /// Stand still at `pose`.
     Constant {
@@ -199,12 +201,6 @@ pub enum ReferenceConfig {
     },
 }
 
-impl Default for ReferenceConfig {
-    fn default() -> Self {
-        Self::PaperExperiment
-    }
-}
-
 fn heading(rule: HeadingRule, angle: f64) -> Heading {
     match rule {
         HeadingRule::Fixed => Heading::Fixed(angle as f32),
@@ -218,13 +214,11 @@ impl ReferenceConfig {
         match *self {
             Self::PaperSimulation => Reference::paper_simulation(),
             Self::PaperExperiment => Reference::paper_experiment(),
-            Self::Constant { pose } => {
-                Reference::Constant(nalgebra::Vector3::new(
-                    pose[0] as f32,
-                    pose[1] as f32,
-                    pose[2] as f32,
-                ))
-            }
+            Self::Constant { pose } => Reference::Constant(nalgebra::Vector3::new(
+                pose[0] as f32,
+                pose[1] as f32,
+                pose[2] as f32,
+            )),
             Self::Lissajous {
                 center,
                 amplitudes,
@@ -468,7 +462,7 @@ impl ControllerKind {
 
 /// A gain given as one number for the three axes or as `[kx, ky, kpsi]`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(untagged, expecting = "a gain in 1/s: a number or [kx, ky, kpsi]")]
 pub enum AxisGain {
     /// The same gain on x, y and ψ.
     Uniform(f64),
@@ -649,7 +643,10 @@ impl Scenario {
                 let names: Vec<&str> = BUILTIN_SCENARIOS.iter().map(|(n, _)| *n).collect();
                 SimError::invalid(
                     "scenario",
-                    format!("no built-in scenario {name:?}; expected one of {}", names.join(", ")),
+                    format!(
+                        "no built-in scenario {name:?}; expected one of {}",
+                        names.join(", ")
+                    ),
                 )
             })?;
         Self::from_toml_str(text)
@@ -686,8 +683,7 @@ impl Scenario {
     /// stage horizon `τ/m` is at most 0.1 s; at 200 Hz 0.5 s → 5, 1 s → 10, 0 s → 1).
     pub fn sub_predictor_stages(&self) -> usize {
         self.controller.stages.unwrap_or_else(|| {
-            SubPredictorDesign::for_delay(self.delay_samples(), self.run.sample_time as f32)
-                .stages
+            SubPredictorDesign::for_delay(self.delay_samples(), self.run.sample_time as f32).stages
         })
     }
 
@@ -715,17 +711,14 @@ impl Scenario {
         match &mut s.plant.delay {
             None => {}
             Some(DelayModel::Constant { value }) => *value = tau,
-            Some(DelayModel::Jitter { nominal, .. }) => {
-                if nominal.is_some() {
-                    *nominal = Some(tau);
-                }
-            }
-            Some(DelayModel::Trace { .. }) => {
-                return Err(SimError::invalid(
-                    "plant.delay",
-                    "a delay trace cannot be moved to another delay; use a constant or jitter model",
-                ))
-            }
+            Some(DelayModel::Jitter {
+                nominal: Some(n), ..
+            }) => *n = tau,
+            Some(DelayModel::Jitter { nominal: None, .. }) => {}
+            Some(DelayModel::Trace { .. }) => return Err(SimError::invalid(
+                "plant.delay",
+                "a delay trace cannot be moved to another delay; use a constant or jitter model",
+            )),
         }
         Ok(s)
     }
@@ -842,7 +835,7 @@ impl Scenario {
             ("limits.max_wheel_speed", l.max_wheel_speed),
         ] {
             if let Some(v) = v {
-                if !(v > 0.0) {
+                if v.is_nan() || v <= 0.0 {
                     return Err(SimError::invalid(
                         name,
                         format!("must be positive (omit it for no limit), got {v}"),
@@ -889,5 +882,276 @@ impl Scenario {
         self.disturbance.validate()?;
         self.measurement.validate()?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::delay::JitterDistribution;
+    use crate::disturbance::DisturbanceTerm;
+
+    fn field_of(text: &str) -> Option<String> {
+        match Scenario::from_toml_str(text) {
+            Err(SimError::Invalid { field, .. }) => Some(field),
+            Err(SimError::Parse(m)) => panic!("parse error for {text:?}: {m}"),
+            Ok(_) => None,
+        }
+    }
+
+    #[test]
+    fn builtin_files_parse_validate_and_round_trip() {
+        for (name, _) in BUILTIN_SCENARIOS {
+            let s = Scenario::builtin(name).unwrap();
+            assert_eq!(s.name, name);
+            let text = s.to_toml_string().unwrap();
+            assert_eq!(Scenario::from_toml_str(&text).unwrap(), s, "{name}");
+        }
+        let sim = Scenario::builtin("paper-simulation").unwrap();
+        assert_eq!(sim.reference, ReferenceConfig::PaperSimulation);
+        assert_eq!(sim.observer.order, 3);
+        assert_eq!(sim.observer.extra_pole, 130.0);
+        assert_eq!(sim.plant.initial_pose, Some([0.2, 0.1, 0.0]));
+        assert_eq!(sim.run.duration, 40.0);
+        let exp = Scenario::builtin("paper-experiment").unwrap();
+        assert_eq!(exp.observer.order, 5);
+        assert_eq!(exp.limits.max_vx, Some(0.4));
+        assert_eq!(exp.limits.max_w, Some(3.5));
+        assert_eq!(exp.delay_samples(), 20);
+        assert_eq!(exp.initial_estimate(), [0.5, 0.0, 0.0]);
+        let dist = Scenario::builtin("paper-experiment-disturbed").unwrap();
+        assert_eq!(dist.measurement.position_noise, 0.0002);
+        assert!(dist.disturbance.terms.len() >= 2);
+        assert!(matches!(
+            dist.plant_delay(),
+            DelayModel::Jitter {
+                nominal: Some(n),
+                ..
+            } if (n - 0.1).abs() < 1e-12
+        ));
+        assert!(Scenario::builtin("nope").is_err());
+    }
+
+    #[test]
+    fn empty_file_is_the_documented_default() {
+        let s = Scenario::from_toml_str("").unwrap();
+        assert_eq!(s, Scenario::default());
+        assert_eq!(s.robot.wheel_radius, 0.03);
+        assert_eq!(s.robot.base_radius, 0.15);
+        assert_eq!(s.reference, ReferenceConfig::PaperExperiment);
+        assert_eq!(s.observer.order, 5);
+        assert_eq!(s.observer.discretization, DiscretizationConfig::Exact);
+        assert_eq!(s.controller.kind, ControllerKind::Proposed);
+        assert_eq!(s.controller.tracking_gain.per_axis(), [1.5; 3]);
+        assert_eq!(s.controller.delay, 0.0);
+        assert_eq!(s.controller.stage_gain(), [3.0; 3]);
+        assert_eq!(s.limits.to_limits().max_vx, f32::INFINITY);
+        assert_eq!(s.plant.substeps, 4);
+        assert_eq!(s.plant_delay(), DelayModel::Constant { value: 0.0 });
+        assert_eq!(s.run.duration, 50.0);
+        assert_eq!(s.run.sample_time, 0.005);
+        assert_eq!(s.run.divergence_threshold, 1.0);
+        assert_eq!(s.steps(), 10_000);
+        // Initial pose defaults to the reference at t = 0, the estimate to the pose.
+        let p = s.initial_pose();
+        assert!((p[0] - 0.5).abs() < 1e-7 && p[1].abs() < 1e-7);
+        assert_eq!(s.initial_estimate(), p);
+    }
+
+    #[test]
+    fn unknown_and_ill_typed_fields_are_parse_errors_naming_them() {
+        for (text, name) in [
+            ("[observer]\nordr = 3\n", "ordr"),
+            ("colour = 1\n", "colour"),
+            ("[observer]\norder = \"three\"\n", "order"),
+            ("[controller]\nkind = \"pid\"\n", "pid"),
+            ("[run]\nduration = [1]\n", "duration"),
+            (
+                "[[disturbance.terms]]\nkind = \"constant\"\nvalue = [1, 2, 3]\nextra = 1\n",
+                "extra",
+            ),
+            ("[plant.delay]\nkind = \"constant\"\nvalu = 0.1\n", "valu"),
+        ] {
+            match Scenario::from_toml_str(text) {
+                Err(SimError::Parse(m)) => assert!(m.contains(name), "{text:?}: {m}"),
+                other => panic!("{text:?}: expected a parse error, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn validation_errors_name_the_field() {
+        let e = Scenario::from_toml_str("[observer]\norder = 0\n").unwrap_err();
+        assert_eq!(e.to_string(), "observer.order: must be in 1..=6, got 0");
+        for (text, field) in [
+            ("[observer]\norder = 7\n", "observer.order"),
+            ("[observer]\ndamping = -1.0\n", "observer.damping"),
+            ("[controller]\ndelay = -0.1\n", "controller.delay"),
+            ("[controller]\ndelay = 20.0\n", "controller.delay"),
+            ("[controller]\ndelay = 0.0123\n", "controller.delay"),
+            (
+                "[controller]\ntracking_gain = [1.0, 0.0, 1.0]\n",
+                "controller.tracking_gain[1]",
+            ),
+            (
+                "[controller]\ntracking_gain = -2\n",
+                "controller.tracking_gain",
+            ),
+            (
+                "[controller]\ndelay = 0.1\nstages = 3\n",
+                "controller.stages",
+            ),
+            ("[controller]\nstages = 0\n", "controller.stages"),
+            ("[limits]\nmax_vx = 0.0\n", "limits.max_vx"),
+            ("[plant]\nsubsteps = 0\n", "plant.substeps"),
+            (
+                "[plant]\ninitial_pose = [0.0, nan, 0.0]\n",
+                "plant.initial_pose[1]",
+            ),
+            (
+                "[plant.delay]\nkind = \"jitter\"\nspread = -0.01\n",
+                "plant.delay.spread",
+            ),
+            (
+                "[plant.delay]\nkind = \"trace\"\ntimes = [0.0, 1.0]\ndelays = [0.1]\n",
+                "plant.delay.delays",
+            ),
+            ("[run]\nsample_time = 0.0\n", "run.sample_time"),
+            ("[run]\nduration = 0.001\n", "run.duration"),
+            (
+                "[measurement]\ndropout_probability = 1.5\n",
+                "measurement.dropout_probability",
+            ),
+            (
+                "[measurement]\nposition_noise = -1.0\n",
+                "measurement.position_noise",
+            ),
+            ("[robot]\nwheel_radius = 0.0\n", "robot.wheel_radius"),
+            ("[robot]\ndelta = 1.6\n", "robot"),
+            (
+                "[[disturbance.terms]]\nkind = \"step\"\ntime = inf\nsize = [0.0, 0.0, 0.0]\n",
+                "disturbance.terms[0].time",
+            ),
+            (
+                "[reference]\nkind = \"circle\"\nradius = nan\nangular_frequency = 1.0\n",
+                "reference.radius",
+            ),
+        ] {
+            assert_eq!(field_of(text).as_deref(), Some(field), "{text:?}");
+        }
+        // Delay beyond capacity says how much the line holds.
+        let e = Scenario::from_toml_str("[controller]\ndelay = 20.0\n").unwrap_err();
+        assert!(e.to_string().contains("2048"), "{e}");
+        // Valid corner cases.
+        assert_eq!(field_of("[controller]\ndelay = 10.24\n"), None);
+        assert_eq!(field_of("[controller]\ndelay = 0.5\nstages = 5\n"), None);
+    }
+
+    #[test]
+    fn references_delays_and_disturbances_parse_in_every_form() {
+        let text = r#"
+            [reference]
+            kind = "lissajous"
+            amplitudes = [1.0, 0.5]
+            angular_frequencies = [0.2, 0.4]
+            heading = "tangent"
+
+            [controller]
+            tracking_gain = [1.0, 2.0, 3.0]
+            delay = 0.2
+
+            [plant]
+            delay = { kind = "trace", times = [0.0, 10.0], delays = [0.2, 0.3] }
+
+            [[disturbance.terms]]
+            kind = "none"
+            [[disturbance.terms]]
+            kind = "sinusoid"
+            amplitude = [0.01, 0.0, 0.0]
+            frequency = 0.5
+            [[disturbance.terms]]
+            kind = "slope"
+            rate = [0.001, 0.0, 0.0]
+            limit = [0.01, 0.0, 0.0]
+            [[disturbance.terms]]
+            kind = "random-walk"
+            sigma = [0.001, 0.001, 0.0]
+            [[disturbance.terms]]
+            kind = "sampled"
+            times = [0.0, 1.0]
+            values = [[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]]
+        "#;
+        let s = Scenario::from_toml_str(text).unwrap();
+        assert_eq!(s.controller.tracking_gain.per_axis(), [1.0, 2.0, 3.0]);
+        assert_eq!(s.disturbance.terms.len(), 5);
+        assert!(matches!(
+            s.disturbance.terms[3],
+            DisturbanceTerm::RandomWalk { limit: None, .. }
+        ));
+        assert!(matches!(s.plant_delay(), DelayModel::Trace { .. }));
+        let r = s.reference.to_reference().sample(0.0);
+        assert!((r.pose.x - 1.0).abs() < 1e-6 && r.pose.y.abs() < 1e-6);
+        for kind in [
+            "kind = \"paper-simulation\"",
+            "kind = \"constant\"\npose = [1.0, 2.0, 0.5]",
+            "kind = \"ellipse\"\nsemi_axes = [1.0, 0.5]\nangular_frequency = 0.3",
+            "kind = \"circle\"\nradius = 1.0\nangular_frequency = 0.3\nheading = \"fixed\"\nheading_angle = 1.0",
+            "kind = \"figure-eight\"\namplitudes = [1.0, 0.5]\nangular_frequency = 0.3\ncenter = [1.0, 1.0]",
+        ] {
+            Scenario::from_toml_str(&format!("[reference]\n{kind}\n")).unwrap();
+        }
+    }
+
+    #[test]
+    fn with_delay_moves_controller_and_plant() {
+        let s = Scenario::default().with_delay(0.3).unwrap();
+        assert_eq!(s.controller.delay, 0.3);
+        assert_eq!(s.plant_delay(), DelayModel::Constant { value: 0.3 });
+        let mut j = Scenario::default();
+        j.plant.delay = Some(DelayModel::Jitter {
+            nominal: Some(0.1),
+            spread: 0.01,
+            distribution: JitterDistribution::Gaussian,
+        });
+        let moved = j.with_delay(0.25).unwrap();
+        assert!(matches!(
+            moved.plant_delay(),
+            DelayModel::Jitter { nominal: Some(n), .. } if n == 0.25
+        ));
+        // A jitter model without nominal follows the controller's delay.
+        j.plant.delay = Some(DelayModel::Jitter {
+            nominal: None,
+            spread: 0.01,
+            distribution: JitterDistribution::Uniform,
+        });
+        let follows = j.with_delay(0.4).unwrap();
+        assert!(matches!(
+            follows.plant_delay(),
+            DelayModel::Jitter { nominal: Some(n), .. } if n == 0.4
+        ));
+        j.plant.delay = Some(DelayModel::Trace {
+            times: vec![0.0],
+            delays: vec![0.1],
+        });
+        assert_eq!(j.with_delay(0.2).unwrap_err().field(), Some("plant.delay"));
+    }
+
+    #[test]
+    fn automatic_sub_predictor_stages() {
+        let s = |tau: f64| Scenario::default().with_delay(tau).unwrap();
+        assert_eq!(s(0.0).sub_predictor_stages(), 1);
+        assert_eq!(s(0.2).sub_predictor_stages(), 2);
+        assert_eq!(s(0.5).sub_predictor_stages(), 5);
+        assert_eq!(s(1.0).sub_predictor_stages(), 10);
+        let mut fixed = s(1.0);
+        fixed.controller.stages = Some(4);
+        assert_eq!(fixed.sub_predictor_stages(), 4);
+        assert_eq!(
+            ControllerKind::from_name("sub-predictors"),
+            Some(ControllerKind::SubPredictors)
+        );
+        for k in ControllerKind::ALL {
+            assert_eq!(ControllerKind::from_name(k.name()), Some(k));
+        }
     }
 }

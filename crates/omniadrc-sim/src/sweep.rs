@@ -58,7 +58,7 @@ impl TrackingCriterion {
             return false;
         }
         let position = metrics.steady.position_rmse();
-        if !(position <= self.max_steady_position_rmse) {
+        if position.is_nan() || position > self.max_steady_position_rmse {
             return false;
         }
         match self.max_steady_heading_rmse {
@@ -182,7 +182,7 @@ pub fn largest_tracked_delay(
         } => {
             check_non_negative("search.low", *low)?;
             check_positive("search.tolerance", *tolerance)?;
-            if !(high > low) {
+            if high.is_nan() || high <= low {
                 return Err(SimError::invalid(
                     "search.high",
                     format!("must be above search.low ({low}), got {high}"),
@@ -234,4 +234,149 @@ pub fn largest_tracked_delay(
         first_failed_delay: failed,
         trials,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runner::AxisMetrics;
+
+    fn base() -> Scenario {
+        let mut s = Scenario::builtin("paper-experiment-disturbed").unwrap();
+        s.run.duration = 30.0;
+        s
+    }
+
+    #[test]
+    fn batch_runs_in_input_order_and_matches_single_runs() {
+        let mut scenarios = Vec::new();
+        for (i, kind) in ControllerKind::ALL.into_iter().enumerate() {
+            let mut s = base().with_delay(0.05 * (i + 1) as f64).unwrap();
+            s.run.duration = 2.0;
+            s.controller.kind = kind;
+            scenarios.push(s);
+        }
+        let mut bad = scenarios[0].clone();
+        bad.observer.order = 0;
+        scenarios.push(bad);
+        let metrics = run_batch_metrics_only(&scenarios);
+        let full = run_batch(&scenarios);
+        assert_eq!(metrics.len(), 5);
+        for (i, s) in scenarios.iter().enumerate().take(4) {
+            let single = run_metrics_only(s).unwrap();
+            assert_eq!(metrics[i].as_ref().unwrap(), &single);
+            assert_eq!(full[i].as_ref().unwrap().metrics, single);
+        }
+        assert_eq!(
+            metrics[4].as_ref().unwrap_err().field(),
+            Some("observer.order")
+        );
+    }
+
+    #[test]
+    fn criterion_rejects_divergence_and_nan() {
+        let axis = |r: f64| AxisMetrics {
+            rmse: [r, r, 0.0],
+            iae: [0.0; 3],
+            peak: [0.0; 3],
+        };
+        let mut m = RunMetrics {
+            overall: axis(0.01),
+            steady: axis(0.01),
+            diverged: false,
+            divergence_time: None,
+            horizon_s: 1.0,
+            steady_start_s: 0.5,
+            steps: 200,
+        };
+        let c = TrackingCriterion::default();
+        assert!(c.accepts(&m));
+        m.steady = axis(0.04);
+        assert!(!c.accepts(&m), "√2·0.04 > 0.05");
+        m.steady = axis(f64::NAN);
+        assert!(!c.accepts(&m));
+        m.steady = axis(0.01);
+        m.diverged = true;
+        assert!(!c.accepts(&m));
+        m.diverged = false;
+        m.steady.rmse[2] = 0.2;
+        let strict = TrackingCriterion {
+            max_steady_heading_rmse: Some(0.1),
+            ..c
+        };
+        assert!(!strict.accepts(&m));
+    }
+
+    #[test]
+    fn grid_search_finds_a_longer_tracked_delay_for_the_proposed_scheme() {
+        let criterion = TrackingCriterion {
+            max_steady_position_rmse: 0.01,
+            max_steady_heading_rmse: None,
+        };
+        let grid = DelaySearch::Grid {
+            delays: vec![0.3, 0.1, 0.2, 0.5],
+        };
+        let proposed =
+            largest_tracked_delay(&base(), ControllerKind::Proposed, &grid, &criterion).unwrap();
+        let b0 = largest_tracked_delay(&base(), ControllerKind::NoPrediction, &grid, &criterion)
+            .unwrap();
+        let delays: Vec<f64> = proposed.trials.iter().map(|t| t.delay).collect();
+        assert_eq!(delays, vec![0.1, 0.2, 0.3, 0.5]);
+        let p = proposed.largest_tracked_delay.unwrap_or(0.0);
+        let b = b0.largest_tracked_delay.unwrap_or(0.0);
+        assert!(p > b, "proposed {p} s vs B0 {b} s: {proposed:?} {b0:?}");
+        // Everything up to the largest tracked delay tracked, the next one did not.
+        for t in &proposed.trials {
+            assert_eq!(t.tracked, t.delay <= p, "{t:?}");
+        }
+        assert!(
+            Some(p) < proposed.first_failed_delay.or(Some(f64::INFINITY)),
+            "{proposed:?}"
+        );
+    }
+
+    #[test]
+    fn bisection_brackets_the_largest_tracked_delay() {
+        let criterion = TrackingCriterion {
+            max_steady_position_rmse: 0.01,
+            max_steady_heading_rmse: None,
+        };
+        let search = DelaySearch::Bisection {
+            low: 0.05,
+            high: 0.6,
+            tolerance: 0.02,
+        };
+        let r =
+            largest_tracked_delay(&base(), ControllerKind::Proposed, &search, &criterion).unwrap();
+        let lo = r.largest_tracked_delay.unwrap();
+        let hi = r.first_failed_delay.unwrap();
+        assert!(hi > lo && hi - lo <= 0.02 + 1e-9, "{lo} {hi}");
+        // Independent runs at both ends agree.
+        let at = |d: f64| {
+            let mut s = base().with_delay(d).unwrap();
+            s.controller.kind = ControllerKind::Proposed;
+            criterion.accepts(&run_metrics_only(&s).unwrap())
+        };
+        assert!(at(lo));
+        assert!(!at(hi));
+        // Parameter errors name the field.
+        let bad = DelaySearch::Bisection {
+            low: 0.3,
+            high: 0.1,
+            tolerance: 0.01,
+        };
+        assert_eq!(
+            largest_tracked_delay(&base(), ControllerKind::Proposed, &bad, &criterion)
+                .unwrap_err()
+                .field(),
+            Some("search.high")
+        );
+        let empty = DelaySearch::Grid { delays: vec![] };
+        assert_eq!(
+            largest_tracked_delay(&base(), ControllerKind::Proposed, &empty, &criterion)
+                .unwrap_err()
+                .field(),
+            Some("search.delays")
+        );
+    }
 }

@@ -114,7 +114,6 @@ fn libm_identities(c: &mut Checks) {
     );
 }
 
-
 // ------------------------------------------------------------------------------ angle
 
 fn angles(c: &mut Checks) {
@@ -133,9 +132,21 @@ fn angles(c: &mut Checks) {
         idempotent &= wrap_angle(w) == w;
         a += 7.77;
     }
-    c.check("wrap_angle_range", in_range, format_args!("a result outside (−π, π]"));
-    c.check("wrap_angle_shift_is_2pi_k", multiple, format_args!("a − wrap(a) ≠ 2πk"));
-    c.check("wrap_angle_idempotent", idempotent, format_args!("wrap(wrap(a)) ≠ wrap(a)"));
+    c.check(
+        "wrap_angle_range",
+        in_range,
+        format_args!("a result outside (−π, π]"),
+    );
+    c.check(
+        "wrap_angle_shift_is_2pi_k",
+        multiple,
+        format_args!("a − wrap(a) ≠ 2πk"),
+    );
+    c.check(
+        "wrap_angle_idempotent",
+        idempotent,
+        format_args!("wrap(wrap(a)) ≠ wrap(a)"),
+    );
     c.check(
         "wrap_angle_minus_pi_to_pi",
         wrap_angle(-pi) == pi && wrap_angle(pi) == pi && wrap_angle(f32::NAN).is_nan(),
@@ -200,10 +211,16 @@ fn kinematics(c: &mut Checks) {
         ..VelocityLimits::paper_experiment()
     };
     let s = limits.saturate(&BodyVelocity::new(1.0, -1.0, 9.0), &kin);
-    let peak = kin.wheel_speeds(&s).iter().fold(0.0f32, |m, v| m.max(libm::fabsf(*v)));
+    let peak = kin
+        .wheel_speeds(&s)
+        .iter()
+        .fold(0.0f32, |m, v| m.max(libm::fabsf(*v)));
     c.check(
         "saturation_respects_limits",
-        libm::fabsf(s.x) <= 0.4 && libm::fabsf(s.y) <= 0.4 && libm::fabsf(s.z) <= 3.5 && peak <= 5.0 + 1e-4,
+        libm::fabsf(s.x) <= 0.4
+            && libm::fabsf(s.y) <= 0.4
+            && libm::fabsf(s.z) <= 3.5
+            && peak <= 5.0 + 1e-4,
         format_args!("{:?}, peak wheel {peak}", [s.x, s.y, s.z]),
     );
     let nan = limits.saturate(&BodyVelocity::new(f32::NAN, 0.1, 0.1), &kin);
@@ -226,7 +243,11 @@ fn delay_line(c: &mut Checks) {
     for d in 0..256 {
         ok &= line.get(d) == Ok(1000 - d as u32);
     }
-    c.check("delay_line_returns_pushed_d_ago", ok, format_args!("a sample at the wrong age"));
+    c.check(
+        "delay_line_returns_pushed_d_ago",
+        ok,
+        format_args!("a sample at the wrong age"),
+    );
     c.check(
         "delay_line_beyond_capacity_is_error",
         line.get(256).is_err(),
@@ -248,18 +269,27 @@ fn observer(c: &mut Checks) {
     use omniadrc_core::observer::{Discretization, ExtendedStateObserver, ObserverDesign};
     // The paper's printed coefficients (method.md §3), gains from ξ̂ to the last state.
     let cases: [(ObserverDesign, &[f64]); 2] = [
-        (ObserverDesign::paper_simulation(), &[275.0, 20825.0, 260000.0, 422500.0]),
+        (
+            ObserverDesign::paper_simulation(),
+            &[275.0, 20825.0, 260000.0, 422500.0],
+        ),
         (
             ObserverDesign::paper_experiment(),
             &[84.0, 2724.0, 41920.0, 297600.0, 768000.0, 640000.0],
         ),
     ];
     for (i, (design, expected)) in cases.iter().enumerate() {
-        let name = ["observer_gains_paper_simulation", "observer_gains_paper_experiment"][i];
+        let name = [
+            "observer_gains_paper_simulation",
+            "observer_gains_paper_experiment",
+        ][i];
         match design.continuous_gains() {
             Ok(g) => {
                 let ok = g.len == expected.len()
-                    && g.as_slice().iter().zip(expected.iter()).all(|(a, b)| (a - b).abs() <= 1e-6 * b);
+                    && g.as_slice()
+                        .iter()
+                        .zip(expected.iter())
+                        .all(|(a, b)| (a - b).abs() <= 1e-6 * b);
                 c.check(name, ok, format_args!("{:?}", g.as_slice()));
             }
             Err(e) => c.check(name, false, format_args!("{e}")),
@@ -272,8 +302,14 @@ fn observer(c: &mut Checks) {
     let f = [0.05f32, -0.03, 0.2];
     let u = BodyVelocity::new(0.1, 0.05, 0.3);
     for (name, design) in [
-        ("eso_constant_disturbance_p3", ObserverDesign::paper_simulation()),
-        ("eso_constant_disturbance_p5", ObserverDesign::paper_experiment()),
+        (
+            "eso_constant_disturbance_p3",
+            ObserverDesign::paper_simulation(),
+        ),
+        (
+            "eso_constant_disturbance_p5",
+            ObserverDesign::paper_experiment(),
+        ),
     ] {
         let mut eso = match ExtendedStateObserver::new(&design, ts, Discretization::Exact) {
             Ok(o) => o,
@@ -290,8 +326,14 @@ fn observer(c: &mut Checks) {
             plant_step(&mut x, &u, &f, ts);
         }
         let d = eso.extended_state(0);
-        let err = libm::fabsf(d.x - f[0]).max(libm::fabsf(d.y - f[1])).max(libm::fabsf(d.z - f[2]));
-        c.check(name, err <= 2e-3, format_args!("ρ̂0 = {:?}, F = {f:?}", [d.x, d.y, d.z]));
+        let err = libm::fabsf(d.x - f[0])
+            .max(libm::fabsf(d.y - f[1]))
+            .max(libm::fabsf(d.z - f[2]));
+        c.check(
+            name,
+            err <= 1e-3,
+            format_args!("ρ̂0 = {:?}, F = {f:?}", [d.x, d.y, d.z]),
+        );
     }
 }
 
@@ -346,7 +388,7 @@ fn predictor(c: &mut Checks) {
     let expected = a + b * (t_now + tau);
     c.check(
         "predictor_ramp_disturbance",
-        close(pred.x, expected, 2e-3) && close(pred.y, -expected, 2e-3),
+        close(pred.x, expected, 5e-4) && close(pred.y, -expected, 5e-4),
         format_args!("F̂(t+τ) = {:?}, expected ±{expected}", [pred.x, pred.y]),
     );
 }
@@ -356,10 +398,17 @@ fn predictor(c: &mut Checks) {
 fn stability(c: &mut Checks) {
     use omniadrc_core::observer::ObserverDesign;
     use omniadrc_core::stability::is_hurwitz;
-    let ok = [ObserverDesign::paper_simulation(), ObserverDesign::paper_experiment()]
-        .iter()
-        .all(|d| is_hurwitz(d, 1.5) == Ok(true));
-    c.check("proposition1_hurwitz_paper_designs", ok, format_args!("A0 not Hurwitz"));
+    let ok = [
+        ObserverDesign::paper_simulation(),
+        ObserverDesign::paper_experiment(),
+    ]
+    .iter()
+    .all(|d| is_hurwitz(d, 1.5) == Ok(true));
+    c.check(
+        "proposition1_hurwitz_paper_designs",
+        ok,
+        format_args!("A0 not Hurwitz"),
+    );
     let unstable = is_hurwitz(&ObserverDesign::paper_experiment(), -1.0);
     c.check(
         "proposition1_negative_gain_not_hurwitz",
@@ -428,12 +477,24 @@ fn controller(c: &mut Checks) {
             late_error = late_error.max(e);
         }
     }
-    c.check("controller_applied_is_command_d_ago", delay_ok, format_args!("delay line order"));
-    c.check("controller_command_within_limits", bounded, format_args!("command beyond limits"));
-    c.check("controller_command_finite", finite, format_args!("non-finite command"));
+    c.check(
+        "controller_applied_is_command_d_ago",
+        delay_ok,
+        format_args!("delay line order"),
+    );
+    c.check(
+        "controller_command_within_limits",
+        bounded,
+        format_args!("command beyond limits"),
+    );
+    c.check(
+        "controller_command_finite",
+        finite,
+        format_args!("non-finite command"),
+    );
     c.check(
         "controller_tracks_with_delay_and_disturbance",
-        late_error <= 0.02,
+        late_error <= 0.005,
         format_args!("max tracking error over the last 5 s = {late_error}"),
     );
 }
@@ -443,9 +504,9 @@ fn controller(c: &mut Checks) {
 fn protocol(c: &mut Checks) {
     use omniadrc_core::protocol::crc::{crc32, CRC32_CHECK};
     use omniadrc_core::protocol::{
-        decode_board_frame, decode_host_frame, encode_board, encode_host, AckReason,
-        BoardMessage, HostMessage, LinkCounters, PayloadDecoder, PoseSample, Telemetry,
-        TrajectoryKind, MAX_FRAME,
+        decode_board_frame, decode_host_frame, encode_board, encode_host, AckReason, BoardMessage,
+        HostMessage, LinkCounters, PayloadDecoder, PoseSample, Telemetry, TrajectoryKind,
+        MAX_FRAME,
     };
     c.check(
         "crc32_check_value",
@@ -472,14 +533,27 @@ fn protocol(c: &mut Checks) {
     };
     let mut all_ok = true;
     let mut frame = [0u8; MAX_FRAME];
-    for m in [pose, start, HostMessage::Arm { cmd_seq: 65535 }, HostMessage::Heartbeat { seq: 0 }] {
+    for m in [
+        pose,
+        start,
+        HostMessage::Arm { cmd_seq: 65535 },
+        HostMessage::Heartbeat { seq: 0 },
+    ] {
         let ok = match encode_host(&m, &mut frame) {
-            Ok(n) => frame[n - 1] == 0 && !frame[..n - 1].contains(&0) && decode_host_frame(&frame[..n]) == Ok(m),
+            Ok(n) => {
+                frame[n - 1] == 0
+                    && !frame[..n - 1].contains(&0)
+                    && decode_host_frame(&frame[..n]) == Ok(m)
+            }
             Err(_) => false,
         };
         all_ok &= ok;
     }
-    c.check("protocol_host_round_trip", all_ok, format_args!("a host message did not round-trip"));
+    c.check(
+        "protocol_host_round_trip",
+        all_ok,
+        format_args!("a host message did not round-trip"),
+    );
     let telemetry = BoardMessage::Telemetry(Telemetry {
         pose_seq: 1,
         step: 2,
@@ -507,7 +581,11 @@ fn protocol(c: &mut Checks) {
         Ok(m) => encode_board(&m, &mut again).is_ok_and(|k| again[..k] == frame[..n]),
         Err(_) => false,
     };
-    c.check("protocol_telemetry_round_trip", n > 0 && same, format_args!("{n}-byte frame"));
+    c.check(
+        "protocol_telemetry_round_trip",
+        n > 0 && same,
+        format_args!("{n}-byte frame"),
+    );
     let ack = BoardMessage::Ack {
         cmd_seq: 9,
         accepted: false,
@@ -567,7 +645,9 @@ fn firmware_modules(c: &mut Checks) {
     // Encoder wrap: 65530 → 4 is +10 counts.
     let mut meter = WheelSpeedLoop::new(open.gains());
     let first = meter.measure([65_530, 0, 100], 0.01, 1920.0);
-    let speeds = meter.measure([4, 65_526, 100], 0.01, 1920.0).unwrap_or([f32::NAN; 3]);
+    let speeds = meter
+        .measure([4, 65_526, 100], 0.01, 1920.0)
+        .unwrap_or([f32::NAN; 3]);
     let per_count = core::f32::consts::TAU / 1920.0 / 0.01;
     c.check(
         "wheel_loop_encoder_wraps",
@@ -577,7 +657,7 @@ fn firmware_modules(c: &mut Checks) {
             && speeds[2] == 0.0,
         format_args!("{speeds:?}"),
     );
-    // PI on a first-order motor (τ_m = 50 ms, 20 rad/s at full duty, a load torque that
+    // PI on a first-order motor (τ_m = 50 ms, 20 rad/s at full duty, a constant load that
     // costs 0.1 duty): the speed converges to the set-point, the duty stays in [−1, 1].
     let mut pi = WheelSpeedLoop::new(WheelSpeedGains {
         kp: 0.05,
@@ -592,14 +672,13 @@ fn firmware_modules(c: &mut Checks) {
         let duty = pi.duties(target, Some(w), dt);
         in_range &= duty.iter().all(|v| (-1.0..=1.0).contains(v));
         for i in 0..3 {
-            let drive = 20.0 * (duty[i] - 0.1 * libm::copysignf(1.0, w[i]).min(1.0) * (w[i] != 0.0) as u8 as f32);
-            w[i] += dt / 0.05 * (drive - w[i]);
+            w[i] += dt / 0.05 * (20.0 * duty[i] - 2.0 - w[i]);
         }
     }
     let err = (0..3).fold(0.0f32, |m, i| m.max(libm::fabsf(w[i] - target[i])));
     c.check(
         "wheel_loop_pi_converges",
-        err <= 0.05 && in_range,
+        err <= 1e-3 && in_range,
         format_args!("speeds {w:?}, target {target:?}"),
     );
 }

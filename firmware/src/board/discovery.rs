@@ -13,7 +13,7 @@
 //! | motor drivers enable | PE15 (high = enabled) | GPIO |
 //! | wheel 1 encoder A / B | PA15 / PB3 (JTDI / JTDO-SWO: SWD still works) | TIM2 CH1/CH2, AF1 |
 //! | wheel 2 encoder A / B | PB4 / PB5 (PB4 = NJTRST) | TIM3 CH1/CH2, AF2 |
-//! | wheel 3 encoder A / B | PC6 / PC7 (PC7 also reaches the audio DAC's MCLK input) | TIM8 CH1/CH2, AF3 |
+//! | wheel 3 encoder A / B | PC6 / PC7 (PC7 also reaches the audio DAC's MCLK input pin) | TIM8 CH1/CH2, AF3 |
 //! | LEDs | PD12 green, PD13 orange, PD14 red, PD15 blue | GPIO |
 
 use super::build_config::{LINK_BAUD, LINK_PINS};
@@ -146,7 +146,11 @@ impl Board for Discovery {
         init_encoders();
 
         stm32::systick_init();
-        stm32::link_init(base, stm32::usart_brr(usart_clock, LINK_BAUD), Self::LINK_IRQ);
+        stm32::link_init(
+            base,
+            stm32::usart_brr(usart_clock, LINK_BAUD),
+            Self::LINK_IRQ,
+        );
         Discovery {
             fault,
             watchdog_reset,

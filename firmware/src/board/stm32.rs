@@ -244,8 +244,16 @@ pub fn iwdg_refresh() {
     iwdg::KR.write(iwdg::KEY_REFRESH);
 }
 
-/// Sleeps until the next interrupt (UART byte, SysTick).
+/// Sleeps until the next interrupt (UART byte, SysTick), unless a received byte already
+/// waits. Interrupts are masked between the check and WFI, so a byte that arrives in between
+/// wakes WFI at once (a pending interrupt ends WFI even while PRIMASK masks it, ARMv7-M ARM
+/// §B1.5.19) instead of waiting for the next SysTick; the handler runs when they are unmasked.
 #[inline]
 pub fn wait_for_interrupt() {
-    cortex_m::asm::wfi();
+    cortex_m::interrupt::disable();
+    if LINK_RX.pending() == 0 {
+        cortex_m::asm::wfi();
+    }
+    // SAFETY: interrupts were enabled before this function (the main loop never runs masked).
+    unsafe { cortex_m::interrupt::enable() };
 }

@@ -29,13 +29,8 @@ from omniadrc.link.errors import EmulatorError
 IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
 
 #: Where ``scripts/firmware.sh build --board emulator`` leaves the image, relative to the
-#: repository root (first match wins).
-IMAGE_CANDIDATES: tuple[str, ...] = (
-    "target/firmware/emulator/omniadrc-firmware.elf",
-    "target/firmware/emulator/firmware.elf",
-    "firmware/target/emulator/omniadrc-firmware.elf",
-    "firmware/target/thumbv7em-none-eabihf/release/omniadrc-firmware",
-)
+#: repository root.
+IMAGE_CANDIDATES: tuple[str, ...] = ("firmware/out/emulator/omniadrc.elf",)
 
 #: ``-icount`` argument giving one virtual nanosecond per instruction (so the firmware's
 #: SysTick counts instructions; see ``../shared/notes/firmware-toolchain.md``).
@@ -113,7 +108,7 @@ def qemu_command(
         "-semihosting-config",
         "enable=on,target=native",
         "-serial",
-        f"tcp:127.0.0.1:{port},server=on,wait=off",
+        f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
         "-kernel",
         str(image),
     ]

@@ -3,27 +3,22 @@ link tests.
 
 A fault specification is a comma-separated list of ``name=value`` items (``--faults SPEC``):
 
-========================  ==========================================================================
-item                      effect
-========================  ==========================================================================
-``flip=R``                every byte sent has one random bit flipped with probability ``R``
-``drop=P``                each frame is not sent with probability ``P``
-``duplicate=P``           each frame is sent twice with probability ``P`` (alias ``dup``)
-``reorder=P``             each frame is held back and sent after the next one with probability ``P``
-``garbage=P[:N]``         before each frame, with probability ``P``, a burst of 1 … ``N`` random bytes
-                          (default ``N`` = 16); the burst has no delimiter of its own, so it also
-                          spoils the frame it runs into, as radio noise does
-``truncate=P``            each frame is cut at a random byte with probability ``P`` (its delimiter
-                          is kept, so the receiver sees a short frame)
-``nan=P``                 each valid pose gets one of x, y, ψ set to NaN with probability ``P``
-``inf=P``                 the same with +∞ or −∞
-``range=P``               the same with a value outside the board's limits (1e4 m or rad)
-``blackout=D@T``          nothing is sent for ``D`` seconds from ``T`` seconds after the start of
-                          the trajectory; may be repeated
-``occlude=D@T``           poses are marked invalid (occluded subject) for ``D`` s from ``T`` s; may
-                          be repeated
-``seed=N``                seed of the injector's random generator (default 0)
-========================  ==========================================================================
+- ``flip=R``: every byte sent has one random bit flipped with probability ``R``;
+- ``drop=P``: each frame is not sent with probability ``P``;
+- ``duplicate=P`` (alias ``dup``): each frame is sent twice with probability ``P``;
+- ``reorder=P``: each frame is held back and sent after the next one with probability ``P``;
+- ``garbage=P[:N]``: before each frame, with probability ``P``, a burst of 1 … ``N`` random
+  bytes (default ``N`` = 16); the burst has no delimiter of its own, so it also spoils the
+  frame it runs into, as radio noise does;
+- ``truncate=P``: each frame is cut at a random byte with probability ``P`` (its delimiter is
+  kept, so the receiver sees a short frame);
+- ``nan=P``: each valid pose gets one of x, y, ψ set to NaN with probability ``P``;
+  ``inf=P`` the same with ±∞, ``range=P`` with a value outside the board's limits (±1e4);
+- ``blackout=D@T``: nothing is sent for ``D`` seconds from ``T`` seconds after the start of
+  the trajectory (may be repeated);
+- ``occlude=D@T``: poses are marked invalid (occluded subject) for ``D`` s from ``T`` s (may
+  be repeated);
+- ``seed=N``: seed of the injector's random generator (default 0).
 
 Probabilities are in [0, 1]. Faults act only while the trajectory runs (from the start
 acknowledgement to the end of the duration), so that configuring, arming and the final stop
@@ -196,7 +191,9 @@ def parse_faults(text: str) -> FaultSpec:
                 try:
                     n = int(n_text)
                 except ValueError:
-                    raise ValueError(f"faults: garbage={value!r}: burst length not an integer") from None
+                    raise ValueError(
+                        f"faults: garbage={value!r}: burst length not an integer"
+                    ) from None
                 if not 1 <= n <= 1024:
                     raise ValueError(f"faults: garbage={value}: burst length must be in 1..1024")
                 values["garbage_len"] = n

@@ -168,6 +168,8 @@ def read_log(path: str | os.PathLike[str]) -> SessionLog:
             log.sim.append(r)
         elif kind == "event":
             log.events.append(r)
+        elif kind == "header_extra":
+            log.header.update({k: v for k, v in r.items() if k not in ("kind", "t")})
         elif kind == "summary":
             log.summary = r
     return log
@@ -194,7 +196,7 @@ def log_to_run(log: SessionLog) -> dict[str, Any]:
     """
     from omniadrc import _native
 
-    tele = [r["msg"] for r in log.telemetry if r["msg"].get("flags_running", True)]
+    tele = [r["msg"] for r in log.telemetry]
     running = [m for m in tele if m["state_flags"] & _native.STATE_FLAGS["running"]]
     ts = log.sample_time
     run: dict[str, Any] = {}
@@ -232,7 +234,8 @@ def log_to_run(log: SessionLog) -> dict[str, Any]:
         if len(err):
             err[:, 2] = np.asarray(_native.wrap_angle(err[:, 2]), dtype=float)
         run["error"] = err
-        for key in ("command", "command_unsaturated", "estimate", "predicted_disturbance", "applied"):
+        keys = ("command", "command_unsaturated", "estimate", "predicted_disturbance", "applied")
+        for key in keys:
             run[key] = _rows([m[key] for m in running])
     # The board reports ρ̂0 only through the prediction F̂(t+τ); plot that as the estimate.
     run["disturbance_estimate"] = run["predicted_disturbance"]

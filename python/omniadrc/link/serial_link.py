@@ -105,6 +105,12 @@ class SerialLink:
             self.url, baudrate=self.baudrate, timeout=0, write_timeout=2.0, do_not_open=True
         )
         port.open()
+        sock = getattr(port, "_socket", None)
+        if sock is not None:
+            # Frames are small and latency-bound: no Nagle delay on TCP (the emulator).
+            import socket
+
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         return port
 
     def open(self) -> SerialLink:

@@ -124,6 +124,10 @@ class RealtimeSource:
         """Blocks until the next sample and returns it (the newest if several are due)."""
         raise NotImplementedError
 
+    def preroll_sample(self) -> Sample:
+        """A sample for the link check before the trajectory (live sources: the next one)."""
+        return self.next_sample()
+
     def close(self) -> None:
         """Releases the driver."""
 
@@ -298,6 +302,13 @@ class ReplaySource(RealtimeSource):
             return math.nan if v is None else float(v)
 
         return Sample(t, f(p["x"]), f(p["y"]), f(p["psi"]), bool(p["valid"]))
+
+    def preroll_sample(self) -> Sample:
+        """The log's first pose, without consuming it (at the log's pace unless lockstep)."""
+        if not self.lockstep and len(self.poses) > 1:
+            dt = (int(self.poses[1]["host_time_us"]) - self._first_us) * 1e-6
+            time.sleep(max(0.0, dt / self.speed))
+        return self._sample(self.poses[0], self.clock())
 
     def next_sample(self) -> Sample:
         if self.index >= len(self.poses):

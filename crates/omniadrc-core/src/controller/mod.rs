@@ -7,7 +7,7 @@
 //! * [`StatePredictorController`]: baseline B1, model-based (Smith-like) pose prediction over
 //!   the commands in flight, no disturbance prediction.
 //! * [`SubPredictorController`]: baseline B2, a chain of sequential sub-predictors (the paper's
-//!   comparison [4], reconstructed).
+//!   comparison \[4\], reconstructed).
 //!
 //! All four are generic over the capacity `N` of their delay line of past commands
 //! ([`HOST_DELAY_CAPACITY`], [`BOARD_DELAY_CAPACITY`]), never allocate, run in f32 and are built
@@ -55,7 +55,7 @@
 //! # Default tracking gain
 //!
 //! [`DEFAULT_TRACKING_GAIN`] `K = diag(1.5, 1.5, 1.5)` 1/s (the paper gives no K; see the
-//! constant for the evidence).
+//! constant for the evidence). B2's stage gains: [`DEFAULT_STAGE_GAIN`].
 
 mod no_prediction;
 mod proposed;
@@ -89,10 +89,16 @@ pub const BOARD_DELAY_CAPACITY: usize = 256;
 /// The paper does not give K. With the predicted error `ε(t + τ) = e^(−Kτ) ε(t)` the ideal
 /// closed loop of [`PredictiveAdrc`] is `ė(t) = −K e^(−Kτ) e(t − τ)`, stable for every K > 0
 /// (`K e^(−Kτ) τ ≤ 1/e < π/2`), and its effective gain `K e^(−Kτ)` peaks at `K = 1/τ`;
-/// baseline B0 (`ė = −K e(t − τ)`) needs `K τ < π/2`. 1.5 1/s is fast relative to the paper's
-/// curves (periods 25 s and 40 s) and leaves B0 stable up to τ ≈ 1 s, so the baselines are not
-/// handicapped by the default. The closed-loop tests of this module run with it (proposed scheme
-/// at τ = 0.2 s with a constant disturbance; B2 at τ = 0.5 s on the paper's simulation curve).
+/// baseline B0 (`ė = −K e(t − τ)`) needs `K τ < π/2`.
+///
+/// Evidence (closed loops of the tests' plant, 200 Hz, 80 s, RMSE over the last 40 s): with the
+/// ESO's disturbance cancellation the proposed scheme's steady error hardly depends on K
+/// (0.1–0.6 mm for K = 0.5 … 3 at τ = 0.1 … 1 s on both paper curves), so K sets the speed of
+/// the transient; B1's steady error under a disturbance `F` is `F τ + F / K` and B0's error grows
+/// as `1/K` until `K τ` nears `π/2`. K = 1.5 1/s keeps B0 tracking at τ = 0.5 s (RMSE ≈ 1 cm on
+/// the simulation curve) and losing it at 1 s (≈ 0.5 m), while K = 2 makes B0 diverge at 1 s
+/// and K = 3 already at 0.5 s; smaller K only slows every controller. 1.5 is fast relative to the
+/// paper's curves (periods 25 s and 40 s) without handicapping the baselines.
 pub const DEFAULT_TRACKING_GAIN: [f32; 3] = [1.5, 1.5, 1.5];
 
 /// Everything a controller needs besides its reference.
@@ -633,5 +639,41 @@ mod tests {
         let mut c = ok;
         c.delay_samples = 256;
         assert!(PredictiveAdrc::<256>::new(&c, Reference::paper_experiment()).is_ok());
+    }
+
+    fn replay<C: TrackingController>(c: &mut C) -> std::vec::Vec<ControlOutput> {
+        let mut outs = std::vec::Vec::new();
+        let mut x = Vector3::new(2.1f32, -0.1, 1.4);
+        for k in 0..600 {
+            let t = k as f32 * TS;
+            // Every fifth measurement is missing: the controllers run on their prediction.
+            let y = if k % 5 == 4 { None } else { Some(x) };
+            let out = c.step(t, y.as_ref());
+            assert!(out.command.iter().all(|v| v.is_finite()), "step {k}");
+            assert!(out.pose_estimate.iter().all(|v| v.is_finite()), "step {k}");
+            x = crate::angle::integrate_body_velocity(&x, &out.applied, TS);
+            outs.push(out);
+        }
+        outs
+    }
+
+    fn check_reset_replays<C: TrackingController>(mut c: C) {
+        let start = Vector3::new(2.0, 0.0, 1.5);
+        c.reset(&start);
+        let first = replay(&mut c);
+        assert_eq!(first[0].pose_estimate, start);
+        c.reset(&start);
+        let second = replay(&mut c);
+        assert_eq!(first, second, "reset must clear every state");
+    }
+
+    #[test]
+    fn reset_clears_state_and_missing_measurements_are_handled() {
+        let cfg = config(ObserverDesign::paper_simulation(), 40);
+        let r = Reference::paper_simulation();
+        check_reset_replays(PredictiveAdrc::<64>::new(&cfg, r).unwrap());
+        check_reset_replays(AdrcNoPrediction::<64>::new(&cfg, r).unwrap());
+        check_reset_replays(StatePredictorController::<64>::new(&cfg, r).unwrap());
+        check_reset_replays(SubPredictorController::<64>::new(&cfg, r).unwrap());
     }
 }

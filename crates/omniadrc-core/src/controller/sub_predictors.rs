@@ -1,4 +1,4 @@
-//! Baseline B2: a chain of sequential sub-predictors (the paper's comparison [4],
+//! Baseline B2: a chain of sequential sub-predictors (the paper's comparison \[4\],
 //! reconstructed; spec `baselines.md` B2).
 
 use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};

@@ -171,9 +171,29 @@ impl CobsDecoder {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// Byte vectors of length `0..max` where about 40 % of the bytes are drawn from `special`
+    /// (cheap to generate, unlike a per-element `prop_oneof!`).
+    pub(crate) fn biased_bytes(
+        special: &'static [u8],
+        max: usize,
+    ) -> impl Strategy<Value = Vec<u8>> {
+        proptest::collection::vec(any::<u16>(), 0..max).prop_map(move |v| {
+            v.into_iter()
+                .map(|w| {
+                    let (sel, b) = ((w >> 8) as u8, w as u8);
+                    if sel < 102 {
+                        special[usize::from(sel) % special.len()]
+                    } else {
+                        b
+                    }
+                })
+                .collect()
+        })
+    }
 
     fn enc(input: &[u8]) -> Vec<u8> {
         let mut out = vec![0u8; max_encoded_len(input.len())];
@@ -232,7 +252,10 @@ mod tests {
         non_canonical.push(0x01);
         assert_eq!(dec(&non_canonical), Err(CobsError::NonCanonical));
         let mut small = [0u8; 1];
-        assert_eq!(decode(&[0x03, 1, 2], &mut small), Err(CobsError::OutputTooSmall));
+        assert_eq!(
+            decode(&[0x03, 1, 2], &mut small),
+            Err(CobsError::OutputTooSmall)
+        );
         assert_eq!(encode(&[1, 2], &mut small), Err(CobsError::OutputTooSmall));
     }
 
@@ -241,8 +264,7 @@ mod tests {
 
         #[test]
         fn round_trip_and_no_zero_in_encoding(
-            data in proptest::collection::vec(
-                prop_oneof![3 => Just(0u8), 1 => Just(0xFFu8), 6 => any::<u8>()], 0..800)
+            data in biased_bytes(&[0, 0, 0, 0xFF], 800)
         ) {
             let e = enc(&data);
             prop_assert!(e.len() <= max_encoded_len(data.len()));
@@ -253,11 +275,32 @@ mod tests {
         /// Decoding is injective: any accepted input is the canonical encoding of its output.
         #[test]
         fn accepted_inputs_are_canonical(
-            data in proptest::collection::vec(
-                prop_oneof![1 => Just(1u8), 1 => Just(0xFFu8), 1 => 1u8..=8, 5 => 1u8..=255], 0..600)
+            data in biased_bytes(&[1, 0xFF, 2, 3, 4, 5, 6, 7], 600)
+                .prop_map(|v| v.into_iter().map(|b| b.max(1)).collect::<Vec<u8>>())
         ) {
             if let Ok(raw) = dec(&data) {
                 prop_assert_eq!(enc(&raw), data);
+            }
+        }
+
+        /// The case that matters for line errors: a valid encoding with one byte changed (to
+        /// any non-zero value) is either rejected or the canonical encoding of another payload.
+        #[test]
+        fn mutated_encodings_are_rejected_or_canonical(
+            data in biased_bytes(&[0, 0, 0xFF], 400),
+            at in any::<prop::sample::Index>(),
+            value in 1u8..=255,
+        ) {
+            let mut e = enc(&data);
+            let i = at.index(e.len());
+            let changed = e[i] != value;
+            e[i] = value;
+            match dec(&e) {
+                Ok(raw) => {
+                    prop_assert_eq!(enc(&raw), e);
+                    prop_assert!(!changed || raw != data);
+                }
+                Err(err) => prop_assert!(changed && err != CobsError::OutputTooSmall),
             }
         }
 

@@ -111,7 +111,9 @@ fn write_payload(
 /// Writes the payload (version, type, body, CRC; no COBS) of a host message into `out`
 /// (≥ [`MAX_PAYLOAD`] bytes always suffices); returns its length.
 pub fn encode_host_payload(message: &HostMessage, out: &mut [u8]) -> Result<usize, ProtocolError> {
-    write_payload(message.message_type().code(), out, |w| write_host_body(message, w))
+    write_payload(message.message_type().code(), out, |w| {
+        write_host_body(message, w)
+    })
 }
 
 /// Writes the payload of a board message into `out`; returns its length.
@@ -119,7 +121,9 @@ pub fn encode_board_payload(
     message: &BoardMessage,
     out: &mut [u8],
 ) -> Result<usize, ProtocolError> {
-    write_payload(message.message_type().code(), out, |w| write_board_body(message, w))
+    write_payload(message.message_type().code(), out, |w| {
+        write_board_body(message, w)
+    })
 }
 
 /// COBS-encodes a payload into `out` followed by the `0x00` delimiter; returns the frame

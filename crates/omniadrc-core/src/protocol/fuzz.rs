@@ -25,10 +25,10 @@
 use super::cobs;
 use super::{
     decode_board, decode_board_frame, decode_host, decode_host_frame, encode_board,
-    encode_board_payload, encode_frame, encode_host, encode_host_payload, AckReason,
-    BoardConfig, BoardMessage, FrameDecoder, HeadingSpec, HostMessage, LinkCounters,
-    LissajousParams, MessageType, PoseSample, Telemetry, TrajectoryKind, HEADER_LEN, MAX_FRAME,
-    MAX_PAYLOAD, PROTOCOL_VERSION,
+    encode_board_payload, encode_frame, encode_host, encode_host_payload, AckReason, BoardConfig,
+    BoardMessage, FrameDecoder, HeadingSpec, HostMessage, LinkCounters, LissajousParams,
+    MessageType, PoseSample, Telemetry, TrajectoryKind, HEADER_LEN, MAX_FRAME, MAX_PAYLOAD,
+    PROTOCOL_VERSION,
 };
 use crate::protocol::crc::crc32;
 
@@ -83,8 +83,15 @@ impl FuzzRng {
     pub fn f32(&mut self) -> f32 {
         match self.below(8) {
             0 | 1 => f32::from_bits(self.next_u32()),
-            2 => [0.0, -0.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MIN_POSITIVE, 1e-45]
-                [self.below(7)],
+            2 => [
+                0.0,
+                -0.0,
+                f32::NAN,
+                f32::INFINITY,
+                f32::NEG_INFINITY,
+                f32::MIN_POSITIVE,
+                1e-45,
+            ][self.below(7)],
             _ => (self.next_u32() as f32 / u32::MAX as f32 - 0.5) * 20.0,
         }
     }
@@ -538,7 +545,11 @@ fn flip(bytes: &mut [u8], bit: usize) {
 
 fn case_corrupt(rng: &mut FuzzRng, out: &mut CaseOutcome, burst: bool) -> bool {
     let host = rng.one_in(2);
-    let (a, b, c) = (Any::random(rng, host), Any::random(rng, host), Any::random(rng, host));
+    let (a, b, c) = (
+        Any::random(rng, host),
+        Any::random(rng, host),
+        Any::random(rng, host),
+    );
     let mut fa = a.frame();
     let bits = fa.len * 8;
     if burst {
@@ -607,7 +618,11 @@ fn case_garbage(rng: &mut FuzzRng, out: &mut CaseOutcome) -> bool {
         }
     }
     let garbage_ends_clean = s.len == start || s.as_slice().last() == Some(&0);
-    let (b, c, d) = (Any::random(rng, host), Any::random(rng, host), Any::random(rng, host));
+    let (b, c, d) = (
+        Any::random(rng, host),
+        Any::random(rng, host),
+        Any::random(rng, host),
+    );
     s.extend(b.frame().as_slice());
     s.extend(c.frame().as_slice());
     s.extend(d.frame().as_slice());
@@ -646,12 +661,18 @@ fn case_overflow(rng: &mut FuzzRng, out: &mut CaseOutcome) -> bool {
     let mut accepted = 0;
     for &byte in s.as_slice() {
         let ev = if host {
-            decoder.push_host(byte).map(|r| r.map(|m| Any::Host(m).payload()))
+            decoder
+                .push_host(byte)
+                .map(|r| r.map(|m| Any::Host(m).payload()))
         } else {
-            decoder.push_board(byte).map(|r| r.map(|m| Any::Board(m).payload()))
+            decoder
+                .push_board(byte)
+                .map(|r| r.map(|m| Any::Board(m).payload()))
         };
         match ev {
-            Some(Err(r)) if matches!(r.error, super::ProtocolError::Overflow { .. }) => overflows += 1,
+            Some(Err(r)) if matches!(r.error, super::ProtocolError::Overflow { .. }) => {
+                overflows += 1
+            }
             Some(Err(_)) => return false,
             Some(Ok(p)) if p == b.payload() => accepted += 1,
             Some(Ok(_)) => return false,
@@ -714,7 +735,11 @@ fn random_payload(rng: &mut FuzzRng, buf: &mut [u8; MAX_PAYLOAD + 16]) -> usize 
         Some(t) if !rng.one_in(4) => t.body_len(),
         _ => rng.below(MAX_PAYLOAD - 6 + 1),
     };
-    buf[0] = if rng.one_in(16) { rng.byte() } else { PROTOCOL_VERSION };
+    buf[0] = if rng.one_in(16) {
+        rng.byte()
+    } else {
+        PROTOCOL_VERSION
+    };
     buf[1] = code;
     for b in &mut buf[HEADER_LEN..HEADER_LEN + body_len] {
         *b = match rng.below(4) {
@@ -744,11 +769,13 @@ fn check_payload(payload: &[u8]) -> bool {
     let bd = decode_board(payload);
     let hf = decode_host_frame(&framed[..fl]);
     let bf = decode_board_frame(&framed[..fl]);
-    let same = |a: &Result<Any, super::ProtocolError>, b: &Result<Any, super::ProtocolError>| match (a, b) {
-        (Ok(x), Ok(y)) => x.payload() == y.payload(),
-        (Err(x), Err(y)) => x == y,
-        _ => false,
-    };
+    let same =
+        |a: &Result<Any, super::ProtocolError>, b: &Result<Any, super::ProtocolError>| match (a, b)
+        {
+            (Ok(x), Ok(y)) => x.payload() == y.payload(),
+            (Err(x), Err(y)) => x == y,
+            _ => false,
+        };
     let h = h.map(Any::Host);
     let bd = bd.map(Any::Board);
     let canonical = |r: &Result<Any, super::ProtocolError>| match r {
@@ -757,7 +784,11 @@ fn check_payload(payload: &[u8]) -> bool {
     };
     // A payload is never both a host and a board message.
     let exclusive = !(h.is_ok() && bd.is_ok());
-    same(&h, &hf.map(Any::Host)) && same(&bd, &bf.map(Any::Board)) && canonical(&h) && canonical(&bd) && exclusive
+    same(&h, &hf.map(Any::Host))
+        && same(&bd, &bf.map(Any::Board))
+        && canonical(&h)
+        && canonical(&bd)
+        && exclusive
 }
 
 fn case_random_payload(rng: &mut FuzzRng) -> bool {
@@ -778,7 +809,11 @@ fn case_command(rng: &mut FuzzRng) -> bool {
     let mut p = Any::Host(m).payload();
     let n = p.len - 4;
     let at = HEADER_LEN + rng.below(n - HEADER_LEN);
-    p.bytes[at] = if rng.one_in(2) { rng.byte() } else { rng.below(4) as u8 };
+    p.bytes[at] = if rng.one_in(2) {
+        rng.byte()
+    } else {
+        rng.below(4) as u8
+    };
     let crc = crc32(&p.bytes[..n]).to_le_bytes();
     p.bytes[n..n + 4].copy_from_slice(&crc);
     let mut framed = [0u8; MAX_FRAME];
@@ -794,9 +829,7 @@ fn case_command(rng: &mut FuzzRng) -> bool {
     }
     let cmd_seq = u16::from_le_bytes([p.bytes[2], p.bytes[3]]);
     match result {
-        Some(Ok(got)) => {
-            Any::Host(got).payload() == p && got.cmd_seq() == Some(cmd_seq)
-        }
+        Some(Ok(got)) => Any::Host(got).payload() == p && got.cmd_seq() == Some(cmd_seq),
         Some(Err(r)) => {
             r.cmd_seq == Some(cmd_seq)
                 && AckReason::for_error(&r.error) == AckReason::BadField
@@ -828,14 +861,18 @@ fn case_interleaved(rng: &mut FuzzRng, out: &mut CaseOutcome) -> bool {
         if host {
             for r in decoder.host_messages(part) {
                 match r {
-                    Ok(m) if next < count && Any::Host(m).payload() == msgs[next].payload() => next += 1,
+                    Ok(m) if next < count && Any::Host(m).payload() == msgs[next].payload() => {
+                        next += 1
+                    }
                     _ => ok = false,
                 }
             }
         } else {
             for r in decoder.board_messages(part) {
                 match r {
-                    Ok(m) if next < count && Any::Board(m).payload() == msgs[next].payload() => next += 1,
+                    Ok(m) if next < count && Any::Board(m).payload() == msgs[next].payload() => {
+                        next += 1
+                    }
                     _ => ok = false,
                 }
             }

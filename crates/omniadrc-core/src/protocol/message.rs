@@ -546,7 +546,11 @@ impl BoardConfig {
     /// ([`AckReason::DelayTooLong`]). The core's constructors stay authoritative (they check
     /// more, e.g. the discretisation); a board maps their errors to
     /// [`AckReason::InvalidConfig`].
-    pub fn check(&self, delay_capacity: usize, max_extended_states: usize) -> Result<(), AckReason> {
+    pub fn check(
+        &self,
+        delay_capacity: usize,
+        max_extended_states: usize,
+    ) -> Result<(), AckReason> {
         let positive = |v: f32| v.is_finite() && v > 0.0;
         let all_positive = [
             self.sample_time,
@@ -576,7 +580,8 @@ impl BoardConfig {
         let codes_ok = self.discretization <= discretization_code::EULER
             && self.controller <= controller_code::SUB_PREDICTOR
             && (self.controller == controller_code::SUB_PREDICTOR) == (self.predictor_stages > 0);
-        let p_ok = self.extended_states >= 1 && usize::from(self.extended_states) <= max_extended_states;
+        let p_ok =
+            self.extended_states >= 1 && usize::from(self.extended_states) <= max_extended_states;
         if !(all_positive
             && all_finite
             && codes_ok
@@ -748,9 +753,9 @@ pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
             w.bool(p.valid);
         }
         HostMessage::Heartbeat { seq } => w.u32(*seq),
-        HostMessage::Arm { cmd_seq } | HostMessage::Disarm { cmd_seq } | HostMessage::Stop { cmd_seq } => {
-            w.u16(*cmd_seq)
-        }
+        HostMessage::Arm { cmd_seq }
+        | HostMessage::Disarm { cmd_seq }
+        | HostMessage::Stop { cmd_seq } => w.u16(*cmd_seq),
         HostMessage::StartTrajectory {
             cmd_seq,
             kind,
@@ -764,7 +769,8 @@ pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
                 TrajectoryKind::PaperExperiment => (TRAJ_PAPER_EXPERIMENT, HEADING_FIXED),
                 TrajectoryKind::PaperSimulation => (TRAJ_PAPER_SIMULATION, HEADING_FIXED),
                 TrajectoryKind::Lissajous(l) => {
-                    params[..8].copy_from_slice(&[l.cx, l.cy, l.ax, l.ay, l.wx, l.wy, l.phx, l.phy]);
+                    params[..8]
+                        .copy_from_slice(&[l.cx, l.cy, l.ax, l.ay, l.wx, l.wy, l.phx, l.phy]);
                     match l.heading {
                         HeadingSpec::Fixed(psi) => {
                             params[8] = psi;

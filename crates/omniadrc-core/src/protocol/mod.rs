@@ -222,11 +222,17 @@ impl core::fmt::Display for ProtocolError {
     fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
         match self {
             Self::BufferTooSmall { needed, available } => {
-                write!(f, "buffer too small: {needed} bytes needed, {available} given")
+                write!(
+                    f,
+                    "buffer too small: {needed} bytes needed, {available} given"
+                )
             }
             Self::Cobs(e) => write!(f, "bad frame: {e}"),
             Self::Overflow { capacity } => {
-                write!(f, "frame longer than the decoder's {capacity}-byte capacity")
+                write!(
+                    f,
+                    "frame longer than the decoder's {capacity}-byte capacity"
+                )
             }
             Self::TooShort { len } => {
                 write!(f, "payload of {len} bytes is shorter than {MIN_PAYLOAD}")
@@ -235,12 +241,14 @@ impl core::fmt::Display for ProtocolError {
                 f,
                 "CRC mismatch: frame says {received:#010x}, computed {computed:#010x}"
             ),
-            Self::BadVersion { version } => write!(
-                f,
-                "protocol version {version}, expected {PROTOCOL_VERSION}"
-            ),
+            Self::BadVersion { version } => {
+                write!(f, "protocol version {version}, expected {PROTOCOL_VERSION}")
+            }
             Self::UnknownType { message_type } => {
-                write!(f, "unknown message type {message_type:#04x} for this direction")
+                write!(
+                    f,
+                    "unknown message type {message_type:#04x} for this direction"
+                )
             }
             Self::BadLength {
                 message_type,

@@ -1,6 +1,7 @@
 //! Tests of the protocol as a whole: golden vectors, layout, round trips, corruption,
 //! resynchronisation, and a short run of the fuzz campaign.
 
+use super::cobs::tests::biased_bytes;
 use super::fuzz::{fuzz_decoder, fuzz_one, FuzzCase, FuzzRng};
 use super::*;
 use proptest::prelude::*;
@@ -185,7 +186,10 @@ fn documented_offsets() {
     assert_eq!(&body[110..114], &0xAABB_CCDDu32.to_le_bytes());
 
     let c = sample_config();
-    let p = host_payload(&HostMessage::SetConfig { cmd_seq: 9, config: c });
+    let p = host_payload(&HostMessage::SetConfig {
+        cmd_seq: 9,
+        config: c,
+    });
     let body = &p[2..p.len() - 4];
     assert_eq!(&body[2..4], &40u16.to_le_bytes());
     assert_eq!(body[4], 5);
@@ -217,7 +221,10 @@ fn documented_offsets() {
     assert_eq!(&body[2..10], &0x1122_3344_5566_7788u64.to_le_bytes());
     assert_eq!((body[10], body[11]), (2, 0));
     for i in 0..9 {
-        assert_eq!(&body[12 + 4 * i..16 + 4 * i], &((i + 1) as f32).to_le_bytes());
+        assert_eq!(
+            &body[12 + 4 * i..16 + 4 * i],
+            &((i + 1) as f32).to_le_bytes()
+        );
     }
     assert_eq!(body[48], 1);
     assert_eq!(&body[49..53], &0.5f32.to_le_bytes());
@@ -240,11 +247,17 @@ fn each_error_kind_is_reported_and_counted() {
     let mut v2 = good.clone();
     v2[0] = 2;
     let v2 = with_crc(v2);
-    assert_eq!(decode_host(&v2), Err(ProtocolError::BadVersion { version: 2 }));
+    assert_eq!(
+        decode_host(&v2),
+        Err(ProtocolError::BadVersion { version: 2 })
+    );
     // Same change without fixing the CRC: a CRC error, not a version error.
     let mut v2bad = good.clone();
     v2bad[0] = 2;
-    assert!(matches!(decode_host(&v2bad), Err(ProtocolError::Crc { .. })));
+    assert!(matches!(
+        decode_host(&v2bad),
+        Err(ProtocolError::Crc { .. })
+    ));
     // Board type sent to the board.
     let mut wrong = good.clone();
     wrong[1] = MessageType::Ack.code();
@@ -253,15 +266,25 @@ fn each_error_kind_is_reported_and_counted() {
         decode_host(&wrong),
         Err(ProtocolError::UnknownType { message_type: 0x83 })
     );
-    assert!(matches!(decode_board(&good), Err(ProtocolError::UnknownType { message_type: 0x10 })));
+    assert!(matches!(
+        decode_board(&good),
+        Err(ProtocolError::UnknownType { message_type: 0x10 })
+    ));
     // Too short and bad length.
-    assert_eq!(decode_host(&good[..5]), Err(ProtocolError::TooShort { len: 5 }));
+    assert_eq!(
+        decode_host(&good[..5]),
+        Err(ProtocolError::TooShort { len: 5 })
+    );
     let mut long = good.clone();
     long.insert(4, 0xAA);
     let long = with_crc(long);
     assert_eq!(
         decode_host(&long),
-        Err(ProtocolError::BadLength { message_type: 0x10, expected: 2, actual: 3 })
+        Err(ProtocolError::BadLength {
+            message_type: 0x10,
+            expected: 2,
+            actual: 3
+        })
     );
     // Bad fields: bool = 2, unknown kind, heading tangent on a constant, non-zero unused slot,
     // unknown ack reason.
@@ -277,11 +300,18 @@ fn each_error_kind_is_reported_and_counted() {
     p[2 + 24] = 2;
     assert_eq!(
         decode_host(&with_crc(p)),
-        Err(ProtocolError::BadField { message_type: 0x01, offset: 24 })
+        Err(ProtocolError::BadField {
+            message_type: 0x01,
+            offset: 24
+        })
     );
     let start = host_payload(&HostMessage::StartTrajectory {
         cmd_seq: 1,
-        kind: TrajectoryKind::Constant { x: 1.0, y: 2.0, psi: 3.0 },
+        kind: TrajectoryKind::Constant {
+            x: 1.0,
+            y: 2.0,
+            psi: 3.0,
+        },
         start_time_us: 0,
         initial_estimate: None,
     });
@@ -290,16 +320,26 @@ fn each_error_kind_is_reported_and_counted() {
         p[2 + offset] = value;
         assert_eq!(
             decode_host(&with_crc(p)),
-            Err(ProtocolError::BadField { message_type: 0x12, offset }),
+            Err(ProtocolError::BadField {
+                message_type: 0x12,
+                offset
+            }),
             "offset {offset}"
         );
     }
-    let ack = board_payload(&BoardMessage::Ack { cmd_seq: 1, accepted: true, reason: AckReason::Ok });
+    let ack = board_payload(&BoardMessage::Ack {
+        cmd_seq: 1,
+        accepted: true,
+        reason: AckReason::Ok,
+    });
     let mut p = ack.clone();
     p[2 + 3] = 14;
     assert_eq!(
         decode_board(&with_crc(p)),
-        Err(ProtocolError::BadField { message_type: 0x83, offset: 3 })
+        Err(ProtocolError::BadField {
+            message_type: 0x83,
+            offset: 3
+        })
     );
 
     // Through the stream decoder: each lands in its counter, a command keeps its cmd_seq.
@@ -345,7 +385,11 @@ fn each_error_kind_is_reported_and_counted() {
 fn frames_counter_counts_verified_frames() {
     // Verified frames = passed COBS, length, CRC, version (type/length/field come later).
     let mut stream = host_frame(&arm(1));
-    stream.extend(board_frame(&BoardMessage::HeartbeatEcho { seq: 1, board_time_us: 2, state_flags: 0 }));
+    stream.extend(board_frame(&BoardMessage::HeartbeatEcho {
+        seq: 1,
+        board_time_us: 2,
+        state_flags: 0,
+    }));
     let (ok, bad, c) = stream_host(&stream);
     assert_eq!((ok.len(), bad.len(), c.frames, c.type_errors), (1, 1, 2, 1));
 }
@@ -381,14 +425,24 @@ fn small_decoder_overflows_and_recovers() {
         counters: LinkCounters::default(),
         step_cost: 0,
     });
-    let ack = BoardMessage::Ack { cmd_seq: 4, accepted: true, reason: AckReason::Ok };
+    let ack = BoardMessage::Ack {
+        cmd_seq: 4,
+        accepted: true,
+        reason: AckReason::Ok,
+    };
     let mut s = board_frame(&telemetry);
     let tl = s.len();
     s.extend(board_frame(&ack));
     let mut d = FrameDecoder::<16>::new();
     let events: Vec<_> = d.board_messages(&s).collect();
     assert_eq!(events.len(), 2);
-    assert!(matches!(events[0], Err(Rejection { error: ProtocolError::Overflow { capacity: 16 }, .. })));
+    assert!(matches!(
+        events[0],
+        Err(Rejection {
+            error: ProtocolError::Overflow { capacity: 16 },
+            ..
+        })
+    ));
     assert_eq!(events[1], Ok(ack));
     assert_eq!(d.counters().overflow_errors, 1);
     assert_eq!(d.counters().dropped_bytes as usize, tl - 1);
@@ -413,10 +467,19 @@ fn reset_drops_a_partial_frame() {
 
 #[test]
 fn buffers_too_small_are_errors() {
-    let m = HostMessage::SetConfig { cmd_seq: 1, config: sample_config() };
+    let m = HostMessage::SetConfig {
+        cmd_seq: 1,
+        config: sample_config(),
+    };
     let mut small = [0u8; 20];
-    assert!(matches!(encode_host(&m, &mut small), Err(ProtocolError::BufferTooSmall { .. })));
-    assert!(matches!(encode_host_payload(&m, &mut small), Err(ProtocolError::BufferTooSmall { .. })));
+    assert!(matches!(
+        encode_host(&m, &mut small),
+        Err(ProtocolError::BufferTooSmall { .. })
+    ));
+    assert!(matches!(
+        encode_host_payload(&m, &mut small),
+        Err(ProtocolError::BufferTooSmall { .. })
+    ));
     let mut exact = [0u8; SET_CONFIG_BODY_LEN + 8];
     assert_eq!(encode_host(&m, &mut exact), Ok(SET_CONFIG_BODY_LEN + 8));
 }
@@ -459,9 +522,18 @@ fn ack_reason_codes_are_dense_and_round_trip() {
 
 #[test]
 fn errors_display() {
-    let e = ProtocolError::BadLength { message_type: 0x10, expected: 2, actual: 3 };
-    assert_eq!(e.to_string(), "message type 0x10: body of 3 bytes, expected 2");
-    assert!(ProtocolError::Cobs(cobs::CobsError::Truncated).to_string().contains("COBS"));
+    let e = ProtocolError::BadLength {
+        message_type: 0x10,
+        expected: 2,
+        actual: 3,
+    };
+    assert_eq!(
+        e.to_string(),
+        "message type 0x10: body of 3 bytes, expected 2"
+    );
+    assert!(ProtocolError::Cobs(cobs::CobsError::Truncated)
+        .to_string()
+        .contains("COBS"));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -517,8 +589,7 @@ proptest! {
     /// Any byte stream, through decoders of three capacities: no panic, every event counted.
     #[test]
     fn arbitrary_streams_never_panic(
-        bytes in proptest::collection::vec(
-            prop_oneof![1 => Just(0u8), 1 => 1u8..4, 6 => any::<u8>()], 0..2000)
+        bytes in biased_bytes(&[0, 0, 1, 2, 3], 2000)
     ) {
         let mut a = PayloadDecoder::new();
         let mut b = FrameDecoder::<8>::new();
@@ -538,8 +609,7 @@ proptest! {
 
     #[test]
     fn stream_and_one_shot_cobs_agree(
-        data in proptest::collection::vec(
-            prop_oneof![1 => Just(1u8), 1 => Just(0xFFu8), 1 => 1u8..=8, 5 => any::<u8>()], 0..700)
+        data in biased_bytes(&[1, 0xFF, 2, 3, 4, 5, 6, 7, 8], 700)
     ) {
         prop_assert!(fuzz::cobs_agree(&data));
     }
@@ -603,7 +673,7 @@ proptest! {
         let bits = fa.len() * 8;
         let start = start.index(bits - len + 1);
         for i in 0..len {
-            if i == 0 || i == len - 1 || (inner >> i % 32) & 1 == 1 {
+            if i == 0 || i == len - 1 || (inner >> (i % 32)) & 1 == 1 {
                 let bit = start + i;
                 fa[bit / 8] ^= 1 << (bit % 8);
             }
@@ -624,8 +694,7 @@ proptest! {
     /// Garbage, then frames: every frame that starts after a delimiter is recovered.
     #[test]
     fn frames_after_garbage_are_recovered(
-        garbage in proptest::collection::vec(
-            prop_oneof![1 => Just(0u8), 8 => any::<u8>()], 0..400),
+        garbage in biased_bytes(&[0, 1, 2, 0xFF], 400),
         msgs in proptest::collection::vec(host_msg(), 1..5),
     ) {
         let mut s = garbage.clone();

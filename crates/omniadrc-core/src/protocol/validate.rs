@@ -156,37 +156,91 @@ mod tests {
     #[test]
     fn field_checks() {
         let l = PoseLimits::DEFAULT;
-        assert_eq!(validate_pose(&pose(0, 0, 1.0, -2.0, 3.0, true), &l), Ok(PoseUse::Measured));
-        assert_eq!(validate_pose(&pose(0, 0, 100.0, -100.0, -1000.0, true), &l), Ok(PoseUse::Measured));
+        assert_eq!(
+            validate_pose(&pose(0, 0, 1.0, -2.0, 3.0, true), &l),
+            Ok(PoseUse::Measured)
+        );
+        assert_eq!(
+            validate_pose(&pose(0, 0, 100.0, -100.0, -1000.0, true), &l),
+            Ok(PoseUse::Measured)
+        );
         for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
-            assert_eq!(validate_pose(&pose(0, 0, bad, 0.0, 0.0, true), &l), Err(PoseRejection::NonFinite));
-            assert_eq!(validate_pose(&pose(0, 0, 0.0, bad, 0.0, true), &l), Err(PoseRejection::NonFinite));
-            assert_eq!(validate_pose(&pose(0, 0, 0.0, 0.0, bad, true), &l), Err(PoseRejection::NonFinite));
+            assert_eq!(
+                validate_pose(&pose(0, 0, bad, 0.0, 0.0, true), &l),
+                Err(PoseRejection::NonFinite)
+            );
+            assert_eq!(
+                validate_pose(&pose(0, 0, 0.0, bad, 0.0, true), &l),
+                Err(PoseRejection::NonFinite)
+            );
+            assert_eq!(
+                validate_pose(&pose(0, 0, 0.0, 0.0, bad, true), &l),
+                Err(PoseRejection::NonFinite)
+            );
             // Occluded samples are not looked at.
-            assert_eq!(validate_pose(&pose(0, 0, bad, bad, bad, false), &l), Ok(PoseUse::Occluded));
+            assert_eq!(
+                validate_pose(&pose(0, 0, bad, bad, bad, false), &l),
+                Ok(PoseUse::Occluded)
+            );
         }
-        assert_eq!(validate_pose(&pose(0, 0, 100.5, 0.0, 0.0, true), &l), Err(PoseRejection::OutOfRange));
-        assert_eq!(validate_pose(&pose(0, 0, 0.0, -101.0, 0.0, true), &l), Err(PoseRejection::OutOfRange));
-        assert_eq!(validate_pose(&pose(0, 0, 0.0, 0.0, 1001.0, true), &l), Err(PoseRejection::OutOfRange));
+        assert_eq!(
+            validate_pose(&pose(0, 0, 100.5, 0.0, 0.0, true), &l),
+            Err(PoseRejection::OutOfRange)
+        );
+        assert_eq!(
+            validate_pose(&pose(0, 0, 0.0, -101.0, 0.0, true), &l),
+            Err(PoseRejection::OutOfRange)
+        );
+        assert_eq!(
+            validate_pose(&pose(0, 0, 0.0, 0.0, 1001.0, true), &l),
+            Err(PoseRejection::OutOfRange)
+        );
     }
 
     #[test]
     fn gate_orders_and_does_not_advance_on_rejection() {
         let mut g = PoseGate::new(PoseLimits::DEFAULT);
-        assert_eq!(g.check(&pose(10, 1000, 0.0, 0.0, 0.0, true)), Ok(PoseUse::Measured));
-        assert_eq!(g.check(&pose(10, 1000, 0.0, 0.0, 0.0, true)), Err(PoseRejection::Duplicate));
-        assert_eq!(g.check(&pose(9, 1100, 0.0, 0.0, 0.0, true)), Err(PoseRejection::Older));
-        assert_eq!(g.check(&pose(11, 999, 0.0, 0.0, 0.0, true)), Err(PoseRejection::Older));
+        assert_eq!(
+            g.check(&pose(10, 1000, 0.0, 0.0, 0.0, true)),
+            Ok(PoseUse::Measured)
+        );
+        assert_eq!(
+            g.check(&pose(10, 1000, 0.0, 0.0, 0.0, true)),
+            Err(PoseRejection::Duplicate)
+        );
+        assert_eq!(
+            g.check(&pose(9, 1100, 0.0, 0.0, 0.0, true)),
+            Err(PoseRejection::Older)
+        );
+        assert_eq!(
+            g.check(&pose(11, 999, 0.0, 0.0, 0.0, true)),
+            Err(PoseRejection::Older)
+        );
         // A rejected field error does not advance the gate: seq 12 is still usable after.
-        assert_eq!(g.check(&pose(12, 1200, f32::NAN, 0.0, 0.0, true)), Err(PoseRejection::NonFinite));
+        assert_eq!(
+            g.check(&pose(12, 1200, f32::NAN, 0.0, 0.0, true)),
+            Err(PoseRejection::NonFinite)
+        );
         assert_eq!(g.last(), Some((10, 1000)));
-        assert_eq!(g.check(&pose(12, 1200, 0.1, 0.0, 0.0, true)), Ok(PoseUse::Measured));
-        assert_eq!(g.check(&pose(13, 1205, f32::NAN, 0.0, 0.0, false)), Ok(PoseUse::Occluded));
-        assert_eq!(g.check(&pose(13, 1210, 0.0, 0.0, 0.0, true)), Err(PoseRejection::Duplicate));
+        assert_eq!(
+            g.check(&pose(12, 1200, 0.1, 0.0, 0.0, true)),
+            Ok(PoseUse::Measured)
+        );
+        assert_eq!(
+            g.check(&pose(13, 1205, f32::NAN, 0.0, 0.0, false)),
+            Ok(PoseUse::Occluded)
+        );
+        assert_eq!(
+            g.check(&pose(13, 1210, 0.0, 0.0, 0.0, true)),
+            Err(PoseRejection::Duplicate)
+        );
         assert!(PoseRejection::Duplicate.is_stale() && PoseRejection::Older.is_stale());
         assert!(!PoseRejection::NonFinite.is_stale() && !PoseRejection::OutOfRange.is_stale());
         g.reset();
-        assert_eq!(g.check(&pose(0, 0, 0.0, 0.0, 0.0, true)), Ok(PoseUse::Measured));
+        assert_eq!(
+            g.check(&pose(0, 0, 0.0, 0.0, 0.0, true)),
+            Ok(PoseUse::Measured)
+        );
     }
 
     proptest! {

@@ -1,0 +1,152 @@
+//! Step-cost benchmark image for the emulator: drives the real firmware state machine
+//! ([`App`], the same code as the `omniadrc` image) with protocol frames built on the chip
+//! (SetConfig, a pose, Arm, StartTrajectory, then poses), and reports the `step_cost` of the
+//! control steps: instructions per step when QEMU runs with `-icount shift=0`
+//! (`scripts/firmware.sh bench`). The configuration is the paper's experiment (τ = 0.2 s,
+//! exact discretisation) with p = 3 and p = 5; the poses follow the reference, so the cost is
+//! that of a tracking robot. Prints `fw_instructions_per_step_p3: N`,
+//! `fw_instructions_per_step_p5: N`, `fw_instructions_per_step: N` (p = 5, the mean) and the
+//! largest step, then exits QEMU with 0.
+#![no_std]
+#![no_main]
+
+use core::fmt::Write;
+
+use cortex_m_rt::entry;
+use omniadrc_core::protocol::{
+    controller_code, discretization_code, encode_host, BoardConfig, HostMessage, PoseSample,
+    TrajectoryKind, MAX_FRAME,
+};
+use omniadrc_core::reference::Reference;
+use omniadrc_firmware::app::App;
+use omniadrc_firmware::board::{semihosting, ActiveBoard, Board, StaticSlot};
+
+/// Control steps measured per configuration (after the warm-up).
+const STEPS: u32 = 2_000;
+/// Steps run before measuring (the delay line fills, the observer settles).
+const WARM_UP: u32 = 200;
+/// Sample time, s.
+const TS: f32 = 0.005;
+
+static APP_P3: StaticSlot<App> = StaticSlot::new();
+static APP_P5: StaticSlot<App> = StaticSlot::new();
+
+fn config(p: u8) -> BoardConfig {
+    let (damping, wn, pd) = if p == 3 {
+        (1.5, 5.0, 130.0)
+    } else {
+        (1.0, 2.0, 20.0)
+    };
+    BoardConfig {
+        delay_samples: 40,
+        extended_states: p,
+        discretization: discretization_code::EXACT,
+        controller: controller_code::PREDICTIVE_ADRC,
+        predictor_stages: 0,
+        sample_time: TS,
+        damping,
+        natural_frequency: wn,
+        extra_pole: pd,
+        tracking_gain: [1.5; 3],
+        max_vx: 0.4,
+        max_vy: 0.4,
+        max_w: 3.5,
+        max_wheel_speed: 0.0,
+        wheel_radius: 0.05,
+        base_radius: 0.15,
+        wheel_angle: core::f32::consts::FRAC_PI_6,
+        speed_kp: 0.0,
+        speed_ki: 0.0,
+        speed_ff: 0.05,
+        telemetry_divider: 1,
+    }
+}
+
+fn feed(app: &mut App, board: &mut ActiveBoard, message: &HostMessage) {
+    let mut frame = [0u8; MAX_FRAME];
+    if let Ok(n) = encode_host(message, &mut frame) {
+        for &b in &frame[..n] {
+            app.receive(board, b);
+        }
+    }
+}
+
+/// Runs one configuration; (mean, max) step cost over the measured steps.
+fn run(app: &mut App, board: &mut ActiveBoard, p: u8) -> (u32, u32) {
+    let reference = Reference::paper_experiment();
+    let mut seq = 0u32;
+    let pose = |seq: &mut u32, k: u32| {
+        *seq += 1;
+        let r = reference.sample(k as f32 * TS).pose;
+        HostMessage::Pose(PoseSample {
+            seq: *seq,
+            host_time_us: u64::from(k) * 5_000,
+            x: r.x + 0.002,
+            y: r.y - 0.001,
+            psi: r.z,
+            valid: true,
+        })
+    };
+    feed(
+        app,
+        board,
+        &HostMessage::SetConfig {
+            cmd_seq: 1,
+            config: config(p),
+        },
+    );
+    let first = pose(&mut seq, 0);
+    feed(app, board, &first);
+    feed(app, board, &HostMessage::Arm { cmd_seq: 2 });
+    feed(
+        app,
+        board,
+        &HostMessage::StartTrajectory {
+            cmd_seq: 3,
+            kind: TrajectoryKind::PaperExperiment,
+            start_time_us: 0,
+            initial_estimate: Some([0.5, 0.0, 0.0]),
+        },
+    );
+    let (mut sum, mut max) = (0u64, 0u32);
+    for k in 1..=WARM_UP + STEPS {
+        let m = pose(&mut seq, k);
+        feed(app, board, &m);
+        let status = app.status();
+        if !status.running {
+            let _ = writeln!(
+                semihosting::Console,
+                "step_bench: p = {p} not running at k = {k}"
+            );
+            ActiveBoard::exit(1);
+        }
+        if k > WARM_UP {
+            sum += u64::from(status.last_step_cost);
+            max = max.max(status.last_step_cost);
+        }
+    }
+    ((sum / u64::from(STEPS)) as u32, max)
+}
+
+#[entry]
+fn main() -> ! {
+    let mut board = ActiveBoard::init();
+    let mut out = semihosting::Console;
+    let _ = writeln!(
+        out,
+        "step_bench: {} steps per configuration, paper experiment, tau = 0.2 s (run under -icount shift=0)",
+        STEPS
+    );
+    let app3 = APP_P3.put(App::new());
+    app3.start(&mut board);
+    let (mean3, max3) = run(app3, &mut board, 3);
+    let app5 = APP_P5.put(App::new());
+    app5.start(&mut board);
+    let (mean5, max5) = run(app5, &mut board, 5);
+    let _ = writeln!(out, "fw_instructions_per_step_p3: {mean3}");
+    let _ = writeln!(out, "fw_instructions_per_step_p3_max: {max3}");
+    let _ = writeln!(out, "fw_instructions_per_step_p5: {mean5}");
+    let _ = writeln!(out, "fw_instructions_per_step_p5_max: {max5}");
+    let _ = writeln!(out, "fw_instructions_per_step: {mean5}");
+    ActiveBoard::exit(0)
+}

@@ -1,0 +1,429 @@
+#!/usr/bin/env python3
+"""End-to-end check of the firmware's emulator image through its link UART.
+
+Boots ``firmware/out/emulator/omniadrc.elf`` in QEMU (netduinoplus2, USART1 on a loopback TCP
+port), speaks the wire protocol with the core's own encoder/decoder (``omniadrc._native``, the
+pyo3 module: no second implementation of the format) and checks the firmware's behaviour:
+acknowledgements and refusal reasons, one telemetry per pose, the imposed delay (``applied`` is
+the command of ``delay_samples`` steps earlier), the closed loop through a kinematic plant,
+pose gating (duplicates, NaN), CRC errors and resynchronisation, and the link-loss rules on the
+pose-timestamp clock (50 ms → zero command, 150 ms → disarmed).
+
+    python firmware/tools/emulator_check.py [--image ELF] [--steps N]
+
+Prints ``PASS``/``FAIL`` lines and ``N passed, N failed``; exits 0 when all passed. The plant
+here is a test oracle (forward Euler of ξ̇ = R(ψ) U), not control code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "python"))
+
+try:
+    from omniadrc import _native as native
+except ImportError as error:  # pragma: no cover - environment problem, not a test result
+    sys.exit(f"emulator_check: the native module is not built ({error}); run `make develop`")
+
+TS = 0.005
+DELAY = 40
+ARMED, RUNNING, LINK_OK, ZERO_COMMAND = 1 << 0, 1 << 1, 1 << 2, 1 << 3
+LINK_LOST_DISARMED, EMULATOR, STEP_COST_INSTRUCTIONS = 1 << 8, 1 << 10, 1 << 12
+
+
+def paper_config(**changes: object) -> dict:
+    config = {
+        "delay_samples": DELAY,
+        "extended_states": 5,
+        "discretization": "exact",
+        "controller": "proposed",
+        "predictor_stages": 0,
+        "sample_time": TS,
+        "damping": 1.0,
+        "natural_frequency": 2.0,
+        "extra_pole": 20.0,
+        "tracking_gain": [1.5, 1.5, 1.5],
+        "max_vx": 0.4,
+        "max_vy": 0.4,
+        "max_w": 3.5,
+        "max_wheel_speed": 0.0,
+        "wheel_radius": 0.05,
+        "base_radius": 0.15,
+        "wheel_angle": math.pi / 6,
+        "speed_kp": 0.0,
+        "speed_ki": 0.0,
+        "speed_ff": 0.05,
+        "telemetry_divider": 1,
+    }
+    config.update(changes)
+    return config
+
+
+class Link:
+    """Frames over the emulator's TCP serial port."""
+
+    def __init__(self, port: int) -> None:
+        deadline = time.monotonic() + 10
+        while True:
+            try:
+                self.sock = socket.create_connection(("127.0.0.1", port), timeout=5)
+                self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+        self.decoder = native.FrameDecoder("board")
+        self.pending: list[dict] = []
+        self.cmd_seq = 0
+        self.seq = 0
+        self.time_us = 0
+
+    def send(self, message: dict) -> None:
+        self.sock.sendall(native.encode_host(message))
+
+    def receive(self, timeout: float = 2.0) -> dict | None:
+        deadline = time.monotonic() + timeout
+        while not self.pending:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self.sock.settimeout(left)
+            try:
+                data = self.sock.recv(4096)
+            except TimeoutError:
+                return None
+            self.pending.extend(self.decoder.feed(data))
+        return self.pending.pop(0)
+
+    def quiet(self, wait: float = 0.2) -> list[dict]:
+        """Everything that arrives within `wait` seconds."""
+        got = []
+        while (m := self.receive(wait)) is not None:
+            got.append(m)
+        return got
+
+    def command(self, message: dict, cmd_seq: int | None = None) -> dict | None:
+        if cmd_seq is None:
+            self.cmd_seq += 1
+            cmd_seq = self.cmd_seq
+        self.send({**message, "cmd_seq": cmd_seq})
+        return self.receive()
+
+    def pose(
+        self,
+        x: float,
+        y: float,
+        psi: float,
+        valid: bool = True,
+        dt_us: int = 5000,
+        seq: int | None = None,
+    ) -> None:
+        if seq is None:
+            self.seq += 1
+            seq = self.seq
+        self.time_us += dt_us
+        self.send(
+            {
+                "type": "pose",
+                "seq": seq,
+                "host_time_us": self.time_us,
+                "x": x,
+                "y": y,
+                "psi": psi,
+                "valid": valid,
+            }
+        )
+
+
+class Checks:
+    def __init__(self) -> None:
+        self.passed = 0
+        self.failed = 0
+
+    def check(self, name: str, ok: bool, detail: object = "") -> bool:
+        if ok:
+            self.passed += 1
+            print(f"PASS {name}")
+        else:
+            self.failed += 1
+            print(f"FAIL {name}: {detail}")
+        return ok
+
+
+def reason(ack: dict | None) -> str | None:
+    return ack["reason"] if ack and ack.get("type") == "ack" else None
+
+
+def plant_step(x: list[float], u: list[float]) -> None:
+    """ξ ← ξ + ∫ R(ψ) U dt over one sample (20 Euler sub-steps): the test's plant."""
+    h = TS / 20
+    for _ in range(20):
+        s, c = math.sin(x[2]), math.cos(x[2])
+        x[0] += h * (c * u[0] - s * u[1])
+        x[1] += h * (s * u[0] + c * u[1])
+        x[2] += h * u[2]
+
+
+def reference(t: float) -> tuple[float, float]:
+    """The paper's experiment curve (x*, y*), for the tracking check."""
+    w = 2 * math.pi / 25
+    return 0.5 * math.cos(w * t), 0.5 * math.sin(2 * w * t)
+
+
+def run_checks(link: Link, steps: int, c: Checks) -> None:
+    # QEMU drops bytes that reach USART1 before the firmware enabled it, so the first
+    # heartbeat may go unanswered: retry, as a host does after opening the port.
+    echo = None
+    for _ in range(20):
+        link.send({"type": "heartbeat", "seq": 77})
+        echo = link.receive(0.25)
+        if echo is not None:
+            link.quiet(0.1)  # a late answer to an earlier try
+            break
+    c.check(
+        "heartbeat_echo",
+        bool(echo)
+        and echo["type"] == "heartbeat_echo"
+        and echo["seq"] == 77
+        and echo["state_flags"] & EMULATOR,
+        echo,
+    )
+
+    c.check("arm_refused_not_configured", reason(link.command({"type": "arm"})) == "not_configured")
+    c.check(
+        "config_delay_too_long",
+        reason(link.command({"type": "set_config", "config": paper_config(delay_samples=300)}))
+        == "delay_too_long",
+    )
+    c.check(
+        "config_invalid_nan",
+        reason(
+            link.command({"type": "set_config", "config": paper_config(sample_time=float("nan"))})
+        )
+        == "invalid_config",
+    )
+    c.check(
+        "config_stages_must_divide_delay",
+        reason(
+            link.command(
+                {
+                    "type": "set_config",
+                    "config": paper_config(controller="sub-predictors", predictor_stages=7),
+                }
+            )
+        )
+        == "invalid_config",
+    )
+    c.check(
+        "config_accepted",
+        reason(link.command({"type": "set_config", "config": paper_config()})) == "ok",
+    )
+    c.check("arm_refused_link_down", reason(link.command({"type": "arm"})) == "link_down")
+    c.check(
+        "start_refused_not_armed",
+        reason(
+            link.command(
+                {
+                    "type": "start_trajectory",
+                    "start_time_us": 0,
+                    "trajectory": {"kind": "paper_experiment"},
+                    "initial_estimate": None,
+                }
+            )
+        )
+        == "not_armed",
+    )
+
+    x = [0.55, 0.061, 0.3]
+    link.pose(*x)
+    idle = link.receive()
+    c.check(
+        "idle_pose_answered_without_motion",
+        bool(idle)
+        and idle["type"] == "telemetry"
+        and idle["applied"] == [0.0, 0.0, 0.0]
+        and not idle["state_flags"] & ARMED,
+        idle,
+    )
+
+    arm = link.command({"type": "arm"})
+    c.check("arm_accepted", reason(arm) == "ok", arm)
+    again = link.command({"type": "arm"}, cmd_seq=link.cmd_seq)
+    c.check("repeated_command_same_ack", reason(again) == "ok", again)
+    c.check("arm_twice_refused", reason(link.command({"type": "arm"})) == "already_armed")
+    start = link.command(
+        {
+            "type": "start_trajectory",
+            "start_time_us": 0,
+            "trajectory": {"kind": "paper_experiment"},
+            "initial_estimate": [0.5, 0.0, 0.0],
+        }
+    )
+    c.check("start_accepted", reason(start) == "ok", start)
+
+    # Lockstep: pose → telemetry → plant advances by the applied command.
+    commands: list[list[float]] = []
+    steps_ok = delay_ok = True
+    costs = []
+    late_error = 0.0
+    began = time.monotonic()
+    for k in range(steps):
+        link.pose(*x)
+        t = link.receive()
+        if not t or t["type"] != "telemetry":
+            c.check("lockstep_telemetry", False, f"step {k}: {t}")
+            return
+        running = bool(t["state_flags"] & RUNNING)
+        steps_ok &= t["step"] == k and t["pose_seq"] == link.seq and running
+        commands.append(t["command"])
+        expected = commands[k - DELAY] if k >= DELAY else [0.0, 0.0, 0.0]
+        delay_ok &= t["applied"] == expected
+        costs.append(t["step_cost"])
+        plant_step(x, t["applied"])
+        if k >= steps - 200:
+            rx, ry = reference((k + 1) * TS)
+            late_error = max(late_error, abs(x[0] - rx), abs(x[1] - ry))
+    elapsed = time.monotonic() - began
+    c.check("lockstep_one_telemetry_per_pose", steps_ok)
+    c.check("applied_is_command_delay_samples_ago", delay_ok)
+    c.check(
+        "step_cost_reported",
+        all(v > 0 for v in costs) and bool(t["state_flags"] & STEP_COST_INSTRUCTIONS),
+        costs[:5],
+    )
+    c.check("closed_loop_tracks", late_error < 0.03, f"max |e| over the last 1 s = {late_error}")
+    print(
+        f"  lockstep: {steps} steps in {elapsed:.1f} s ({steps / elapsed:.0f} steps/s); "
+        f"step_cost (instructions with -icount) median {sorted(costs)[len(costs) // 2]}"
+    )
+
+    # Pose gating: a duplicate and a NaN pose are not used (no answer) and are counted.
+    link.pose(*x, seq=link.seq, dt_us=0)
+    link.pose(float("nan"), 0.0, 0.0)
+    c.check("bad_poses_not_answered", link.quiet(0.3) == [])
+    link.pose(*x)
+    t = link.receive()
+    c.check(
+        "bad_poses_counted",
+        bool(t) and t["counters"]["stale_poses"] == 1 and t["counters"]["rejected_poses"] == 1,
+        t and t["counters"],
+    )
+
+    # A corrupted frame is counted and the next one decodes.
+    frame = bytearray(native.encode_host({"type": "heartbeat", "seq": 5}))
+    frame[3] ^= 0x40
+    link.sock.sendall(bytes(frame))
+    link.pose(*x)
+    t = link.receive()
+    c.check(
+        "corrupted_frame_counted_then_resync",
+        bool(t)
+        and t["type"] == "telemetry"
+        and t["counters"]["crc_errors"] + t["counters"]["decode_errors"] == 1,
+        t and t["counters"],
+    )
+
+    c.check(
+        "config_busy_while_running",
+        reason(link.command({"type": "set_config", "config": paper_config()})) == "busy",
+    )
+
+    # Link loss on the pose clock: occluded samples only.
+    flags_at = {}
+    for i in range(1, 33):  # 5 ms apart: 160 ms without a valid pose
+        link.pose(0.0, 0.0, 0.0, valid=False)
+        t = link.receive(0.5)
+        if t and t["type"] == "telemetry":
+            flags_at[i * 5] = t["state_flags"]
+    zero_ok = all(not f & ZERO_COMMAND for ms, f in flags_at.items() if ms < 50) and all(
+        f & ZERO_COMMAND for ms, f in flags_at.items() if ms >= 50
+    )
+    c.check("zero_command_after_50ms", zero_ok and 50 in flags_at, flags_at)
+    disarmed = [ms for ms, f in flags_at.items() if f & LINK_LOST_DISARMED]
+    c.check(
+        "disarmed_after_150ms",
+        bool(disarmed) and min(disarmed) == 150 and not flags_at[160] & (ARMED | RUNNING),
+        disarmed,
+    )
+    link.pose(*x)
+    link.receive()
+    c.check("stop_refused_not_running", reason(link.command({"type": "stop"})) == "not_running")
+    rearm = link.command({"type": "arm"})
+    c.check("rearm_after_link_loss", reason(rearm) == "ok", rearm)
+    link.pose(*x)
+    t = link.receive()
+    c.check(
+        "rearm_clears_link_lost",
+        bool(t) and not t["state_flags"] & LINK_LOST_DISARMED and t["state_flags"] & ARMED,
+        t,
+    )
+    c.check("disarm_accepted", reason(link.command({"type": "disarm"})) == "ok")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--image", default=str(ROOT / "firmware/out/emulator/omniadrc.elf"))
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument(
+        "--no-icount",
+        action="store_true",
+        help="run QEMU on wall-clock virtual time (step_cost then not exact)",
+    )
+    args = parser.parse_args()
+    if not Path(args.image).is_file():
+        sys.exit(
+            f"emulator_check: no image {args.image} (scripts/firmware.sh build --board emulator)"
+        )
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    log = tempfile.NamedTemporaryFile(prefix="omniadrc-qemu-", suffix=".log", delete=False)
+    qemu = subprocess.Popen(
+        [
+            "qemu-system-arm",
+            "-M",
+            "netduinoplus2",
+            "-nographic",
+            "-monitor",
+            "none",
+            "-semihosting-config",
+            "enable=on,target=native",
+            *([] if args.no_icount else ["-icount", "shift=0,align=off,sleep=off"]),
+            "-serial",
+            f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
+            "-kernel",
+            args.image,
+        ],
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    c = Checks()
+    try:
+        link = Link(port)
+        run_checks(link, args.steps, c)
+    finally:
+        qemu.terminate()
+        qemu.wait(timeout=10)
+        log.close()
+        console = Path(log.name).read_text(errors="replace").strip()
+        if console:
+            print("  firmware console:", console.replace("\n", " | "))
+        os.unlink(log.name)
+    print(f"{c.passed} passed, {c.failed} failed")
+    return 0 if c.failed == 0 else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,247 @@
+"""Subcommands of the host link: ``emulate``, ``stream`` and ``plot``.
+
+Registered on the main parser by :func:`add_subcommands` (called from ``omniadrc.cli``).
+
+* ``omniadrc emulate [--port N] [--image PATH] [--icount]``: the firmware's emulator image in
+  QEMU, link UART on ``socket://127.0.0.1:N``, until Ctrl-C.
+* ``omniadrc stream --port URL --source sim|vicon|mocap|replay [scenario options]
+  [--faults SPEC] [--log FILE] [--plot FILE] [--json]``: a session with the board (see
+  :mod:`omniadrc.link.session`). ``--port emulator`` starts the emulator for the session.
+* ``omniadrc plot LOG [--out FILE.png]``: the trajectory and error figures of a session log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+SOURCES = ("sim", "vicon", "mocap", "replay")
+
+
+def add_subcommands(subparsers: Any) -> None:
+    """Adds ``emulate``, ``stream`` and ``plot`` to the ``omniadrc`` subparsers."""
+    for name, help_text, add, run in (
+        ("emulate", "run the firmware's emulator image in QEMU until Ctrl-C", _emulate_args,
+         run_emulate),
+        ("stream", "run a session with the board: poses out, commands and telemetry back",
+         _stream_args, run_stream),
+        ("plot", "draw the trajectory and error figures of a stream session log", _plot_args,
+         run_plot),
+    ):
+        p = subparsers.add_parser(name, help=help_text, description=help_text)
+        add(p)
+        p.set_defaults(_run=run, _prog=p.prog)
+
+
+# -- emulate -------------------------------------------------------------------------------------
+
+
+def _emulate_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--port", type=int, default=0, help="TCP port of the link UART (0: a free one)")
+    p.add_argument("--image", default=None, help="emulator ELF (default: the build output)")
+    p.add_argument(
+        "--icount", action="store_true",
+        help="count instructions (-icount shift=0): virtual time = instructions",
+    )
+
+
+def run_emulate(args: argparse.Namespace) -> int:
+    """``omniadrc emulate``."""
+    from omniadrc.link.emulator import ICOUNT_INSTRUCTIONS, Emulator, run_until_interrupted
+
+    emu = Emulator(
+        port=args.port, image=args.image, icount=ICOUNT_INSTRUCTIONS if args.icount else None
+    )
+    return run_until_interrupted(emu)
+
+
+# -- stream --------------------------------------------------------------------------------------
+
+
+def _stream_args(p: argparse.ArgumentParser) -> None:
+    from omniadrc.commands.simulate import (
+        CONTROLLERS,
+        DISTURBANCES,
+        add_scenario_arguments,
+        gain_argument,
+    )
+
+    p.add_argument(
+        "--port", required=True, metavar="URL",
+        help="serial device or pyserial URL (/dev/ttyUSB0, /dev/rfcomm0, COM3, "
+        "socket://127.0.0.1:N), or 'emulator' to start the emulator for this session",
+    )
+    p.add_argument("--baud", type=int, default=115200, help="baud rate (default 115200)")
+    p.add_argument("--source", choices=SOURCES, default="sim", help="where poses come from")
+    add_scenario_arguments(p, default="paper-experiment")
+    p.add_argument("--controller", choices=CONTROLLERS, default=None, help="controller.kind")
+    p.add_argument("--tau", type=float, default=None, metavar="S", help="imposed delay, s")
+    p.add_argument("--order", "-p", type=int, default=None, metavar="P", help="observer order p")
+    p.add_argument("--k", type=gain_argument, default=None, metavar="K", help="tracking gain K")
+    p.add_argument("--disturbance", choices=DISTURBANCES, default=None, help="sim disturbance")
+    p.add_argument("--faults", default="", metavar="SPEC", help="faults to inject (see docs)")
+    p.add_argument("--log", default=None, metavar="FILE", help="session log (JSON Lines)")
+    p.add_argument("--plot", default=None, metavar="FILE.png", help="figure of the run")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    p.add_argument("--no-status", action="store_true", help="no live status line")
+    g = p.add_argument_group("motion capture")
+    g.add_argument("--host", default=None, help="motion-capture server address")
+    g.add_argument("--subject", default="robot", help="rigid body / subject name")
+    g.add_argument(
+        "--system", default="mock", choices=("vicon", "optitrack", "qualisys", "vrpn", "mock"),
+        help="--source mocap: the motioncapture backend",
+    )
+    g.add_argument("--mock-bodies", default=None, help="mock backend: 'name(x,y,z,qw,qx,qy,qz)'")
+    g.add_argument("--replay", default=None, metavar="LOG", help="--source replay: the log")
+    g.add_argument(
+        "--replay-speed", type=float, default=1.0,
+        help="replay pace (1: original timing; 0: lockstep, as fast as the board answers)",
+    )
+    b = p.add_argument_group("board")
+    b.add_argument("--telemetry-divider", type=int, default=1, help="telemetry every n-th step")
+    b.add_argument("--speed-kp", type=float, default=0.0, help="wheel speed loop kp")
+    b.add_argument("--speed-ki", type=float, default=0.0, help="wheel speed loop ki")
+    b.add_argument("--speed-ff", type=float, default=0.1, help="wheel speed feed-forward")
+    b.add_argument("--healthy", type=float, default=1.0, metavar="S", help="healthy link time")
+    b.add_argument("--reply-timeout", type=float, default=0.25, metavar="S")
+
+
+def _source(args: argparse.Namespace, scenario: dict[str, Any]) -> Any:
+    from omniadrc.link import sources
+
+    if args.source == "sim":
+        return sources.SimSource(scenario)
+    initial = scenario["plant"].get("initial_pose") or (0.0, 0.0, 0.0)
+    if args.source == "mocap":
+        return sources.MocapSource(
+            args.system, args.subject, host=args.host, mock_bodies=args.mock_bodies,
+            mock_pose=tuple(initial), mock_rate=1.0 / scenario["run"]["sample_time"],
+        )
+    if args.source == "vicon":
+        if not args.host:
+            raise ValueError("--source vicon needs --host")
+        return sources.ViconSource(args.host, args.subject)
+    if not args.replay:
+        raise ValueError("--source replay needs --replay LOG")
+    return sources.ReplaySource(args.replay, speed=args.replay_speed)
+
+
+def run_stream(args: argparse.Namespace) -> int:
+    """``omniadrc stream``."""
+    from omniadrc.commands.simulate import json_safe, scenario_from_args
+    from omniadrc.link.emulator import Emulator
+    from omniadrc.link.faults import describe, parse_faults
+    from omniadrc.link.logfile import LogWriter
+    from omniadrc.link.serial_link import SerialLink
+    from omniadrc.link.session import Session, StreamOptions
+
+    faults = parse_faults(args.faults)
+    scenario = scenario_from_args(args)
+    options = StreamOptions(
+        duration=float(scenario["run"]["duration"]),
+        healthy_s=args.healthy,
+        reply_timeout=args.reply_timeout,
+        telemetry_divider=args.telemetry_divider,
+        speed_kp=args.speed_kp, speed_ki=args.speed_ki, speed_ff=args.speed_ff,
+        status=not args.no_status and sys.stderr.isatty(),
+    )
+    source = _source(args, scenario)
+    emulator = None
+    url = args.port
+    if url == "emulator":
+        emulator = Emulator().start()
+        url = emulator.url
+    log = LogWriter(args.log) if args.log else None
+    try:
+        link = SerialLink(url, baudrate=args.baud).open()
+        try:
+            result = Session(link, source, scenario, options, faults, log).run()
+        finally:
+            link.close()
+    finally:
+        source.close()
+        if log is not None:
+            log.close()
+        if emulator is not None:
+            emulator.close()
+    if args.plot:
+        from omniadrc import plots
+
+        run = result.run if len(result.run.get("t", [])) else None
+        if run is None and args.log:
+            from omniadrc.link.logfile import log_to_run, read_log
+
+            run = log_to_run(read_log(args.log))
+        if run is not None and len(run["t"]):
+            plots.plot_run(run, args.plot, title=f"stream {args.source} via {args.port}")
+    if args.json:
+        print(json.dumps(json_safe(result.as_json())))
+    else:
+        print(format_result(result))
+        if faults.active:
+            from omniadrc.link.faults import FaultCounters
+
+            counters = FaultCounters(**result.link["faults"])
+            print(describe(counters, faults))
+        for label, path in (("log", args.log), ("plot", args.plot)):
+            if path:
+                print(f"{label}: {path}")
+    return 130 if result.interrupted else 0
+
+
+def format_result(result: Any) -> str:
+    """A readable summary of a session."""
+    m = result.metrics
+    lines = [f"{'metric':<16}{'x [m]':>12}{'y [m]':>12}{'psi [rad]':>12}"]
+    for key in ("rmse", "iae", "peak", "rmse_steady"):
+        v = m.get(key) or {}
+        lines.append(
+            f"{key:<16}{v.get('x', float('nan')):>12.5g}{v.get('y', float('nan')):>12.5g}"
+            f"{v.get('psi', float('nan')):>12.5g}"
+        )
+    lines.append(f"horizon {m.get('horizon_s', 0):g} s, diverged: {m.get('diverged')}")
+    link = result.link
+    lines.append(
+        f"link: sent {link['sent']}, corrupted {link['corrupted']}, rejected {link['rejected']}"
+        f" (expected {link['expected_rejected']}), duplicates refused "
+        f"{link['duplicates_refused']}, missing replies {link['missing_replies']}"
+    )
+    t = result.timing
+    lines.append(
+        f"timing: inter-arrival p50 {t['inter_arrival_ms']['p50']} ms, p99 "
+        f"{t['inter_arrival_ms']['p99']} ms, max {t['inter_arrival_ms']['max']} ms; rtt p50 "
+        f"{t['rtt_ms']['p50']} ms"
+    )
+    for b in result.safety["blackouts"]:
+        lines.append(
+            f"blackout {b['duration_s']:g} s at {b['start_s']:g} s: zero command after "
+            f"{b['zero_command_ms']} ms, disarmed after {b['disarm_ms']} ms ({b['clock']})"
+        )
+    return "\n".join(lines)
+
+
+# -- plot ----------------------------------------------------------------------------------------
+
+
+def _plot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("log", help="a session log written by stream --log")
+    p.add_argument("--out", default=None, metavar="FILE.png", help="figure (default: LOG.png)")
+
+
+def run_plot(args: argparse.Namespace) -> int:
+    """``omniadrc plot``."""
+    from omniadrc import plots
+    from omniadrc.link.logfile import log_to_run, read_log
+
+    log = read_log(args.log)
+    run = log_to_run(log)
+    if not len(run["t"]):
+        raise ValueError(f"{args.log}: no running steps to plot")
+    out = Path(args.out) if args.out else Path(args.log).with_suffix(".png")
+    title = f"{log.header.get('source', '?')} via {log.header.get('port', '?')}"
+    plots.plot_run(run, out, title=title)
+    print(f"plot: {out}")
+    return 0

@@ -1,0 +1,924 @@
+"""One ``stream`` session: link health, configuration, arming, the trajectory, a clean stop.
+
+Sequence (:meth:`Session.run`):
+
+1. **Pre-roll.** Poses are sent (the robot's initial pose for ``--source sim``, live samples
+   otherwise) with a heartbeat every ``heartbeat_interval``. The link is **healthy** when, for
+   ``healthy_s`` seconds without a break, every pose got its telemetry (at most one missing
+   reply tolerated), heartbeats were echoed, no frame from the board failed to decode and the
+   port was not lost. No answer for ``connect_timeout`` s is an error that says what to check.
+2. **Configure** (``set_config`` from the scenario), **arm**, **start** the trajectory. Every
+   command is retried with the same ``cmd_seq`` until acknowledged (``ack_retries`` times
+   ``ack_timeout``); a refusal raises :class:`BoardRefused` with the board's reason.
+3. **Run** for the duration: with the simulated robot in lockstep (pose k → the board's
+   telemetry for pose k → the plant advances one T_s with the board's ``applied`` command, held
+   when no answer is due), or at the source's own rate. Faults (``--faults``) act in this phase
+   only. The board disarming itself (link loss) is recorded, never re-armed automatically.
+4. **Stop and disarm**, each acknowledged, on the end of the duration, Ctrl-C or an error.
+
+Clocks: pose timestamps (``host_time_us``) are the host's monotonic clock for live sources; for
+the simulated robot they are its own time k·T_s (µs) plus the pre-roll, so a lockstep run does
+not depend on host timing (the emulator's safety clock follows these timestamps).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from omniadrc import _native
+from omniadrc.link.errors import BoardRefused, LinkError
+from omniadrc.link.faults import FaultInjector, FaultSpec
+from omniadrc.link.logfile import LogWriter, percentile_summary
+from omniadrc.link.serial_link import LinkEvent, Received, SerialLink
+from omniadrc.link.sources import RealtimeSource, Sample, SimSource
+
+FLAGS = _native.STATE_FLAGS
+#: Value sent for an absent velocity limit (the wire needs a finite positive number).
+UNLIMITED = 1.0e9
+
+
+@dataclass
+class StreamOptions:
+    """Settings of a session (times in seconds)."""
+
+    duration: float | None = None
+    healthy_s: float = 1.0
+    connect_timeout: float = 10.0
+    ack_timeout: float = 0.25
+    ack_retries: int = 20
+    reply_timeout: float = 0.25
+    heartbeat_interval: float = 0.05
+    reconnect_timeout: float = 10.0
+    telemetry_divider: int = 1
+    speed_kp: float = 0.0
+    speed_ki: float = 0.0
+    speed_ff: float = 0.1
+    status: bool = True
+
+
+# -- scenario → wire ---------------------------------------------------------------------------
+
+
+def board_config(scenario: dict[str, Any], options: StreamOptions) -> dict[str, Any]:
+    """The ``set_config`` body for a normalised scenario (see ``BoardConfig`` in the core)."""
+    o = scenario["observer"]
+    c = scenario["controller"]
+    lim = scenario["limits"]
+    robot = scenario["robot"]
+    ts = float(scenario["run"]["sample_time"])
+    k = c["tracking_gain"]
+    gains = [float(k)] * 3 if isinstance(k, int | float) else [float(v) for v in k]
+    stages = 0
+    if c["kind"] == "sub-predictors":
+        if not c.get("stages"):
+            raise ValueError("controller.stages must be set for the board's sub-predictors")
+        stages = int(c["stages"])
+    delay = float(c["delay"])
+    delay_samples = round(delay / ts)
+    if abs(delay_samples * ts - delay) > 1e-9 * max(1.0, delay):
+        raise ValueError(f"controller.delay {delay} s is not a whole number of samples of {ts} s")
+
+    def limit(v: Any) -> float:
+        return UNLIMITED if v is None else float(v)
+
+    return {
+        "delay_samples": delay_samples,
+        "extended_states": int(o["order"]),
+        "discretization": o["discretization"],
+        "controller": c["kind"],
+        "predictor_stages": stages,
+        "sample_time": ts,
+        "damping": float(o["damping"]),
+        "natural_frequency": float(o["natural_frequency"]),
+        "extra_pole": float(o["extra_pole"]),
+        "tracking_gain": gains,
+        "max_vx": limit(lim.get("max_vx")),
+        "max_vy": limit(lim.get("max_vy")),
+        "max_w": limit(lim.get("max_w")),
+        "max_wheel_speed": 0.0 if lim.get("max_wheel_speed") is None
+        else float(lim["max_wheel_speed"]),
+        "wheel_radius": float(robot["wheel_radius"]),
+        "base_radius": float(robot["base_radius"]),
+        "wheel_angle": float(robot["delta"]),
+        "speed_kp": options.speed_kp,
+        "speed_ki": options.speed_ki,
+        "speed_ff": options.speed_ff,
+        "telemetry_divider": options.telemetry_divider,
+    }
+
+
+def trajectory(scenario: dict[str, Any]) -> dict[str, Any]:
+    """The wire trajectory of the scenario's ``reference`` (ellipse, circle and figure-eight
+    are Lissajous curves on the wire)."""
+    r = scenario["reference"]
+    kind = r["kind"]
+    if kind == "paper-experiment":
+        return {"kind": "paper_experiment"}
+    if kind == "paper-simulation":
+        return {"kind": "paper_simulation"}
+    if kind == "constant":
+        x, y, psi = r["pose"]
+        return {"kind": "constant", "x": x, "y": y, "psi": psi}
+    center = r.get("center") or [0.0, 0.0]
+    heading: Any = "tangent" if r.get("heading") == "tangent" else float(r.get("heading_angle", 0))
+    if kind == "lissajous":
+        ax, ay = r["amplitudes"]
+        wx, wy = r["angular_frequencies"]
+        phx, phy = r.get("phases") or [0.0, 0.0]
+    elif kind in ("ellipse", "circle"):
+        ax, ay = r["semi_axes"] if kind == "ellipse" else (r["radius"], r["radius"])
+        wx = wy = r["angular_frequency"]
+        phx = phy = r.get("phase", 0.0)
+    elif kind == "figure-eight":
+        ax, ay = r["amplitudes"]
+        wx, wy = r["angular_frequency"], 2.0 * r["angular_frequency"]
+        phx = phy = 0.0
+    else:
+        raise ValueError(f"reference kind {kind!r} cannot be sent to the board")
+    return {
+        "kind": "lissajous", "cx": center[0], "cy": center[1], "ax": ax, "ay": ay,
+        "wx": wx, "wy": wy, "phx": phx, "phy": phy, "heading": heading,
+    }
+
+
+def initial_estimate(scenario: dict[str, Any]) -> list[float] | None:
+    """ξ̂(0) of the scenario (the estimator's, else the plant's initial pose), or None."""
+    est = scenario.get("estimator", {}).get("initial_estimate")
+    if est is None:
+        est = scenario.get("plant", {}).get("initial_pose")
+    return None if est is None else [float(v) for v in est]
+
+
+# -- bookkeeping -----------------------------------------------------------------------------
+
+
+@dataclass
+class BlackoutRecord:
+    """What the board did around one blackout window."""
+
+    start: float
+    duration: float
+    last_valid: dict[str, Any] | None = None
+    zero_command: dict[str, Any] | None = None
+    disarm: dict[str, Any] | None = None
+    rearmed_by_board: bool = False
+
+    def result(self, host_clock: bool) -> dict[str, Any]:
+        """``zero_command_ms`` and ``disarm_ms``: the board's safety-clock time from the last
+        valid pose it used to the first report of a zero command and of the disarm."""
+
+        def delta(ev: dict[str, Any] | None) -> float | None:
+            if ev is None or self.last_valid is None:
+                return None
+            key = "host_time_us" if host_clock else "board_time_us"
+            return (ev[key] - self.last_valid[key]) / 1000.0
+
+        return {
+            "start_s": self.start,
+            "duration_s": self.duration,
+            "zero_command_ms": delta(self.zero_command),
+            "disarm_ms": delta(self.disarm),
+            "clock": "host_timestamps" if host_clock else "board_timer",
+            "stayed_disarmed": self.disarm is not None and not self.rearmed_by_board,
+        }
+
+
+@dataclass
+class SessionResult:
+    """What :meth:`Session.run` returns (also written as the log's summary)."""
+
+    metrics: dict[str, Any]
+    link: dict[str, Any]
+    safety: dict[str, Any]
+    timing: dict[str, Any]
+    counts: dict[str, Any]
+    events: list[dict[str, Any]] = field(default_factory=list)
+    interrupted: bool = False
+    run: dict[str, Any] = field(default_factory=dict)
+
+    def as_json(self) -> dict[str, Any]:
+        """The ``--json`` object: the metric keys of ``simulate --json`` plus ``link``,
+        ``safety``, ``timing``."""
+        out = dict(self.metrics)
+        out["link"] = self.link
+        out["safety"] = self.safety
+        out["timing"] = self.timing
+        out["interrupted"] = self.interrupted
+        return out
+
+
+class Session:
+    """A session on an open :class:`SerialLink` (see the module documentation)."""
+
+    def __init__(
+        self,
+        link: SerialLink,
+        source: SimSource | RealtimeSource,
+        scenario: dict[str, Any],
+        options: StreamOptions | None = None,
+        faults: FaultSpec | None = None,
+        log: LogWriter | None = None,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.link = link
+        self.source = source
+        self.scenario = scenario
+        self.options = options or StreamOptions()
+        self.faults = faults or FaultSpec()
+        self.injector = FaultInjector(self.faults)
+        self.log = log
+        self.clock = clock
+        self.t0 = clock()
+        self.lockstep = bool(getattr(source, "lockstep", False))
+        self.ts = float(scenario["run"]["sample_time"])
+        duration = self.options.duration
+        if duration is None:
+            duration = float(scenario["run"]["duration"])
+        self.duration = duration
+        self.steps = max(1, round(duration / self.ts))
+        link.on_event = self._on_link_event
+        # the shadow of the board's decoder and pose gate (same Rust code as the firmware)
+        self.shadow = _native.FrameDecoder("host")
+        self.gate = _native.PoseGate()
+        self.seq = 0
+        self.cmd_seq = 0
+        self.hb_seq = 0
+        self.pose_clock_us = 0
+        self.acks: dict[int, dict[str, Any]] = {}
+        self.tx_time: dict[int, float] = {}
+        self.hb_time: dict[int, float] = {}
+        self.replies: dict[int, dict[str, Any]] = {}
+        self.pose_time_us: dict[int, int] = {}
+        self.rtt: list[float] = []
+        self.hb_rtt: list[float] = []
+        self.arrivals: list[float] = []
+        self.last_telemetry: dict[str, Any] | None = None
+        self.first_counters: dict[str, int] | None = None
+        self.run_counters: dict[str, int] | None = None
+        self.rx_errors = 0
+        self.frames_sent = 0
+        self.run_frames_sent = 0
+        self.poses_sent = 0
+        self.missing_replies = 0
+        self.expected_replies = 0
+        self.expected_refusals = {"stale": 0, "rejected": 0}
+        self.unexpected_used: list[int] = []
+        self.corrupted_seqs: set[int] = set()
+        self.bad_pose_seqs: set[int] = set()
+        self.events: list[dict[str, Any]] = []
+        self.armed_by_host = False
+        self.disarm_requested = False
+        self.board_disarmed_at: float | None = None
+        self.blackouts = [BlackoutRecord(w.start, w.duration) for w in self.faults.blackouts]
+        self.last_valid_used: dict[str, Any] | None = None
+        self.run_t = 0.0
+        self.run_start_us = 0
+        self.running = False
+        self._status: Any = None
+        self._status_next = 0.0
+        self._sent_in_window: list[float] = []
+        self.series: dict[str, list[Any]] = {
+            "t": [], "pose": [], "reference": [], "error": [], "applied": [], "measured": [],
+            "command": [], "command_unsaturated": [], "estimate": [], "predicted_disturbance": [],
+        }
+
+    # -- time and logging ------------------------------------------------------------------
+
+    def now(self) -> float:
+        """Seconds since the session started (host monotonic)."""
+        return self.clock() - self.t0
+
+    def _log(self, kind: str, **fields: Any) -> None:
+        if self.log is not None:
+            self.log.write(kind, self.now(), **fields)
+
+    def event(self, kind: str, detail: str = "") -> None:
+        """Records a session event (log, status line)."""
+        self.events.append({"t": self.now(), "event": kind, "detail": detail})
+        self._log("event", event=kind, detail=detail)
+        if self._status is not None:
+            self._status.write(f"[{self.now():8.3f} s] {kind}: {detail}")
+
+    def _on_link_event(self, ev: LinkEvent) -> None:
+        self.event(ev.kind, ev.detail)
+
+    # -- sending ---------------------------------------------------------------------------
+
+    def _send_frame(self, frame: bytes, kind: str, tags: list[str] | None = None) -> list[str]:
+        """Sends one frame through the fault injector and the shadow decoder. Returns the
+        injector's tags; the shadow's decoded messages go to :meth:`_expect`."""
+        out = self.injector.process(frame, self.run_t)
+        data = out.data
+        if self.injector.enabled:
+            self.run_frames_sent += len(out.chunks)
+        self.frames_sent += 1
+        for m in self.shadow.feed(data):
+            self._expect(m)
+        if data:
+            self.link.write(data, frames=max(1, len(out.chunks)))
+        return out.tags + (tags or [])
+
+    def _expect(self, message: dict[str, Any]) -> None:
+        """A message the board's decoder will accept: note the replies the board owes."""
+        if message["type"] != "pose":
+            return
+        verdict = self.gate.check(message)
+        if verdict in ("measured", "occluded"):
+            self.replies.setdefault(message["seq"], {"verdict": verdict})
+            self.expected_replies += 1
+        elif self.running:
+            key = "stale" if verdict in ("duplicate", "older") else "rejected"
+            self.expected_refusals[key] += 1
+
+    def _pose_message(
+        self, sample: Sample | None, pose: list[float] | None = None
+    ) -> dict[str, Any]:
+        self.seq += 1
+        if sample is not None:
+            x, y, psi, valid = sample.x, sample.y, sample.psi, sample.valid
+        elif pose is not None:
+            x, y, psi, valid = pose[0], pose[1], pose[2], True
+        else:
+            x = y = psi = math.nan
+            valid = False
+        return {
+            "type": "pose", "seq": self.seq, "host_time_us": self.pose_clock_us,
+            "x": float(x), "y": float(y), "psi": float(psi), "valid": bool(valid),
+        }
+
+    def send_pose(self, msg: dict[str, Any], phase: str) -> None:
+        """Logs and sends a pose (pose faults first, then frame faults)."""
+        mutated, tags = self.injector.mutate_pose(msg, self.run_t)
+        if tags and any(not t.startswith("occluded") for t in tags):
+            self.bad_pose_seqs.add(msg["seq"])
+        frame = _native.encode_host(mutated)
+        self.tx_time[msg["seq"]] = self.clock()
+        self.pose_time_us[msg["seq"]] = msg["host_time_us"]
+        tags = self._send_frame(frame, "pose", tags)
+        if any(t.startswith(("flipped", "truncated", "garbage")) for t in tags):
+            self.corrupted_seqs.add(msg["seq"])
+        self.poses_sent += 1
+        self._log("pose", msg=msg, fault=tags, phase=phase)
+        self._sent_in_window.append(self.clock())
+
+    def send_heartbeat(self) -> None:
+        """Sends a heartbeat (its echo measures the round-trip time)."""
+        self.hb_seq += 1
+        msg = {"type": "heartbeat", "seq": self.hb_seq}
+        self.hb_time[self.hb_seq] = self.clock()
+        self._send_frame(_native.encode_host(msg), "heartbeat")
+
+    # -- receiving -------------------------------------------------------------------------
+
+    def handle(self, items: list[Received]) -> None:
+        """Dispatches received messages."""
+        for r in items:
+            m = r.message
+            self._log("rx", msg=m)
+            kind = m["type"]
+            if kind == "telemetry":
+                self._on_telemetry(r.t, m)
+            elif kind == "ack":
+                self.acks[m["cmd_seq"]] = m
+            elif kind == "heartbeat_echo":
+                sent = self.hb_time.pop(m["seq"], None)
+                if sent is not None:
+                    self.hb_rtt.append(r.t - sent)
+                self._on_flags(m["state_flags"], m, None)
+            elif kind == "error":
+                self.rx_errors += 1
+
+    def _on_telemetry(self, t: float, m: dict[str, Any]) -> None:
+        seq = m["pose_seq"]
+        if self.first_counters is None:
+            self.first_counters = dict(m["counters"])
+        self.last_telemetry = m
+        sent = self.tx_time.get(seq)
+        if sent is not None:
+            self.rtt.append(t - sent)
+        if self.running:
+            self.arrivals.append(t)
+        if seq in self.corrupted_seqs or seq in self.bad_pose_seqs:
+            self.unexpected_used.append(seq)
+        rec = self.replies.setdefault(seq, {"verdict": "unexpected"})
+        rec["telemetry"] = m
+        host_us = self.pose_time_us.get(seq, 0)
+        self._on_flags(m["state_flags"], m, host_us)
+
+    def _on_flags(self, flags: int, m: dict[str, Any], host_us: int | None) -> None:
+        armed = bool(flags & FLAGS["armed"])
+        if self.armed_by_host and not armed and not self.disarm_requested:
+            if self.board_disarmed_at is None:
+                self.board_disarmed_at = self.now()
+                lost = bool(flags & FLAGS["link_lost_disarmed"])
+                self.event(
+                    "board_disarmed",
+                    "the board disarmed itself after a link loss" if lost
+                    else "the board disarmed itself",
+                )
+        if self.board_disarmed_at is not None and armed:
+            for b in self.blackouts:
+                if b.disarm is not None:
+                    b.rearmed_by_board = True
+        if host_us is None or m["type"] != "telemetry":
+            return
+        running = bool(flags & FLAGS["running"])
+        info = {"host_time_us": host_us, "board_time_us": m["board_time_us"], "seq": m["pose_seq"]}
+        zero = bool(flags & FLAGS["zero_command"]) or not running
+        valid_step = running and not zero and not (flags & FLAGS["occluded"])
+        t_run = (host_us - self.run_start_us) * 1e-6 if self.running else -1.0
+        for b in self.blackouts:
+            if t_run < b.start:
+                if valid_step:
+                    b.last_valid = info
+            elif b.last_valid is not None:
+                if b.zero_command is None and zero:
+                    b.zero_command = info
+                if b.disarm is None and not armed:
+                    b.disarm = info
+
+    def poll(self, timeout: float) -> None:
+        """Receives for up to ``timeout`` s (returns at the first frames)."""
+        self.handle(self.link.poll(timeout))
+
+    # -- commands --------------------------------------------------------------------------
+
+    def command(
+        self, kind: str, body: dict[str, Any] | None = None, pump: Callable[[], None] | None = None
+    ) -> dict[str, Any]:
+        """Sends a command until acknowledged; returns the ack. ``BoardRefused`` when the board
+        refuses it, ``LinkError`` when no ack comes."""
+        self.cmd_seq = (self.cmd_seq + 1) % 65536
+        msg = {"type": kind, "cmd_seq": self.cmd_seq, **(body or {})}
+        frame = _native.encode_host(msg)
+        self._log("tx", msg=msg)
+        o = self.options
+        for _attempt in range(o.ack_retries):
+            self._send_frame(frame, kind)
+            deadline = self.clock() + o.ack_timeout
+            next_pump = self.clock()
+            while self.clock() < deadline:
+                if pump is not None and self.clock() >= next_pump:
+                    pump()
+                    next_pump += self.ts
+                wait = max(0.0, min(deadline, next_pump if pump else deadline) - self.clock())
+                self.poll(wait)
+                ack = self.acks.pop(self.cmd_seq, None)
+                if ack is not None:
+                    if not ack["accepted"]:
+                        text = _native.ACK_REASON_TEXT.get(ack["reason"], ack["reason"])
+                        raise BoardRefused(kind, text)
+                    return ack
+        raise LinkError(
+            f"no acknowledgement of {kind} after {o.ack_retries} tries "
+            f"({o.ack_timeout * 1e3:.0f} ms each) on {self.link.url}"
+        )
+
+    # -- status line ------------------------------------------------------------------------
+
+    def _open_status(self) -> None:
+        if not self.options.status:
+            return
+        from tqdm import tqdm
+
+        self._status = tqdm(
+            total=self.steps, unit="step", file=sys.stderr, dynamic_ncols=True, leave=True,
+            desc=f"stream {self.source.name}",
+        )
+
+    def status(self, step: int, error: list[float] | None) -> None:
+        """Updates the live status line (at most 5 times a second)."""
+        if self._status is None:
+            return
+        now = self.clock()
+        if now < self._status_next:
+            return
+        self._status_next = now + 0.2
+        window = [t for t in self._sent_in_window if t > now - 1.0]
+        self._sent_in_window = window
+        rate = len(window)
+        quality = 100.0 * (1.0 - self.missing_replies / max(1, self.expected_replies))
+        rtt = np.median(self.rtt[-200:]) * 1e3 if self.rtt else float("nan")
+        tel = self.last_telemetry
+        crc = 0
+        armed = "?"
+        if tel is not None:
+            base = self.first_counters or tel["counters"]
+            crc = tel["counters"]["crc_errors"] - base["crc_errors"]
+            armed = "ARMED" if tel["state_flags"] & FLAGS["armed"] else "disarmed"
+        e_mm = (
+            1e3 * math.hypot(error[0], error[1]) if error is not None else float("nan")
+        )
+        if not self.link.connected:
+            armed += " LINK LOST"
+        self._status.n = step
+        self._status.set_postfix_str(
+            f"{rate} poses/s, link {quality:.1f}%, rtt {rtt:.1f} ms, |e| {e_mm:.1f} mm, "
+            f"crc {crc}, {armed}",
+            refresh=True,
+        )
+
+    # -- phases ------------------------------------------------------------------------------
+
+    def _preroll_pose(self) -> None:
+        if self.lockstep and isinstance(self.source, SimSource):
+            msg = self._pose_message(None, list(self.source.world.pose))
+        else:
+            assert isinstance(self.source, RealtimeSource)
+            msg = self._pose_message(self.source.preroll_sample())
+        if self.lockstep:
+            self.pose_clock_us += round(self.ts * 1e6)
+        else:
+            self.pose_clock_us = round(self.clock() * 1e6)
+        self.send_pose(msg, "preroll")
+
+    def wait_healthy(self) -> None:
+        """Pre-roll until the link has been healthy for ``healthy_s`` s."""
+        o = self.options
+        start = self.now()
+        healthy_since: float | None = None
+        missing_in_window = 0
+        next_hb = 0.0
+        while True:
+            now = self.now()
+            if now - start > o.connect_timeout:
+                raise LinkError(
+                    f"the board does not answer on {self.link.url} (no healthy link within "
+                    f"{o.connect_timeout:g} s): is the firmware running, the baud rate right "
+                    f"({self.link.baudrate}), the port the board's?"
+                )
+            if now >= next_hb:
+                self.send_heartbeat()
+                next_hb = now + o.heartbeat_interval
+            seq_before = self.seq
+            self._preroll_pose()
+            deadline = self.clock() + (o.reply_timeout if self.lockstep else self.ts)
+            got = False
+            while self.clock() < deadline:
+                self.poll(max(0.0, deadline - self.clock()))
+                if "telemetry" in self.replies.get(self.seq, {}):
+                    got = True
+                    if self.lockstep:
+                        break
+            if not self.lockstep:
+                got = any("telemetry" in self.replies.get(s, {}) for s in (seq_before, self.seq))
+            bad = self.rx_errors > 0 or not self.link.connected
+            if got and not bad:
+                if healthy_since is None:
+                    healthy_since = self.now()
+                    missing_in_window = 0
+            else:
+                missing_in_window += 1
+                if bad or missing_in_window > 1:
+                    healthy_since = None
+                    self.rx_errors = 0
+            if healthy_since is not None and self.now() - healthy_since >= o.healthy_s:
+                if self.hb_rtt:
+                    self.event("link_healthy", f"{o.healthy_s:g} s of answered poses")
+                    return
+            if self.lockstep:
+                # The emulator's clock follows the pose timestamps; keep the wall pace gentle.
+                time.sleep(0.0005)
+
+    def setup(self) -> None:
+        """Configure, arm, start."""
+        config = board_config(self.scenario, self.options)
+        self.config_msg = {"config": config}
+        self.command("set_config", self.config_msg, pump=self._preroll_pose)
+        self.event(
+            "configured",
+            f"tau = {config['delay_samples']} samples, p = {config['extended_states']}",
+        )
+        self.command("arm", pump=self._preroll_pose)
+        self.gate.reset()
+        self.armed_by_host = True
+        self.event("armed")
+        start = {
+            "start_time_us": 0,
+            "trajectory": trajectory(self.scenario),
+            "initial_estimate": initial_estimate(self.scenario),
+        }
+        self.start_msg = start
+        # No pose may reach the board between start and the first trajectory pose in
+        # lockstep (it would become step 0); live sources keep the link alive instead.
+        self.command("start_trajectory", start, pump=None if self.lockstep else self._preroll_pose)
+        self.event("started", start["trajectory"]["kind"])
+
+    def _wait_reply(self, seq: int, timeout: float) -> dict[str, Any] | None:
+        deadline = self.clock() + timeout
+        while True:
+            rec = self.replies.get(seq)
+            if rec is not None and "telemetry" in rec:
+                return rec["telemetry"]
+            left = deadline - self.clock()
+            if left <= 0:
+                return None
+            self.poll(left)
+
+    def run_lockstep(self) -> None:
+        """The trajectory with the simulated robot, one step per answered pose."""
+        assert isinstance(self.source, SimSource)
+        world = self.source.world
+        applied = [0.0, 0.0, 0.0]
+        self.run_start_us = self.pose_clock_us + round(self.ts * 1e6)
+        self.running = True
+        self.injector.enabled = True
+        in_blackout = False
+        steps = min(self.steps, int(world.steps))
+        for k in range(steps):
+            self.run_t = k * self.ts
+            b = self.injector.blackout_at(self.run_t)
+            if (b is not None) != in_blackout:
+                in_blackout = b is not None
+                kind = "blackout_start" if in_blackout else "blackout_end"
+                self.event(kind, f"t = {self.run_t:.3f} s")
+            self.pose_clock_us = self.run_start_us + round(k * self.ts * 1e6)
+            measured = world.measure()
+            sample = (
+                Sample(self.now(), *measured, True) if measured is not None
+                else Sample.occluded(self.now())
+            )
+            msg = self._pose_message(sample)
+            self.send_pose(msg, "run")
+            telemetry = None
+            if msg["seq"] in self.replies:
+                telemetry = self._wait_reply(msg["seq"], self.options.reply_timeout)
+                if telemetry is None:
+                    self.missing_replies += 1
+                    self.event("missing_reply", f"no telemetry for pose {msg['seq']}")
+            else:
+                self.poll(0.0)
+            if telemetry is not None:
+                applied = list(telemetry["applied"])
+            pose = list(world.pose)
+            ok = world.advance(applied)
+            self._record(
+                k, pose, list(world.reference), list(world.error), applied, measured, telemetry
+            )
+            self.status(k + 1, list(world.error))
+            if not ok:
+                self.event("diverged", f"t = {self.run_t:.3f} s")
+                break
+        self._end_faults()
+
+    def _record(
+        self, k: int, pose: list[float], reference: list[float], error: list[float],
+        applied: list[float], measured: Any, telemetry: dict[str, Any] | None,
+    ) -> None:
+        zero = [math.nan] * 3
+        s = self.series
+        s["t"].append(k * self.ts)
+        s["pose"].append(pose)
+        s["reference"].append(reference)
+        s["error"].append(error)
+        s["applied"].append(applied)
+        s["measured"].append(list(measured) if measured is not None else zero)
+        for key, name in (
+            ("command", "command"), ("command_unsaturated", "command_unsaturated"),
+            ("estimate", "estimate"), ("predicted_disturbance", "predicted_disturbance"),
+        ):
+            s[key].append(list(telemetry[name]) if telemetry is not None else zero)
+        self._log(
+            "sim", k=k, time=k * self.ts, pose=pose, reference=reference, error=error,
+            applied=applied, measured=None if measured is None else list(measured),
+        )
+
+    def run_realtime(self) -> None:
+        """The trajectory with a live source, at the source's rate."""
+        assert isinstance(self.source, RealtimeSource)
+        self.running = True
+        self.injector.enabled = True
+        t_start = self.now()
+        self.run_start_us = round(self.clock() * 1e6)
+        k = 0
+        reference = _reference_of(self.scenario)
+        while True:
+            self.run_t = self.now() - t_start
+            paced = getattr(self.source, "lockstep", False)
+            if not paced and self.run_t >= self.duration:
+                break
+            try:
+                sample = self.source.next_sample()
+            except StopIteration:
+                self.event("source_ended", f"after {k} samples")
+                break
+            self.pose_clock_us = round(sample.t * 1e6)
+            msg = self._pose_message(sample)
+            self.send_pose(msg, "run")
+            if getattr(self.source, "lockstep", False):
+                if msg["seq"] in self.replies and self._wait_reply(
+                    msg["seq"], self.options.reply_timeout
+                ) is None:
+                    self.missing_replies += 1
+            self.poll(0.0)
+            if not self.link.connected and self.link.lost_for > self.options.reconnect_timeout:
+                raise LinkError(
+                    f"{self.link.url} lost for {self.link.lost_for:.1f} s and not back"
+                )
+            k += 1
+            error = None
+            tel = self.last_telemetry
+            if tel is not None and reference is not None and sample.valid:
+                ref, _ = reference.sample(tel["step"] * self.ts)
+                error = [sample.x - ref[0], sample.y - ref[1]]
+            self.status(min(k, self.steps), error)
+        self._end_faults()
+
+    def _end_faults(self) -> None:
+        held = self.injector.flush()
+        if held:
+            for m in self.shadow.feed(held):
+                self._expect(m)
+            self.link.write(held)
+        self.injector.enabled = False
+        self.run_t = self.duration
+        # collect the last answers
+        end = self.clock() + 0.1
+        while self.clock() < end:
+            self.poll(max(0.0, end - self.clock()))
+        self.run_counters = dict(self.last_telemetry["counters"]) if self.last_telemetry else None
+
+    def shutdown(self) -> None:
+        """Stop and disarm, each acknowledged (best effort after a link error)."""
+        self.injector.enabled = False
+        self.disarm_requested = True
+        try:
+            tel = self.last_telemetry
+            if tel is not None and tel["state_flags"] & FLAGS["running"]:
+                try:
+                    self.command("stop")
+                    self.event("stopped")
+                except BoardRefused as exc:
+                    self.event("stop_refused", exc.reason)
+            self.command("disarm")
+            self.event("disarmed")
+        except LinkError as exc:
+            self.event("shutdown_failed", str(exc))
+            raise
+
+    # -- the whole session -----------------------------------------------------------------
+
+    def run(self) -> SessionResult:
+        """Runs the whole session; returns its result (also logged as the summary)."""
+        if self.log is not None:
+            self.log.header(
+                port=self.link.url, source=self.source.name, scenario=self.scenario,
+                faults=self.faults.to_dict(), lockstep=self.lockstep, duration=self.duration,
+            )
+        interrupted = False
+        self._open_status()
+        try:
+            try:
+                self.wait_healthy()
+                self.setup()
+                if self.log is not None:
+                    self.log.write(
+                        "header_extra", self.now(), config=self.config_msg,
+                        trajectory=self.start_msg,
+                    )
+                if self.lockstep and isinstance(self.source, SimSource):
+                    self.run_lockstep()
+                else:
+                    self.run_realtime()
+            except KeyboardInterrupt:
+                interrupted = True
+                self.event("interrupted", "Ctrl-C")
+            finally:
+                if self.armed_by_host:
+                    self.shutdown()
+        finally:
+            if self._status is not None:
+                self._status.close()
+                self._status = None
+        result = self.result(interrupted)
+        self._log("summary", **{k: v for k, v in result.__dict__.items() if k != "run"})
+        if self.log is not None:
+            self.log.flush()
+        return result
+
+    # -- results -----------------------------------------------------------------------------
+
+    def result(self, interrupted: bool) -> SessionResult:
+        """Metrics, link and safety figures of the session."""
+        metrics = self._metrics()
+        first = self.first_counters or {}
+        last = self.run_counters or (self.last_telemetry or {}).get("counters") or {}
+
+        def delta(key: str) -> int:
+            return int(last.get(key, 0) - first.get(key, 0))
+
+        shadow = self.shadow.counters
+        c = self.injector.counters
+        link = {
+            "sent": self.run_frames_sent,
+            "corrupted": c.corrupted,
+            "rejected": delta("crc_errors") + delta("decode_errors"),
+            "duplicates_refused": delta("stale_poses"),
+            "rejected_poses": delta("rejected_poses"),
+            "expected_duplicates_refused": self.expected_refusals["stale"],
+            "expected_rejected_poses": self.expected_refusals["rejected"],
+            "expected_rejected": shadow["crc_errors"] + shadow["decode_errors"],
+            "bad_poses_sent": c.bad_poses,
+            "duplicates_sent": c.duplicated,
+            "reordered": c.reordered,
+            "dropped": c.dropped,
+            "blackout_frames": c.blackout_frames,
+            "corrupted_used": sorted(set(self.unexpected_used)),
+            "missing_replies": self.missing_replies,
+            "rx_errors": self.link.stats.errors,
+            "reconnects": self.link.stats.reconnects,
+            "faults": c.to_dict(),
+        }
+        host_clock = bool(
+            self.last_telemetry is not None
+            and self.last_telemetry["state_flags"] & FLAGS["emulator"]
+        )
+        safety = {
+            "blackouts": [b.result(host_clock) for b in self.blackouts],
+            "board_disarmed_at_s": self.board_disarmed_at,
+        }
+        arrivals = np.diff(np.asarray(self.arrivals)) if len(self.arrivals) > 1 else []
+        timing = {
+            "inter_arrival_ms": percentile_summary(arrivals),
+            "rtt_ms": percentile_summary(self.rtt),
+            "heartbeat_rtt_ms": percentile_summary(self.hb_rtt),
+        }
+        counts = {
+            "poses_sent": self.poses_sent,
+            "frames_sent": self.frames_sent,
+            "expected_replies": self.expected_replies,
+            "bytes_sent": self.link.stats.bytes_sent,
+            "bytes_received": self.link.stats.bytes_received,
+            "source_skipped": int(getattr(self.source, "skipped", 0)),
+        }
+        run = {k: np.asarray(v, dtype=float) for k, v in self.series.items()}
+        # The board reports its disturbance estimate as the prediction F̂(t + τ).
+        run["disturbance_estimate"] = run["predicted_disturbance"]
+        return SessionResult(
+            metrics=metrics, link=link, safety=safety, timing=timing, counts=counts,
+            events=self.events, interrupted=interrupted, run=run,
+        )
+
+    def _metrics(self) -> dict[str, Any]:
+        if isinstance(self.source, SimSource):
+            return dict(self.source.world.metrics())
+        return realtime_metrics(self.replies, self.pose_time_us, self.scenario, self.ts)
+
+
+def _reference_of(scenario: dict[str, Any]) -> Any:
+    from omniadrc.link.logfile import _reference_from_header
+
+    return _reference_from_header({"trajectory": {"trajectory": trajectory(scenario)}})
+
+
+def realtime_metrics(
+    replies: dict[int, dict[str, Any]], pose_time_us: dict[int, int], scenario: dict[str, Any],
+    ts: float,
+) -> dict[str, Any]:
+    """Metrics of a live run: the board's estimate ξ̂ against the reference ξ*(k·T_s) of each
+    running step (the true pose is unknown on the host). Same keys as ``simulate``."""
+    rows = [
+        r["telemetry"] for r in replies.values()
+        if "telemetry" in r and r["telemetry"]["state_flags"] & FLAGS["running"]
+    ]
+    rows.sort(key=lambda m: m["step"])
+    nan_axes = {"x": math.nan, "y": math.nan, "psi": math.nan}
+    if not rows:
+        return {
+            "rmse": nan_axes, "iae": nan_axes, "peak": nan_axes, "rmse_steady": nan_axes,
+            "diverged": False, "divergence_time": None, "horizon_s": 0.0, "steps": 0,
+        }
+    t = np.array([m["step"] * ts for m in rows])
+    est = np.array([m["estimate"] for m in rows], dtype=float)
+    reference = _reference_of(scenario)
+    ref, _ = reference.sample_many(t)
+    err = est - np.asarray(ref)
+    err[:, 2] = np.asarray(_native.wrap_angle(err[:, 2]), dtype=float)
+    half = len(t) // 2
+
+    def axes(v: np.ndarray) -> dict[str, float]:
+        return {"x": float(v[0]), "y": float(v[1]), "psi": float(v[2])}
+
+    def block(e: np.ndarray) -> tuple[dict[str, float], ...]:
+        if len(e) == 0:
+            return (nan_axes, nan_axes, nan_axes)
+        return (
+            axes(np.sqrt(np.mean(e**2, axis=0))),
+            axes(np.sum(np.abs(e), axis=0) * ts),
+            axes(np.max(np.abs(e), axis=0)),
+        )
+
+    rmse, iae, peak = block(err)
+    rmse_s, iae_s, peak_s = block(err[half:])
+    return {
+        "rmse": rmse, "iae": iae, "peak": peak, "rmse_steady": rmse_s, "iae_steady": iae_s,
+        "peak_steady": peak_s, "diverged": False, "divergence_time": None,
+        "horizon_s": float(len(t) * ts), "steps": len(t), "error_of": "board estimate",
+    }

@@ -1,0 +1,242 @@
+"""The ``omniadrc`` command line: gains, simulate, scenario validation, reproduce, sweep."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+
+import omniadrc
+from omniadrc.scenario import apply_overrides, load_scenario, scenario_names
+
+
+def test_gains_paper_cases_json(cli):
+    r = cli(["gains", "--order", "3", "--zeta", "1.5", "--wn", "5", "--pd", "130", "--json"])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert set(out) == {"continuous", "poles"}
+    assert out["continuous"] == pytest.approx([275, 20825, 260000, 422500])
+    assert all(len(p) == 2 for p in out["poles"]) and len(out["poles"]) == 4
+    r = cli(["gains", "--order", "5", "--zeta", "1", "--wn", "2", "--pd", "20", "--ts", "0.005",
+             "--json"])
+    out = json.loads(r.stdout)
+    assert set(out) == {"continuous", "poles", "discrete"}
+    assert out["continuous"] == pytest.approx([84, 2724, 41920, 297600, 768000, 640000])
+    assert len(out["discrete"]) == 6
+
+
+def test_gains_euler_discrete_is_ts_times_continuous(cli):
+    r = cli(["gains", "--order", "3", "--zeta", "1.5", "--wn", "5", "--pd", "130", "--ts",
+             "0.01", "--discretization", "euler", "--json"])
+    out = json.loads(r.stdout)
+    assert out["discrete"] == pytest.approx([0.01 * g for g in out["continuous"]])
+
+
+def test_gains_text_output(cli):
+    r = cli(["gains", "--order", "3", "--zeta", "1.5", "--wn", "5", "--pd", "130", "--ts", "0.005"])
+    assert r.returncode == 0
+    for value in ("275", "20825", "260000", "422500", "l_xi", "discrete"):
+        assert value in r.stdout
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--order", "0", "--zeta", "1", "--wn", "2", "--pd", "20"],
+        ["--order", "7", "--zeta", "1", "--wn", "2", "--pd", "20"],
+        ["--order", "3", "--zeta", "1", "--wn", "0", "--pd", "20"],
+        ["--order", "3", "--zeta", "1", "--wn", "-2", "--pd", "20"],
+        ["--order", "3", "--zeta", "-1", "--wn", "2", "--pd", "20"],
+        ["--order", "3", "--zeta", "1", "--wn", "2", "--pd", "20", "--ts", "0"],
+        ["--order", "x", "--zeta", "1", "--wn", "2", "--pd", "20"],
+        ["--zeta", "1", "--wn", "2", "--pd", "20"],
+        ["--order", "3", "--zeta", "1", "--wn", "nan", "--pd", "20"],
+    ],
+)
+def test_gains_bad_arguments_are_one_line_errors(cli, args):
+    r = cli(["gains", *args])
+    assert r.returncode == 2
+    assert r.stdout == ""
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    assert lines[0].startswith("omniadrc gains: error:")
+    assert "Traceback" not in r.stderr
+
+
+def test_simulate_json_keys(cli):
+    r = cli(["simulate", "--scenario", "paper-experiment", "--duration", "5", "--json"])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    for key in ("rmse", "iae", "peak", "rmse_steady"):
+        assert set(out[key]) == {"x", "y", "psi"}
+        assert all(isinstance(v, float) for v in out[key].values())
+    assert out["diverged"] is False
+    assert out["horizon_s"] == pytest.approx(5.0)
+    assert out["controller"] == "proposed"
+
+
+def test_simulate_overrides_reach_the_simulation(cli, tmp_path):
+    log = tmp_path / "run.csv"
+    plot = tmp_path / "run.png"
+    r = cli(["simulate", "--scenario", "paper-experiment", "--controller", "no-prediction",
+             "--tau", "0.2", "--order", "3", "--k", "1.2", "--disturbance", "constant",
+             "--noise", "0.0002", "--duration", "4", "--seed", "3", "--discretization", "euler",
+             "--log", str(log), "--plot", str(plot), "--json"])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["controller"] == "no-prediction" and out["tau"] == pytest.approx(0.2)
+    with open(log) as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][:4] == ["t", "pose_x", "pose_y", "pose_psi"]
+    assert len(rows) == 1 + 800
+    assert plot.stat().st_size > 10_000
+    # The same run from the library gives the same metrics (overrides applied identically).
+    s = apply_overrides(load_scenario("paper-experiment"), controller="no-prediction", tau=0.2,
+                        order=3, k=1.2, disturbance="constant", noise=0.0002, duration=4,
+                        seed=3, discretization="euler")
+    m = omniadrc.simulate(s)["metrics"]
+    assert out["rmse"]["x"] == pytest.approx(m["rmse"]["x"], rel=1e-12)
+
+
+def test_simulate_text_table(cli):
+    r = cli(["simulate", "--scenario", "paper-simulation", "--duration", "2"])
+    assert r.returncode == 0
+    assert "RMSE" in r.stdout and "diverged" in r.stdout
+
+
+def test_shipped_scenarios_parse_the_same_in_python_and_rust():
+    assert scenario_names() == sorted(omniadrc.builtin_scenario_names())
+    for name in scenario_names():
+        py = omniadrc.validate_scenario(load_scenario(name))
+        text = (Path(omniadrc.__file__).parent / "scenarios" / f"{name}.toml").read_text()
+        assert py == omniadrc.scenario_from_toml(text)
+
+
+@pytest.mark.parametrize(
+    "toml_text,field",
+    [
+        ("[observer]\norder = 0\n", "observer.order"),
+        ("[observer]\nordr = 3\n", "observer.ordr"),
+        ("[observer]\ndamping = 'high'\n", "observer.damping"),
+        ("[controller]\nkind = 'pid'\n", "controller.kind"),
+        ("[controller]\ndelay = 0.1234\n", "controller.delay"),
+        ("[plant]\ninitial_pose = [1.0, 2.0]\n", "plant.initial_pose"),
+        ("colour = 'red'\n", "colour"),
+        ("[run]\nduration = -1.0\n", "run.duration"),
+        ("[[disturbance.terms]]\nkind = 'constant'\nvalue = [1, 2]\n", "disturbance.terms"),
+    ],
+)
+def test_scenario_validation_errors_name_the_field(cli, tmp_path, toml_text, field):
+    path = tmp_path / "bad.toml"
+    path.write_text(toml_text)
+    with pytest.raises(ValueError, match=field.replace(".", r"\.").replace("[", r"\[")):
+        omniadrc.validate_scenario(load_scenario(str(path)))
+    r = cli(["simulate", "--scenario", str(path), "--json"])
+    assert r.returncode == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and field in lines[0], r.stderr
+    assert r.stdout == ""
+
+
+def test_scenario_loading_errors(cli, tmp_path):
+    r = cli(["simulate", "--scenario", "no-such-scenario"])
+    assert r.returncode == 2 and "no-such-scenario" in r.stderr
+    bad = tmp_path / "broken.toml"
+    bad.write_text("[observer\n")
+    r = cli(["simulate", "--scenario", str(bad)])
+    assert r.returncode == 2 and "invalid TOML" in r.stderr
+    r = cli(["simulate", "--scenario", str(tmp_path / "missing.toml")])
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    r = cli(["simulate", "--tau", "100"])
+    assert r.returncode == 2 and "controller.delay" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_empty_scenario_file_runs_with_defaults(cli, tmp_path):
+    path = tmp_path / "empty.toml"
+    path.write_text("")
+    r = cli(["simulate", "--scenario", str(path), "--duration", "1", "--json"])
+    assert r.returncode == 0, r.stderr
+
+
+REPRODUCE_FILES = [
+    "figure3_paper_simulation_tau0.5.png",
+    "figure4_paper_simulation_tau1.0.png",
+    "experiment_tau0.1_p5.png",
+    "experiment_tau0.2_p5.png",
+    "experiment_tau0.3_p5.png",
+    "comparison.md",
+    "comparison.csv",
+    "table1_p3.md",
+    "table1_p3.csv",
+    "table2_p4.md",
+    "table2_p4.csv",
+    "table3_p5.md",
+    "table3_p5.csv",
+    "results.json",
+    "README.md",
+]
+
+
+def test_reproduce_quick_writes_every_promised_file(cli, tmp_path):
+    out = tmp_path / "rep"
+    r = cli(["reproduce", "--quick", "--out", str(out)])
+    assert r.returncode == 0, r.stderr
+    for name in REPRODUCE_FILES:
+        path = out / name
+        assert path.is_file(), name
+        assert path.stat().st_size > (20_000 if name.endswith(".png") else 50), name
+    # The tables hold the paper's numbers next to both simulations, for each delay.
+    with open(out / "table3_p5.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 9
+    paper = [r for r in rows if r["source"].startswith("paper")]
+    assert [float(r["rmse_x"]) for r in paper] == [0.0134, 0.0045, 0.0292]
+    sims = [r for r in rows if not r["source"].startswith("paper")]
+    assert all(float(r["rmse_x"]) > 0 and float(r["horizon_s"]) > 0 for r in sims)
+    assert "Table 3" in (out / "table3_p5.md").read_text()
+    results = json.loads((out / "results.json").read_text())
+    assert results["quick"] is True
+
+
+def test_sweep_writes_csv_plot_and_delay_table(cli, tmp_path):
+    out = tmp_path / "sweep"
+    r = cli(["sweep", "--scenario", "paper-experiment", "--controllers", "proposed,no-prediction",
+             "--tau", "0:0.2:0.1", "--order", "3,5", "--duration", "6", "--max-delay", "0.4",
+             "--tolerance", "0.05", "--out", str(out)])
+    assert r.returncode == 0, r.stderr
+    with open(out / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * 3 * 2
+    assert {r["controller"] for r in rows} == {"proposed", "no-prediction"}
+    assert {float(r["tau"]) for r in rows} == {0.0, 0.1, 0.2}
+    assert (out / "sweep.png").stat().st_size > 10_000
+    with open(out / "largest_tracked_delay.csv") as fh:
+        table = list(csv.DictReader(fh))
+    assert [t["controller"] for t in table] == ["proposed", "no-prediction"]
+    assert "largest_tracked_delay_s" in r.stdout
+
+
+def test_sweep_bad_list_is_one_line_error(cli):
+    r = cli(["sweep", "--tau", "1:0:0.1"])
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+    r = cli(["sweep", "--controllers", "pid"])
+    assert r.returncode == 2 and "pid" in r.stderr
+
+
+def test_demo_quick(cli, tmp_path):
+    r = cli(["demo", "--quick", "--no-progress", "--out", str(tmp_path / "demo")])
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "demo" / "reproduce" / "README.md").is_file()
+    assert (tmp_path / "demo" / "delays" / "largest_tracked_delay.md").is_file()
+
+
+def test_help_lists_the_commands(cli):
+    r = cli(["--help"])
+    assert r.returncode == 0
+    for name in ("gains", "simulate", "reproduce", "sweep", "demo"):
+        assert name in r.stdout
+    r = cli([])
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1

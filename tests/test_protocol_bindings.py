@@ -1,0 +1,244 @@
+"""The wire protocol through the Python bindings: the core's Rust codec, round trips, error
+types, the streaming decoder's resynchronisation, the pose gate, and fuzzing (hypothesis)."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from omniadrc import _native as n
+
+POSE = {"type": "pose", "seq": 7, "host_time_us": 123456, "x": 0.5, "y": -0.25, "psi": 1.5,
+        "valid": True}
+# Values exact in f32, so that the round trip is exact.
+CONFIG = {
+    "delay_samples": 40, "extended_states": 5, "discretization": "exact",
+    "controller": "proposed", "predictor_stages": 0, "sample_time": 0.00390625, "damping": 1.0,
+    "natural_frequency": 2.0, "extra_pole": 20.0, "tracking_gain": [1.0, 1.5, 2.0],
+    "max_vx": 0.375, "max_vy": 0.375, "max_w": 3.5, "max_wheel_speed": 0.0,
+    "wheel_radius": 0.03125, "base_radius": 0.15625, "wheel_angle": 0.5, "speed_kp": 0.0,
+    "speed_ki": 0.0, "speed_ff": 0.125, "telemetry_divider": 1,
+}
+HOST_MESSAGES = [
+    POSE,
+    {**POSE, "valid": False, "seq": 8},
+    {"type": "heartbeat", "seq": 4_000_000_000},
+    {"type": "arm", "cmd_seq": 1},
+    {"type": "disarm", "cmd_seq": 65535},
+    {"type": "stop", "cmd_seq": 3},
+    {"type": "set_config", "cmd_seq": 9, "config": CONFIG},
+    {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 0,
+     "trajectory": {"kind": "paper_experiment"}, "initial_estimate": None},
+    {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 5,
+     "trajectory": {"kind": "constant", "x": 1.0, "y": 2.0, "psi": 0.5},
+     "initial_estimate": [0.5, 0.0, 0.25]},
+    {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 5,
+     "trajectory": {"kind": "lissajous", "cx": 0.0, "cy": 0.5, "ax": 1.0, "ay": 0.5,
+                    "wx": 0.25, "wy": 0.5, "phx": 0.0, "phy": 1.0, "heading": "tangent"},
+     "initial_estimate": None},
+    {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 5,
+     "trajectory": {"kind": "lissajous", "cx": 0.0, "cy": 0.5, "ax": 1.0, "ay": 0.5,
+                    "wx": 0.25, "wy": 0.5, "phx": 0.0, "phy": 1.0, "heading": 0.75},
+     "initial_estimate": None},
+]
+TELEMETRY = {
+    "type": "telemetry", "pose_seq": 11, "step": 10, "board_time_us": 99,
+    "estimate": [0.5, 0.25, 0.125], "predicted_disturbance": [0.0, 0.0, 0.5],
+    "command_unsaturated": [0.5, 0.0, 0.0], "command": [0.375, 0.0, 0.0],
+    "applied": [0.25, 0.0, 0.0], "wheel_speeds": [1.0, 2.0, 3.0],
+    "state_flags": n.STATE_FLAGS["armed"] | n.STATE_FLAGS["running"],
+    "counters": {"crc_errors": 1, "decode_errors": 2, "rejected_poses": 3, "stale_poses": 4,
+                 "dropped_bytes": 5},
+    "step_cost": 4321,
+}
+BOARD_MESSAGES = [
+    TELEMETRY,
+    {"type": "heartbeat_echo", "seq": 5, "board_time_us": 2**40, "state_flags": 3},
+    {"type": "ack", "cmd_seq": 9, "accepted": True, "reason": "ok"},
+    {"type": "ack", "cmd_seq": 9, "accepted": False, "reason": "link_down"},
+]
+
+
+@pytest.mark.parametrize("message", HOST_MESSAGES, ids=lambda m: m["type"])
+def test_host_messages_round_trip(message):
+    frame = n.encode_host(message)
+    assert frame.endswith(b"\x00") and b"\x00" not in frame[:-1]
+    assert len(frame) <= n.MAX_FRAME
+    assert n.decode_host(frame) == message
+    assert n.decode_host(frame[:-1]) == message  # the delimiter is optional
+
+
+@pytest.mark.parametrize("message", BOARD_MESSAGES, ids=lambda m: m["type"])
+def test_board_messages_round_trip(message):
+    frame = n.encode_board(message)
+    assert n.decode_board(frame) == message
+    assert len(frame) == n.MESSAGE_BODY_LEN[message["type"]] + 8
+
+
+def test_frame_sizes_match_the_documented_table():
+    assert len(n.encode_host(POSE)) == 33
+    assert len(n.encode_board(TELEMETRY)) == 122
+    assert n.PROTOCOL_VERSION == 1 and n.MAX_FRAME == 130
+
+
+def test_nan_and_infinity_are_carried_for_the_board_to_reject():
+    frame = n.encode_host({**POSE, "x": math.nan, "psi": -math.inf})
+    back = n.decode_host(frame)
+    assert math.isnan(back["x"]) and back["psi"] == -math.inf
+
+
+def test_a_frame_of_the_other_direction_is_refused_with_the_core_text():
+    with pytest.raises(ValueError, match="unknown message type 0x01"):
+        n.decode_board(n.encode_host(POSE))
+
+
+def test_a_flipped_bit_is_a_crc_or_framing_error():
+    frame = bytearray(n.encode_host(POSE))
+    frame[10] ^= 0x04
+    with pytest.raises(ValueError, match="CRC mismatch|bad frame"):
+        n.decode_host(bytes(frame))
+
+
+@pytest.mark.parametrize(
+    ("message", "error", "text"),
+    [
+        ({"type": "pose", "seq": 1}, ValueError, "missing field"),
+        ({**POSE, "extra": 1}, ValueError, "unknown field"),
+        ({**POSE, "seq": -1}, ValueError, "0..=4294967295"),
+        ({**POSE, "seq": 2**32}, ValueError, "0..=4294967295"),
+        ({**POSE, "x": "1"}, TypeError, "must be a float"),
+        ({**POSE, "valid": 1}, TypeError, "must be a bool"),
+        ({**POSE, "seq": True}, TypeError, "must be an int"),
+        ({"type": "launch"}, ValueError, "unknown host message type"),
+        ("pose", TypeError, "must be a dict"),
+        ({"type": "set_config", "cmd_seq": 1, "config": {**CONFIG, "controller": "pid"}},
+         ValueError, "controller"),
+        ({"type": "set_config", "cmd_seq": 1, "config": {**CONFIG, "tracking_gain": [1, 2]}},
+         ValueError, "3 components"),
+    ],
+)
+def test_bad_message_dicts_name_the_problem(message, error, text):
+    with pytest.raises(error, match=text):
+        n.encode_host(message)
+
+
+def test_frame_decoder_resynchronises_after_garbage_and_counts():
+    d = n.FrameDecoder("host")
+    good = n.encode_host(POSE)
+    broken = bytearray(good)
+    broken[5] ^= 0xFF
+    stream = b"\x13\x37garbage" + bytes(broken) + good[:7]
+    first = d.feed(stream)
+    assert [m["type"] for m in first] == ["error"]
+    second = d.feed(good[7:] + good)
+    assert second == [POSE, POSE]
+    c = d.counters
+    assert c["frames"] == 2 and c["crc_errors"] + c["decode_errors"] == 1
+    assert c["dropped_bytes"] > 0
+
+
+def test_frame_decoder_in_board_direction_and_reset():
+    d = n.FrameDecoder()
+    assert d.direction == "board"
+    frame = n.encode_board(TELEMETRY)
+    assert d.feed(frame[:20]) == [] and d.in_frame
+    d.reset()
+    assert d.feed(frame) == [TELEMETRY]
+    with pytest.raises(ValueError):
+        n.FrameDecoder("sideways")
+
+
+def test_garbage_before_a_command_is_an_untrusted_error_and_the_command_decodes():
+    start = {"type": "start_trajectory", "cmd_seq": 77, "start_time_us": 0,
+             "trajectory": {"kind": "paper_experiment"}, "initial_estimate": None}
+    out = n.FrameDecoder("host").feed(b"\x02\x01\x00" + n.encode_host(start))
+    assert out[0]["type"] == "error" and out[0]["cmd_seq"] is None
+    assert out[1] == start
+
+
+def test_pose_gate_is_the_boards_rule():
+    g = n.PoseGate()
+    assert g.check(POSE) == "measured"
+    assert g.check(POSE) == "duplicate"
+    assert g.check({**POSE, "seq": 6}) == "older"
+    assert g.check({**POSE, "seq": 9, "x": math.nan}) == "non_finite"
+    assert g.check({**POSE, "seq": 9, "x": 1e4}) == "out_of_range"
+    assert g.check({**POSE, "seq": 9, "valid": False, "x": math.nan}) == "occluded"
+    assert g.last == (9, POSE["host_time_us"])
+    g.reset()
+    assert g.last is None
+
+
+def test_state_flag_names():
+    flags = n.STATE_FLAGS["armed"] | n.STATE_FLAGS["link_lost_disarmed"] | 0x8000
+    assert n.state_flag_names(flags) == ["armed", "link_lost_disarmed"]
+    assert set(n.ACK_REASONS) == set(n.ACK_REASON_TEXT)
+
+
+# -- fuzzing ---------------------------------------------------------------------------------
+
+f32s = st.floats(width=32, allow_nan=False)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300))
+def test_fuzz_decode_raises_only_value_error(data):
+    for decode in (n.decode_host, n.decode_board):
+        try:
+            decode(data)
+        except ValueError:
+            pass
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.binary(max_size=200), max_size=8))
+def test_fuzz_frame_decoder_never_raises_and_counts(chunks):
+    for direction in ("host", "board"):
+        d = n.FrameDecoder(direction)
+        out = []
+        for c in chunks:
+            out += d.feed(c)
+        errors = sum(1 for m in out if m["type"] == "error")
+        counters = d.counters
+        assert counters["frames"] >= len(out) - errors
+        assert counters["crc_errors"] + counters["decode_errors"] == errors
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 2**32 - 1), st.integers(0, 2**64 - 1), f32s, f32s, f32s, st.booleans(),
+    st.binary(max_size=40),
+)
+def test_fuzz_pose_round_trip_in_a_noisy_stream(seq, time_us, x, y, psi, valid, noise):
+    pose = {"type": "pose", "seq": seq, "host_time_us": time_us, "x": x, "y": y, "psi": psi,
+            "valid": valid}
+    frame = n.encode_host(pose)
+    assert n.decode_host(frame) == pose
+    out = n.FrameDecoder("host").feed(noise + b"\x00" + frame)
+    assert out[-1] == pose
+
+
+values = st.one_of(
+    st.none(), st.booleans(), st.integers(-(2**70), 2**70), st.floats(), st.text(max_size=5),
+    st.lists(st.floats(), max_size=4),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.sampled_from(["pose", "arm", "heartbeat", "set_config", "start_trajectory", "telemetry",
+                     "ack", "bogus"]),
+    st.dictionaries(st.sampled_from(["seq", "cmd_seq", "host_time_us", "x", "y", "psi", "valid",
+                                     "config", "trajectory", "reason", "accepted"]), values),
+)
+def test_fuzz_encode_raises_only_documented_errors(kind, fields):
+    message = {"type": kind, **fields}
+    for encode in (n.encode_host, n.encode_board):
+        try:
+            frame = encode(message)
+        except (ValueError, TypeError):
+            continue
+        assert frame.endswith(b"\x00")
