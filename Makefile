@@ -63,6 +63,7 @@ lint: $(STAMP)
 
 rust-test:
 	$(CARGO) test --workspace --quiet
+	$(CARGO) run --release --quiet -p omniadrc-core --example fuzz_protocol -- --cases 20000
 
 py-test: develop
 	$(VENV)/bin/pytest -q tests
@@ -71,8 +72,9 @@ test: lint rust-test core-thumb firmware firmware-test py-test
 	@echo "make test: all checks passed"
 
 bench: develop
-	$(CARGO) run --release --quiet -p omniadrc-core --example fuzz_protocol -- --cases 2000000
+	$(CARGO) run --release --quiet -p omniadrc-core --example fuzz_protocol -- --cases 3000000
 	$(PY) benchmarks/bench.py
+	bash scripts/firmware.sh bench
 
 clean:
 	rm -rf $(OUT) target firmware/target

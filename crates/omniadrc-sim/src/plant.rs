@@ -91,7 +91,7 @@ impl Plant {
     /// `ψ` of the RK4 stages differs from `ψ` at the start by small angles `δ` (`h/2·k1_ψ`,
     /// `h/2·k2_ψ`, `h·k3_ψ`), so their sines and cosines come from `(sin ψ, cos ψ)` by the
     /// addition theorem with a series for `sin δ`, `cos δ` (exact to rounding; see
-    /// [`small_sin_cos`]), and so does `(sin ψ, cos ψ)` of the end pose: no transcendental call
+    /// the private `small_sin_cos`), and so does `(sin ψ, cos ψ)` of the end pose: no transcendental call
     /// inside a control period ([`Plant::advance`] refreshes `sin ψ`, `cos ψ` exactly once per
     /// period, so rounding cannot accumulate).
     #[inline]
