@@ -16,6 +16,7 @@
 pub mod angle;
 pub mod controller;
 pub mod delay_line;
+pub mod fastmath;
 pub mod kinematics;
 pub mod metrics;
 pub mod observer;
