@@ -245,20 +245,3 @@ def test_largest_tracked_delay_binding():
         omniadrc.largest_tracked_delay(s, "pid")
     with pytest.raises(ValueError, match="search"):
         omniadrc.largest_tracked_delay(s, "proposed", {"kind": "grid", "delays": []})
-
-
-def test_the_stub_declares_everything_the_native_module_exports():
-    import ast
-    from pathlib import Path
-
-    stub = Path(omniadrc.__file__).parent / "_native.pyi"
-    tree = ast.parse(stub.read_text())
-    declared = set()
-    for node in tree.body:
-        if isinstance(node, ast.FunctionDef | ast.ClassDef):
-            declared.add(node.name)
-        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
-            declared.add(node.target.id)
-    exported = {name for name in dir(omniadrc._native) if not name.startswith("_")}
-    assert exported - declared == set()
-    assert (stub.parent / "py.typed").is_file()

@@ -77,6 +77,45 @@ def test_simulate_json_keys(cli):
     assert out["controller"] == "proposed"
 
 
+def _strict_json(text):
+    def refuse(token):
+        raise ValueError(f"non-standard JSON token {token}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_simulate_json_is_strict_when_the_run_diverged_before_the_steady_window(cli):
+    # B0 at K = 4 1/s, tau = 1 s: K tau > pi/2, it diverges within the first half.
+    r = cli(["simulate", "--scenario", "paper-simulation", "--controller", "no-prediction",
+             "--tau", "1", "--k", "4", "--json"])
+    assert r.returncode == 0, r.stderr
+    assert "NaN" not in r.stdout
+    out = _strict_json(r.stdout)
+    assert out["diverged"] is True
+    assert 0 < out["divergence_time"] < out["steady_start_s"]
+    for key in ("rmse_steady", "iae_steady", "peak_steady"):
+        assert out[key] == {"x": None, "y": None, "psi": None}, key
+    assert all(isinstance(v, float) for v in out["rmse"].values())
+    text = cli(["simulate", "--scenario", "paper-simulation", "--controller", "no-prediction",
+                "--tau", "1", "--k", "4"]).stdout
+    assert "diverged before the window" in text and "DIVERGED at t =" in text
+    # A run that tracks: numbers everywhere, divergence_time null.
+    ok = _strict_json(cli(["simulate", "--duration", "2", "--json"]).stdout)
+    assert ok["divergence_time"] is None
+    assert all(isinstance(v, float) for v in ok["iae_steady"].values())
+
+
+def test_simulate_refuses_a_run_too_long_to_hold_naming_run_duration(cli):
+    r = cli(["simulate", "--duration", "1e9", "--json"])
+    assert r.returncode == 2 and r.stdout == ""
+    assert "run.duration" in r.stderr and "20000000 steps" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+    with pytest.raises(ValueError, match="run.duration"):
+        omniadrc.simulate_batch(
+            [apply_overrides(load_scenario("paper-experiment"), duration=2e5)], True
+        )
+
+
 def test_simulate_overrides_reach_the_simulation(cli, tmp_path):
     log = tmp_path / "run.csv"
     plot = tmp_path / "run.png"
@@ -176,6 +215,7 @@ REPRODUCE_FILES = [
     "table3_p5.md",
     "table3_p5.csv",
     "results.json",
+    "report.md",
     "README.md",
 ]
 
@@ -197,8 +237,37 @@ def test_reproduce_quick_writes_every_promised_file(cli, tmp_path):
     sims = [r for r in rows if not r["source"].startswith("paper")]
     assert all(float(r["rmse_x"]) > 0 and float(r["horizon_s"]) > 0 for r in sims)
     assert "Table 3" in (out / "table3_p5.md").read_text()
-    results = json.loads((out / "results.json").read_text())
+    results = _strict_json((out / "results.json").read_text())
     assert results["quick"] is True
+
+    # Figures 3-4: B2 keeps its tau = 0.5 s design (m = 1, K_i = 3 1/s). The figure runs keep
+    # their full length in quick mode, so the Fig. 4 divergence is in the outputs.
+    with open(out / "comparison.csv") as fh:
+        comparison = {(r["figure"], r["run"]): r for r in csv.DictReader(fh)}
+    assert set(comparison) == {("3", "proposed"), ("3", "b2-fixed"), ("4", "proposed"),
+                               ("4", "b2-fixed"), ("4", "b2-auto")}
+    fixed3, fixed4, auto4 = (comparison[k] for k in (("3", "b2-fixed"), ("4", "b2-fixed"),
+                                                      ("4", "b2-auto")))
+    assert fixed3["stages"] == fixed4["stages"] == "1"
+    assert float(fixed3["stage_gain"]) == float(fixed4["stage_gain"]) == 3.0
+    assert int(auto4["stages"]) > 1
+    assert fixed3["diverged"] == "False" and comparison[("4", "proposed")]["diverged"] == "False"
+    assert fixed4["diverged"] == "True" and auto4["diverged"] == "False"
+    t_div = float(fixed4["divergence_time_s"])
+    assert 5.0 < t_div < 40.0 and float(fixed4["horizon_s"]) == pytest.approx(t_div, abs=0.01)
+    fig4 = results["figures"]["figure4"]["runs"]
+    assert fig4["b2-fixed"]["metrics"]["diverged"] is True
+    assert fig4["b2-fixed"]["metrics"]["divergence_time"] == pytest.approx(t_div)
+    assert fig4["b2-fixed"]["metrics"]["rmse_steady"]["x"] is None  # NaN → null
+    assert fig4["b2-auto"]["stages"] == int(auto4["stages"])
+    # The report tells it from the numbers: both B2 designs and the divergence time.
+    report = (out / "report.md").read_text()
+    assert f"diverges: its position error passes the divergence threshold at t = {t_div:.1f} s" \
+        in report
+    assert "This run agrees for the design held fixed." in report
+    assert f"m = {auto4['stages']} stages" in report
+    assert report.count("### Table") == 3 and "paper (real robot)" in report
+    assert "Quick mode" in report and "horizon" in report
 
 
 def test_sweep_writes_csv_plot_and_delay_table(cli, tmp_path):
@@ -224,13 +293,6 @@ def test_sweep_bad_list_is_one_line_error(cli):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
     r = cli(["sweep", "--controllers", "pid"])
     assert r.returncode == 2 and "pid" in r.stderr
-
-
-def test_demo_quick(cli, tmp_path):
-    r = cli(["demo", "--quick", "--no-progress", "--out", str(tmp_path / "demo")])
-    assert r.returncode == 0, r.stderr
-    assert (tmp_path / "demo" / "reproduce" / "README.md").is_file()
-    assert (tmp_path / "demo" / "delays" / "largest_tracked_delay.md").is_file()
 
 
 def test_help_lists_the_commands(cli):

@@ -12,6 +12,7 @@ import os
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -196,3 +197,36 @@ def test_mock_motion_capture_end_to_end(tmp_path):
     assert out["link"]["sent"] > 200 and out["link"]["rejected"] == 0
     assert out["timing"]["rtt_ms"]["n"] > 200
     assert out["horizon_s"] > 1.0  # the board ran on the mock subject's poses
+
+
+def test_stream_refuses_a_plant_delay_below_the_boards_and_names_the_option():
+    """Checked before any port is opened: no emulator needed."""
+    p = _cli("stream", "--port", "emulator", "--source", "sim", "--scenario",
+             "paper-experiment-disturbed", "--duration", "1", "--no-status")
+    assert p.returncode == 2 and p.stdout == ""
+    (line,) = p.stderr.strip().splitlines()
+    assert "plant.delay" in line and "--plant-delay board" in line and "0.095 s" in line
+
+
+@needs_emulator
+def test_lockstep_with_a_longer_plant_delay_matches_simulate(tmp_path):
+    """The board imposes tau = 0.2 s, the scenario's plant has 0.25 s: the host adds 50 ms to
+    the board's applied command, and the run matches ``simulate`` of the same scenario."""
+    path = tmp_path / "mismatch.toml"
+    text = (Path(__file__).parents[1] / "python/omniadrc/scenarios/paper-experiment.toml")
+    body = text.read_text().replace("[plant]\n", "[plant]\ndelay = { kind = \"constant\", "
+                                    "value = 0.25 }\n", 1)
+    path.write_text(body.replace("delay = 0.1 #", "delay = 0.2 #", 1))
+    sc = validate_scenario(apply_overrides(load_scenario(str(path)), duration=8.0))
+    assert sc["controller"]["delay"] == 0.2 and sc["plant"]["delay"]["value"] == 0.25
+    p = _cli("stream", "--port", "emulator", "--source", "sim", "--scenario", str(path),
+             "--duration", "8", "--json", "--no-status")
+    assert p.returncode == 0, p.stderr
+    assert "adds tau_plant(t) - 0.2 s" in p.stderr
+    ours = json.loads(p.stdout)
+    ref = n.simulate(sc)["metrics"]
+    held = n.simulate(validate_scenario({**sc, "plant": {**sc["plant"], "delay": None}}))
+    assert held["metrics"]["rmse"]["x"] != pytest.approx(ref["rmse"]["x"], rel=1e-3)
+    for key in ("rmse", "iae", "peak"):
+        for axis in ("x", "y", "psi"):
+            assert ours[key][axis] == pytest.approx(ref[key][axis], rel=1e-3, abs=1e-7), (key, axis)

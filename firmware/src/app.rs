@@ -50,7 +50,7 @@ use omniadrc_core::protocol::{
 };
 
 use crate::board::{Board, BoardFault, Leds, MotorDriver, SafetyClock};
-use crate::config::{reference_of, BoardController, BoardSettings};
+use crate::config::{reference_of, settings_from_wire, BoardController, BoardSettings};
 use crate::wheel_speed::{WheelSpeedGains, WheelSpeedLoop};
 
 /// No valid pose for this long (µs of the safety clock): zero command.
@@ -130,11 +130,7 @@ impl App {
             link_lost_disarmed: false,
             fault: None,
             watchdog_reset: false,
-            wheels: WheelSpeedLoop::new(WheelSpeedGains {
-                kp: 0.0,
-                ki: 0.0,
-                feed_forward: 0.0,
-            }),
+            wheels: WheelSpeedLoop::new(WheelSpeedGains::open_loop(0.0)),
             last_ack: None,
             clock_us: 0,
             last_valid_us: None,
@@ -281,7 +277,7 @@ impl App {
                 if self.run != Run::Idle {
                     return AckReason::Busy;
                 }
-                match BoardSettings::from_wire(&config) {
+                match settings_from_wire(&config) {
                     Ok(settings) => {
                         self.wheels = WheelSpeedLoop::new(settings.wheel);
                         self.settings = Some(settings);

@@ -308,6 +308,9 @@ class Controller:
     def discretization(self) -> Discretization: ...
     @property
     def stages(self) -> int | None: ...
+    @property
+    def stage_gain(self) -> list[float] | None:
+        """Sub-predictor stage gains K_i per axis (1/s); None for the other controllers."""
 
 # --- stability (Proposition 1) ------------------------------------------------------------
 
@@ -377,6 +380,50 @@ def integrate_plant(
 ) -> npt.NDArray[np.float64]:
     """The simulator's plant (RK4) driven by held commands; poses at 0, ts, …, n·ts."""
 
+class SimWorld:
+    """The simulated robot of a scenario (the simulator's own plant, disturbance, sensor,
+    metrics), stepped by a caller that gets its commands elsewhere (a board over the link).
+
+    Per step: ``measure()`` once, then ``advance(applied)``. ``board_delay_samples=None``:
+    ``applied`` reaches the wheels at once (the plant's delay model is not used).
+    ``board_delay_samples=D``: ``applied`` is a board's ``U(t − D·T_s)``; the plant adds
+    τ_plant − D·T_s as ``simulate`` would (ValueError naming ``plant.delay`` if the plant's
+    delay can be shorter than the board's)."""
+
+    def __init__(
+        self, scenario: Mapping[str, Any], board_delay_samples: int | None = None
+    ) -> None: ...
+    @property
+    def sample_time(self) -> float: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def board_delay_samples(self) -> int | None: ...
+    @property
+    def k(self) -> int: ...
+    @property
+    def time(self) -> float: ...
+    @property
+    def pose(self) -> list[float]:
+        """ξ(t_k) (ψ continuous)."""
+    @property
+    def reference(self) -> list[float]:
+        """ξ* of the last ``advance`` (NaN before the first)."""
+    @property
+    def error(self) -> list[float]:
+        """ξ − ξ* of the last ``advance`` (ψ wrapped; NaN before the first)."""
+    @property
+    def diverged(self) -> bool: ...
+    @property
+    def done(self) -> bool: ...
+    def measure(self) -> list[float] | None:
+        """The sensor's sample of ξ(t_k) (ψ wrapped) or None (dropped); once per step."""
+    def advance(self, applied: ArrayLike) -> bool:
+        """Records the error at t_k, integrates to t_(k+1); False once diverged or done."""
+    def metrics(self) -> Metrics: ...
+    def disturbance(self) -> list[float]:
+        """F(t_k) (m/s, m/s, rad/s)."""
+
 # --- wire protocol (host ↔ board; the core's one implementation) --------------------------
 # Messages are dicts with a "type" key. Host → board: "pose", "heartbeat", "arm", "disarm",
 # "stop", "start_trajectory", "set_config"; board → host: "telemetry", "heartbeat_echo",
@@ -388,7 +435,7 @@ PROTOCOL_VERSION: int
 #: Largest payload and largest encoded frame (bytes).
 MAX_PAYLOAD: int
 MAX_FRAME: int
-#: State flag name → bit of the telemetry ``state`` field.
+#: State flag name → bit of the ``state_flags`` field of telemetry and heartbeat echoes.
 STATE_FLAGS: dict[str, int]
 #: Ack reason name → wire code, and → explanation text.
 ACK_REASONS: dict[str, int]
@@ -399,6 +446,121 @@ PROTOCOL_CONTROLLERS: dict[str, int]
 MESSAGE_BODY_LEN: dict[str, int]
 
 Message = dict[str, Any]
+
+# Message layouts (what decode_* return and encode_* take; "type" names the kind).
+
+class PoseMessage(TypedDict):
+    """``"pose"``: a motion-capture sample (m, m, rad); ``valid = False``: occluded."""
+
+    type: Literal["pose"]
+    seq: int
+    host_time_us: int
+    x: float
+    y: float
+    psi: float
+    valid: bool
+
+class HeartbeatMessage(TypedDict):
+    type: Literal["heartbeat"]
+    seq: int
+
+class CommandMessage(TypedDict):
+    """``"arm"``, ``"disarm"`` and ``"stop"``: acknowledged by ``cmd_seq``."""
+
+    type: Literal["arm", "disarm", "stop"]
+    cmd_seq: int
+
+class BoardConfig(TypedDict):
+    """The ``config`` of ``set_config`` (the core's ``BoardConfig``; SI units, f32 on the
+    wire; ``max_wheel_speed = 0``: no wheel limit)."""
+
+    delay_samples: int
+    extended_states: int
+    discretization: Discretization | int
+    controller: ControllerKind | int
+    predictor_stages: int
+    sample_time: float
+    damping: float
+    natural_frequency: float
+    extra_pole: float
+    tracking_gain: list[float]
+    max_vx: float
+    max_vy: float
+    max_w: float
+    max_wheel_speed: float
+    wheel_radius: float
+    base_radius: float
+    wheel_angle: float
+    speed_kp: float
+    speed_ki: float
+    speed_ff: float
+    telemetry_divider: int
+
+class SetConfigMessage(TypedDict):
+    type: Literal["set_config"]
+    cmd_seq: int
+    config: BoardConfig
+
+class StartTrajectoryMessage(TypedDict):
+    """``trajectory``: ``{"kind": "paper_experiment" | "paper_simulation"}``, a Lissajous
+    ``{"kind": "lissajous", cx, cy, ax, ay, wx, wy, phx, phy, heading}`` or
+    ``{"kind": "constant", x, y, psi}``."""
+
+    type: Literal["start_trajectory"]
+    cmd_seq: int
+    start_time_us: int
+    trajectory: dict[str, Any]
+    initial_estimate: list[float] | None
+
+class TelemetryCounters(TypedDict):
+    """The board's link counters (since boot)."""
+
+    crc_errors: int
+    decode_errors: int
+    rejected_poses: int
+    stale_poses: int
+    dropped_bytes: int
+
+class Telemetry(TypedDict):
+    """``"telemetry"``: the board's answer to pose ``pose_seq`` (vectors as 3-lists; body
+    frame m/s, rad/s for commands, rad/s for wheel speeds; ``state_flags``: bits of
+    :data:`STATE_FLAGS`)."""
+
+    type: Literal["telemetry"]
+    pose_seq: int
+    step: int
+    board_time_us: int
+    estimate: list[float]
+    predicted_disturbance: list[float]
+    command_unsaturated: list[float]
+    command: list[float]
+    applied: list[float]
+    wheel_speeds: list[float]
+    state_flags: int
+    counters: TelemetryCounters
+    step_cost: int
+
+class HeartbeatEcho(TypedDict):
+    type: Literal["heartbeat_echo"]
+    seq: int
+    board_time_us: int
+    state_flags: int
+
+class Ack(TypedDict):
+    """``reason``: a key of :data:`ACK_REASONS`."""
+
+    type: Literal["ack"]
+    cmd_seq: int
+    accepted: bool
+    reason: str
+
+class DecodeErrorRecord(TypedDict):
+    """What :meth:`FrameDecoder.feed` gives for a frame that does not decode."""
+
+    type: Literal["error"]
+    error: str
+    message: str
+    cmd_seq: int | None
 
 def encode_host(message: Mapping[str, Any]) -> bytes:
     """A host → board message dict as one whole frame (COBS + CRC, 0x00 delimiter included)."""
@@ -450,34 +612,3 @@ class PoseGate:
     def last(self) -> tuple[int, int] | None:
         """(seq, host_time_us) of the last accepted sample."""
     def reset(self) -> None: ...
-
-class SimWorld:
-    """The simulated robot of a scenario, stepped by a caller that gets its commands
-    elsewhere (a board over the link)."""
-
-    def __init__(self, scenario: Mapping[str, Any]) -> None: ...
-    @property
-    def sample_time(self) -> float: ...
-    @property
-    def steps(self) -> int: ...
-    @property
-    def k(self) -> int: ...
-    @property
-    def time(self) -> float: ...
-    @property
-    def pose(self) -> list[float]: ...
-    @property
-    def reference(self) -> list[float]: ...
-    @property
-    def error(self) -> list[float]: ...
-    @property
-    def diverged(self) -> bool: ...
-    @property
-    def done(self) -> bool: ...
-    def measure(self) -> list[float] | None:
-        """The sensor's sample of ξ(t_k) (ψ wrapped) or None (dropped); once per step."""
-    def advance(self, applied: Sequence[float]) -> bool:
-        """Records the error at t_k, integrates to t_(k+1) with ``applied`` held."""
-    def metrics(self) -> Metrics: ...
-    def disturbance(self) -> list[float]:
-        """F(t_k) (m/s, m/s, rad/s)."""

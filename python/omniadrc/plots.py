@@ -164,42 +164,62 @@ def plot_plane_comparison(
     runs: Mapping[str, Mapping[str, Any]],
     path: str | os.PathLike[str],
     title: str = "",
+    labels: Mapping[str, str] | None = None,
+    styles: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Path:
-    """Plane trajectories of several controllers on one scenario, with the reference (Fig. 3/4).
+    """Plane trajectories of several runs on one scenario, with the reference (Fig. 3/4), and
+    their position errors against time (log scale).
 
-    ``runs`` maps a controller name to its run result.
+    ``runs`` maps a key (a controller name, or any name given a label in ``labels``) to its
+    run result; ``styles`` gives matplotlib line options per key (default: the controller's
+    colour). A diverged run is marked with × where it stopped, in both panels.
     """
+    labels = labels or {}
+    styles = styles or {}
     with plt.rc_context(_STYLE):
-        fig, (ax, axe) = plt.subplots(1, 2, figsize=(12, 5), width_ratios=(1.1, 1))
+        fig, (ax, axe) = plt.subplots(1, 2, figsize=(13, 5.4), width_ratios=(1.1, 1))
         first = next(iter(runs.values()))
         ref = _clip_diverged(first, "reference")
         ax.plot(ref[:, 0], ref[:, 1], "--", color="black", label="reference ξ*", zorder=5)
+        (xl, yl) = _plane_limits(ref)
         for name, run in runs.items():
             pose = _clip_diverged(run, "pose")
-            label = _label(name)
-            if run["metrics"]["diverged"]:
-                label += f" (diverged at {run['metrics']['divergence_time']:.1f} s)"
-            ax.plot(pose[:, 0], pose[:, 1], color=_color(name), label=label)
+            style = {"color": _color(name), **styles.get(name, {})}
+            label = labels.get(name, _label(name))
+            m = run["metrics"]
             t = np.asarray(run["t"])
             err = _clip_diverged(run, "error")
-            axe.semilogy(
-                t, np.hypot(err[:, 0], err[:, 1]) + 1e-9, color=_color(name), label=_label(name)
-            )
-        (xl, yl) = _plane_limits(ref)
+            distance = np.hypot(err[:, 0], err[:, 1]) + 1e-9
+            if m["diverged"]:
+                label += f" — diverged at t = {m['divergence_time']:.1f} s"
+            (line,) = ax.plot(pose[:, 0], pose[:, 1], label=label, **style)
+            axe.semilogy(t, distance, label=label, **style)
+            if m["diverged"] and len(t):
+                end = pose[-1]
+                x = float(np.clip(end[0], *xl))
+                y = float(np.clip(end[1], *yl))
+                ax.plot(x, y, "x", color=line.get_color(), markersize=10, mew=2)
+                axe.plot(t[-1], distance[-1], "x", color=line.get_color(), markersize=10, mew=2)
         ax.set_xlim(*xl)
         ax.set_ylim(*yl)
         ax.set_aspect("equal", adjustable="box")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]")
         ax.set_title("trajectory in the plane")
-        ax.legend(loc="upper right", fontsize=7)
         axe.set_xlabel("time t [s]")
         axe.set_ylabel("position error ‖(e_x, e_y)‖ [m]")
-        axe.set_title("position error (log scale)")
-        axe.legend(loc="best", fontsize=7)
+        stopped = any(r["metrics"]["diverged"] for r in runs.values())
+        axe.set_title(
+            "position error (log scale" + ("; × = diverged, run stopped)" if stopped else ")")
+        )
+        handles, texts = ax.get_legend_handles_labels()
+        fig.legend(
+            handles, texts, loc="lower center", ncol=min(2, len(texts)), fontsize=8,
+            frameon=False, bbox_to_anchor=(0.5, 0.0),
+        )
         if title:
             fig.suptitle(title)
-        fig.tight_layout()
+        fig.tight_layout(rect=(0, 0.02 + 0.03 * ((len(texts) + 1) // 2), 1, 1))
         return _save(fig, path)
 
 

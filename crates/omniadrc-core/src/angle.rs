@@ -14,8 +14,9 @@
 //! references through [`unwrap_near`] / [`AngleUnwrapper`]) and *wrapped* to `(−π, π]` where
 //! they are differences (errors, innovations: [`wrap_angle`], [`pose_error`]).
 //!
-//! All trigonometry goes through `libm`, so host and chip compute the same numbers.
+//! All trigonometry goes through [`crate::fastmath`] (f32 only, bit-identical on host and chip).
 
+use crate::fastmath::{sin, sin_cos};
 use core::f32::consts::{PI, TAU};
 use nalgebra::{Matrix3, Vector3};
 
@@ -30,8 +31,13 @@ pub type BodyVelocity = Vector3<f32>;
 /// Exactly: the result is `a − 2πk` (with `2π` the f32 value [`TAU`]) for the integer `k` that
 /// puts it in `(−π, π]`; `π` stays `π` and `−π` maps to `π`. The reduction uses the IEEE
 /// remainder, which is exact in f32, so the result is in range for every finite input, however
-/// large. Non-finite input (NaN, ±∞) returns NaN.
+/// large. Non-finite input (NaN, ±∞) returns NaN. An angle already in `(−π, π]` (the common
+/// case: differences of nearby headings) is returned as is without the remainder (the same
+/// result, cheaper).
 pub fn wrap_angle(a: f32) -> f32 {
+    if a > -PI && a <= PI {
+        return a;
+    }
     if !a.is_finite() {
         return f32::NAN;
     }
@@ -95,19 +101,19 @@ impl AngleUnwrapper {
 
 /// The rotation matrix `R(ψ)` of the plant (body frame → world frame), `ψ` in rad.
 pub fn rotation(psi: f32) -> Matrix3<f32> {
-    let (s, c) = (libm::sinf(psi), libm::cosf(psi));
+    let (s, c) = sin_cos(psi);
     Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0)
 }
 
 /// `R(ψ) u`: a body-frame velocity (m/s, m/s, rad/s) expressed in the world frame.
 pub fn body_to_world(psi: f32, u: &BodyVelocity) -> Vector3<f32> {
-    let (s, c) = (libm::sinf(psi), libm::cosf(psi));
+    let (s, c) = sin_cos(psi);
     Vector3::new(c * u.x - s * u.y, s * u.x + c * u.y, u.z)
 }
 
 /// `R(ψ)ᵀ v`: a world-frame velocity (m/s, m/s, rad/s) expressed in the body frame.
 pub fn world_to_body(psi: f32, v: &Vector3<f32>) -> BodyVelocity {
-    let (s, c) = (libm::sinf(psi), libm::cosf(psi));
+    let (s, c) = sin_cos(psi);
     Vector3::new(c * v.x + s * v.y, -s * v.x + c * v.y, v.z)
 }
 
@@ -132,7 +138,7 @@ pub fn integrate_body_velocity(pose: &Pose, u: &BodyVelocity, dt: f32) -> Pose {
     let sinc = if half_turn.abs() < 1.0e-3 {
         1.0 - half_turn * half_turn / 6.0
     } else {
-        libm::sinf(half_turn) / half_turn
+        sin(half_turn) / half_turn
     };
     let planar = Vector3::new(u.x, u.y, 0.0) * (dt * sinc);
     let moved = body_to_world(pose.z + half_turn, &planar);
@@ -234,6 +240,14 @@ mod tests {
             // a − w is exactly a multiple of the f32 2π (checked in f64, where it is exact).
             let k = (f64::from(a) - f64::from(w)) / f64::from(TAU);
             prop_assert!((k - libm::round(k)).abs() < 1e-9);
+        }
+
+        #[test]
+        fn wrap_fast_path_is_the_remainder(a in -PI..=PI) {
+            // In range, the early return gives exactly what the IEEE remainder gives.
+            let r = libm::remainderf(a, TAU);
+            let slow = if r <= -PI { PI } else { r };
+            prop_assert_eq!(wrap_angle(a).to_bits(), slow.to_bits());
         }
 
         #[test]

@@ -24,7 +24,8 @@
 //! * Kernels on `|r| ≤ π/4`: the minimax polynomials of Cephes' `sinf` / `cosf`
 //!   (`sin r = r + r³ P(r²)`, degree 7; `cos r = 1 − r²/2 + r⁴ Q(r²)`, degree 8), evaluated
 //!   in Horner form; the quadrant `k mod 4` selects and signs them.
-//! * `|x| < π/4` skips the reduction (exact, and keeps the sign of `−0`).
+//! * `|x| < π/4` skips the reduction, and below `10⁻⁴` rad the results are `(x, 1)` (correctly
+//!   rounded there; keeps the sign of `−0`).
 //!
 //! # Accuracy and range
 //!
@@ -33,7 +34,8 @@
 //! results below `2⁻¹²⁶` in magnitude within `2⁻¹⁴⁹` absolute). The tests check this on a dense
 //! grid over `±10⁴` rad, at the f32 inputs closest to the multiples of `π/2` up to `10⁴` rad
 //! (the hardest cases of the reduction) and by proptest; an ignored test checks every f32 in
-//! `[0, 10⁴]`. Beyond `FAST_TRIG_RANGE`, and for NaN and ±∞, the functions fall back to
+//! `[0, 10⁴]` (measured worst case there: 1.56 ulp for sin, 1.55 ulp for cos; the odd / even
+//! symmetry is exact, so negative inputs behave the same). Beyond `FAST_TRIG_RANGE`, and for NaN and ±∞, the functions fall back to
 //! `libm::sinf` / `libm::cosf` (still deterministic, only slow); no loop quantity gets there
 //! (headings are kept within a few turns, reference phases `ω t` stay far below it).
 //!
@@ -44,6 +46,10 @@ use core::f32::consts::FRAC_PI_4;
 /// Largest `|x|` (rad) handled by the f32 reduction; beyond it `libm` is used.
 pub const FAST_TRIG_RANGE: f32 = 12_800.0;
 
+/// Below this `|x|` (rad), `sin x` rounds to `x` and `cos x` to 1 (`x²/6 < 2⁻²⁸`,
+/// `x²/2 < 2⁻²⁵`).
+const TINY: f32 = 1.0e-4;
+
 /// `2/π` rounded to f32.
 const FRAC_2_PI: f32 = core::f32::consts::FRAC_2_PI;
 
@@ -52,22 +58,24 @@ const FRAC_2_PI: f32 = core::f32::consts::FRAC_2_PI;
 const ROUND_MAGIC: f32 = 12_582_912.0;
 
 /// `π/2 = C1 + C2 + C3 + C4 + C5 + O(2⁻⁷⁸)`; `C1` has 8 significant bits, `C2 … C4` 11, so
-/// `k · Ci` is exact for `|k| < 2¹³`.
-const PIO2_C1: f32 = 1.570_312_5; // 0x1.92p+0
-const PIO2_C2: f32 = 4.837_512_969_970_703e-4; // 0x1.fb4p-12
-const PIO2_C3: f32 = 7.549_533_620_476_723e-8; // 0x1.444p-24
-const PIO2_C4: f32 = 2.563_282_919_254_561_4e-12; // 0x1.68cp-39
-const PIO2_C5: f32 = 6.123_234_262_925_839e-17; // 0x1.1a6264p-54
+/// `k · Ci` is exact for `|k| < 2¹³`. Given as bit patterns (exact).
+const PIO2_C1: f32 = f32::from_bits(0x3fc9_0000); // 0x1.92p+0 = 1.5703125
+const PIO2_C2: f32 = f32::from_bits(0x39fd_a000); // 0x1.fb4p-12 ≈ 4.8375130e-4
+const PIO2_C3: f32 = f32::from_bits(0x33a2_2000); // 0x1.444p-24 ≈ 7.5495336e-8
+const PIO2_C4: f32 = f32::from_bits(0x2c34_6000); // 0x1.68cp-39 ≈ 2.5632829e-12
+const PIO2_C5: f32 = f32::from_bits(0x248d_3132); // 0x1.1a6264p-54 ≈ 6.1232343e-17
 
-/// `sin r` on `|r| ≤ π/4`: `r + r³ (S1 + r² (S2 + r² S3))` (Cephes `sinf`).
-const S1: f32 = -1.666_665_461_1e-1;
-const S2: f32 = 8.332_160_873_6e-3;
-const S3: f32 = -1.951_529_589_1e-4;
+/// `sin r` on `|r| ≤ π/4`: `r + r³ (S1 + r² (S2 + r² S3))` (Cephes `sinf`:
+/// −1.6666654611e−1, 8.3321608736e−3, −1.9515295891e−4, rounded to f32).
+const S1: f32 = f32::from_bits(0xbe2a_aaa3);
+const S2: f32 = f32::from_bits(0x3c08_839e);
+const S3: f32 = f32::from_bits(0xb94c_a1f9);
 
-/// `cos r` on `|r| ≤ π/4`: `1 − r²/2 + r⁴ (Q1 + r² (Q2 + r² Q3))` (Cephes `cosf`).
-const Q1: f32 = 4.166_664_568_298_827e-2;
-const Q2: f32 = -1.388_731_625_493_765e-3;
-const Q3: f32 = 2.443_315_711_809_948e-5;
+/// `cos r` on `|r| ≤ π/4`: `1 − r²/2 + r⁴ (Q1 + r² (Q2 + r² Q3))` (Cephes `cosf`:
+/// 4.166664568298827e−2, −1.388731625493765e−3, 2.443315711809948e−5, rounded to f32).
+const Q1: f32 = f32::from_bits(0x3d2a_aaa5);
+const Q2: f32 = f32::from_bits(0xbab6_061a);
+const Q3: f32 = f32::from_bits(0x37cc_f5ce);
 
 /// `(sin r, cos r)` for `|r| ≤ π/4` (slightly beyond is fine: the reduction can overshoot by
 /// an ulp).
@@ -94,9 +102,13 @@ fn two_sum(a: f32, b: f32) -> (f32, f32) {
 pub fn sin_cos(x: f32) -> (f32, f32) {
     let ax = if x < 0.0 { -x } else { x };
     if ax < FRAC_PI_4 {
+        if ax < TINY {
+            // sin x = x and cos x = 1 once rounded (and sin(−0) = −0).
+            return (x, 1.0);
+        }
         return kernel(x);
     }
-    if !(ax <= FAST_TRIG_RANGE) {
+    if ax.is_nan() || ax > FAST_TRIG_RANGE {
         // Out of range, NaN or ±∞.
         return (libm::sinf(x), libm::cosf(x));
     }
@@ -182,7 +194,12 @@ mod tests {
                 worst = (es, ec, x);
             }
         }
-        std::println!("worst sin {} cos {} ulp at x = {}", worst.0, worst.1, worst.2);
+        std::println!(
+            "worst sin {} cos {} ulp at x = {}",
+            worst.0,
+            worst.1,
+            worst.2
+        );
         assert!(worst.0 <= BOUND && worst.1 <= BOUND, "{worst:?}");
     }
 
@@ -241,7 +258,10 @@ mod tests {
             let (es, ec) = errors(x);
             ws = ws.max(es);
             wc = wc.max(ec);
-            assert!(es <= BOUND && ec <= BOUND, "x = {x:e} ({bits:#x}): {es} {ec}");
+            assert!(
+                es <= BOUND && ec <= BOUND,
+                "x = {x:e} ({bits:#x}): {es} {ec}"
+            );
         }
         std::println!("exhaustive [0, 1e4]: worst sin {ws} ulp, cos {wc} ulp");
     }

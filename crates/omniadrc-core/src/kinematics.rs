@@ -36,6 +36,7 @@
 //! command (stop), so a NaN never reaches the motors.
 
 use crate::angle::BodyVelocity;
+use crate::fastmath::sin_cos;
 use core::f32::consts::FRAC_PI_2;
 use core::fmt;
 use nalgebra::Vector3;
@@ -111,9 +112,10 @@ impl OmniKinematics {
         if !(base_radius.is_finite() && base_radius > 0.0) {
             return Err(KinematicsError::InvalidBaseRadius(base_radius));
         }
+        let (sin_delta, cos_delta) = sin_cos(delta);
         if !(delta.is_finite() && delta.abs() < FRAC_PI_2)
-            || libm::cosf(delta) < MIN_CONDITION
-            || 1.0 + libm::sinf(delta) < MIN_CONDITION
+            || cos_delta < MIN_CONDITION
+            || 1.0 + sin_delta < MIN_CONDITION
         {
             return Err(KinematicsError::InvalidDelta(delta));
         }
@@ -133,7 +135,7 @@ impl OmniKinematics {
     /// `u = [Vx, Vy, W]` (m/s, m/s, rad/s): `r ω1 = −sin δ Vx + cos δ Vy + L W`,
     /// `r ω2 = −sin δ Vx − cos δ Vy + L W`, `r ω3 = Vx + L W`.
     pub fn wheel_speeds(&self, u: &BodyVelocity) -> [f32; 3] {
-        let (s, c) = (libm::sinf(self.delta), libm::cosf(self.delta));
+        let (s, c) = sin_cos(self.delta);
         let inv_r = 1.0 / self.wheel_radius;
         let rot = self.base_radius * u.z;
         [
@@ -148,7 +150,7 @@ impl OmniKinematics {
     /// `Vx = (r/2)(−ω1 − ω2 + 2ω3)/(1 + sin δ)`, `Vy = (r/2)(ω1 − ω2)/cos δ`,
     /// `W = (r/2)(ω1 + ω2 + 2 sin δ ω3)/(L (1 + sin δ))`.
     pub fn body_velocity(&self, wheels: &[f32; 3]) -> BodyVelocity {
-        let (s, c) = (libm::sinf(self.delta), libm::cosf(self.delta));
+        let (s, c) = sin_cos(self.delta);
         let half_r = 0.5 * self.wheel_radius;
         let [w1, w2, w3] = *wheels;
         Vector3::new(
@@ -244,7 +246,7 @@ impl VelocityLimits {
     /// The limits are assumed valid ([`VelocityLimits::validate`]); the controllers check them at
     /// configuration.
     pub fn saturate(&self, u: &BodyVelocity, kin: &OmniKinematics) -> BodyVelocity {
-        if u.iter().any(|c| !c.is_finite()) {
+        if !(u.x.is_finite() && u.y.is_finite() && u.z.is_finite()) {
             return BodyVelocity::zeros();
         }
         let clamped = Vector3::new(

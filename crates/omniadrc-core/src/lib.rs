@@ -7,8 +7,10 @@
 //!
 //! The crate is `no_std` and never allocates: observer order and delay-line capacity are fixed
 //! upper bounds or const generics, so the same code runs on the STM32F4 (f32, Cortex-M4F FPU)
-//! and on the host (simulator, Python bindings). Transcendental functions always come from
-//! `libm`, on the chip and on the host alike, so both give the same numbers.
+//! and on the host (simulator, Python bindings). The loop's trigonometry is the f32-only
+//! [`fastmath`] (`libm::sinf` computes in f64, which the chip's single-precision FPU does in
+//! software); the other transcendental functions come from `libm`. The same code runs on the
+//! chip and on the host, so both give the same numbers.
 //!
 //! Data flows one way: pose in, command out.
 #![cfg_attr(not(any(test, feature = "std")), no_std)]
@@ -24,3 +26,5 @@ pub mod predictor;
 pub mod protocol;
 pub mod reference;
 pub mod stability;
+pub mod wheel_speed;
+pub mod wire_config;

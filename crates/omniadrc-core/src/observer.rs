@@ -518,6 +518,49 @@ pub struct ExtendedStateObserver {
     initialized: bool,
 }
 
+/// Whether the three components of a pose are finite (explicit: cheaper than an iterator).
+#[inline]
+pub(crate) fn is_finite_pose(y: &Pose) -> bool {
+    y.x.is_finite() && y.y.is_finite() && y.z.is_finite()
+}
+
+/// One observer step of order `n` (≤ `MAX_ORDER`) on the three axes, in place:
+/// `next_i = Σ_(j=i)^(n−1) Φ[j − i] x_j + L_i e` (the sum in increasing `j`), then
+/// `next_0 += Γ v`. `Φ` is upper-triangular Toeplitz (first row `phi`); the axes share `Φ`
+/// and `L`, so one pass over the triangle serves all three. Entries `n..` are not touched.
+fn advance(
+    state: &mut [[f32; MAX_ORDER]; 3],
+    phi: &[f32; MAX_ORDER],
+    gains: &[f32; MAX_ORDER],
+    order: usize,
+    innovation: &[f32; 3],
+    input: &[f32; 3],
+) {
+    let n = order.min(MAX_ORDER);
+    let [sx, sy, sp] = state;
+    // In place, in increasing i: next_i reads x_i … x_(n−1), none of which is overwritten yet.
+    for i in 0..n {
+        let (mut ax, mut ay, mut ap) = (0.0f32, 0.0f32, 0.0f32);
+        let terms = phi[..n - i]
+            .iter()
+            .zip(&sx[i..n])
+            .zip(&sy[i..n])
+            .zip(&sp[i..n]);
+        for (((&c, &x), &y), &p) in terms {
+            ax += c * x;
+            ay += c * y;
+            ap += c * p;
+        }
+        let g = gains[i];
+        sx[i] = ax + g * innovation[0];
+        sy[i] = ay + g * innovation[1];
+        sp[i] = ap + g * innovation[2];
+    }
+    sx[0] += input[0];
+    sy[0] += input[1];
+    sp[0] += input[2];
+}
+
 impl ExtendedStateObserver {
     /// Builds the observer for `design` at `sample_time` (s, > 0) with the chosen
     /// discretisation (gain design in f64, stored as f32). The state starts at zero and
@@ -605,7 +648,7 @@ impl ExtendedStateObserver {
     /// (`ξ̂ = y, ρ̂ = 0`) before the step; without a measurement it stays uninitialised and
     /// its state does not move.
     pub fn update(&mut self, measured: Option<&Pose>, applied: &BodyVelocity) {
-        let measured = measured.filter(|y| y.iter().all(|v| v.is_finite()));
+        let measured = measured.filter(|y| is_finite_pose(y));
         if !self.initialized {
             match measured {
                 Some(y) => self.initialize(y),
@@ -614,30 +657,27 @@ impl ExtendedStateObserver {
         }
         // v = R(ψ̂_k) U with ψ̂ at the start of the step.
         let v = body_to_world(self.state[2][0], applied);
-        let n = self.order.min(MAX_ORDER);
-        for (axis, x) in self.state.iter_mut().enumerate() {
-            let innovation = match measured {
-                Some(y) => {
-                    let e = y[axis] - x[0];
-                    if axis == 2 {
-                        wrap_angle(e)
-                    } else {
-                        e
-                    }
-                }
-                None => 0.0,
-            };
-            let mut next = [0.0f32; MAX_ORDER];
-            for (i, out) in next.iter_mut().enumerate().take(n) {
-                let mut acc = 0.0f32;
-                for (j, &xj) in x.iter().enumerate().take(n).skip(i) {
-                    acc += self.transition[j - i] * xj;
-                }
-                *out = acc + self.gains[i] * innovation;
-            }
-            next[0] += self.input_gain * v[axis];
-            *x = next;
-        }
+        let innovation = match measured {
+            Some(y) => [
+                y.x - self.state[0][0],
+                y.y - self.state[1][0],
+                wrap_angle(y.z - self.state[2][0]),
+            ],
+            None => [0.0; 3],
+        };
+        let input = [
+            self.input_gain * v.x,
+            self.input_gain * v.y,
+            self.input_gain * v.z,
+        ];
+        advance(
+            &mut self.state,
+            &self.transition,
+            &self.gains,
+            self.order,
+            &innovation,
+            &input,
+        );
     }
 
     /// The pose estimate `ξ̂ = [x̂, ŷ, ψ̂]` (m, m, rad; ψ̂ continuous, not wrapped).
@@ -654,6 +694,13 @@ impl ExtendedStateObserver {
         } else {
             Vector3::zeros()
         }
+    }
+
+    /// `[ρ̂0, …, ρ̂(p−1)]` of the three axes (x, y, ψ), for the predictor's scalar loops.
+    pub(crate) fn extended_rows(&self) -> [&[f32]; 3] {
+        let end = (self.design.extended_states + 1).min(MAX_ORDER);
+        let [sx, sy, sp] = &self.state;
+        [&sx[1..end], &sy[1..end], &sp[1..end]]
     }
 
     /// The number of extended states `p`.

@@ -15,13 +15,17 @@ use crate::observer::ExtendedStateObserver;
 /// `F̂(t + τ) = Σ_(i=0)^(p−1) ρ̂i τ^i / i!` from the observer's current extended states
 /// (world frame). `horizon` is `τ` in seconds (the input delay, `τ ≥ 0`; `τ = 0` returns `ρ̂0`).
 pub fn predict_disturbance(observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
-    let p = observer.extended_states();
-    let mut sum = Vector3::zeros();
-    for i in (0..p).rev() {
-        // S_i = ρ̂i + τ/(i+1) · S_(i+1)
-        sum = observer.extended_state(i) + sum * (horizon / (i + 1) as f32);
+    let [rx, ry, rp] = observer.extended_rows();
+    let (mut sx, mut sy, mut sp) = (0.0f32, 0.0f32, 0.0f32);
+    // Per axis, the same operations as `taylor_extrapolate`: S_i = ρ̂i + τ/(i+1) · S_(i+1).
+    let rows = rx.iter().zip(ry).zip(rp).enumerate().rev();
+    for (i, ((&x, &y), &p)) in rows {
+        let factor = horizon / (i + 1) as f32;
+        sx = x + sx * factor;
+        sy = y + sy * factor;
+        sp = p + sp * factor;
     }
-    sum
+    Vector3::new(sx, sy, sp)
 }
 
 /// The same Taylor extrapolation on raw values: `Σ_i derivatives[i] · τ^i / i!`, where

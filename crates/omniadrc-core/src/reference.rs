@@ -2,7 +2,7 @@
 //! (spec `method.md` §5, §6).
 //!
 //! The controllers need the reference ahead of time (`ξ*(t + τ)`, `ξ̇*(t + τ)`), so a reference
-//! is a closed-form function of time, evaluated in f32 with `libm`.
+//! is a closed-form function of time, evaluated in f32 with [`crate::fastmath`].
 //!
 //! The Lissajous family
 //!
@@ -28,6 +28,7 @@
 //! `2π` that keeps `ψ*` within `π` of the previous value.
 
 use crate::angle::{unwrap_near, Pose};
+use crate::fastmath::{atan2, sin_cos};
 use core::f32::consts::PI;
 use core::fmt;
 use nalgebra::Vector3;
@@ -243,8 +244,8 @@ impl Reference {
             } => {
                 let ax = frequency_x * t + phase_x;
                 let ay = frequency_y * t + phase_y;
-                let (sx, cx) = (libm::sinf(ax), libm::cosf(ax));
-                let (sy, cy) = (libm::sinf(ay), libm::cosf(ay));
+                let (sx, cx) = sin_cos(ax);
+                let (sy, cy) = sin_cos(ay);
                 let x = center_x + amplitude_x * cx;
                 let y = center_y + amplitude_y * sy;
                 let dx = -amplitude_x * frequency_x * sx;
@@ -255,7 +256,7 @@ impl Reference {
                         let ddx = -amplitude_x * frequency_x * frequency_x * cx;
                         let ddy = -amplitude_y * frequency_y * frequency_y * sy;
                         let speed2 = dx * dx + dy * dy;
-                        let psi = libm::atan2f(dy, dx);
+                        let psi = atan2(dy, dx);
                         if speed2 < MIN_TANGENT_SPEED_SQUARED {
                             (psi, 0.0)
                         } else {

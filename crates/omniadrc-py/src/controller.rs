@@ -253,6 +253,15 @@ impl Controller {
         }
     }
 
+    /// Sub-predictor stage gains K_i per axis, 1/s (None for the other controllers).
+    #[getter]
+    fn stage_gain(&self) -> Option<[f64; 3]> {
+        match &self.inner {
+            AnyController::SubPredictors(c) => Some(c.design().stage_gain.map(f64::from)),
+            _ => None,
+        }
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Controller(kind={:?}, order={}, ts={}, tau={}, k={:?})",

@@ -20,6 +20,7 @@ mod protocol;
 mod reference;
 mod sim;
 mod stability;
+mod world;
 
 /// Native core of omniadrc (Rust): observer, predictor, controllers, references, kinematics,
 /// delay line, stability test, the closed-loop simulator and the wire protocol.
@@ -46,6 +47,8 @@ mod _native {
     };
     #[pymodule_export]
     use super::stability::{closed_loop_eigenvalues, closed_loop_matrix, is_hurwitz};
+    #[pymodule_export]
+    use super::world::PySimWorld;
 
     use pyo3::prelude::*;
 

@@ -42,24 +42,6 @@ fn sim_error(e: SimError) -> PyErr {
     value_error(format!("scenario {e}"))
 }
 
-/// Largest run whose full time series the bindings return (13 series of `(n, 3)` float64:
-/// about 6 GB at this size). Longer runs: `simulate_batch(..., metrics_only=True)`.
-pub const MAX_SERIES_STEPS: usize = 20_000_000;
-
-/// Refuses a run whose time series would not fit in memory as numpy arrays.
-fn check_series_size(s: &Scenario) -> PyResult<()> {
-    let steps = s.steps();
-    if steps > MAX_SERIES_STEPS {
-        return Err(PyValueError::new_err(format!(
-            "scenario run.duration: {} s is {steps} steps, more than the {MAX_SERIES_STEPS} \
-             steps whose time series can be returned; shorten the run or use \
-             simulate_batch(..., metrics_only=True)",
-            s.run.duration
-        )));
-    }
-    Ok(())
-}
-
 /// A validated scenario from a dict (errors name the field).
 pub fn scenario(obj: &Bound<'_, PyAny>) -> PyResult<Scenario> {
     let s: Scenario = from_py(obj, "scenario")?;
@@ -82,7 +64,7 @@ fn axis_dict<'py>(py: Python<'py>, v: &[f64; 3]) -> PyResult<Bound<'py, PyDict>>
 /// The metrics dict: `rmse`, `iae`, `peak`, `rmse_steady`, `iae_steady`, `peak_steady`
 /// (each `{"x", "y", "psi"}`), `diverged`, `divergence_time`, `horizon_s`, `steady_start_s`,
 /// `steps`.
-fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bound<'py, PyDict>> {
+pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let put = |a: &AxisMetrics, suffix: &str| -> PyResult<()> {
         d.set_item(format!("rmse{suffix}"), axis_dict(py, &a.rmse)?)?;
@@ -136,7 +118,6 @@ pub fn simulate<'py>(
     scenario: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let s = self::scenario(scenario)?;
-    check_series_size(&s)?;
     let result = py.detach(|| omniadrc_sim::run(&s)).map_err(sim_error)?;
     result_dict(py, &result)
 }
@@ -170,10 +151,6 @@ pub fn simulate_batch<'py>(
             out.append(metrics_dict(py, &m)?)?;
         }
     } else {
-        for (i, s) in parsed.iter().enumerate() {
-            check_series_size(s)
-                .map_err(|e| PyValueError::new_err(format!("scenarios[{i}]: {}", e.value(py))))?;
-        }
         let results = py.detach(|| omniadrc_sim::run_batch(&parsed));
         for (i, r) in results.into_iter().enumerate() {
             let r = r.map_err(|e| value_error(format!("scenarios[{i}]: scenario {e}")))?;

@@ -133,6 +133,27 @@ impl DelayModel {
         }
     }
 
+    /// The smallest delay this model can produce, s (draws are clamped at zero; an absent
+    /// jitter nominal counts as 0: call it on a [`DelayModel::resolved`] model).
+    pub fn min_delay(&self) -> f64 {
+        let d = match self {
+            Self::Constant { value } => *value,
+            Self::Jitter {
+                nominal,
+                spread,
+                distribution,
+            } => {
+                let nominal = nominal.unwrap_or(0.0);
+                match distribution {
+                    JitterDistribution::Uniform => nominal - spread,
+                    JitterDistribution::Gaussian => nominal - 3.0 * spread,
+                }
+            }
+            Self::Trace { delays, .. } => delays.iter().copied().fold(f64::INFINITY, f64::min),
+        };
+        d.max(0.0)
+    }
+
     /// The nominal delay: the constant value, the jitter's nominal, or the trace's mean over
     /// its table points.
     pub fn nominal_delay(&self) -> f64 {

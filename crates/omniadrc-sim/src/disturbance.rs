@@ -6,7 +6,11 @@
 //! each with a `kind`). The terms are deterministic functions of time except `random-walk`,
 //! whose path is drawn once per run from the run seed (stream `1000 + term index`), on the
 //! control-sample grid, and interpolated linearly between samples so that the RK4 stages see a
-//! continuous `F(t)`.
+//! continuous `F(t)`. The path is drawn as time advances, into a fixed window of
+//! [`WALK_WINDOW`] knots, so a run's memory does not grow with its duration; the knots are the
+//! same, draw for draw, as drawing the whole path at once.
+
+use std::cell::RefCell;
 
 use serde::{Deserialize, Serialize};
 
@@ -228,19 +232,115 @@ enum PreparedTerm {
         rate: [f64; 3],
         limit: [f64; 3],
     },
-    /// Knots `path[j]` at `j·dt`, linear in between, last knot held.
-    Grid {
-        dt: f64,
-        path: Vec<[f64; 3]>,
-    },
+    /// A random walk: knots at `j·dt`, linear in between, last knot held.
+    Walk(RandomWalkPath),
     Sampled {
         times: Vec<f64>,
         values: Vec<[f64; 3]>,
     },
 }
 
-/// A [`Disturbance`] ready to be evaluated at any time of one run (random paths drawn).
-/// Evaluation never allocates.
+/// Knots of a random walk kept in memory (24 bytes each): the window of [`RandomWalkPath`].
+pub const WALK_WINDOW: usize = 1024;
+
+/// Knots kept behind the newest one asked for when the window slides forward: evaluations
+/// may step back a little in time (RK4 stages, the recorder at the start of a period).
+const WALK_HISTORY: usize = 16;
+
+/// A random walk drawn on demand: knot `j` at `j·dt` is
+/// `W_j = clamp(W_(j−1) + σ·√dt·N(0,1), ±limit)`, `W_0 = 0`, for `j < knots`.
+///
+/// The knots in memory are a window `first ..first + window.len()` of at most
+/// [`WALK_WINDOW`]; asking for a later knot draws on (the window slides, keeping
+/// [`WALK_HISTORY`] knots behind), asking for one before the window redraws from `W_0`
+/// (deterministic, the same numbers, O(j): the simulator never does it, it moves forward in
+/// time).
+#[derive(Clone, Debug)]
+struct RandomWalkPath {
+    dt: f64,
+    /// `σ·√dt` per axis.
+    step: [f64; 3],
+    limit: [f64; 3],
+    /// Total number of knots (at least 2); the last one is held after it.
+    knots: usize,
+    seed: u64,
+    stream: u64,
+    window: RefCell<WalkWindow>,
+}
+
+#[derive(Clone, Debug)]
+struct WalkWindow {
+    /// Positioned after the draws of the last knot in `path`.
+    rng: SimRng,
+    /// Index of `path[0]`.
+    first: usize,
+    path: Vec<[f64; 3]>,
+}
+
+impl RandomWalkPath {
+    fn new(sigma: &[f64; 3], limit: &[f64; 3], knots: usize, dt: f64, seed: u64, i: usize) -> Self {
+        let stream = stream::RANDOM_WALK_BASE + i as u64;
+        let scale = dt.sqrt();
+        Self {
+            dt,
+            step: core::array::from_fn(|a| sigma[a] * scale),
+            limit: *limit,
+            knots: knots.max(2),
+            seed,
+            stream,
+            window: RefCell::new(Self::start(seed, stream)),
+        }
+    }
+
+    /// The window holding only `W_0 = 0`, the generator fresh.
+    fn start(seed: u64, stream: u64) -> WalkWindow {
+        let mut path = Vec::with_capacity(WALK_WINDOW);
+        path.push([0.0; 3]);
+        WalkWindow {
+            rng: SimRng::new(seed, stream),
+            first: 0,
+            path,
+        }
+    }
+
+    /// Knots `j` and `j + 1` (`j + 1 < knots`).
+    fn pair(&self, j: usize) -> ([f64; 3], [f64; 3]) {
+        let mut w = self.window.borrow_mut();
+        if j < w.first {
+            *w = Self::start(self.seed, self.stream);
+        }
+        while j + 1 >= w.first + w.path.len() {
+            if w.path.len() == WALK_WINDOW {
+                let drop = WALK_WINDOW - WALK_HISTORY;
+                w.path.drain(..drop);
+                w.first += drop;
+            }
+            let last = *w.path.last().unwrap_or(&[0.0; 3]);
+            let rng = &mut w.rng;
+            let next: [f64; 3] = core::array::from_fn(|a| {
+                (last[a] + self.step[a] * rng.normal()).clamp(-self.limit[a], self.limit[a])
+            });
+            w.path.push(next);
+        }
+        let i = j - w.first;
+        (w.path[i], w.path[i + 1])
+    }
+
+    /// `W(t)`: linear between knots, the last knot held.
+    fn eval(&self, t: f64) -> [f64; 3] {
+        let x = (t / self.dt).max(0.0);
+        let j = x.floor() as usize;
+        if j + 1 >= self.knots {
+            return self.pair(self.knots - 2).1;
+        }
+        let (a, b) = self.pair(j);
+        let w = x - j as f64;
+        core::array::from_fn(|k| (1.0 - w) * a[k] + w * b[k])
+    }
+}
+
+/// A [`Disturbance`] ready to be evaluated at any time of one run (random paths drawn as
+/// time advances, in a fixed window). Evaluation never allocates.
 #[derive(Clone, Debug)]
 pub struct DisturbanceField {
     terms: Vec<PreparedTerm>,
@@ -276,24 +376,16 @@ impl DisturbanceField {
                     limit: limit.unwrap_or([f64::INFINITY; 3]),
                 }),
                 DisturbanceTerm::RandomWalk { sigma, limit } => {
-                    let mut rng = SimRng::new(seed, stream::RANDOM_WALK_BASE + i as u64);
                     let limit = limit.unwrap_or([f64::INFINITY; 3]);
                     let knots = (duration / sample_time).ceil() as usize + 2;
-                    let scale = sample_time.sqrt();
-                    let mut path = Vec::with_capacity(knots);
-                    let mut w = [0.0; 3];
-                    path.push(w);
-                    for _ in 1..knots {
-                        for a in 0..3 {
-                            w[a] =
-                                (w[a] + sigma[a] * scale * rng.normal()).clamp(-limit[a], limit[a]);
-                        }
-                        path.push(w);
-                    }
-                    Some(PreparedTerm::Grid {
-                        dt: sample_time,
-                        path,
-                    })
+                    Some(PreparedTerm::Walk(RandomWalkPath::new(
+                        sigma,
+                        &limit,
+                        knots,
+                        sample_time,
+                        seed,
+                        i,
+                    )))
                 }
                 DisturbanceTerm::Sampled { times, values } => Some(PreparedTerm::Sampled {
                     times: times.clone(),
@@ -337,18 +429,7 @@ impl DisturbanceField {
                         }
                     }
                 }
-                PreparedTerm::Grid { dt, path } => {
-                    let x = (t / dt).max(0.0);
-                    let j = x.floor() as usize;
-                    if j + 1 >= path.len() {
-                        add(&mut f, &path[path.len() - 1]);
-                    } else {
-                        let w = x - j as f64;
-                        for a in 0..3 {
-                            f[a] += (1.0 - w) * path[j][a] + w * path[j + 1][a];
-                        }
-                    }
-                }
+                PreparedTerm::Walk(walk) => add(&mut f, &walk.eval(t)),
                 PreparedTerm::Sampled { times, values } => {
                     let (i, w) = interpolation_weights(times, t);
                     if w == 0.0 {
@@ -494,6 +575,56 @@ mod tests {
         let x0 = a.eval(1.0)[0];
         let x1 = a.eval(1.0 + 1e-7)[0];
         assert!((x1 - x0).abs() < 1e-5);
+    }
+
+    /// The whole path drawn at once (the simulator's earlier way): the oracle of the window.
+    fn full_path(sigma: [f64; 3], limit: [f64; 3], knots: usize, seed: u64) -> Vec<[f64; 3]> {
+        let mut rng = SimRng::new(seed, stream::RANDOM_WALK_BASE);
+        let mut w = [0.0; 3];
+        let mut path = vec![w];
+        for _ in 1..knots {
+            for a in 0..3 {
+                w[a] = (w[a] + sigma[a] * TS.sqrt() * rng.normal()).clamp(-limit[a], limit[a]);
+            }
+            path.push(w);
+        }
+        path
+    }
+
+    #[test]
+    fn random_walk_window_gives_the_whole_paths_values() {
+        let (sigma, limit) = ([0.05, 0.02, 0.01], [0.03, 1.0, 0.004]);
+        let d = Disturbance {
+            terms: vec![DisturbanceTerm::RandomWalk {
+                sigma,
+                limit: Some(limit),
+            }],
+        };
+        let duration = 30.0; // 6000 samples: the window slides several times
+        let field = DisturbanceField::new(&d, duration, TS, 5);
+        let path = full_path(sigma, limit, 6002, 5);
+        let oracle = |t: f64| -> [f64; 3] {
+            let x = (t / TS).max(0.0);
+            let j = x.floor() as usize;
+            if j + 1 >= path.len() {
+                return path[path.len() - 1];
+            }
+            let w = x - j as f64;
+            core::array::from_fn(|a| 0.0 + ((1.0 - w) * path[j][a] + w * path[j + 1][a]))
+        };
+        // Forward in RK4-like stages, small steps back, a jump back to the start, a jump
+        // forward past the window, and past the end (last knot held).
+        let mut times: Vec<f64> = (0..6000)
+            .flat_map(|k| {
+                let t = k as f64 * TS;
+                [t, t + 0.5 * TS, t + 0.25 * TS, t + TS]
+            })
+            .collect();
+        times.extend([0.0, 1.0, 29.999, 12.3456, 5.0, 40.0, 30.01, 0.001]);
+        for &t in &times {
+            assert_eq!(field.eval(t), oracle(t), "t = {t}");
+        }
+        assert!(field.eval(40.0)[0] != 0.0);
     }
 
     #[test]

@@ -310,6 +310,12 @@ pub fn run_metrics_only(scenario: &Scenario) -> Result<RunMetrics, SimError> {
     simulate(scenario, &mut NoRecord)
 }
 
+/// `v` seconds for a message: at most 6 decimals, trailing zeros dropped.
+fn seconds(v: f64) -> String {
+    let text = format!("{v:.6}");
+    text.trim_end_matches('0').trim_end_matches('.').to_owned()
+}
+
 /// `a` unwrapped to be within π of `previous`.
 fn unwrap_near(a: f64, previous: f64) -> f64 {
     previous + wrap_angle(a - previous)
@@ -325,8 +331,21 @@ fn unwrap_near(a: f64, previous: f64) -> f64 {
 /// `ξ(t_k)`), then [`SimWorld::advance`] with the command the wheels receive from `t_k` on:
 /// it records `e = ξ(t_k) − ξ*(t_k)` (ψ wrapped) in the metrics, stops the world if the run
 /// diverged, and integrates to `t_(k+1)` with that command held (after the plant's motor
-/// clamp). In this mode the plant's own delay model is not used: the caller's commands are
-/// already delayed.
+/// clamp).
+///
+/// Two ways of handing over the caller's commands:
+///
+/// * [`SimWorld::new`]: the command of `advance` is what the wheels get from `t_k` on; the
+///   plant's own delay model is not used (the caller's commands are already delayed).
+/// * [`SimWorld::with_board_delay`] (a board in lockstep, whose delay line imposes
+///   `τ_b = D·T_s`): the command of `advance` at step `k` is the board's `applied`, i.e. the
+///   command the board computed at step `j = k − D`. The world gives it the plant's delay as
+///   `run` does, arrival `t_j + τ_plant(t_j)`: an **extra** delay `τ_plant(t_j) − τ_b` on top of
+///   the board's, drawn from the plant's delay model with the run's seed (mismatch, jitter,
+///   trace). Then the plant, its delay model included, is exactly that of [`run`]. The
+///   commands of the first `D` steps (the board's delay-line fill, zero) are not sent: before
+///   the first arrival the plant applies zero, as in `run`. A model that can go below `τ_b`
+///   would need a negative extra delay and is refused.
 #[derive(Clone, Debug)]
 pub struct SimWorld {
     plant: Plant,
@@ -346,8 +365,19 @@ pub struct SimWorld {
     divergence_time: Option<f64>,
     last_error: [f64; 3],
     last_reference: [f64; 3],
-    /// Holds the command of [`SimWorld::advance`] for one period.
+    /// The commands of [`SimWorld::advance`] on their way to the wheels.
     hold: CommandChannel,
+    /// Set by [`SimWorld::with_board_delay`]: the board's delay and the plant's delay model.
+    board: Option<BoardDelay>,
+}
+
+/// The lockstep hand-over of [`SimWorld::with_board_delay`].
+#[derive(Clone, Debug)]
+struct BoardDelay {
+    /// `D`: the board's delay line, samples.
+    samples: usize,
+    /// The plant's delay model, drawn once per command in send order (as [`run`] does).
+    delays: DelaySampler,
 }
 
 impl SimWorld {
@@ -379,7 +409,52 @@ impl SimWorld {
             last_error: [f64::NAN; 3],
             last_reference: [f64::NAN; 3],
             hold: CommandChannel::new([0.0; 3], 2),
+            board: None,
         })
+    }
+
+    /// The world of `scenario` (validated here) for a board in lockstep whose delay line
+    /// imposes `board_delay_samples · T_s` (see the type's documentation): the plant adds
+    /// `τ_plant(t) − τ_b` to the board's `applied` commands. Error (naming `plant.delay`) when
+    /// the plant's delay model can be shorter than the board's delay.
+    pub fn with_board_delay(
+        scenario: &Scenario,
+        board_delay_samples: usize,
+    ) -> Result<Self, SimError> {
+        scenario.validate()?;
+        let ts = scenario.run.sample_time;
+        let model = scenario.plant_delay();
+        let board = board_delay_samples as f64 * ts;
+        let shortest = model.min_delay();
+        if shortest < board - crate::delay::ARRIVAL_TOLERANCE {
+            return Err(SimError::invalid(
+                "plant.delay",
+                format!(
+                    "the plant's delay can be as short as {} s, less than the {} s \
+                     ({board_delay_samples} samples) the board imposes; in lockstep the plant \
+                     can only add to the board's delay (extra delay τ_plant − τ_board ≥ 0): \
+                     use a plant delay of at least {} s, or leave plant.delay out so that \
+                     the board's delay is the plant's",
+                    seconds(shortest),
+                    seconds(board),
+                    seconds(board)
+                ),
+            ));
+        }
+        let mut world = Self::new_validated(scenario)?;
+        let in_flight = ((model.max_delay() - board).max(0.0) / ts).ceil() as usize + 2;
+        world.hold = CommandChannel::new([0.0; 3], in_flight);
+        world.board = Some(BoardDelay {
+            samples: board_delay_samples,
+            delays: DelaySampler::new(&model, scenario.run.seed),
+        });
+        Ok(world)
+    }
+
+    /// The board's delay `D` in samples of [`SimWorld::with_board_delay`] (`None` for
+    /// [`SimWorld::new`]).
+    pub fn board_delay_samples(&self) -> Option<usize> {
+        self.board.as_ref().map(|b| b.samples)
     }
 
     /// `T_s`, s.
@@ -499,8 +574,9 @@ impl SimWorld {
     }
 
     /// One step driven from outside: records the error at `t_k` and integrates to `t_(k+1)`
-    /// with the body command `applied` (m/s, m/s, rad/s) held, after the motor clamp. Returns
-    /// `false` (and does not integrate) once the run diverged or is done.
+    /// with the body command `applied` (m/s, m/s, rad/s), after the motor clamp: held from
+    /// `t_k` on, or, with [`SimWorld::with_board_delay`], arriving after the plant's extra
+    /// delay. Returns `false` (and does not integrate) once the run diverged or is done.
     pub fn advance(&mut self, applied: [f64; 3]) -> bool {
         if self.done() {
             return false;
@@ -511,7 +587,16 @@ impl SimWorld {
         }
         let t = self.time();
         let u = self.motor_clamp(applied);
-        self.hold.send(t, u);
+        match &mut self.board {
+            None => self.hold.send(t, u),
+            Some(board) => {
+                if let Some(j) = self.k.checked_sub(board.samples) {
+                    // The same send time and delay draw as `run` gives command j.
+                    let sent = j as f64 * self.sample_time;
+                    self.hold.send(sent + board.delays.delay_at(sent), u);
+                }
+            }
+        }
         self.plant.advance(
             t,
             self.sample_time,
@@ -804,6 +889,71 @@ mod tests {
         let m = w.metrics();
         assert!(m.diverged && m.steps < s.steps());
         assert!(w.error()[0].hypot(w.error()[1]) > 1.0);
+    }
+
+    #[test]
+    fn lockstep_world_adds_the_plants_extra_delay_to_the_boards() {
+        // A board in lockstep applies U(t − τ) from its delay line (the controller's own
+        // `applied`); the world adds τ_plant − τ and so reproduces `run` with the plant's delay
+        // model: none (τ_plant = τ), a longer constant (mismatch), jitter above τ, a trace.
+        let mut base = scenario("paper-experiment-disturbed");
+        base.run.duration = 6.0;
+        let models = [
+            None,
+            Some(DelayModel::Constant { value: 0.13 }),
+            Some(DelayModel::Jitter {
+                nominal: Some(0.11),
+                spread: 0.01,
+                distribution: JitterDistribution::Uniform,
+            }),
+            Some(DelayModel::Trace {
+                times: vec![0.0, 3.0, 6.0],
+                delays: vec![0.1, 0.2, 0.12],
+            }),
+        ];
+        for model in models {
+            let mut s = base.clone();
+            s.plant.delay = model.clone();
+            let expected = run_metrics_only(&s).unwrap();
+            let mut world = SimWorld::with_board_delay(&s, s.delay_samples()).unwrap();
+            assert_eq!(world.board_delay_samples(), Some(20));
+            let mut controller = build_controller(&s).unwrap();
+            while !world.done() {
+                let m = world
+                    .measure()
+                    .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
+                let out = controller.step(world.time() as f32, m.as_ref());
+                world.advance(v3(&out.applied));
+            }
+            assert_eq!(world.metrics(), expected, "plant delay {model:?}");
+            // Applied at once instead (SimWorld::new), the plant's own model is lost.
+            if model.is_some() {
+                let mut held = SimWorld::new(&s).unwrap();
+                let mut controller = build_controller(&s).unwrap();
+                while !held.done() {
+                    let m = held
+                        .measure()
+                        .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
+                    let out = controller.step(held.time() as f32, m.as_ref());
+                    held.advance(v3(&out.applied));
+                }
+                assert_ne!(held.metrics(), expected, "plant delay {model:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn lockstep_world_refuses_a_plant_delay_shorter_than_the_boards() {
+        // The shipped disturbed scenario jitters ±5 ms around τ: half of the commands would
+        // need a negative extra delay.
+        let s = scenario("paper-experiment-disturbed");
+        let e = SimWorld::with_board_delay(&s, s.delay_samples()).unwrap_err();
+        assert_eq!(e.field(), Some("plant.delay"));
+        assert!(e.to_string().contains("0.095"), "{e}");
+        let mut shorter = scenario("paper-experiment");
+        shorter.plant.delay = Some(DelayModel::Constant { value: 0.15 });
+        assert!(SimWorld::with_board_delay(&shorter, 40).is_err());
+        assert!(SimWorld::with_board_delay(&shorter, 30).is_ok());
     }
 
     // Closed loop: the qualitative picture of the paper and of the baselines.

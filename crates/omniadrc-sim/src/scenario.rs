@@ -46,6 +46,11 @@ use crate::measurement::MeasurementConfig;
 /// Largest number of RK4 sub-steps per control period.
 pub const MAX_SUBSTEPS: usize = 1000;
 
+/// Largest number of control steps of one run, `round(run.duration / run.sample_time)`
+/// (about 28 h of robot time at 200 Hz). A run's time series hold 13 `n × 3` float64 series,
+/// about 6 GB at this size; beyond it the allocation itself would fail.
+pub const MAX_STEPS: usize = 20_000_000;
+
 /// One closed-loop experiment (see the module documentation for the tables and defaults).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -737,6 +742,18 @@ impl Scenario {
                 ),
             ));
         }
+        // f64 → usize saturates, so a huge duration shows up here as a huge count.
+        if (self.run.duration / self.run.sample_time).round() > MAX_STEPS as f64 {
+            return Err(SimError::invalid(
+                "run.duration",
+                format!(
+                    "{} s is more than {MAX_STEPS} steps of {} s (at most {} s)",
+                    self.run.duration,
+                    self.run.sample_time,
+                    MAX_STEPS as f64 * self.run.sample_time
+                ),
+            ));
+        }
         check_positive("run.divergence_threshold", self.run.divergence_threshold)?;
 
         // [robot]
@@ -1018,6 +1035,8 @@ mod tests {
             ),
             ("[run]\nsample_time = 0.0\n", "run.sample_time"),
             ("[run]\nduration = 0.001\n", "run.duration"),
+            ("[run]\nduration = 1e300\n", "run.duration"),
+            ("[run]\nduration = 100000.01\n", "run.duration"),
             (
                 "[measurement]\ndropout_probability = 1.5\n",
                 "measurement.dropout_probability",
@@ -1100,6 +1119,18 @@ mod tests {
         ] {
             Scenario::from_toml_str(&format!("[reference]\n{kind}\n")).unwrap();
         }
+    }
+
+    #[test]
+    fn run_length_limit_is_inclusive() {
+        let mut s = Scenario::default();
+        s.run.duration = MAX_STEPS as f64 * s.run.sample_time;
+        s.validate().unwrap();
+        assert_eq!(s.steps(), MAX_STEPS);
+        s.run.duration += s.run.sample_time;
+        let e = s.validate().unwrap_err();
+        assert_eq!(e.field(), Some("run.duration"));
+        assert!(e.to_string().contains("20000000 steps"), "{e}");
     }
 
     #[test]

@@ -5,6 +5,11 @@ The scenario is a shipped name (``paper-simulation``, ``paper-experiment``,
 ``--json`` one JSON object is printed with the keys ``rmse``, ``iae``, ``peak``,
 ``rmse_steady`` (each ``{"x", "y", "psi"}``, metres and radians), ``diverged``,
 ``divergence_time``, ``horizon_s`` and more; without it a readable table.
+
+The JSON is strict (no ``NaN`` or ``Infinity`` tokens): a number that is not finite is written
+as ``null``. So is every steady metric (``rmse_steady``, ``iae_steady``, ``peak_steady``) of a
+run that diverged before its steady window (the second half of the planned run) began: there
+is no steady sample to measure. ``divergence_time`` is ``null`` for a run that did not diverge.
 """
 
 from __future__ import annotations
@@ -114,6 +119,22 @@ def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
     return validate_scenario(apply_overrides(base, **overrides))
 
 
+STEADY_KEYS = ("rmse_steady", "iae_steady", "peak_steady")
+
+
+def json_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """The metrics as ``--json`` writes them: steady metrics ``None`` when the steady window
+    holds no sample (diverged before it), every non-finite number ``None``."""
+    out = dict(metrics)
+    no_steady = all(
+        isinstance(v, float) and math.isnan(v) for v in metrics["rmse_steady"].values()
+    )
+    if no_steady:
+        for key in STEADY_KEYS:
+            out[key] = {axis: None for axis in metrics[key]}
+    return json_safe(out)
+
+
 def json_safe(value: Any) -> Any:
     """NaN and ±inf become None (JSON has no such numbers); tuples become lists."""
     if isinstance(value, float):
@@ -172,8 +193,12 @@ def format_table(scenario: Mapping[str, Any], metrics: Mapping[str, Any]) -> str
         ("rmse", "RMSE"), ("iae", "IAE [·s]"), ("peak", "peak |e|"),
         ("rmse_steady", "RMSE (steady)"), ("peak_steady", "peak |e| (steady)"),
     )
+    no_steady = all(math.isnan(v) for v in metrics["rmse_steady"].values())
     for key, label in labels:
         m = metrics[key]
+        if no_steady and key in STEADY_KEYS:
+            lines.append(f"{label:<24}{'–':>14}{'–':>14}{'–':>14}  (diverged before the window)")
+            continue
         lines.append(f"{label:<24}{m['x']:>14.6g}{m['y']:>14.6g}{m['psi']:>14.6g}")
     if metrics["diverged"]:
         lines.append(f"DIVERGED at t = {metrics['divergence_time']:g} s")
@@ -199,11 +224,11 @@ def run(args: argparse.Namespace) -> int:
             f"p = {scenario['observer']['order']}",
         )
     if args.json:
-        out = dict(metrics)
+        out = json_metrics(metrics)
         out["scenario"] = scenario.get("name") or str(args.scenario)
         out["controller"] = scenario["controller"]["kind"]
         out["tau"] = scenario["controller"]["delay"]
-        print(json.dumps(json_safe(out)))
+        print(json.dumps(out, allow_nan=False))
     else:
         print(format_table(scenario, metrics))
         for label, path in (("log", args.log), ("plot", args.plot)):

@@ -82,6 +82,12 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--order", "-p", type=int, default=None, metavar="P", help="observer order p")
     p.add_argument("--k", type=gain_argument, default=None, metavar="K", help="tracking gain K")
     p.add_argument("--disturbance", choices=DISTURBANCES, default=None, help="sim disturbance")
+    p.add_argument(
+        "--plant-delay", choices=("scenario", "board"), default="scenario",
+        help="--source sim: 'scenario' (default) keeps the scenario's plant delay model by "
+        "adding tau_plant - tau_board to the board's delay (refused if that could be "
+        "negative); 'board' drops plant.delay, the board's delay is the plant's",
+    )
     p.add_argument("--faults", default="", metavar="SPEC", help="faults to inject (see docs)")
     p.add_argument("--log", default=None, metavar="FILE", help="session log (JSON Lines)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="figure of the run")
@@ -129,6 +135,21 @@ def _source(args: argparse.Namespace, scenario: dict[str, Any]) -> Any:
     return sources.ReplaySource(args.replay, speed=args.replay_speed)
 
 
+def _sim_plant_delay(scenario: dict[str, Any], choice: str) -> dict[str, Any]:
+    """``--plant-delay``: the scenario as the simulated robot plays it (``board``: without
+    its plant delay model, with a note on stderr)."""
+    from omniadrc.link.sources import extra_plant_delay
+    from omniadrc.scenario import validate_scenario
+
+    if choice != "board" or extra_plant_delay(scenario) is None:
+        return scenario
+    print(
+        f"omniadrc stream: note: plant.delay ({scenario['plant']['delay']['kind']}) "
+        "replaced by the board's delay (--plant-delay board)", file=sys.stderr,
+    )
+    return validate_scenario({**scenario, "plant": {**scenario["plant"], "delay": None}})
+
+
 def run_stream(args: argparse.Namespace) -> int:
     """``omniadrc stream``."""
     from omniadrc.commands.simulate import json_safe, scenario_from_args
@@ -140,6 +161,8 @@ def run_stream(args: argparse.Namespace) -> int:
 
     faults = parse_faults(args.faults)
     scenario = scenario_from_args(args)
+    if args.source == "sim":
+        scenario = _sim_plant_delay(scenario, args.plant_delay)
     options = StreamOptions(
         duration=float(scenario["run"]["duration"]),
         healthy_s=args.healthy,
@@ -149,6 +172,8 @@ def run_stream(args: argparse.Namespace) -> int:
         status=not args.no_status and sys.stderr.isatty(),
     )
     source = _source(args, scenario)
+    if getattr(source, "extra_delay", None):
+        print(f"omniadrc stream: note: {source.extra_delay}", file=sys.stderr)
     emulator = None
     url = args.port
     if url == "emulator":
@@ -210,10 +235,14 @@ def format_result(result: Any) -> str:
         f"{link['duplicates_refused']}, missing replies {link['missing_replies']}"
     )
     t = result.timing
+
+    def ms(v: Any) -> str:
+        return "–" if v is None else f"{float(v):.3g}"
+
     lines.append(
-        f"timing: inter-arrival p50 {t['inter_arrival_ms']['p50']} ms, p99 "
-        f"{t['inter_arrival_ms']['p99']} ms, max {t['inter_arrival_ms']['max']} ms; rtt p50 "
-        f"{t['rtt_ms']['p50']} ms"
+        f"timing: inter-arrival p50 {ms(t['inter_arrival_ms']['p50'])} ms, p99 "
+        f"{ms(t['inter_arrival_ms']['p99'])} ms, max {ms(t['inter_arrival_ms']['max'])} ms; "
+        f"rtt p50 {ms(t['rtt_ms']['p50'])} ms"
     )
     for b in result.safety["blackouts"]:
         lines.append(

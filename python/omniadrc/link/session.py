@@ -12,8 +12,10 @@ Sequence (:meth:`Session.run`):
    ``ack_timeout``); a refusal raises :class:`BoardRefused` with the board's reason.
 3. **Run** for the duration: with the simulated robot in lockstep (pose k → the board's
    telemetry for pose k → the plant advances one T_s with the board's ``applied`` command, held
-   when no answer is due), or at the source's own rate. Faults (``--faults``) act in this phase
-   only. The board disarming itself (link loss) is recorded, never re-armed automatically.
+   when no answer is due; the plant adds τ_plant − τ_board when the scenario's plant delay
+   differs from the board's, see :mod:`omniadrc.link.sources`), or at the source's own rate.
+   Faults (``--faults``) act in this phase only. The board disarming itself (link loss) is
+   recorded, never re-armed automatically.
 4. **Stop and disarm**, each acknowledged, on the end of the duration, Ctrl-C or an error.
 
 Clocks: pose timestamps (``host_time_us``) are the host's monotonic clock for live sources; for
@@ -37,7 +39,7 @@ from omniadrc.link.errors import BoardRefused, LinkError
 from omniadrc.link.faults import FaultInjector, FaultSpec
 from omniadrc.link.logfile import LogWriter, percentile_summary
 from omniadrc.link.serial_link import LinkEvent, Received, SerialLink
-from omniadrc.link.sources import RealtimeSource, Sample, SimSource
+from omniadrc.link.sources import RealtimeSource, Sample, SimSource, board_delay_samples
 
 FLAGS = _native.STATE_FLAGS
 #: Value sent for an absent velocity limit (the wire needs a finite positive number).
@@ -80,10 +82,7 @@ def board_config(scenario: dict[str, Any], options: StreamOptions) -> dict[str, 
         if not c.get("stages"):
             raise ValueError("controller.stages must be set for the board's sub-predictors")
         stages = int(c["stages"])
-    delay = float(c["delay"])
-    delay_samples = round(delay / ts)
-    if abs(delay_samples * ts - delay) > 1e-9 * max(1.0, delay):
-        raise ValueError(f"controller.delay {delay} s is not a whole number of samples of {ts} s")
+    delay_samples = board_delay_samples(scenario)
 
     def limit(v: Any) -> float:
         return UNLIMITED if v is None else float(v)

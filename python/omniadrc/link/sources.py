@@ -3,6 +3,11 @@
 * :class:`SimSource` (``--source sim``): the simulator's robot (plant, disturbances, noise:
   the Rust code of ``omniadrc simulate`` through :class:`omniadrc._native.SimWorld`), stepped in
   lockstep with the board: pose k out, the board's command for pose k in, one T_s of plant.
+  The board's delay line imposes τ_b = ``controller.delay``; the plant's own delay model
+  (``plant.delay``: mismatch, jitter, trace) is kept by giving the board's ``applied`` command
+  an extra delay τ_plant − τ_b ≥ 0, so the plant is the one of ``simulate``. A model that can
+  be shorter than τ_b cannot be played on top of the board's delay and is refused
+  (``stream --plant-delay board`` replaces it with the board's delay instead).
 * :class:`MocapSource` (``--source mocap``): the ``motioncapture`` package (libmotioncapture:
   ``vicon``, ``optitrack``, ``qualisys``, ``vrpn``, ``mock``). Extra ``omniadrc[mocap]``.
 * :class:`ViconSource` (``--source vicon``): VICON DataStream through ``pyvicon-datastream``
@@ -340,8 +345,41 @@ class ReplaySource(RealtimeSource):
 # -- the simulated robot ------------------------------------------------------------------------
 
 
+def board_delay_samples(scenario: dict[str, Any]) -> int:
+    """The board's imposed delay in samples, ``round(controller.delay / run.sample_time)``
+    (what ``set_config`` sends as ``delay_samples``); ValueError if it is not a whole number."""
+    ts = float(scenario["run"]["sample_time"])
+    delay = float(scenario["controller"]["delay"])
+    samples = round(delay / ts)
+    if abs(samples * ts - delay) > 1e-9 * max(1.0, delay):
+        raise ValueError(f"controller.delay {delay} s is not a whole number of samples of {ts} s")
+    return samples
+
+
+def extra_plant_delay(scenario: dict[str, Any]) -> str | None:
+    """A one-line description of the delay the simulated plant adds to the board's, or None
+    when the scenario's plant has exactly the board's delay (no ``plant.delay``, or a constant
+    equal to ``controller.delay``)."""
+    model = scenario["plant"].get("delay")
+    tau = float(scenario["controller"]["delay"])
+    if model is None or (
+        model.get("kind") == "constant" and abs(float(model["value"]) - tau) <= 1e-12
+    ):
+        return None
+    fields = ", ".join(
+        f"{k} = {tau:g} (controller.delay)" if k == "nominal" and v is None else f"{k} = {v}"
+        for k, v in model.items() if k != "kind"
+    )
+    return (
+        f"the simulated plant adds tau_plant(t) - {tau:g} s to the board's delay "
+        f"(plant.delay: {model['kind']}, {fields})"
+    )
+
+
 class SimSource:
-    """The simulated robot of a scenario in lockstep with the board (see the module doc)."""
+    """The simulated robot of a scenario in lockstep with the board (see the module doc).
+
+    ``extra_delay`` describes what the plant adds to the board's delay (None: nothing)."""
 
     name = "sim"
     lockstep = True
@@ -349,8 +387,16 @@ class SimSource:
     def __init__(self, scenario: dict[str, Any]) -> None:
         from omniadrc import _native
 
-        self.world = _native.SimWorld(scenario)
+        try:
+            self.world = _native.SimWorld(scenario, board_delay_samples(scenario))
+        except ValueError as exc:
+            if "plant.delay" not in str(exc):
+                raise
+            raise ValueError(
+                f"{exc} (omniadrc stream --plant-delay board does the latter)"
+            ) from None
         self.scenario = scenario
+        self.extra_delay = extra_plant_delay(scenario)
         self.skipped = 0
 
     @property

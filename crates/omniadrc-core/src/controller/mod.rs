@@ -73,7 +73,9 @@ pub use sub_predictors::{
 use crate::angle::{pose_error, BodyVelocity, Pose};
 use crate::delay_line::{DelayError, DelayLine};
 use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
-use crate::observer::{Discretization, ExtendedStateObserver, ObserverDesign, ObserverError};
+use crate::observer::{
+    is_finite_pose, Discretization, ExtendedStateObserver, ObserverDesign, ObserverError,
+};
 use crate::reference::{Reference, ReferenceError, ReferenceSample};
 use core::fmt;
 use nalgebra::Vector3;
@@ -389,9 +391,7 @@ impl<const N: usize> LoopCore<N> {
 
     /// Steps 1 and 2 of the module documentation.
     pub(crate) fn begin(&mut self, t: f32, measured: Option<&Pose>) -> StepStart {
-        let measured = measured
-            .filter(|y| y.iter().all(|v| v.is_finite()))
-            .copied();
+        let measured = measured.filter(|y| is_finite_pose(y)).copied();
         // (1) U(t − τ) = U_(k−d): d − 1 pushes before the newest (this step's is not pushed yet).
         let applied = match self.delay_samples {
             0 => None,
@@ -462,6 +462,21 @@ impl<const N: usize> LoopCore<N> {
         self.previous_applied = BodyVelocity::zeros();
         self.pending = None;
         self.started = false;
+    }
+
+    /// `velocity − K ∘ error − offset`, componentwise (written out per component: the same
+    /// IEEE operations as the nalgebra expression, without its iterator overhead on the chip).
+    pub(crate) fn feedback(
+        velocity: &Vector3<f32>,
+        gain: &Vector3<f32>,
+        error: &Vector3<f32>,
+        offset: &Vector3<f32>,
+    ) -> Vector3<f32> {
+        Vector3::new(
+            (velocity.x - gain.x * error.x) - offset.x,
+            (velocity.y - gain.y * error.y) - offset.y,
+            (velocity.z - gain.z * error.z) - offset.z,
+        )
     }
 
     /// The tracking error `ε = ξ̂(t) − ξ*(t)` (ψ wrapped).

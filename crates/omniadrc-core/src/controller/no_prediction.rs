@@ -41,9 +41,12 @@ impl<const N: usize> TrackingController for AdrcNoPrediction<N> {
         // (3) No prediction. (4) Control law on the present.
         let now = &start.reference_now;
         let error = LoopCore::<N>::tracking_error(&start);
-        let world = now.velocity
-            - self.core.gain.component_mul(&error)
-            - self.core.observer.extended_state(0);
+        let world = LoopCore::<N>::feedback(
+            &now.velocity,
+            &self.core.gain,
+            &error,
+            &self.core.observer.extended_state(0),
+        );
         let command = world_to_body(now.pose.z, &world);
         self.core.finish(&start, command, Vector3::zeros())
     }

@@ -61,8 +61,18 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
         let predicted = predict_disturbance(&self.core.observer, self.core.delay);
         // (4) Control law.
         let ahead = &start.reference_ahead;
-        let predicted_error = LoopCore::<N>::tracking_error(&start).component_mul(&self.decay);
-        let world = ahead.velocity - self.core.gain.component_mul(&predicted_error) - predicted;
+        let error = LoopCore::<N>::tracking_error(&start);
+        let predicted_error = Vector3::new(
+            error.x * self.decay.x,
+            error.y * self.decay.y,
+            error.z * self.decay.z,
+        );
+        let world = LoopCore::<N>::feedback(
+            &ahead.velocity,
+            &self.core.gain,
+            &predicted_error,
+            &predicted,
+        );
         let command = world_to_body(ahead.pose.z, &world);
         self.core.finish(&start, command, predicted)
     }
