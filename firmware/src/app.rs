@@ -14,7 +14,12 @@
 //! A board fault (clock set-up failed) refuses `Arm`. `Arm` also needs a configuration and a
 //! valid pose within the last 50 ms; it resets the pose gate. `StartTrajectory` needs the
 //! board armed and not running; the trajectory's first step is the first measured pose with
-//! `host_time_us ≥ start_time_us`, at t = 0, then t = k·T_s with k + 1 per accepted pose.
+//! `host_time_us ≥ start_time_us`, at t = 0. Each later pose runs step k at t = k·T_s, with
+//! k = round((host_time_us − host_time_us of step 0) / T_s): the pose's own timestamp on the
+//! sample grid, so a lost frame does not put the reference behind. A pose that rounds to a k
+//! already run (jitter) takes the next k; the steps of lost frames in between are run first on
+//! the observer's prediction (as occluded samples, at most [`MAX_CATCH_UP_STEPS`]), so the
+//! observer and the delay line stay on the time grid.
 //! `SetConfig` is refused while running. A repeated command (`cmd_seq` equal to the last one)
 //! is answered with the same ack and not executed again.
 //!
@@ -30,12 +35,30 @@
 //!
 //! # Safety
 //!
-//! Nothing moves unless armed and running. No valid (measured) pose for 50 ms: the motors get
-//! a zero command (`ZERO_COMMAND`); for 150 ms: motors disabled, trajectory stopped, disarmed
-//! (`LINK_LOST_DISARMED` until the next `Arm`). Duplicate and older poses are not used
-//! (`stale_poses`), non-finite or out-of-range ones neither (`rejected_poses`). The
-//! independent watchdog is fed once per main-loop pass. The link-loss clock is the board's
-//! [`SafetyClock`]: SysTick on the real board, the newest pose timestamp on the emulator.
+//! Nothing moves unless armed and running. The rules, on the board's [`SafetyClock`] (SysTick
+//! on the real board; on the emulator the newest pose timestamp, advanced by SysTick while no
+//! pose arrives):
+//!
+//! - **link silence**: no pose frame accepted by the gate (measured or occluded) for 50 ms
+//!   ([`ZERO_COMMAND_AFTER_US`]): zero command (`ZERO_COMMAND`);
+//! - **occlusion**: occluded samples arriving on schedule are ridden through on the observer's
+//!   prediction (the controller stepped with `None`) for up to 100 ms after the last measured
+//!   pose ([`OCCLUSION_RIDE_THROUGH_US`]); longer: zero command;
+//! - in both cases, 150 ms without a measured pose ([`DISARM_AFTER_US`]): motors disabled,
+//!   trajectory stopped, disarmed (`LINK_LOST_DISARMED` until the next `Arm`). A pose that
+//!   arrives after such a gap finds the board disarmed: the rule is applied at its arrival,
+//!   before the pose counts as valid.
+//!
+//! When the board zeroes the command or disarms on its own it sends a **safety report**, a
+//! [`Telemetry`] frame that answers no pose: `pose_seq` = the newest accepted pose, `step` =
+//! the last step run (0 when no trajectory runs any more), `board_time_us` = now, zero
+//! commands and wheel speeds (what the motors get), the state flags (`ZERO_COMMAND` with
+//! `LINK_OK` clear; `ARMED` clear and `LINK_LOST_DISARMED` on a disarm) and, in `step_cost`
+//! (no control step ran), the time since the last measured pose on the safety clock, µs. When
+//! the event happens at a pose's arrival (occlusion), that pose's telemetry is the report (sent
+//! whatever `telemetry_divider` says). Duplicate and older poses are not used (`stale_poses`),
+//! non-finite or out-of-range ones neither (`rejected_poses`). The independent watchdog is fed
+//! once per main-loop pass.
 //!
 //! # Step cost
 //!
@@ -53,10 +76,16 @@ use crate::board::{Board, BoardFault, Leds, MotorDriver, SafetyClock};
 use crate::config::{reference_of, settings_from_wire, BoardController, BoardSettings};
 use crate::wheel_speed::{WheelSpeedGains, WheelSpeedLoop};
 
-/// No valid pose for this long (µs of the safety clock): zero command.
+/// No pose frame (measured or occluded) for this long (µs of the safety clock): zero command.
+/// Also the `LINK_OK` window (a measured pose within it) and `Arm`'s precondition.
 pub const ZERO_COMMAND_AFTER_US: u64 = 50_000;
-/// No valid pose for this long (µs): motors disabled, disarmed.
+/// Occluded samples keep arriving: ridden through on the observer's prediction while the last
+/// measured pose is at most this old (µs); older: zero command.
+pub const OCCLUSION_RIDE_THROUGH_US: u64 = 100_000;
+/// No measured pose for this long (µs): motors disabled, disarmed.
 pub const DISARM_AFTER_US: u64 = 150_000;
+/// Lost pose frames replaced by prediction steps before a step, at most.
+pub const MAX_CATCH_UP_STEPS: u32 = 32;
 /// Heartbeat LED half period (µs of the board clock).
 const HEARTBEAT_HALF_PERIOD_US: u64 = 500_000;
 /// Bytes decoded per main-loop pass at most (bounded work between watchdog refreshes).
@@ -72,8 +101,9 @@ enum Run {
         start_time_us: u64,
         initial_estimate: Option<[f32; 3]>,
     },
-    /// Running; `step` is the index k of the next step.
-    Running { step: u32 },
+    /// Running: `start_us` is the `host_time_us` of step 0, `next` the smallest k the next
+    /// step may have (the number of steps run).
+    Running { start_us: u64, next: u32 },
 }
 
 /// The application state (one instance, in static RAM).
@@ -91,8 +121,19 @@ pub struct App {
     last_ack: Option<(u16, AckReason)>,
     /// The safety clock's newest reading, µs.
     clock_us: u64,
+    /// [`SafetyClock::PoseTimestamps`]: (`host_time_us` of the newest accepted pose, board
+    /// time of its arrival), the clock's anchor.
+    anchor: Option<(u64, u64)>,
     /// Safety clock at the last measured pose.
     last_valid_us: Option<u64>,
+    /// Safety clock at the last pose accepted by the gate (measured or occluded).
+    last_pose_us: Option<u64>,
+    /// `seq` of the newest pose accepted by the gate.
+    last_pose_seq: u32,
+    /// The link rules force a zero command now (armed).
+    zeroed: bool,
+    /// A safety report is due (the board zeroed the command or disarmed on its own).
+    report_due: bool,
     /// The last measured pose (reported as the estimate while idle).
     last_measured: [f32; 3],
     rejected_poses: u32,
@@ -133,7 +174,12 @@ impl App {
             wheels: WheelSpeedLoop::new(WheelSpeedGains::open_loop(0.0)),
             last_ack: None,
             clock_us: 0,
+            anchor: None,
             last_valid_us: None,
+            last_pose_us: None,
+            last_pose_seq: 0,
+            zeroed: false,
+            report_due: false,
             last_measured: [0.0; 3],
             rejected_poses: 0,
             stale_poses: 0,
@@ -154,8 +200,8 @@ impl App {
     }
 
     /// One pass of the main loop: feed the watchdog, handle the received bytes, apply the
-    /// link-loss rules on the board clock, show the state. Sleeps until the next interrupt
-    /// when nothing arrived.
+    /// link-loss rules on the safety clock (sending a safety report when they act), show the
+    /// state. Sleeps until the next interrupt when nothing arrived.
     pub fn poll<B: Board>(&mut self, board: &mut B) {
         board.feed_watchdog();
         let mut handled = 0;
@@ -164,9 +210,10 @@ impl App {
             handled += 1;
             self.receive(board, byte);
         }
-        if B::SAFETY_CLOCK == SafetyClock::BoardTimer {
-            self.clock_us = board.micros();
-            self.apply_link_rules(board);
+        self.clock_us = self.read_clock(board);
+        self.apply_link_rules(board);
+        if self.report_due {
+            self.send_safety_report(board);
         }
         self.show_leds(board);
         if handled == 0 {
@@ -190,7 +237,7 @@ impl App {
             armed: self.armed,
             running: matches!(self.run, Run::Running { .. }),
             steps: match self.run {
-                Run::Running { step } => step,
+                Run::Running { next, .. } => next,
                 _ => 0,
             },
             last_step_cost: self.last_step_cost,
@@ -248,6 +295,8 @@ impl App {
                 } else {
                     self.armed = true;
                     self.link_lost_disarmed = false;
+                    self.zeroed = false;
+                    self.report_due = false;
                     self.gate.reset();
                     self.wheels.reset();
                     board.motors().set_enabled(true);
@@ -351,27 +400,79 @@ impl App {
             .map(|at| self.clock_us.saturating_sub(at))
     }
 
-    /// 150 ms without a valid pose while armed: disarm.
-    fn apply_link_rules<B: Board>(&mut self, board: &mut B) {
+    /// The safety clock now (µs): SysTick, or the newest pose timestamp advanced by SysTick
+    /// since that pose arrived (see [`SafetyClock`]).
+    fn read_clock<B: Board>(&self, board: &B) -> u64 {
+        match (B::SAFETY_CLOCK, self.anchor) {
+            (SafetyClock::BoardTimer, _) => board.micros(),
+            (SafetyClock::PoseTimestamps, Some((host_us, at))) => {
+                host_us.saturating_add(board.micros().saturating_sub(at))
+            }
+            (SafetyClock::PoseTimestamps, None) => self.clock_us,
+        }
+    }
+
+    /// The link rules force a zero command: no measured pose yet, link silence for 50 ms, or
+    /// an occlusion longer than 100 ms.
+    fn zero_rule(&self) -> bool {
+        let since_pose = self.last_pose_us.map(|at| self.clock_us.saturating_sub(at));
+        match (self.since_valid_us(), since_pose) {
+            (Some(valid), Some(pose)) => {
+                valid > OCCLUSION_RIDE_THROUGH_US || pose >= ZERO_COMMAND_AFTER_US
+            }
+            _ => true,
+        }
+    }
+
+    /// 150 ms without a measured pose while armed: disarm (and report). True when disarmed.
+    fn apply_disarm_rule<B: Board>(&mut self, board: &mut B) -> bool {
         let lost = self
             .since_valid_us()
             .is_none_or(|since| since >= DISARM_AFTER_US);
         if self.armed && lost {
             self.disarm(board);
             self.link_lost_disarmed = true;
-        } else if self.armed && !self.link_ok() {
-            board.motors().set_duties([0.0; 3]);
+            self.zeroed = false;
+            self.report_due = true;
         }
+        !self.armed
+    }
+
+    /// The disarm rule, then the zero-command rule while armed (reported when it starts).
+    fn apply_link_rules<B: Board>(&mut self, board: &mut B) {
+        if self.apply_disarm_rule(board) {
+            return;
+        }
+        let zero = self.zero_rule();
+        if zero {
+            board.motors().set_duties([0.0; 3]);
+            if !self.zeroed {
+                self.report_due = true;
+            }
+        }
+        self.zeroed = zero;
+    }
+
+    /// The safety report (see the module documentation).
+    fn send_safety_report<B: Board>(&mut self, board: &mut B) {
+        self.report_due = false;
+        let mut t =
+            self.telemetry::<B>(board, self.last_pose_seq, PoseUse::Measured, &Report::Idle);
+        t.step = self.status().steps.saturating_sub(1);
+        t.step_cost = self
+            .since_valid_us()
+            .map_or(u32::MAX, |us| us.min(u64::from(u32::MAX)) as u32);
+        send(board, &BoardMessage::Telemetry(t));
     }
 
     fn on_pose<B: Board>(&mut self, board: &mut B, pose: &PoseSample) {
-        self.clock_us = match B::SAFETY_CLOCK {
-            SafetyClock::BoardTimer => board.micros(),
-            SafetyClock::HostTimestamps => self.clock_us.max(pose.host_time_us),
-        };
-        let used = match self.gate.check(pose) {
+        let checked = self.gate.check(pose);
+        self.clock_us = self.read_clock(board);
+        let used = match checked {
             Ok(used) => used,
             Err(rejection) => {
+                // Not used, and no time from it: the rules run on the clock as it is (a
+                // report they cause goes out at the end of this main-loop pass).
                 if rejection.is_stale() {
                     self.stale_poses = self.stale_poses.wrapping_add(1);
                 } else {
@@ -381,6 +482,21 @@ impl App {
                 return;
             }
         };
+        if B::SAFETY_CLOCK == SafetyClock::PoseTimestamps {
+            // The gate passed it, so its time is not older than the anchor's, except after
+            // `Arm` reset the gate: a host clock that went back is treated as a lost link.
+            if self.last_valid_us.is_some_and(|at| pose.host_time_us < at) {
+                self.last_valid_us = None;
+                self.last_pose_us = None;
+            }
+            self.anchor = Some((pose.host_time_us, board.micros()));
+            self.clock_us = pose.host_time_us;
+        }
+        // The gap before this pose first: after 150 ms without a measured pose it finds the
+        // board disarmed, whatever it carries.
+        self.apply_disarm_rule(board);
+        self.last_pose_us = Some(self.clock_us);
+        self.last_pose_seq = pose.seq;
         if used == PoseUse::Measured {
             self.last_valid_us = Some(self.clock_us);
             self.last_measured = [pose.x, pose.y, pose.psi];
@@ -397,17 +513,28 @@ impl App {
                 if let (Some(e), Some(c)) = (initial_estimate, self.controller.as_mut()) {
                     c.reset(&Pose::new(e[0], e[1], e[2]));
                 }
-                self.run = Run::Running { step: 0 };
+                self.run = Run::Running {
+                    start_us: pose.host_time_us,
+                    next: 0,
+                };
             }
         }
 
         let measured = (used == PoseUse::Measured).then(|| Pose::new(pose.x, pose.y, pose.psi));
         let report = match (self.run, self.controller.as_mut(), self.settings) {
-            (Run::Running { step }, Some(controller), Some(settings)) => {
-                let t = (f64::from(step) * f64::from(settings.controller.sample_time)) as f32;
+            (Run::Running { start_us, next }, Some(controller), Some(settings)) => {
+                let sample_time = f64::from(settings.controller.sample_time);
+                let step =
+                    grid_step(pose.host_time_us.saturating_sub(start_us), sample_time).max(next);
+                let at = |k: u32| (f64::from(k) * sample_time) as f32;
+                // Lost frames: their steps on the observer's prediction alone.
+                for k in step - (step - next).min(MAX_CATCH_UP_STEPS)..step {
+                    controller.step(at(k), None);
+                }
+                let t = at(step);
                 let ticks_before = board.ticks();
                 let output = controller.step(t, measured.as_ref());
-                let zero = !self.link_ok();
+                let zero = self.zero_rule();
                 let applied = if zero {
                     [0.0; 3]
                 } else {
@@ -421,7 +548,8 @@ impl App {
                 let cost = B::step_cost(board.ticks().saturating_sub(ticks_before));
                 self.last_step_cost = cost;
                 self.run = Run::Running {
-                    step: step.wrapping_add(1),
+                    start_us,
+                    next: step.saturating_add(1),
                 };
                 Report::Step {
                     step,
@@ -438,7 +566,9 @@ impl App {
         let divider = self
             .settings
             .map_or(1, |s| u32::from(s.telemetry_divider.max(1)));
-        if self.accepted_poses % divider == 0 {
+        if self.accepted_poses % divider == 0 || self.report_due {
+            // A safety event at this pose's arrival: its telemetry is the report.
+            self.report_due = false;
             let telemetry = self.telemetry::<B>(board, pose.seq, used, &report);
             send(board, &BoardMessage::Telemetry(telemetry));
         }
@@ -478,7 +608,7 @@ impl App {
         set(state_flags::LINK_OK, self.link_ok());
         set(
             state_flags::ZERO_COMMAND,
-            !matches!(self.run, Run::Running { .. }) || !self.link_ok(),
+            !matches!(self.run, Run::Running { .. }) || self.zero_rule(),
         );
         set(state_flags::FAULT, self.fault.is_some());
         set(state_flags::CONFIGURED, self.settings.is_some());
@@ -595,6 +725,17 @@ enum Report {
         zero: bool,
         cost: u32,
     },
+}
+
+/// The step index of a pose `elapsed_us` after step 0: the nearest point of the sample grid
+/// (k = round(elapsed / T_s), saturating).
+fn grid_step(elapsed_us: u64, sample_time: f64) -> u32 {
+    let k = libm::round(elapsed_us as f64 / (sample_time * 1e6));
+    if k >= f64::from(u32::MAX) {
+        u32::MAX
+    } else {
+        k as u32
+    }
 }
 
 /// Encodes and queues one board → host frame (dropped and counted when the link's transmit

@@ -6,8 +6,11 @@ port), speaks the wire protocol with the core's own encoder/decoder (``omniadrc.
 pyo3 module: no second implementation of the format) and checks the firmware's behaviour:
 acknowledgements and refusal reasons, one telemetry per pose, the imposed delay (``applied`` is
 the command of ``delay_samples`` steps earlier), the closed loop through a kinematic plant,
-pose gating (duplicates, NaN), CRC errors and resynchronisation, and the link-loss rules on the
-pose-timestamp clock (50 ms → zero command, 150 ms → disarmed).
+pose gating (duplicates, NaN), CRC errors and resynchronisation, steps on the pose timestamps'
+sample grid (a lost frame does not shift the reference), occlusion (ridden through for 100 ms,
+then zero command, disarmed at 150 ms), link silence (the board's own safety reports: zero
+command at 50 ms, disarmed at 150 ms, on QEMU's virtual time) and a pose arriving after a
+150 ms gap of its timestamps finding the board disarmed.
 
     python firmware/tools/emulator_check.py [--image ELF] [--steps N]
 
@@ -38,7 +41,11 @@ except ImportError as error:  # pragma: no cover - environment problem, not a te
 TS = 0.005
 DELAY = 40
 ARMED, RUNNING, LINK_OK, ZERO_COMMAND = 1 << 0, 1 << 1, 1 << 2, 1 << 3
-LINK_LOST_DISARMED, EMULATOR, STEP_COST_INSTRUCTIONS = 1 << 8, 1 << 10, 1 << 12
+OCCLUDED, LINK_LOST_DISARMED, EMULATOR, STEP_COST_INSTRUCTIONS = 1 << 6, 1 << 8, 1 << 10, 1 << 12
+#: QEMU's instruction counting with idle time in real time (``sleep=on``): with ``sleep=off``
+#: virtual time jumps to the next timer deadline whenever the guest idles, so the board would
+#: see the host's thinking time as link silence of arbitrary length.
+ICOUNT = "shift=0,align=off,sleep=on"
 
 
 def paper_config(**changes: object) -> dict:
@@ -85,6 +92,8 @@ class Link:
                 time.sleep(0.05)
         self.decoder = native.FrameDecoder("board")
         self.pending: list[dict] = []
+        #: Frames skipped while waiting for a particular one (safety reports, late answers).
+        self.other: list[dict] = []
         self.cmd_seq = 0
         self.seq = 0
         self.time_us = 0
@@ -106,6 +115,23 @@ class Link:
             self.pending.extend(self.decoder.feed(data))
         return self.pending.pop(0)
 
+    def receive_where(self, want, timeout: float = 2.0) -> dict | None:
+        """The first frame for which ``want`` is true within ``timeout`` s; the frames before
+        it go to ``other``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            m = self.receive(max(0.0, deadline - time.monotonic()))
+            if m is None or want(m):
+                return m
+            self.other.append(m)
+
+    def answer(self, timeout: float = 2.0) -> dict | None:
+        """The telemetry answering the newest pose sent."""
+        seq = self.seq
+        return self.receive_where(
+            lambda m: m["type"] == "telemetry" and m["pose_seq"] == seq, timeout
+        )
+
     def quiet(self, wait: float = 0.2) -> list[dict]:
         """Everything that arrives within `wait` seconds."""
         got = []
@@ -118,7 +144,7 @@ class Link:
             self.cmd_seq += 1
             cmd_seq = self.cmd_seq
         self.send({**message, "cmd_seq": cmd_seq})
-        return self.receive()
+        return self.receive_where(lambda m: m["type"] == "ack" and m["cmd_seq"] == cmd_seq)
 
     def pose(
         self,
@@ -247,7 +273,7 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
 
     x = [0.55, 0.061, 0.3]
     link.pose(*x)
-    idle = link.receive()
+    idle = link.answer()
     c.check(
         "idle_pose_answered_without_motion",
         bool(idle)
@@ -280,7 +306,7 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     began = time.monotonic()
     for k in range(steps):
         link.pose(*x)
-        t = link.receive()
+        t = link.answer()
         if not t or t["type"] != "telemetry":
             c.check("lockstep_telemetry", False, f"step {k}: {t}")
             return
@@ -309,11 +335,12 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     )
 
     # Pose gating: a duplicate and a NaN pose are not used (no answer) and are counted.
+    link.other.clear()
     link.pose(*x, seq=link.seq, dt_us=0)
     link.pose(float("nan"), 0.0, 0.0)
-    c.check("bad_poses_not_answered", link.quiet(0.3) == [])
     link.pose(*x)
-    t = link.receive()
+    t = link.answer()
+    c.check("bad_poses_not_answered", link.other == [], link.other)
     c.check(
         "bad_poses_counted",
         bool(t) and t["counters"]["stale_poses"] == 1 and t["counters"]["rejected_poses"] == 1,
@@ -325,7 +352,7 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     frame[3] ^= 0x40
     link.sock.sendall(bytes(frame))
     link.pose(*x)
-    t = link.receive()
+    t = link.answer()
     c.check(
         "corrupted_frame_counted_then_resync",
         bool(t)
@@ -339,33 +366,122 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
         reason(link.command({"type": "set_config", "config": paper_config()})) == "busy",
     )
 
-    # Link loss on the pose clock: occluded samples only.
-    flags_at = {}
-    for i in range(1, 33):  # 5 ms apart: 160 ms without a valid pose
-        link.pose(0.0, 0.0, 0.0, valid=False)
-        t = link.receive(0.5)
-        if t and t["type"] == "telemetry":
-            flags_at[i * 5] = t["state_flags"]
-    zero_ok = all(not f & ZERO_COMMAND for ms, f in flags_at.items() if ms < 50) and all(
-        f & ZERO_COMMAND for ms, f in flags_at.items() if ms >= 50
+    # A lost frame (seq and time jump by two samples): the step index follows the timestamp.
+    link.pose(*x)
+    before = link.answer()
+    link.seq += 1
+    link.pose(*x, dt_us=10_000)
+    after = link.answer()
+    c.check(
+        "lost_frame_does_not_shift_the_reference",
+        bool(before and after) and after["step"] == before["step"] + 2,
+        (before and before["step"], after and after["step"]),
     )
-    c.check("zero_command_after_50ms", zero_ok and 50 in flags_at, flags_at)
+
+    # Occlusion: occluded samples on schedule, ridden through for 100 ms.
+    link.pose(*x)
+    link.answer()
+    flags_at = {}
+    for i in range(1, 21):  # 5 … 100 ms after the last measured pose
+        link.pose(0.0, 0.0, 0.0, valid=False)
+        t = link.answer(0.5)
+        if t:
+            flags_at[i * 5] = t["state_flags"]
+    link.pose(*x)
+    t = link.answer()
+    c.check(
+        "occlusion_of_100ms_ridden_through",
+        len(flags_at) == 20
+        and all(f & (ARMED | RUNNING | OCCLUDED) == ARMED | RUNNING | OCCLUDED for f in flags_at.values())
+        and not any(f & ZERO_COMMAND for f in flags_at.values())
+        and bool(t)
+        and t["state_flags"] & (ARMED | RUNNING | ZERO_COMMAND) == ARMED | RUNNING,
+        flags_at,
+    )
+
+    # Longer: zero command after 100 ms, disarmed at 150 ms after the last measured pose.
+    flags_at = {}
+    for i in range(1, 33):  # 5 … 160 ms
+        link.pose(0.0, 0.0, 0.0, valid=False)
+        t = link.answer(0.5)
+        if t:
+            flags_at[i * 5] = t["state_flags"]
+    zero_ok = all(not f & ZERO_COMMAND for ms, f in flags_at.items() if ms <= 100) and all(
+        f & ZERO_COMMAND for ms, f in flags_at.items() if ms > 100
+    )
+    c.check("occlusion_zero_command_after_100ms", zero_ok and len(flags_at) == 32, flags_at)
     disarmed = [ms for ms, f in flags_at.items() if f & LINK_LOST_DISARMED]
     c.check(
-        "disarmed_after_150ms",
+        "occlusion_disarmed_at_150ms",
         bool(disarmed) and min(disarmed) == 150 and not flags_at[160] & (ARMED | RUNNING),
         disarmed,
     )
     link.pose(*x)
-    link.receive()
+    link.answer()
     c.check("stop_refused_not_running", reason(link.command({"type": "stop"})) == "not_running")
     rearm = link.command({"type": "arm"})
     c.check("rearm_after_link_loss", reason(rearm) == "ok", rearm)
     link.pose(*x)
-    t = link.receive()
+    t = link.answer()
     c.check(
         "rearm_clears_link_lost",
         bool(t) and not t["state_flags"] & LINK_LOST_DISARMED and t["state_flags"] & ARMED,
+        t,
+    )
+
+    # Link silence while running: the board reports the zero command and the disarm itself.
+    start = {"type": "start_trajectory", "start_time_us": 0,
+             "trajectory": {"kind": "paper_experiment"}, "initial_estimate": [0.5, 0.0, 0.0]}
+    c.check("restart_accepted", reason(link.command(start)) == "ok")
+    for _ in range(20):
+        link.pose(*x)
+        t = link.answer()
+    last_seq = link.seq
+    last_board_us = t["board_time_us"] if t else 0
+    link.other.clear()
+    reports = link.quiet(0.4)
+    zero = [r for r in reports if r["type"] == "telemetry" and r["state_flags"] & ZERO_COMMAND
+            and r["state_flags"] & ARMED]
+    gone = [r for r in reports if r["type"] == "telemetry" and not r["state_flags"] & ARMED]
+    slack = 3_000  # µs: the main loop wakes at every 1 ms SysTick tick
+    c.check(
+        "silence_zero_command_reported_at_50ms",
+        len(zero) == 1 and zero[0]["pose_seq"] == last_seq
+        and 50_000 <= zero[0]["step_cost"] <= 50_000 + slack
+        and not zero[0]["state_flags"] & LINK_OK and zero[0]["applied"] == [0.0, 0.0, 0.0]
+        and 50_000 <= zero[0]["board_time_us"] - last_board_us <= 50_000 + slack,
+        reports,
+    )
+    c.check(
+        "silence_disarm_reported_at_150ms",
+        len(gone) == 1 and gone[0]["state_flags"] & LINK_LOST_DISARMED
+        and not gone[0]["state_flags"] & RUNNING
+        and 150_000 <= gone[0]["step_cost"] <= 150_000 + slack
+        and 150_000 <= gone[0]["board_time_us"] - last_board_us <= 150_000 + slack,
+        reports,
+    )
+    link.pose(*x, dt_us=400_000)
+    t = link.answer()
+    c.check(
+        "silence_stays_disarmed_when_poses_return",
+        bool(t) and not t["state_flags"] & (ARMED | RUNNING) and t["state_flags"] & LINK_OK
+        and t["state_flags"] & LINK_LOST_DISARMED,
+        t,
+    )
+
+    # A pose whose timestamp is 200 ms after the last one (sent at once, so only the pose
+    # clock sees the gap) finds the board disarmed, and is not used.
+    c.check("rearm_again", reason(link.command({"type": "arm"})) == "ok")
+    c.check("restart_again", reason(link.command(start)) == "ok")
+    for _ in range(5):
+        link.pose(*x)
+        link.answer()
+    link.pose(*x, dt_us=200_000)
+    t = link.answer()
+    c.check(
+        "pose_after_150ms_gap_finds_board_disarmed",
+        bool(t) and not t["state_flags"] & (ARMED | RUNNING)
+        and t["state_flags"] & LINK_LOST_DISARMED and t["applied"] == [0.0, 0.0, 0.0],
         t,
     )
     c.check("disarm_accepted", reason(link.command({"type": "disarm"})) == "ok")
@@ -399,7 +515,7 @@ def main() -> int:
             "none",
             "-semihosting-config",
             "enable=on,target=native",
-            *([] if args.no_icount else ["-icount", "shift=0,align=off,sleep=off"]),
+            *([] if args.no_icount else ["-icount", ICOUNT]),
             "-serial",
             f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
             "-kernel",

@@ -105,8 +105,31 @@ def _plot_commands(ax: Any, t: np.ndarray, cmd: np.ndarray, title: str) -> None:
     ax.legend(h1 + h2, l1 + l2, loc="upper right")
 
 
-def plot_run(run: Mapping[str, Any], path: str | os.PathLike[str], title: str = "") -> Path:
-    """One run: plane trajectory, pose errors, commands and disturbance estimates (2×2)."""
+def _robust_limits(t: np.ndarray, data: np.ndarray) -> tuple[float, float] | None:
+    """y-limits that ignore the first 10 % of the run (at most 5 s: the observer's initial
+    transient), or None when there is nothing after it."""
+    if len(t) < 10:
+        return None
+    later = data[t >= t[0] + min(5.0, 0.1 * (t[-1] - t[0]))]
+    later = later[np.isfinite(later)]
+    if not later.size:
+        return None
+    lo, hi = float(later.min()), float(later.max())
+    pad = max(0.1 * (hi - lo), 1e-4)
+    return lo - pad, hi + pad
+
+
+def plot_run(
+    run: Mapping[str, Any],
+    path: str | os.PathLike[str],
+    title: str = "",
+    estimate: str = "ρ̂0",
+) -> Path:
+    """One run: plane trajectory, pose errors, commands and disturbance estimates (2×2).
+
+    ``estimate`` names what ``run["disturbance_estimate"]`` holds (the ESO's ρ̂0 for
+    ``simulate``; a board reports its prediction F̂(t+τ)). The disturbance panel is scaled to
+    the run after the observer's initial transient (its peak is left off the axis)."""
     with plt.rc_context(_STYLE):
         fig, axes = plt.subplots(2, 2, figsize=(11, 8))
         t = np.asarray(run["t"])
@@ -149,10 +172,16 @@ def plot_run(run: Mapping[str, Any], path: str | os.PathLike[str], title: str = 
                 ax.plot(t, dist[:, j], "--", color=f"C{j}", alpha=0.6, label=f"F_{name} (true)")
         est = _clip_diverged(run, "disturbance_estimate")
         for j, name in enumerate(("x", "y", "ψ")):
-            ax.plot(t, est[:, j], color=f"C{j}", label=f"ρ̂0,{name} (estimate)")
+            ax.plot(t, est[:, j], color=f"C{j}", label=f"{estimate} {name} (estimate)")
+        shown = [est] + ([_clip_diverged(run, "disturbance")] if "disturbance" in run else [])
+        limits = _robust_limits(t, np.concatenate(shown, axis=1)) if len(t) else None
+        title_text = "disturbance and its estimate"
+        if limits is not None:
+            ax.set_ylim(*limits)
+            title_text += " (initial transient off scale)"
         ax.set_xlabel("time t [s]")
         ax.set_ylabel("disturbance [m/s, rad/s]")
-        ax.set_title("disturbance and its estimate")
+        ax.set_title(title_text)
         ax.legend(loc="best", ncol=2)
         if title:
             fig.suptitle(title)

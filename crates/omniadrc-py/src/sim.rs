@@ -112,6 +112,8 @@ fn result_dict<'py>(py: Python<'py>, r: &RunResult) -> PyResult<Bound<'py, PyDic
 /// (n, 3) `pose`, `reference`, `reference_velocity`, `measured`, `estimate`, `disturbance`,
 /// `disturbance_estimate`, `predicted_disturbance`, `command_unsaturated`, `command`,
 /// `applied`, `wheel_speeds`, `error`) and `metrics` (dict). Releases the GIL while running.
+/// A run longer than `omniadrc_sim::scenario::MAX_STEPS` steps is refused by the scenario's
+/// validation (ValueError naming `run.duration`).
 #[pyfunction]
 pub fn simulate<'py>(
     py: Python<'py>,

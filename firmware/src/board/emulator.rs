@@ -4,7 +4,8 @@
 //! RCC, GPIO, TIM1/TIM8 or IWDG (reads 0, writes ignored). So this board skips the clock
 //! set-up, takes the link on USART1 (QEMU's first `-serial`, IRQ 37), keeps LEDs and motor
 //! duties in memory, has no encoders (the wheel-speed loop runs open loop) and uses the pose
-//! timestamps as its safety clock (see [`SafetyClock::HostTimestamps`]).
+//! timestamps, advanced by SysTick while the link is silent, as its safety clock (see
+//! [`SafetyClock::PoseTimestamps`]).
 
 use super::regs::usart;
 use super::semihosting;
@@ -51,7 +52,7 @@ impl Emulator {
 
 impl Board for Emulator {
     const NAME: &'static str = "qemu-netduinoplus2";
-    const SAFETY_CLOCK: SafetyClock = SafetyClock::HostTimestamps;
+    const SAFETY_CLOCK: SafetyClock = SafetyClock::PoseTimestamps;
     const EMULATED: bool = true;
     type Motors = RecordedMotors;
 

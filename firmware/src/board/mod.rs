@@ -12,7 +12,7 @@
 //! | motors | TIM1 CH1–3 PWM (PE9/PE11/PE13) + DIR PE10/PE12/PE14 + enable PE15 | duties kept in memory |
 //! | encoders | TIM2 (PA15/PB3), TIM3 (PB4/PB5), TIM8 (PC6/PC7), encoder mode 3 | none: wheel loop open |
 //! | watchdog | IWDG | IWDG writes (not modelled, harmless) |
-//! | safety clock | the board's SysTick | the pose timestamps (deterministic lockstep) |
+//! | safety clock | the board's SysTick | the newest pose timestamp, advanced by SysTick while the link is silent |
 //! | console, exit | none; reset | semihosting |
 //!
 //! All register access of the firmware is in this module (volatile reads and writes at the
@@ -67,11 +67,12 @@ pub mod build_config {
 pub enum SafetyClock {
     /// The board's own timer (SysTick): the real board, where time is physical.
     BoardTimer,
-    /// The newest host timestamp received (`host_time_us` of the frames): the emulator, whose
-    /// virtual time follows neither the simulated robot nor a loaded host, so a lockstep run
-    /// is deterministic. A host that stops sending freezes this clock: acceptable only where
-    /// no motor is attached.
-    HostTimestamps,
+    /// The emulator: the `host_time_us` of the newest pose accepted by the pose gate, advanced
+    /// by the board's own timer (QEMU's virtual time) from the moment that pose arrived. While
+    /// poses flow, the clock is the host's timestamps, so a lockstep run (whose timestamps are
+    /// the simulated robot's time) does not depend on host timing; when the link falls silent,
+    /// virtual time runs on and the 50 / 150 ms rules fire as on the real board.
+    PoseTimestamps,
 }
 
 /// The four LEDs of the Discovery (LD3–LD6).

@@ -138,6 +138,7 @@ def run_stream(scenario: dict[str, Any], out: Path, progress: bool) -> tuple[Any
             result.run, plot,
             title=f"Firmware in the emulator, robot simulated: {STREAM_SCENARIO}, "
             f"τ = {STREAM_TAU:g} s, p = {scenario['observer']['order']}",
+            estimate="F̂(t+τ)",
         )
         written.insert(0, plot)
     return result, written

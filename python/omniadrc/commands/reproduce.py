@@ -469,7 +469,7 @@ def run(args: argparse.Namespace) -> int:
         comparison_md = (
             "Scenario `paper-simulation` (no disturbance, no noise), metres and radians; steady "
             "= second half of the planned run; a diverged run stops when its position error "
-            f"passes {sim_base.get('run', {}).get('divergence_threshold', 1.0):g} m, and its "
+            f"passes {fig_scenarios[(3, 'proposed')]['run']['divergence_threshold']:g} m, and its "
             "metrics cover the time until then (`horizon_s`).\n\n"
             + _markdown_table(
                 ["figure", "τ [s]", "run", "design", "stages m", "stage gain [1/s]",

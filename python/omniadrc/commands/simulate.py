@@ -126,12 +126,14 @@ def json_metrics(metrics: Mapping[str, Any]) -> dict[str, Any]:
     """The metrics as ``--json`` writes them: steady metrics ``None`` when the steady window
     holds no sample (diverged before it), every non-finite number ``None``."""
     out = dict(metrics)
-    no_steady = all(
-        isinstance(v, float) and math.isnan(v) for v in metrics["rmse_steady"].values()
+    steady = metrics.get("rmse_steady")
+    no_steady = isinstance(steady, Mapping) and all(
+        isinstance(v, float) and math.isnan(v) for v in steady.values()
     )
     if no_steady:
         for key in STEADY_KEYS:
-            out[key] = {axis: None for axis in metrics[key]}
+            if key in metrics:
+                out[key] = {axis: None for axis in metrics[key]}
     return json_safe(out)
 
 

@@ -152,7 +152,7 @@ def _sim_plant_delay(scenario: dict[str, Any], choice: str) -> dict[str, Any]:
 
 def run_stream(args: argparse.Namespace) -> int:
     """``omniadrc stream``."""
-    from omniadrc.commands.simulate import json_safe, scenario_from_args
+    from omniadrc.commands.simulate import json_metrics, scenario_from_args
     from omniadrc.link.emulator import Emulator
     from omniadrc.link.faults import describe, parse_faults
     from omniadrc.link.logfile import LogWriter
@@ -201,9 +201,12 @@ def run_stream(args: argparse.Namespace) -> int:
 
             run = log_to_run(read_log(args.log))
         if run is not None and len(run["t"]):
-            plots.plot_run(run, args.plot, title=f"stream {args.source} via {args.port}")
+            plots.plot_run(
+                run, args.plot, title=f"stream {args.source} via {args.port}",
+                estimate="F̂(t+τ)",
+            )
     if args.json:
-        print(json.dumps(json_safe(result.as_json())))
+        print(json.dumps(json_metrics(result.as_json()), allow_nan=False))
     else:
         print(format_result(result))
         if faults.active:
@@ -271,6 +274,6 @@ def run_plot(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.log}: no running steps to plot")
     out = Path(args.out) if args.out else Path(args.log).with_suffix(".png")
     title = f"{log.header.get('source', '?')} via {log.header.get('port', '?')}"
-    plots.plot_run(run, out, title=title)
+    plots.plot_run(run, out, title=title, estimate="F̂(t+τ)")
     print(f"plot: {out}")
     return 0
