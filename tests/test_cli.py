@@ -284,7 +284,10 @@ def test_sweep_writes_csv_plot_and_delay_table(cli, tmp_path):
     assert (out / "sweep.png").stat().st_size > 10_000
     with open(out / "largest_tracked_delay.csv") as fh:
         table = list(csv.DictReader(fh))
-    assert [t["controller"] for t in table] == ["proposed", "no-prediction"]
+    # One delay search per observer order and controller.
+    assert [(t["controller"], t["p"]) for t in table] == [
+        ("proposed", "3"), ("no-prediction", "3"), ("proposed", "5"), ("no-prediction", "5")
+    ]
     assert "largest_tracked_delay_s" in r.stdout
 
 

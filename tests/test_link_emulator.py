@@ -139,9 +139,11 @@ def test_occlusion_of_100_ms_is_ridden_through_and_longer_stops_safely():
 @needs_emulator
 @pytest.mark.xfail(
     strict=True,
-    reason="emulator firmware: on the host-timestamp safety clock a pose arriving after a gap "
-    "is accepted (last_valid updated) before the link rules run, so a blackout never zeroes "
-    "or disarms (firmware/src/app.rs on_pose); remove this marker when fixed",
+    reason="host side (omniadrc.link.session): the firmware now zeroes at 48-50 ms and disarms "
+    "at 148-150 ms of link silence on its own clock and sends safety reports (firmware/README "
+    "'Safety reports'), but the lockstep run must keep the robot's pace in wall time during a "
+    "blackout, read those reports (a repeated pose_seq; step_cost = us since the last valid "
+    "pose) and measure on the board's clock; remove this marker when the session does",
 )
 def test_blackout_zero_command_within_50_ms_disarm_within_150_ms_and_stays_disarmed():
     sc = scenario(5.0)
@@ -151,6 +153,28 @@ def test_blackout_zero_command_within_50_ms_disarm_within_150_ms_and_stays_disar
     assert b["disarm_ms"] is not None and b["disarm_ms"] <= 150.0
     assert b["stayed_disarmed"]
     assert running_after(session, 2.5) == []
+
+
+@needs_emulator
+def test_lost_frames_do_not_shift_the_reference():
+    """Dropped pose frames: the board's step index (t = k T_s) follows each pose's timestamp,
+    not the number of poses it received, and tracking stays as good as without drops."""
+    sc = scenario(8.0)
+    result, session = stream(sc, "drop=0.03,seed=5")
+    assert result.link["dropped"] > 20
+    ts_us = round(sc["run"]["sample_time"] * 1e6)
+    steps = [
+        (round((session.pose_time_us[seq] - session.run_start_us) / ts_us), r["telemetry"]["step"])
+        for seq, r in sorted(session.replies.items())
+        if "telemetry" in r and r["telemetry"]["state_flags"] & FLAGS["running"]
+        and seq in session.pose_time_us and session.pose_time_us[seq] >= session.run_start_us
+    ]
+    assert len(steps) > 1000
+    assert all(k == step for k, step in steps), [p for p in steps if p[0] != p[1]][:5]
+    clean = n.simulate(sc)["metrics"]
+    assert not result.metrics["diverged"]
+    for axis in ("x", "y"):
+        assert result.metrics["rmse"][axis] < 1.5 * clean["rmse"][axis] + 2e-3, axis
 
 
 def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:

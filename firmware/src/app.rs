@@ -49,6 +49,9 @@
 //!   arrives after such a gap finds the board disarmed: the rule is applied at its arrival,
 //!   before the pose counts as valid.
 //!
+//! The silence and disarm rules act [`RULE_LEAD_US`] (2 ms) before their limits, at 48 and
+//! 148 ms, so that checking them once per millisecond still stops the board within the limit.
+//!
 //! When the board zeroes the command or disarms on its own it sends a **safety report**, a
 //! [`Telemetry`] frame that answers no pose: `pose_seq` = the newest accepted pose, `step` =
 //! the last step run (0 when no trajectory runs any more), `board_time_us` = now, zero
@@ -84,6 +87,10 @@ pub const ZERO_COMMAND_AFTER_US: u64 = 50_000;
 pub const OCCLUSION_RIDE_THROUGH_US: u64 = 100_000;
 /// No measured pose for this long (µs): motors disabled, disarmed.
 pub const DISARM_AFTER_US: u64 = 150_000;
+/// The link rules act this much before their limits (µs): the main loop checks them at least
+/// once per SysTick period (1 ms), so acting 2 ms early leaves 1 ms for a late wake-up (an
+/// interrupt handler, QEMU's host timer) and the board is stopped *within* 50 / 150 ms.
+pub const RULE_LEAD_US: u64 = 2_000;
 /// Lost pose frames replaced by prediction steps before a step, at most.
 pub const MAX_CATCH_UP_STEPS: u32 = 32;
 /// Heartbeat LED half period (µs of the board clock).
@@ -390,9 +397,11 @@ impl App {
         board.motors().set_enabled(false);
     }
 
+    /// A measured pose within the 50 ms window (`LINK_OK`, the green LED, `Arm`), on the
+    /// same 2 ms lead as the rules.
     fn link_ok(&self) -> bool {
         self.since_valid_us()
-            .is_some_and(|since| since < ZERO_COMMAND_AFTER_US)
+            .is_some_and(|since| since < ZERO_COMMAND_AFTER_US - RULE_LEAD_US)
     }
 
     fn since_valid_us(&self) -> Option<u64> {
@@ -418,7 +427,7 @@ impl App {
         let since_pose = self.last_pose_us.map(|at| self.clock_us.saturating_sub(at));
         match (self.since_valid_us(), since_pose) {
             (Some(valid), Some(pose)) => {
-                valid > OCCLUSION_RIDE_THROUGH_US || pose >= ZERO_COMMAND_AFTER_US
+                valid > OCCLUSION_RIDE_THROUGH_US || pose >= ZERO_COMMAND_AFTER_US - RULE_LEAD_US
             }
             _ => true,
         }
@@ -428,7 +437,7 @@ impl App {
     fn apply_disarm_rule<B: Board>(&mut self, board: &mut B) -> bool {
         let lost = self
             .since_valid_us()
-            .is_none_or(|since| since >= DISARM_AFTER_US);
+            .is_none_or(|since| since >= DISARM_AFTER_US - RULE_LEAD_US);
         if self.armed && lost {
             self.disarm(board);
             self.link_lost_disarmed = true;

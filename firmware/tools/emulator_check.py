@@ -443,21 +443,22 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     zero = [r for r in reports if r["type"] == "telemetry" and r["state_flags"] & ZERO_COMMAND
             and r["state_flags"] & ARMED]
     gone = [r for r in reports if r["type"] == "telemetry" and not r["state_flags"] & ARMED]
-    slack = 3_000  # µs: the main loop wakes at every 1 ms SysTick tick
+    # The board acts 2 ms before each limit (RULE_LEAD_US) and checks once per 1 ms tick.
+    lo, slack = 2_000, 1_500
     c.check(
         "silence_zero_command_reported_at_50ms",
         len(zero) == 1 and zero[0]["pose_seq"] == last_seq
-        and 50_000 <= zero[0]["step_cost"] <= 50_000 + slack
+        and 50_000 - lo <= zero[0]["step_cost"] <= 50_000 - lo + slack
         and not zero[0]["state_flags"] & LINK_OK and zero[0]["applied"] == [0.0, 0.0, 0.0]
-        and 50_000 <= zero[0]["board_time_us"] - last_board_us <= 50_000 + slack,
+        and zero[0]["board_time_us"] - last_board_us <= 50_000,
         reports,
     )
     c.check(
         "silence_disarm_reported_at_150ms",
         len(gone) == 1 and gone[0]["state_flags"] & LINK_LOST_DISARMED
         and not gone[0]["state_flags"] & RUNNING
-        and 150_000 <= gone[0]["step_cost"] <= 150_000 + slack
-        and 150_000 <= gone[0]["board_time_us"] - last_board_us <= 150_000 + slack,
+        and 150_000 - lo <= gone[0]["step_cost"] <= 150_000 - lo + slack
+        and gone[0]["board_time_us"] - last_board_us <= 150_000,
         reports,
     )
     link.pose(*x, dt_us=400_000)

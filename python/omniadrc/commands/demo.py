@@ -275,7 +275,7 @@ def run(args: argparse.Namespace) -> int:
     sweep.add_arguments(parser)
     delay_dir = out / "delays"
     sweep.run(parser.parse_args(
-        ["--scenario", "paper-experiment-disturbed", "--tau", "0,0.1,0.2,0.3",
+        ["--scenario", "paper-experiment-disturbed", "--tau", "0,0.1,0.2,0.3", "--order", "3,5",
          "--out", str(delay_dir), "--max-delay", "1.5", "--tolerance", "0.01"]
         + (["--duration", str(reproduce.QUICK_DURATION)] if args.quick else [])
     ))

@@ -176,22 +176,26 @@ def run(args: argparse.Namespace) -> int:
               "tolerance": args.tolerance}
     criterion = {"max_steady_position_rmse": args.criterion}
     table = []
+    # One search per disturbance, observer order p and controller: the order matters (the
+    # Taylor prediction's noise gain grows with p and τ), so every --order is searched.
     for dist in args.disturbance or [None]:
-        scenario = validate_scenario(
-            apply_overrides(
-                base, disturbance=dist, order=(args.order or [None])[0],
-                k=(args.k or [None])[0], discretization=args.discretization,
-                noise=args.noise, duration=args.duration, seed=args.seed,
+        for order in args.order or [None]:
+            scenario = validate_scenario(
+                apply_overrides(
+                    base, disturbance=dist, order=order,
+                    k=(args.k or [None])[0], discretization=args.discretization,
+                    noise=args.noise, duration=args.duration, seed=args.seed,
+                )
             )
-        )
-        for c in args.controllers:
-            r = _native.largest_tracked_delay(scenario, c, search, criterion)
-            table.append([
-                c, dist or "scenario", r["largest_tracked_delay"], r["first_failed_delay"],
-                len(r["trials"]),
-            ])
-    header = ["controller", "disturbance", "largest_tracked_delay_s", "first_failed_delay_s",
-              "runs"]
+            p = scenario["observer"]["order"]
+            for c in args.controllers:
+                r = _native.largest_tracked_delay(scenario, c, search, criterion)
+                table.append([
+                    c, p, dist or "scenario", r["largest_tracked_delay"],
+                    r["first_failed_delay"], len(r["trials"]),
+                ])
+    header = ["controller", "p", "disturbance", "largest_tracked_delay_s",
+              "first_failed_delay_s", "runs"]
     with open(out / "largest_tracked_delay.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
