@@ -101,7 +101,11 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
         help="--source mocap: the motioncapture backend",
     )
     g.add_argument("--mock-bodies", default=None, help="mock backend: 'name(x,y,z,qw,qx,qy,qz)'")
-    g.add_argument("--replay", default=None, metavar="LOG", help="--source replay: the log")
+    g.add_argument(
+        "--replay", default=None, metavar="LOG",
+        help="--source replay: the recorded log (or --log FILE); --log then names the new "
+        "session's log",
+    )
     g.add_argument(
         "--replay-speed", type=float, default=1.0,
         help="replay pace (1: original timing; 0: lockstep, as fast as the board answers)",
@@ -113,6 +117,21 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
     b.add_argument("--speed-ff", type=float, default=0.1, help="wheel speed feed-forward")
     b.add_argument("--healthy", type=float, default=1.0, metavar="S", help="healthy link time")
     b.add_argument("--reply-timeout", type=float, default=0.25, metavar="S")
+
+
+def _replay_log_arguments(args: argparse.Namespace) -> None:
+    """``--source replay --log FILE`` replays FILE (the issue's spelling); ``--replay FILE``
+    does too and then ``--log`` names the new session's log. A recorded log is never
+    overwritten: writing the session log over the log being replayed is refused."""
+    if args.source != "replay":
+        return
+    if not args.replay and args.log:
+        args.replay, args.log = args.log, None
+        return
+    if args.replay and args.log and Path(args.log).resolve() == Path(args.replay).resolve():
+        raise ValueError(
+            f"--log {args.log} is the log being replayed; give the session log another name"
+        )
 
 
 def _source(args: argparse.Namespace, scenario: dict[str, Any]) -> Any:
@@ -131,7 +150,7 @@ def _source(args: argparse.Namespace, scenario: dict[str, Any]) -> Any:
             raise ValueError("--source vicon needs --host")
         return sources.ViconSource(args.host, args.subject)
     if not args.replay:
-        raise ValueError("--source replay needs --replay LOG")
+        raise ValueError("--source replay needs the recorded log: --log FILE (or --replay FILE)")
     return sources.ReplaySource(args.replay, speed=args.replay_speed)
 
 
@@ -171,6 +190,7 @@ def run_stream(args: argparse.Namespace) -> int:
         speed_kp=args.speed_kp, speed_ki=args.speed_ki, speed_ff=args.speed_ff,
         status=not args.no_status and sys.stderr.isatty(),
     )
+    _replay_log_arguments(args)
     source = _source(args, scenario)
     if getattr(source, "extra_delay", None):
         print(f"omniadrc stream: note: {source.extra_delay}", file=sys.stderr)
