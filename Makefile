@@ -18,7 +18,7 @@ OUT        ?= out
 CARGO      ?= cargo
 
 .PHONY: all demo test firmware bench develop venv lint rust-test py-test firmware-test \
-        core-thumb clean help
+        firmware-emulator firmware-link-check core-thumb clean help
 
 all: test
 
@@ -68,7 +68,11 @@ rust-test:
 py-test: develop
 	$(VENV)/bin/pytest -q tests
 
-test: lint rust-test core-thumb firmware firmware-test py-test
+# The firmware image end to end over its emulated UART (refusals, dedup, delay, safety rules).
+firmware-link-check: develop
+	bash scripts/firmware.sh link-check
+
+test: lint rust-test core-thumb firmware firmware-test py-test firmware-link-check
 	@echo "make test: all checks passed"
 
 bench: develop
