@@ -25,9 +25,10 @@
 #
 # emulate: QEMU netduinoplus2 with the firmware's link UART, USART1 (QEMU's first -serial), on
 # tcp:127.0.0.1:PORT (server, no wait; reconnecting is fine); the semihosting console on
-# stderr. --icount adds `-icount shift=0,align=off,sleep=off`: one instruction per virtual
-# nanosecond, so SysTick counts instructions (the firmware's step_cost) and idle time is
-# skipped. It runs until interrupted (or the firmware exits through semihosting).
+# stderr. --icount adds `-icount shift=0,align=off,sleep=on`: one instruction per virtual
+# nanosecond, so SysTick counts instructions (the firmware's step_cost), and idle time passes
+# in real time (sleep=off would skip it, and the firmware's safety clock would see link
+# silence). It runs until interrupted (or the firmware exits through semihosting).
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -250,7 +251,10 @@ cmd_emulate() {
     fi
     [[ -f "$elf" ]] || die "no emulator image $elf (scripts/firmware.sh build --board emulator --release)"
     local args=("${qemu_base[@]}" -serial "tcp:127.0.0.1:$port,server=on,wait=off,nodelay=on" -kernel "$elf")
-    [[ $icount -eq 1 ]] && args+=(-icount shift=0,align=off,sleep=off)
+    # sleep=on: the guest's idle time passes in real time. The firmware's safety clock runs on
+    # virtual time while no pose arrives; sleep=off would jump it ahead whenever the guest
+    # idles, which looks like link silence (bench keeps sleep=off: step_bench never idles).
+    [[ $icount -eq 1 ]] && args+=(-icount shift=0,align=off,sleep=on)
     say "link UART (USART1) on tcp:127.0.0.1:$port (pyserial: socket://127.0.0.1:$port)"
     exec "$QEMU" "${args[@]}"
 }

@@ -137,22 +137,36 @@ def test_occlusion_of_100_ms_is_ridden_through_and_longer_stops_safely():
 
 
 @needs_emulator
-@pytest.mark.xfail(
-    strict=True,
-    reason="host side (omniadrc.link.session): the firmware now zeroes at 48-50 ms and disarms "
-    "at 148-150 ms of link silence on its own clock and sends safety reports (firmware/README "
-    "'Safety reports'), but the lockstep run must keep the robot's pace in wall time during a "
-    "blackout, read those reports (a repeated pose_seq; step_cost = us since the last valid "
-    "pose) and measure on the board's clock; remove this marker when the session does",
-)
 def test_blackout_zero_command_within_50_ms_disarm_within_150_ms_and_stays_disarmed():
+    """The board's safety reports (flag ``safety_report``) say when it zeroed and disarmed, on
+    its own clock; the plant gets their zero command; a second blackout, with the board
+    already disarmed, has nothing to measure (``None``, ``armed_at_start`` false)."""
     sc = scenario(5.0)
-    result, session = stream(sc, "blackout=0.5@2")
-    (b,) = result.safety["blackouts"]
-    assert b["zero_command_ms"] is not None and b["zero_command_ms"] <= 50.0
-    assert b["disarm_ms"] is not None and b["disarm_ms"] <= 150.0
-    assert b["stayed_disarmed"]
+    result, session = stream(sc, "blackout=0.5@2,blackout=0.3@3.5")
+    first, second = result.safety["blackouts"]
+    assert first["armed_at_start"] and first["measured_by"] == "safety_report"
+    # the rules act 2 ms early and are checked every millisecond
+    assert first["zero_command_ms"] is not None and 47.0 <= first["zero_command_ms"] <= 50.0
+    assert first["disarm_ms"] is not None and 147.0 <= first["disarm_ms"] <= 150.0
+    assert first["stayed_disarmed"]
+    reports = session.safety_reports
+    assert [bool(r["state_flags"] & FLAGS["armed"]) for r in reports] == [True, False]
+    assert all(r["state_flags"] & FLAGS["zero_command"] for r in reports)
+    assert all(r["applied"] == [0.0, 0.0, 0.0] for r in reports)
+    # reports are never taken as a pose's answer
+    assert all(
+        not (r["telemetry"]["state_flags"] & FLAGS["safety_report"])
+        for r in session.replies.values() if "telemetry" in r
+    )
+    # the plant got the reported zero command from the zero report on
+    t = session.series["t"]
+    applied = session.series["applied"]
+    assert all(a == [0.0, 0.0, 0.0] for ti, a in zip(t, applied, strict=True) if ti >= 2.1)
     assert running_after(session, 2.5) == []
+    assert second == {
+        **second, "armed_at_start": False, "zero_command_ms": None, "disarm_ms": None,
+        "measured_by": None, "stayed_disarmed": True,
+    }
 
 
 @needs_emulator

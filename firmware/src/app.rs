@@ -53,13 +53,15 @@
 //! 148 ms, so that checking them once per millisecond still stops the board within the limit.
 //!
 //! When the board zeroes the command or disarms on its own it sends a **safety report**, a
-//! [`Telemetry`] frame that answers no pose: `pose_seq` = the newest accepted pose, `step` =
-//! the last step run (0 when no trajectory runs any more), `board_time_us` = now, zero
-//! commands and wheel speeds (what the motors get), the state flags (`ZERO_COMMAND` with
-//! `LINK_OK` clear; `ARMED` clear and `LINK_LOST_DISARMED` on a disarm) and, in `step_cost`
-//! (no control step ran), the time since the last measured pose on the safety clock, µs. When
-//! the event happens at a pose's arrival (occlusion), that pose's telemetry is the report (sent
-//! whatever `telemetry_divider` says). Duplicate and older poses are not used (`stale_poses`),
+//! [`Telemetry`] frame that answers no pose, marked by `SAFETY_REPORT` in its state flags:
+//! `pose_seq` = the newest accepted pose, `step` = the last step run (0 when no trajectory
+//! runs any more), `board_time_us` = now, zero commands and wheel speeds (what the motors
+//! get), the state flags (`SAFETY_REPORT`, `ZERO_COMMAND` with `LINK_OK` clear; `ARMED` clear
+//! and `LINK_LOST_DISARMED` on a disarm) and, in `step_cost` (no control step ran), the time
+//! since the last measured pose on the safety clock, µs. When the event happens at a pose's
+//! arrival (occlusion, or a pose after a gap), that pose's telemetry is the report (sent
+//! whatever `telemetry_divider` says); it answers that pose, so it carries no
+//! `SAFETY_REPORT` and its `step_cost` is the step's cost. Duplicate and older poses are not used (`stale_poses`),
 //! non-finite or out-of-range ones neither (`rejected_poses`). The independent watchdog is fed
 //! once per main-loop pass.
 //!
@@ -468,6 +470,7 @@ impl App {
         let mut t =
             self.telemetry::<B>(board, self.last_pose_seq, PoseUse::Measured, &Report::Idle);
         t.step = self.status().steps.saturating_sub(1);
+        t.state_flags |= state_flags::SAFETY_REPORT;
         t.step_cost = self
             .since_valid_us()
             .map_or(u32::MAX, |us| us.min(u64::from(u32::MAX)) as u32);

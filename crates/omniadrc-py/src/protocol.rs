@@ -48,7 +48,7 @@ const DISCRETIZATIONS: [(&str, u8); 2] = [
 ];
 
 /// State flag names and bits (the module's `STATE_FLAGS`).
-const STATE_FLAGS: [(&str, u16); 13] = [
+const STATE_FLAGS: [(&str, u16); 14] = [
     ("armed", state_flags::ARMED),
     ("running", state_flags::RUNNING),
     ("link_ok", state_flags::LINK_OK),
@@ -65,6 +65,7 @@ const STATE_FLAGS: [(&str, u16); 13] = [
         "step_cost_instructions",
         state_flags::STEP_COST_INSTRUCTIONS,
     ),
+    ("safety_report", state_flags::SAFETY_REPORT),
 ];
 
 /// Trajectory kind names (`"kind"` of a `trajectory` dict).

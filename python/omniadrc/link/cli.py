@@ -268,9 +268,13 @@ def format_result(result: Any) -> str:
         f"rtt p50 {ms(t['rtt_ms']['p50'])} ms"
     )
     for b in result.safety["blackouts"]:
+        head = f"blackout {b['duration_s']:g} s at {b['start_s']:g} s: "
+        if not b.get("armed_at_start", True):
+            lines.append(head + "the board was already disarmed (nothing to measure)")
+            continue
         lines.append(
-            f"blackout {b['duration_s']:g} s at {b['start_s']:g} s: zero command after "
-            f"{b['zero_command_ms']} ms, disarmed after {b['disarm_ms']} ms ({b['clock']})"
+            head + f"zero command after {ms(b['zero_command_ms'])} ms, disarmed after "
+            f"{ms(b['disarm_ms'])} ms ({b.get('measured_by') or 'not seen'}, {b['clock']})"
         )
     return "\n".join(lines)
 

@@ -10,8 +10,8 @@ since the session started; the clock of every record of one file):
 ``pose``
     A pose sample as the source delivered it (before fault injection): ``msg`` (the ``pose``
     message dict: ``seq``, ``host_time_us``, ``x``, ``y``, ``psi``, ``valid``), ``fault``
-    (list of injected faults, e.g. ``["nan:x"]``, ``["dropped"]``), ``phase`` (``preroll`` or
-    ``run``).
+    (list of injected faults, e.g. ``["nan:x"]``, ``["dropped"]``), ``phase`` (``preroll``,
+    ``run``, or ``shutdown``: hold poses after the stop that keep the link alive).
 ``rx``
     A board message: ``msg`` is the decoded dict (``telemetry``, ``ack``, ``heartbeat_echo``) or
     an error record (``{"type": "error", …}``).

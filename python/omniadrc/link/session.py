@@ -16,11 +16,25 @@ Sequence (:meth:`Session.run`):
    differs from the board's, see :mod:`omniadrc.link.sources`), or at the source's own rate.
    Faults (``--faults``) act in this phase only. The board disarming itself (link loss) is
    recorded, never re-armed automatically.
+   **Blackouts in lockstep.** The board's safety clock runs on while it hears nothing (SysTick
+   on a real board; on the emulator the newest pose timestamp advanced by QEMU's virtual time),
+   so during a blackout the lockstep keeps the robot's pace in wall time (one T_s of wall time
+   per step, the poses being cut by the fault injector), polls for the board's **safety
+   reports** and gives the plant the ``applied`` command they report (zero once the board
+   zeroed its command or disarmed). A real board and the emulator are handled the same way.
 4. **Stop and disarm**, each acknowledged, on the end of the duration, Ctrl-C or an error.
+
+Safety reports: telemetry frames the board sends on its own when it zeroes the command or
+disarms, marked by the state flag ``safety_report`` (``STATE_FLAGS["safety_report"]``); their
+``pose_seq`` repeats an already accepted pose, so they are never taken as a pose's answer (no
+round-trip time, no inter-arrival sample), and their ``step_cost`` is the board's time since the
+last valid pose, µs. The ``safety.blackouts`` entries of the result take ``zero_command_ms`` and
+``disarm_ms`` from these reports (see :meth:`BlackoutRecord.result`).
 
 Clocks: pose timestamps (``host_time_us``) are the host's monotonic clock for live sources; for
 the simulated robot they are its own time k·T_s (µs) plus the pre-roll, so a lockstep run does
-not depend on host timing (the emulator's safety clock follows these timestamps).
+not depend on host timing (the emulator's safety clock follows these timestamps), except during
+a blackout, which lasts its duration in wall time.
 """
 
 from __future__ import annotations
@@ -42,6 +56,8 @@ from omniadrc.link.serial_link import LinkEvent, Received, SerialLink
 from omniadrc.link.sources import RealtimeSource, Sample, SimSource, board_delay_samples
 
 FLAGS = _native.STATE_FLAGS
+#: ``step_cost`` of a safety report when the board knows no valid pose to measure from.
+REPORT_NO_VALID_POSE = 0xFFFF_FFFF
 #: Value sent for an absent velocity limit (the wire needs a finite positive number).
 UNLIMITED = 1.0e9
 
@@ -160,7 +176,14 @@ def initial_estimate(scenario: dict[str, Any]) -> list[float] | None:
 
 @dataclass
 class BlackoutRecord:
-    """What the board did around one blackout window."""
+    """What the board did around one blackout window.
+
+    ``zero_command`` and ``disarm`` are the first telemetry showing each event after the
+    blackout began: a safety report (``report`` true, ``since_valid_us`` = its ``step_cost``,
+    the board's own time since the last valid pose) or, when no report came, the answer to a
+    pose.
+    ``armed_at_start`` is whether the board was armed and running when the blackout began
+    (``None`` until it begins)."""
 
     start: float
     duration: float
@@ -168,24 +191,46 @@ class BlackoutRecord:
     zero_command: dict[str, Any] | None = None
     disarm: dict[str, Any] | None = None
     rearmed_by_board: bool = False
+    armed_at_start: bool | None = None
 
     def result(self, host_clock: bool) -> dict[str, Any]:
-        """``zero_command_ms`` and ``disarm_ms``: the board's safety-clock time from the last
-        valid pose it used to the first report of a zero command and of the disarm."""
+        """The blackout's entry of ``safety.blackouts``.
+
+        ``zero_command_ms`` and ``disarm_ms``: the board's time from the last valid pose to
+        the zero command and to the disarm. From the board's safety reports (their
+        ``step_cost``, µs on its safety clock; ``"measured_by": "safety_report"``); without
+        a report, from the first pose answer showing the event, as a timestamp difference
+        (``host_time_us`` on the emulator, ``board_time_us`` on a board: ``"pose_reply"``, an
+        upper bound); ``clock`` names the clock (``board_safety_clock`` for reports).
+        ``None`` when the event did not happen, and both ``None`` with
+        ``armed_at_start`` false when the board was already disarmed (or not running) as the
+        blackout began, e.g. a second blackout after a first one disarmed it: there is no
+        last valid pose to measure from, and nothing left to stop. ``stayed_disarmed``: the
+        board was disarmed (by this blackout or before it) and did not arm again on its own."""
 
         def delta(ev: dict[str, Any] | None) -> float | None:
-            if ev is None or self.last_valid is None:
+            if ev is None or self.last_valid is None or not self.armed_at_start:
                 return None
+            if ev.get("report"):
+                since = ev["since_valid_us"]
+                return None if since is None else since / 1000.0
             key = "host_time_us" if host_clock else "board_time_us"
             return (ev[key] - self.last_valid[key]) / 1000.0
 
+        events = [ev for ev in (self.zero_command, self.disarm) if ev is not None]
+        reported = bool(events) and all(ev.get("report") for ev in events)
+        disarmed = self.disarm is not None or self.armed_at_start is False
         return {
             "start_s": self.start,
             "duration_s": self.duration,
+            "armed_at_start": bool(self.armed_at_start),
             "zero_command_ms": delta(self.zero_command),
             "disarm_ms": delta(self.disarm),
-            "clock": "host_timestamps" if host_clock else "board_timer",
-            "stayed_disarmed": self.disarm is not None and not self.rearmed_by_board,
+            "measured_by": None if not events or not self.armed_at_start
+            else "safety_report" if reported else "pose_reply",
+            "clock": "board_safety_clock" if reported
+            else "host_timestamps" if host_clock else "board_timer",
+            "stayed_disarmed": disarmed and not self.rearmed_by_board,
         }
 
 
@@ -277,6 +322,9 @@ class Session:
         self.board_disarmed_at: float | None = None
         self.blackouts = [BlackoutRecord(w.start, w.duration) for w in self.faults.blackouts]
         self.last_valid_used: dict[str, Any] | None = None
+        self.safety_reports: list[dict[str, Any]] = []
+        self.report_applied: list[float] | None = None
+        self._blackout: Any = None
         self.run_t = 0.0
         self.run_start_us = 0
         self.running = False
@@ -399,6 +447,9 @@ class Session:
         if self.first_counters is None:
             self.first_counters = dict(m["counters"])
         self.last_telemetry = m
+        if m["state_flags"] & FLAGS["safety_report"]:
+            self._on_safety_report(m)
+            return
         sent = self.tx_time.get(seq)
         if sent is not None:
             self.rtt.append(t - sent)
@@ -410,6 +461,61 @@ class Session:
         rec["telemetry"] = m
         host_us = self.pose_time_us.get(seq, 0)
         self._on_flags(m["state_flags"], m, host_us)
+
+    def _on_safety_report(self, m: dict[str, Any]) -> None:
+        """A safety report (the board zeroed its command or disarmed on its own; it answers no
+        pose): its ``applied`` goes to the plant, and it marks the blackout it falls in."""
+        self.safety_reports.append(m)
+        self.report_applied = list(m["applied"])
+        flags = m["state_flags"]
+        self._on_flags(flags, m, None)
+        since = None if m["step_cost"] == REPORT_NO_VALID_POSE else m["step_cost"]
+        self.event(
+            "safety_report",
+            ("disarmed" if not flags & FLAGS["armed"] else "zero command")
+            + ("" if since is None else f", {since / 1000:.1f} ms after the last valid pose"),
+        )
+        if not self.running:
+            return
+        info = {
+            "host_time_us": None, "board_time_us": m["board_time_us"], "seq": m["pose_seq"],
+            "since_valid_us": since, "report": True,
+        }
+        started = [b for b in self.blackouts if b.start <= self.run_t]
+        if not started:
+            return
+        b = max(started, key=lambda w: w.start)
+        if b.last_valid is None or not b.armed_at_start:
+            return
+        if b.zero_command is None:
+            b.zero_command = info
+        if b.disarm is None and not flags & FLAGS["armed"]:
+            b.disarm = info
+
+    def _track_blackouts(self) -> Any:
+        """The blackout window at the current run time (or None), noting when one begins or
+        ends and whether the board was armed and running as it began."""
+        w = self.injector.blackout_at(self.run_t)
+        if w is self._blackout:
+            return w
+        if self._blackout is not None:
+            self.event("blackout_end", f"t = {self.run_t:.3f} s")
+        self._blackout = w
+        if w is not None:
+            tel = self.last_telemetry
+            flags = 0 if tel is None else tel["state_flags"]
+            armed = (
+                self.board_disarmed_at is None and bool(flags & FLAGS["armed"])
+                and bool(flags & FLAGS["running"])
+            )
+            for b in self.blackouts:
+                if b.start == w.start and b.duration == w.duration and b.armed_at_start is None:
+                    b.armed_at_start = armed
+            self.event(
+                "blackout_start",
+                f"t = {self.run_t:.3f} s" + ("" if armed else " (board already disarmed)"),
+            )
+        return w
 
     def _on_flags(self, flags: int, m: dict[str, Any], host_us: int | None) -> None:
         armed = bool(flags & FLAGS["armed"])
@@ -424,7 +530,7 @@ class Session:
                 )
         if self.board_disarmed_at is not None and armed:
             for b in self.blackouts:
-                if b.disarm is not None:
+                if b.disarm is not None or b.armed_at_start is False:
                     b.rearmed_by_board = True
         if host_us is None or m["type"] != "telemetry":
             return
@@ -437,7 +543,7 @@ class Session:
             if t_run < b.start:
                 if valid_step:
                     b.last_valid = info
-            elif b.last_valid is not None:
+            elif b.last_valid is not None and b.armed_at_start:
                 if b.zero_command is None and zero:
                     b.zero_command = info
                 if b.disarm is None and not armed:
@@ -526,7 +632,12 @@ class Session:
 
     # -- phases ------------------------------------------------------------------------------
 
-    def _preroll_pose(self) -> None:
+    def _keep_alive_pose(self) -> None:
+        """A hold pose during the shutdown (phase ``shutdown``): the board, armed, would
+        otherwise disarm itself 150 ms after the last pose, before the host's ``disarm``."""
+        self._preroll_pose("shutdown")
+
+    def _preroll_pose(self, phase: str = "preroll") -> None:
         if self.lockstep and isinstance(self.source, SimSource):
             msg = self._pose_message(None, list(self.source.world.pose))
         else:
@@ -536,7 +647,7 @@ class Session:
             self.pose_clock_us += round(self.ts * 1e6)
         else:
             self.pose_clock_us = round(self.clock() * 1e6)
-        self.send_pose(msg, "preroll")
+        self.send_pose(msg, phase)
 
     def wait_healthy(self) -> None:
         """Pre-roll until the link has been healthy for ``healthy_s`` s."""
@@ -629,15 +740,17 @@ class Session:
         self.run_start_us = self.pose_clock_us + round(self.ts * 1e6)
         self.running = True
         self.injector.enabled = True
-        in_blackout = False
+        # During a blackout: the wall time of its first step and that step's index.
+        blackout_wall: float | None = None
+        blackout_k0 = 0
         steps = min(self.steps, int(world.steps))
         for k in range(steps):
             self.run_t = k * self.ts
-            b = self.injector.blackout_at(self.run_t)
-            if (b is not None) != in_blackout:
-                in_blackout = b is not None
-                kind = "blackout_start" if in_blackout else "blackout_end"
-                self.event(kind, f"t = {self.run_t:.3f} s")
+            b = self._track_blackouts()
+            if b is None:
+                blackout_wall = None
+            elif blackout_wall is None:
+                blackout_wall, blackout_k0 = self.clock(), k
             self.pose_clock_us = self.run_start_us + round(k * self.ts * 1e6)
             measured = world.measure()
             sample = (
@@ -652,8 +765,21 @@ class Session:
                 if telemetry is None:
                     self.missing_replies += 1
                     self.event("missing_reply", f"no telemetry for pose {msg['seq']}")
+            elif blackout_wall is not None:
+                # The board hears nothing and its clock runs on: keep the robot's pace in wall
+                # time and give the plant what the board reports applying (its safety reports).
+                self.report_applied = None
+                end = blackout_wall + (k - blackout_k0 + 1) * self.ts
+                self.poll(max(0.0, end - self.clock()))
+                while self.clock() < end:
+                    self.poll(max(0.0, end - self.clock()))
+                if self.report_applied is not None:
+                    applied = self.report_applied
             else:
+                self.report_applied = None
                 self.poll(0.0)
+                if self.report_applied is not None:
+                    applied = self.report_applied
             if telemetry is not None:
                 applied = list(telemetry["applied"])
             pose = list(world.pose)
@@ -700,6 +826,7 @@ class Session:
         reference = _reference_of(self.scenario)
         while True:
             self.run_t = self.now() - t_start
+            self._track_blackouts()
             paced = getattr(self.source, "lockstep", False)
             if not paced and self.run_t >= self.duration:
                 break
@@ -738,25 +865,37 @@ class Session:
             self.link.write(held)
         self.injector.enabled = False
         self.run_t = self.duration
-        # collect the last answers
+        # Stop at once (the board must not run on without poses), then collect the last
+        # answers while hold poses keep the link alive (no control step runs any more).
+        self._stop_if_running()
         end = self.clock() + 0.1
+        next_pose = self.clock()
         while self.clock() < end:
-            self.poll(max(0.0, end - self.clock()))
+            if self.clock() >= next_pose:
+                self._keep_alive_pose()
+                next_pose += self.ts
+            self.poll(max(0.0, min(end, next_pose) - self.clock()))
         self.run_counters = dict(self.last_telemetry["counters"]) if self.last_telemetry else None
 
+    def _stop_if_running(self) -> None:
+        """``stop``, acknowledged, when the board's last telemetry says it runs."""
+        tel = self.last_telemetry
+        if tel is not None and tel["state_flags"] & FLAGS["running"]:
+            try:
+                self.command("stop")
+                self.event("stopped")
+            except BoardRefused as exc:
+                self.event("stop_refused", exc.reason)
+
     def shutdown(self) -> None:
-        """Stop and disarm, each acknowledged (best effort after a link error)."""
+        """Stop and disarm, each acknowledged (best effort after a link error). Hold poses
+        keep the link alive once stopped, so that the board is disarmed by the host, not by
+        its link-loss rule."""
         self.injector.enabled = False
         self.disarm_requested = True
         try:
-            tel = self.last_telemetry
-            if tel is not None and tel["state_flags"] & FLAGS["running"]:
-                try:
-                    self.command("stop")
-                    self.event("stopped")
-                except BoardRefused as exc:
-                    self.event("stop_refused", exc.reason)
-            self.command("disarm")
+            self._stop_if_running()
+            self.command("disarm", pump=self._keep_alive_pose)
             self.event("disarmed")
         except LinkError as exc:
             self.event("shutdown_failed", str(exc))

@@ -284,6 +284,11 @@ pub mod state_flags {
     pub const WATCHDOG_RESET: u16 = 1 << 11;
     /// `step_cost` counts executed instructions (emulator, `-icount`); clear: CPU cycles.
     pub const STEP_COST_INSTRUCTIONS: u16 = 1 << 12;
+    /// Set on a [`Telemetry`](super::Telemetry) frame the board sends on its own when it zeroes
+    /// the command or disarms (no control step ran; `pose_seq` repeats the newest accepted
+    /// pose, already answered); `step_cost` then carries the time since the last valid pose,
+    /// µs (`u32::MAX`: no valid pose to measure from).
+    pub const SAFETY_REPORT: u16 = 1 << 13;
 }
 
 /// Error counters reported in [`Telemetry`], all since board reset, wrapping at 2³².
@@ -329,7 +334,8 @@ pub struct Telemetry {
     /// Error counters.
     pub counters: LinkCounters,
     /// Cost of this control step: CPU cycles, or instructions when
-    /// [`state_flags::STEP_COST_INSTRUCTIONS`] is set; 0 = not measured.
+    /// [`state_flags::STEP_COST_INSTRUCTIONS`] is set; 0 = not measured. On a safety report
+    /// ([`state_flags::SAFETY_REPORT`]) instead: µs since the last valid pose.
     pub step_cost: u32,
 }
 

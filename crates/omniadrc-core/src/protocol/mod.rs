@@ -77,7 +77,9 @@
 //! 16 `estimate` · 28 `predicted_disturbance` · 40 `command_unsaturated` · 52 `command` ·
 //! 64 `applied` · 76 `wheel_speeds` (each 3 × f32) · 88 `state_flags` u16 ([`state_flags`]) ·
 //! 90 `crc_errors` · 94 `decode_errors` · 98 `rejected_poses` · 102 `stale_poses` ·
-//! 106 `dropped_bytes` · 110 `step_cost` (each u32).
+//! 106 `dropped_bytes` · 110 `step_cost` (each u32). A board's safety report (a telemetry frame
+//! it sends on its own when it zeroes the command or disarms) sets
+//! [`state_flags::SAFETY_REPORT`]; its `step_cost` is then the µs since the last valid pose.
 //!
 //! **HeartbeatEcho**: 0 `seq` u32 · 4 `board_time_us` u64 · 12 `state_flags` u16.
 //!
