@@ -58,7 +58,7 @@ core-thumb:
 lint: $(STAMP)
 	$(CARGO) fmt --all -- --check
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
-	$(VENV)/bin/ruff check python tests benchmarks
+	$(VENV)/bin/ruff check python tests benchmarks firmware/tools
 	cd firmware && $(CARGO) fmt -- --check
 
 rust-test:

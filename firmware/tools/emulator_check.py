@@ -40,8 +40,13 @@ except ImportError as error:  # pragma: no cover - environment problem, not a te
 
 TS = 0.005
 DELAY = 40
-ARMED, RUNNING, LINK_OK, ZERO_COMMAND = 1 << 0, 1 << 1, 1 << 2, 1 << 3
-OCCLUDED, LINK_LOST_DISARMED, EMULATOR, STEP_COST_INSTRUCTIONS = 1 << 6, 1 << 8, 1 << 10, 1 << 12
+#: State flag bits, from the core's protocol module (no second copy of the format here).
+_F = native.STATE_FLAGS
+ARMED, RUNNING = _F["armed"], _F["running"]
+LINK_OK, ZERO_COMMAND = _F["link_ok"], _F["zero_command"]
+OCCLUDED, LINK_LOST_DISARMED = _F["occluded"], _F["link_lost_disarmed"]
+EMULATOR, STEP_COST_INSTRUCTIONS = _F["emulator"], _F["step_cost_instructions"]
+SAFETY_REPORT = _F["safety_report"]
 #: QEMU's instruction counting with idle time in real time (``sleep=on``): with ``sleep=off``
 #: virtual time jumps to the next timer deadline whenever the guest idles, so the board would
 #: see the host's thinking time as link silence of arbitrary length.
@@ -392,7 +397,10 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     c.check(
         "occlusion_of_100ms_ridden_through",
         len(flags_at) == 20
-        and all(f & (ARMED | RUNNING | OCCLUDED) == ARMED | RUNNING | OCCLUDED for f in flags_at.values())
+        and all(
+            f & (ARMED | RUNNING | OCCLUDED) == ARMED | RUNNING | OCCLUDED
+            for f in flags_at.values()
+        )
         and not any(f & ZERO_COMMAND for f in flags_at.values())
         and bool(t)
         and t["state_flags"] & (ARMED | RUNNING | ZERO_COMMAND) == ARMED | RUNNING,
@@ -448,6 +456,7 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     c.check(
         "silence_zero_command_reported_at_50ms",
         len(zero) == 1 and zero[0]["pose_seq"] == last_seq
+        and zero[0]["state_flags"] & SAFETY_REPORT
         and 50_000 - lo <= zero[0]["step_cost"] <= 50_000 - lo + slack
         and not zero[0]["state_flags"] & LINK_OK and zero[0]["applied"] == [0.0, 0.0, 0.0]
         and zero[0]["board_time_us"] - last_board_us <= 50_000,
@@ -456,6 +465,7 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     c.check(
         "silence_disarm_reported_at_150ms",
         len(gone) == 1 and gone[0]["state_flags"] & LINK_LOST_DISARMED
+        and gone[0]["state_flags"] & SAFETY_REPORT
         and not gone[0]["state_flags"] & RUNNING
         and 150_000 - lo <= gone[0]["step_cost"] <= 150_000 - lo + slack
         and gone[0]["board_time_us"] - last_board_us <= 150_000,
