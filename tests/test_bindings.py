@@ -245,3 +245,19 @@ def test_largest_tracked_delay_binding():
         omniadrc.largest_tracked_delay(s, "pid")
     with pytest.raises(ValueError, match="search"):
         omniadrc.largest_tracked_delay(s, "proposed", {"kind": "grid", "delays": []})
+
+
+def test_tracking_metrics_match_direct_computation():
+    # Independent oracle: RMSE, IAE (rectangle rule) and peak written out in numpy.
+    rng = np.random.default_rng(3)
+    e = rng.normal(scale=[0.01, 0.02, 0.05], size=(500, 3))
+    m = omniadrc._native.tracking_metrics(e, 0.005)
+    for j, axis in enumerate(("x", "y", "psi")):
+        assert m["rmse"][axis] == pytest.approx(np.sqrt(np.mean(e[:, j] ** 2)), rel=1e-5)
+        assert m["iae"][axis] == pytest.approx(np.sum(np.abs(e[:, j])) * 0.005, rel=1e-5)
+        assert m["peak"][axis] == pytest.approx(np.max(np.abs(e[:, j])), rel=1e-6)
+    assert m["samples"] == 500
+    with pytest.raises(ValueError, match="shape"):
+        omniadrc._native.tracking_metrics(np.zeros((4, 2)), 0.005)
+    with pytest.raises(ValueError, match="sample_time"):
+        omniadrc._native.tracking_metrics(e, 0.0)

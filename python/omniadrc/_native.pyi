@@ -52,6 +52,11 @@ class Metrics(TypedDict):
 def wrap_angle(angle: float | ArrayLike) -> Any:
     """Wraps angles (rad) to (−π, π] (float → float, array → array); non-finite → NaN."""
 
+def tracking_metrics(errors: ArrayLike, sample_time: float) -> dict[str, Any]:
+    """RMSE, IAE and peak |e| per axis (the core's ``TrackingMetrics``) of an (n, 3) error
+    series (m, m, rad, ψ wrapped) sampled every ``sample_time`` s: keys ``rmse``, ``iae``,
+    ``peak`` (each ``{"x", "y", "psi"}``) and ``samples``."""
+
 def unwrap_near(a: float, previous: float) -> float:
     """``a + 2πk`` closest to ``previous`` (rad)."""
 

@@ -15,6 +15,7 @@ mod controller;
 mod convert;
 mod delay_line;
 mod kinematics;
+mod metrics;
 mod observer;
 mod protocol;
 mod reference;
@@ -36,6 +37,8 @@ mod _native {
     use super::delay_line::{delay_samples, DelayLine};
     #[pymodule_export]
     use super::kinematics::{OmniKinematics, VelocityLimits};
+    #[pymodule_export]
+    use super::metrics::tracking_metrics;
     #[pymodule_export]
     use super::observer::{design_observer_gains, ExtendedStateObserver};
     #[pymodule_export]

@@ -1041,17 +1041,11 @@ def realtime_metrics(
     err[:, 2] = np.asarray(_native.wrap_angle(err[:, 2]), dtype=float)
     half = len(t) // 2
 
-    def axes(v: np.ndarray) -> dict[str, float]:
-        return {"x": float(v[0]), "y": float(v[1]), "psi": float(v[2])}
-
     def block(e: np.ndarray) -> tuple[dict[str, float], ...]:
         if len(e) == 0:
             return (nan_axes, nan_axes, nan_axes)
-        return (
-            axes(np.sqrt(np.mean(e**2, axis=0))),
-            axes(np.sum(np.abs(e), axis=0) * ts),
-            axes(np.max(np.abs(e), axis=0)),
-        )
+        m = _native.tracking_metrics(e, ts)  # the core's TrackingMetrics
+        return (m["rmse"], m["iae"], m["peak"])
 
     rmse, iae, peak = block(err)
     rmse_s, iae_s, peak_s = block(err[half:])
