@@ -145,9 +145,10 @@ def test_blackout_zero_command_within_50_ms_disarm_within_150_ms_and_stays_disar
     result, session = stream(sc, "blackout=0.5@2,blackout=0.3@3.5")
     first, second = result.safety["blackouts"]
     assert first["armed_at_start"] and first["measured_by"] == "safety_report"
-    # the rules act 2 ms early and are checked every millisecond
-    assert first["zero_command_ms"] is not None and 47.0 <= first["zero_command_ms"] <= 50.0
-    assert first["disarm_ms"] is not None and 147.0 <= first["disarm_ms"] <= 150.0
+    # the rules act 2 ms early, on the host's clock carried by time-only frames 1 ms apart:
+    # exactly, whatever the load of the machine
+    assert first["zero_command_ms"] == 48.0
+    assert first["disarm_ms"] == 148.0
     assert first["stayed_disarmed"]
     reports = session.safety_reports
     assert [bool(r["state_flags"] & FLAGS["armed"]) for r in reports] == [True, False]

@@ -25,7 +25,7 @@ CONFIG = {
 HOST_MESSAGES = [
     POSE,
     {**POSE, "valid": False, "seq": 8},
-    {"type": "heartbeat", "seq": 4_000_000_000},
+    {"type": "heartbeat", "seq": 4_000_000_000, "host_time_us": 2**63 + 5},
     {"type": "arm", "cmd_seq": 1},
     {"type": "disarm", "cmd_seq": 65535},
     {"type": "stop", "cmd_seq": 3},
@@ -81,7 +81,8 @@ def test_board_messages_round_trip(message):
 def test_frame_sizes_match_the_documented_table():
     assert len(n.encode_host(POSE)) == 33
     assert len(n.encode_board(TELEMETRY)) == 122
-    assert n.PROTOCOL_VERSION == 1 and n.MAX_FRAME == 130
+    assert len(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 2})) == 20
+    assert n.PROTOCOL_VERSION == 2 and n.MAX_FRAME == 130
 
 
 def test_nan_and_infinity_are_carried_for_the_board_to_reject():

@@ -189,7 +189,7 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
     host = {
         "PoseMessage": {"type": "pose", "seq": 1, "host_time_us": 2, "x": 0.0, "y": 0.0,
                         "psi": 0.0, "valid": True},
-        "HeartbeatMessage": {"type": "heartbeat", "seq": 3},
+        "HeartbeatMessage": {"type": "heartbeat", "seq": 3, "host_time_us": 7},
         "CommandMessage": {"type": "arm", "cmd_seq": 1},
         "SetConfigMessage": {"type": "set_config", "cmd_seq": 2, "config": config},
         "StartTrajectoryMessage": {

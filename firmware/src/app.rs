@@ -36,8 +36,8 @@
 //! # Safety
 //!
 //! Nothing moves unless armed and running. The rules, on the board's [`SafetyClock`] (SysTick
-//! on the real board; on the emulator the newest pose timestamp, advanced by SysTick while no
-//! pose arrives):
+//! on the real board; on the emulator the host's clock, read from the pose and heartbeat
+//! timestamps, with a 1 s silence backstop on QEMU's clock, [`HOST_SILENCE_BACKSTOP_US`]):
 //!
 //! - **link silence**: no pose frame accepted by the gate (measured or occluded) for 50 ms
 //!   ([`ZERO_COMMAND_AFTER_US`]): zero command (`ZERO_COMMAND`);
@@ -93,6 +93,12 @@ pub const DISARM_AFTER_US: u64 = 150_000;
 /// once per SysTick period (1 ms), so acting 2 ms early leaves 1 ms for a late wake-up (an
 /// interrupt handler, QEMU's host timer) and the board is stopped *within* 50 / 150 ms.
 pub const RULE_LEAD_US: u64 = 2_000;
+/// [`SafetyClock::HostTime`] (the emulator): a host that sent no pose and no heartbeat for
+/// this long on QEMU's clock (µs) is taken as gone; the safety clock then runs on QEMU's time
+/// from the newest frame, so the disarm rule fires at once. Long against any stall of a loaded
+/// host (a lockstep run must not depend on host speed), short enough that an emulated board
+/// whose host was killed disarms within about a second.
+pub const HOST_SILENCE_BACKSTOP_US: u64 = 1_000_000;
 /// Lost pose frames replaced by prediction steps before a step, at most.
 pub const MAX_CATCH_UP_STEPS: u32 = 32;
 /// Heartbeat LED half period (µs of the board clock).
@@ -130,9 +136,11 @@ pub struct App {
     last_ack: Option<(u16, AckReason)>,
     /// The safety clock's newest reading, µs.
     clock_us: u64,
-    /// [`SafetyClock::PoseTimestamps`]: (`host_time_us` of the newest accepted pose, board
-    /// time of its arrival), the clock's anchor.
+    /// [`SafetyClock::HostTime`]: (the clock as the host last set it, board time of the frame
+    /// that set it), for the silence backstop.
     anchor: Option<(u64, u64)>,
+    /// [`SafetyClock::HostTime`]: `host_time_us` of the newest pose accepted by the gate.
+    last_pose_host_us: Option<u64>,
     /// Safety clock at the last measured pose.
     last_valid_us: Option<u64>,
     /// Safety clock at the last pose accepted by the gate (measured or occluded).
@@ -184,6 +192,7 @@ impl App {
             last_ack: None,
             clock_us: 0,
             anchor: None,
+            last_pose_host_us: None,
             last_valid_us: None,
             last_pose_us: None,
             last_pose_seq: 0,
@@ -256,7 +265,18 @@ impl App {
     fn on_message<B: Board>(&mut self, board: &mut B, message: HostMessage) {
         match message {
             HostMessage::Pose(pose) => self.on_pose(board, &pose),
-            HostMessage::Heartbeat { seq } => {
+            HostMessage::Heartbeat { seq, host_time_us } => {
+                // The host's time-only frame: time passes on a host-driven clock, and the
+                // rules (and a report they cause) go before the echo, so a host that waits
+                // for the echo has seen everything the board did up to its time.
+                if B::SAFETY_CLOCK == SafetyClock::HostTime {
+                    self.clock_us = self.read_clock(board).max(host_time_us);
+                    self.anchor = Some((self.clock_us, board.micros()));
+                    self.apply_link_rules(board);
+                    if self.report_due {
+                        self.send_safety_report(board);
+                    }
+                }
                 let echo = BoardMessage::HeartbeatEcho {
                     seq,
                     board_time_us: board.micros(),
@@ -411,15 +431,21 @@ impl App {
             .map(|at| self.clock_us.saturating_sub(at))
     }
 
-    /// The safety clock now (µs): SysTick, or the newest pose timestamp advanced by SysTick
-    /// since that pose arrived (see [`SafetyClock`]).
+    /// The safety clock now (µs): SysTick, or the host's time as its frames last set it, run
+    /// on by QEMU's time once the host has been silent for [`HOST_SILENCE_BACKSTOP_US`] (see
+    /// [`SafetyClock`]).
     fn read_clock<B: Board>(&self, board: &B) -> u64 {
         match (B::SAFETY_CLOCK, self.anchor) {
             (SafetyClock::BoardTimer, _) => board.micros(),
-            (SafetyClock::PoseTimestamps, Some((host_us, at))) => {
-                host_us.saturating_add(board.micros().saturating_sub(at))
+            (SafetyClock::HostTime, Some((host_us, at))) => {
+                let silent = board.micros().saturating_sub(at);
+                if silent >= HOST_SILENCE_BACKSTOP_US {
+                    host_us.saturating_add(silent)
+                } else {
+                    self.clock_us
+                }
             }
-            (SafetyClock::PoseTimestamps, None) => self.clock_us,
+            (SafetyClock::HostTime, None) => self.clock_us,
         }
     }
 
@@ -494,15 +520,22 @@ impl App {
                 return;
             }
         };
-        if B::SAFETY_CLOCK == SafetyClock::PoseTimestamps {
-            // The gate passed it, so its time is not older than the anchor's, except after
-            // `Arm` reset the gate: a host clock that went back is treated as a lost link.
-            if self.last_valid_us.is_some_and(|at| pose.host_time_us < at) {
+        if B::SAFETY_CLOCK == SafetyClock::HostTime {
+            // The gate passed it, so its time is not older than the previous pose's, except
+            // after `Arm` reset the gate: a host clock that went back (a new host) restarts
+            // the clock from this pose and is treated as a lost link. Otherwise the clock
+            // never goes back (a heartbeat may have carried it a little past this pose).
+            if self
+                .last_pose_host_us
+                .is_some_and(|at| pose.host_time_us < at)
+            {
                 self.last_valid_us = None;
                 self.last_pose_us = None;
+                self.clock_us = pose.host_time_us;
             }
-            self.anchor = Some((pose.host_time_us, board.micros()));
-            self.clock_us = pose.host_time_us;
+            self.clock_us = self.clock_us.max(pose.host_time_us);
+            self.anchor = Some((self.clock_us, board.micros()));
+            self.last_pose_host_us = Some(pose.host_time_us);
         }
         // The gap before this pose first: after 150 ms without a measured pose it finds the
         // board disarmed, whatever it carries.

@@ -102,6 +102,7 @@ class Link:
         self.cmd_seq = 0
         self.seq = 0
         self.time_us = 0
+        self.hb_seq = 0
 
     def send(self, message: dict) -> None:
         self.sock.sendall(native.encode_host(message))
@@ -136,6 +137,15 @@ class Link:
         return self.receive_where(
             lambda m: m["type"] == "telemetry" and m["pose_seq"] == seq, timeout
         )
+
+    def tick(self, dt_us: int = 1000) -> dict | None:
+        """A time-only frame: a heartbeat carrying the host's clock ``dt_us`` later, and its
+        echo (the board applies its rules, and sends any report they cause, before it)."""
+        self.time_us += dt_us
+        self.hb_seq += 1
+        seq = self.hb_seq
+        self.send({"type": "heartbeat", "seq": seq, "host_time_us": self.time_us})
+        return self.receive_where(lambda m: m["type"] == "heartbeat_echo" and m["seq"] == seq)
 
     def quiet(self, wait: float = 0.2) -> list[dict]:
         """Everything that arrives within `wait` seconds."""
@@ -217,7 +227,7 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     # heartbeat may go unanswered: retry, as a host does after opening the port.
     echo = None
     for _ in range(20):
-        link.send({"type": "heartbeat", "seq": 77})
+        link.send({"type": "heartbeat", "seq": 77, "host_time_us": 0})
         echo = link.receive(0.25)
         if echo is not None:
             link.quiet(0.1)  # a late answer to an earlier try
@@ -353,7 +363,7 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     )
 
     # A corrupted frame is counted and the next one decodes.
-    frame = bytearray(native.encode_host({"type": "heartbeat", "seq": 5}))
+    frame = bytearray(native.encode_host({"type": "heartbeat", "seq": 5, "host_time_us": 0}))
     frame[3] ^= 0x40
     link.sock.sendall(bytes(frame))
     link.pose(*x)
@@ -438,6 +448,8 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     )
 
     # Link silence while running: the board reports the zero command and the disarm itself.
+    # The emulator's safety clock is the host's: time-only frames (heartbeats, 1 ms apart)
+    # carry it through the silence, as the real board's SysTick would.
     start = {"type": "start_trajectory", "start_time_us": 0,
              "trajectory": {"kind": "paper_experiment"}, "initial_estimate": [0.5, 0.0, 0.0]}
     c.check("restart_accepted", reason(link.command(start)) == "ok")
@@ -445,31 +457,35 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
         link.pose(*x)
         t = link.answer()
     last_seq = link.seq
-    last_board_us = t["board_time_us"] if t else 0
     link.other.clear()
-    reports = link.quiet(0.4)
-    zero = [r for r in reports if r["type"] == "telemetry" and r["state_flags"] & ZERO_COMMAND
-            and r["state_flags"] & ARMED]
-    gone = [r for r in reports if r["type"] == "telemetry" and not r["state_flags"] & ARMED]
-    # The board acts 2 ms before each limit (RULE_LEAD_US) and checks once per 1 ms tick.
-    lo, slack = 2_000, 1_500
+    echoes = [link.tick(1000) for _ in range(160)]
+    reports = [m for m in link.other if m["type"] == "telemetry"]
+    zero = [r for r in reports if r["state_flags"] & ZERO_COMMAND and r["state_flags"] & ARMED]
+    gone = [r for r in reports if not r["state_flags"] & ARMED]
+    # The board acts 2 ms before each limit (RULE_LEAD_US): at 48 and 148 ms of host time.
     c.check(
         "silence_zero_command_reported_at_50ms",
-        len(zero) == 1 and zero[0]["pose_seq"] == last_seq
-        and zero[0]["state_flags"] & SAFETY_REPORT
-        and 50_000 - lo <= zero[0]["step_cost"] <= 50_000 - lo + slack
-        and not zero[0]["state_flags"] & LINK_OK and zero[0]["applied"] == [0.0, 0.0, 0.0]
-        and zero[0]["board_time_us"] - last_board_us <= 50_000,
+        all(echoes) and len(zero) == 1 and zero[0]["pose_seq"] == last_seq
+        and zero[0]["state_flags"] & SAFETY_REPORT and zero[0]["step_cost"] == 48_000
+        and not zero[0]["state_flags"] & LINK_OK and zero[0]["applied"] == [0.0, 0.0, 0.0],
         reports,
     )
     c.check(
         "silence_disarm_reported_at_150ms",
         len(gone) == 1 and gone[0]["state_flags"] & LINK_LOST_DISARMED
         and gone[0]["state_flags"] & SAFETY_REPORT
-        and not gone[0]["state_flags"] & RUNNING
-        and 150_000 - lo <= gone[0]["step_cost"] <= 150_000 - lo + slack
-        and gone[0]["board_time_us"] - last_board_us <= 150_000,
+        and not gone[0]["state_flags"] & RUNNING and gone[0]["step_cost"] == 148_000,
         reports,
+    )
+    # The echo that follows each report already shows its state.
+    after_zero = echoes[47]
+    after_gone = echoes[147]
+    c.check(
+        "silence_echo_after_report_shows_state",
+        bool(after_zero and after_gone)
+        and after_zero["state_flags"] & (ARMED | ZERO_COMMAND) == ARMED | ZERO_COMMAND
+        and not after_gone["state_flags"] & ARMED,
+        (after_zero, after_gone),
     )
     link.pose(*x, dt_us=400_000)
     t = link.answer()
@@ -496,6 +512,23 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
         t,
     )
     c.check("disarm_accepted", reason(link.command({"type": "disarm"})) == "ok")
+
+    # The backstop: a host that sends nothing for 1 s of QEMU's time is taken as gone, and
+    # the board disarms on QEMU's clock (a killed host).
+    c.check("rearm_for_backstop", reason(link.command({"type": "arm"})) == "ok")
+    c.check("restart_for_backstop", reason(link.command(start)) == "ok")
+    for _ in range(5):
+        link.pose(*x)
+        link.answer()
+    link.other.clear()
+    reports = [m for m in link.quiet(1.6) if m["type"] == "telemetry"]
+    gone = [r for r in reports if not r["state_flags"] & ARMED]
+    c.check(
+        "silent_host_backstop_disarms_after_1s",
+        len(gone) == 1 and gone[0]["state_flags"] & (LINK_LOST_DISARMED | SAFETY_REPORT)
+        == LINK_LOST_DISARMED | SAFETY_REPORT and gone[0]["step_cost"] >= 1_000_000,
+        reports,
+    )
 
 
 def main() -> int:

@@ -466,8 +466,12 @@ class PoseMessage(TypedDict):
     valid: bool
 
 class HeartbeatMessage(TypedDict):
+    """Keep-alive and time-only frame: ``host_time_us`` is the host's clock (pose time base),
+    which drives the emulated board's safety clock while no pose arrives."""
+
     type: Literal["heartbeat"]
     seq: int
+    host_time_us: int
 
 class CommandMessage(TypedDict):
     """``"arm"``, ``"disarm"`` and ``"stop"``: acknowledged by ``cmd_seq``."""

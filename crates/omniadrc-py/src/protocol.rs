@@ -437,7 +437,10 @@ fn host_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<HostMessage> {
     f.what = kind.clone();
     let m = match kind.as_str() {
         "pose" => HostMessage::Pose(parse_pose(&mut f)?),
-        "heartbeat" => HostMessage::Heartbeat { seq: f.u32("seq")? },
+        "heartbeat" => HostMessage::Heartbeat {
+            seq: f.u32("seq")?,
+            host_time_us: f.u64("host_time_us")?,
+        },
         "arm" => HostMessage::Arm {
             cmd_seq: f.u16("cmd_seq")?,
         },
@@ -578,9 +581,10 @@ fn host_to_dict<'py>(py: Python<'py>, m: &HostMessage) -> PyResult<Bound<'py, Py
             d.set_item("psi", f64::from(p.psi))?;
             d.set_item("valid", p.valid)?;
         }
-        HostMessage::Heartbeat { seq } => {
+        HostMessage::Heartbeat { seq, host_time_us } => {
             d.set_item("type", "heartbeat")?;
             d.set_item("seq", *seq)?;
+            d.set_item("host_time_us", *host_time_us)?;
         }
         HostMessage::Arm { cmd_seq } => {
             d.set_item("type", "arm")?;

@@ -537,7 +537,10 @@ fn protocol(c: &mut Checks) {
         pose,
         start,
         HostMessage::Arm { cmd_seq: 65535 },
-        HostMessage::Heartbeat { seq: 0 },
+        HostMessage::Heartbeat {
+            seq: 0,
+            host_time_us: 0,
+        },
     ] {
         let ok = match encode_host(&m, &mut frame) {
             Ok(n) => {

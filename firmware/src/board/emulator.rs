@@ -3,9 +3,8 @@
 //! QEMU models the USARTs, TIM2–5, SysTick (processor clock 168 MHz) and semihosting, but no
 //! RCC, GPIO, TIM1/TIM8 or IWDG (reads 0, writes ignored). So this board skips the clock
 //! set-up, takes the link on USART1 (QEMU's first `-serial`, IRQ 37), keeps LEDs and motor
-//! duties in memory, has no encoders (the wheel-speed loop runs open loop) and uses the pose
-//! timestamps, advanced by SysTick while the link is silent, as its safety clock (see
-//! [`SafetyClock::PoseTimestamps`]).
+//! duties in memory, has no encoders (the wheel-speed loop runs open loop) and uses the host's
+//! clock (pose and heartbeat timestamps) as its safety clock (see [`SafetyClock::HostTime`]).
 
 use super::regs::usart;
 use super::semihosting;
@@ -52,7 +51,7 @@ impl Emulator {
 
 impl Board for Emulator {
     const NAME: &'static str = "qemu-netduinoplus2";
-    const SAFETY_CLOCK: SafetyClock = SafetyClock::PoseTimestamps;
+    const SAFETY_CLOCK: SafetyClock = SafetyClock::HostTime;
     const EMULATED: bool = true;
     type Motors = RecordedMotors;
 

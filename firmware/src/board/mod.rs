@@ -12,7 +12,7 @@
 //! | motors | TIM1 CH1–3 PWM (PE9/PE11/PE13) + DIR PE10/PE12/PE14 + enable PE15 | duties kept in memory |
 //! | encoders | TIM2 (PA15/PB3), TIM3 (PB4/PB5), TIM8 (PC6/PC7), encoder mode 3 | none: wheel loop open |
 //! | watchdog | IWDG | IWDG writes (not modelled, harmless) |
-//! | safety clock | the board's SysTick | the newest pose timestamp, advanced by SysTick while the link is silent |
+//! | safety clock | the board's SysTick | the host's clock (pose and heartbeat timestamps), 1 s silence backstop on QEMU's time |
 //! | console, exit | none; reset | semihosting |
 //!
 //! All register access of the firmware is in this module (volatile reads and writes at the
@@ -67,12 +67,19 @@ pub mod build_config {
 pub enum SafetyClock {
     /// The board's own timer (SysTick): the real board, where time is physical.
     BoardTimer,
-    /// The emulator: the `host_time_us` of the newest pose accepted by the pose gate, advanced
-    /// by the board's own timer (QEMU's virtual time) from the moment that pose arrived. While
-    /// poses flow, the clock is the host's timestamps, so a lockstep run (whose timestamps are
-    /// the simulated robot's time) does not depend on host timing; when the link falls silent,
-    /// virtual time runs on and the 50 / 150 ms rules fire as on the real board.
-    PoseTimestamps,
+    /// The emulator: the host's clock. It reads the newest `host_time_us` that the host sent,
+    /// in a pose accepted by the pose gate or in a heartbeat (the host's time-only frame), and
+    /// it never goes back while a session lasts. It does not advance on its own, so a lockstep
+    /// run (whose timestamps are the simulated robot's time) gives the same result however
+    /// slowly the host or QEMU runs: a stalled host stalls the board's time with it. During a
+    /// blackout the host keeps sending heartbeats (never a pose), so the 50 / 150 ms rules
+    /// fire on its time as they would on the real board's timer.
+    ///
+    /// One rule on QEMU's own clock backs it up: a host silent (no pose, no heartbeat) for
+    /// [`HOST_SILENCE_BACKSTOP_US`](crate::app::HOST_SILENCE_BACKSTOP_US) of QEMU's virtual
+    /// time is taken as gone, and the clock then runs on QEMU's time from the newest frame, so
+    /// an emulated board whose host was killed still disarms.
+    HostTime,
 }
 
 /// The four LEDs of the Discovery (LD3–LD6).

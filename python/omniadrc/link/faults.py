@@ -14,8 +14,10 @@ A fault specification is a comma-separated list of ``name=value`` items (``--fau
   kept, so the receiver sees a short frame);
 - ``nan=P``: each valid pose gets one of x, y, ψ set to NaN with probability ``P``;
   ``inf=P`` the same with ±∞, ``range=P`` with a value outside the board's limits (±1e4);
-- ``blackout=D@T``: nothing is sent for ``D`` seconds from ``T`` seconds after the start of
-  the trajectory (may be repeated);
+- ``blackout=D@T``: no pose and no command is sent for ``D`` seconds from ``T`` seconds after
+  the start of the trajectory (may be repeated); the session's time-only frames (heartbeats
+  carrying its clock, which the emulated board's safety clock follows) still pass, so the
+  board sees the time of the blackout go by;
 - ``occlude=D@T``: poses are marked invalid (occluded subject) for ``D`` s from ``T`` s (may
   be repeated);
 - ``seed=N``: seed of the injector's random generator (default 0).

@@ -16,12 +16,18 @@ Sequence (:meth:`Session.run`):
    differs from the board's, see :mod:`omniadrc.link.sources`), or at the source's own rate.
    Faults (``--faults``) act in this phase only. The board disarming itself (link loss) is
    recorded, never re-armed automatically.
-   **Blackouts in lockstep.** The board's safety clock runs on while it hears nothing (SysTick
-   on a real board; on the emulator the newest pose timestamp advanced by QEMU's virtual time),
-   so during a blackout the lockstep keeps the robot's pace in wall time (one T_s of wall time
-   per step, the poses being cut by the fault injector), polls for the board's **safety
-   reports** and gives the plant the ``applied`` command they report (zero once the board
-   zeroed its command or disarmed). A real board and the emulator are handled the same way.
+   **Blackouts.** A blackout cuts every pose and command, but the host keeps sending
+   **time-only frames** (heartbeats carrying its clock, ``host_time_us``; never a pose) past
+   the fault injector. The emulated board's safety clock is the host's clock (see
+   ``firmware/README.md``, "Which clock measures the 50 / 150 ms"): these frames are what
+   carries its time through the blackout, so its rules fire at 50 / 150 ms of the host's time,
+   and a lockstep run gives the same figures however slowly the host or QEMU runs. In
+   lockstep, each blackout step sends heartbeats at 1 ms steps of robot time up to that step's
+   time and waits for the echo of the last one; the board applies its rules before it echoes,
+   so every safety report up to that time has arrived, and the plant gets the ``applied``
+   command it reports (zero once the board zeroed its command or disarmed). A real board's
+   own timer runs on in wall time, so with one the lockstep also keeps the robot's pace in wall
+   time during a blackout.
 4. **Stop and disarm**, each acknowledged, on the end of the duration, Ctrl-C or an error.
 
 Safety reports: telemetry frames the board sends on its own when it zeroes the command or
@@ -33,8 +39,8 @@ last valid pose, µs. The ``safety.blackouts`` entries of the result take ``zero
 
 Clocks: pose timestamps (``host_time_us``) are the host's monotonic clock for live sources; for
 the simulated robot they are its own time k·T_s (µs) plus the pre-roll, so a lockstep run does
-not depend on host timing (the emulator's safety clock follows these timestamps), except during
-a blackout, which lasts its duration in wall time.
+not depend on host timing (the emulator's safety clock follows these timestamps and the
+heartbeats' ``host_time_us``, on the same time base).
 """
 
 from __future__ import annotations
@@ -58,6 +64,10 @@ from omniadrc.link.sources import RealtimeSource, Sample, SimSource, board_delay
 FLAGS = _native.STATE_FLAGS
 #: ``step_cost`` of a safety report when the board knows no valid pose to measure from.
 REPORT_NO_VALID_POSE = 0xFFFF_FFFF
+#: Host-time step of the time-only frames sent during a lockstep blackout, µs: the real
+#: board checks its rules every millisecond (SysTick), so the emulated board sees the same
+#: granularity.
+BLACKOUT_TICK_US = 1000
 #: Value sent for an absent velocity limit (the wire needs a finite positive number).
 UNLIMITED = 1.0e9
 
@@ -294,6 +304,8 @@ class Session:
         self.seq = 0
         self.cmd_seq = 0
         self.hb_seq = 0
+        self.hb_echoed = 0
+        self.board_emulated = False
         self.pose_clock_us = 0
         self.acks: dict[int, dict[str, Any]] = {}
         self.tx_time: dict[int, float] = {}
@@ -325,6 +337,7 @@ class Session:
         self.safety_reports: list[dict[str, Any]] = []
         self.report_applied: list[float] | None = None
         self._blackout: Any = None
+        self._blackout_clock_us = 0
         self.run_t = 0.0
         self.run_start_us = 0
         self.running = False
@@ -415,12 +428,44 @@ class Session:
         self._log("pose", msg=msg, fault=tags, phase=phase)
         self._sent_in_window.append(self.clock())
 
-    def send_heartbeat(self) -> None:
-        """Sends a heartbeat (its echo measures the round-trip time)."""
+    def _host_time_us(self) -> int:
+        """The host's clock for a heartbeat, µs, on the poses' time base: the robot's time in
+        lockstep, the monotonic clock otherwise (never behind the newest pose's time)."""
+        if self.lockstep:
+            return self.pose_clock_us
+        return max(self.pose_clock_us, round(self.clock() * 1e6))
+
+    def send_heartbeat(self, host_time_us: int | None = None, time_only: bool = False) -> int:
+        """Sends a heartbeat (its echo measures the round-trip time) carrying the host's clock;
+        returns its ``seq``. ``time_only``: a time-only frame during a blackout, sent past the
+        fault injector (see the module documentation)."""
         self.hb_seq += 1
-        msg = {"type": "heartbeat", "seq": self.hb_seq}
+        if host_time_us is None:
+            host_time_us = self._host_time_us()
+        msg = {"type": "heartbeat", "seq": self.hb_seq, "host_time_us": int(host_time_us)}
         self.hb_time[self.hb_seq] = self.clock()
-        self._send_frame(_native.encode_host(msg), "heartbeat")
+        frame = _native.encode_host(msg)
+        if time_only:
+            self.frames_sent += 1
+            self.link.write(frame)
+            self._log("heartbeat", msg=msg, phase="blackout")
+        else:
+            self._send_frame(frame, "heartbeat")
+        return self.hb_seq
+
+    def advance_board_clock(self, until_us: int) -> None:
+        """During a lockstep blackout: time-only frames every :data:`BLACKOUT_TICK_US` of host
+        time up to ``until_us``, then waits (``reply_timeout``) for the last one's echo, which
+        the board sends after applying its rules (and any safety report they cause)."""
+        start = self._blackout_clock_us
+        ticks = max(1, -(-(until_us - start) // BLACKOUT_TICK_US))
+        seq = 0
+        for i in range(1, ticks + 1):
+            seq = self.send_heartbeat(min(until_us, start + i * BLACKOUT_TICK_US), True)
+        self._blackout_clock_us = until_us
+        deadline = self.clock() + self.options.reply_timeout
+        while self.hb_echoed < seq and self.clock() < deadline:
+            self.poll(max(0.0, deadline - self.clock()))
 
     # -- receiving -------------------------------------------------------------------------
 
@@ -435,6 +480,7 @@ class Session:
             elif kind == "ack":
                 self.acks[m["cmd_seq"]] = m
             elif kind == "heartbeat_echo":
+                self.hb_echoed = max(self.hb_echoed, m["seq"])
                 sent = self.hb_time.pop(m["seq"], None)
                 if sent is not None:
                     self.hb_rtt.append(r.t - sent)
@@ -518,6 +564,7 @@ class Session:
         return w
 
     def _on_flags(self, flags: int, m: dict[str, Any], host_us: int | None) -> None:
+        self.board_emulated = bool(flags & FLAGS["emulator"])
         armed = bool(flags & FLAGS["armed"])
         if self.armed_by_host and not armed and not self.disarm_requested:
             if self.board_disarmed_at is None:
@@ -751,6 +798,7 @@ class Session:
                 blackout_wall = None
             elif blackout_wall is None:
                 blackout_wall, blackout_k0 = self.clock(), k
+                self._blackout_clock_us = self.pose_clock_us
             self.pose_clock_us = self.run_start_us + round(k * self.ts * 1e6)
             measured = world.measure()
             sample = (
@@ -766,13 +814,15 @@ class Session:
                     self.missing_replies += 1
                     self.event("missing_reply", f"no telemetry for pose {msg['seq']}")
             elif blackout_wall is not None:
-                # The board hears nothing and its clock runs on: keep the robot's pace in wall
-                # time and give the plant what the board reports applying (its safety reports).
+                # The board hears no pose: its clock moves on by time-only frames (the
+                # emulator's) or by itself (a real board's, then in wall time), and the plant
+                # gets what the board reports applying (its safety reports).
                 self.report_applied = None
-                end = blackout_wall + (k - blackout_k0 + 1) * self.ts
-                self.poll(max(0.0, end - self.clock()))
-                while self.clock() < end:
-                    self.poll(max(0.0, end - self.clock()))
+                self.advance_board_clock(self.pose_clock_us)
+                if not self.board_emulated:
+                    end = blackout_wall + (k - blackout_k0 + 1) * self.ts
+                    while self.clock() < end:
+                        self.poll(max(0.0, end - self.clock()))
                 if self.report_applied is not None:
                     applied = self.report_applied
             else:
@@ -826,7 +876,9 @@ class Session:
         reference = _reference_of(self.scenario)
         while True:
             self.run_t = self.now() - t_start
-            self._track_blackouts()
+            if self._track_blackouts() is not None:
+                # the host's time goes on for an emulated board (see the module documentation)
+                self.send_heartbeat(time_only=True)
             paced = getattr(self.source, "lockstep", False)
             if not paced and self.run_t >= self.duration:
                 break

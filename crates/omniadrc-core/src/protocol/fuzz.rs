@@ -122,6 +122,7 @@ impl FuzzRng {
             }),
             1 => HostMessage::Heartbeat {
                 seq: self.next_u32(),
+                host_time_us: self.next_u64(),
             },
             2 => HostMessage::Arm { cmd_seq },
             3 => HostMessage::Disarm { cmd_seq },

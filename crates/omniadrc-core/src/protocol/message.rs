@@ -18,7 +18,7 @@ use super::ProtocolError;
 pub enum MessageType {
     /// Host → board: [`PoseSample`].
     Pose = 0x01,
-    /// Host → board: `Heartbeat { seq }`.
+    /// Host → board: `Heartbeat { seq, host_time_us }`.
     Heartbeat = 0x02,
     /// Host → board: `Arm { cmd_seq }`.
     Arm = 0x10,
@@ -79,7 +79,7 @@ impl MessageType {
     pub const fn body_len(self) -> usize {
         match self {
             Self::Pose => POSE_BODY_LEN,
-            Self::Heartbeat => 4,
+            Self::Heartbeat => 12,
             Self::Arm | Self::Disarm | Self::Stop => 2,
             Self::StartTrajectory => START_TRAJECTORY_BODY_LEN,
             Self::SetConfig => SET_CONFIG_BODY_LEN,
@@ -345,7 +345,7 @@ pub struct Telemetry {
 pub enum AckReason {
     /// Accepted (0).
     Ok = 0,
-    /// The frame's protocol version is not [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION) (1).
+    /// The frame's protocol version is not [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION) (2).
     BadVersion = 1,
     /// Unknown message type (2).
     UnknownType = 2,
@@ -440,10 +440,16 @@ impl core::fmt::Display for AckReason {
 pub enum HostMessage {
     /// A motion-capture sample; each valid one triggers one control step.
     Pose(PoseSample),
-    /// Link keep-alive, answered by `BoardMessage::HeartbeatEcho` with the same `seq`.
+    /// Link keep-alive, answered by `BoardMessage::HeartbeatEcho` with the same `seq`. It is
+    /// also the host's *time-only frame*: `host_time_us` is the host's clock now, on the same
+    /// time base as [`PoseSample::host_time_us`]. A board whose safety clock is the host's
+    /// (the emulator) advances its clock by it, so that time passes while no pose arrives
+    /// (a blackout); a board with its own timer ignores it. It never counts as a pose.
     Heartbeat {
         /// Echoed back.
         seq: u32,
+        /// The host's clock when it sent the heartbeat, µs (pose time base).
+        host_time_us: u64,
     },
     /// Arm the board (motors enabled, zero command until a trajectory runs).
     Arm {
@@ -758,7 +764,10 @@ pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
             w.f32(p.psi);
             w.bool(p.valid);
         }
-        HostMessage::Heartbeat { seq } => w.u32(*seq),
+        HostMessage::Heartbeat { seq, host_time_us } => {
+            w.u32(*seq);
+            w.u64(*host_time_us);
+        }
         HostMessage::Arm { cmd_seq }
         | HostMessage::Disarm { cmd_seq }
         | HostMessage::Stop { cmd_seq } => w.u16(*cmd_seq),
@@ -900,7 +909,10 @@ pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, Prot
             psi: r.f32(),
             valid: r.bool()?,
         }),
-        MessageType::Heartbeat => HostMessage::Heartbeat { seq: r.u32() },
+        MessageType::Heartbeat => HostMessage::Heartbeat {
+            seq: r.u32(),
+            host_time_us: r.u64(),
+        },
         MessageType::Arm => HostMessage::Arm { cmd_seq: r.u16() },
         MessageType::Disarm => HostMessage::Disarm { cmd_seq: r.u16() },
         MessageType::Stop => HostMessage::Stop { cmd_seq: r.u16() },

@@ -12,7 +12,7 @@
 //!
 //! | field | bytes | meaning |
 //! |---|---|---|
-//! | version | 1 | [`PROTOCOL_VERSION`] = 1 |
+//! | version | 1 | [`PROTOCOL_VERSION`] = 2 |
 //! | type | 1 | [`MessageType`] code; host → board `< 0x80`, board → host `≥ 0x80` |
 //! | body | fixed per type | little-endian fields, tables below |
 //! | crc | 4 | CRC-32/ISO-HDLC of version, type and body, little-endian |
@@ -39,7 +39,7 @@
 //! | type | code | direction | body | payload | frame | acked |
 //! |---|---|---|---|---|---|---|
 //! | Pose | `0x01` | host → board | 25 | 31 | 33 | no (telemetry answers) |
-//! | Heartbeat | `0x02` | host → board | 4 | 10 | 12 | HeartbeatEcho |
+//! | Heartbeat | `0x02` | host → board | 12 | 18 | 20 | HeartbeatEcho |
 //! | Arm | `0x10` | host → board | 2 | 8 | 10 | Ack |
 //! | Disarm | `0x11` | host → board | 2 | 8 | 10 | Ack |
 //! | StartTrajectory | `0x12` | host → board | 61 | 67 | 69 | Ack |
@@ -55,7 +55,8 @@
 //! **Pose** ([`PoseSample`]): 0 `seq` u32 · 4 `host_time_us` u64 · 12 `x` f32 m · 16 `y` f32 m ·
 //! 20 `psi` f32 rad · 24 `valid` bool.
 //!
-//! **Heartbeat**: 0 `seq` u32. **Arm / Disarm / Stop**: 0 `cmd_seq` u16.
+//! **Heartbeat**: 0 `seq` u32 · 4 `host_time_us` u64 (the host's clock, pose time base: the
+//! time-only frame that drives a board whose safety clock is the host's). **Arm / Disarm / Stop**: 0 `cmd_seq` u16.
 //!
 //! **StartTrajectory**: 0 `cmd_seq` u16 · 2 `start_time_us` u64 · 10 `kind` u8
 //! (0 paper_experiment, 1 paper_simulation, 2 lissajous, 3 constant) · 11 `heading` u8
@@ -150,7 +151,7 @@ pub use message::{
 pub use validate::{validate_pose, PoseGate, PoseLimits, PoseRejection, PoseUse};
 
 /// Protocol version, first byte of every payload.
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 /// Header bytes before the body: version and type.
 pub const HEADER_LEN: usize = 2;
 /// Smallest possible payload: header and CRC, empty body (no message is that short).

@@ -79,8 +79,8 @@ fn sample_config() -> BoardConfig {
 
 #[test]
 fn golden_vectors() {
-    let vectors: [(HostMessage, &str, &str); 2] = [
-        (arm(0x1234), "01103412b6994dcd", "0901103412b6994dcd00"),
+    let vectors: [(HostMessage, &str, &str); 3] = [
+        (arm(0x1234), "021034125836f8df", "09021034125836f8df00"),
         (
             HostMessage::Pose(PoseSample {
                 seq: 1,
@@ -90,8 +90,16 @@ fn golden_vectors() {
                 psi: 1.0,
                 valid: true,
             }),
-            "010101000000e8030000000000000000003f000080be0000803f01358e6312",
-            "04010101010103e8030101010101010101023f010380be0108803f01358e631200",
+            "020101000000e8030000000000000000003f000080be0000803f01f6a3f7a1",
+            "04020101010103e8030101010101010101023f010380be0108803f01f6a3f7a100",
+        ),
+        (
+            HostMessage::Heartbeat {
+                seq: 7,
+                host_time_us: 123_456_789,
+            },
+            "02020700000015cd5b07000000008e04e969",
+            "0402020701010515cd5b07010101058e04e96900",
         ),
     ];
     let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
@@ -105,15 +113,15 @@ fn golden_vectors() {
         accepted: false,
         reason: AckReason::DelayTooLong,
     };
-    assert_eq!(hex(&board_payload(&ack)), "0183070000095938d368");
-    assert_eq!(hex(&board_frame(&ack)), "040183070106095938d36800");
+    assert_eq!(hex(&board_payload(&ack)), "028307000009f74a47ee");
+    assert_eq!(hex(&board_frame(&ack)), "04028307010609f74a47ee00");
 }
 
 #[test]
 fn sizes_match_the_reference_table() {
     let expected = [
         (MessageType::Pose, 25),
-        (MessageType::Heartbeat, 4),
+        (MessageType::Heartbeat, 12),
         (MessageType::Arm, 2),
         (MessageType::Disarm, 2),
         (MessageType::StartTrajectory, 61),
@@ -243,17 +251,17 @@ fn with_crc(mut p: Vec<u8>) -> Vec<u8> {
 #[test]
 fn each_error_kind_is_reported_and_counted() {
     let good = host_payload(&arm(5));
-    // Version 2 with a valid CRC.
+    // Version 1 (the previous one) with a valid CRC.
     let mut v2 = good.clone();
-    v2[0] = 2;
+    v2[0] = 1;
     let v2 = with_crc(v2);
     assert_eq!(
         decode_host(&v2),
-        Err(ProtocolError::BadVersion { version: 2 })
+        Err(ProtocolError::BadVersion { version: 1 })
     );
     // Same change without fixing the CRC: a CRC error, not a version error.
     let mut v2bad = good.clone();
-    v2bad[0] = 2;
+    v2bad[0] = 1;
     assert!(matches!(
         decode_host(&v2bad),
         Err(ProtocolError::Crc { .. })
