@@ -5,16 +5,13 @@
 //!
 //! - [`board`]: everything that differs between the two boards (clocks, link UART, time base,
 //!   LEDs, motor outputs, encoders, watchdog, semihosting), behind the [`board::Board`] trait.
-//! - [`app`]: the main loop's state machine (frames in, one control step per pose, motors and
-//!   telemetry out, safety rules).
-//! - [`config`]: `SetConfig` / `StartTrajectory` on the wire → the core's configuration types
-//!   and controllers.
-//! - [`wheel_speed`]: the per-wheel speed loop (encoder speed → motor duty).
+//! - [`app`]: the main loop around the core's board supervisor
+//!   (`omniadrc_core::supervisor`: frames in, one control step per pose, motors and telemetry
+//!   out, the safety rules), which runs and is unit-tested on the host too.
 //!
-//! The control maths are the core crate's (`omniadrc_core`); the firmware only adapts it.
+//! The control maths and the decision logic are the core crate's (`omniadrc_core`); the
+//! firmware only wires them to the board.
 #![no_std]
 
 pub mod app;
 pub mod board;
-pub mod config;
-pub mod wheel_speed;

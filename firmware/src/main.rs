@@ -5,11 +5,11 @@
 #![no_main]
 
 use cortex_m_rt::entry;
-use omniadrc_firmware::app::App;
+use omniadrc_firmware::app::{self, Supervisor};
 use omniadrc_firmware::board::{ActiveBoard, Board, StaticSlot};
 
 /// The application state, in static RAM (so the size report shows it).
-static APP: StaticSlot<App> = StaticSlot::new();
+static APP: StaticSlot<Supervisor> = StaticSlot::new();
 
 #[entry]
 fn main() -> ! {
@@ -17,9 +17,9 @@ fn main() -> ! {
     board.console("omniadrc firmware: ");
     board.console(ActiveBoard::NAME);
     board.console(", link up\n");
-    let app = APP.put(App::new());
-    app.start(&mut board);
+    let supervisor = APP.put(Supervisor::new());
+    app::start(supervisor, &mut board);
     loop {
-        app.poll(&mut board);
+        app::poll(supervisor, &mut board);
     }
 }

@@ -26,5 +26,6 @@ pub mod predictor;
 pub mod protocol;
 pub mod reference;
 pub mod stability;
+pub mod supervisor;
 pub mod wheel_speed;
 pub mod wire_config;

@@ -632,7 +632,7 @@ fn protocol(c: &mut Checks) {
 // ------------------------------------------------------------------------------ firmware glue
 
 fn firmware_modules(c: &mut Checks) {
-    use omniadrc_firmware::wheel_speed::{WheelSpeedGains, WheelSpeedLoop};
+    use omniadrc_core::wheel_speed::{WheelSpeedGains, WheelSpeedLoop};
     // Open loop: duty = ff · ω*, clamped.
     let mut open = WheelSpeedLoop::new(WheelSpeedGains {
         kp: 0.0,

@@ -7,7 +7,7 @@
 #![no_main]
 
 use cortex_m_rt::entry;
-use omniadrc_firmware::board::{ActiveBoard, Board};
+use omniadrc_firmware::board::{ActiveBoard, Board, LinkOut};
 
 /// Transmit ring capacity of the board's link (bytes).
 const TX_RING: usize = 1024;

@@ -18,7 +18,7 @@ use omniadrc_core::protocol::{
     TrajectoryKind, MAX_FRAME,
 };
 use omniadrc_core::reference::Reference;
-use omniadrc_firmware::app::App;
+use omniadrc_firmware::app::Supervisor as App;
 use omniadrc_firmware::board::{semihosting, ActiveBoard, Board, StaticSlot};
 
 /// Control steps measured per configuration (after the warm-up).

@@ -19,7 +19,9 @@
 use super::build_config::{LINK_BAUD, LINK_PINS};
 use super::regs::{flash, gpio, rcc, tim, usart};
 use super::stm32::{self, configure_pin, write_pin, PinMode};
-use super::{clamp_duty, Board, BoardFault, Fatal, Leds, LinkPins, MotorDriver, SafetyClock};
+use super::{
+    clamp_duty, Board, BoardFault, BoardIo, Fatal, Leds, LinkPins, MotorDriver, Motors, SafetyClock,
+};
 
 /// APB1 clock after `setup_clocks` (USART2/3): HCLK / 4.
 const APB1_HZ: u32 = 42_000_000;
@@ -107,11 +109,42 @@ fn write_leds(leds: Leds) {
     write_pin(gpio::D, 15, leds.heartbeat);
 }
 
+super::stm32_clock_link_and_watchdog!(Discovery, SafetyClock::BoardTimer);
+
+impl Discovery {
+    /// `step_cost` from SysTick ticks: SysTick runs on the CPU clock, so ticks are cycles.
+    fn step_cost_of(ticks: u64) -> u32 {
+        ticks.min(u64::from(u32::MAX)) as u32
+    }
+}
+
+impl BoardIo for Discovery {
+    const EMULATED: bool = false;
+
+    fn fault(&self) -> Option<BoardFault> {
+        self.fault
+    }
+
+    fn reset_by_watchdog(&self) -> bool {
+        self.watchdog_reset
+    }
+}
+
+impl Motors for Discovery {
+    type Driver = PwmMotors;
+    const ENCODER_COUNTS_PER_REV: u32 = super::build_config::ENCODER_COUNTS_PER_REV;
+
+    fn motors(&mut self) -> &mut PwmMotors {
+        &mut self.motors
+    }
+
+    fn encoder_counts(&mut self) -> Option<[u16; 3]> {
+        Some(ENCODER_TIMERS.map(|t| tim::cnt(t).read() as u16))
+    }
+}
+
 impl Board for Discovery {
     const NAME: &'static str = "stm32f4-discovery";
-    const SAFETY_CLOCK: SafetyClock = SafetyClock::BoardTimer;
-    const EMULATED: bool = false;
-    type Motors = PwmMotors;
 
     fn init() -> Self {
         super::claim_board();
@@ -158,21 +191,7 @@ impl Board for Discovery {
         }
     }
 
-    fn fault(&self) -> Option<BoardFault> {
-        self.fault
-    }
-
-    fn reset_by_watchdog(&self) -> bool {
-        self.watchdog_reset
-    }
-
-    fn motors(&mut self) -> &mut PwmMotors {
-        &mut self.motors
-    }
-
-    fn encoder_counts(&mut self) -> Option<[u16; 3]> {
-        Some(ENCODER_TIMERS.map(|t| tim::cnt(t).read() as u16))
-    }
+    super::stm32_main_loop_io!();
 
     fn set_leds(&mut self, leds: Leds) {
         write_leds(leds);
@@ -184,11 +203,6 @@ impl Board for Discovery {
     }
 
     fn console(&mut self, _text: &str) {}
-
-    fn step_cost(ticks: u64) -> u32 {
-        // SysTick runs on the CPU clock: ticks are cycles.
-        ticks.min(u64::from(u32::MAX)) as u32
-    }
 
     fn exit(_code: u32) -> ! {
         PwmMotors::emergency_stop();

@@ -9,7 +9,9 @@
 use super::regs::usart;
 use super::semihosting;
 use super::stm32;
-use super::{clamp_duty, Board, BoardFault, Fatal, Leds, MotorDriver, SafetyClock};
+use super::{
+    clamp_duty, Board, BoardFault, BoardIo, Fatal, Leds, MotorDriver, Motors, SafetyClock,
+};
 
 /// The emulated board.
 pub struct Emulator {
@@ -49,11 +51,45 @@ impl Emulator {
     }
 }
 
+super::stm32_clock_link_and_watchdog!(Emulator, SafetyClock::HostTime);
+
+impl Emulator {
+    /// `step_cost` from SysTick ticks: instructions under `-icount shift=0`.
+    fn step_cost_of(ticks: u64) -> u32 {
+        // Under `-icount shift=0` one instruction is one virtual nanosecond and SysTick counts
+        // 0.168 ticks per nanosecond: instructions = ticks · 1000 / 168.
+        (ticks * 1_000 / u64::from(super::SYSTICK_HZ / 1_000_000)).min(u64::from(u32::MAX)) as u32
+    }
+}
+
+impl BoardIo for Emulator {
+    const EMULATED: bool = true;
+
+    fn fault(&self) -> Option<BoardFault> {
+        None
+    }
+
+    fn reset_by_watchdog(&self) -> bool {
+        false
+    }
+}
+
+impl Motors for Emulator {
+    type Driver = RecordedMotors;
+    /// No encoders on the emulator (the value is never used).
+    const ENCODER_COUNTS_PER_REV: u32 = 1;
+
+    fn motors(&mut self) -> &mut RecordedMotors {
+        &mut self.motors
+    }
+
+    fn encoder_counts(&mut self) -> Option<[u16; 3]> {
+        None
+    }
+}
+
 impl Board for Emulator {
     const NAME: &'static str = "qemu-netduinoplus2";
-    const SAFETY_CLOCK: SafetyClock = SafetyClock::HostTime;
-    const EMULATED: bool = true;
-    type Motors = RecordedMotors;
 
     fn init() -> Self {
         super::claim_board();
@@ -70,21 +106,7 @@ impl Board for Emulator {
         }
     }
 
-    fn fault(&self) -> Option<BoardFault> {
-        None
-    }
-
-    fn reset_by_watchdog(&self) -> bool {
-        false
-    }
-
-    fn motors(&mut self) -> &mut RecordedMotors {
-        &mut self.motors
-    }
-
-    fn encoder_counts(&mut self) -> Option<[u16; 3]> {
-        None
-    }
+    super::stm32_main_loop_io!();
 
     fn set_leds(&mut self, leds: Leds) {
         self.leds = leds;
@@ -97,12 +119,6 @@ impl Board for Emulator {
 
     fn console(&mut self, text: &str) {
         semihosting::write_str(text);
-    }
-
-    fn step_cost(ticks: u64) -> u32 {
-        // Under `-icount shift=0` one instruction is one virtual nanosecond and SysTick counts
-        // 0.168 ticks per nanosecond: instructions = ticks · 1000 / 168.
-        (ticks * 1_000 / u64::from(super::SYSTICK_HZ / 1_000_000)).min(u64::from(u32::MAX)) as u32
     }
 
     fn exit(code: u32) -> ! {

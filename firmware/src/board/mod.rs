@@ -44,6 +44,10 @@ pub use discovery::Discovery as ActiveBoard;
 #[cfg(feature = "board-emulator")]
 pub use emulator::Emulator as ActiveBoard;
 
+pub use omniadrc_core::supervisor::{
+    clamp_duty, BoardFault, BoardIo, Clock, Leds, LinkErrors, LinkOut, MotorDriver, Motors,
+    SafetyClock,
+};
 pub use stm32::SYSTICK_HZ;
 
 /// USART and pins of the link on the real board (build-time setting `OMNIADRC_LINK_PINS`).
@@ -62,115 +66,22 @@ pub mod build_config {
     include!(concat!(env!("OUT_DIR"), "/build_config.rs"));
 }
 
-/// Which clock the link-loss watchdog (50 ms → zero command, 150 ms → disarm) measures.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum SafetyClock {
-    /// The board's own timer (SysTick): the real board, where time is physical.
-    BoardTimer,
-    /// The emulator: the host's clock. It reads the newest `host_time_us` that the host sent,
-    /// in a pose accepted by the pose gate or in a heartbeat (the host's time-only frame), and
-    /// it never goes back while a session lasts. It does not advance on its own, so a lockstep
-    /// run (whose timestamps are the simulated robot's time) gives the same result however
-    /// slowly the host or QEMU runs: a stalled host stalls the board's time with it. During a
-    /// blackout the host keeps sending heartbeats (never a pose), so the 50 / 150 ms rules
-    /// fire on its time as they would on the real board's timer.
-    ///
-    /// One rule on QEMU's own clock backs it up: a host silent (no pose, no heartbeat) for
-    /// [`HOST_SILENCE_BACKSTOP_US`](crate::app::HOST_SILENCE_BACKSTOP_US) of QEMU's virtual
-    /// time is taken as gone, and the clock then runs on QEMU's time from the newest frame, so
-    /// an emulated board whose host was killed still disarms.
-    HostTime,
-}
-
-/// The four LEDs of the Discovery (LD3–LD6).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Leds {
-    /// Green (PD12): a valid pose arrived within the link timeout.
-    pub link_ok: bool,
-    /// Orange (PD13): armed (motors may move).
-    pub armed: bool,
-    /// Red (PD14): fault (board fault, link loss disarm, panic).
-    pub fault: bool,
-    /// Blue (PD15): heartbeat, toggled by the main loop.
-    pub heartbeat: bool,
-}
-
-/// Error counters of the link UART since reset.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct LinkErrors {
-    /// Hardware overruns (a byte arrived before the previous one was read).
-    pub rx_overruns: u32,
-    /// Bytes with framing or noise errors (dropped).
-    pub rx_framing: u32,
-    /// Bytes dropped because the receive ring was full.
-    pub rx_dropped: u32,
-    /// Frames not sent because the transmit ring was full.
-    pub tx_dropped: u32,
-}
-
-/// A fault the board found at start-up: the firmware refuses to arm.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum BoardFault {
-    /// The 8 MHz crystal or the PLL did not come up: the chip runs on its 16 MHz HSI, the
-    /// link baud rate and the time base are wrong.
-    ClockSetup,
-}
-
-/// Three motor outputs (PWM duty and direction per wheel, and a common enable).
-pub trait MotorDriver {
-    /// Enables or disables the drivers. Disabling also sets every duty to zero.
-    fn set_enabled(&mut self, enabled: bool);
-    /// `true` while the drivers are enabled.
-    fn is_enabled(&self) -> bool;
-    /// Signed duties per wheel, each clamped to [−1, 1] (NaN → 0): the sign sets the direction
-    /// pin, the magnitude the PWM duty. Ignored (kept at zero) while disabled.
-    fn set_duties(&mut self, duties: [f32; 3]);
-    /// The duties in force now (after clamping; zero while disabled).
-    fn duties(&self) -> [f32; 3];
-}
-
-/// Clamps a duty to [−1, 1]; NaN gives 0.
-pub fn clamp_duty(duty: f32) -> f32 {
-    if duty.is_nan() {
-        0.0
-    } else {
-        duty.clamp(-1.0, 1.0)
-    }
-}
-
-/// The board interface the firmware is written against.
-pub trait Board: Sized {
+/// The board interface the firmware is written against: what the core's supervisor needs
+/// ([`BoardIo`]: clock, motors and encoders, link output, start-up state) and what only the
+/// main loop uses (start-up, LEDs, watchdog, link input, console, sleep).
+pub trait Board: BoardIo + Sized {
     /// Name printed at start-up.
     const NAME: &'static str;
-    /// Clock of the link-loss watchdog.
-    const SAFETY_CLOCK: SafetyClock;
-    /// `true` for the QEMU build (telemetry flag `EMULATOR`; `step_cost` in instructions).
-    const EMULATED: bool;
-    /// Motor outputs.
-    type Motors: MotorDriver;
 
     /// Brings the board up (clocks, pins, link UART with its receive interrupt, SysTick,
     /// motor outputs disabled, encoders). Call once; a second call panics.
     fn init() -> Self;
-    /// A fault found by `init`, if any.
-    fn fault(&self) -> Option<BoardFault>;
-    /// `true` when the last reset was caused by the independent watchdog.
-    fn reset_by_watchdog(&self) -> bool;
-    /// The motor outputs.
-    fn motors(&mut self) -> &mut Self::Motors;
-    /// Raw 16-bit counters of the three wheel encoders (wrapping), or `None` on a board
-    /// without encoders (the wheel-speed loop then runs open loop).
-    fn encoder_counts(&mut self) -> Option<[u16; 3]>;
     /// Shows `leds`.
     fn set_leds(&mut self, leds: Leds);
     /// Starts the independent watchdog (cannot be stopped until reset).
     fn start_watchdog(&mut self);
     /// Prints a diagnostic line (semihosting on the emulator; nothing on the real board).
     fn console(&mut self, text: &str);
-    /// Converts processor-clock ticks (SysTick, 168 MHz) spent in a control step into the
-    /// unit reported as `step_cost`: CPU cycles on the real board, instructions on the
-    /// emulator under `-icount shift=0` (one instruction per virtual nanosecond).
-    fn step_cost(ticks: u64) -> u32;
     /// Ends the program: exit status to QEMU on the emulator, a reset on the real board.
     fn exit(code: u32) -> !;
     /// Deepest stack use since reset, bytes, where the stack is painted at reset (the emulator
@@ -178,40 +89,62 @@ pub trait Board: Sized {
     fn stack_used() -> Option<usize> {
         None
     }
-
     /// Reloads the independent watchdog.
-    fn feed_watchdog(&mut self) {
-        stm32::iwdg_refresh();
-    }
+    fn feed_watchdog(&mut self);
     /// Next received link byte, if any.
-    fn link_read(&mut self) -> Option<u8> {
-        stm32::link_read()
-    }
-    /// Queues a whole frame for transmission (0 and counted when the ring has no room).
-    fn link_write(&mut self, bytes: &[u8]) -> usize {
-        stm32::link_write(bytes)
-    }
+    fn link_read(&mut self) -> Option<u8>;
     /// Bytes still waiting to be sent.
-    fn link_tx_pending(&self) -> usize {
-        stm32::link_tx_pending()
-    }
-    /// Link error counters since reset.
-    fn link_errors(&self) -> LinkErrors {
-        stm32::link_errors()
-    }
-    /// Microseconds since `init` (SysTick).
-    fn micros(&self) -> u64 {
-        stm32::micros()
-    }
-    /// Processor-clock ticks since `init` (SysTick at [`SYSTICK_HZ`]).
-    fn ticks(&self) -> u64 {
-        stm32::ticks()
-    }
+    fn link_tx_pending(&self) -> usize;
     /// Sleeps until the next interrupt.
-    fn wait_for_interrupt(&self) {
-        stm32::wait_for_interrupt();
-    }
+    fn wait_for_interrupt(&self);
 }
+
+/// The parts of [`Board`] and of the supervisor's [`Clock`] and [`LinkOut`] that are the same
+/// on both boards (SysTick, the link UART's rings, the IWDG, WFI), for `$board`.
+macro_rules! stm32_clock_link_and_watchdog {
+    ($board:ty, $safety_clock:expr) => {
+        impl omniadrc_core::supervisor::Clock for $board {
+            const SAFETY_CLOCK: omniadrc_core::supervisor::SafetyClock = $safety_clock;
+            fn micros(&self) -> u64 {
+                super::stm32::micros()
+            }
+            fn ticks(&self) -> u64 {
+                super::stm32::ticks()
+            }
+            fn step_cost(ticks: u64) -> u32 {
+                Self::step_cost_of(ticks)
+            }
+        }
+        impl omniadrc_core::supervisor::LinkOut for $board {
+            fn link_write(&mut self, bytes: &[u8]) -> usize {
+                super::stm32::link_write(bytes)
+            }
+            fn link_errors(&self) -> omniadrc_core::supervisor::LinkErrors {
+                super::stm32::link_errors()
+            }
+        }
+    };
+}
+pub(crate) use stm32_clock_link_and_watchdog;
+
+/// The main-loop half of [`Board`] that is the same on both boards.
+macro_rules! stm32_main_loop_io {
+    () => {
+        fn feed_watchdog(&mut self) {
+            super::stm32::iwdg_refresh();
+        }
+        fn link_read(&mut self) -> Option<u8> {
+            super::stm32::link_read()
+        }
+        fn link_tx_pending(&self) -> usize {
+            super::stm32::link_tx_pending()
+        }
+        fn wait_for_interrupt(&self) {
+            super::stm32::wait_for_interrupt();
+        }
+    };
+}
+pub(crate) use stm32_main_loop_io;
 
 /// A fatal event: the board stops the motors and reports or resets.
 pub enum Fatal<'a> {

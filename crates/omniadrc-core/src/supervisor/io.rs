@@ -1,0 +1,127 @@
+//! What the supervisor needs of a board, as three narrow traits: its clock ([`Clock`]), its
+//! motors and encoders ([`Motors`], through a [`MotorDriver`]) and the sending half of its
+//! link ([`LinkOut`]); [`BoardIo`] adds the board's start-up state. The firmware implements
+//! them on the real board and on QEMU's model; the supervisor's tests implement them on a
+//! simulated board whose clock they set.
+
+/// Which clock the link-loss watchdog (50 ms → zero command, 150 ms → disarm) measures.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SafetyClock {
+    /// The board's own timer (SysTick): the real board, where time is physical.
+    BoardTimer,
+    /// The emulator: the host's clock. It reads the newest `host_time_us` that the host sent,
+    /// in a pose accepted by the pose gate or in a heartbeat (the host's time-only frame), and
+    /// it never goes back while a session lasts. It does not advance on its own, so a lockstep
+    /// run (whose timestamps are the simulated robot's time) gives the same result however
+    /// slowly the host or QEMU runs: a stalled host stalls the board's time with it. During a
+    /// blackout the host keeps sending heartbeats (never a pose), so the 50 / 150 ms rules
+    /// fire on its time as they would on the real board's timer.
+    ///
+    /// One rule on QEMU's own clock backs it up: a host silent (no pose, no heartbeat) for
+    /// [`HOST_SILENCE_BACKSTOP_US`](super::HOST_SILENCE_BACKSTOP_US) of QEMU's virtual
+    /// time is taken as gone, and the clock then runs on QEMU's time from the newest frame, so
+    /// an emulated board whose host was killed still disarms.
+    HostTime,
+}
+
+/// The four LEDs of the Discovery (LD3–LD6).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Leds {
+    /// Green (PD12): a valid pose arrived within the link timeout.
+    pub link_ok: bool,
+    /// Orange (PD13): armed (motors may move).
+    pub armed: bool,
+    /// Red (PD14): fault (board fault, link loss disarm, panic).
+    pub fault: bool,
+    /// Blue (PD15): heartbeat, toggled by the main loop.
+    pub heartbeat: bool,
+}
+
+/// Error counters of the link UART since reset.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct LinkErrors {
+    /// Hardware overruns (a byte arrived before the previous one was read).
+    pub rx_overruns: u32,
+    /// Bytes with framing or noise errors (dropped).
+    pub rx_framing: u32,
+    /// Bytes dropped because the receive ring was full.
+    pub rx_dropped: u32,
+    /// Frames not sent because the transmit ring was full.
+    pub tx_dropped: u32,
+}
+
+/// A fault the board found at start-up: the firmware refuses to arm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BoardFault {
+    /// The 8 MHz crystal or the PLL did not come up: the chip runs on its 16 MHz HSI, the
+    /// link baud rate and the time base are wrong.
+    ClockSetup,
+}
+
+/// Three motor outputs (PWM duty and direction per wheel, and a common enable).
+pub trait MotorDriver {
+    /// Enables or disables the drivers. Disabling also sets every duty to zero.
+    fn set_enabled(&mut self, enabled: bool);
+    /// `true` while the drivers are enabled.
+    fn is_enabled(&self) -> bool;
+    /// Signed duties per wheel, each clamped to [−1, 1] (NaN → 0): the sign sets the direction
+    /// pin, the magnitude the PWM duty. Ignored (kept at zero) while disabled.
+    fn set_duties(&mut self, duties: [f32; 3]);
+    /// The duties in force now (after clamping; zero while disabled).
+    fn duties(&self) -> [f32; 3];
+}
+
+/// Clamps a duty to [−1, 1]; NaN gives 0.
+pub fn clamp_duty(duty: f32) -> f32 {
+    if duty.is_nan() {
+        0.0
+    } else {
+        duty.clamp(-1.0, 1.0)
+    }
+}
+
+/// The board's time.
+pub trait Clock {
+    /// Which clock the link rules measure (see [`SafetyClock`]).
+    const SAFETY_CLOCK: SafetyClock;
+    /// Microseconds since start-up (the board's own timer, SysTick on the chip).
+    fn micros(&self) -> u64;
+    /// Processor-clock ticks since start-up (168 MHz on the chip), for the step cost.
+    fn ticks(&self) -> u64;
+    /// Converts ticks spent in a control step into the unit reported as `step_cost`: CPU
+    /// cycles on the real board, instructions on the emulator under `-icount shift=0`.
+    fn step_cost(ticks: u64) -> u32;
+}
+
+/// The motor outputs and the wheel encoders.
+pub trait Motors {
+    /// The motor outputs.
+    type Driver: MotorDriver;
+    /// Encoder counts per wheel revolution (after quadrature decoding).
+    const ENCODER_COUNTS_PER_REV: u32;
+    /// The motor outputs.
+    fn motors(&mut self) -> &mut Self::Driver;
+    /// Raw 16-bit counters of the three wheel encoders (wrapping), or `None` on a board
+    /// without encoders (the wheel-speed loop then runs open loop).
+    fn encoder_counts(&mut self) -> Option<[u16; 3]>;
+}
+
+/// The sending half of the link (the receiving half is the main loop's: it hands each byte
+/// to [`Supervisor::receive`](super::Supervisor::receive)).
+pub trait LinkOut {
+    /// Queues a whole frame for transmission; returns the bytes queued (0, and counted in
+    /// [`LinkErrors::tx_dropped`], when the transmit ring has no room for all of it).
+    fn link_write(&mut self, bytes: &[u8]) -> usize;
+    /// Link error counters since start-up.
+    fn link_errors(&self) -> LinkErrors;
+}
+
+/// Everything the supervisor uses of a board.
+pub trait BoardIo: Clock + Motors + LinkOut {
+    /// `true` for the QEMU build (telemetry flag `EMULATOR`; `step_cost` in instructions).
+    const EMULATED: bool;
+    /// A fault found at start-up, if any (the supervisor then refuses to arm).
+    fn fault(&self) -> Option<BoardFault>;
+    /// `true` when the last reset was caused by the independent watchdog.
+    fn reset_by_watchdog(&self) -> bool;
+}

@@ -1,0 +1,748 @@
+//! The supervisor's rules, each checked on a simulated board whose clock the test sets: what
+//! the board sends (decoded frames) and what its motors get are the observations, never the
+//! supervisor's private state. Test names say which rule each one checks.
+
+use super::*;
+use crate::protocol::{
+    controller_code, discretization_code, encode_host, FrameDecoder, PoseSample, MAX_PAYLOAD,
+};
+use proptest::prelude::*;
+use std::vec::Vec;
+
+/// Sample time of the test configuration, s.
+const TS_US: u64 = 5_000;
+
+/// Motor outputs kept in memory.
+#[derive(Debug, Default)]
+struct SimMotors {
+    enabled: bool,
+    duties: [f32; 3],
+}
+
+impl MotorDriver for SimMotors {
+    fn set_enabled(&mut self, enabled: bool) {
+        if !enabled {
+            self.duties = [0.0; 3];
+        }
+        self.enabled = enabled;
+    }
+    fn is_enabled(&self) -> bool {
+        self.enabled
+    }
+    fn set_duties(&mut self, duties: [f32; 3]) {
+        self.duties = if self.enabled {
+            duties.map(clamp_duty)
+        } else {
+            [0.0; 3]
+        };
+    }
+    fn duties(&self) -> [f32; 3] {
+        self.duties
+    }
+}
+
+/// A board whose timer the test sets. `HOST_TIME`: the emulator's clock rule
+/// ([`SafetyClock::HostTime`]) instead of the board's own timer.
+#[derive(Default)]
+struct SimBoard<const HOST_TIME: bool> {
+    now_us: u64,
+    motors: SimMotors,
+    sent: Vec<u8>,
+    fault: Option<BoardFault>,
+}
+
+impl<const HOST_TIME: bool> Clock for SimBoard<HOST_TIME> {
+    const SAFETY_CLOCK: SafetyClock = if HOST_TIME {
+        SafetyClock::HostTime
+    } else {
+        SafetyClock::BoardTimer
+    };
+    fn micros(&self) -> u64 {
+        self.now_us
+    }
+    fn ticks(&self) -> u64 {
+        self.now_us * 168
+    }
+    fn step_cost(ticks: u64) -> u32 {
+        ticks as u32
+    }
+}
+
+impl<const HOST_TIME: bool> Motors for SimBoard<HOST_TIME> {
+    type Driver = SimMotors;
+    const ENCODER_COUNTS_PER_REV: u32 = 1920;
+    fn motors(&mut self) -> &mut SimMotors {
+        &mut self.motors
+    }
+    fn encoder_counts(&mut self) -> Option<[u16; 3]> {
+        None
+    }
+}
+
+impl<const HOST_TIME: bool> LinkOut for SimBoard<HOST_TIME> {
+    fn link_write(&mut self, bytes: &[u8]) -> usize {
+        self.sent.extend_from_slice(bytes);
+        bytes.len()
+    }
+    fn link_errors(&self) -> LinkErrors {
+        LinkErrors::default()
+    }
+}
+
+impl<const HOST_TIME: bool> BoardIo for SimBoard<HOST_TIME> {
+    const EMULATED: bool = HOST_TIME;
+    fn fault(&self) -> Option<BoardFault> {
+        self.fault
+    }
+    fn reset_by_watchdog(&self) -> bool {
+        false
+    }
+}
+
+fn config() -> BoardConfig {
+    BoardConfig {
+        delay_samples: 40,
+        extended_states: 3,
+        discretization: discretization_code::EXACT,
+        controller: controller_code::PREDICTIVE_ADRC,
+        predictor_stages: 0,
+        sample_time: 0.005,
+        damping: 1.5,
+        natural_frequency: 5.0,
+        extra_pole: 130.0,
+        tracking_gain: [1.5; 3],
+        max_vx: 0.4,
+        max_vy: 0.4,
+        max_w: 3.5,
+        max_wheel_speed: 0.0,
+        wheel_radius: 0.05,
+        base_radius: 0.15,
+        wheel_angle: core::f32::consts::FRAC_PI_6,
+        speed_kp: 0.0,
+        speed_ki: 0.0,
+        speed_ff: 0.05,
+        telemetry_divider: 1,
+    }
+}
+
+/// A supervisor, its board, and the host's side of the link.
+struct Rig<const HOST_TIME: bool> {
+    sup: Supervisor,
+    board: SimBoard<HOST_TIME>,
+    decoder: FrameDecoder<MAX_PAYLOAD>,
+    seq: u32,
+    cmd_seq: u16,
+    hb_seq: u32,
+    /// The host's clock (pose and heartbeat timestamps), µs.
+    host_us: u64,
+}
+
+impl<const HOST_TIME: bool> Rig<HOST_TIME> {
+    fn new() -> Self {
+        let mut rig = Rig {
+            sup: Supervisor::new(),
+            board: SimBoard::default(),
+            decoder: FrameDecoder::new(),
+            seq: 0,
+            cmd_seq: 0,
+            hb_seq: 0,
+            host_us: 1_000_000,
+        };
+        rig.sup.start(&mut rig.board);
+        rig
+    }
+
+    /// Sends `message` and runs one main-loop pass; returns what the board sent.
+    fn send(&mut self, message: &HostMessage) -> Vec<BoardMessage> {
+        let mut frame = [0u8; MAX_FRAME];
+        let n = encode_host(message, &mut frame).unwrap();
+        for &b in &frame[..n] {
+            self.sup.receive(&mut self.board, b);
+        }
+        self.sup.update(&mut self.board);
+        self.take()
+    }
+
+    fn take(&mut self) -> Vec<BoardMessage> {
+        let bytes = core::mem::take(&mut self.board.sent);
+        self.decoder
+            .board_messages(&bytes)
+            .map(|m| m.expect("the board sends only valid frames"))
+            .collect()
+    }
+
+    /// Moves both clocks on by `dt_us` (host and board time) and runs one main-loop pass.
+    fn wait(&mut self, dt_us: u64) -> Vec<BoardMessage> {
+        self.host_us += dt_us;
+        self.board.now_us += dt_us;
+        self.sup.update(&mut self.board);
+        self.take()
+    }
+
+    /// A pose `dt_us` after the previous one (both clocks move on).
+    fn pose(&mut self, dt_us: u64, valid: bool) -> Vec<BoardMessage> {
+        self.host_us += dt_us;
+        self.board.now_us += dt_us;
+        self.seq += 1;
+        self.send(&HostMessage::Pose(PoseSample {
+            seq: self.seq,
+            host_time_us: self.host_us,
+            x: 0.5,
+            y: 0.0,
+            psi: 0.0,
+            valid,
+        }))
+    }
+
+    /// A heartbeat carrying the host's clock `dt_us` later; the board's timer does not move.
+    fn heartbeat(&mut self, dt_us: u64) -> Vec<BoardMessage> {
+        self.host_us += dt_us;
+        self.hb_seq += 1;
+        self.send(&HostMessage::Heartbeat {
+            seq: self.hb_seq,
+            host_time_us: self.host_us,
+        })
+    }
+
+    fn command(&mut self, make: impl Fn(u16) -> HostMessage) -> AckReason {
+        self.cmd_seq += 1;
+        let out = self.send(&make(self.cmd_seq));
+        ack_of(&out, self.cmd_seq)
+    }
+
+    fn arm_and_run(&mut self) {
+        assert_eq!(
+            self.command(|cmd_seq| HostMessage::SetConfig {
+                cmd_seq,
+                config: config()
+            }),
+            AckReason::Ok
+        );
+        self.pose(TS_US, true);
+        assert_eq!(
+            self.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+            AckReason::Ok
+        );
+        assert_eq!(
+            self.command(|cmd_seq| HostMessage::StartTrajectory {
+                cmd_seq,
+                start_time_us: 0,
+                kind: TrajectoryKind::PaperExperiment,
+                initial_estimate: Some([0.5, 0.0, 0.0]),
+            }),
+            AckReason::Ok
+        );
+        for _ in 0..10 {
+            let t = telemetry(&self.pose(TS_US, true));
+            assert!(t[0].state_flags & state_flags::RUNNING != 0);
+        }
+    }
+}
+
+fn ack_of(out: &[BoardMessage], cmd_seq: u16) -> AckReason {
+    let acks: Vec<_> = out
+        .iter()
+        .filter_map(|m| match m {
+            BoardMessage::Ack {
+                cmd_seq: s,
+                accepted,
+                reason,
+            } if *s == cmd_seq => Some((*accepted, *reason)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(
+        acks.len(),
+        1,
+        "exactly one ack for cmd_seq {cmd_seq}: {out:?}"
+    );
+    assert_eq!(acks[0].0, acks[0].1 == AckReason::Ok);
+    acks[0].1
+}
+
+fn telemetry(out: &[BoardMessage]) -> Vec<Telemetry> {
+    out.iter()
+        .filter_map(|m| match m {
+            BoardMessage::Telemetry(t) => Some(*t),
+            _ => None,
+        })
+        .collect()
+}
+
+fn reports(out: &[BoardMessage]) -> Vec<Telemetry> {
+    telemetry(out)
+        .into_iter()
+        .filter(|t| t.state_flags & state_flags::SAFETY_REPORT != 0)
+        .collect()
+}
+
+const ARMED: u16 = state_flags::ARMED;
+const RUNNING: u16 = state_flags::RUNNING;
+const ZERO: u16 = state_flags::ZERO_COMMAND;
+const LOST: u16 = state_flags::LINK_LOST_DISARMED;
+
+#[test]
+fn rule_nothing_moves_before_arm_and_start() {
+    let mut rig = Rig::<false>::new();
+    assert!(!rig.board.motors.enabled);
+    rig.command(|cmd_seq| HostMessage::SetConfig {
+        cmd_seq,
+        config: config(),
+    });
+    let t = telemetry(&rig.pose(TS_US, true));
+    assert_eq!(t.len(), 1);
+    assert_eq!(t[0].state_flags & (ARMED | RUNNING), 0);
+    assert_eq!(t[0].applied, [0.0; 3]);
+    assert!(!rig.board.motors.enabled && rig.board.motors.duties == [0.0; 3]);
+}
+
+#[test]
+fn rule_arm_needs_configuration_fresh_pose_and_no_fault() {
+    let mut rig = Rig::<false>::new();
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::NotConfigured
+    );
+    rig.command(|cmd_seq| HostMessage::SetConfig {
+        cmd_seq,
+        config: config(),
+    });
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::LinkDown
+    );
+    rig.pose(TS_US, true);
+    rig.wait(48_000);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::LinkDown,
+        "a pose 48 ms old is outside the 50 ms window (2 ms lead)"
+    );
+    rig.pose(TS_US, true);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::Ok
+    );
+    assert!(rig.board.motors.enabled);
+
+    let mut faulty = Rig::<false>::new();
+    faulty.board.fault = Some(BoardFault::ClockSetup);
+    faulty.sup.start(&mut faulty.board);
+    faulty.command(|cmd_seq| HostMessage::SetConfig {
+        cmd_seq,
+        config: config(),
+    });
+    faulty.pose(TS_US, true);
+    assert_eq!(
+        faulty.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::Fault
+    );
+}
+
+#[test]
+fn rule_running_drives_the_motors_from_the_controller() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    // The applied command is U(t − τ): zero until the 40-sample delay line has filled.
+    for _ in 0..40 {
+        rig.pose(TS_US, true);
+    }
+    let t = telemetry(&rig.pose(TS_US, true));
+    assert_eq!(t[0].state_flags & (ARMED | RUNNING | ZERO), ARMED | RUNNING);
+    assert_eq!(t[0].step, 50);
+    assert!(t[0].applied.iter().any(|a| *a != 0.0));
+    // The open-loop wheel loop: duty = speed_ff · wheel speed of the applied command.
+    let expected = t[0].wheel_speeds.map(|w| clamp_duty(0.05 * w));
+    assert_eq!(rig.board.motors.duties, expected);
+    assert!(rig.board.motors.duties.iter().any(|d| *d != 0.0));
+}
+
+#[test]
+fn rule_zero_command_after_50ms_of_link_silence_then_disarm_at_150ms() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let mut zero_at = None;
+    let mut disarm_at = None;
+    for ms in 1..=200u64 {
+        for r in reports(&rig.wait(1_000)) {
+            if r.state_flags & ARMED != 0 && r.state_flags & ZERO != 0 {
+                assert!(zero_at.is_none(), "one zero-command report");
+                zero_at = Some((ms, r.step_cost));
+                assert_eq!(rig.board.motors.duties, [0.0; 3]);
+                assert!(rig.board.motors.enabled);
+            }
+            if r.state_flags & ARMED == 0 {
+                assert!(disarm_at.is_none(), "one disarm report");
+                disarm_at = Some((ms, r.step_cost));
+                assert!(r.state_flags & LOST != 0 && r.state_flags & RUNNING == 0);
+                assert!(!rig.board.motors.enabled);
+            }
+        }
+    }
+    assert_eq!(zero_at, Some((48, 48_000)));
+    assert_eq!(disarm_at, Some((148, 148_000)));
+    // Poses that come back are answered, disarmed, and never move the motors.
+    let t = telemetry(&rig.pose(TS_US, true));
+    assert_eq!(t[0].state_flags & (ARMED | RUNNING | LOST), LOST);
+    assert!(!rig.board.motors.enabled);
+}
+
+#[test]
+fn rule_occlusion_ridden_through_100ms_then_zero_then_disarm() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let mut flags = Vec::new();
+    for _ in 0..32 {
+        let t = telemetry(&rig.pose(TS_US, false));
+        flags.push(t[0].state_flags);
+    }
+    // 5 … 100 ms after the last measured pose: ridden through on the observer.
+    for f in &flags[..20] {
+        assert_eq!(
+            f & (ARMED | RUNNING | ZERO | state_flags::OCCLUDED),
+            ARMED | RUNNING | state_flags::OCCLUDED
+        );
+    }
+    // > 100 ms: zero command; 150 ms: disarmed.
+    assert!(flags[20..29]
+        .iter()
+        .all(|f| f & ZERO != 0 && f & ARMED != 0));
+    assert!(
+        flags[29] & ARMED == 0 && flags[29] & LOST != 0,
+        "{:#x}",
+        flags[29]
+    );
+}
+
+#[test]
+fn rule_pose_after_a_150ms_gap_finds_the_board_disarmed_and_is_not_used() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    // The gap on the board's own clock, with nothing in between (no main-loop pass).
+    rig.board.now_us += 200_000;
+    rig.host_us += 200_000;
+    let t = telemetry(&rig.pose(TS_US, true));
+    assert_eq!(t.len(), 1);
+    assert_eq!(t[0].state_flags & (ARMED | RUNNING | LOST), LOST);
+    assert_eq!(t[0].applied, [0.0; 3]);
+    assert!(!rig.board.motors.enabled);
+}
+
+#[test]
+fn rule_repeated_cmd_seq_gets_the_same_ack_and_is_not_executed_again() {
+    let mut rig = Rig::<false>::new();
+    rig.command(|cmd_seq| HostMessage::SetConfig {
+        cmd_seq,
+        config: config(),
+    });
+    rig.pose(TS_US, true);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::Ok
+    );
+    let again = rig.send(&HostMessage::Arm {
+        cmd_seq: rig.cmd_seq,
+    });
+    assert_eq!(
+        ack_of(&again, rig.cmd_seq),
+        AckReason::Ok,
+        "not AlreadyArmed"
+    );
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::AlreadyArmed
+    );
+}
+
+#[test]
+fn rule_set_config_refused_while_running_and_stop_needs_a_run() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::SetConfig {
+            cmd_seq,
+            config: config()
+        }),
+        AckReason::Busy
+    );
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Stop { cmd_seq }),
+        AckReason::Ok
+    );
+    assert_eq!(rig.board.motors.duties, [0.0; 3]);
+    assert!(rig.board.motors.enabled, "stop keeps the board armed");
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Stop { cmd_seq }),
+        AckReason::NotRunning
+    );
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Disarm { cmd_seq }),
+        AckReason::Ok
+    );
+    assert!(!rig.board.motors.enabled);
+}
+
+#[test]
+fn rule_stale_and_invalid_poses_are_counted_and_never_used() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let before = telemetry(&rig.pose(TS_US, true))[0];
+    // The same seq again, then a non-finite pose: no answer, counted.
+    let dup = rig.send(&HostMessage::Pose(PoseSample {
+        seq: rig.seq,
+        host_time_us: rig.host_us + TS_US,
+        x: 9.0,
+        y: 9.0,
+        psi: 0.0,
+        valid: true,
+    }));
+    assert!(telemetry(&dup).is_empty());
+    rig.seq += 1;
+    let nan = rig.send(&HostMessage::Pose(PoseSample {
+        seq: rig.seq,
+        host_time_us: rig.host_us + TS_US,
+        x: f32::NAN,
+        y: 0.0,
+        psi: 0.0,
+        valid: true,
+    }));
+    assert!(telemetry(&nan).is_empty());
+    let after = telemetry(&rig.pose(TS_US, true))[0];
+    assert_eq!(after.counters.stale_poses, before.counters.stale_poses + 1);
+    assert_eq!(
+        after.counters.rejected_poses,
+        before.counters.rejected_poses + 1
+    );
+    assert_eq!(after.step, before.step + 1, "neither bad pose ran a step");
+}
+
+#[test]
+fn rule_time_grid_a_lost_frame_does_not_shift_the_reference() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let before = telemetry(&rig.pose(TS_US, true))[0];
+    let after = telemetry(&rig.pose(3 * TS_US, true))[0];
+    assert_eq!(after.step, before.step + 3);
+}
+
+#[test]
+fn rule_host_clock_heartbeats_carry_time_and_reports_precede_the_echo() {
+    let mut rig = Rig::<true>::new();
+    rig.arm_and_run();
+    let mut order = Vec::new();
+    for _ in 0..160 {
+        for m in rig.heartbeat(1_000) {
+            match m {
+                BoardMessage::Telemetry(t) if t.state_flags & state_flags::SAFETY_REPORT != 0 => {
+                    order.push(("report", t.step_cost, t.state_flags));
+                }
+                BoardMessage::HeartbeatEcho { state_flags, .. } => {
+                    order.push(("echo", 0, state_flags));
+                }
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+    }
+    let reports: Vec<_> = order
+        .iter()
+        .enumerate()
+        .filter(|(_, o)| o.0 == "report")
+        .collect();
+    assert_eq!(reports.len(), 2);
+    assert_eq!(reports[0].1 .1, 48_000);
+    assert_eq!(reports[1].1 .1, 148_000);
+    // The echo right after each report already shows its state.
+    let (i0, i1) = (reports[0].0, reports[1].0);
+    assert_eq!(order[i0 + 1].0, "echo");
+    assert_eq!(order[i0 + 1].2 & (ARMED | ZERO), ARMED | ZERO);
+    assert_eq!(order[i1 + 1].0, "echo");
+    assert_eq!(order[i1 + 1].2 & ARMED, 0);
+}
+
+#[test]
+fn rule_host_clock_does_not_run_on_while_the_host_stalls() {
+    let mut rig = Rig::<true>::new();
+    rig.arm_and_run();
+    // The host stalls 900 ms of board time between two poses 5 ms apart in its own time.
+    rig.board.now_us += 900_000;
+    assert!(reports(&rig.wait(0)).is_empty());
+    rig.host_us += TS_US;
+    rig.seq += 1;
+    let t = telemetry(&rig.send(&HostMessage::Pose(PoseSample {
+        seq: rig.seq,
+        host_time_us: rig.host_us,
+        x: 0.5,
+        y: 0.0,
+        psi: 0.0,
+        valid: true,
+    })));
+    assert_eq!(t[0].state_flags & (ARMED | RUNNING | ZERO), ARMED | RUNNING);
+}
+
+#[test]
+fn rule_host_clock_backstop_disarms_a_silent_host_after_1s() {
+    let mut rig = Rig::<true>::new();
+    rig.arm_and_run();
+    rig.board.now_us += HOST_SILENCE_BACKSTOP_US - 1_000;
+    assert!(
+        reports(&rig.wait(0)).is_empty(),
+        "still within the backstop"
+    );
+    rig.board.now_us += 1_000;
+    let r = reports(&rig.wait(0));
+    assert_eq!(r.len(), 1);
+    assert_eq!(r[0].state_flags & (ARMED | LOST), LOST);
+    assert!(u64::from(r[0].step_cost) >= HOST_SILENCE_BACKSTOP_US);
+    assert!(!rig.board.motors.enabled);
+}
+
+#[test]
+fn rule_board_timer_ignores_the_time_in_heartbeats() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let out = rig.heartbeat(1_000_000);
+    assert!(reports(&out).is_empty());
+    assert!(
+        matches!(out.as_slice(), [BoardMessage::HeartbeatEcho { state_flags, .. }]
+        if state_flags & (ARMED | RUNNING | ZERO) == ARMED | RUNNING)
+    );
+}
+
+#[test]
+fn leds_show_link_armed_fault_and_heartbeat() {
+    let mut rig = Rig::<false>::new();
+    assert_eq!(rig.sup.leds(0), Leds::default());
+    assert!(rig.sup.leds(HEARTBEAT_HALF_PERIOD_US).heartbeat);
+    rig.arm_and_run();
+    let leds = rig.sup.leds(0);
+    assert!(leds.link_ok && leds.armed && !leds.fault);
+    rig.wait(150_000);
+    let leds = rig.sup.leds(0);
+    assert!(!leds.link_ok && !leds.armed && leds.fault);
+}
+
+/// One thing a host (or a stranger on the link) may do.
+#[derive(Clone, Debug)]
+enum Action {
+    Pose {
+        dt_ms: u8,
+        valid: bool,
+        seq_step: i8,
+    },
+    Heartbeat {
+        dt_ms: u8,
+    },
+    Wait {
+        dt_ms: u8,
+    },
+    Arm,
+    Disarm,
+    Start,
+    Stop,
+    Configure,
+}
+
+fn action() -> impl Strategy<Value = Action> {
+    prop_oneof![
+        6 => (0u8..20, any::<bool>(), -1i8..3).prop_map(|(dt_ms, valid, seq_step)| Action::Pose { dt_ms, valid, seq_step }),
+        1 => (0u8..200).prop_map(|dt_ms| Action::Heartbeat { dt_ms }),
+        1 => (0u8..200).prop_map(|dt_ms| Action::Wait { dt_ms }),
+        1 => Just(Action::Arm),
+        1 => Just(Action::Disarm),
+        1 => Just(Action::Start),
+        1 => Just(Action::Stop),
+        1 => Just(Action::Configure),
+    ]
+}
+
+fn check_invariants<const H: bool>(
+    rig: &mut Rig<H>,
+    actions: &[Action],
+) -> Result<(), TestCaseError> {
+    let mut armed_by_ack = false;
+    for a in actions {
+        let out = match *a {
+            Action::Pose {
+                dt_ms,
+                valid,
+                seq_step,
+            } => {
+                rig.host_us += u64::from(dt_ms) * 1_000;
+                rig.board.now_us += u64::from(dt_ms) * 1_000;
+                rig.seq = rig.seq.wrapping_add_signed(i32::from(seq_step));
+                rig.send(&HostMessage::Pose(PoseSample {
+                    seq: rig.seq,
+                    host_time_us: rig.host_us,
+                    x: 0.5,
+                    y: 0.0,
+                    psi: 0.0,
+                    valid,
+                }))
+            }
+            Action::Heartbeat { dt_ms } => rig.heartbeat(u64::from(dt_ms) * 1_000),
+            Action::Wait { dt_ms } => rig.wait(u64::from(dt_ms) * 1_000),
+            Action::Arm => {
+                let r = rig.command(|cmd_seq| HostMessage::Arm { cmd_seq });
+                armed_by_ack |= r == AckReason::Ok;
+                Vec::new()
+            }
+            Action::Disarm => {
+                rig.command(|cmd_seq| HostMessage::Disarm { cmd_seq });
+                Vec::new()
+            }
+            Action::Start => {
+                rig.command(|cmd_seq| HostMessage::StartTrajectory {
+                    cmd_seq,
+                    start_time_us: 0,
+                    kind: TrajectoryKind::PaperExperiment,
+                    initial_estimate: None,
+                });
+                Vec::new()
+            }
+            Action::Stop => {
+                rig.command(|cmd_seq| HostMessage::Stop { cmd_seq });
+                Vec::new()
+            }
+            Action::Configure => {
+                rig.command(|cmd_seq| HostMessage::SetConfig {
+                    cmd_seq,
+                    config: config(),
+                });
+                Vec::new()
+            }
+        };
+        let status = rig.sup.status();
+        // Motors enabled exactly while armed; never armed without an accepted Arm.
+        prop_assert_eq!(rig.board.motors.enabled, status.armed);
+        prop_assert!(!status.armed || armed_by_ack);
+        // Nothing turns unless a trajectory runs.
+        if !status.running {
+            prop_assert_eq!(rig.board.motors.duties, [0.0; 3]);
+        }
+        for t in telemetry(&out) {
+            if t.state_flags & ZERO != 0 {
+                prop_assert_eq!(t.applied, [0.0; 3]);
+            }
+            if t.state_flags & ARMED == 0 {
+                prop_assert_eq!(t.state_flags & RUNNING, 0);
+            }
+        }
+    }
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// Whatever arrives, in whatever order and timing: the motors are enabled exactly while
+    /// armed, nothing turns unless running, and a zero command is zero.
+    #[test]
+    fn rule_invariants_hold_for_any_sequence_on_the_board_timer(actions in prop::collection::vec(action(), 1..120)) {
+        check_invariants(&mut Rig::<false>::new(), &actions)?;
+    }
+
+    #[test]
+    fn rule_invariants_hold_for_any_sequence_on_the_host_clock(actions in prop::collection::vec(action(), 1..120)) {
+        check_invariants(&mut Rig::<true>::new(), &actions)?;
+    }
+}
