@@ -1,4 +1,4 @@
-//! Angles, the planar rotation `R(ψ)` and body ↔ world conversions (spec `method.md` §1).
+//! Angles, the planar rotation `R(ψ)` and body ↔ world conversions (`docs/method.md` §1).
 //!
 //! The pose of the robot is `ξ = [x, y, ψ]` in the world frame (metres, metres, radians) and the
 //! command is the body-frame velocity `U = [Vx, Vy, W]` (m/s, m/s, rad/s). The plant is

@@ -1,4 +1,4 @@
-//! A fixed-capacity delay line of past commands (spec `method.md` §5).
+//! A fixed-capacity delay line of past commands (`docs/method.md` §5).
 //!
 //! The command `U(t)` computed now reaches the plant at `t + τ`; the observer must be fed the
 //! command the plant receives now, `U(t − τ)`, and the baselines need every command in between

@@ -1,5 +1,5 @@
 //! Wheel kinematics of a three-wheel omnidirectional base and command saturation
-//! (spec `method.md` §2).
+//! (`docs/method.md` §2).
 //!
 //! # Geometry
 //!

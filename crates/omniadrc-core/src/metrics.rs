@@ -1,4 +1,4 @@
-//! Streaming tracking metrics per axis (spec `method.md` §7).
+//! Streaming tracking metrics per axis (`docs/method.md` §7).
 //!
 //! For the error `e = ξ − ξ*` (ψ wrapped to `(−π, π]` by the caller, e.g. with
 //! [`crate::angle::pose_error`]) and each axis `j ∈ {x, y, ψ}`:

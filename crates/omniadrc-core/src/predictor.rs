@@ -1,4 +1,4 @@
-//! Forward disturbance prediction by a truncated Taylor series (method.md §4, paper eq. (6)):
+//! Forward disturbance prediction by a truncated Taylor series (docs/method.md §4, paper eq. (6)):
 //!
 //! ```text
 //! F̂(t + τ) = Σ_(i=0)^(p−1) ρ̂i(t) τ^i / i!

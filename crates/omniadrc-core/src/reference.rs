@@ -1,5 +1,5 @@
 //! Reference trajectories `ξ*(t)` with exact analytic first derivatives `ξ̇*(t)`
-//! (spec `method.md` §5, §6).
+//! (`docs/method.md` §5, §6).
 //!
 //! The controllers need the reference ahead of time (`ξ*(t + τ)`, `ξ̇*(t + τ)`), so a reference
 //! is a closed-form function of time, evaluated in f32 with [`crate::fastmath`].

@@ -1,4 +1,4 @@
-//! Proposition 1 of the paper (method.md §5): the closed-loop error matrix `A0` of observer
+//! Proposition 1 of the paper (docs/method.md §5): the closed-loop error matrix `A0` of observer
 //! plus tracking error, its eigenvalues, and Hurwitz tests.
 //!
 //! # How the blocks are read

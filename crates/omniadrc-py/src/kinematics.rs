@@ -6,7 +6,7 @@ use pyo3::prelude::*;
 
 use crate::convert::{array3, array3_from, value_error, vec3, vec3_f64, ArrayLike1};
 
-/// Wheel kinematics of a three-wheel omnidirectional base (method.md §2).
+/// Wheel kinematics of a three-wheel omnidirectional base (docs/method.md §2).
 ///
 /// `OmniKinematics(wheel_radius, base_radius, delta=π/6)`: wheel radius r (m), centre-to-wheel
 /// distance L (m), mounting angle δ (rad). Wheel speeds are in rad/s.

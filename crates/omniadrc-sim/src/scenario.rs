@@ -81,7 +81,7 @@ pub struct Scenario {
     pub run: RunConfig,
 }
 
-/// `[robot]`: the three-wheel omni base (method.md §2).
+/// `[robot]`: the three-wheel omni base (docs/method.md §2).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotConfig {
@@ -364,7 +364,7 @@ impl ReferenceConfig {
     }
 }
 
-/// Observer discretisation (method.md §3): `exact` (default) or `euler` (the paper's).
+/// Observer discretisation (docs/method.md §3): `exact` (default) or `euler` (the paper's).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DiscretizationConfig {

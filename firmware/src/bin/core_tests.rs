@@ -267,7 +267,7 @@ fn delay_line(c: &mut Checks) {
 fn observer(c: &mut Checks) {
     use omniadrc_core::angle::{BodyVelocity, Pose};
     use omniadrc_core::observer::{Discretization, ExtendedStateObserver, ObserverDesign};
-    // The paper's printed coefficients (method.md §3), gains from ξ̂ to the last state.
+    // The paper's printed coefficients (docs/method.md §3), gains from ξ̂ to the last state.
     let cases: [(ObserverDesign, &[f64]); 2] = [
         (
             ObserverDesign::paper_simulation(),

@@ -41,7 +41,7 @@ from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
 NAME = "reproduce"
 HELP = "regenerate the paper's figures and tables from simulation"
 
-#: The paper's experimental Tables 1-3 (real robot; method.md §7): (p, τ) → RMSE x, y, ψ and
+#: The paper's experimental Tables 1-3 (real robot; docs/method.md §7): (p, τ) → RMSE x, y, ψ and
 #: IAE x, y, ψ (m, rad; IAE in m·s, rad·s; horizon not stated in the paper).
 PAPER_TABLES: dict[tuple[int, float], tuple[float, float, float, float, float, float]] = {
     (3, 0.1): (0.0083, 0.0056, 0.0538, 0.0992, 0.1009, 0.7078),
@@ -579,7 +579,7 @@ def run(args: argparse.Namespace) -> int:
             "",
             "## Figures 3 and 4: the proposed scheme against sequential sub-predictors",
             "",
-            "B2 is the paper's comparison [4] as reconstructed in `baselines.md`. The paper "
+            "B2 is the paper's comparison [4] as reconstructed in docs/method.md §8. The paper "
             "compares one design at two delays, so B2 keeps its τ = 0.5 s design "
             f"(m = {FIXED_SUB_PREDICTORS['stages']} stage, stage gain "
             f"K_i = {FIXED_SUB_PREDICTORS['stage_gain']:g} 1/s) in both figures; Figure 4 also "

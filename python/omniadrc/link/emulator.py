@@ -33,7 +33,7 @@ IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
 IMAGE_CANDIDATES: tuple[str, ...] = ("firmware/out/emulator/omniadrc.elf",)
 
 #: ``-icount`` argument giving one virtual nanosecond per instruction (so the firmware's
-#: SysTick counts instructions; see ``../shared/notes/firmware-toolchain.md``).
+#: SysTick counts instructions; see ``firmware/README.md``, "The emulator").
 ICOUNT_INSTRUCTIONS = "shift=0,align=off,sleep=on"
 
 BUILD_HINT = "build it with `make firmware` (or `bash scripts/firmware.sh build --board emulator`)"

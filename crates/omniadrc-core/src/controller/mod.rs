@@ -1,5 +1,5 @@
 //! Trajectory-tracking controllers for the delayed omnidirectional plant
-//! `ξ̇(t) = R(ψ) U(t − τ) + F(t)` (spec `method.md` §5, `baselines.md` B0–B2).
+//! `ξ̇(t) = R(ψ) U(t − τ) + F(t)` (`docs/method.md` §5, §8).
 //!
 //! * [`PredictiveAdrc`]: the paper's scheme (ESO + Taylor disturbance prediction + predicted
 //!   error feedback).

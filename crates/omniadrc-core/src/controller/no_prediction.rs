@@ -1,5 +1,5 @@
 //! Baseline B0: the paper's ESO with a control law that ignores the delay
-//! (spec `baselines.md` B0).
+//! (`docs/method.md` §8, B0).
 
 use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};
 use crate::angle::{world_to_body, Pose};

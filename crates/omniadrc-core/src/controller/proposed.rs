@@ -1,5 +1,5 @@
 //! The paper's controller: ESO + Taylor disturbance prediction + predicted error feedback
-//! (spec `method.md` §4, §5).
+//! (`docs/method.md` §4, §5).
 
 use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};
 use crate::angle::{world_to_body, Pose};
@@ -8,7 +8,7 @@ use crate::predictor::predict_disturbance;
 use crate::reference::Reference;
 use nalgebra::Vector3;
 
-/// The proposed predictor-based ADRC (paper sec. 3, spec `method.md` §5).
+/// The proposed predictor-based ADRC (paper sec. 3, `docs/method.md` §5).
 ///
 /// With `τ = d T_s`, in step 3 and 4 of the shared order (see [`crate::controller`]):
 ///

@@ -1,5 +1,5 @@
 //! Baseline B1: model-based pose prediction over the commands in flight (Smith-like / finite
-//! spectrum assignment; spec `baselines.md` B1).
+//! spectrum assignment; `docs/method.md` §8, B1).
 
 use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};
 use crate::angle::{integrate_body_velocity, pose_error, world_to_body, BodyVelocity, Pose};
@@ -35,8 +35,8 @@ pub fn predict_pose(
 /// U(t) = R(ψ*(t + τ))ᵀ [ξ̇*(t + τ) − K (ξ̂(t + τ) − ξ*(t + τ))]      (ψ difference wrapped)
 /// ```
 ///
-/// No disturbance prediction and no use of `ρ̂0` in the law (baselines.md: "disturbances show
-/// up as prediction error"); the ESO only provides `ξ̂(t)` (and reports `ρ̂0`). Under a constant
+/// No disturbance prediction and no use of `ρ̂0` in the law (docs/method.md §8: disturbances show
+/// up as prediction error); the ESO only provides `ξ̂(t)` (and reports `ρ̂0`). Under a constant
 /// disturbance `F` the ideal loop settles at the error `F τ + F / K`. Cost: `d` sine/cosine pairs
 /// per step.
 #[derive(Debug, Clone)]

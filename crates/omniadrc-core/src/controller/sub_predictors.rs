@@ -1,5 +1,5 @@
 //! Baseline B2: a chain of sequential sub-predictors (the paper's comparison \[4\],
-//! reconstructed; spec `baselines.md` B2).
+//! reconstructed; `docs/method.md` §8, B2).
 
 use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};
 use crate::angle::{body_to_world, pose_error, world_to_body, BodyVelocity, Pose};
