@@ -4,6 +4,7 @@
 #   make test      set up and run every test and check (Rust, Python, firmware on the emulated chip)
 #   make firmware  build the board and emulator firmware images (ELF + BIN), print flash/RAM use
 #   make bench     benchmarks that print figures (simulator speed, firmware cost, fuzzing)
+#   make fuzz-long the protocol fuzz campaign at 10^8 cases (opt-in, long)
 #
 # Set-up is idempotent: the venv is rebuilt only when pyproject.toml changes, and cargo and
 # maturin rebuild only what changed.
@@ -18,12 +19,12 @@ OUT        ?= out
 CARGO      ?= cargo
 
 .PHONY: all demo test firmware bench develop venv lint rust-test py-test firmware-test \
-        firmware-emulator firmware-link-check core-thumb clean help
+        firmware-emulator firmware-link-check core-thumb fuzz-long clean help
 
 all: test
 
 help:
-	@sed -n '1,12p' Makefile
+	@sed -n '1,13p' Makefile
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -63,7 +64,7 @@ lint: $(STAMP)
 
 rust-test:
 	$(CARGO) test --workspace --quiet
-	$(CARGO) run --release --quiet -p omniadrc-core --example fuzz_protocol -- --cases 20000
+	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 20000
 
 py-test: develop
 	$(VENV)/bin/pytest -q tests
@@ -76,9 +77,15 @@ test: lint rust-test core-thumb firmware firmware-test py-test firmware-link-che
 	@echo "make test: all checks passed"
 
 bench: develop
-	$(CARGO) run --release --quiet -p omniadrc-core --example fuzz_protocol -- --cases 3000000
+	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 3000000
 	$(PY) benchmarks/bench.py
 	bash scripts/firmware.sh bench
+
+# Opt-in (not part of `make test`): the long protocol fuzz campaign, 10^8 cases (about
+# 20 minutes on one core of this machine). FUZZ_SEED picks the campaign.
+FUZZ_SEED ?= 20261215
+fuzz-long:
+	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 100000000 --seed $(FUZZ_SEED)
 
 clean:
 	rm -rf $(OUT) target firmware/target

@@ -21,7 +21,7 @@ pub mod disturbance;
 pub mod error;
 pub mod measurement;
 pub mod plant;
-mod rng;
+pub mod rng;
 pub mod runner;
 pub mod scenario;
 pub mod sweep;

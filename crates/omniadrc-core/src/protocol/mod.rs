@@ -126,11 +126,12 @@
 //! Any change of a layout, a code or a meaning increments [`PROTOCOL_VERSION`]; a frame of
 //! another version is refused as a whole ([`AckReason::BadVersion`]).
 
+#[cfg(any(test, feature = "arbitrary"))]
+pub mod arbitrary;
 pub mod cobs;
 pub mod crc;
 mod decoder;
 mod frame;
-pub mod fuzz;
 mod message;
 mod validate;
 

@@ -1,8 +1,8 @@
 //! Tests of the protocol as a whole: golden vectors, layout, round trips, corruption,
-//! resynchronisation, and a short run of the fuzz campaign.
+//! resynchronisation. (The fuzz campaign is `crates/omniadrc-fuzz`.)
 
+use super::arbitrary::RandomBits;
 use super::cobs::tests::biased_bytes;
-use super::fuzz::{fuzz_decoder, fuzz_one, FuzzCase, FuzzRng};
 use super::*;
 use proptest::prelude::*;
 
@@ -132,7 +132,7 @@ fn sizes_match_the_reference_table() {
     assert_eq!(MAX_FRAME, 130);
     assert_eq!(MIN_PAYLOAD, 6);
     // Random messages of every kind: payload = body + 6, frame = payload + 2.
-    let mut rng = FuzzRng::new(3);
+    let mut rng = seeded(3);
     let mut seen = std::collections::HashSet::new();
     for _ in 0..2000 {
         let h = rng.host_message();
@@ -539,12 +539,30 @@ fn errors_display() {
 // ---------------------------------------------------------------------------------------------
 // Properties.
 
+/// proptest's own generator, seeded, as a source of random messages.
+struct Seeded(proptest::test_runner::TestRng);
+
+impl RandomBits for Seeded {
+    fn next_u64(&mut self) -> u64 {
+        self.0.next_u64()
+    }
+}
+
+fn seeded(seed: u64) -> Seeded {
+    let mut bytes = [0u8; 32];
+    bytes[..8].copy_from_slice(&seed.to_le_bytes());
+    Seeded(proptest::test_runner::TestRng::from_seed(
+        proptest::test_runner::RngAlgorithm::ChaCha,
+        &bytes,
+    ))
+}
+
 fn host_msg() -> impl Strategy<Value = HostMessage> {
-    any::<u64>().prop_map(|s| FuzzRng::new(s).host_message())
+    any::<u64>().prop_map(|s| seeded(s).host_message())
 }
 
 fn board_msg() -> impl Strategy<Value = BoardMessage> {
-    any::<u64>().prop_map(|s| FuzzRng::new(s).board_message())
+    any::<u64>().prop_map(|s| seeded(s).board_message())
 }
 
 fn has_nan<T: core::fmt::Debug>(m: &T) -> bool {
@@ -611,7 +629,7 @@ proptest! {
     fn stream_and_one_shot_cobs_agree(
         data in biased_bytes(&[1, 0xFF, 2, 3, 4, 5, 6, 7, 8], 700)
     ) {
-        prop_assert!(fuzz::cobs_agree(&data));
+        prop_assert!(cobs_agree(&data));
     }
 }
 
@@ -707,23 +725,28 @@ proptest! {
         prop_assert_eq!(ok, expected);
     }
 
-    /// The deterministic campaign, one case per kind per seed.
-    #[test]
-    fn fuzz_cases_pass(seed in any::<u64>()) {
-        for kind in FuzzCase::ALL {
-            prop_assert!(fuzz_one(seed, kind).passed, "{:?} seed {}", kind, seed);
-        }
-    }
 }
 
-#[test]
-fn fuzz_campaign_is_deterministic_and_clean() {
-    let r = fuzz_decoder(0x5EED, 5000);
-    assert_eq!(r.cases, 5000);
-    assert_eq!(r.failures, 0, "{r}");
-    assert!(r.per_kind.iter().all(|&n| n == 500));
-    assert!(r.rejected_frames > 1000);
-    assert_eq!(r, fuzz_decoder(0x5EED, 5000));
-    let text = r.to_string();
-    assert!(text.starts_with("fuzz_cases: 5000\nfuzz_failures: 0\n"));
+/// Checks one COBS property on random data (used by the campaign's tests): the stream
+/// decoder and the one-shot decoder agree.
+fn cobs_agree(data: &[u8]) -> bool {
+    let mut one = [0u8; 1024];
+    let a = cobs::decode(data, &mut one);
+    let mut d = cobs::CobsDecoder::new();
+    let mut n = 0usize;
+    let mut two = [0u8; 1024];
+    for &b in data {
+        if b == 0 {
+            return a == Err(cobs::CobsError::ZeroByte);
+        }
+        if let Some(v) = d.feed(b) {
+            two[n] = v;
+            n += 1;
+        }
+    }
+    match (a, d.finish()) {
+        (Ok(len), Ok(())) => len == n && one[..len] == two[..n],
+        (Err(e), Err(f)) => e == f,
+        _ => false,
+    }
 }

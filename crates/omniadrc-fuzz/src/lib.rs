@@ -1,18 +1,25 @@
-//! A deterministic fuzz campaign of the frame decoder and the message decoding, with no heap
-//! and no `std`, so that a benchmark binary (`examples/fuzz_protocol.rs`), the unit tests and,
-//! if wanted, the emulated chip can all run it: [`fuzz_decoder`]`(seed, cases)`.
+//! # omniadrc-fuzz
 //!
-//! Each case draws one scenario from a SplitMix64 generator and checks an exact expectation:
+//! A deterministic fuzz campaign of the wire protocol's frame decoder and message decoding
+//! (`omniadrc_core::protocol`): [`fuzz_decoder`]`(seed, cases)`, run by the `fuzz_protocol`
+//! binary (`make test`: 20,000 cases; `make bench`: 3·10⁶; `make fuzz-long`: 10⁸). It lives
+//! outside the core so that the core's API stays what the firmware and the bindings use; it
+//! draws its random numbers from the simulator's generator ([`omniadrc_sim::rng::SimRng`],
+//! stream [`FUZZ_STREAM`]) and its random messages from the core's
+//! `protocol::arbitrary` (cargo feature `arbitrary`).
+//!
+//! Each case draws one scenario from its own generator (seeded by the campaign's) and checks an
+//! exact expectation:
 //!
 //! | case | stream fed to a fresh decoder | expected |
 //! |---|---|---|
 //! | [`RoundTrip`](FuzzCase::RoundTrip) | idle zeros, frame A | exactly A, no error counted |
 //! | [`BitFlips`](FuzzCase::BitFlips) | `00`, A with 1–4 distinct bits flipped (delimiter included), B, C | B, C if A's delimiter survived, else C; nothing from A |
 //! | [`Burst`](FuzzCase::Burst) | as above with one 2–32-bit burst in A | as above |
-//! | [`Garbage`](FuzzCase::Garbage) | `00`, random bytes and frame prefixes, B, C, D | B, C, D if the garbage ended with `00`, else C, D |
+//! | [`Garbage`](FuzzCase::Garbage) | `00`, random bytes and frame prefixes, B, C, D | B, C, D if the garbage ended with `00`, else C, D; before them only frames that occur whole in the garbage |
 //! | [`Truncation`](FuzzCase::Truncation) | A cut before its last byte, `00`, B | exactly B |
 //! | [`Overflow`](FuzzCase::Overflow) | > capacity non-zero bytes, `00`, B | one overflow reported, then B |
-//! | [`RandomStream`](FuzzCase::RandomStream) | random bytes | no message, counters consistent |
+//! | [`RandomStream`](FuzzCase::RandomStream) | random bytes | no message but frames that occur whole in the input, counters consistent |
 //! | [`RandomPayload`](FuzzCase::RandomPayload) | payloads with valid CRC and random fields | accepted ⇒ re-encodes to the same bytes; frame and payload decoding agree |
 //! | [`Command`](FuzzCase::Command) | a command with one field mutated, CRC recomputed | accepted ⇒ canonical, else rejected with its `cmd_seq` |
 //! | [`Interleaved`](FuzzCase::Interleaved) | 2–6 frames with idle zeros between | all of them, in order |
@@ -20,214 +27,42 @@
 //! "Nothing from A" means no message decoded from a corrupted frame is ever accepted: with
 //! CRC-32 the chance that a corruption passes is about 2⁻³² per corrupted frame whose COBS and
 //! length happen to be valid, so a campaign of 10⁸ cases is expected to see none.
+//!
+//! "Occurs whole" is the oracle for chance frames: random bytes and frame prefixes sometimes
+//! assemble a genuine frame (about once in 4·10⁶ `Garbage` cases). A correct decoder must accept
+//! it, so the campaign accepts a message there if and only if its canonical encoding is exactly
+//! the delimited frame that the stream holds where the decoder accepted it; any other message
+//! fails the case. Such frames are counted (`fuzz_chance_frames`).
 
-#[cfg(test)]
-use super::cobs;
-use super::{
+use omniadrc_core::protocol::arbitrary::RandomBits;
+use omniadrc_core::protocol::crc::crc32;
+use omniadrc_core::protocol::{
     decode_board, decode_board_frame, decode_host, decode_host_frame, encode_board,
-    encode_board_payload, encode_frame, encode_host, encode_host_payload, AckReason, BoardConfig,
-    BoardMessage, FrameDecoder, HeadingSpec, HostMessage, LinkCounters, LissajousParams,
-    MessageType, PoseSample, Telemetry, TrajectoryKind, HEADER_LEN, MAX_FRAME, MAX_PAYLOAD,
+    encode_board_payload, encode_frame, encode_host, encode_host_payload, AckReason, BoardMessage,
+    FrameDecoder, HostMessage, MessageType, ProtocolError, HEADER_LEN, MAX_FRAME, MAX_PAYLOAD,
     PROTOCOL_VERSION,
 };
-use crate::protocol::crc::crc32;
+use omniadrc_sim::rng::SimRng;
 
-/// SplitMix64 (Steele, Lea, Flood 2014): small, fast, and every seed gives a full-period
-/// stream. Deterministic on every target.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct FuzzRng {
-    state: u64,
-}
+/// The simulator generator's stream number used by the campaign (the simulator's own streams
+/// are small numbers and `1000 +` a term index).
+pub const FUZZ_STREAM: u64 = 0xF022;
+
+/// The campaign's generator: the simulator's xoshiro256++ ([`SimRng`]) on [`FUZZ_STREAM`],
+/// with the core's random messages on top ([`RandomBits`]).
+#[derive(Clone, Debug)]
+pub struct FuzzRng(SimRng);
 
 impl FuzzRng {
     /// A generator from `seed`.
-    pub const fn new(seed: u64) -> Self {
-        Self { state: seed }
+    pub fn new(seed: u64) -> Self {
+        Self(SimRng::new(seed, FUZZ_STREAM))
     }
+}
 
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Next 32 random bits.
-    pub fn next_u32(&mut self) -> u32 {
-        (self.next_u64() >> 32) as u32
-    }
-
-    /// Uniform in `0..n` (0 if `n == 0`).
-    pub fn below(&mut self, n: usize) -> usize {
-        if n == 0 {
-            0
-        } else {
-            (self.next_u64() % n as u64) as usize
-        }
-    }
-
-    /// True with probability 1/n.
-    pub fn one_in(&mut self, n: usize) -> bool {
-        self.below(n) == 0
-    }
-
-    /// A random byte.
-    pub fn byte(&mut self) -> u8 {
-        self.next_u64() as u8
-    }
-
-    /// An `f32` for a message field: random bits (NaN and infinities included), special
-    /// values, or ordinary magnitudes.
-    pub fn f32(&mut self) -> f32 {
-        match self.below(8) {
-            0 | 1 => f32::from_bits(self.next_u32()),
-            2 => [
-                0.0,
-                -0.0,
-                f32::NAN,
-                f32::INFINITY,
-                f32::NEG_INFINITY,
-                f32::MIN_POSITIVE,
-                1e-45,
-            ][self.below(7)],
-            _ => (self.next_u32() as f32 / u32::MAX as f32 - 0.5) * 20.0,
-        }
-    }
-
-    fn f32x3(&mut self) -> [f32; 3] {
-        [self.f32(), self.f32(), self.f32()]
-    }
-
-    fn small_u8(&mut self) -> u8 {
-        if self.one_in(4) {
-            self.byte()
-        } else {
-            self.below(8) as u8
-        }
-    }
-
-    /// A random host → board message of any kind.
-    pub fn host_message(&mut self) -> HostMessage {
-        let cmd_seq = self.next_u32() as u16;
-        match self.below(7) {
-            0 => HostMessage::Pose(PoseSample {
-                seq: self.next_u32(),
-                host_time_us: self.next_u64(),
-                x: self.f32(),
-                y: self.f32(),
-                psi: self.f32(),
-                valid: self.one_in(2),
-            }),
-            1 => HostMessage::Heartbeat {
-                seq: self.next_u32(),
-            },
-            2 => HostMessage::Arm { cmd_seq },
-            3 => HostMessage::Disarm { cmd_seq },
-            4 => HostMessage::Stop { cmd_seq },
-            5 => {
-                let kind = match self.below(4) {
-                    0 => TrajectoryKind::PaperExperiment,
-                    1 => TrajectoryKind::PaperSimulation,
-                    2 => TrajectoryKind::Lissajous(LissajousParams {
-                        cx: self.f32(),
-                        cy: self.f32(),
-                        ax: self.f32(),
-                        ay: self.f32(),
-                        wx: self.f32(),
-                        wy: self.f32(),
-                        phx: self.f32(),
-                        phy: self.f32(),
-                        heading: if self.one_in(2) {
-                            HeadingSpec::Tangent
-                        } else {
-                            HeadingSpec::Fixed(self.f32())
-                        },
-                    }),
-                    _ => TrajectoryKind::Constant {
-                        x: self.f32(),
-                        y: self.f32(),
-                        psi: self.f32(),
-                    },
-                };
-                HostMessage::StartTrajectory {
-                    cmd_seq,
-                    kind,
-                    start_time_us: self.next_u64(),
-                    initial_estimate: if self.one_in(2) {
-                        Some(self.f32x3())
-                    } else {
-                        None
-                    },
-                }
-            }
-            _ => HostMessage::SetConfig {
-                cmd_seq,
-                config: BoardConfig {
-                    delay_samples: self.next_u32() as u16,
-                    extended_states: self.small_u8(),
-                    discretization: self.small_u8(),
-                    controller: self.small_u8(),
-                    predictor_stages: self.small_u8(),
-                    sample_time: self.f32(),
-                    damping: self.f32(),
-                    natural_frequency: self.f32(),
-                    extra_pole: self.f32(),
-                    tracking_gain: self.f32x3(),
-                    max_vx: self.f32(),
-                    max_vy: self.f32(),
-                    max_w: self.f32(),
-                    max_wheel_speed: self.f32(),
-                    wheel_radius: self.f32(),
-                    base_radius: self.f32(),
-                    wheel_angle: self.f32(),
-                    speed_kp: self.f32(),
-                    speed_ki: self.f32(),
-                    speed_ff: self.f32(),
-                    telemetry_divider: self.small_u8(),
-                },
-            },
-        }
-    }
-
-    /// A random board → host message of any kind.
-    pub fn board_message(&mut self) -> BoardMessage {
-        match self.below(3) {
-            0 => BoardMessage::Telemetry(Telemetry {
-                pose_seq: self.next_u32(),
-                step: self.next_u32(),
-                board_time_us: self.next_u64(),
-                estimate: self.f32x3(),
-                predicted_disturbance: self.f32x3(),
-                command_unsaturated: self.f32x3(),
-                command: self.f32x3(),
-                applied: self.f32x3(),
-                wheel_speeds: self.f32x3(),
-                state_flags: self.next_u32() as u16,
-                counters: LinkCounters {
-                    crc_errors: self.next_u32(),
-                    decode_errors: self.next_u32(),
-                    rejected_poses: self.next_u32(),
-                    stale_poses: self.next_u32(),
-                    dropped_bytes: self.next_u32(),
-                },
-                step_cost: self.next_u32(),
-            }),
-            1 => BoardMessage::HeartbeatEcho {
-                seq: self.next_u32(),
-                board_time_us: self.next_u64(),
-                state_flags: self.next_u32() as u16,
-            },
-            _ => {
-                let reason = AckReason::ALL[self.below(AckReason::ALL.len())];
-                BoardMessage::Ack {
-                    cmd_seq: self.next_u32() as u16,
-                    accepted: reason == AckReason::Ok,
-                    reason,
-                }
-            }
-        }
+impl RandomBits for FuzzRng {
+    fn next_u64(&mut self) -> u64 {
+        self.0.next_u64()
     }
 }
 
@@ -296,6 +131,9 @@ pub struct FuzzReport {
     pub bytes: u64,
     /// Corrupted, truncated, overflowing or garbage frames the decoder rejected.
     pub rejected_frames: u64,
+    /// Genuine frames that garbage or random bytes assembled by chance, accepted because each
+    /// occurs whole in the input (see the module header).
+    pub chance_frames: u64,
     /// Cases per kind, in [`FuzzCase::ALL`] order.
     pub per_kind: [u64; 10],
     /// The first failure, if any.
@@ -309,7 +147,8 @@ impl core::fmt::Display for FuzzReport {
         writeln!(f, "fuzz_failures: {}", self.failures)?;
         writeln!(f, "fuzz_seed: {}", self.seed)?;
         writeln!(f, "fuzz_bytes: {}", self.bytes)?;
-        write!(f, "fuzz_rejected_frames: {}", self.rejected_frames)?;
+        writeln!(f, "fuzz_rejected_frames: {}", self.rejected_frames)?;
+        write!(f, "fuzz_chance_frames: {}", self.chance_frames)?;
         if let Some(ff) = self.first_failure {
             write!(
                 f,
@@ -329,6 +168,7 @@ pub fn fuzz_decoder(seed: u64, cases: u64) -> FuzzReport {
         failures: 0,
         bytes: 0,
         rejected_frames: 0,
+        chance_frames: 0,
         per_kind: [0; 10],
         first_failure: None,
     };
@@ -341,6 +181,7 @@ pub fn fuzz_decoder(seed: u64, cases: u64) -> FuzzReport {
         report.per_kind[(case % FuzzCase::ALL.len() as u64) as usize] += 1;
         report.bytes += outcome.bytes;
         report.rejected_frames += outcome.rejected;
+        report.chance_frames += outcome.chance_frames;
         if !outcome.passed {
             report.failures += 1;
             if report.first_failure.is_none() {
@@ -364,6 +205,9 @@ pub struct CaseOutcome {
     pub bytes: u64,
     /// Frames the decoders rejected.
     pub rejected: u64,
+    /// Genuine frames that random bytes assembled by chance and the decoder rightly accepted
+    /// (each occurs whole in the input).
+    pub chance_frames: u64,
 }
 
 /// Runs one case of `kind` from `case_seed`.
@@ -478,10 +322,37 @@ const STREAM: usize = 2048;
 /// Feeds `bytes` to a fresh decoder of the given direction and checks that the accepted
 /// messages are exactly `expected`, in order. Returns (ok, rejected frames).
 fn check_stream(host: bool, bytes: &[u8], expected: &[Any], out: &mut CaseOutcome) -> bool {
+    check_stream_with_chance_frames(host, bytes, expected, 0, out)
+}
+
+/// Whether `frame` (a complete frame, its `0x00` delimiter last) occurs *whole* in `bytes` as
+/// the frame that ends at index `end`: `bytes[end + 1 − len ..= end] == frame`, and the byte
+/// before it is a delimiter (or it starts the stream). Only then does a decoder see exactly
+/// these bytes as one frame.
+fn occurs_whole_at(bytes: &[u8], end: usize, frame: &[u8]) -> bool {
+    let Some(start) = (end + 1).checked_sub(frame.len()) else {
+        return false;
+    };
+    bytes.get(start..=end) == Some(frame) && (start == 0 || bytes.get(start - 1) == Some(&0))
+}
+
+/// As [`check_stream`], but before the first expected message the decoder may also accept
+/// frames that ended before byte index `chance_before` *if* each one occurs whole in the input
+/// where it was accepted ([`occurs_whole_at`] with its canonical encoding): random bytes and
+/// frame prefixes sometimes assemble a genuine frame, which a correct decoder must accept. A
+/// message whose canonical frame is not exactly what the stream holds there still fails. The
+/// frames so accepted are counted in `out.chance_frames`.
+fn check_stream_with_chance_frames(
+    host: bool,
+    bytes: &[u8],
+    expected: &[Any],
+    chance_before: usize,
+    out: &mut CaseOutcome,
+) -> bool {
     let mut decoder = FrameDecoder::<MAX_PAYLOAD>::new();
     let mut next = 0usize;
     let mut ok = true;
-    for &b in bytes {
+    for (i, &b) in bytes.iter().enumerate() {
         let got = if host {
             match decoder.push_host(b) {
                 None => continue,
@@ -498,6 +369,12 @@ fn check_stream(host: bool, bytes: &[u8], expected: &[Any], out: &mut CaseOutcom
         match got {
             Ok(m) => match expected.get(next) {
                 Some(e) if e.payload() == m.payload() => next += 1,
+                _ if next == 0
+                    && i < chance_before
+                    && occurs_whole_at(bytes, i, m.frame().as_slice()) =>
+                {
+                    out.chance_frames += 1
+                }
                 _ => ok = false,
             },
             Err(_) => out.rejected += 1,
@@ -623,13 +500,16 @@ fn case_garbage(rng: &mut FuzzRng, out: &mut CaseOutcome) -> bool {
         Any::random(rng, host),
         Any::random(rng, host),
     );
+    // Garbage may assemble a genuine frame by chance (about once in 4·10⁶ cases): accepted
+    // only if it occurs whole within the garbage.
+    let garbage_end = s.len;
     s.extend(b.frame().as_slice());
     s.extend(c.frame().as_slice());
     s.extend(d.frame().as_slice());
     let ok = if garbage_ends_clean {
-        check_stream(host, s.as_slice(), &[b, c, d], out)
+        check_stream_with_chance_frames(host, s.as_slice(), &[b, c, d], garbage_end, out)
     } else {
-        check_stream(host, s.as_slice(), &[c, d], out)
+        check_stream_with_chance_frames(host, s.as_slice(), &[c, d], garbage_end, out)
     };
     ok && !s.overflow
 }
@@ -670,9 +550,7 @@ fn case_overflow(rng: &mut FuzzRng, out: &mut CaseOutcome) -> bool {
                 .map(|r| r.map(|m| Any::Board(m).payload()))
         };
         match ev {
-            Some(Err(r)) if matches!(r.error, super::ProtocolError::Overflow { .. }) => {
-                overflows += 1
-            }
+            Some(Err(r)) if matches!(r.error, ProtocolError::Overflow { .. }) => overflows += 1,
             Some(Err(_)) => return false,
             Some(Ok(p)) if p == b.payload() => accepted += 1,
             Some(Ok(_)) => return false,
@@ -703,15 +581,19 @@ fn case_random_stream(rng: &mut FuzzRng, out: &mut CaseOutcome) -> bool {
     for host in [true, false] {
         let mut decoder = FrameDecoder::<MAX_PAYLOAD>::new();
         let mut events = 0u32;
-        for &b in s.as_slice() {
+        for (i, &b) in s.as_slice().iter().enumerate() {
             let ev = if host {
-                decoder.push_host(b).map(|r| r.is_ok())
+                decoder.push_host(b).map(|r| r.map(Any::Host))
             } else {
-                decoder.push_board(b).map(|r| r.is_ok())
+                decoder.push_board(b).map(|r| r.map(Any::Board))
             };
             match ev {
-                Some(true) => ok = false, // a random stream never holds a valid frame
-                Some(false) => events += 1,
+                // A random stream holds a valid frame only by chance, and then whole.
+                Some(Ok(m)) if occurs_whole_at(s.as_slice(), i, m.frame().as_slice()) => {
+                    out.chance_frames += 1
+                }
+                Some(Ok(_)) => ok = false,
+                Some(Err(_)) => events += 1,
                 None => {}
             }
         }
@@ -769,16 +651,14 @@ fn check_payload(payload: &[u8]) -> bool {
     let bd = decode_board(payload);
     let hf = decode_host_frame(&framed[..fl]);
     let bf = decode_board_frame(&framed[..fl]);
-    let same =
-        |a: &Result<Any, super::ProtocolError>, b: &Result<Any, super::ProtocolError>| match (a, b)
-        {
-            (Ok(x), Ok(y)) => x.payload() == y.payload(),
-            (Err(x), Err(y)) => x == y,
-            _ => false,
-        };
+    let same = |a: &Result<Any, ProtocolError>, b: &Result<Any, ProtocolError>| match (a, b) {
+        (Ok(x), Ok(y)) => x.payload() == y.payload(),
+        (Err(x), Err(y)) => x == y,
+        _ => false,
+    };
     let h = h.map(Any::Host);
     let bd = bd.map(Any::Board);
-    let canonical = |r: &Result<Any, super::ProtocolError>| match r {
+    let canonical = |r: &Result<Any, ProtocolError>| match r {
         Ok(m) => m.payload().as_slice() == payload,
         Err(_) => true,
     };
@@ -883,27 +763,109 @@ fn case_interleaved(rng: &mut FuzzRng, out: &mut CaseOutcome) -> bool {
     ok && next == count && c.frames as usize == count && c.dropped_bytes == 0 && !s.overflow
 }
 
-/// Checks one COBS property on random data (used by the campaign's tests): the stream
-/// decoder and the one-shot decoder agree.
 #[cfg(test)]
-pub(crate) fn cobs_agree(data: &[u8]) -> bool {
-    let mut one = [0u8; 1024];
-    let a = cobs::decode(data, &mut one);
-    let mut d = cobs::CobsDecoder::new();
-    let mut n = 0usize;
-    let mut two = [0u8; 1024];
-    for &b in data {
-        if b == 0 {
-            return a == Err(cobs::CobsError::ZeroByte);
-        }
-        if let Some(v) = d.feed(b) {
-            two[n] = v;
-            n += 1;
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+
+        /// The deterministic campaign, one case per kind per seed.
+        #[test]
+        fn fuzz_cases_pass(seed in any::<u64>()) {
+            for kind in FuzzCase::ALL {
+                prop_assert!(fuzz_one(seed, kind).passed, "{:?} seed {}", kind, seed);
+            }
         }
     }
-    match (a, d.finish()) {
-        (Ok(len), Ok(())) => len == n && one[..len] == two[..n],
-        (Err(e), Err(f)) => e == f,
-        _ => false,
+
+    #[test]
+    fn fuzz_campaign_is_deterministic_and_clean() {
+        let r = fuzz_decoder(0x5EED, 5000);
+        assert_eq!(r.cases, 5000);
+        assert_eq!(r.failures, 0, "{r}");
+        assert!(r.per_kind.iter().all(|&n| n == 500));
+        assert!(r.rejected_frames > 1000);
+        assert_eq!(r, fuzz_decoder(0x5EED, 5000));
+        let text = r.to_string();
+        assert!(text.starts_with("fuzz_cases: 5000\nfuzz_failures: 0\n"));
+    }
+
+    fn arm(cmd_seq: u16) -> Any {
+        Any::Host(HostMessage::Arm { cmd_seq })
+    }
+
+    #[test]
+    fn a_frame_occurs_whole_only_as_a_delimited_segment() {
+        let f = arm(7).frame();
+        let f = f.as_slice();
+        let mut s = vec![0u8, 5, 0];
+        s.extend(f);
+        let end = s.len() - 1;
+        assert!(occurs_whole_at(&s, end, f));
+        // At the start of the stream too.
+        assert!(occurs_whole_at(f, f.len() - 1, f));
+        // Not whole: a non-zero byte runs into it (the decoder sees a longer frame).
+        let mut glued = vec![0u8, 5];
+        glued.extend(f);
+        assert!(!occurs_whole_at(&glued, glued.len() - 1, f));
+        // Not there at all, or ending elsewhere.
+        let g = arm(8).frame();
+        assert!(!occurs_whole_at(&s, end, g.as_slice()));
+        assert!(!occurs_whole_at(&s, end - 1, f));
+        assert!(!occurs_whole_at(&s[..3], 2, f));
+    }
+
+    /// The oracle of the garbage case: a genuine frame planted whole in the garbage is
+    /// accepted (and counted), the same frame glued to a garbage byte is rejected by the
+    /// decoder and not needed, and a message that the stream does not hold fails the check.
+    #[test]
+    fn chance_frames_are_accepted_only_when_they_occur_whole() {
+        let (e, b, c) = (arm(1), arm(2), arm(3));
+        let mut s = vec![0u8, 9, 9, 0];
+        s.extend(e.frame().as_slice());
+        let garbage_end = s.len();
+        s.extend(b.frame().as_slice());
+        s.extend(c.frame().as_slice());
+        let mut out = CaseOutcome::default();
+        assert!(check_stream_with_chance_frames(
+            true,
+            &s,
+            &[b, c],
+            garbage_end,
+            &mut out
+        ));
+        assert_eq!(out.chance_frames, 1);
+        // Without the allowance, the planted frame is an unexpected message.
+        let mut out = CaseOutcome::default();
+        assert!(!check_stream(true, &s, &[b, c], &mut out));
+        // A chance frame after the garbage is not allowed either: here e stands where c is
+        // expected, so the stream does not hold what the check expects.
+        let mut t = vec![0u8];
+        t.extend(b.frame().as_slice());
+        t.extend(e.frame().as_slice());
+        let mut out = CaseOutcome::default();
+        assert!(!check_stream_with_chance_frames(
+            true,
+            &t,
+            &[b, c],
+            1,
+            &mut out
+        ));
+        // Glued to a garbage byte, e's bytes form a different (invalid) frame: rejected.
+        let mut u = vec![0u8, 9];
+        u.extend(e.frame().as_slice());
+        let garbage_end = u.len();
+        u.extend(b.frame().as_slice());
+        let mut out = CaseOutcome::default();
+        assert!(check_stream_with_chance_frames(
+            true,
+            &u,
+            &[b],
+            garbage_end,
+            &mut out
+        ));
+        assert_eq!((out.chance_frames, out.rejected), (0, 1));
     }
 }

@@ -1,16 +1,16 @@
-//! Long deterministic fuzz campaign of the wire protocol's frame decoder, for `make bench`
-//! (a short one for CI).
+//! Deterministic fuzz campaign of the wire protocol's frame decoder: short in `make test`,
+//! 3·10⁶ cases in `make bench`, 10⁸ in `make fuzz-long`.
 //!
 //! ```text
-//! cargo run --release -p omniadrc-core --example fuzz_protocol -- --cases 1000000 [--seed 1]
+//! cargo run --release -p omniadrc-fuzz --bin fuzz_protocol -- --cases 1000000 [--seed 1]
 //! ```
 //!
 //! Prints `fuzz_cases: N` and `fuzz_failures: M` (then seed, bytes, rejected frames, cases per
 //! second and, on failure, the first failing case with the seed that reproduces it through
-//! `omniadrc_core::protocol::fuzz::fuzz_one`). Exits with status 1 if any case failed, 2 on
+//! `omniadrc_fuzz::fuzz_one`). Exits with status 1 if any case failed, 2 on
 //! bad arguments.
 
-use omniadrc_core::protocol::fuzz::{fuzz_decoder, FuzzCase};
+use omniadrc_fuzz::{fuzz_decoder, FuzzCase};
 use std::process::ExitCode;
 use std::time::Instant;
 
