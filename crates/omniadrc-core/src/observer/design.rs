@@ -341,9 +341,7 @@ impl ObserverDesign {
             // im < 0: the conjugate, already included with its partner.
         }
 
-        // All matrices are MAX_ORDER × MAX_ORDER with the n × n problem in the leading block.
-        // Ñ = Φ̃ − I: strictly upper-triangular Toeplitz, entries 1/k! on the k-th superdiagonal
-        // of the leading block, zero elsewhere.
+        // Ñ = Φ̃ − I: strictly upper-triangular Toeplitz, entries 1/k! on the k-th superdiagonal.
         let mut inv_fact = [0.0f64; MAX_ORDER];
         let mut f = 1.0;
         for (k, v) in inv_fact.iter_mut().enumerate() {
@@ -352,39 +350,71 @@ impl ObserverDesign {
             }
             *v = f;
         }
-        let nil = Square::from_fn(|i, j| if i < j && j < n { inv_fact[j - i] } else { 0.0 });
-
-        // Observability matrix Õ: row 0 = e1ᵀ, row k = row (k−1) · Φ̃ = row + row · Ñ. Its
-        // trailing block is the identity, so the padded system has the same leading solution
-        // (and partial pivoting never picks a padding row for a leading column: those rows are
-        // zero there).
-        let mut obs = Square::identity();
-        let mut row = SMatrix::<f64, 1, MAX_ORDER>::zeros();
-        row[0] = 1.0;
-        for k in 0..n {
-            obs.set_row(k, &row);
-            row += row * nil;
+        let mut nil = [[0.0f64; MAX_ORDER]; MAX_ORDER];
+        for (i, row) in nil.iter_mut().enumerate().take(n) {
+            for (j, v) in row.iter_mut().enumerate().take(n).skip(i + 1) {
+                *v = inv_fact[j - i];
+            }
         }
 
-        // Solve Õ w = e_n by LU decomposition with partial pivoting.
+        // Observability matrix Õ: row 0 = e1ᵀ, row k = row (k−1) · Φ̃ = row + row · Ñ.
+        let mut obs = [[0.0f64; MAX_ORDER]; MAX_ORDER];
+        obs[0][0] = 1.0;
+        for k in 1..n {
+            let prev = obs[k - 1];
+            let mut row = prev;
+            for (j, v) in row.iter_mut().enumerate().take(n) {
+                for (i, &p) in prev.iter().enumerate().take(j) {
+                    *v += p * nil[i][j];
+                }
+            }
+            obs[k] = row;
+        }
+
+        // Solve Õ w = e_n by nalgebra's LU decomposition with partial pivoting, on the
+        // MAX_ORDER × MAX_ORDER matrix whose leading n × n block is Õ and whose trailing block
+        // is the identity: the leading part of the solution is Õ⁻¹ e_n, and pivoting never
+        // picks a padding row for a leading column (those rows are zero there).
+        let padded = Square::from_fn(|i, j| {
+            if i < n && j < n {
+                obs[i][j]
+            } else {
+                f64::from(u8::from(i == j))
+            }
+        });
         let mut rhs = Column::zeros();
         rhs[n - 1] = 1.0;
-        let w = obs
+        let w = padded
             .lu()
             .solve(&rhs)
             .filter(|w| w.iter().all(|v| v.is_finite()))
             .ok_or(ObserverError::NonFiniteGains)?;
 
-        // β(Ñ) by Horner, then L̃ = β(Ñ) w (the padding rows of the product are not read).
-        let mut m = Square::zeros();
+        // β(Ñ) by Horner, then L̃ = β(Ñ) w.
+        let mut m = [[0.0f64; MAX_ORDER]; MAX_ORDER];
         for d in (0..=beta.degree).rev() {
-            m = m * nil + Square::identity() * beta.c[d];
+            // m = m · Ñ + β_d I
+            let mut next = [[0.0f64; MAX_ORDER]; MAX_ORDER];
+            for i in 0..n {
+                for j in 0..n {
+                    let mut acc = 0.0;
+                    for k in 0..n {
+                        acc += m[i][k] * nil[k][j];
+                    }
+                    next[i][j] = acc;
+                }
+                next[i][i] += beta.c[d];
+            }
+            m = next;
         }
-        let scaled = m * w;
         let mut gains = [0.0f64; MAX_ORDER];
         let mut scale = 1.0; // T^j
-        for (g, &v) in gains.iter_mut().zip(scaled.iter()).take(n) {
-            *g = v / scale;
+        for (j, g) in gains.iter_mut().enumerate().take(n) {
+            let mut acc = 0.0;
+            for k in 0..n {
+                acc += m[j][k] * w[k];
+            }
+            *g = acc / scale;
             scale *= ts;
         }
         check_finite(ObserverGains { gains, len: n })
