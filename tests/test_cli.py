@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import omniadrc
@@ -65,16 +67,43 @@ def test_gains_bad_arguments_are_one_line_errors(cli, args):
     assert "Traceback" not in r.stderr
 
 
-def test_simulate_json_keys(cli):
-    r = cli(["simulate", "--scenario", "paper-experiment", "--duration", "5", "--json"])
+def _log_rows(path):
+    with open(path) as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array([[float(v) for v in r] for r in rows[1:]])
+
+
+def _columns(header, data, name):
+    return data[:, [header.index(f"{name}_{a}") for a in ("x", "y", "psi")]]
+
+
+def test_simulate_json_metrics_are_those_of_its_own_time_series(cli, tmp_path):
+    """The JSON metrics recomputed with numpy from the logged pose and reference (error with
+    ψ wrapped; RMSE, IAE = Σ|e|·T_s, peak; steady = second half of the steps)."""
+    log = tmp_path / "run.csv"
+    r = cli(["simulate", "--scenario", "paper-experiment", "--duration", "5", "--json",
+             "--log", str(log)])
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
-    for key in ("rmse", "iae", "peak", "rmse_steady"):
-        assert set(out[key]) == {"x", "y", "psi"}
-        assert all(isinstance(v, float) for v in out[key].values())
-    assert out["diverged"] is False
-    assert out["horizon_s"] == pytest.approx(5.0)
-    assert out["controller"] == "proposed"
+    assert out["diverged"] is False and out["divergence_time"] is None
+    assert out["horizon_s"] == pytest.approx(5.0) and out["steps"] == 1000
+    assert out["steady_start_s"] == pytest.approx(2.5)
+    assert out["controller"] == "proposed" and out["tau"] == pytest.approx(0.1)
+    header, data = _log_rows(log)
+    assert len(data) == 1000 and data[1, 0] == pytest.approx(0.005)
+    err = _columns(header, data, "pose") - _columns(header, data, "reference")
+    err[:, 2] = np.angle(np.exp(1j * err[:, 2]))
+    steady = err[500:]
+    expected = {
+        "rmse": np.sqrt(np.mean(err**2, axis=0)), "iae": np.abs(err).sum(axis=0) * 0.005,
+        "peak": np.abs(err).max(axis=0), "rmse_steady": np.sqrt(np.mean(steady**2, axis=0)),
+        "iae_steady": np.abs(steady).sum(axis=0) * 0.005, "peak_steady": np.abs(steady).max(axis=0),
+    }
+    for key, values in expected.items():
+        got = [out[key][a] for a in ("x", "y", "psi")]
+        assert got == pytest.approx(values, rel=1e-5, abs=1e-9), key
+    # the start is off the curve: the whole-run error is larger than the steady one
+    assert out["rmse"]["x"] > 1.5 * out["rmse_steady"]["x"] > 0
 
 
 def _strict_json(text):
@@ -117,32 +146,80 @@ def test_simulate_refuses_a_run_too_long_to_hold_naming_run_duration(cli):
 
 
 def test_simulate_overrides_reach_the_simulation(cli, tmp_path):
+    """Every override against a scenario edited by hand (not by ``apply_overrides``), and the
+    logged series against what each override must do: the measured pose scattered by the
+    noise's standard deviation, the plant fed the command τ/T_s samples late."""
     log = tmp_path / "run.csv"
     plot = tmp_path / "run.png"
+    noise = 0.005
     r = cli(["simulate", "--scenario", "paper-experiment", "--controller", "no-prediction",
              "--tau", "0.2", "--order", "3", "--k", "1.2", "--disturbance", "constant",
-             "--noise", "0.0002", "--duration", "4", "--seed", "3", "--discretization", "euler",
-             "--log", str(log), "--plot", str(plot), "--json"])
+             "--noise", str(noise), "--duration", "4", "--seed", "3", "--discretization",
+             "euler", "--log", str(log), "--plot", str(plot), "--json"])
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
     assert out["controller"] == "no-prediction" and out["tau"] == pytest.approx(0.2)
-    with open(log) as fh:
-        rows = list(csv.reader(fh))
-    assert rows[0][:4] == ["t", "pose_x", "pose_y", "pose_psi"]
-    assert len(rows) == 1 + 800
+    assert out["horizon_s"] == pytest.approx(4.0)
+    header, data = _log_rows(log)
+    assert header[:4] == ["t", "pose_x", "pose_y", "pose_psi"]
+    assert len(data) == 800
     assert plot.stat().st_size > 10_000
-    # The same run from the library gives the same metrics (overrides applied identically).
-    s = apply_overrides(load_scenario("paper-experiment"), controller="no-prediction", tau=0.2,
-                        order=3, k=1.2, disturbance="constant", noise=0.0002, duration=4,
-                        seed=3, discretization="euler")
-    m = omniadrc.simulate(s)["metrics"]
-    assert out["rmse"]["x"] == pytest.approx(m["rmse"]["x"], rel=1e-12)
+    # --noise: measured − true position is N(0, noise²) (800 samples: ±15 % on the std)
+    scatter = (_columns(header, data, "measured") - _columns(header, data, "pose"))[:, :2]
+    assert np.std(scatter, axis=0) == pytest.approx([noise, noise], rel=0.15)
+    assert np.abs(np.mean(scatter, axis=0)).max() < 4 * noise / math.sqrt(800)
+    # --tau: the plant's delay follows the controller's, 40 samples
+    cmd = data[:, [header.index(f"command_{a}") for a in ("vx", "vy", "w")]]
+    applied = data[:, [header.index(f"applied_{a}") for a in ("vx", "vy", "w")]]
+    assert np.array_equal(applied[40:], cmd[:-40]) and not applied[:40].any()
+    # --disturbance constant: the simulator's preset, constant over the run
+    dist = _columns(header, data, "disturbance")
+    preset = omniadrc.validate_scenario({"disturbance": omniadrc.disturbance_preset("constant")})
+    assert dist[0].any() and np.all(dist == dist[0])
+    # The same scenario edited by hand gives the same run.
+    hand = load_scenario("paper-experiment")
+    hand["controller"].update(kind="no-prediction", delay=0.2, tracking_gain=1.2)
+    hand["observer"].update(order=3, discretization="euler")
+    hand["disturbance"] = preset["disturbance"]
+    hand["measurement"]["position_noise"] = noise
+    hand["run"].update(duration=4.0, seed=3)
+    m = omniadrc.simulate(hand)["metrics"]
+    for key in ("rmse", "iae", "peak", "rmse_steady"):
+        for axis in ("x", "y", "psi"):
+            assert out[key][axis] == pytest.approx(m[key][axis], rel=1e-12), (key, axis)
+    # and each override matters: without the noise (or with another seed) the run differs
+    for field, value in (("measurement.position_noise", 0.0), ("run.seed", 4),
+                         ("observer.order", 5), ("controller.tracking_gain", 1.0)):
+        table, name = field.split(".")
+        other = {**hand, table: {**hand[table], name: value}}
+        assert omniadrc.simulate(other)["metrics"]["rmse"]["x"] != pytest.approx(
+            out["rmse"]["x"], rel=1e-9
+        ), field
+
+
+def test_simulate_noise_changes_the_tracking_error_as_seen_from_outside(cli):
+    """``--noise 0.01``: measured poses 1 cm off at random make the RMSE larger (0.040 m →
+    about 0.09 m); a run without noise repeats itself exactly for any seed."""
+    base = ["simulate", "--scenario", "paper-experiment", "--duration", "10", "--json"]
+    clean = json.loads(cli(base).stdout)
+    noisy = json.loads(cli([*base, "--noise", "0.01"]).stdout)
+    assert noisy["rmse"]["x"] > 1.5 * clean["rmse"]["x"]
+    assert json.loads(cli([*base, "--seed", "9"]).stdout)["rmse"] == clean["rmse"]
 
 
 def test_simulate_text_table(cli):
-    r = cli(["simulate", "--scenario", "paper-simulation", "--duration", "2"])
+    """The table prints the JSON's numbers (6 significant digits)."""
+    args = ["simulate", "--scenario", "paper-simulation", "--duration", "2"]
+    r = cli(args)
     assert r.returncode == 0
-    assert "RMSE" in r.stdout and "diverged" in r.stdout
+    out = json.loads(cli([*args, "--json"]).stdout)
+    lines = {line[:24].strip(): line[24:].split() for line in r.stdout.splitlines()}
+    for label, key in (("RMSE", "rmse"), ("IAE [·s]", "iae"), ("peak |e|", "peak"),
+                       ("RMSE (steady)", "rmse_steady")):
+        assert [float(v) for v in lines[label]] == pytest.approx(
+            [out[key][a] for a in ("x", "y", "psi")], rel=1e-5), label
+    assert "horizon 2 s (400 steps), steady window from 1 s" in r.stdout
+    assert "diverged: no" in r.stdout
 
 
 def test_shipped_scenarios_parse_the_same_in_python_and_rust():

@@ -19,8 +19,9 @@ MASK64 = (1 << 64) - 1
 
 class Xoshiro256pp:
     """xoshiro256++ 1.0 (Blackman & Vigna) seeded by SplitMix64, as the simulator documents
-    its random streams: state = four SplitMix64 outputs from ``seed ^ (stream · 0xD1B54A32D192ED03)``,
-    uniform doubles from the top 53 bits. Written from the published algorithm."""
+    its random streams: state = four SplitMix64 outputs from
+    ``seed ^ (stream · 0xD1B54A32D192ED03)``, uniform doubles from the top 53 bits. Written
+    from the published algorithm."""
 
     def __init__(self, seed: int, stream: int) -> None:
         sm = (seed ^ (stream * 0xD1B54A32D192ED03)) & MASK64
