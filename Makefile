@@ -5,8 +5,9 @@
 #   make firmware  build the board and emulator firmware images (ELF + BIN), print flash/RAM use
 #   make bench     benchmarks that print figures (simulator speed, firmware cost, fuzzing)
 #
-# Set-up is idempotent: the venv is rebuilt only when pyproject.toml changes, and cargo and
-# maturin rebuild only what changed.
+# Set-up is idempotent: the system packages are installed only when missing
+# (scripts/install-system-deps.sh, silent otherwise), the venv is rebuilt only when
+# pyproject.toml changes, and cargo and maturin rebuild only what changed.
 
 SHELL      := /bin/bash
 PYTHON     ?= python3
@@ -18,7 +19,7 @@ OUT        ?= out
 CARGO      ?= cargo
 
 .PHONY: all demo test firmware bench develop venv lint rust-test py-test firmware-test \
-        firmware-emulator firmware-link-check core-thumb clean help
+        firmware-emulator firmware-link-check core-thumb clean help system-deps
 
 all: test
 
@@ -33,12 +34,16 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# qemu-system-arm, lld, llvm and (without the rustup target) Debian's fallback Rust toolchain.
+system-deps:
+	@bash scripts/install-system-deps.sh
+
 # Build the Rust extension (release: the simulator is what sweeps run on) into the venv.
 develop: $(STAMP)
 	@$(VENV)/bin/maturin develop --release --quiet 2>&1 | grep -v '^📦\|^🔗\|^🐍\|^⚠\|^💻\|^🛠' || true
 	@$(PY) -c "import omniadrc._native" || { echo "error: the native module did not build"; exit 1; }
 
-demo: develop
+demo: system-deps develop
 	$(MAKE) --no-print-directory firmware-emulator
 	$(VENV)/bin/omniadrc demo --out $(OUT)/demo
 
@@ -72,7 +77,7 @@ py-test: develop
 firmware-link-check: develop
 	bash scripts/firmware.sh link-check
 
-test: lint rust-test core-thumb firmware firmware-test py-test firmware-link-check
+test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check
 	@echo "make test: all checks passed"
 
 bench: develop

@@ -174,6 +174,14 @@ need_qemu() {
 qemu_base=(-M netduinoplus2 -nographic -monitor none
     -semihosting-config enable=on,target=native)
 
+# No QEMU outlives this script: what runs it gets SIGTERM when the script ends in any way
+# (setpriv --pdeathsig, util-linux); `timeout --foreground` passes SIGTERM, SIGHUP and a
+# terminal's Ctrl-C on to QEMU.
+guard=()
+if setpriv --help 2>/dev/null | grep -q -- --pdeathsig; then
+    guard=(setpriv --pdeathsig TERM --)
+fi
+
 cmd_test() {
     local profile=release
     while [[ $# -gt 0 ]]; do
@@ -187,7 +195,8 @@ cmd_test() {
     local elf="$FW/out/emulator/core_tests.elf" status=0
     say "running $elf in QEMU netduinoplus2 (timeout ${TEST_TIMEOUT}s)"
     # The semihosting console goes to QEMU's stderr; send it to stdout for test logs.
-    timeout "$TEST_TIMEOUT" "$QEMU" "${qemu_base[@]}" -serial null -kernel "$elf" 2>&1 || status=$?
+    "${guard[@]}" timeout --foreground "$TEST_TIMEOUT" "$QEMU" "${qemu_base[@]}" -serial null \
+        -kernel "$elf" 2>&1 || status=$?
     if [[ $status -eq 124 ]]; then
         say "on-chip tests timed out after ${TEST_TIMEOUT}s"
     elif [[ $status -ne 0 ]]; then
@@ -205,8 +214,8 @@ cmd_bench() {
     local elf="$FW/out/emulator/step_bench.elf" status=0
     say "running $elf under -icount shift=0 (one instruction per virtual ns)"
     # stdout: the figures only (fw_instructions_per_step...: N), for make bench.
-    timeout "$TEST_TIMEOUT" "$QEMU" "${qemu_base[@]}" -icount shift=0,align=off,sleep=off \
-        -serial null -kernel "$elf" 2>&1 | grep -E '^(fw_|step_bench)' || status=$?
+    "${guard[@]}" timeout --foreground "$TEST_TIMEOUT" "$QEMU" "${qemu_base[@]}" \
+        -icount shift=0,align=off,sleep=off -serial null -kernel "$elf" 2>&1 | grep -E '^(fw_|step_bench)' || status=$?
     [[ $status -eq 0 ]] || say "step benchmark failed (status $status)"
     return "$status"
 }
@@ -218,7 +227,7 @@ cmd_link_check() {
     if [[ -z "$py" ]]; then
         if [[ -x "$ROOT/.venv/bin/python" ]]; then py="$ROOT/.venv/bin/python"; else py=python3; fi
     fi
-    "$py" "$FW/tools/emulator_check.py" --image "$FW/out/emulator/omniadrc.elf" "$@"
+    "${guard[@]}" "$py" "$FW/tools/emulator_check.py" --image "$FW/out/emulator/omniadrc.elf" "$@"
 }
 
 # The core crate alone for the chip: proves it is no_std and allocation-free (built from the
@@ -256,7 +265,7 @@ cmd_emulate() {
     # idles, which looks like link silence (bench keeps sleep=off: step_bench never idles).
     [[ $icount -eq 1 ]] && args+=(-icount shift=0,align=off,sleep=on)
     say "link UART (USART1) on tcp:127.0.0.1:$port (pyserial: socket://127.0.0.1:$port)"
-    exec "$QEMU" "${args[@]}"
+    exec "${guard[@]}" "$QEMU" "${args[@]}"
 }
 
 main() {

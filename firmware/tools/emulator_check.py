@@ -35,6 +35,7 @@ sys.path.insert(0, str(ROOT / "python"))
 
 try:
     from omniadrc import _native as native
+    from omniadrc.link.emulator import die_with_parent
 except ImportError as error:  # pragma: no cover - environment problem, not a test result
     sys.exit(f"emulator_check: the native module is not built ({error}); run `make develop`")
 
@@ -516,8 +517,10 @@ def main() -> int:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     log = tempfile.NamedTemporaryFile(prefix="omniadrc-qemu-", suffix=".log", delete=False)
+    # QEMU stops with this process, however it ends (see omniadrc.link.emulator).
     qemu = subprocess.Popen(
         [
+            *die_with_parent(),
             "qemu-system-arm",
             "-M",
             "netduinoplus2",

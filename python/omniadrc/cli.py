@@ -8,6 +8,10 @@ parser and turns errors into one-line messages with a non-zero exit status:
 * a file that cannot be read or written → the same line, exit status 1.
 
 No traceback is ever shown for those; any other exception is a bug and propagates.
+
+Ctrl-C, ``SIGTERM`` and ``SIGHUP`` unwind the command in order (a session stops and disarms
+the board, an emulator's QEMU is stopped, see :mod:`omniadrc.link.emulator`): exit status 130
+for Ctrl-C, ``128 + signum`` for the others.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ import sys
 from collections.abc import Sequence
 
 from omniadrc.commands import demo, gains, reproduce, simulate, sweep
+from omniadrc.link.emulator import Terminated, signals_as_interrupt
 
 #: Subcommand modules; each has ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``.
 COMMANDS = (gains, simulate, reproduce, sweep, demo)
@@ -76,7 +81,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         args = parser.parse_args(argv)
         prog = args._prog
-        status = args._run(args)
+        with signals_as_interrupt():
+            status = args._run(args)
     except UsageError as exc:
         print(f"{exc.prog or prog}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
@@ -86,6 +92,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
         return 1
+    except Terminated as exc:
+        print(f"{prog}: terminated by {exc}", file=sys.stderr)
+        return 128 + exc.signum
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130

@@ -10,18 +10,31 @@ QEMU's first ``-serial``) is a TCP server on ``127.0.0.1:PORT`` that pyserial op
 
 The image is built by ``make firmware`` (or ``bash scripts/firmware.sh build --board
 emulator``); its path is found by :func:`default_image` unless given.
+
+**No QEMU outlives its starter.** QEMU runs in its own session (a Ctrl-C at the terminal
+reaches only the host program, which then stops QEMU itself) and with the parent-death signal
+``SIGTERM`` (``prctl(PR_SET_PDEATHSIG)``, set by ``setpriv --pdeathsig`` before QEMU is
+executed): when the process that started it ends in any way, a crash or ``SIGKILL`` included,
+the kernel stops QEMU. The ``omniadrc`` command line turns ``SIGTERM`` and ``SIGHUP`` into the
+same orderly unwinding as Ctrl-C (see :func:`signals_as_interrupt`), so a session disarms the
+board and :meth:`Emulator.stop` runs before the program exits. The parent-death signal
+follows the *thread* that started QEMU: start it from a thread that lives as long as it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import tempfile
+import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
-from types import TracebackType
+from types import FrameType, TracebackType
 
 from omniadrc.link.errors import EmulatorError
 
@@ -33,7 +46,7 @@ IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
 IMAGE_CANDIDATES: tuple[str, ...] = ("firmware/out/emulator/omniadrc.elf",)
 
 #: ``-icount`` argument giving one virtual nanosecond per instruction (so the firmware's
-#: SysTick counts instructions; see ``../shared/notes/firmware-toolchain.md``).
+#: SysTick counts instructions).
 ICOUNT_INSTRUCTIONS = "shift=0,align=off,sleep=on"
 
 BUILD_HINT = "build it with `make firmware` (or `bash scripts/firmware.sh build --board emulator`)"
@@ -82,6 +95,52 @@ def find_qemu() -> str:
             "(Debian/Ubuntu: apt-get install qemu-system-arm)"
         )
     return path
+
+
+def die_with_parent() -> list[str]:
+    """The command prefix that makes the program it executes receive ``SIGTERM`` when its
+    parent ends (``setpriv --pdeathsig TERM --``, util-linux); empty when ``setpriv`` is
+    missing or too old, in which case only the signal handlers protect against orphans."""
+    path = shutil.which("setpriv")
+    if path is None:
+        return []
+    try:
+        text = subprocess.run(
+            [path, "--help"], capture_output=True, text=True, timeout=5, check=False
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return []
+    return [path, "--pdeathsig", "TERM", "--"] if "--pdeathsig" in text else []
+
+
+class Terminated(KeyboardInterrupt):
+    """``SIGTERM`` or ``SIGHUP`` received: unwinds like Ctrl-C (``finally`` blocks, context
+    managers, a session's disarm) and ends the program with status ``128 + signum``."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def signals_as_interrupt(
+    signums: tuple[int, ...] = (signal.SIGTERM, signal.SIGHUP),
+) -> Iterator[None]:
+    """Within the block, ``signums`` raise :class:`Terminated` in the main thread (the
+    previous handlers come back afterwards). Outside the main thread it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        raise Terminated(signum)
+
+    previous = {s: signal.signal(s, handler) for s in signums}
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
 
 
 def free_port() -> int:
@@ -171,6 +230,11 @@ class Emulator:
         """The QEMU command line (with the port in use)."""
         return qemu_command(self.image, self.port, self.icount, self.qemu)
 
+    @property
+    def pid(self) -> int | None:
+        """QEMU's process id while it runs (``setpriv`` executes QEMU in its own process)."""
+        return self.process.pid if self.process is not None else None
+
     def start(self) -> Emulator:
         """Starts QEMU and waits until the link port accepts connections."""
         if self.process is not None:
@@ -181,7 +245,7 @@ class Emulator:
             self.port = self.requested_port or free_port()
             with open(self.console_log, "wb") as log:
                 self.process = subprocess.Popen(
-                    self.command,
+                    [*die_with_parent(), *self.command],
                     stdin=subprocess.DEVNULL,
                     stdout=log,
                     stderr=subprocess.STDOUT,
@@ -251,18 +315,26 @@ class Emulator:
 
 
 def run_until_interrupted(emulator: Emulator) -> int:
-    """Runs ``emulator`` until Ctrl-C (returns 0); prints the URL to connect to.
+    """Runs ``emulator`` until Ctrl-C (returns 0), ``SIGTERM`` or ``SIGHUP`` (:class:`Terminated`
+    propagates once QEMU is stopped); prints the URL to connect to and QEMU's pid.
 
     Raises :class:`EmulatorError` with the end of the firmware's console if QEMU exits on its
     own (a firmware fault).
     """
     with emulator:
-        print(f"emulator running: {emulator.url}  (image {emulator.image})", flush=True)
+        print(
+            f"emulator running: {emulator.url}  (image {emulator.image}, qemu pid "
+            f"{emulator.pid})",
+            flush=True,
+        )
         print(f"firmware console: {emulator.console_log}", flush=True)
         print("press Ctrl-C to stop", flush=True)
         try:
             while emulator.running():
                 time.sleep(0.2)
+        except Terminated:
+            print("stopping the emulator", flush=True)
+            raise
         except KeyboardInterrupt:
             print("stopping the emulator", flush=True)
             return 0

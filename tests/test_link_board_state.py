@@ -1,0 +1,100 @@
+"""What the emulated board says about a finished session, asked from outside the session's
+bookkeeping: a raw heartbeat after the session, whose echo carries the board's state flags,
+and the board's own telemetry for poses the host marked as corrupted.
+
+Skipped, with the reason, only when QEMU or the emulator image is missing."""
+
+from __future__ import annotations
+
+import shutil
+import time
+
+import pytest
+
+from omniadrc import _native as n
+from omniadrc.link.emulator import Emulator, EmulatorError, default_image
+from omniadrc.link.faults import parse_faults
+from omniadrc.link.serial_link import SerialLink
+from omniadrc.link.session import Session, StreamOptions
+from omniadrc.link.sources import SimSource
+from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
+
+
+def _reason() -> str | None:
+    if shutil.which("qemu-system-arm") is None:
+        return "qemu-system-arm is not installed"
+    try:
+        default_image()
+    except EmulatorError as exc:
+        return str(exc)
+    return None
+
+
+REASON = _reason()
+FLAGS = n.STATE_FLAGS
+MARK_EVERY = 40
+
+
+def board_flags(link: SerialLink, seq: int = 60_000, timeout: float = 1.0) -> int:
+    """The board's state flags from the echo of one raw heartbeat (no session involved)."""
+    link.write(n.encode_host({"type": "heartbeat", "seq": seq}))
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for r in link.poll(0.05):
+            if r.message["type"] == "heartbeat_echo" and r.message["seq"] == seq:
+                return int(r.message["state_flags"])
+    raise AssertionError("the board did not echo the heartbeat")
+
+
+class MarkingSession(Session):
+    """A session whose record says every 40th trajectory pose was corrupted on the way while
+    the frame went out intact: the board uses those poses, and the session must report
+    exactly them as ``corrupted_used`` (the check that would catch a board using a corrupted
+    frame, exercised without needing a board bug)."""
+
+    marked: list[int]
+
+    def send_pose(self, msg, phase):
+        super().send_pose(msg, phase)
+        if phase == "run" and msg["seq"] % MARK_EVERY == 0:
+            self.marked = [*getattr(self, "marked", []), msg["seq"]]
+            self.corrupted_seqs.add(msg["seq"])
+
+
+@pytest.mark.skipif(REASON is not None, reason=REASON or "")
+def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses_are_named():
+    sc = validate_scenario(apply_overrides(load_scenario("paper-experiment"), tau=0.1,
+                                           duration=1.5))
+    with Emulator() as emu:
+        link = SerialLink(emu.url).open()
+        try:
+            before = board_flags(link, seq=59_999)
+            session = MarkingSession(
+                link, SimSource(sc), sc, StreamOptions(status=False), parse_faults(""), None
+            )
+            result = session.run()
+            after = board_flags(link)
+        finally:
+            link.close()
+    assert not before & FLAGS["armed"]
+    # The board itself says it is disarmed, not running, and not by its link-loss rule: the
+    # host's disarm reached it (a session that skipped it would leave it armed, or disarmed
+    # 150 ms later with ``link_lost_disarmed``).
+    assert not after & FLAGS["armed"], n.state_flag_names(after)
+    assert not after & FLAGS["running"], n.state_flag_names(after)
+    assert not after & FLAGS["link_lost_disarmed"], n.state_flag_names(after)
+    assert after & FLAGS["configured"] and after & FLAGS["emulator"]
+    names = [e["event"] for e in result.events]
+    assert names.index("stopped") < names.index("disarmed")
+    assert result.safety["board_disarmed_at_s"] is None
+    # The board answered every marked pose while running (its telemetry names the pose and
+    # says it ran a step), and the session reports exactly those as used although corrupted.
+    answered = [
+        seq for seq in session.marked
+        if "telemetry" in session.replies.get(seq, {})
+        and session.replies[seq]["telemetry"]["pose_seq"] == seq
+        and session.replies[seq]["telemetry"]["state_flags"] & FLAGS["running"]
+    ]
+    assert len(session.marked) >= 300 // MARK_EVERY and answered == session.marked
+    assert result.link["corrupted_used"] == session.marked
+    assert result.link["missing_replies"] == 0
