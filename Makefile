@@ -4,6 +4,8 @@
 #   make test      set up and run every test and check (Rust, Python, firmware on the emulated chip)
 #   make firmware  build the board and emulator firmware images (ELF + BIN), print flash/RAM use
 #   make bench     benchmarks that print figures (simulator speed, firmware cost, fuzzing)
+#   make test-under-load  the emulator tests 5 times beside two busy loops (opt-in)
+#   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~30 min)
 #
 # Set-up is idempotent: the system packages are installed only when missing
 # (scripts/install-system-deps.sh, silent otherwise), the venv is rebuilt only when
@@ -19,12 +21,13 @@ OUT        ?= out
 CARGO      ?= cargo
 
 .PHONY: all demo test firmware bench develop venv lint rust-test py-test firmware-test \
-        firmware-emulator firmware-link-check core-thumb clean help system-deps
+        firmware-emulator firmware-link-check core-thumb clean help system-deps \
+        test-under-load mutants
 
 all: test
 
 help:
-	@sed -n '1,12p' Makefile
+	@sed -n '1,/^$$/p' Makefile
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -76,6 +79,11 @@ py-test: develop
 # The firmware image end to end over its emulated UART (refusals, dedup, delay, safety rules).
 firmware-link-check: develop
 	bash scripts/firmware.sh link-check
+
+# The emulator tests (tests/test_link_emulator.py, the firmware link check) 5 times in a row
+# with two busy-loop processes beside them, which the script starts and always stops.
+test-under-load: develop firmware-emulator
+	bash scripts/test-under-load.sh 5
 
 test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check
 	@echo "make test: all checks passed"
