@@ -4,14 +4,14 @@ emulator against ``simulate``, the reproduction, the delay table; and without th
 from __future__ import annotations
 
 import csv
-import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+import omniadrc
+from conftest import run_cli
 from omniadrc.link.emulator import IMAGE_ENV, EmulatorError, default_image
 
 
@@ -28,13 +28,17 @@ def _emulator_reason() -> str | None:
 REASON = _emulator_reason()
 
 
-def _demo(out: Path, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "omniadrc", "demo", "--quick", "--no-progress", "--out",
-         str(out)],
-        capture_output=True, text=True, timeout=600, check=False,
-        env={**os.environ, **(env or {})},
-    )
+def _demo(out: Path):
+    return run_cli(["demo", "--quick", "--no-progress", "--out", str(out)])
+
+
+def _quick_stream_scenario():
+    """The demo's quick stream scenario, built here by hand: paper-experiment, τ = 0.2 s (the
+    plant's delay follows), 4 s."""
+    sc = omniadrc.load_scenario("paper-experiment")
+    sc["controller"]["delay"] = 0.2
+    sc["run"]["duration"] = 4.0
+    return omniadrc.validate_scenario(sc)
 
 
 def _comparison(out: Path) -> list[dict[str, str]]:
@@ -48,7 +52,16 @@ def _simulation_parts_ran(out: Path) -> None:
     assert (out / "delays" / "largest_tracked_delay.md").is_file()
     assert (out / "stream" / "simulate_paper-experiment_tau0.2.png").stat().st_size > 10_000
     rows = _comparison(out)
-    assert len(rows) == 12 and all(float(r["simulate"]) >= 0 for r in rows)
+    # The simulate column is the simulator's run of the same scenario, metric by metric.
+    ref = omniadrc.simulate(_quick_stream_scenario())["metrics"]
+    names = {"RMSE": "rmse", "IAE": "iae", "peak |e|": "peak", "RMSE steady": "rmse_steady"}
+    assert [(r["metric"], r["axis"]) for r in rows] == [
+        (m, a) for m in names for a in ("x", "y", "psi")
+    ]
+    for r in rows:
+        assert float(r["simulate"]) == pytest.approx(ref[names[r["metric"]]][r["axis"]],
+                                                     rel=1e-12), r
+    assert ref["rmse"]["x"] > 0.01 and not ref["diverged"]
 
 
 @pytest.mark.skipif(REASON is not None, reason=REASON or "")
@@ -68,19 +81,26 @@ def test_demo_quick_runs_the_firmware_in_the_emulator_and_compares_with_simulate
         assert float(row["difference"]) == pytest.approx(f - s, abs=1e-12)
     stream = out / "stream"
     assert (stream / "stream_paper-experiment_tau0.2.png").stat().st_size > 10_000
-    assert (stream / "stream.jsonl").stat().st_size > 1000
+    from omniadrc.link.logfile import log_to_run, read_log
+
+    logged = log_to_run(read_log(stream / "stream.jsonl"))
+    assert len(logged["t"]) == 800 and logged["t"][-1] == pytest.approx(3.995)
     for name in ("stream_vs_simulate.md", "stream.jsonl", "report.md", "sweep.png"):
         assert name in r.stdout
 
 
 @pytest.mark.parametrize("missing", ["image", "qemu"])
-def test_demo_without_the_emulator_says_how_to_get_it_and_fails_at_the_end(tmp_path, missing):
+def test_demo_without_the_emulator_says_how_to_get_it_and_fails_at_the_end(
+    tmp_path, monkeypatch, missing
+):
     out = tmp_path / "demo"
     if missing == "image":
-        env, hint = {IMAGE_ENV: str(tmp_path / "no-such-image.elf")}, "make firmware"
+        monkeypatch.setenv(IMAGE_ENV, str(tmp_path / "no-such-image.elf"))
+        hint = "make firmware"
     else:  # a PATH without qemu-system-arm
-        env, hint = {"PATH": str(Path(sys.executable).parent)}, "apt-get install qemu-system-arm"
-    r = _demo(out, env)
+        monkeypatch.setenv("PATH", str(Path(sys.executable).parent))
+        hint = "apt-get install qemu-system-arm"
+    r = _demo(out)
     assert r.returncode == 1
     assert hint in r.stdout and hint in r.stderr
     assert "skipped" in r.stdout and "Traceback" not in r.stderr

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -185,12 +186,39 @@ f32s = st.floats(width=32, allow_nan=False)
 
 @settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=300))
-def test_fuzz_decode_raises_only_value_error(data):
-    for decode in (n.decode_host, n.decode_board):
+def test_fuzz_decode_accepts_only_canonical_frames(data):
+    """Random bytes: rejected with ValueError, unless they are exactly the frame of the
+    message they decode to (a CRC-valid frame by chance), which must then re-encode to them."""
+    for decode, encode in ((n.decode_host, n.encode_host), (n.decode_board, n.encode_board)):
         try:
-            decode(data)
+            message = decode(data)
         except ValueError:
-            pass
+            continue
+        assert encode(message) in (data, data + b"\x00"), message
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.sampled_from(range(len(HOST_MESSAGES) + len(BOARD_MESSAGES))), st.data())
+def test_a_corrupted_frame_is_always_rejected(index, data):
+    """Any valid frame with one bit flipped, one byte dropped or one byte inserted (before the
+    delimiter) must be rejected: the CRC and the framing see every such change."""
+    if index < len(HOST_MESSAGES):
+        message, encode, decode = HOST_MESSAGES[index], n.encode_host, n.decode_host
+    else:
+        message, encode, decode = BOARD_MESSAGES[index - len(HOST_MESSAGES)], n.encode_board, \
+            n.decode_board
+    frame = bytearray(encode(message))
+    body = len(frame) - 1  # the trailing 0x00 delimiter stays
+    where = data.draw(st.integers(0, body - 1))
+    how = data.draw(st.sampled_from(["flip", "drop", "insert"]))
+    if how == "flip":
+        frame[where] ^= 1 << data.draw(st.integers(0, 7))
+    elif how == "drop":
+        del frame[where]
+    else:
+        frame.insert(where, data.draw(st.integers(1, 255)))
+    with pytest.raises(ValueError):
+        decode(bytes(frame))
 
 
 @settings(max_examples=200, deadline=None)
@@ -227,18 +255,61 @@ values = st.one_of(
 )
 
 
-@settings(max_examples=300, deadline=None)
+#: Host and board message kinds, each with its fields and the check a value must pass.
+def _uint(bits):
+    return lambda v: isinstance(v, int) and not isinstance(v, bool) and 0 <= v < 2**bits
+
+
+def _number(v):
+    return isinstance(v, int | float) and not isinstance(v, bool)
+
+
+FIELDS = {
+    "host": {
+        "pose": {"seq": _uint(32), "host_time_us": _uint(64), "x": _number, "y": _number,
+                 "psi": _number, "valid": lambda v: isinstance(v, bool)},
+        "heartbeat": {"seq": _uint(32)},
+        "arm": {"cmd_seq": _uint(16)},
+        "set_config": {"cmd_seq": _uint(16), "config": lambda v: False},  # never a dict here
+        "start_trajectory": {"cmd_seq": _uint(16), "trajectory": lambda v: False},
+    },
+    "board": {
+        "ack": {"cmd_seq": _uint(16), "accepted": lambda v: isinstance(v, bool),
+                "reason": lambda v: v in n.ACK_REASONS},
+    },
+}
+
+
+@settings(max_examples=400, deadline=None)
 @given(
     st.sampled_from(["pose", "arm", "heartbeat", "set_config", "start_trajectory", "telemetry",
                      "ack", "bogus"]),
     st.dictionaries(st.sampled_from(["seq", "cmd_seq", "host_time_us", "x", "y", "psi", "valid",
                                      "config", "trajectory", "reason", "accepted"]), values),
 )
-def test_fuzz_encode_raises_only_documented_errors(kind, fields):
+def test_fuzz_encode_accepts_exactly_the_well_formed_messages(kind, fields):
+    """A message is encoded if and only if its type belongs to that direction, it has exactly
+    that type's fields and each value has the field's type and range; then it decodes back to
+    itself (numbers through f32). Otherwise ValueError or TypeError, never another error."""
     message = {"type": kind, **fields}
-    for encode in (n.encode_host, n.encode_board):
+    for direction, encode, decode in (("host", n.encode_host, n.decode_host),
+                                      ("board", n.encode_board, n.decode_board)):
+        spec = FIELDS[direction].get(kind)
+        well_formed = (
+            spec is not None and set(fields) == set(spec)
+            and all(check(fields[k]) for k, check in spec.items())
+        )
         try:
             frame = encode(message)
         except (ValueError, TypeError):
+            assert not well_formed, message
             continue
-        assert frame.endswith(b"\x00")
+        assert well_formed, message
+        back = decode(frame)
+        assert set(back) == set(message)
+        for key, value in message.items():
+            if isinstance(value, float):
+                f32 = float(np.float32(value))
+                assert back[key] == f32 or (math.isnan(f32) and math.isnan(back[key])), key
+            else:
+                assert back[key] == value, key
