@@ -27,6 +27,9 @@ HOST_MESSAGES = [
     POSE,
     {**POSE, "valid": False, "seq": 8},
     {"type": "heartbeat", "seq": 4_000_000_000, "host_time_us": 2**63 + 5},
+    {"type": "hello", "host_nonce": 0x0123_4567_89AB_CDEF, "virtual_time": False},
+    {"type": "hello", "host_nonce": 1, "virtual_time": True},
+    {"type": "status_request", "seq": 2**32 - 1},
     {"type": "arm", "cmd_seq": 1},
     {"type": "disarm", "cmd_seq": 65535},
     {"type": "stop", "cmd_seq": 3},
@@ -52,7 +55,7 @@ TELEMETRY = {
     "applied": [0.25, 0.0, 0.0], "wheel_speeds": [1.0, 2.0, 3.0],
     "state_flags": n.STATE_FLAGS["armed"] | n.STATE_FLAGS["running"],
     "counters": {"crc_errors": 1, "decode_errors": 2, "rejected_poses": 3, "stale_poses": 4,
-                 "dropped_bytes": 5},
+                 "dropped_bytes": 5, "tx_dropped": 6},
     "step_cost": 4321,
 }
 BOARD_MESSAGES = [
@@ -60,6 +63,15 @@ BOARD_MESSAGES = [
     {"type": "heartbeat_echo", "seq": 5, "board_time_us": 2**40, "state_flags": 3},
     {"type": "ack", "cmd_seq": 9, "accepted": True, "reason": "ok"},
     {"type": "ack", "cmd_seq": 9, "accepted": False, "reason": "link_down"},
+    {"type": "ack", "cmd_seq": 9, "accepted": False, "reason": "cmd_seq_reused"},
+    {"type": "session", "host_nonce": 7, "boot_nonce": 2**64 - 1, "accepted": False,
+     "reason": "session_busy", "state_flags": 1},
+    {"type": "status", "seq": 3, "board_time_us": 2**50, "state_flags": 2, "session_nonce": 7,
+     "boot_nonce": 9, "sessions": 1, "counters": TELEMETRY["counters"],
+     "last_safety_event": None},
+    {"type": "status", "seq": 3, "board_time_us": 2**50, "state_flags": 2, "session_nonce": 0,
+     "boot_nonce": 9, "sessions": 0, "counters": TELEMETRY["counters"],
+     "last_safety_event": {"kind": "zero_command", "since_valid_us": 48000}},
 ]
 
 
@@ -81,9 +93,9 @@ def test_board_messages_round_trip(message):
 
 def test_frame_sizes_match_the_documented_table():
     assert len(n.encode_host(POSE)) == 33
-    assert len(n.encode_board(TELEMETRY)) == 122
+    assert len(n.encode_board(TELEMETRY)) == 126
     assert len(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 2})) == 20
-    assert n.PROTOCOL_VERSION == 2 and n.MAX_FRAME == 130
+    assert n.PROTOCOL_VERSION == 3 and n.MAX_FRAME == 130
 
 
 def test_nan_and_infinity_are_carried_for_the_board_to_reject():

@@ -190,6 +190,8 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
         "PoseMessage": {"type": "pose", "seq": 1, "host_time_us": 2, "x": 0.0, "y": 0.0,
                         "psi": 0.0, "valid": True},
         "HeartbeatMessage": {"type": "heartbeat", "seq": 3, "host_time_us": 7},
+        "HelloMessage": {"type": "hello", "host_nonce": 2**64 - 1, "virtual_time": True},
+        "StatusRequestMessage": {"type": "status_request", "seq": 9},
         "CommandMessage": {"type": "arm", "cmd_seq": 1},
         "SetConfigMessage": {"type": "set_config", "cmd_seq": 2, "config": config},
         "StartTrajectoryMessage": {
@@ -204,8 +206,17 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
             "command_unsaturated": [0.0] * 3, "command": [0.0] * 3, "applied": [0.0] * 3,
             "wheel_speeds": [0.0] * 3, "state_flags": n.STATE_FLAGS["armed"],
             "counters": {"crc_errors": 0, "decode_errors": 0, "rejected_poses": 0,
-                         "stale_poses": 0, "dropped_bytes": 0},
+                         "stale_poses": 0, "dropped_bytes": 0, "tx_dropped": 3},
             "step_cost": 0,
+        },
+        "SessionReply": {"type": "session", "host_nonce": 5, "boot_nonce": 2**63,
+                         "accepted": False, "reason": "session_busy", "state_flags": 1},
+        "StatusReport": {
+            "type": "status", "seq": 4, "board_time_us": 10, "state_flags": 0,
+            "session_nonce": 0, "boot_nonce": 77, "sessions": 2,
+            "counters": {"crc_errors": 1, "decode_errors": 2, "rejected_poses": 3,
+                         "stale_poses": 4, "dropped_bytes": 5, "tx_dropped": 6},
+            "last_safety_event": {"kind": "disarm", "since_valid_us": 148000},
         },
         "HeartbeatEcho": {"type": "heartbeat_echo", "seq": 3, "board_time_us": 9,
                           "state_flags": 0},
@@ -215,6 +226,7 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
     out.update({k: n.decode_board(n.encode_board(v)) for k, v in board.items()})
     out["BoardConfig"] = out["SetConfigMessage"]["config"]
     out["TelemetryCounters"] = out["Telemetry"]["counters"]
+    out["SafetyEvent"] = out["StatusReport"]["last_safety_event"]
     decoder = n.FrameDecoder("board")
     frame = bytearray(n.encode_board(board["Ack"]))
     frame[2] ^= 0xFF

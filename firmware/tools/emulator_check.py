@@ -47,7 +47,7 @@ ARMED, RUNNING = _F["armed"], _F["running"]
 LINK_OK, ZERO_COMMAND = _F["link_ok"], _F["zero_command"]
 OCCLUDED, LINK_LOST_DISARMED = _F["occluded"], _F["link_lost_disarmed"]
 EMULATOR, STEP_COST_INSTRUCTIONS = _F["emulator"], _F["step_cost_instructions"]
-SAFETY_REPORT = _F["safety_report"]
+SAFETY_REPORT, CONFIGURED = _F["safety_report"], _F["configured"]
 #: QEMU's instruction counting with idle time in real time (``sleep=on``): with ``sleep=off``
 #: virtual time jumps to the next timer deadline whenever the guest idles, so the board would
 #: see the host's thinking time as link silence of arbitrary length.
@@ -138,6 +138,18 @@ class Link:
         return self.receive_where(
             lambda m: m["type"] == "telemetry" and m["pose_seq"] == seq, timeout
         )
+
+    def hello(self, host_nonce: int, virtual_time: bool) -> dict | None:
+        """Opens a session; the board's ``session`` reply."""
+        self.send({"type": "hello", "host_nonce": host_nonce, "virtual_time": virtual_time})
+        return self.receive_where(
+            lambda m: m["type"] == "session" and m["host_nonce"] == host_nonce
+        )
+
+    def status(self) -> dict | None:
+        """The board's ``status`` report."""
+        self.send({"type": "status_request", "seq": 99})
+        return self.receive_where(lambda m: m["type"] == "status" and m["seq"] == 99)
 
     def tick(self, dt_us: int = 1000) -> dict | None:
         """A time-only frame: a heartbeat carrying the host's clock ``dt_us`` later, and its
@@ -242,6 +254,20 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
         echo,
     )
 
+    # Sessions: every command but disarm needs one; the lockstep checks below are on the
+    # host's (virtual) time.
+    c.check("arm_refused_no_session", reason(link.command({"type": "arm"})) == "no_session")
+    c.check("disarm_without_session_ok", reason(link.command({"type": "disarm"})) == "ok")
+    status = link.status()
+    c.check(
+        "status_before_any_session",
+        bool(status) and status["session_nonce"] == 0 and status["sessions"] == 0
+        and status["last_safety_event"] is None and not status["state_flags"] & ARMED,
+        status,
+    )
+    reply = link.hello(0x5E55_0001, virtual_time=True)
+    c.check("hello_accepted", bool(reply) and reply["accepted"] and reply["boot_nonce"] != 0, reply)
+    boot = reply["boot_nonce"] if reply else None
     c.check("arm_refused_not_configured", reason(link.command({"type": "arm"})) == "not_configured")
     c.check(
         "config_delay_too_long",
@@ -304,6 +330,15 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     again = link.command({"type": "arm"}, cmd_seq=link.cmd_seq)
     c.check("repeated_command_same_ack", reason(again) == "ok", again)
     c.check("arm_twice_refused", reason(link.command({"type": "arm"})) == "already_armed")
+    reused = link.command({"type": "stop"}, cmd_seq=link.cmd_seq)
+    c.check("cmd_seq_reused_refused", reason(reused) == "cmd_seq_reused", reused)
+    busy = link.hello(0x5E55_0002, virtual_time=True)
+    c.check(
+        "second_host_refused_while_armed",
+        bool(busy) and not busy["accepted"] and busy["reason"] == "session_busy"
+        and busy["boot_nonce"] == boot,
+        busy,
+    )
     start = link.command(
         {
             "type": "start_trajectory",
@@ -514,21 +549,58 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     )
     c.check("disarm_accepted", reason(link.command({"type": "disarm"})) == "ok")
 
-    # The backstop: a host that sends nothing for 1 s of QEMU's time is taken as gone, and
-    # the board disarms on QEMU's clock (a killed host).
-    c.check("rearm_for_backstop", reason(link.command({"type": "arm"})) == "ok")
-    c.check("restart_for_backstop", reason(link.command(start)) == "ok")
+    # A new host (a restart): a new session, its poses numbered and timed from scratch, and
+    # real-time stamps this time. The board forgot the old gate and configuration.
+    reply = link.hello(0x5E55_0003, virtual_time=False)
+    c.check("new_session_after_disarm", bool(reply) and reply["accepted"], reply)
+    link.seq = 0
+    link.time_us = 1_000
+    link.pose(*x)
+    t = link.answer()
+    c.check(
+        "new_session_forgets_gate_and_config",
+        bool(t) and t["pose_seq"] == 1 and not t["state_flags"] & CONFIGURED,
+        t,
+    )
+    c.check("config_again", reason(link.command({"type": "set_config",
+                                                 "config": paper_config()})) == "ok")
+    link.pose(*x)
+    link.answer()
+    c.check("arm_new_session", reason(link.command({"type": "arm"})) == "ok")
+    c.check("start_new_session", reason(link.command(start)) == "ok")
     for _ in range(5):
         link.pose(*x)
         link.answer()
+    # A forged pose with an absurd seq is refused and does not lock the board.
+    link.pose(*x, seq=0xFFFF_FFFE)
+    link.pose(*x)
+    t = link.answer()
+    c.check(
+        "absurd_seq_does_not_lock_the_board",
+        bool(t) and t["state_flags"] & (ARMED | RUNNING) == ARMED | RUNNING,
+        t,
+    )
+    # In a real-time session the emulated board's clock runs on by itself, as a board's
+    # timer: a host that falls silent (killed) is disarmed 150 ms after its last pose.
     link.other.clear()
-    reports = [m for m in link.quiet(1.6) if m["type"] == "telemetry"]
+    reports = [m for m in link.quiet(0.5) if m["type"] == "telemetry"]
     gone = [r for r in reports if not r["state_flags"] & ARMED]
     c.check(
-        "silent_host_backstop_disarms_after_1s",
+        "real_time_session_silent_host_disarmed_at_150ms",
         len(gone) == 1 and gone[0]["state_flags"] & (LINK_LOST_DISARMED | SAFETY_REPORT)
-        == LINK_LOST_DISARMED | SAFETY_REPORT and gone[0]["step_cost"] >= 1_000_000,
+        == LINK_LOST_DISARMED | SAFETY_REPORT
+        and 148_000 <= gone[0]["step_cost"] <= 149_500,
         reports,
+    )
+    status = link.status()
+    c.check(
+        "status_reports_session_and_last_safety_event",
+        bool(status) and status["session_nonce"] == 0x5E55_0003 and status["sessions"] == 2
+        and status["boot_nonce"] == boot and not status["state_flags"] & ARMED
+        and status["last_safety_event"] is not None
+        and status["last_safety_event"]["kind"] == "disarm"
+        and status["counters"]["rejected_poses"] >= 1,
+        status,
     )
 
 

@@ -430,9 +430,10 @@ class SimWorld:
         """F(t_k) (m/s, m/s, rad/s)."""
 
 # --- wire protocol (host ↔ board; the core's one implementation) --------------------------
-# Messages are dicts with a "type" key. Host → board: "pose", "heartbeat", "arm", "disarm",
-# "stop", "start_trajectory", "set_config"; board → host: "telemetry", "heartbeat_echo",
-# "ack". The field layouts are those of omniadrc_core::protocol::message (documented in
+# Messages are dicts with a "type" key. Host → board: "pose", "heartbeat", "hello",
+# "status_request", "arm", "disarm", "stop", "start_trajectory", "set_config"; board → host:
+# "telemetry", "heartbeat_echo", "ack", "session", "status".
+# The field layouts are those of omniadrc_core::protocol::message (documented in
 # crates/omniadrc-py/src/protocol.rs).
 
 #: Protocol version byte of every frame.
@@ -472,6 +473,22 @@ class HeartbeatMessage(TypedDict):
     type: Literal["heartbeat"]
     seq: int
     host_time_us: int
+
+class HelloMessage(TypedDict):
+    """``"hello"``: opens a session (``host_nonce``: a random non-zero 64-bit number);
+    answered by ``"session"``."""
+
+    type: Literal["hello"]
+    host_nonce: int
+    #: True in lockstep: the timestamps are the simulated robot's time, and an emulated board
+    #: judges its link rules on them alone (a real board ignores it).
+    virtual_time: bool
+
+class StatusRequestMessage(TypedDict):
+    """``"status_request"``: asks how the board is; answered by ``"status"``."""
+
+    type: Literal["status_request"]
+    seq: int
 
 class CommandMessage(TypedDict):
     """``"arm"``, ``"disarm"`` and ``"stop"``: acknowledged by ``cmd_seq``."""
@@ -529,6 +546,7 @@ class TelemetryCounters(TypedDict):
     rejected_poses: int
     stale_poses: int
     dropped_bytes: int
+    tx_dropped: int
 
 class Telemetry(TypedDict):
     """``"telemetry"``: the board's answer to pose ``pose_seq`` (vectors as 3-lists; body
@@ -562,6 +580,37 @@ class Ack(TypedDict):
     cmd_seq: int
     accepted: bool
     reason: str
+
+class SessionReply(TypedDict):
+    """``"session"``: the answer to ``"hello"``; refused (``reason`` ``"session_busy"``) while
+    the board is armed under another session."""
+
+    type: Literal["session"]
+    host_nonce: int
+    boot_nonce: int
+    accepted: bool
+    reason: str
+    state_flags: int
+
+class SafetyEvent(TypedDict):
+    """The board zeroed its command or disarmed on its own, ``since_valid_us`` (µs) after the
+    last measured pose on its safety clock (``0xFFFFFFFF``: it had none)."""
+
+    kind: Literal["zero_command", "disarm"]
+    since_valid_us: int
+
+class StatusReport(TypedDict):
+    """``"status"``: how the board is (``session_nonce`` 0: no session since reset)."""
+
+    type: Literal["status"]
+    seq: int
+    board_time_us: int
+    state_flags: int
+    session_nonce: int
+    boot_nonce: int
+    sessions: int
+    counters: TelemetryCounters
+    last_safety_event: SafetyEvent | None
 
 class DecodeErrorRecord(TypedDict):
     """What :meth:`FrameDecoder.feed` gives for a frame that does not decode."""
@@ -616,7 +665,9 @@ class PoseGate:
     ) -> None: ...
     def check(
         self, pose: Mapping[str, Any]
-    ) -> Literal["measured", "occluded", "duplicate", "older", "non_finite", "out_of_range"]: ...
+    ) -> Literal[
+        "measured", "occluded", "duplicate", "older", "non_finite", "out_of_range", "implausible"
+    ]: ...
     @property
     def last(self) -> tuple[int, int] | None:
         """(seq, host_time_us) of the last accepted sample."""

@@ -20,9 +20,9 @@ use std::borrow::Cow;
 
 use omniadrc_core::protocol::{
     self as proto, controller_code, discretization_code, state_flags, AckReason, BoardConfig,
-    BoardMessage, HeadingSpec, HostMessage, LinkCounters, LissajousParams, PayloadDecoder,
-    PoseGate, PoseLimits, PoseRejection, PoseSample, PoseUse, ProtocolError, Telemetry,
-    TrajectoryKind,
+    BoardMessage, BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams,
+    PayloadDecoder, PoseGate, PoseLimits, PoseRejection, PoseSample, PoseUse, ProtocolError,
+    SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -93,6 +93,9 @@ fn reason_name(reason: AckReason) -> &'static str {
         AckReason::NotRunning => "not_running",
         AckReason::Fault => "fault",
         AckReason::LinkDown => "link_down",
+        AckReason::NoSession => "no_session",
+        AckReason::SessionBusy => "session_busy",
+        AckReason::CmdSeqReused => "cmd_seq_reused",
     }
 }
 
@@ -120,6 +123,7 @@ fn pose_check_name(outcome: Result<PoseUse, PoseRejection>) -> &'static str {
         Err(PoseRejection::Older) => "older",
         Err(PoseRejection::NonFinite) => "non_finite",
         Err(PoseRejection::OutOfRange) => "out_of_range",
+        Err(PoseRejection::Implausible) => "implausible",
     }
 }
 
@@ -441,6 +445,11 @@ fn host_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<HostMessage> {
             seq: f.u32("seq")?,
             host_time_us: f.u64("host_time_us")?,
         },
+        "hello" => HostMessage::Hello {
+            host_nonce: f.u64("host_nonce")?,
+            virtual_time: f.bool("virtual_time")?,
+        },
+        "status_request" => HostMessage::StatusRequest { seq: f.u32("seq")? },
         "arm" => HostMessage::Arm {
             cmd_seq: f.u16("cmd_seq")?,
         },
@@ -472,8 +481,8 @@ fn host_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<HostMessage> {
         }
         other => {
             return Err(PyValueError::new_err(format!(
-                "unknown host message type {other:?} (pose, heartbeat, arm, disarm, stop, \
-                 start_trajectory, set_config)"
+                "unknown host message type {other:?} (pose, heartbeat, hello, status_request, \
+                 arm, disarm, stop, start_trajectory, set_config)"
             )))
         }
     };
@@ -488,7 +497,32 @@ fn parse_counters(f: &mut Fields<'_>) -> PyResult<LinkCounters> {
         rejected_poses: f.u32("rejected_poses")?,
         stale_poses: f.u32("stale_poses")?,
         dropped_bytes: f.u32("dropped_bytes")?,
+        tx_dropped: f.u32("tx_dropped")?,
     })
+}
+
+fn ack_reason_of(f: &mut Fields<'_>, key: &str) -> PyResult<AckReason> {
+    let name = f.string(key)?;
+    AckReason::ALL
+        .iter()
+        .copied()
+        .find(|r| reason_name(*r) == name)
+        .ok_or_else(|| {
+            let names: Vec<_> = AckReason::ALL.iter().map(|r| reason_name(*r)).collect();
+            PyValueError::new_err(format!(
+                "{}: \"{key}\" must be one of {}, got {name:?}",
+                f.what,
+                names.join(", ")
+            ))
+        })
+}
+
+/// The name of a safety event kind (`"zero_command"`, `"disarm"`).
+fn safety_kind_name(kind: SafetyEventKind) -> &'static str {
+    match kind {
+        SafetyEventKind::ZeroCommand => "zero_command",
+        SafetyEventKind::Disarm => "disarm",
+    }
 }
 
 /// A board → host message from its dict.
@@ -534,27 +568,73 @@ fn board_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<BoardMessage> {
         "ack" => {
             let cmd_seq = f.u16("cmd_seq")?;
             let accepted = f.bool("accepted")?;
-            let name = f.string("reason")?;
-            let reason = AckReason::ALL
-                .iter()
-                .copied()
-                .find(|r| reason_name(*r) == name)
-                .ok_or_else(|| {
-                    let names: Vec<_> = AckReason::ALL.iter().map(|r| reason_name(*r)).collect();
-                    PyValueError::new_err(format!(
-                        "ack: \"reason\" must be one of {}, got {name:?}",
-                        names.join(", ")
-                    ))
-                })?;
+            let reason = ack_reason_of(&mut f, "reason")?;
             BoardMessage::Ack {
                 cmd_seq,
                 accepted,
                 reason,
             }
         }
+        "session" => {
+            let host_nonce = f.u64("host_nonce")?;
+            let boot_nonce = f.u64("boot_nonce")?;
+            let accepted = f.bool("accepted")?;
+            let reason = ack_reason_of(&mut f, "reason")?;
+            BoardMessage::SessionReply {
+                host_nonce,
+                boot_nonce,
+                accepted,
+                reason,
+                state_flags: f.u16("state_flags")?,
+            }
+        }
+        "status" => {
+            let seq = f.u32("seq")?;
+            let board_time_us = f.u64("board_time_us")?;
+            let state_flags = f.u16("state_flags")?;
+            let session_nonce = f.u64("session_nonce")?;
+            let boot_nonce = f.u64("boot_nonce")?;
+            let sessions = f.u32("sessions")?;
+            let mut c = f.nested("counters")?;
+            let counters = parse_counters(&mut c)?;
+            c.finish()?;
+            let event = f.item("last_safety_event")?;
+            let last_safety_event = if event.is_none() {
+                None
+            } else {
+                let mut e = Fields::new(&event, "status.last_safety_event")?;
+                let kind = match e.string("kind")?.as_str() {
+                    "zero_command" => SafetyEventKind::ZeroCommand,
+                    "disarm" => SafetyEventKind::Disarm,
+                    other => {
+                        return Err(PyValueError::new_err(format!(
+                            "status.last_safety_event: \"kind\" must be zero_command or \
+                             disarm, got {other:?}"
+                        )))
+                    }
+                };
+                let since_valid_us = e.u32("since_valid_us")?;
+                e.finish()?;
+                Some(SafetyEvent {
+                    kind,
+                    since_valid_us,
+                })
+            };
+            BoardMessage::StatusReport(BoardStatus {
+                seq,
+                board_time_us,
+                state_flags,
+                session_nonce,
+                boot_nonce,
+                sessions,
+                counters,
+                last_safety_event,
+            })
+        }
         other => {
             return Err(PyValueError::new_err(format!(
-                "unknown board message type {other:?} (telemetry, heartbeat_echo, ack)"
+                "unknown board message type {other:?} (telemetry, heartbeat_echo, ack, session, \
+                 status)"
             )))
         }
     };
@@ -585,6 +665,18 @@ fn host_to_dict<'py>(py: Python<'py>, m: &HostMessage) -> PyResult<Bound<'py, Py
             d.set_item("type", "heartbeat")?;
             d.set_item("seq", *seq)?;
             d.set_item("host_time_us", *host_time_us)?;
+        }
+        HostMessage::Hello {
+            host_nonce,
+            virtual_time,
+        } => {
+            d.set_item("type", "hello")?;
+            d.set_item("host_nonce", *host_nonce)?;
+            d.set_item("virtual_time", *virtual_time)?;
+        }
+        HostMessage::StatusRequest { seq } => {
+            d.set_item("type", "status_request")?;
+            d.set_item("seq", *seq)?;
         }
         HostMessage::Arm { cmd_seq } => {
             d.set_item("type", "arm")?;
@@ -690,6 +782,17 @@ fn host_to_dict<'py>(py: Python<'py>, m: &HostMessage) -> PyResult<Bound<'py, Py
     Ok(d)
 }
 
+fn counters_dict<'py>(py: Python<'py>, c: &LinkCounters) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("crc_errors", c.crc_errors)?;
+    d.set_item("decode_errors", c.decode_errors)?;
+    d.set_item("rejected_poses", c.rejected_poses)?;
+    d.set_item("stale_poses", c.stale_poses)?;
+    d.set_item("dropped_bytes", c.dropped_bytes)?;
+    d.set_item("tx_dropped", c.tx_dropped)?;
+    Ok(d)
+}
+
 fn board_to_dict<'py>(py: Python<'py>, m: &BoardMessage) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     match m {
@@ -708,14 +811,41 @@ fn board_to_dict<'py>(py: Python<'py>, m: &BoardMessage) -> PyResult<Bound<'py, 
             d.set_item("applied", list3(py, &t.applied)?)?;
             d.set_item("wheel_speeds", list3(py, &t.wheel_speeds)?)?;
             d.set_item("state_flags", t.state_flags)?;
-            let c = PyDict::new(py);
-            c.set_item("crc_errors", t.counters.crc_errors)?;
-            c.set_item("decode_errors", t.counters.decode_errors)?;
-            c.set_item("rejected_poses", t.counters.rejected_poses)?;
-            c.set_item("stale_poses", t.counters.stale_poses)?;
-            c.set_item("dropped_bytes", t.counters.dropped_bytes)?;
-            d.set_item("counters", c)?;
+            d.set_item("counters", counters_dict(py, &t.counters)?)?;
             d.set_item("step_cost", t.step_cost)?;
+        }
+        BoardMessage::SessionReply {
+            host_nonce,
+            boot_nonce,
+            accepted,
+            reason,
+            state_flags,
+        } => {
+            d.set_item("type", "session")?;
+            d.set_item("host_nonce", *host_nonce)?;
+            d.set_item("boot_nonce", *boot_nonce)?;
+            d.set_item("accepted", *accepted)?;
+            d.set_item("reason", reason_name(*reason))?;
+            d.set_item("state_flags", *state_flags)?;
+        }
+        BoardMessage::StatusReport(st) => {
+            d.set_item("type", "status")?;
+            d.set_item("seq", st.seq)?;
+            d.set_item("board_time_us", st.board_time_us)?;
+            d.set_item("state_flags", st.state_flags)?;
+            d.set_item("session_nonce", st.session_nonce)?;
+            d.set_item("boot_nonce", st.boot_nonce)?;
+            d.set_item("sessions", st.sessions)?;
+            d.set_item("counters", counters_dict(py, &st.counters)?)?;
+            match st.last_safety_event {
+                None => d.set_item("last_safety_event", py.None())?,
+                Some(e) => {
+                    let ev = PyDict::new(py);
+                    ev.set_item("kind", safety_kind_name(e.kind))?;
+                    ev.set_item("since_valid_us", e.since_valid_us)?;
+                    d.set_item("last_safety_event", ev)?;
+                }
+            }
         }
         BoardMessage::HeartbeatEcho {
             seq,
@@ -1021,6 +1151,8 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
         let name = match t {
             proto::MessageType::Pose => "pose",
             proto::MessageType::Heartbeat => "heartbeat",
+            proto::MessageType::Hello => "hello",
+            proto::MessageType::StatusRequest => "status_request",
             proto::MessageType::Arm => "arm",
             proto::MessageType::Disarm => "disarm",
             proto::MessageType::StartTrajectory => "start_trajectory",
@@ -1029,6 +1161,8 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
             proto::MessageType::Telemetry => "telemetry",
             proto::MessageType::HeartbeatEcho => "heartbeat_echo",
             proto::MessageType::Ack => "ack",
+            proto::MessageType::SessionReply => "session",
+            proto::MessageType::StatusReport => "status",
         };
         sizes.set_item(name, t.body_len())?;
     }

@@ -574,6 +574,7 @@ fn protocol(c: &mut Checks) {
             rejected_poses: 3,
             stale_poses: 4,
             dropped_bytes: 5,
+            tx_dropped: 6,
         },
         step_cost: 4321,
     });

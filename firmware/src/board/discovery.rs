@@ -128,6 +128,39 @@ impl BoardIo for Discovery {
     fn reset_by_watchdog(&self) -> bool {
         self.watchdog_reset
     }
+
+    fn boot_nonce(&mut self) -> u64 {
+        hardware_random_u64().unwrap_or_else(|| {
+            // No RNG clock (the clock set-up failed): the device ID and the time since reset
+            // still tell this boot from the last one most of the time.
+            let id = super::regs::uid::WORDS.map(|w| u64::from(w.read()));
+            (id[0] << 32 | id[1]) ^ id[2].rotate_left(17) ^ stm32::ticks()
+        })
+    }
+}
+
+/// 64 bits from the true random generator (RM0090 §24.3), or `None` when it reports a seed or
+/// clock error or gives nothing within a bounded wait.
+fn hardware_random_u64() -> Option<u64> {
+    use super::regs::{rcc, rng};
+    rcc::AHB2ENR.set_bits(1 << 6);
+    cortex_m::asm::dsb();
+    rng::CR.set_bits(1 << 2);
+    let word = || {
+        for _ in 0..100_000 {
+            let sr = rng::SR.read();
+            if sr & 0b110 != 0 {
+                return None;
+            }
+            if sr & 1 != 0 {
+                return Some(rng::DR.read());
+            }
+        }
+        None
+    };
+    let high = word()?;
+    let low = word()?;
+    Some(u64::from(high) << 32 | u64::from(low))
 }
 
 impl Motors for Discovery {

@@ -72,6 +72,14 @@ impl BoardIo for Emulator {
     fn reset_by_watchdog(&self) -> bool {
         false
     }
+
+    fn boot_nonce(&mut self) -> u64 {
+        // QEMU models no RNG: the host's wall clock (semihosting SYS_TIME, seconds) and
+        // SYS_CLOCK (centiseconds since QEMU started) with the SysTick count.
+        let seconds = u64::from(semihosting::time_seconds());
+        let centis = u64::from(semihosting::clock_centiseconds());
+        (seconds << 32) ^ (centis << 16) ^ super::stm32::ticks()
+    }
 }
 
 impl Motors for Emulator {

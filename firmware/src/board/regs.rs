@@ -52,6 +52,30 @@ impl Reg {
     }
 }
 
+/// True random number generator (RM0090 §24, base 0x5006_0800; clocked by PLL48CLK).
+pub mod rng {
+    use super::Reg;
+    /// RNG base address.
+    pub const BASE: usize = 0x5006_0800;
+    /// RNG_CR: RNGEN bit 2.
+    pub const CR: Reg = Reg::at(BASE, 0x00);
+    /// RNG_SR: DRDY bit 0, CECS 1, SECS 2.
+    pub const SR: Reg = Reg::at(BASE, 0x04);
+    /// RNG_DR: 32 random bits when DRDY.
+    pub const DR: Reg = Reg::at(BASE, 0x08);
+}
+
+/// The 96-bit unique device ID (RM0090 §39.1, base 0x1FFF_7A10).
+pub mod uid {
+    use super::Reg;
+    /// The three words of the ID.
+    pub const WORDS: [Reg; 3] = [
+        Reg::at(0x1FFF_7A10, 0),
+        Reg::at(0x1FFF_7A10, 4),
+        Reg::at(0x1FFF_7A10, 8),
+    ];
+}
+
 /// Reset and clock control (RM0090 §7.3, base 0x4002_3800).
 pub mod rcc {
     use super::Reg;
@@ -65,6 +89,8 @@ pub mod rcc {
     pub const CFGR: Reg = Reg::at(BASE, 0x08);
     /// RCC_AHB1ENR: GPIOA..GPIOE clock enables (bits 0..4).
     pub const AHB1ENR: Reg = Reg::at(BASE, 0x30);
+    /// RCC_AHB2ENR: RNGEN bit 6.
+    pub const AHB2ENR: Reg = Reg::at(BASE, 0x34);
     /// RCC_APB1ENR: TIM2 0, TIM3 1, TIM4 2, TIM5 3, USART2 17, USART3 18, PWR 28.
     pub const APB1ENR: Reg = Reg::at(BASE, 0x40);
     /// RCC_APB2ENR: TIM1 0, TIM8 1, USART1 4, USART6 5.

@@ -3,13 +3,30 @@
 //! is a `bkpt` that hard-faults, so the Discovery build never calls these.
 //!
 //! Operations (ARM "Semihosting for AArch32 and AArch64", v3.0): `SYS_WRITE0` (0x04) prints a
-//! NUL-terminated string; `SYS_EXIT_EXTENDED` (0x20) ends the session with an exit code, which
+//! NUL-terminated string; `SYS_CLOCK` (0x10) and `SYS_TIME` (0x11) read the host's clocks (the
+//! emulator's boot nonce); `SYS_EXIT_EXTENDED` (0x20) ends the session with an exit code, which
 //! QEMU (`-semihosting-config enable=on`) returns as its own exit status.
 
 /// SYS_WRITE0: print a NUL-terminated string.
 const SYS_WRITE0: u32 = 0x04;
 /// SYS_EXIT_EXTENDED: exit with reason and sub-code.
 const SYS_EXIT_EXTENDED: u32 = 0x20;
+/// SYS_CLOCK: centiseconds since the execution started.
+const SYS_CLOCK: u32 = 0x10;
+/// SYS_TIME: seconds since 1970-01-01 (the host's clock).
+const SYS_TIME: u32 = 0x11;
+
+/// The host's wall clock, seconds since 1970 (`SYS_TIME`).
+pub fn time_seconds() -> u32 {
+    // SAFETY: SYS_TIME takes no parameter block (r1 is ignored) and returns in r0.
+    unsafe { cortex_m::asm::semihosting_syscall(SYS_TIME, 0) }
+}
+
+/// Centiseconds since the execution started (`SYS_CLOCK`; `u32::MAX` on an error).
+pub fn clock_centiseconds() -> u32 {
+    // SAFETY: SYS_CLOCK takes no parameter block (r1 must be 0) and returns in r0.
+    unsafe { cortex_m::asm::semihosting_syscall(SYS_CLOCK, 0) }
+}
 /// ADP_Stopped_ApplicationExit: the application finished; the sub-code is the exit status.
 const ADP_STOPPED_APPLICATION_EXIT: u32 = 0x2_0026;
 

@@ -8,6 +8,7 @@ Registered on the main parser by :func:`add_subcommands` (called from ``omniadrc
   [--faults SPEC] [--log FILE] [--plot FILE] [--json]``: a session with the board (see
   :mod:`omniadrc.link.session`). ``--port emulator`` starts the emulator for the session.
 * ``omniadrc plot LOG [--out FILE.png]``: the trajectory and error figures of a session log.
+* ``omniadrc status --port URL [--json]``: how the board is (see :mod:`omniadrc.link.status`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ SOURCES = ("sim", "vicon", "mocap", "replay")
 
 
 def add_subcommands(subparsers: Any) -> None:
-    """Adds ``emulate``, ``stream`` and ``plot`` to the ``omniadrc`` subparsers."""
+    """Adds ``emulate``, ``stream``, ``plot`` and ``status`` to the ``omniadrc`` subparsers."""
     for name, help_text, add, run in (
         ("emulate", "run the firmware's emulator image in QEMU until Ctrl-C", _emulate_args,
          run_emulate),
@@ -30,10 +31,28 @@ def add_subcommands(subparsers: Any) -> None:
          _stream_args, run_stream),
         ("plot", "draw the trajectory and error figures of a stream session log", _plot_args,
          run_plot),
+        ("status", "ask the board how it is (armed, session, link counters, last safety "
+         "event); changes nothing", _status_args, run_status),
     ):
         p = subparsers.add_parser(name, help=help_text, description=help_text)
         add(p)
         p.set_defaults(_run=run, _prog=p.prog)
+
+
+# -- status --------------------------------------------------------------------------------------
+
+
+def _status_args(p: argparse.ArgumentParser) -> None:
+    from omniadrc.link.status import add_arguments
+
+    add_arguments(p)
+
+
+def run_status(args: argparse.Namespace) -> int:
+    """``omniadrc status``."""
+    from omniadrc.link.status import run
+
+    return run(args)
 
 
 # -- emulate -------------------------------------------------------------------------------------

@@ -2,6 +2,12 @@
 
 Sequence (:meth:`Session.run`):
 
+0. **Session.** ``hello`` with a fresh random ``host_nonce`` (and ``virtual_time`` in
+   lockstep), repeated until the board answers ``session``. The board then forgets the pose
+   gate, the command history and the configuration of any earlier session, so a host that
+   restarted (Ctrl-C, ``kill -9``, a lost link) starts afresh. The board refuses while it is
+   armed under another session (:class:`LinkError` saying so): a second host cannot take over
+   a moving robot.
 1. **Pre-roll.** Poses are sent (the robot's initial pose for ``--source sim``, live samples
    otherwise) with a heartbeat every ``heartbeat_interval``. The link is **healthy** when, for
    ``healthy_s`` seconds without a break, every pose got its telemetry (at most one missing
@@ -46,6 +52,7 @@ heartbeats' ``host_time_us``, on the same time base).
 from __future__ import annotations
 
 import math
+import secrets
 import sys
 import time
 from collections.abc import Callable
@@ -82,6 +89,11 @@ class StreamOptions:
     ack_timeout: float = 0.25
     ack_retries: int = 20
     reply_timeout: float = 0.25
+    #: In lockstep the board owes an answer to every pose its gate accepts (the host's shadow
+    #: of the gate says which), and the run must not depend on how fast anything runs, so the
+    #: host waits this long (s) before it counts the answer as missing: a dead link, not a slow
+    #: machine.
+    lockstep_reply_timeout: float = 10.0
     heartbeat_interval: float = 0.05
     reconnect_timeout: float = 10.0
     telemetry_divider: int = 1
@@ -305,6 +317,8 @@ class Session:
         self.cmd_seq = 0
         self.hb_seq = 0
         self.hb_echoed = 0
+        self.host_nonce = secrets.randbits(64) | 1
+        self.session_reply: dict[str, Any] | None = None
         self.board_emulated = False
         self.pose_clock_us = 0
         self.acks: dict[int, dict[str, Any]] = {}
@@ -455,15 +469,16 @@ class Session:
 
     def advance_board_clock(self, until_us: int) -> None:
         """During a lockstep blackout: time-only frames every :data:`BLACKOUT_TICK_US` of host
-        time up to ``until_us``, then waits (``reply_timeout``) for the last one's echo, which
-        the board sends after applying its rules (and any safety report they cause)."""
+        time up to ``until_us``, then waits (``lockstep_reply_timeout``) for the last one's
+        echo, which the board sends after applying its rules (and any safety report they
+        cause)."""
         start = self._blackout_clock_us
         ticks = max(1, -(-(until_us - start) // BLACKOUT_TICK_US))
         seq = 0
         for i in range(1, ticks + 1):
             seq = self.send_heartbeat(min(until_us, start + i * BLACKOUT_TICK_US), True)
         self._blackout_clock_us = until_us
-        deadline = self.clock() + self.options.reply_timeout
+        deadline = self.clock() + self.options.lockstep_reply_timeout
         while self.hb_echoed < seq and self.clock() < deadline:
             self.poll(max(0.0, deadline - self.clock()))
 
@@ -479,6 +494,9 @@ class Session:
                 self._on_telemetry(r.t, m)
             elif kind == "ack":
                 self.acks[m["cmd_seq"]] = m
+            elif kind == "session":
+                if m["host_nonce"] == self.host_nonce:
+                    self.session_reply = m
             elif kind == "heartbeat_echo":
                 self.hb_echoed = max(self.hb_echoed, m["seq"])
                 sent = self.hb_time.pop(m["seq"], None)
@@ -696,6 +714,38 @@ class Session:
             self.pose_clock_us = round(self.clock() * 1e6)
         self.send_pose(msg, phase)
 
+    def open_session(self) -> None:
+        """``hello`` until the board answers (see the module documentation)."""
+        o = self.options
+        msg = {"type": "hello", "host_nonce": self.host_nonce, "virtual_time": self.lockstep}
+        frame = _native.encode_host(msg)
+        self._log("tx", msg=msg)
+        start = self.now()
+        while self.session_reply is None:
+            if self.now() - start > o.connect_timeout:
+                raise LinkError(
+                    f"the board does not answer on {self.link.url} (no session within "
+                    f"{o.connect_timeout:g} s): is the firmware running, the baud rate right "
+                    f"({self.link.baudrate}), the port the board's, its protocol version "
+                    f"{_native.PROTOCOL_VERSION}?"
+                )
+            self._send_frame(frame, "hello")
+            deadline = self.clock() + o.ack_timeout
+            while self.session_reply is None and self.clock() < deadline:
+                self.poll(max(0.0, deadline - self.clock()))
+        reply = self.session_reply
+        if not reply["accepted"]:
+            text = _native.ACK_REASON_TEXT.get(reply["reason"], reply["reason"])
+            raise LinkError(
+                f"the board on {self.link.url} refused a new session ({text}): another host "
+                "has it armed; wait until that host disarms it (or its link is lost for "
+                "150 ms), then try again"
+            )
+        self.event(
+            "session",
+            f"host {self.host_nonce:016x}, board boot {reply['boot_nonce']:016x}",
+        )
+
     def wait_healthy(self) -> None:
         """Pre-roll until the link has been healthy for ``healthy_s`` s."""
         o = self.options
@@ -809,7 +859,7 @@ class Session:
             self.send_pose(msg, "run")
             telemetry = None
             if msg["seq"] in self.replies:
-                telemetry = self._wait_reply(msg["seq"], self.options.reply_timeout)
+                telemetry = self._wait_reply(msg["seq"], self.options.lockstep_reply_timeout)
                 if telemetry is None:
                     self.missing_replies += 1
                     self.event("missing_reply", f"no telemetry for pose {msg['seq']}")
@@ -966,6 +1016,7 @@ class Session:
         self._open_status()
         try:
             try:
+                self.open_session()
                 self.wait_healthy()
                 self.setup()
                 if self.log is not None:
@@ -1024,6 +1075,10 @@ class Session:
             "missing_replies": self.missing_replies,
             "rx_errors": self.link.stats.errors,
             "reconnects": self.link.stats.reconnects,
+            "session": None if self.session_reply is None else {
+                "host_nonce": self.host_nonce,
+                "boot_nonce": self.session_reply["boot_nonce"],
+            },
             "faults": c.to_dict(),
         }
         host_clock = bool(

@@ -9,8 +9,8 @@
 //! simulator's generator; the crate's property tests with proptest's.
 
 use super::{
-    AckReason, BoardConfig, BoardMessage, HeadingSpec, HostMessage, LinkCounters, LissajousParams,
-    PoseSample, Telemetry, TrajectoryKind,
+    AckReason, BoardConfig, BoardMessage, BoardStatus, HeadingSpec, HostMessage, LinkCounters,
+    LissajousParams, PoseSample, SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind,
 };
 
 /// A source of random bits, and everything derived from it. Implement
@@ -77,10 +77,29 @@ pub trait RandomBits {
         }
     }
 
+    /// Random link counters.
+    fn counters(&mut self) -> LinkCounters {
+        LinkCounters {
+            crc_errors: self.next_u32(),
+            decode_errors: self.next_u32(),
+            rejected_poses: self.next_u32(),
+            stale_poses: self.next_u32(),
+            dropped_bytes: self.next_u32(),
+            tx_dropped: self.next_u32(),
+        }
+    }
+
     /// A random host → board message of any kind.
     fn host_message(&mut self) -> HostMessage {
         let cmd_seq = self.next_u32() as u16;
-        match self.below(7) {
+        match self.below(9) {
+            7 => HostMessage::Hello {
+                host_nonce: self.next_u64(),
+                virtual_time: self.one_in(2),
+            },
+            8 => HostMessage::StatusRequest {
+                seq: self.next_u32(),
+            },
             0 => HostMessage::Pose(PoseSample {
                 seq: self.next_u32(),
                 host_time_us: self.next_u64(),
@@ -163,7 +182,7 @@ pub trait RandomBits {
 
     /// A random board → host message of any kind.
     fn board_message(&mut self) -> BoardMessage {
-        match self.below(3) {
+        match self.below(5) {
             0 => BoardMessage::Telemetry(Telemetry {
                 pose_seq: self.next_u32(),
                 step: self.next_u32(),
@@ -175,14 +194,38 @@ pub trait RandomBits {
                 applied: self.f32x3(),
                 wheel_speeds: self.f32x3(),
                 state_flags: self.next_u32() as u16,
-                counters: LinkCounters {
-                    crc_errors: self.next_u32(),
-                    decode_errors: self.next_u32(),
-                    rejected_poses: self.next_u32(),
-                    stale_poses: self.next_u32(),
-                    dropped_bytes: self.next_u32(),
-                },
+                counters: self.counters(),
                 step_cost: self.next_u32(),
+            }),
+            3 => {
+                let reason = AckReason::ALL[self.below(AckReason::ALL.len())];
+                BoardMessage::SessionReply {
+                    host_nonce: self.next_u64(),
+                    boot_nonce: self.next_u64(),
+                    accepted: reason == AckReason::Ok,
+                    reason,
+                    state_flags: self.next_u32() as u16,
+                }
+            }
+            4 => BoardMessage::StatusReport(BoardStatus {
+                seq: self.next_u32(),
+                board_time_us: self.next_u64(),
+                state_flags: self.next_u32() as u16,
+                session_nonce: self.next_u64(),
+                boot_nonce: self.next_u64(),
+                sessions: self.next_u32(),
+                counters: self.counters(),
+                last_safety_event: match self.below(3) {
+                    0 => None,
+                    k => Some(SafetyEvent {
+                        kind: if k == 1 {
+                            SafetyEventKind::ZeroCommand
+                        } else {
+                            SafetyEventKind::Disarm
+                        },
+                        since_valid_us: self.next_u32(),
+                    }),
+                },
             }),
             1 => BoardMessage::HeartbeatEcho {
                 seq: self.next_u32(),

@@ -20,6 +20,10 @@ pub enum MessageType {
     Pose = 0x01,
     /// Host → board: `Heartbeat { seq, host_time_us }`.
     Heartbeat = 0x02,
+    /// Host → board: `Hello { host_nonce, virtual_time }`, the session handshake.
+    Hello = 0x03,
+    /// Host → board: `StatusRequest { seq }`.
+    StatusRequest = 0x04,
     /// Host → board: `Arm { cmd_seq }`.
     Arm = 0x10,
     /// Host → board: `Disarm { cmd_seq }`.
@@ -36,13 +40,19 @@ pub enum MessageType {
     HeartbeatEcho = 0x82,
     /// Board → host: `Ack { … }`.
     Ack = 0x83,
+    /// Board → host: `SessionReply { … }`, the answer to `Hello`.
+    SessionReply = 0x84,
+    /// Board → host: [`BoardStatus`], the answer to `StatusRequest`.
+    StatusReport = 0x85,
 }
 
 impl MessageType {
     /// All types, host → board first.
-    pub const ALL: [MessageType; 10] = [
+    pub const ALL: [MessageType; 14] = [
         Self::Pose,
         Self::Heartbeat,
+        Self::Hello,
+        Self::StatusRequest,
         Self::Arm,
         Self::Disarm,
         Self::StartTrajectory,
@@ -51,6 +61,8 @@ impl MessageType {
         Self::Telemetry,
         Self::HeartbeatEcho,
         Self::Ack,
+        Self::SessionReply,
+        Self::StatusReport,
     ];
 
     /// The type of a wire code, if it is one.
@@ -58,6 +70,8 @@ impl MessageType {
         Some(match code {
             0x01 => Self::Pose,
             0x02 => Self::Heartbeat,
+            0x03 => Self::Hello,
+            0x04 => Self::StatusRequest,
             0x10 => Self::Arm,
             0x11 => Self::Disarm,
             0x12 => Self::StartTrajectory,
@@ -66,6 +80,8 @@ impl MessageType {
             0x81 => Self::Telemetry,
             0x82 => Self::HeartbeatEcho,
             0x83 => Self::Ack,
+            0x84 => Self::SessionReply,
+            0x85 => Self::StatusReport,
             _ => return None,
         })
     }
@@ -80,12 +96,16 @@ impl MessageType {
         match self {
             Self::Pose => POSE_BODY_LEN,
             Self::Heartbeat => 12,
+            Self::Hello => 9,
+            Self::StatusRequest => 4,
             Self::Arm | Self::Disarm | Self::Stop => 2,
             Self::StartTrajectory => START_TRAJECTORY_BODY_LEN,
             Self::SetConfig => SET_CONFIG_BODY_LEN,
             Self::Telemetry => TELEMETRY_BODY_LEN,
             Self::HeartbeatEcho => 14,
             Self::Ack => 4,
+            Self::SessionReply => 20,
+            Self::StatusReport => STATUS_REPORT_BODY_LEN,
         }
     }
 
@@ -111,7 +131,9 @@ pub const START_TRAJECTORY_BODY_LEN: usize = 61;
 /// Body length of [`MessageType::SetConfig`].
 pub const SET_CONFIG_BODY_LEN: usize = 77;
 /// Body length of [`MessageType::Telemetry`] (the largest message).
-pub const TELEMETRY_BODY_LEN: usize = 114;
+pub const TELEMETRY_BODY_LEN: usize = 118;
+/// Body length of [`MessageType::StatusReport`].
+pub const STATUS_REPORT_BODY_LEN: usize = 63;
 
 /// One motion-capture sample sent by the host (host → board, type `0x01`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -306,6 +328,49 @@ pub struct LinkCounters {
     /// Received bytes discarded outside verified frames
     /// ([`DecoderCounters::dropped_bytes`](super::DecoderCounters)).
     pub dropped_bytes: u32,
+    /// Board → host frames not sent because the transmit ring was full (the link is slower
+    /// than what the board had to send).
+    pub tx_dropped: u32,
+}
+
+/// The kind of the last safety event (the board zeroed its command or disarmed on its own).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SafetyEventKind {
+    /// Zero command (link silence for 50 ms, or an occlusion longer than 100 ms).
+    ZeroCommand,
+    /// Disarmed (150 ms without a measured pose).
+    Disarm,
+}
+
+/// A safety event: what the board did, and how long after the last measured pose (µs, on
+/// its safety clock; `u32::MAX` when it had none).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct SafetyEvent {
+    /// What happened.
+    pub kind: SafetyEventKind,
+    /// Time since the last measured pose when it happened, µs.
+    pub since_valid_us: u32,
+}
+
+/// The board's answer to `StatusRequest` (type `0x85`): how it is, without changing anything.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BoardStatus {
+    /// `seq` of the request answered.
+    pub seq: u32,
+    /// Board clock, µs since reset.
+    pub board_time_us: u64,
+    /// [`state_flags`] bits.
+    pub state_flags: u16,
+    /// `host_nonce` of the current session, 0 when none was opened since reset.
+    pub session_nonce: u64,
+    /// This boot's nonce (see `SessionReply`).
+    pub boot_nonce: u64,
+    /// Sessions opened since reset.
+    pub sessions: u32,
+    /// The link counters since reset.
+    pub counters: LinkCounters,
+    /// The last safety event since reset, if any.
+    pub last_safety_event: Option<SafetyEvent>,
 }
 
 /// One control step's report (board → host, type `0x81`).
@@ -345,7 +410,7 @@ pub struct Telemetry {
 pub enum AckReason {
     /// Accepted (0).
     Ok = 0,
-    /// The frame's protocol version is not [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION) (2).
+    /// The frame's protocol version is not [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION) (3).
     BadVersion = 1,
     /// Unknown message type (2).
     UnknownType = 2,
@@ -371,11 +436,18 @@ pub enum AckReason {
     Fault = 12,
     /// `Arm` refused: no valid pose within the link timeout (13).
     LinkDown = 13,
+    /// A command before any session was opened with `Hello` (14).
+    NoSession = 14,
+    /// `Hello` refused: the board is armed under another session (15).
+    SessionBusy = 15,
+    /// A different command reused the `cmd_seq` of the last one (16): refused, never
+    /// answered with the old command's acknowledgement.
+    CmdSeqReused = 16,
 }
 
 impl AckReason {
     /// All reasons in code order.
-    pub const ALL: [AckReason; 14] = [
+    pub const ALL: [AckReason; 17] = [
         Self::Ok,
         Self::BadVersion,
         Self::UnknownType,
@@ -390,6 +462,9 @@ impl AckReason {
         Self::NotRunning,
         Self::Fault,
         Self::LinkDown,
+        Self::NoSession,
+        Self::SessionBusy,
+        Self::CmdSeqReused,
     ];
 
     /// The reason of a wire code, if defined.
@@ -431,6 +506,9 @@ impl core::fmt::Display for AckReason {
             Self::NotRunning => "no trajectory running",
             Self::Fault => "board in fault state",
             Self::LinkDown => "no valid pose recently",
+            Self::NoSession => "no session (send Hello first)",
+            Self::SessionBusy => "armed under another session",
+            Self::CmdSeqReused => "cmd_seq reused by a different command",
         })
     }
 }
@@ -450,6 +528,24 @@ pub enum HostMessage {
         seq: u32,
         /// The host's clock when it sent the heartbeat, µs (pose time base).
         host_time_us: u64,
+    },
+    /// Opens a session (answered by `BoardMessage::SessionReply`). Accepted while the board
+    /// is disarmed (it then forgets the previous session's pose gate and command history), or
+    /// when `host_nonce` is the current session's (a repeated `Hello`); refused while armed
+    /// under another session. Commands need a session.
+    Hello {
+        /// A random number the host draws for the session (not 0).
+        host_nonce: u64,
+        /// The host's timestamps are a simulation's time, not real time (a lockstep run):
+        /// an emulated board then judges the link rules on them alone (see the supervisor's
+        /// `SafetyClock::HostTime`). A real board ignores it: its own timer is the only clock
+        /// it trusts.
+        virtual_time: bool,
+    },
+    /// Asks the board how it is (answered by `BoardMessage::StatusReport`); changes nothing.
+    StatusRequest {
+        /// Echoed back.
+        seq: u32,
     },
     /// Arm the board (motors enabled, zero command until a trajectory runs).
     Arm {
@@ -493,6 +589,21 @@ pub enum HostMessage {
 pub enum BoardMessage {
     /// Report of one control step.
     Telemetry(Telemetry),
+    /// Answer to `Hello`: whether a session with `host_nonce` is now the board's.
+    SessionReply {
+        /// The `host_nonce` of the `Hello` answered.
+        host_nonce: u64,
+        /// A number the board draws once per boot: a host sees a reboot as a new one.
+        boot_nonce: u64,
+        /// True exactly when `reason` is [`AckReason::Ok`].
+        accepted: bool,
+        /// Why refused ([`AckReason::SessionBusy`]).
+        reason: AckReason,
+        /// [`state_flags`] bits.
+        state_flags: u16,
+    },
+    /// Answer to `StatusRequest`.
+    StatusReport(BoardStatus),
     /// Answer to a heartbeat.
     HeartbeatEcho {
         /// `seq` of the heartbeat answered.
@@ -519,6 +630,8 @@ impl HostMessage {
         match self {
             Self::Pose(_) => MessageType::Pose,
             Self::Heartbeat { .. } => MessageType::Heartbeat,
+            Self::Hello { .. } => MessageType::Hello,
+            Self::StatusRequest { .. } => MessageType::StatusRequest,
             Self::Arm { .. } => MessageType::Arm,
             Self::Disarm { .. } => MessageType::Disarm,
             Self::StartTrajectory { .. } => MessageType::StartTrajectory,
@@ -527,7 +640,7 @@ impl HostMessage {
         }
     }
 
-    /// `cmd_seq` of a command (None for `Pose` and `Heartbeat`).
+    /// `cmd_seq` of a command (None for `Pose`, `Heartbeat`, `Hello` and `StatusRequest`).
     pub const fn cmd_seq(&self) -> Option<u16> {
         match self {
             Self::Arm { cmd_seq }
@@ -535,7 +648,10 @@ impl HostMessage {
             | Self::Stop { cmd_seq }
             | Self::StartTrajectory { cmd_seq, .. }
             | Self::SetConfig { cmd_seq, .. } => Some(*cmd_seq),
-            Self::Pose(_) | Self::Heartbeat { .. } => None,
+            Self::Pose(_)
+            | Self::Heartbeat { .. }
+            | Self::Hello { .. }
+            | Self::StatusRequest { .. } => None,
         }
     }
 }
@@ -547,6 +663,8 @@ impl BoardMessage {
             Self::Telemetry(_) => MessageType::Telemetry,
             Self::HeartbeatEcho { .. } => MessageType::HeartbeatEcho,
             Self::Ack { .. } => MessageType::Ack,
+            Self::SessionReply { .. } => MessageType::SessionReply,
+            Self::StatusReport(_) => MessageType::StatusReport,
         }
     }
 }
@@ -662,6 +780,18 @@ impl<'a> Writer<'a> {
     fn bool(&mut self, v: bool) {
         self.u8(u8::from(v));
     }
+    fn counters(&mut self, c: &LinkCounters) {
+        for v in [
+            c.crc_errors,
+            c.decode_errors,
+            c.rejected_poses,
+            c.stale_poses,
+            c.dropped_bytes,
+            c.tx_dropped,
+        ] {
+            self.u32(v);
+        }
+    }
 
     /// Bytes written, or None if the buffer was too small.
     pub(super) fn finish(&self) -> Option<usize> {
@@ -722,6 +852,16 @@ impl<'a> Reader<'a> {
     fn bool(&mut self) -> Result<bool, ProtocolError> {
         Ok(self.code(2)? == 1)
     }
+    fn counters(&mut self) -> LinkCounters {
+        LinkCounters {
+            crc_errors: self.u32(),
+            decode_errors: self.u32(),
+            rejected_poses: self.u32(),
+            stale_poses: self.u32(),
+            dropped_bytes: self.u32(),
+            tx_dropped: self.u32(),
+        }
+    }
     /// An `f32` slot that must hold all-zero bits (unused parameter).
     fn zero_f32(&mut self) -> Result<(), ProtocolError> {
         let at = self.pos;
@@ -753,6 +893,9 @@ const TRAJ_LISSAJOUS: u8 = 2;
 const TRAJ_CONSTANT: u8 = 3;
 const HEADING_FIXED: u8 = 0;
 const HEADING_TANGENT: u8 = 1;
+const SAFETY_NONE: u8 = 0;
+const SAFETY_ZERO_COMMAND: u8 = 1;
+const SAFETY_DISARM: u8 = 2;
 
 pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
     match m {
@@ -768,6 +911,14 @@ pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
             w.u32(*seq);
             w.u64(*host_time_us);
         }
+        HostMessage::Hello {
+            host_nonce,
+            virtual_time,
+        } => {
+            w.u64(*host_nonce);
+            w.bool(*virtual_time);
+        }
+        HostMessage::StatusRequest { seq } => w.u32(*seq),
         HostMessage::Arm { cmd_seq }
         | HostMessage::Disarm { cmd_seq }
         | HostMessage::Stop { cmd_seq } => w.u16(*cmd_seq),
@@ -847,12 +998,42 @@ pub(super) fn write_board_body(m: &BoardMessage, w: &mut Writer<'_>) {
             w.f32x3(&t.applied);
             w.f32x3(&t.wheel_speeds);
             w.u16(t.state_flags);
-            w.u32(t.counters.crc_errors);
-            w.u32(t.counters.decode_errors);
-            w.u32(t.counters.rejected_poses);
-            w.u32(t.counters.stale_poses);
-            w.u32(t.counters.dropped_bytes);
+            w.counters(&t.counters);
             w.u32(t.step_cost);
+        }
+        BoardMessage::SessionReply {
+            host_nonce,
+            boot_nonce,
+            accepted,
+            reason,
+            state_flags,
+        } => {
+            w.u64(*host_nonce);
+            w.u64(*boot_nonce);
+            w.bool(*accepted);
+            w.u8(reason.code());
+            w.u16(*state_flags);
+        }
+        BoardMessage::StatusReport(st) => {
+            w.u32(st.seq);
+            w.u64(st.board_time_us);
+            w.u16(st.state_flags);
+            w.u64(st.session_nonce);
+            w.u64(st.boot_nonce);
+            w.u32(st.sessions);
+            w.counters(&st.counters);
+            let (kind, since) = match st.last_safety_event {
+                None => (SAFETY_NONE, 0),
+                Some(e) => (
+                    match e.kind {
+                        SafetyEventKind::ZeroCommand => SAFETY_ZERO_COMMAND,
+                        SafetyEventKind::Disarm => SAFETY_DISARM,
+                    },
+                    e.since_valid_us,
+                ),
+            };
+            w.u8(kind);
+            w.u32(since);
         }
         BoardMessage::HeartbeatEcho {
             seq,
@@ -913,6 +1094,11 @@ pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, Prot
             seq: r.u32(),
             host_time_us: r.u64(),
         },
+        MessageType::Hello => HostMessage::Hello {
+            host_nonce: r.u64(),
+            virtual_time: r.bool()?,
+        },
+        MessageType::StatusRequest => HostMessage::StatusRequest { seq: r.u32() },
         MessageType::Arm => HostMessage::Arm { cmd_seq: r.u16() },
         MessageType::Disarm => HostMessage::Disarm { cmd_seq: r.u16() },
         MessageType::Stop => HostMessage::Stop { cmd_seq: r.u16() },
@@ -943,7 +1129,11 @@ pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, Prot
                 telemetry_divider: r.u8(),
             },
         },
-        MessageType::Telemetry | MessageType::HeartbeatEcho | MessageType::Ack => {
+        MessageType::Telemetry
+        | MessageType::HeartbeatEcho
+        | MessageType::Ack
+        | MessageType::SessionReply
+        | MessageType::StatusReport => {
             return Err(ProtocolError::UnknownType { message_type: code })
         }
     };
@@ -1042,15 +1232,57 @@ pub(super) fn parse_board_body(code: u8, body: &[u8]) -> Result<BoardMessage, Pr
             applied: r.f32x3(),
             wheel_speeds: r.f32x3(),
             state_flags: r.u16(),
-            counters: LinkCounters {
-                crc_errors: r.u32(),
-                decode_errors: r.u32(),
-                rejected_poses: r.u32(),
-                stale_poses: r.u32(),
-                dropped_bytes: r.u32(),
-            },
+            counters: r.counters(),
             step_cost: r.u32(),
         }),
+        MessageType::SessionReply => {
+            let host_nonce = r.u64();
+            let boot_nonce = r.u64();
+            let accepted = r.bool()?;
+            let at = r.pos;
+            let reason = AckReason::from_code(r.u8()).ok_or(r.bad_field(at))?;
+            BoardMessage::SessionReply {
+                host_nonce,
+                boot_nonce,
+                accepted,
+                reason,
+                state_flags: r.u16(),
+            }
+        }
+        MessageType::StatusReport => {
+            let seq = r.u32();
+            let board_time_us = r.u64();
+            let state_flags = r.u16();
+            let session_nonce = r.u64();
+            let boot_nonce = r.u64();
+            let sessions = r.u32();
+            let counters = r.counters();
+            let at = r.pos;
+            let kind = r.code(SAFETY_DISARM + 1)?;
+            let since_valid_us = r.u32();
+            let last_safety_event = match kind {
+                SAFETY_NONE if since_valid_us == 0 => None,
+                SAFETY_NONE => return Err(r.bad_field(at + 1)),
+                SAFETY_ZERO_COMMAND => Some(SafetyEvent {
+                    kind: SafetyEventKind::ZeroCommand,
+                    since_valid_us,
+                }),
+                _ => Some(SafetyEvent {
+                    kind: SafetyEventKind::Disarm,
+                    since_valid_us,
+                }),
+            };
+            BoardMessage::StatusReport(BoardStatus {
+                seq,
+                board_time_us,
+                state_flags,
+                session_nonce,
+                boot_nonce,
+                sessions,
+                counters,
+                last_safety_event,
+            })
+        }
         MessageType::HeartbeatEcho => BoardMessage::HeartbeatEcho {
             seq: r.u32(),
             board_time_us: r.u64(),

@@ -12,7 +12,7 @@
 //!
 //! | field | bytes | meaning |
 //! |---|---|---|
-//! | version | 1 | [`PROTOCOL_VERSION`] = 2 |
+//! | version | 1 | [`PROTOCOL_VERSION`] = 3 |
 //! | type | 1 | [`MessageType`] code; host → board `< 0x80`, board → host `≥ 0x80` |
 //! | body | fixed per type | little-endian fields, tables below |
 //! | crc | 4 | CRC-32/ISO-HDLC of version, type and body, little-endian |
@@ -40,14 +40,18 @@
 //! |---|---|---|---|---|---|---|
 //! | Pose | `0x01` | host → board | 25 | 31 | 33 | no (telemetry answers) |
 //! | Heartbeat | `0x02` | host → board | 12 | 18 | 20 | HeartbeatEcho |
+//! | Hello | `0x03` | host → board | 9 | 15 | 17 | SessionReply |
+//! | StatusRequest | `0x04` | host → board | 4 | 10 | 12 | StatusReport |
 //! | Arm | `0x10` | host → board | 2 | 8 | 10 | Ack |
 //! | Disarm | `0x11` | host → board | 2 | 8 | 10 | Ack |
 //! | StartTrajectory | `0x12` | host → board | 61 | 67 | 69 | Ack |
 //! | Stop | `0x13` | host → board | 2 | 8 | 10 | Ack |
 //! | SetConfig | `0x14` | host → board | 77 | 83 | 85 | Ack |
-//! | Telemetry | `0x81` | board → host | 114 | 120 | 122 | — |
+//! | Telemetry | `0x81` | board → host | 118 | 124 | 126 | — |
 //! | HeartbeatEcho | `0x82` | board → host | 14 | 20 | 22 | — |
 //! | Ack | `0x83` | board → host | 4 | 10 | 12 | — |
+//! | SessionReply | `0x84` | board → host | 20 | 26 | 28 | — |
+//! | StatusReport | `0x85` | board → host | 63 | 69 | 71 | — |
 //!
 //! Body layouts (offsets in the body, i.e. payload offset − 2; all little-endian; `f32` is
 //! IEEE 754 binary32 bits; `bool` is one byte 0 or 1):
@@ -77,14 +81,36 @@
 //! **Telemetry** ([`Telemetry`]): 0 `pose_seq` u32 · 4 `step` u32 · 8 `board_time_us` u64 ·
 //! 16 `estimate` · 28 `predicted_disturbance` · 40 `command_unsaturated` · 52 `command` ·
 //! 64 `applied` · 76 `wheel_speeds` (each 3 × f32) · 88 `state_flags` u16 ([`state_flags`]) ·
-//! 90 `crc_errors` · 94 `decode_errors` · 98 `rejected_poses` · 102 `stale_poses` ·
-//! 106 `dropped_bytes` · 110 `step_cost` (each u32). A board's safety report (a telemetry frame
+//! 90 `counters` ([`LinkCounters`]: `crc_errors` · `decode_errors` · `rejected_poses` ·
+//! `stale_poses` · `dropped_bytes` · `tx_dropped`, each u32) · 114 `step_cost` u32. A board's safety report (a telemetry frame
 //! it sends on its own when it zeroes the command or disarms) sets
 //! [`state_flags::SAFETY_REPORT`]; its `step_cost` is then the µs since the last valid pose.
 //!
 //! **HeartbeatEcho**: 0 `seq` u32 · 4 `board_time_us` u64 · 12 `state_flags` u16.
 //!
 //! **Ack**: 0 `cmd_seq` u16 · 2 `accepted` bool · 3 `reason` u8 ([`AckReason`] code).
+//!
+//! **Hello**: 0 `host_nonce` u64 · 8 `virtual_time` bool. **StatusRequest**: 0 `seq` u32.
+//!
+//! **SessionReply**: 0 `host_nonce` u64 · 8 `boot_nonce` u64 · 16 `accepted` bool · 17 `reason`
+//! u8 · 18 `state_flags` u16.
+//!
+//! **StatusReport** ([`BoardStatus`]): 0 `seq` u32 · 4 `board_time_us` u64 · 12 `state_flags`
+//! u16 · 14 `session_nonce` u64 (0 = none) · 22 `boot_nonce` u64 · 30 `sessions` u32 · 34
+//! `counters` (6 × u32, as in telemetry) · 58 `last_safety_kind` u8 (0 none, 1 zero command,
+//! 2 disarm) · 59 `since_valid_us` u32 (0 when none).
+//!
+//! # Sessions
+//!
+//! A host opens a session with `Hello { host_nonce, virtual_time }` (a random non-zero number
+//! of its own; `virtual_time` when its timestamps are a simulation's time, see the supervisor);
+//! the board answers `SessionReply` with its `boot_nonce` (drawn once per boot). The pose
+//! gate, the command history (de-duplication) and the configuration belong to the session: a
+//! new session forgets them, so a host that restarted (Ctrl-C, `kill -9`, a lost link) starts
+//! afresh. A new session is accepted only while the board is disarmed (a second host cannot
+//! take over a moving robot; if the old host is gone, the 150 ms rule disarms the board
+//! first); the current session's nonce is accepted again at any time. Every command but
+//! `Disarm` needs a session ([`AckReason::NoSession`]). `StatusRequest` changes nothing.
 //!
 //! # Decoding rules
 //!
@@ -109,7 +135,9 @@
 //! lost answer. Each received command is answered by exactly one
 //! `Ack { cmd_seq, accepted, reason }`; the board should remember the last `cmd_seq` and its
 //! ack, and answer a repeat of it with the same ack without executing it again (so a retried
-//! `Arm` is not refused as `AlreadyArmed`). A command frame that passes the CRC but fails to decode
+//! `Arm` is not refused as `AlreadyArmed`); a *different* command that reuses the last
+//! `cmd_seq` is refused with [`AckReason::CmdSeqReused`], never answered with the old ack (the
+//! board compares the payloads' CRC). A command frame that passes the CRC but fails to decode
 //! is refused with the reason [`AckReason::for_error`] (its `cmd_seq` is in
 //! [`Rejection::cmd_seq`]); a frame that fails COBS or CRC is never answered (nothing in it
 //! can be trusted): the host retries after a timeout. Poses are answered by telemetry, whose
@@ -118,7 +146,7 @@
 //! # Link budget (UART 8N1: 10 bits per byte)
 //!
 //! At 200 Hz the poses need 33 × 200 = 6.6 kB/s (57 % of 115200 baud). Telemetry after every
-//! step needs 122 × 200 = 24.4 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥ 460800
+//! step needs 126 × 200 = 25.2 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥ 460800
 //! baud for telemetry at every step, or [`BoardConfig::telemetry_divider`] ≥ 3 at 115200 baud.
 //! The emulator's serial port is not paced by the baud rate.
 //!
@@ -145,14 +173,16 @@ pub use frame::{
 };
 pub use message::{
     controller_code, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
-    HeadingSpec, HostMessage, LinkCounters, LissajousParams, MessageType, PoseSample, Telemetry,
-    TrajectoryKind, POSE_BODY_LEN, SET_CONFIG_BODY_LEN, START_TRAJECTORY_BODY_LEN,
-    TELEMETRY_BODY_LEN,
+    BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams, MessageType, PoseSample,
+    SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind, POSE_BODY_LEN, SET_CONFIG_BODY_LEN,
+    START_TRAJECTORY_BODY_LEN, STATUS_REPORT_BODY_LEN, TELEMETRY_BODY_LEN,
 };
-pub use validate::{validate_pose, PoseGate, PoseLimits, PoseRejection, PoseUse};
+pub use validate::{
+    validate_pose, PoseGate, PoseLimits, PoseRejection, PoseUse, MAX_SEQ_STEP, MAX_TIME_STEP_US,
+};
 
 /// Protocol version, first byte of every payload.
-pub const PROTOCOL_VERSION: u8 = 2;
+pub const PROTOCOL_VERSION: u8 = 3;
 /// Header bytes before the body: version and type.
 pub const HEADER_LEN: usize = 2;
 /// Smallest possible payload: header and CRC, empty body (no message is that short).

@@ -80,7 +80,7 @@ fn sample_config() -> BoardConfig {
 #[test]
 fn golden_vectors() {
     let vectors: [(HostMessage, &str, &str); 3] = [
-        (arm(0x1234), "021034125836f8df", "09021034125836f8df00"),
+        (arm(0x1234), "031034123d514467", "09031034123d51446700"),
         (
             HostMessage::Pose(PoseSample {
                 seq: 1,
@@ -90,16 +90,16 @@ fn golden_vectors() {
                 psi: 1.0,
                 valid: true,
             }),
-            "020101000000e8030000000000000000003f000080be0000803f01f6a3f7a1",
-            "04020101010103e8030101010101010101023f010380be0108803f01f6a3f7a100",
+            "030101000000e8030000000000000000003f000080be0000803f01b7b87bcf",
+            "04030101010103e8030101010101010101023f010380be0108803f01b7b87bcf00",
         ),
         (
             HostMessage::Heartbeat {
                 seq: 7,
                 host_time_us: 123_456_789,
             },
-            "02020700000015cd5b07000000008e04e969",
-            "0402020701010515cd5b07010101058e04e96900",
+            "03020700000015cd5b0700000000f8e5e6f4",
+            "0403020701010515cd5b0701010105f8e5e6f400",
         ),
     ];
     let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
@@ -113,8 +113,8 @@ fn golden_vectors() {
         accepted: false,
         reason: AckReason::DelayTooLong,
     };
-    assert_eq!(hex(&board_payload(&ack)), "028307000009f74a47ee");
-    assert_eq!(hex(&board_frame(&ack)), "04028307010609f74a47ee00");
+    assert_eq!(hex(&board_payload(&ack)), "03830700000952991b25");
+    assert_eq!(hex(&board_frame(&ack)), "0403830701060952991b2500");
 }
 
 #[test]
@@ -122,15 +122,20 @@ fn sizes_match_the_reference_table() {
     let expected = [
         (MessageType::Pose, 25),
         (MessageType::Heartbeat, 12),
+        (MessageType::Hello, 9),
+        (MessageType::StatusRequest, 4),
         (MessageType::Arm, 2),
         (MessageType::Disarm, 2),
         (MessageType::StartTrajectory, 61),
         (MessageType::Stop, 2),
         (MessageType::SetConfig, 77),
-        (MessageType::Telemetry, 114),
+        (MessageType::Telemetry, 118),
         (MessageType::HeartbeatEcho, 14),
         (MessageType::Ack, 4),
+        (MessageType::SessionReply, 20),
+        (MessageType::StatusReport, 63),
     ];
+    assert_eq!(expected.len(), MessageType::ALL.len());
     for (t, len) in expected {
         assert_eq!(t.body_len(), len, "{t:?}");
         assert_eq!(MessageType::from_code(t.code()), Some(t));
@@ -179,6 +184,7 @@ fn documented_offsets() {
             rejected_poses: 13,
             stale_poses: 14,
             dropped_bytes: 15,
+            tx_dropped: 16,
         },
         step_cost: 0xAABB_CCDD,
     };
@@ -188,10 +194,10 @@ fn documented_offsets() {
     assert_eq!(&body[16..20], &1.0f32.to_le_bytes());
     assert_eq!(&body[84..88], &(-1.5f32).to_le_bytes());
     assert_eq!(&body[88..90], &(0b101u16).to_le_bytes());
-    for (i, v) in [11u32, 12, 13, 14, 15].iter().enumerate() {
+    for (i, v) in [11u32, 12, 13, 14, 15, 16].iter().enumerate() {
         assert_eq!(&body[90 + 4 * i..94 + 4 * i], &v.to_le_bytes());
     }
-    assert_eq!(&body[110..114], &0xAABB_CCDDu32.to_le_bytes());
+    assert_eq!(&body[114..118], &0xAABB_CCDDu32.to_le_bytes());
 
     let c = sample_config();
     let p = host_payload(&HostMessage::SetConfig {
@@ -341,7 +347,7 @@ fn each_error_kind_is_reported_and_counted() {
         reason: AckReason::Ok,
     });
     let mut p = ack.clone();
-    p[2 + 3] = 14;
+    p[2 + 3] = AckReason::ALL.len() as u8;
     assert_eq!(
         decode_board(&with_crc(p)),
         Err(ProtocolError::BadField {

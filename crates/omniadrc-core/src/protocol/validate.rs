@@ -42,7 +42,18 @@ pub enum PoseRejection {
     NonFinite,
     /// x, y or ψ outside the [`PoseLimits`].
     OutOfRange,
+    /// `seq` more than [`MAX_SEQ_STEP`] past the last used sample, or `host_time_us` more
+    /// than [`MAX_TIME_STEP_US`] past it: no host of this session sent it (a corrupted or
+    /// forged frame), and taking it would make every later sample look older.
+    Implausible,
 }
+
+/// Largest accepted step of `seq` over the last used sample: 65,536 samples, 5.5 minutes at
+/// 200 Hz. A larger step is [`PoseRejection::Implausible`].
+pub const MAX_SEQ_STEP: u32 = 1 << 16;
+/// Largest accepted step of `host_time_us` over the last used sample, µs (60 s). A host that
+/// pauses longer than this (the board has long disarmed) opens a new session.
+pub const MAX_TIME_STEP_US: u64 = 60_000_000;
 
 impl PoseRejection {
     /// True for [`Duplicate`](Self::Duplicate) and [`Older`](Self::Older) (counted as
@@ -59,6 +70,7 @@ impl core::fmt::Display for PoseRejection {
             Self::Older => "pose sample older than the last one used",
             Self::NonFinite => "non-finite pose field",
             Self::OutOfRange => "pose field out of range",
+            Self::Implausible => "pose sequence number or time implausibly far ahead",
         })
     }
 }
@@ -91,11 +103,13 @@ pub fn validate_pose(pose: &PoseSample, limits: &PoseLimits) -> Result<PoseUse, 
     Ok(PoseUse::Measured)
 }
 
-/// The board's pose gate: ordering (strictly increasing `seq`, non-decreasing `host_time_us`)
-/// plus [`validate_pose`]. Only accepted samples (measured or occluded) advance the gate, so a
+/// The board's pose gate: ordering (strictly increasing `seq`, non-decreasing `host_time_us`),
+/// plausibility (`seq` at most [`MAX_SEQ_STEP`] and time at most [`MAX_TIME_STEP_US`] ahead of
+/// the last used sample, so one absurd frame, `seq` near 2³² say, cannot lock the gate), plus
+/// [`validate_pose`]. Only accepted samples (measured or occluded) advance the gate, so a
 /// rejected sample cannot block the next good one. Sequence numbers do not wrap (2³² samples
 /// at 200 Hz is 248 days); a host that restarts its numbering needs the gate [`reset`]
-/// (the firmware resets it on `Arm`).
+/// (the board's supervisor resets it on `Hello` and on `Arm`).
 ///
 /// [`reset`]: PoseGate::reset
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -130,6 +144,9 @@ impl PoseGate {
             if pose.seq < seq || pose.host_time_us < time {
                 return Err(PoseRejection::Older);
             }
+            if pose.seq - seq > MAX_SEQ_STEP || pose.host_time_us - time > MAX_TIME_STEP_US {
+                return Err(PoseRejection::Implausible);
+            }
         }
         let used = validate_pose(pose, &self.limits)?;
         self.last = Some((pose.seq, pose.host_time_us));
@@ -151,6 +168,51 @@ mod tests {
             psi,
             valid,
         }
+    }
+
+    #[test]
+    fn an_absurd_seq_or_time_is_implausible_and_does_not_lock_the_gate() {
+        let mut g = PoseGate::new(PoseLimits::DEFAULT);
+        assert_eq!(
+            g.check(&pose(10, 1_000, 0.0, 0.0, 0.0, true)),
+            Ok(PoseUse::Measured)
+        );
+        assert_eq!(
+            g.check(&pose(0xFFFF_FFFE, 2_000, 0.0, 0.0, 0.0, true)),
+            Err(PoseRejection::Implausible)
+        );
+        assert_eq!(
+            g.check(&pose(11, u64::MAX - 1, 0.0, 0.0, 0.0, true)),
+            Err(PoseRejection::Implausible)
+        );
+        assert!(!PoseRejection::Implausible.is_stale());
+        // the real host's next samples still pass, right at the limits too
+        assert_eq!(
+            g.check(&pose(11, 6_000, 0.0, 0.0, 0.0, true)),
+            Ok(PoseUse::Measured)
+        );
+        assert_eq!(
+            g.check(&pose(
+                11 + MAX_SEQ_STEP,
+                6_000 + MAX_TIME_STEP_US,
+                0.0,
+                0.0,
+                0.0,
+                true
+            )),
+            Ok(PoseUse::Measured)
+        );
+        assert_eq!(
+            g.check(&pose(
+                12 + 2 * MAX_SEQ_STEP,
+                7_000 + MAX_TIME_STEP_US,
+                0.0,
+                0.0,
+                0.0,
+                true
+            )),
+            Err(PoseRejection::Implausible)
+        );
     }
 
     #[test]

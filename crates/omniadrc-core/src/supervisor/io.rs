@@ -11,16 +11,20 @@ pub enum SafetyClock {
     BoardTimer,
     /// The emulator: the host's clock. It reads the newest `host_time_us` that the host sent,
     /// in a pose accepted by the pose gate or in a heartbeat (the host's time-only frame), and
-    /// it never goes back while a session lasts. It does not advance on its own, so a lockstep
-    /// run (whose timestamps are the simulated robot's time) gives the same result however
-    /// slowly the host or QEMU runs: a stalled host stalls the board's time with it. During a
-    /// blackout the host keeps sending heartbeats (never a pose), so the 50 / 150 ms rules
-    /// fire on its time as they would on the real board's timer.
+    /// never goes back while a session lasts. Between two frames it depends on the session
+    /// (`Hello`'s `virtual_time`):
     ///
-    /// One rule on QEMU's own clock backs it up: a host silent (no pose, no heartbeat) for
-    /// [`HOST_SILENCE_BACKSTOP_US`](super::HOST_SILENCE_BACKSTOP_US) of QEMU's virtual
-    /// time is taken as gone, and the clock then runs on QEMU's time from the newest frame, so
-    /// an emulated board whose host was killed still disarms.
+    /// - **virtual time** (a lockstep run, whose timestamps are the simulated robot's time):
+    ///   the clock does not advance on its own, so the run gives the same result however
+    ///   slowly the host or QEMU runs (a stalled host stalls the board's time with it). During
+    ///   a blackout the host keeps sending heartbeats (never a pose), so the 50 / 150 ms rules
+    ///   fire on its time exactly as they would on the real board's timer. One rule on QEMU's
+    ///   clock backs it up: a host silent (no pose, no heartbeat) for
+    ///   [`HOST_SILENCE_BACKSTOP_US`](super::HOST_SILENCE_BACKSTOP_US) is taken as gone, and
+    ///   the clock runs on QEMU's time from the newest frame.
+    /// - **real time** (live sources, and before any session): the clock runs on by QEMU's
+    ///   time since the newest frame, as a real board's timer would, so a host that dies is
+    ///   judged by the same 50 / 150 ms as on the Discovery.
     HostTime,
 }
 
@@ -124,4 +128,7 @@ pub trait BoardIo: Clock + Motors + LinkOut {
     fn fault(&self) -> Option<BoardFault>;
     /// `true` when the last reset was caused by the independent watchdog.
     fn reset_by_watchdog(&self) -> bool;
+    /// A number drawn once per boot (hardware random generator on the chip), reported in
+    /// `SessionReply` and `StatusReport` so that a host sees a reboot. Called once, at start.
+    fn boot_nonce(&mut self) -> u64;
 }

@@ -95,9 +95,10 @@ pub use io::{
 use crate::angle::Pose;
 use crate::controller::{ControlOutput, TrackingController, BOARD_DELAY_CAPACITY};
 use crate::protocol::{
-    encode_board, state_flags, AckReason, BoardConfig, BoardMessage, HostMessage, LinkCounters,
-    PayloadDecoder, PoseGate, PoseLimits, PoseSample, PoseUse, Rejection, Telemetry,
-    TrajectoryKind, MAX_FRAME,
+    crc, encode_board, encode_host_payload, state_flags, AckReason, BoardConfig, BoardMessage,
+    BoardStatus, HostMessage, LinkCounters, PayloadDecoder, PoseGate, PoseLimits, PoseSample,
+    PoseUse, Rejection, SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind, MAX_FRAME,
+    MAX_PAYLOAD,
 };
 use crate::reference::Reference;
 use crate::wheel_speed::{WheelSpeedGains, WheelSpeedLoop};
@@ -130,12 +131,13 @@ pub const DISARM_AFTER_US: u64 = 150_000;
 /// once per SysTick period (1 ms), so acting 2 ms early leaves 1 ms for a late wake-up (an
 /// interrupt handler, QEMU's host timer) and the board is stopped *within* 50 / 150 ms.
 pub const RULE_LEAD_US: u64 = 2_000;
-/// [`SafetyClock::HostTime`] (the emulator): a host that sent no pose and no heartbeat for
-/// this long on QEMU's clock (µs) is taken as gone; the safety clock then runs on QEMU's time
-/// from the newest frame, so the disarm rule fires at once. Long against any stall of a loaded
-/// host (a lockstep run must not depend on host speed), short enough that an emulated board
-/// whose host was killed disarms within about a second.
-pub const HOST_SILENCE_BACKSTOP_US: u64 = 1_000_000;
+/// [`SafetyClock::HostTime`] (the emulator) in a virtual-time session: a host that sent no
+/// pose and no heartbeat for this long on QEMU's clock (µs) is taken as gone; the safety clock
+/// then runs on QEMU's time from the newest frame, so the disarm rule fires at once. Long
+/// against any stall of a loaded machine (a lockstep run must not depend on how fast anything
+/// runs: stalls of over a second were seen with two busy loops beside the tests), yet an
+/// emulated board whose lockstep host was killed still disarms.
+pub const HOST_SILENCE_BACKSTOP_US: u64 = 10_000_000;
 /// Lost pose frames replaced by prediction steps before a step, at most.
 pub const MAX_CATCH_UP_STEPS: u32 = 32;
 /// Heartbeat LED half period (µs of the board clock).
@@ -168,7 +170,19 @@ pub struct Supervisor {
     fault: Option<BoardFault>,
     watchdog_reset: bool,
     wheels: WheelSpeedLoop,
-    last_ack: Option<(u16, AckReason)>,
+    /// The last command: (`cmd_seq`, CRC-32 of its payload, the reason it was answered with).
+    last_ack: Option<(u16, u32, AckReason)>,
+    /// `host_nonce` of the current session.
+    session: Option<u64>,
+    /// [`SafetyClock::HostTime`]: the session's timestamps are a simulation's time (see
+    /// [`SafetyClock`]).
+    virtual_time: bool,
+    /// This boot's nonce.
+    boot_nonce: u64,
+    /// Sessions opened since reset.
+    sessions: u32,
+    /// The last safety event since reset.
+    last_safety: Option<SafetyEvent>,
     /// The safety clock's newest reading, µs.
     clock_us: u64,
     /// [`SafetyClock::HostTime`]: (the clock as the host last set it, board time of the frame
@@ -225,6 +239,11 @@ impl Supervisor {
             watchdog_reset: false,
             wheels: WheelSpeedLoop::new(WheelSpeedGains::open_loop(0.0)),
             last_ack: None,
+            session: None,
+            virtual_time: false,
+            boot_nonce: 0,
+            sessions: 0,
+            last_safety: None,
             clock_us: 0,
             anchor: None,
             last_pose_host_us: None,
@@ -246,6 +265,7 @@ impl Supervisor {
     pub fn start<B: BoardIo>(&mut self, board: &mut B) {
         self.fault = board.fault();
         self.watchdog_reset = board.reset_by_watchdog();
+        self.boot_nonce = board.boot_nonce();
         board.motors().set_enabled(false);
     }
 
@@ -305,22 +325,87 @@ impl Supervisor {
                 };
                 send(board, &echo);
             }
+            HostMessage::Hello {
+                host_nonce,
+                virtual_time,
+            } => self.on_hello(board, host_nonce, virtual_time),
+            HostMessage::StatusRequest { seq } => {
+                let report = BoardMessage::StatusReport(BoardStatus {
+                    seq,
+                    board_time_us: board.micros(),
+                    state_flags: self.flags::<B>(),
+                    session_nonce: self.session.unwrap_or(0),
+                    boot_nonce: self.boot_nonce,
+                    sessions: self.sessions,
+                    counters: self.counters(board),
+                    last_safety_event: self.last_safety,
+                });
+                send(board, &report);
+            }
             command => {
-                // Every other message is a command with a cmd_seq.
+                // Every other message is a command with a cmd_seq. A repeat (same cmd_seq,
+                // same content) is answered with the same ack and not executed again; another
+                // command that reuses the cmd_seq is refused.
                 let Some(cmd_seq) = command.cmd_seq() else {
                     return;
                 };
+                let digest = command_digest(&command);
                 let reason = match self.last_ack {
-                    Some((seq, reason)) if seq == cmd_seq => reason,
+                    Some((seq, d, reason)) if seq == cmd_seq && d == digest => reason,
+                    Some((seq, _, _)) if seq == cmd_seq => AckReason::CmdSeqReused,
                     _ => {
-                        let reason = self.execute(board, &command);
-                        self.last_ack = Some((cmd_seq, reason));
+                        let reason = if self.session.is_none()
+                            && !matches!(command, HostMessage::Disarm { .. })
+                        {
+                            AckReason::NoSession
+                        } else {
+                            self.execute(board, &command)
+                        };
+                        self.last_ack = Some((cmd_seq, digest, reason));
                         reason
                     }
                 };
                 send_ack(board, cmd_seq, reason);
             }
         }
+    }
+
+    /// `Hello`: a new session while disarmed (the previous session's pose gate, command
+    /// history, configuration and, on the host's clock, time base are forgotten), the current
+    /// one again (nothing changes), or a refusal while armed under another session.
+    fn on_hello<B: BoardIo>(&mut self, board: &mut B, host_nonce: u64, virtual_time: bool) {
+        let reason = if host_nonce == 0 {
+            AckReason::BadField
+        } else if self.session == Some(host_nonce) {
+            AckReason::Ok
+        } else if self.armed {
+            AckReason::SessionBusy
+        } else {
+            self.stop(board);
+            self.session = Some(host_nonce);
+            self.sessions = self.sessions.saturating_add(1);
+            self.gate.reset();
+            self.last_ack = None;
+            self.settings = None;
+            self.controller = None;
+            self.last_valid_us = None;
+            self.last_pose_us = None;
+            if B::SAFETY_CLOCK == SafetyClock::HostTime {
+                self.anchor = None;
+                self.last_pose_host_us = None;
+                self.clock_us = 0;
+                self.virtual_time = virtual_time;
+            }
+            AckReason::Ok
+        };
+        let reply = BoardMessage::SessionReply {
+            host_nonce,
+            boot_nonce: self.boot_nonce,
+            accepted: reason == AckReason::Ok,
+            reason,
+            state_flags: self.flags::<B>(),
+        };
+        send(board, &reply);
     }
 
     fn on_rejection<B: BoardIo>(&mut self, board: &mut B, rejection: Rejection) {
@@ -386,7 +471,10 @@ impl Supervisor {
                     Err(reason) => reason,
                 }
             }
-            HostMessage::Pose(_) | HostMessage::Heartbeat { .. } => AckReason::Ok,
+            HostMessage::Pose(_)
+            | HostMessage::Heartbeat { .. }
+            | HostMessage::Hello { .. }
+            | HostMessage::StatusRequest { .. } => AckReason::Ok,
         }
     }
 
@@ -452,16 +540,17 @@ impl Supervisor {
             .map(|at| self.clock_us.saturating_sub(at))
     }
 
-    /// The safety clock now (µs): SysTick, or the host's time as its frames last set it, run
-    /// on by QEMU's time once the host has been silent for [`HOST_SILENCE_BACKSTOP_US`] (see
-    /// [`SafetyClock`]).
+    /// The safety clock now (µs): SysTick; or the host's time as its frames last set it,
+    /// run on by the board's timer since that frame (real-time session) or, in a
+    /// virtual-time session, only once the host has been silent for
+    /// [`HOST_SILENCE_BACKSTOP_US`] (see [`SafetyClock`]).
     fn read_clock<B: BoardIo>(&self, board: &B) -> u64 {
         match (B::SAFETY_CLOCK, self.anchor) {
             (SafetyClock::BoardTimer, _) => board.micros(),
             (SafetyClock::HostTime, Some((host_us, at))) => {
                 let silent = board.micros().saturating_sub(at);
-                if silent >= HOST_SILENCE_BACKSTOP_US {
-                    host_us.saturating_add(silent)
+                if !self.virtual_time || silent >= HOST_SILENCE_BACKSTOP_US {
+                    self.clock_us.max(host_us.saturating_add(silent))
                 } else {
                     self.clock_us
                 }
@@ -521,6 +610,14 @@ impl Supervisor {
         t.step_cost = self
             .since_valid_us()
             .map_or(u32::MAX, |us| us.min(u64::from(u32::MAX)) as u32);
+        self.last_safety = Some(SafetyEvent {
+            kind: if self.armed {
+                SafetyEventKind::ZeroCommand
+            } else {
+                SafetyEventKind::Disarm
+            },
+            since_valid_us: t.step_cost,
+        });
         send(board, &BoardMessage::Telemetry(t));
     }
 
@@ -703,6 +800,7 @@ impl Supervisor {
                 .wrapping_add(uart.rx_dropped)
                 .wrapping_add(uart.rx_framing)
                 .wrapping_add(uart.rx_overruns),
+            tx_dropped: uart.tx_dropped,
         }
     }
 
@@ -812,6 +910,18 @@ fn send<B: BoardIo>(board: &mut B, message: &BoardMessage) {
     let mut frame = [0u8; MAX_FRAME];
     if let Ok(n) = encode_board(message, &mut frame) {
         board.link_write(&frame[..n]);
+    }
+}
+
+/// The CRC-32 of a command's payload (version, type and body; the payload's own CRC field,
+/// which it is): what tells a repeated command from another one that reuses its `cmd_seq`.
+/// (A CRC over the whole payload would be the same constant for every frame: the CRC of a
+/// message followed by its CRC is the CRC's residue.)
+fn command_digest(command: &HostMessage) -> u32 {
+    let mut payload = [0u8; MAX_PAYLOAD];
+    match encode_host_payload(command, &mut payload) {
+        Ok(n) if n >= 4 => crc::crc32(&payload[..n - 4]),
+        _ => 0,
     }
 }
 

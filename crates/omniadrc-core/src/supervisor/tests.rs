@@ -97,6 +97,9 @@ impl<const HOST_TIME: bool> BoardIo for SimBoard<HOST_TIME> {
     fn reset_by_watchdog(&self) -> bool {
         false
     }
+    fn boot_nonce(&mut self) -> u64 {
+        0x5EED_0000_0000_0001
+    }
 }
 
 fn config() -> BoardConfig {
@@ -149,7 +152,43 @@ impl<const HOST_TIME: bool> Rig<HOST_TIME> {
             host_us: 1_000_000,
         };
         rig.sup.start(&mut rig.board);
+        assert_eq!(rig.hello(0xABCD), (true, AckReason::Ok));
         rig
+    }
+
+    /// `Hello` with `host_nonce`: (accepted, reason) of the board's reply.
+    fn hello(&mut self, host_nonce: u64) -> (bool, AckReason) {
+        let out = self.send(&HostMessage::Hello {
+            host_nonce,
+            virtual_time: HOST_TIME,
+        });
+        match out.as_slice() {
+            [BoardMessage::SessionReply {
+                host_nonce: n,
+                boot_nonce,
+                accepted,
+                reason,
+                ..
+            }] => {
+                assert_eq!((*n, *boot_nonce), (host_nonce, 0x5EED_0000_0000_0001));
+                (*accepted, *reason)
+            }
+            other => panic!("one SessionReply expected, got {other:?}"),
+        }
+    }
+
+    /// The board's `StatusReport`.
+    fn status_report(&mut self) -> BoardStatus {
+        match self
+            .send(&HostMessage::StatusRequest { seq: 42 })
+            .as_slice()
+        {
+            [BoardMessage::StatusReport(st)] => {
+                assert_eq!(st.seq, 42);
+                *st
+            }
+            other => panic!("one StatusReport expected, got {other:?}"),
+        }
     }
 
     /// Sends `message` and runs one main-loop pass; returns what the board sent.
@@ -280,6 +319,155 @@ const ARMED: u16 = state_flags::ARMED;
 const RUNNING: u16 = state_flags::RUNNING;
 const ZERO: u16 = state_flags::ZERO_COMMAND;
 const LOST: u16 = state_flags::LINK_LOST_DISARMED;
+
+#[test]
+fn rule_commands_need_a_session_except_disarm() {
+    let mut rig = Rig::<false>::new();
+    rig.sup = Supervisor::new();
+    rig.sup.start(&mut rig.board);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::SetConfig {
+            cmd_seq,
+            config: config()
+        }),
+        AckReason::NoSession
+    );
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::NoSession
+    );
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Disarm { cmd_seq }),
+        AckReason::Ok
+    );
+    assert_eq!(rig.status_report().session_nonce, 0);
+    assert_eq!(rig.hello(7), (true, AckReason::Ok));
+    assert_eq!(rig.status_report().session_nonce, 7);
+    assert_eq!(rig.hello(0), (false, AckReason::BadField));
+}
+
+#[test]
+fn rule_a_new_session_is_accepted_only_while_disarmed() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    // Another host cannot take over a moving robot; the current one may say hello again.
+    assert_eq!(rig.hello(0x1111), (false, AckReason::SessionBusy));
+    assert_eq!(rig.hello(0xABCD), (true, AckReason::Ok));
+    let t = telemetry(&rig.pose(TS_US, true));
+    assert_eq!(
+        t[0].state_flags & (ARMED | RUNNING),
+        ARMED | RUNNING,
+        "nothing reset"
+    );
+    // Once the old host is gone, the 150 ms rule disarms the board; then a new host may.
+    rig.wait(150_000);
+    assert_eq!(rig.hello(0x1111), (true, AckReason::Ok));
+    let st = rig.status_report();
+    assert_eq!((st.session_nonce, st.sessions), (0x1111, 2));
+    assert_eq!(
+        st.state_flags & (ARMED | state_flags::CONFIGURED),
+        0,
+        "config forgotten"
+    );
+    // The new host numbers its poses from 1 again, with its own clock: they are used.
+    rig.seq = 0;
+    rig.host_us = 0;
+    let t = telemetry(&rig.pose(TS_US, true));
+    assert_eq!(t.len(), 1);
+    assert_eq!(t[0].pose_seq, 1);
+    assert_eq!(t[0].counters.stale_poses, 0);
+    rig.arm_and_run();
+}
+
+#[test]
+fn rule_a_new_session_restarts_the_host_clock_on_the_emulator() {
+    let mut rig = Rig::<true>::new();
+    rig.arm_and_run();
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Disarm { cmd_seq }),
+        AckReason::Ok
+    );
+    assert_eq!(rig.hello(0x2222), (true, AckReason::Ok));
+    rig.seq = 0;
+    rig.host_us = 10_000; // far behind the old host's clock
+    rig.arm_and_run();
+    // and its rules run on the new clock: 48 ms of silence on it zero the command
+    let r: Vec<_> = (0..48)
+        .flat_map(|_| reports(&rig.heartbeat(1_000)))
+        .collect();
+    assert_eq!(r.len(), 1);
+    assert_eq!(r[0].step_cost, 48_000);
+}
+
+#[test]
+fn rule_a_reused_cmd_seq_with_other_content_is_refused() {
+    let mut rig = Rig::<false>::new();
+    rig.command(|cmd_seq| HostMessage::SetConfig {
+        cmd_seq,
+        config: config(),
+    });
+    rig.pose(TS_US, true);
+    let seq = rig.cmd_seq + 1;
+    assert_eq!(
+        ack_of(&rig.send(&HostMessage::Arm { cmd_seq: seq }), seq),
+        AckReason::Ok
+    );
+    // Disarm with Arm's cmd_seq: refused, not answered with Arm's ok, and not executed.
+    let out = rig.send(&HostMessage::Disarm { cmd_seq: seq });
+    assert_eq!(ack_of(&out, seq), AckReason::CmdSeqReused);
+    assert!(rig.board.motors.enabled);
+    // Arm again with its own cmd_seq: the same ack (a retry), still armed.
+    assert_eq!(
+        ack_of(&rig.send(&HostMessage::Arm { cmd_seq: seq }), seq),
+        AckReason::Ok
+    );
+}
+
+#[test]
+fn rule_an_absurd_seq_does_not_lock_the_board() {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let out = rig.send(&HostMessage::Pose(PoseSample {
+        seq: 0xFFFF_FFFE,
+        host_time_us: rig.host_us + TS_US,
+        x: 0.5,
+        y: 0.0,
+        psi: 0.0,
+        valid: true,
+    }));
+    assert!(telemetry(&out).is_empty(), "not used, not answered");
+    let t = telemetry(&rig.pose(TS_US, true));
+    assert_eq!(t[0].state_flags & (ARMED | RUNNING), ARMED | RUNNING);
+    assert_eq!(t[0].counters.rejected_poses, 1);
+}
+
+#[test]
+fn status_reports_the_last_safety_event_and_changes_nothing() {
+    let mut rig = Rig::<false>::new();
+    let st = rig.status_report();
+    assert_eq!(st.last_safety_event, None);
+    rig.arm_and_run();
+    let before = rig.status_report();
+    assert_eq!(before.state_flags & (ARMED | RUNNING), ARMED | RUNNING);
+    let t = telemetry(&rig.pose(TS_US, true));
+    assert_eq!(t[0].step, 10, "the status request ran no step");
+    rig.wait(48_000);
+    assert_eq!(
+        rig.status_report().last_safety_event,
+        Some(SafetyEvent {
+            kind: SafetyEventKind::ZeroCommand,
+            since_valid_us: 48_000
+        })
+    );
+    rig.wait(100_000);
+    assert_eq!(
+        rig.status_report().last_safety_event,
+        Some(SafetyEvent {
+            kind: SafetyEventKind::Disarm,
+            since_valid_us: 148_000
+        })
+    );
+}
 
 #[test]
 fn rule_nothing_moves_before_arm_and_start() {
@@ -580,7 +768,7 @@ fn rule_host_clock_does_not_run_on_while_the_host_stalls() {
 }
 
 #[test]
-fn rule_host_clock_backstop_disarms_a_silent_host_after_1s() {
+fn rule_host_clock_backstop_disarms_a_silent_virtual_time_host() {
     let mut rig = Rig::<true>::new();
     rig.arm_and_run();
     rig.board.now_us += HOST_SILENCE_BACKSTOP_US - 1_000;
@@ -594,6 +782,39 @@ fn rule_host_clock_backstop_disarms_a_silent_host_after_1s() {
     assert_eq!(r[0].state_flags & (ARMED | LOST), LOST);
     assert!(u64::from(r[0].step_cost) >= HOST_SILENCE_BACKSTOP_US);
     assert!(!rig.board.motors.enabled);
+}
+
+#[test]
+fn rule_host_clock_in_a_real_time_session_runs_on_like_a_board_timer() {
+    let mut rig = Rig::<true>::new();
+    assert_eq!(
+        rig.send(&HostMessage::Hello {
+            host_nonce: 0xABCD,
+            virtual_time: false
+        })
+        .len(),
+        1
+    );
+    // A fresh session with real-time stamps (the same nonce: nothing reset, so open anew).
+    rig.sup = Supervisor::new();
+    rig.sup.start(&mut rig.board);
+    rig.send(&HostMessage::Hello {
+        host_nonce: 0x9999,
+        virtual_time: false,
+    });
+    rig.arm_and_run();
+    // The host dies: no frame at all; the emulator's own time judges, as a board's timer.
+    let mut disarm_at = None;
+    for ms in 1..=200u64 {
+        rig.board.now_us += 1_000;
+        if reports(&rig.wait(0))
+            .iter()
+            .any(|r| r.state_flags & ARMED == 0)
+        {
+            disarm_at.get_or_insert(ms);
+        }
+    }
+    assert_eq!(disarm_at, Some(148));
 }
 
 #[test]

@@ -1,0 +1,159 @@
+"""Sessions against the emulated board, as a lab user meets them: two ``stream`` runs in a row
+on one running board, ``status`` between them, a host killed with SIGKILL in the middle of a
+live run, and a stranger's frames on the link. What is checked is what the board says from
+outside (its ``status`` report, its answers), never the host's bookkeeping."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from conftest import run_cli
+from omniadrc import _native as n
+from omniadrc.link.emulator import Emulator, EmulatorError, default_image
+from omniadrc.link.serial_link import SerialLink
+from omniadrc.link.status import ask
+
+
+def _reason() -> str | None:
+    import shutil
+
+    if shutil.which("qemu-system-arm") is None:
+        return "qemu-system-arm is not installed"
+    try:
+        default_image()
+    except EmulatorError as exc:
+        return str(exc)
+    return None
+
+
+REASON = _reason()
+pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
+F = n.STATE_FLAGS
+
+
+def _stream(url: str, *extra: str) -> dict:
+    r = run_cli(["stream", "--port", url, "--source", "sim", "--duration", "1.5", "--json",
+                 "--no-status", *extra])
+    assert r.returncode == 0, r.stderr
+    return json.loads(r.stdout)
+
+
+def test_two_sessions_in_a_row_status_between_and_a_stranger_refused():
+    with Emulator() as emu:
+        first = _stream(emu.url)
+        st = run_cli(["status", "--port", emu.url, "--json"])
+        assert st.returncode == 0, st.stderr
+        status = json.loads(st.stdout)
+        assert status["session"] == {"host_nonce": first["link"]["session"]["host_nonce"]}
+        assert status["sessions"] == 1 and not status["armed"] and not status["running"]
+        assert status["boot_nonce"] == first["link"]["session"]["boot_nonce"]
+        assert status["counters"]["tx_dropped"] == 0
+        # the second run on the same board (its first session's gate would refuse every pose)
+        second = _stream(emu.url)
+        assert second["horizon_s"] == pytest.approx(1.5)
+        assert second["link"]["missing_replies"] == 0
+        after = ask(emu.url)
+        assert after["sessions"] == 2
+        assert after["session_nonce"] == second["link"]["session"]["host_nonce"]
+        assert after["session_nonce"] != first["link"]["session"]["host_nonce"]
+
+        # A stranger, while a host holds the board armed, cannot open a session.
+        link = SerialLink(emu.url).open()
+        try:
+            def answer(kind: str, timeout: float = 2.0) -> dict | None:
+                deadline = time.monotonic() + timeout
+                while time.monotonic() < deadline:
+                    for r in link.poll(0.05):
+                        if r.message["type"] == kind:
+                            return r.message
+                return None
+
+            link.write(n.encode_host({"type": "hello", "host_nonce": 11, "virtual_time": True}))
+            assert answer("session")["accepted"]
+            for cmd_seq, msg in enumerate(
+                [{"type": "set_config", "config": _config()}, {"type": "arm"}], start=1
+            ):
+                if msg["type"] == "arm":
+                    link.write(n.encode_host({"type": "pose", "seq": 1, "host_time_us": 5,
+                                              "x": 0.5, "y": 0.0, "psi": 0.0, "valid": True}))
+                    assert answer("telemetry") is not None
+                link.write(n.encode_host({**msg, "cmd_seq": cmd_seq}))
+                ack = answer("ack")
+                assert ack and ack["accepted"], ack
+            link.write(n.encode_host({"type": "hello", "host_nonce": 12, "virtual_time": True}))
+            refused = answer("session")
+            assert refused and not refused["accepted"] and refused["reason"] == "session_busy"
+            link.write(n.encode_host({"type": "disarm", "cmd_seq": 3}))
+            assert answer("ack")["accepted"]
+        finally:
+            link.close()
+
+
+def _config() -> dict:
+    return {
+        "delay_samples": 40, "extended_states": 3, "discretization": "exact",
+        "controller": "proposed", "predictor_stages": 0, "sample_time": 0.005,
+        "damping": 1.5, "natural_frequency": 5.0, "extra_pole": 130.0,
+        "tracking_gain": [1.5, 1.5, 1.5], "max_vx": 0.4, "max_vy": 0.4, "max_w": 3.5,
+        "max_wheel_speed": 0.0, "wheel_radius": 0.05, "base_radius": 0.15,
+        "wheel_angle": 0.5235988, "speed_kp": 0.0, "speed_ki": 0.0, "speed_ff": 0.05,
+        "telemetry_divider": 1,
+    }
+
+
+def test_a_host_killed_mid_run_leaves_the_board_disarmed_and_the_next_session_runs(tmp_path):
+    pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
+    log = tmp_path / "live.jsonl"
+    with Emulator() as emu:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--source", "mocap",
+             "--system", "mock", "--subject", "robot", "--duration", "60", "--log", str(log),
+             "--no-status"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )
+        try:
+            deadline = time.monotonic() + 60
+            started = False
+            while time.monotonic() < deadline and not started:
+                time.sleep(0.2)
+                assert proc.poll() is None, proc.stderr.read() if proc.stderr else ""
+                text = log.read_text() if log.exists() else ""
+                started = '"event": "started"' in text or '"event":"started"' in text
+            assert started, "the live session did not start"
+            time.sleep(1.0)  # running, armed
+            os.kill(proc.pid, signal.SIGKILL)
+            proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        time.sleep(0.5)
+        status = ask(emu.url)
+        assert not status["state_flags"] & (F["armed"] | F["running"])
+        assert status["state_flags"] & F["link_lost_disarmed"]
+        event = status["last_safety_event"]
+        # a live (real-time) session: the emulated board's clock runs on by itself, so the
+        # 150 ms rule acts as on the Discovery (2 ms early, checked every millisecond)
+        assert event["kind"] == "disarm"
+        assert 147_000 <= event["since_valid_us"] <= 150_000, event
+        nxt = _stream(emu.url)
+        assert nxt["horizon_s"] == pytest.approx(1.5)
+        assert ask(emu.url)["sessions"] == 2
+
+
+def test_status_of_a_port_without_a_board_is_one_clear_line(tmp_path):
+    with Emulator(image=Path(default_image())) as emu:
+        url = emu.url
+    # the emulator is gone: nothing listens on that port any more
+    r = run_cli(["status", "--port", url, "--timeout", "1"])
+    assert r.returncode == 1 and r.stdout == ""
+    (line,) = r.stderr.strip().splitlines()
+    assert line.startswith("omniadrc status: error:") and url.split("//")[-1] in line
