@@ -303,6 +303,8 @@ class Session:
         self.clock = clock
         self.t0 = clock()
         self.lockstep = bool(getattr(source, "lockstep", False))
+        #: Lockstep with the simulated robot: the timestamps are its time, not real time.
+        self.virtual_time = self.lockstep and isinstance(source, SimSource)
         self.ts = float(scenario["run"]["sample_time"])
         duration = self.options.duration
         if duration is None:
@@ -444,8 +446,8 @@ class Session:
 
     def _host_time_us(self) -> int:
         """The host's clock for a heartbeat, µs, on the poses' time base: the robot's time in
-        lockstep, the monotonic clock otherwise (never behind the newest pose's time)."""
-        if self.lockstep:
+        lockstep with it, the monotonic clock otherwise (never behind the newest pose's time)."""
+        if self.virtual_time:
             return self.pose_clock_us
         return max(self.pose_clock_us, round(self.clock() * 1e6))
 
@@ -703,21 +705,23 @@ class Session:
         self._preroll_pose("shutdown")
 
     def _preroll_pose(self, phase: str = "preroll") -> None:
-        if self.lockstep and isinstance(self.source, SimSource):
+        # The pose's time first, then the pose: robot time advances by T_s per pose; a live
+        # source's poses carry the host's monotonic clock.
+        if self.virtual_time:
+            assert isinstance(self.source, SimSource)
+            self.pose_clock_us += round(self.ts * 1e6)
             msg = self._pose_message(None, list(self.source.world.pose))
         else:
             assert isinstance(self.source, RealtimeSource)
-            msg = self._pose_message(self.source.preroll_sample())
-        if self.lockstep:
-            self.pose_clock_us += round(self.ts * 1e6)
-        else:
-            self.pose_clock_us = round(self.clock() * 1e6)
+            sample = self.source.preroll_sample()
+            self.pose_clock_us = max(self.pose_clock_us, round(self.clock() * 1e6))
+            msg = self._pose_message(sample)
         self.send_pose(msg, phase)
 
     def open_session(self) -> None:
         """``hello`` until the board answers (see the module documentation)."""
         o = self.options
-        msg = {"type": "hello", "host_nonce": self.host_nonce, "virtual_time": self.lockstep}
+        msg = {"type": "hello", "host_nonce": self.host_nonce, "virtual_time": self.virtual_time}
         frame = _native.encode_host(msg)
         self._log("tx", msg=msg)
         start = self.now()
