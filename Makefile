@@ -85,6 +85,11 @@ firmware-link-check: develop
 test-under-load: develop firmware-emulator
 	bash scripts/test-under-load.sh 5
 
+# Mutation testing (opt-in): cargo-mutants on the core's protocol and controllers, mutmut on
+# the session's safety paths and the scenario overrides; survivors in out/mutants/survivors.md.
+mutants: develop firmware-emulator
+	bash scripts/mutants.sh all
+
 test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check
 	@echo "make test: all checks passed"
 

@@ -1,0 +1,252 @@
+#!/usr/bin/env bash
+# Mutation testing of the safety-critical code (make mutants; opt-in, not part of make test).
+#
+#   cargo-mutants on the core crate: frame decoding and validation (protocol/{cobs,crc,frame,
+#     decoder,validate,message}.rs, the pose gate is validate.rs) against the core's protocol
+#     tests, and the controllers (controller/*.rs) against the controller tests.
+#   mutmut on the host session's safety paths (omniadrc.link.session: stop/disarm, commands
+#     and their acks, telemetry bookkeeping, the pose verdicts owed, the live metrics) and the
+#     scenario overrides (omniadrc.scenario), against the fast tests that exercise them
+#     (the emulator-board check of test_link_board_state.py included; the minute-long
+#     tests/test_link_emulator.py is not used).
+#
+# Prints `mutants_caught:`, `mutants_missed:` and `mutants_timeout:` per tool (and the
+# unviable / untested counts), and writes out/mutants/survivors.md: every surviving mutant,
+# those judged equivalent (scripts/mutants-equivalent.txt, one line each: the mutant's text,
+# " -- ", the reason) marked with their reason.
+#
+#   scripts/mutants.sh [rust|python|all]     (default all)
+#   MUTANTS_SHARD=k/n   cargo-mutants runs only shard k of n (a sample, for a quick figure)
+#   MUTANTS_JOBS=N      parallel cargo-mutants builds / mutmut workers (default 1)
+#
+# Build artifacts are reused: cargo-mutants copies target/ once (--copy-target) and then builds
+# incrementally in its copy, kept in out/mutants/cargo-*; mutmut works on a copy of the
+# package (with the already built native module) in out/mutants/python.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+OUT="$ROOT/out/mutants"
+what="${1:-all}"
+jobs="${MUTANTS_JOBS:-1}"
+py="$ROOT/.venv/bin/python"
+mkdir -p "$OUT"
+summary="$OUT/summary.txt"
+: >"$summary"
+survivors="$OUT/survivors.md"
+equivalent="$ROOT/scripts/mutants-equivalent.txt"
+
+say() { echo "mutants: $*" >&2; }
+die() { echo "mutants: error: $*" >&2; exit 2; }
+
+case "$what" in rust | python | all) ;; *) die "unknown part '$what' (rust, python, all)" ;; esac
+
+# The reason a survivor is judged equivalent, from scripts/mutants-equivalent.txt (or empty).
+reason_for() {
+    [[ -f "$equivalent" ]] || return 0
+    awk -v key="$1" -F ' -- ' '$1 == key { print $2; exit }' "$equivalent"
+}
+
+# ---------------------------------------------------------------------------------- Rust
+run_cargo_group() {
+    local group=$1 filter=$2
+    shift 2
+    local files=() f
+    for f in "$@"; do files+=(-f "crates/omniadrc-core/src/$f"); done
+    local shard=()
+    [[ -n "${MUTANTS_SHARD:-}" ]] && shard=(--shard "$MUTANTS_SHARD")
+    say "cargo-mutants, $group: $* (tests matching '$filter')"
+    # The proptest cases are cut to 64 per property: the mutants are many, the properties
+    # still run (make test keeps the full count).
+    PROPTEST_CASES=64 cargo mutants -p omniadrc-core --copy-target=true --no-shuffle \
+        --jobs "$jobs" --timeout 120 --build-timeout 600 "${shard[@]}" "${files[@]}" \
+        -o "$OUT/cargo-$group" -- "$filter" >"$OUT/cargo-$group.log" 2>&1
+    local status=$?
+    # 0: all caught; 2: some missed; 3: some timed out; other: the tool failed.
+    [[ $status -eq 0 || $status -eq 2 || $status -eq 3 ]] ||
+        die "cargo-mutants failed (status $status), see $OUT/cargo-$group.log"
+}
+
+cargo_figures() {
+    local caught=0 missed=0 timeout=0 unviable=0 group dir
+    for group in protocol controllers; do
+        dir="$OUT/cargo-$group/mutants.out"
+        [[ -d "$dir" ]] || continue
+        caught=$((caught + $(wc -l <"$dir/caught.txt")))
+        missed=$((missed + $(wc -l <"$dir/missed.txt")))
+        timeout=$((timeout + $(wc -l <"$dir/timeout.txt")))
+        unviable=$((unviable + $(wc -l <"$dir/unviable.txt")))
+    done
+    {
+        echo "cargo-mutants (omniadrc-core: protocol decoding/validation, pose gate, controllers)"
+        echo "  mutants_caught: $caught"
+        echo "  mutants_missed: $missed"
+        echo "  mutants_timeout: $timeout"
+        echo "  mutants_unviable: $unviable"
+        local viable=$((caught + missed + timeout))
+        [[ $viable -gt 0 ]] && echo "  caught_percent: $((100 * (caught + timeout) / viable))"
+    } | tee -a "$summary"
+}
+
+cargo_survivors() {
+    local group line key why
+    echo "## cargo-mutants"
+    echo
+    for group in protocol controllers; do
+        local dir="$OUT/cargo-$group/mutants.out"
+        [[ -f "$dir/missed.txt" ]] || continue
+        while IFS= read -r line; do
+            # crates/…/file.rs:LINE:COL: description → the key without line and column
+            key=$(sed -E 's/:[0-9]+:[0-9]+: /: /' <<<"$line")
+            why=$(reason_for "$key")
+            if [[ -n "$why" ]]; then
+                echo "- \`$line\`: equivalent: $why"
+            else
+                echo "- \`$line\`: not killed yet"
+            fi
+        done <"$dir/missed.txt"
+    done
+    echo
+}
+
+# ---------------------------------------------------------------------------------- Python
+#: mutmut mutant-name patterns: the session's safety paths and the scenario module.
+PY_PATTERNS=(
+    "omniadrc.scenario.*"
+    "omniadrc.link.session.xǁSessionǁshutdown__mutmut_*"
+    "omniadrc.link.session.xǁSessionǁ_stop_if_running__mutmut_*"
+    "omniadrc.link.session.xǁSessionǁcommand__mutmut_*"
+    "omniadrc.link.session.xǁSessionǁ_on_telemetry__mutmut_*"
+    "omniadrc.link.session.xǁSessionǁ_expect__mutmut_*"
+    "omniadrc.link.session.x_realtime_metrics__mutmut_*"
+)
+PY_TESTS=(conftest.py test_oracles.py test_cli.py test_link_board_state.py test_link_faults.py
+    test_link_sources.py test_link_replay_args.py)
+
+stage_python() {
+    local stage="$OUT/python"
+    [[ -f "$ROOT/python/omniadrc/_native.abi3.so" ]] ||
+        die "the native module is not built (make develop)"
+    "$py" -c "import mutmut" 2>/dev/null || "$ROOT/.venv/bin/pip" install --quiet "mutmut==3.8.1" ||
+        die "cannot install mutmut into .venv"
+    # A fresh copy of the package (mutmut keeps its results in mutants/, dropped with it).
+    rm -rf "$stage"
+    mkdir -p "$stage/src" "$stage/tests"
+    cp -r "$ROOT/python/omniadrc" "$stage/src/"
+    find "$stage/src" -name __pycache__ -prune -exec rm -rf {} +
+    local t
+    for t in "${PY_TESTS[@]}"; do cp "$ROOT/tests/$t" "$stage/tests/"; done
+    cat >>"$stage/tests/conftest.py" <<'EOF'
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _wall_clock_limit():
+    """Mutation testing only: a mutant that makes the tests hang (waiting, not computing) ends
+    as a timeout (mutmut's exit status 36) after 120 s of wall time."""
+    import os
+    import signal
+
+    signal.signal(signal.SIGALRM, lambda *_: os._exit(36))
+    signal.alarm(120)
+    yield
+    signal.alarm(0)
+EOF
+    cat >"$stage/pyproject.toml" <<'EOF'
+[tool.mutmut]
+source_paths = ["src/omniadrc/"]
+only_mutate = ["src/omniadrc/scenario.py", "src/omniadrc/link/session.py"]
+pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-x"]
+pytest_add_cli_args_test_selection = ["tests"]
+use_git_change_detection = false
+# The native module runs a thread pool (rayon): fork workers from a server that never ran it.
+process_isolation = "forkserver"
+EOF
+}
+
+run_mutmut() {
+    stage_python
+    say "mutmut: ${PY_PATTERNS[*]}"
+    (
+        cd "$OUT/python" &&
+            OMNIADRC_EMULATOR_IMAGE="$ROOT/firmware/out/emulator/omniadrc.elf" \
+                "$ROOT/.venv/bin/mutmut" run --max-children "$jobs" "${PY_PATTERNS[@]}"
+    ) >"$OUT/mutmut.log" 2>&1 || die "mutmut failed, see $OUT/mutmut.log"
+    (cd "$OUT/python" && "$ROOT/.venv/bin/mutmut" results --all true) >"$OUT/mutmut-results.txt" 2>&1
+}
+
+# Results of the selected mutants only: "    NAME: STATUS" lines whose NAME matches a pattern.
+mutmut_selected() {
+    "$py" - "$OUT/mutmut-results.txt" "${PY_PATTERNS[@]}" <<'EOF'
+import fnmatch
+import sys
+
+path, patterns = sys.argv[1], sys.argv[2:]
+for line in open(path, encoding="utf-8"):
+    name, _, status = line.strip().rpartition(": ")
+    if name and any(fnmatch.fnmatchcase(name, p) for p in patterns):
+        print(f"{name}\t{status}")
+EOF
+}
+
+mutmut_figures() {
+    local rows
+    rows=$(mutmut_selected)
+    count() { grep -c -P "\t$1\$" <<<"$rows"; }
+    local caught missed timeout notests
+    caught=$(count killed)
+    missed=$(count survived)
+    timeout=$(count timeout)
+    notests=$(count "no tests")
+    {
+        echo "mutmut (omniadrc.link.session safety paths, omniadrc.scenario)"
+        echo "  mutants_caught: $caught"
+        echo "  mutants_missed: $missed"
+        echo "  mutants_timeout: $timeout"
+        echo "  mutants_untested: $notests (no selected test reaches the mutated function)"
+        local viable=$((caught + missed + timeout + notests))
+        [[ $viable -gt 0 ]] && echo "  caught_percent: $((100 * (caught + timeout) / viable))"
+    } | tee -a "$summary"
+}
+
+mutmut_survivors() {
+    echo "## mutmut"
+    echo
+    echo "(\`cd out/mutants/python && ../../../.venv/bin/mutmut show NAME\` prints a mutant's diff)"
+    echo
+    local name status why
+    while IFS=$'\t' read -r name status; do
+        [[ "$status" == survived || "$status" == "no tests" ]] || continue
+        why=$(reason_for "$name")
+        if [[ -n "$why" ]]; then
+            echo "- \`$name\` ($status): equivalent: $why"
+        else
+            echo "- \`$name\` ($status): not killed yet"
+        fi
+    done < <(mutmut_selected)
+    echo
+}
+
+# ---------------------------------------------------------------------------------- run
+start=$SECONDS
+if [[ "$what" == rust || "$what" == all ]]; then
+    command -v cargo-mutants >/dev/null 2>&1 || cargo install --locked cargo-mutants ||
+        die "cannot install cargo-mutants (cargo install --locked cargo-mutants)"
+    run_cargo_group protocol protocol protocol/cobs.rs protocol/crc.rs protocol/frame.rs \
+        protocol/decoder.rs protocol/validate.rs protocol/message.rs
+    run_cargo_group controllers controller controller/mod.rs controller/proposed.rs \
+        controller/no_prediction.rs controller/state_predictor.rs controller/sub_predictors.rs
+fi
+if [[ "$what" == python || "$what" == all ]]; then
+    run_mutmut
+fi
+{
+    echo "# Surviving mutants"
+    echo
+    echo "Written by \`make mutants\` ($(date -u +%Y-%m-%dT%H:%MZ), $((SECONDS - start)) s)."
+    echo "Equivalent mutants are listed in scripts/mutants-equivalent.txt with their reason."
+    echo
+    if [[ "$what" == rust || "$what" == all ]]; then cargo_survivors; fi
+    if [[ "$what" == python || "$what" == all ]]; then mutmut_survivors; fi
+} >"$survivors"
+if [[ "$what" == rust || "$what" == all ]]; then cargo_figures; fi
+if [[ "$what" == python || "$what" == all ]]; then mutmut_figures; fi
+say "survivors: $survivors ($((SECONDS - start)) s)"
