@@ -24,6 +24,7 @@ follows the *thread* that started QEMU: start it from a thread that lives as lon
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import shutil
 import signal
@@ -97,20 +98,21 @@ def find_qemu() -> str:
     return path
 
 
-def die_with_parent() -> list[str]:
+@functools.cache
+def die_with_parent() -> tuple[str, ...]:
     """The command prefix that makes the program it executes receive ``SIGTERM`` when its
     parent ends (``setpriv --pdeathsig TERM --``, util-linux); empty when ``setpriv`` is
     missing or too old, in which case only the signal handlers protect against orphans."""
     path = shutil.which("setpriv")
     if path is None:
-        return []
+        return ()
     try:
         text = subprocess.run(
             [path, "--help"], capture_output=True, text=True, timeout=5, check=False
         ).stdout
     except (OSError, subprocess.SubprocessError):
-        return []
-    return [path, "--pdeathsig", "TERM", "--"] if "--pdeathsig" in text else []
+        return ()
+    return (path, "--pdeathsig", "TERM", "--") if "--pdeathsig" in text else ()
 
 
 class Terminated(KeyboardInterrupt):
