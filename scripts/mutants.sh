@@ -18,6 +18,7 @@
 #   scripts/mutants.sh [rust|python|all]     (default all)
 #   MUTANTS_SHARD=k/n   cargo-mutants runs only shard k of n (a sample, for a quick figure)
 #   MUTANTS_JOBS=N      parallel cargo-mutants builds / mutmut workers (default 1)
+#   MUTANTS_PY_PATTERNS="p1 p2"  mutmut runs only the mutants whose names match these globs
 #
 # Build artifacts are reused: cargo-mutants copies target/ once (--copy-target) and then builds
 # incrementally in its copy, kept in out/mutants/cargo-*; mutmut works on a copy of the
@@ -30,8 +31,6 @@ what="${1:-all}"
 jobs="${MUTANTS_JOBS:-1}"
 py="$ROOT/.venv/bin/python"
 mkdir -p "$OUT"
-summary="$OUT/summary.txt"
-: >"$summary"
 survivors="$OUT/survivors.md"
 equivalent="$ROOT/scripts/mutants-equivalent.txt"
 
@@ -55,10 +54,10 @@ run_cargo_group() {
     local shard=()
     [[ -n "${MUTANTS_SHARD:-}" ]] && shard=(--shard "$MUTANTS_SHARD")
     say "cargo-mutants, $group: $* (tests matching '$filter')"
-    # The proptest cases are cut to 64 per property: the mutants are many, the properties
-    # still run (make test keeps the full count).
-    PROPTEST_CASES=64 cargo mutants -p omniadrc-core --copy-target=true --no-shuffle \
-        --jobs "$jobs" --timeout 120 --build-timeout 600 "${shard[@]}" "${files[@]}" \
+    # Profile `mutants` (Cargo.toml): opt-level 1, no debug info. Properties on proptest's
+    # default count run 64 cases (make test keeps the full count).
+    PROPTEST_CASES=64 cargo mutants -p omniadrc-core --profile mutants --copy-target=true \
+        --no-shuffle --jobs "$jobs" --timeout 120 --build-timeout 600 "${shard[@]}" "${files[@]}" \
         -o "$OUT/cargo-$group" -- "$filter" >"$OUT/cargo-$group.log" 2>&1
     local status=$?
     # 0: all caught; 2: some missed; 3: some timed out; other: the tool failed.
@@ -84,7 +83,7 @@ cargo_figures() {
         echo "  mutants_unviable: $unviable"
         local viable=$((caught + missed + timeout))
         [[ $viable -gt 0 ]] && echo "  caught_percent: $((100 * (caught + timeout) / viable))"
-    } | tee -a "$summary"
+    } | tee "$OUT/summary-rust.txt"
 }
 
 cargo_survivors() {
@@ -119,6 +118,8 @@ PY_PATTERNS=(
     "omniadrc.link.session.xǁSessionǁ_expect__mutmut_*"
     "omniadrc.link.session.x_realtime_metrics__mutmut_*"
 )
+# MUTANTS_PY_PATTERNS (space-separated) replaces the list, e.g. for one function.
+if [[ -n "${MUTANTS_PY_PATTERNS:-}" ]]; then read -r -a PY_PATTERNS <<<"$MUTANTS_PY_PATTERNS"; fi
 PY_TESTS=(conftest.py test_oracles.py test_cli.py test_link_board_state.py test_link_faults.py
     test_link_sources.py test_link_replay_args.py)
 
@@ -204,7 +205,7 @@ mutmut_figures() {
         echo "  mutants_untested: $notests (no selected test reaches the mutated function)"
         local viable=$((caught + missed + timeout + notests))
         [[ $viable -gt 0 ]] && echo "  caught_percent: $((100 * (caught + timeout) / viable))"
-    } | tee -a "$summary"
+    } | tee "$OUT/summary-python.txt"
 }
 
 mutmut_survivors() {
@@ -238,15 +239,18 @@ fi
 if [[ "$what" == python || "$what" == all ]]; then
     run_mutmut
 fi
+if [[ "$what" == rust || "$what" == all ]]; then cargo_survivors >"$OUT/survivors-rust.md"; fi
+if [[ "$what" == python || "$what" == all ]]; then mutmut_survivors >"$OUT/survivors-python.md"; fi
+# survivors.md and summary.txt gather the parts' latest runs (`rust` and `python` may run apart).
 {
     echo "# Surviving mutants"
     echo
-    echo "Written by \`make mutants\` ($(date -u +%Y-%m-%dT%H:%MZ), $((SECONDS - start)) s)."
+    echo "Written by \`make mutants\` ($(date -u +%Y-%m-%dT%H:%MZ))."
     echo "Equivalent mutants are listed in scripts/mutants-equivalent.txt with their reason."
     echo
-    if [[ "$what" == rust || "$what" == all ]]; then cargo_survivors; fi
-    if [[ "$what" == python || "$what" == all ]]; then mutmut_survivors; fi
+    cat "$OUT"/survivors-rust.md "$OUT"/survivors-python.md 2>/dev/null
 } >"$survivors"
 if [[ "$what" == rust || "$what" == all ]]; then cargo_figures; fi
 if [[ "$what" == python || "$what" == all ]]; then mutmut_figures; fi
+cat "$OUT"/summary-rust.txt "$OUT"/summary-python.txt 2>/dev/null >"$OUT/summary.txt"
 say "survivors: $survivors ($((SECONDS - start)) s)"
