@@ -14,7 +14,7 @@
 # Images are release builds unless --debug (--release is accepted and is the default).
 #
 # Toolchain: with `rustup target add thumbv7em-none-eabihf` done, plain `cargo build`. Without
-# it (no network for rustup), the fallback of ../shared/notes/firmware-toolchain.md: Debian's
+# it (no network for rustup), the fallback: Debian's
 # rustc-web (/usr/bin/rustc, /usr/bin/cargo) builds `core` from rust-web-src with
 # `-Zbuild-std=core` (RUSTC_BOOTSTRAP=1, for this build only) and links with ld.lld when
 # rust-lld is not runnable. Debian packages: rustc-web cargo-web rust-web-src lld
