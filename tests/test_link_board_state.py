@@ -98,3 +98,35 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
     assert len(session.marked) >= 300 // MARK_EVERY and answered == session.marked
     assert result.link["corrupted_used"] == session.marked
     assert result.link["missing_replies"] == 0
+
+
+@pytest.mark.skipif(REASON is not None, reason=REASON or "")
+def test_the_poses_the_host_expects_answered_or_refused_are_what_the_board_did():
+    """NaN, out-of-range, duplicated and reordered poses for 1.5 s: the board's own counters
+    (refused as stale, rejected by its gate) and its telemetry (one answer per accepted pose)
+    match, one for one, what the session expected from each frame it sent."""
+    sc = validate_scenario(apply_overrides(load_scenario("paper-experiment"), tau=0.1,
+                                           duration=1.5))
+    with Emulator() as emu:
+        link = SerialLink(emu.url).open()
+        try:
+            session = Session(
+                link, SimSource(sc), sc, StreamOptions(status=False),
+                parse_faults("nan=0.03,range=0.03,dup=0.06,reorder=0.06,seed=4"), None,
+            )
+            result = session.run()
+        finally:
+            link.close()
+    link_ = result.link
+    assert link_["bad_poses_sent"] > 5 and link_["duplicates_sent"] > 5 and link_["reordered"] > 5
+    # the board's counters (telemetry) against the session's expectations
+    # (a bad pose reordered behind a newer one is refused as stale instead)
+    assert link_["rejected_poses"] == link_["expected_rejected_poses"] > 5
+    assert link_["duplicates_refused"] == link_["expected_duplicates_refused"] > 0
+    assert link_["duplicates_refused"] >= link_["duplicates_sent"]
+    # every pose the host expected an answer to got exactly its telemetry, no other did
+    answered = {s for s, r in session.replies.items() if "telemetry" in r}
+    expected = {s for s, r in session.replies.items() if r["verdict"] in ("measured", "occluded")}
+    assert answered == expected and link_["missing_replies"] == 0
+    assert result.counts["expected_replies"] == len(expected)
+    assert link_["corrupted_used"] == [] and not result.metrics["diverged"]
