@@ -6,6 +6,7 @@ Skipped, with the reason, only when QEMU or the emulator image is missing."""
 
 from __future__ import annotations
 
+import math
 import shutil
 import time
 
@@ -69,10 +70,19 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
         link = SerialLink(emu.url).open()
         try:
             before = board_flags(link, seq=59_999)
+            # Before the session the board counts a CRC error and a rejected (NaN) pose.
+            frame = bytearray(n.encode_host({"type": "heartbeat", "seq": 1}))
+            frame[3] ^= 0x10
+            link.write(bytes(frame))
+            link.write(n.encode_host({"type": "pose", "seq": 3, "host_time_us": 1,
+                                      "x": math.nan, "y": 0.0, "psi": 0.0, "valid": True}))
+            board_flags(link, seq=59_998)
             session = MarkingSession(
                 link, SimSource(sc), sc, StreamOptions(status=False), parse_faults(""), None
             )
+            wall = time.monotonic()
             result = session.run()
+            wall = time.monotonic() - wall
             after = board_flags(link)
         finally:
             link.close()
@@ -98,6 +108,14 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
     assert len(session.marked) >= 300 // MARK_EVERY and answered == session.marked
     assert result.link["corrupted_used"] == session.marked
     assert result.link["missing_replies"] == 0
+    # The link figures are the session's own: the board's counters since boot hold the errors
+    # sent before it, the session's deltas do not.
+    counters = session.last_telemetry["counters"]
+    assert counters["crc_errors"] >= 1 and counters["rejected_poses"] >= 1
+    assert result.link["rejected"] == 0 and result.link["rejected_poses"] == 0
+    # Round-trip times: one per answered pose, each shorter than the whole session.
+    rtt = result.timing["rtt_ms"]
+    assert rtt["n"] >= len(answered) and 0 < rtt["p50"] <= rtt["max"] < 1e3 * wall
 
 
 @pytest.mark.skipif(REASON is not None, reason=REASON or "")
