@@ -382,3 +382,27 @@ def test_help_lists_the_commands(cli):
         assert name in r.stdout
     r = cli([])
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_overrides_leave_the_given_scenario_untouched():
+    base = load_scenario("paper-experiment")
+    before = json.dumps(base, sort_keys=True)
+    out = apply_overrides(base, controller="no-prediction", order=3, k=[1.0, 2.0, 3.0],
+                          discretization="euler", noise=0.01, duration=2.0, seed=5)
+    assert json.dumps(base, sort_keys=True) == before
+    assert out["observer"] == {**base["observer"], "order": 3, "discretization": "euler"}
+    assert out["measurement"]["position_noise"] == 0.01 and out["run"]["seed"] == 5
+    assert out["controller"]["tracking_gain"] == [1.0, 2.0, 3.0]
+
+
+def test_an_override_into_a_field_that_is_not_a_table_names_it(cli, tmp_path):
+    path = tmp_path / "flat.toml"
+    path.write_text("observer = 3\n")
+    r = cli(["simulate", "--scenario", str(path), "--order", "4"])
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.strip() == (
+        "omniadrc simulate: error: scenario field observer: must be a table, got int"
+    )
+    # without an override the simulator's validation names it too
+    r = cli(["simulate", "--scenario", str(path)])
+    assert r.returncode == 2 and "observer" in r.stderr
