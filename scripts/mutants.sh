@@ -2,8 +2,8 @@
 # Mutation testing of the safety-critical code (make mutants; opt-in, not part of make test).
 #
 #   cargo-mutants on the core crate: frame decoding and validation (protocol/{cobs,crc,frame,
-#     decoder,validate,message}.rs, the pose gate is validate.rs) against the core's protocol
-#     tests, and the controllers (controller/*.rs) against the controller tests.
+#     decoder,validate,message}.rs, the pose gate is validate.rs) and the controllers
+#     (controller/*.rs), against the core's tests.
 #   mutmut on the host session's safety paths (omniadrc.link.session: stop/disarm, commands
 #     and their acks, telemetry bookkeeping, the pose verdicts owed, the live metrics) and the
 #     scenario overrides (omniadrc.scenario), against the fast tests that exercise them
@@ -21,7 +21,7 @@
 #   MUTANTS_PY_PATTERNS="p1 p2"  mutmut runs only the mutants whose names match these globs
 #
 # Build artifacts are reused: cargo-mutants copies target/ once (--copy-target) and then builds
-# incrementally in its copy, kept in out/mutants/cargo-*; mutmut works on a copy of the
+# incrementally in its copy; mutmut works on a copy of the
 # package (with the already built native module) in out/mutants/python.
 set -uo pipefail
 cd "$(dirname "$0")/.."
@@ -46,35 +46,32 @@ reason_for() {
 }
 
 # ---------------------------------------------------------------------------------- Rust
-run_cargo_group() {
-    local group=$1 filter=$2
-    shift 2
+run_cargo() {
     local files=() f
     for f in "$@"; do files+=(-f "crates/omniadrc-core/src/$f"); done
     local shard=()
     [[ -n "${MUTANTS_SHARD:-}" ]] && shard=(--shard "$MUTANTS_SHARD")
-    say "cargo-mutants, $group: $* (tests matching '$filter')"
-    # Profile `mutants` (Cargo.toml): opt-level 1, no debug info. Properties on proptest's
-    # default count run 64 cases (make test keeps the full count).
+    say "cargo-mutants: $* (the core's tests)"
+    # One invocation (one copy of the tree, one baseline build). Profile `mutants`
+    # (Cargo.toml): opt-level 1, no debug info. Properties on proptest's default count run 64
+    # cases (make test keeps the full count).
     PROPTEST_CASES=64 cargo mutants -p omniadrc-core --profile mutants --copy-target=true \
         --no-shuffle --jobs "$jobs" --timeout 120 --build-timeout 600 "${shard[@]}" "${files[@]}" \
-        -o "$OUT/cargo-$group" -- "$filter" >"$OUT/cargo-$group.log" 2>&1
+        -o "$OUT/cargo" >"$OUT/cargo.log" 2>&1
     local status=$?
     # 0: all caught; 2: some missed; 3: some timed out; other: the tool failed.
     [[ $status -eq 0 || $status -eq 2 || $status -eq 3 ]] ||
-        die "cargo-mutants failed (status $status), see $OUT/cargo-$group.log"
+        die "cargo-mutants failed (status $status), see $OUT/cargo.log"
 }
 
 cargo_figures() {
-    local caught=0 missed=0 timeout=0 unviable=0 group dir
-    for group in protocol controllers; do
-        dir="$OUT/cargo-$group/mutants.out"
-        [[ -d "$dir" ]] || continue
-        caught=$((caught + $(wc -l <"$dir/caught.txt")))
-        missed=$((missed + $(wc -l <"$dir/missed.txt")))
-        timeout=$((timeout + $(wc -l <"$dir/timeout.txt")))
-        unviable=$((unviable + $(wc -l <"$dir/unviable.txt")))
-    done
+    local dir="$OUT/cargo/mutants.out" caught=0 missed=0 timeout=0 unviable=0
+    if [[ -d "$dir" ]]; then
+        caught=$(wc -l <"$dir/caught.txt")
+        missed=$(wc -l <"$dir/missed.txt")
+        timeout=$(wc -l <"$dir/timeout.txt")
+        unviable=$(wc -l <"$dir/unviable.txt")
+    fi
     {
         echo "cargo-mutants (omniadrc-core: protocol decoding/validation, pose gate, controllers)"
         echo "  mutants_caught: $caught"
@@ -87,22 +84,21 @@ cargo_figures() {
 }
 
 cargo_survivors() {
-    local group line key why
+    local line key why dir="$OUT/cargo/mutants.out"
     echo "## cargo-mutants"
     echo
-    for group in protocol controllers; do
-        local dir="$OUT/cargo-$group/mutants.out"
-        [[ -f "$dir/missed.txt" ]] || continue
+    for list in missed timeout; do
+        [[ -f "$dir/$list.txt" ]] || continue
         while IFS= read -r line; do
             # crates/…/file.rs:LINE:COL: description → the key without line and column
             key=$(sed -E 's/:[0-9]+:[0-9]+: /: /' <<<"$line")
             why=$(reason_for "$key")
             if [[ -n "$why" ]]; then
-                echo "- \`$line\`: equivalent: $why"
+                echo "- \`$line\` ($list): equivalent: $why"
             else
-                echo "- \`$line\`: not killed yet"
+                echo "- \`$line\` ($list): not killed yet"
             fi
-        done <"$dir/missed.txt"
+        done <"$dir/$list.txt"
     done
     echo
 }
@@ -231,9 +227,8 @@ start=$SECONDS
 if [[ "$what" == rust || "$what" == all ]]; then
     command -v cargo-mutants >/dev/null 2>&1 || cargo install --locked cargo-mutants ||
         die "cannot install cargo-mutants (cargo install --locked cargo-mutants)"
-    run_cargo_group protocol protocol protocol/cobs.rs protocol/crc.rs protocol/frame.rs \
-        protocol/decoder.rs protocol/validate.rs protocol/message.rs
-    run_cargo_group controllers controller controller/mod.rs controller/proposed.rs \
+    run_cargo protocol/cobs.rs protocol/crc.rs protocol/frame.rs protocol/decoder.rs \
+        protocol/validate.rs protocol/message.rs controller/mod.rs controller/proposed.rs \
         controller/no_prediction.rs controller/state_predictor.rs controller/sub_predictors.rs
 fi
 if [[ "$what" == python || "$what" == all ]]; then
