@@ -145,12 +145,20 @@ def test_simulate_text_table(cli):
     assert "RMSE" in r.stdout and "diverged" in r.stdout
 
 
-def test_shipped_scenarios_parse_the_same_in_python_and_rust():
-    assert scenario_names() == sorted(omniadrc.builtin_scenario_names())
-    for name in scenario_names():
-        py = omniadrc.validate_scenario(load_scenario(name))
-        text = (Path(omniadrc.__file__).parent / "scenarios" / f"{name}.toml").read_text()
+SCENARIO_FOLDER = Path(__file__).parents[1] / "scenarios"
+
+
+def test_shipped_scenarios_are_the_scenario_folder_and_parse_the_same_in_python_and_rust():
+    files = sorted(SCENARIO_FOLDER.glob("*.toml"), key=lambda f: f.stem)
+    assert len(files) >= 3
+    assert scenario_names() == [f.stem for f in files]
+    for f in files:
+        text = f.read_text(encoding="utf-8")
+        assert omniadrc._native.builtin_scenario_text(f.stem) == text
+        py = omniadrc.validate_scenario(load_scenario(f.stem))
         assert py == omniadrc.scenario_from_toml(text)
+    with pytest.raises(ValueError, match="paper-experiment"):
+        omniadrc._native.builtin_scenario_text("no-such-scenario")
 
 
 @pytest.mark.parametrize(

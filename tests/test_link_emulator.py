@@ -252,7 +252,7 @@ def test_lockstep_with_a_longer_plant_delay_matches_simulate(tmp_path):
     """The board imposes tau = 0.2 s, the scenario's plant has 0.25 s: the host adds 50 ms to
     the board's applied command, and the run matches ``simulate`` of the same scenario."""
     path = tmp_path / "mismatch.toml"
-    text = (Path(__file__).parents[1] / "python/omniadrc/scenarios/paper-experiment.toml")
+    text = Path(__file__).parents[1] / "scenarios/paper-experiment.toml"
     body = text.read_text().replace("[plant]\n", "[plant]\ndelay = { kind = \"constant\", "
                                     "value = 0.25 }\n", 1)
     path.write_text(body.replace("delay = 0.1 #", "delay = 0.2 #", 1))

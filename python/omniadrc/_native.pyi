@@ -358,7 +358,11 @@ def disturbance_preset(name: str, magnitude: float | None = None) -> dict[str, A
     """The ``disturbance`` table of a preset (none, constant, sinusoid, step, slope,
     random-walk)."""
 
-def builtin_scenario_names() -> list[str]: ...
+def builtin_scenario_names() -> list[str]:
+    """Names of the built-in scenarios (the repository's ``scenarios/`` files), sorted."""
+
+def builtin_scenario_text(name: str) -> str:
+    """The TOML text of a built-in scenario, comments included; ``ValueError`` if unknown."""
 
 class DelaySearchResult(TypedDict):
     controller: ControllerKind

@@ -1,6 +1,6 @@
 """Scenario files: loading (``tomllib``), command-line overrides, validation by the simulator.
 
-A scenario is a dict with the structure of a TOML file in ``omniadrc/scenarios/`` (tables
+A scenario is a dict with the structure of a TOML file of the repository's ``scenarios/`` (tables
 ``robot``, ``reference``, ``observer``, ``controller``, ``limits``, ``plant``, ``estimator``,
 ``disturbance``, ``measurement``, ``run``; every field optional, defaults documented in
 ``crates/omniadrc-sim/src/scenario.rs`` and in the shipped files). Python only reads the file
@@ -14,7 +14,6 @@ import copy
 import os
 import tomllib
 from collections.abc import Mapping
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -42,17 +41,10 @@ OVERRIDE_FIELDS = {
 }
 
 
-def _scenario_dir() -> Any:
-    return resources.files("omniadrc").joinpath("scenarios")
-
-
 def scenario_names() -> list[str]:
-    """Names of the scenario files shipped with the package (without ``.toml``), sorted."""
-    return sorted(
-        entry.name[: -len(".toml")]
-        for entry in _scenario_dir().iterdir()
-        if entry.name.endswith(".toml")
-    )
+    """Names of the shipped scenarios, sorted: the files of the repository's ``scenarios/``
+    folder, compiled into the native module (``_native.builtin_scenario_text``)."""
+    return sorted(_native.builtin_scenario_names())
 
 
 def load_scenario(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -69,13 +61,12 @@ def load_scenario(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
         data = path.read_bytes()
         origin = text_name
     else:
-        entry = _scenario_dir().joinpath(f"{text_name}.toml")
-        if not entry.is_file():
+        if text_name not in scenario_names():
             names = ", ".join(scenario_names())
             raise ValueError(
                 f"unknown scenario {text_name!r}: not a file, and not one of {names}"
             )
-        data = entry.read_bytes()
+        data = _native.builtin_scenario_text(text_name).encode("utf-8")
         origin = f"{text_name}.toml"
     try:
         return tomllib.loads(data.decode("utf-8"))

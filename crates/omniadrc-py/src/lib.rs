@@ -45,8 +45,9 @@ mod _native {
     use super::reference::Reference;
     #[pymodule_export]
     use super::sim::{
-        builtin_scenario_names, disturbance_preset, integrate_plant, largest_tracked_delay,
-        normalize_scenario, scenario_from_toml, scenario_with_delay, simulate, simulate_batch,
+        builtin_scenario_names, builtin_scenario_text, disturbance_preset, integrate_plant,
+        largest_tracked_delay, normalize_scenario, scenario_from_toml, scenario_with_delay,
+        simulate, simulate_batch,
     };
     #[pymodule_export]
     use super::stability::{closed_loop_eigenvalues, closed_loop_matrix, is_hurwitz};

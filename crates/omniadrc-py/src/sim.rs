@@ -338,12 +338,30 @@ pub fn integrate_plant<'py>(
     Ok(series_array(py, &poses))
 }
 
-/// Names of the built-in scenarios (compiled into the simulator from the package's
-/// `scenarios/` directory).
+/// Names of the built-in scenarios (the files of the repository's `scenarios/` folder,
+/// compiled into the simulator), sorted.
 #[pyfunction]
 pub fn builtin_scenario_names() -> Vec<&'static str> {
     omniadrc_sim::scenario::BUILTIN_SCENARIOS
         .iter()
         .map(|(n, _)| *n)
         .collect()
+}
+
+/// The TOML text of the built-in scenario `name`, exactly as the file reads (comments
+/// included). `ValueError` naming the known scenarios for any other name.
+#[pyfunction]
+pub fn builtin_scenario_text(name: &str) -> PyResult<&'static str> {
+    let files = &omniadrc_sim::scenario::BUILTIN_SCENARIOS;
+    files
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+        .ok_or_else(|| {
+            let names: Vec<&str> = files.iter().map(|(n, _)| *n).collect();
+            PyValueError::new_err(format!(
+                "unknown scenario {name:?}: not one of {}",
+                names.join(", ")
+            ))
+        })
 }

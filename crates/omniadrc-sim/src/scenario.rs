@@ -612,22 +612,13 @@ impl Default for RunConfig {
     }
 }
 
-/// A built-in scenario file: `(name, TOML text)`. These are the files of the Python package
-/// (`python/omniadrc/scenarios/`), compiled in so both sides read the same text.
-pub const BUILTIN_SCENARIOS: [(&str, &str); 3] = [
-    (
-        "paper-simulation",
-        include_str!("../../../python/omniadrc/scenarios/paper-simulation.toml"),
-    ),
-    (
-        "paper-experiment",
-        include_str!("../../../python/omniadrc/scenarios/paper-experiment.toml"),
-    ),
-    (
-        "paper-experiment-disturbed",
-        include_str!("../../../python/omniadrc/scenarios/paper-experiment-disturbed.toml"),
-    ),
-];
+include!(concat!(env!("OUT_DIR"), "/builtin_scenarios.rs"));
+
+/// The built-in scenario files, `(name, TOML text)`: every `*.toml` of the repository's
+/// top-level `scenarios/` folder (name = file stem), sorted by name, compiled in by the
+/// crate's build script. The Python package reads the same texts through the native module
+/// (`_native.builtin_scenario_text`), so there is one copy of each file.
+pub const BUILTIN_SCENARIOS: [(&str, &str); SCENARIO_FILES.len()] = SCENARIO_FILES;
 
 impl Scenario {
     /// Parses and validates TOML text. Unknown or ill-typed fields give
