@@ -5,6 +5,7 @@
 #   make firmware  build the board and emulator firmware images (ELF + BIN), print flash/RAM use
 #   make bench     benchmarks that print figures (simulator speed, firmware cost, fuzzing)
 #   make fuzz-long the protocol fuzz campaign at 10^8 cases (opt-in, long)
+#   make wheel     the wheel (dist/) with the firmware images; wheel-install-check: fresh venv
 #
 # Set-up is idempotent: the venv is rebuilt only when pyproject.toml changes, and cargo and
 # maturin rebuild only what changed.
@@ -19,12 +20,12 @@ OUT        ?= out
 CARGO      ?= cargo
 
 .PHONY: all demo test firmware bench develop venv lint rust-test py-test firmware-test \
-        firmware-emulator firmware-link-check core-thumb fuzz-long clean help
+        firmware-emulator firmware-link-check core-thumb fuzz-long wheel wheel-install-check clean help
 
 all: test
 
 help:
-	@sed -n '1,13p' Makefile
+	@sed -n '1,14p' Makefile
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -73,7 +74,7 @@ py-test: develop
 firmware-link-check: develop
 	bash scripts/firmware.sh link-check
 
-test: lint rust-test core-thumb firmware firmware-test py-test firmware-link-check
+test: lint rust-test core-thumb firmware firmware-test py-test firmware-link-check wheel
 	@echo "make test: all checks passed"
 
 bench: develop
@@ -86,6 +87,15 @@ bench: develop
 FUZZ_SEED ?= 20261215
 fuzz-long:
 	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 100000000 --seed $(FUZZ_SEED)
+
+# The wheel with the firmware images as package data (emulator ELF, Discovery ELF and BIN),
+# into dist/, checked to hold every image byte for byte. wheel-install-check installs it into
+# a fresh venv outside the checkout and runs firmware-path, emulate, stream and demo --quick.
+wheel: $(STAMP) firmware
+	bash scripts/wheel.sh build --out dist
+
+wheel-install-check: wheel
+	bash scripts/wheel.sh install-check "$$(ls dist/omniadrc-*.whl | head -n1)"
 
 clean:
 	rm -rf $(OUT) target firmware/target

@@ -8,6 +8,9 @@ Registered on the main parser by :func:`add_subcommands` (called from ``omniadrc
   [--faults SPEC] [--log FILE] [--plot FILE] [--json]``: a session with the board (see
   :mod:`omniadrc.link.session`). ``--port emulator`` starts the emulator for the session.
 * ``omniadrc plot LOG [--out FILE.png]``: the trajectory and error figures of a session log.
+* ``omniadrc firmware-path [--board discovery|emulator] [--bin] [--link-echo]``: the path of
+  a firmware image (from the installed wheel, or a checkout's ``firmware/out/``); by default
+  the Discovery ELF, the image to flash.
 """
 
 from __future__ import annotations
@@ -22,7 +25,8 @@ SOURCES = ("sim", "vicon", "mocap", "replay")
 
 
 def add_subcommands(subparsers: Any) -> None:
-    """Adds ``emulate``, ``stream`` and ``plot`` to the ``omniadrc`` subparsers."""
+    """Adds ``emulate``, ``stream``, ``plot`` and ``firmware-path`` to the ``omniadrc``
+    subparsers."""
     for name, help_text, add, run in (
         ("emulate", "run the firmware's emulator image in QEMU until Ctrl-C", _emulate_args,
          run_emulate),
@@ -30,6 +34,8 @@ def add_subcommands(subparsers: Any) -> None:
          _stream_args, run_stream),
         ("plot", "draw the trajectory and error figures of a stream session log", _plot_args,
          run_plot),
+        ("firmware-path", "print the path of a firmware image (default: the one to flash)",
+         _firmware_path_args, run_firmware_path),
     ):
         p = subparsers.add_parser(name, help=help_text, description=help_text)
         add(p)
@@ -300,4 +306,34 @@ def run_plot(args: argparse.Namespace) -> int:
     title = f"{log.header.get('source', '?')} via {log.header.get('port', '?')}"
     plots.plot_run(run, out, title=title, estimate="F̂(t+τ)")
     print(f"plot: {out}")
+    return 0
+
+
+# -- firmware-path -------------------------------------------------------------------------------
+
+
+def _firmware_path_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--board", choices=("discovery", "emulator"), default="discovery",
+        help="which build (default: discovery, the real board)",
+    )
+    p.add_argument("--bin", action="store_true", help="the raw BIN (flash at 0x08000000)")
+    p.add_argument(
+        "--link-echo", action="store_true",
+        help="the link_echo image (checks the ESP32 bridge and baud rate; discovery only)",
+    )
+
+
+def run_firmware_path(args: argparse.Namespace) -> int:
+    """``omniadrc firmware-path``: prints one path, e.g. for
+    ``probe-rs download --chip STM32F407VGTx "$(omniadrc firmware-path)"``."""
+    from omniadrc.link.emulator import firmware_image
+
+    if args.link_echo and args.board != "discovery":
+        raise ValueError("--link-echo: only the discovery build has a link_echo image")
+    name = "link_echo" if args.link_echo else "omniadrc"
+    fmt = "bin" if args.bin else "elf"
+    if args.board == "emulator" and fmt == "bin":
+        raise ValueError("--bin: the emulator runs the ELF; only the discovery build has a BIN")
+    print(firmware_image(args.board, fmt, name))
     return 0

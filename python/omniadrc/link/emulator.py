@@ -9,7 +9,10 @@ QEMU's first ``-serial``) is a TCP server on ``127.0.0.1:PORT`` that pyserial op
 ...     link = SerialLink(emu.url)
 
 The image is built by ``make firmware`` (or ``bash scripts/firmware.sh build --board
-emulator``); its path is found by :func:`default_image` unless given.
+emulator``); its path is found by :func:`default_image` unless given. A wheel built by
+``make wheel`` carries the emulator image and the Discovery images (ELF and BIN) as package
+data (``omniadrc/images/``); :func:`firmware_image` finds any of them, and
+``omniadrc firmware-path`` prints where the image to flash is.
 """
 
 from __future__ import annotations
@@ -32,6 +35,15 @@ IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
 #: repository root.
 IMAGE_CANDIDATES: tuple[str, ...] = ("firmware/out/emulator/omniadrc.elf",)
 
+#: The boards whose images a wheel carries, and the images of each (``make wheel``).
+PACKAGED_IMAGES: dict[str, tuple[str, ...]] = {
+    "emulator": ("omniadrc.elf",),
+    "discovery": ("omniadrc.elf", "omniadrc.bin", "link_echo.elf", "link_echo.bin"),
+}
+
+#: The package-data folder of the images in an installed wheel: ``<board>/<name>``.
+PACKAGED_IMAGE_DIR = Path(__file__).resolve().parents[1] / "images"
+
 #: ``-icount`` argument giving one virtual nanosecond per instruction (so the firmware's
 #: SysTick counts instructions; see ``firmware/README.md``, "The emulator").
 ICOUNT_INSTRUCTIONS = "shift=0,align=off,sleep=on"
@@ -53,7 +65,8 @@ def repository_root() -> Path | None:
 
 
 def default_image() -> Path:
-    """Path of the emulator image: ``$OMNIADRC_EMULATOR_IMAGE``, else the build output.
+    """Path of the emulator image: ``$OMNIADRC_EMULATOR_IMAGE``, else the image packaged in
+    the wheel, else the build output of the source checkout.
 
     Raises :class:`EmulatorError` (saying how to build it) when there is none.
     """
@@ -63,14 +76,36 @@ def default_image() -> Path:
         if not path.is_file():
             raise EmulatorError(f"{IMAGE_ENV}={env}: no such file; {BUILD_HINT}")
         return path
+    return firmware_image("emulator", "elf")
+
+
+def firmware_image(board: str = "discovery", fmt: str = "elf", name: str = "omniadrc") -> Path:
+    """Path of a firmware image: ``<board>/<name>.<fmt>`` (``board`` ``discovery`` or
+    ``emulator``, ``fmt`` ``elf`` or ``bin``), from the wheel's package data, else from the
+    build output of the source checkout (``firmware/out/``).
+
+    Raises ``ValueError`` for an unknown board, format or name, and :class:`EmulatorError`
+    (saying how to build it) when the image is in neither place.
+    """
+    if board not in PACKAGED_IMAGES:
+        raise ValueError(f"board must be one of {', '.join(PACKAGED_IMAGES)}, got {board!r}")
+    if fmt not in ("elf", "bin"):
+        raise ValueError(f"format must be elf or bin, got {fmt!r}")
+    if name not in ("omniadrc", "link_echo"):
+        raise ValueError(f"image must be omniadrc or link_echo, got {name!r}")
+    file = f"{name}.{fmt}"
+    packaged = PACKAGED_IMAGE_DIR / board / file
+    if packaged.is_file():
+        return packaged
     root = repository_root()
     if root is not None:
-        for candidate in IMAGE_CANDIDATES:
-            path = root / candidate
-            if path.is_file():
-                return path
+        path = root / "firmware" / "out" / board / file
+        if path.is_file():
+            return path
     where = f" under {root}" if root is not None else ""
-    raise EmulatorError(f"the firmware emulator image was not found{where}; {BUILD_HINT}")
+    what = "emulator image" if board == "emulator" else f"{board} image {file}"
+    hint = BUILD_HINT if board == "emulator" else "build it with `make firmware`"
+    raise EmulatorError(f"the firmware {what} was not found{where}; {hint}")
 
 
 def find_qemu() -> str:
