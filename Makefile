@@ -6,9 +6,12 @@
 #   make bench     benchmarks that print figures (simulator speed, firmware cost, fuzzing)
 #   make fuzz-long the protocol fuzz campaign at 10^8 cases (opt-in, long)
 #   make wheel     the wheel (dist/) with the firmware images; wheel-install-check: fresh venv
+#   make test-under-load  the emulator tests 5 times beside two busy loops (opt-in)
+#   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~30 min)
 #
-# Set-up is idempotent: the venv is rebuilt only when pyproject.toml changes, and cargo and
-# maturin rebuild only what changed.
+# Set-up is idempotent: the system packages are installed only when missing
+# (scripts/install-system-deps.sh, silent otherwise), the venv is rebuilt only when
+# pyproject.toml changes, and cargo and maturin rebuild only what changed.
 
 SHELL      := /bin/bash
 PYTHON     ?= python3
@@ -20,12 +23,13 @@ OUT        ?= out
 CARGO      ?= cargo
 
 .PHONY: all demo test firmware bench develop venv lint rust-test py-test firmware-test \
-        firmware-emulator firmware-link-check core-thumb fuzz-long wheel wheel-install-check clean help
+        firmware-emulator firmware-link-check core-thumb fuzz-long wheel wheel-install-check clean help system-deps \
+        test-under-load mutants
 
 all: test
 
 help:
-	@sed -n '1,14p' Makefile
+	@sed -n '1,/^$$/p' Makefile
 
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -35,12 +39,16 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# qemu-system-arm, lld, llvm and (without the rustup target) Debian's fallback Rust toolchain.
+system-deps:
+	@bash scripts/install-system-deps.sh
+
 # Build the Rust extension (release: the simulator is what sweeps run on) into the venv.
 develop: $(STAMP)
 	@$(VENV)/bin/maturin develop --release --quiet 2>&1 | grep -v '^📦\|^🔗\|^🐍\|^⚠\|^💻\|^🛠' || true
 	@$(PY) -c "import omniadrc._native" || { echo "error: the native module did not build"; exit 1; }
 
-demo: develop
+demo: system-deps develop
 	$(MAKE) --no-print-directory firmware-emulator
 	$(VENV)/bin/omniadrc demo --out $(OUT)/demo
 
@@ -74,7 +82,12 @@ py-test: develop
 firmware-link-check: develop
 	bash scripts/firmware.sh link-check
 
-test: lint rust-test core-thumb firmware firmware-test py-test firmware-link-check wheel
+# The emulator tests (tests/test_link_emulator.py, the firmware link check) 5 times in a row
+# with two busy-loop processes beside them, which the script starts and always stops.
+test-under-load: develop firmware-emulator
+	bash scripts/test-under-load.sh 5
+
+test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check wheel
 	@echo "make test: all checks passed"
 
 bench: develop
