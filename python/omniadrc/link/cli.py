@@ -46,6 +46,32 @@ def _emulate_args(p: argparse.ArgumentParser) -> None:
         "--icount", action="store_true",
         help="count instructions (-icount shift=0): virtual time = instructions",
     )
+    p.add_argument("--baud", type=int, default=115200,
+                   help="baud rate of the emulated link (default 115200, 8N1)")
+    add_link_model_arguments(p, default="bluetooth")
+
+
+def add_link_model_arguments(p: argparse.ArgumentParser, default: str | None) -> None:
+    """``--link-model`` and ``--link-seed`` (``--baud`` is the command's own option)."""
+    from omniadrc.link.linkmodel import LINK_MODELS
+
+    p.add_argument(
+        "--link-model", choices=LINK_MODELS, default=default,
+        help="how slow the emulated link is: ideal (QEMU's port, no baud rate), uart (paced "
+        "at --baud), bluetooth (uart plus an ESP32 SPP bridge's latency and stalls; see "
+        "docs/link.md)" + (f"; default {default}" if default else
+                           "; default bluetooth, with --port emulator only"),
+    )
+    p.add_argument("--link-seed", type=int, default=0, metavar="N",
+                   help="seed of the bluetooth model's jitter and stalls (default 0)")
+
+
+def link_model_from_args(args: argparse.Namespace, default: str = "bluetooth") -> Any:
+    """The :class:`~omniadrc.link.linkmodel.LinkModel` of ``--link-model``, ``--baud`` and
+    ``--link-seed``."""
+    from omniadrc.link.linkmodel import LinkModel
+
+    return LinkModel(args.link_model or default, baud=args.baud, seed=args.link_seed)
 
 
 def run_emulate(args: argparse.Namespace) -> int:
@@ -53,7 +79,8 @@ def run_emulate(args: argparse.Namespace) -> int:
     from omniadrc.link.emulator import ICOUNT_INSTRUCTIONS, Emulator, run_until_interrupted
 
     emu = Emulator(
-        port=args.port, image=args.image, icount=ICOUNT_INSTRUCTIONS if args.icount else None
+        port=args.port, image=args.image, icount=ICOUNT_INSTRUCTIONS if args.icount else None,
+        link_model=link_model_from_args(args),
     )
     return run_until_interrupted(emu)
 
@@ -75,6 +102,7 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
         "socket://127.0.0.1:N), or 'emulator' to start the emulator for this session",
     )
     p.add_argument("--baud", type=int, default=115200, help="baud rate (default 115200)")
+    add_link_model_arguments(p, default=None)
     p.add_argument("--source", choices=SOURCES, default="sim", help="where poses come from")
     add_scenario_arguments(p, default="paper-experiment")
     p.add_argument("--controller", choices=CONTROLLERS, default=None, help="controller.kind")
@@ -111,12 +139,19 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
         help="replay pace (1: original timing; 0: lockstep, as fast as the board answers)",
     )
     b = p.add_argument_group("board")
-    b.add_argument("--telemetry-divider", type=int, default=1, help="telemetry every n-th step")
+    b.add_argument(
+        "--telemetry-divider", type=int, default=None, metavar="N",
+        help="telemetry every n-th step (default: the smallest that fits --baud, 1 in "
+        "lockstep; see docs/link.md)",
+    )
     b.add_argument("--speed-kp", type=float, default=0.0, help="wheel speed loop kp")
     b.add_argument("--speed-ki", type=float, default=0.0, help="wheel speed loop ki")
     b.add_argument("--speed-ff", type=float, default=0.1, help="wheel speed feed-forward")
     b.add_argument("--healthy", type=float, default=1.0, metavar="S", help="healthy link time")
-    b.add_argument("--reply-timeout", type=float, default=0.25, metavar="S")
+    b.add_argument(
+        "--reply-timeout", type=float, default=1.0, metavar="S",
+        help="lockstep: how long a pose's telemetry may take (default 1 s: a Bluetooth stall)",
+    )
 
 
 def _replay_log_arguments(args: argparse.Namespace) -> None:
@@ -172,12 +207,18 @@ def _sim_plant_delay(scenario: dict[str, Any], choice: str) -> dict[str, Any]:
 def run_stream(args: argparse.Namespace) -> int:
     """``omniadrc stream``."""
     from omniadrc.commands.simulate import json_metrics, scenario_from_args
-    from omniadrc.link.emulator import Emulator
+    from omniadrc.link.emulator import Emulator, Terminated
     from omniadrc.link.faults import describe, parse_faults
     from omniadrc.link.logfile import LogWriter
     from omniadrc.link.serial_link import SerialLink
     from omniadrc.link.session import Session, StreamOptions
 
+    if args.link_model is not None and args.port != "emulator":
+        raise ValueError(
+            f"--link-model applies to --port emulator only ({args.port} has the link it has)"
+        )
+    if args.telemetry_divider is not None and not 1 <= args.telemetry_divider <= 255:
+        raise ValueError(f"--telemetry-divider must be in 1..=255, got {args.telemetry_divider}")
     faults = parse_faults(args.faults)
     scenario = scenario_from_args(args)
     if args.source == "sim":
@@ -197,13 +238,14 @@ def run_stream(args: argparse.Namespace) -> int:
     emulator = None
     url = args.port
     if url == "emulator":
-        emulator = Emulator().start()
+        emulator = Emulator(link_model=link_model_from_args(args)).start()
         url = emulator.url
     log = LogWriter(args.log) if args.log else None
     try:
         link = SerialLink(url, baudrate=args.baud).open()
         try:
-            result = Session(link, source, scenario, options, faults, log).run()
+            session = Session(link, source, scenario, options, faults, log)
+            result = session.run()
         finally:
             link.close()
     finally:
@@ -237,6 +279,8 @@ def run_stream(args: argparse.Namespace) -> int:
         for label, path in (("log", args.log), ("plot", args.plot)):
             if path:
                 print(f"{label}: {path}")
+    if isinstance(session.interruption, Terminated):
+        return 128 + session.interruption.signum
     return 130 if result.interrupted else 0
 
 
@@ -255,7 +299,8 @@ def format_result(result: Any) -> str:
     lines.append(
         f"link: sent {link['sent']}, corrupted {link['corrupted']}, rejected {link['rejected']}"
         f" (expected {link['expected_rejected']}), duplicates refused "
-        f"{link['duplicates_refused']}, missing replies {link['missing_replies']}"
+        f"{link['duplicates_refused']}, missing replies {link['missing_replies']}, "
+        f"acks lost {link['acks_lost']}, board tx dropped {link['tx_dropped']}"
     )
     t = result.timing
 

@@ -37,6 +37,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 
 from omniadrc.link.errors import EmulatorError
+from omniadrc.link.linkmodel import LinkBridge, LinkModel
 
 #: Environment variable that overrides the image path.
 IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
@@ -192,6 +193,11 @@ class Emulator:
         file when ``None`` (its path is :attr:`console_log`).
     start_timeout:
         Seconds to wait for the TCP port to accept.
+    link_model:
+        How slow the link is (:class:`omniadrc.link.linkmodel.LinkModel`): ``None`` or
+        ``ideal`` connects the host to QEMU's port directly; ``uart`` and ``bluetooth`` put a
+        :class:`~omniadrc.link.linkmodel.LinkBridge` on ``port`` in front of QEMU, which then
+        listens on a free port of its own (:attr:`qemu_port`).
     """
 
     def __init__(
@@ -201,6 +207,7 @@ class Emulator:
         icount: str | None = None,
         console_log: str | Path | None = None,
         start_timeout: float = 10.0,
+        link_model: LinkModel | None = None,
     ) -> None:
         self.qemu = find_qemu()
         self.image = Path(image) if image is not None else default_image()
@@ -219,16 +226,35 @@ class Emulator:
             console_log = name
         self.console_log = Path(console_log)
         self.process: subprocess.Popen[bytes] | None = None
+        self.link_model = link_model if link_model is not None and link_model.bridged else None
+        self.bridge: LinkBridge | None = None
+        #: QEMU's own serial port (the same as :attr:`port` without a bridge).
+        self.qemu_port = port
 
     @property
     def url(self) -> str:
-        """The pyserial URL of the link UART (``socket://127.0.0.1:PORT``)."""
+        """The pyserial URL of the link (``socket://127.0.0.1:PORT``; the bridge's with a link
+        model, else QEMU's UART)."""
         return f"socket://127.0.0.1:{self.port}"
 
     @property
     def command(self) -> list[str]:
         """The QEMU command line (with the port in use)."""
-        return qemu_command(self.image, self.port, self.icount, self.qemu)
+        return qemu_command(self.image, self.qemu_port, self.icount, self.qemu)
+
+    def bridge_summary(self) -> str:
+        """What the bridge carried, for the console (empty without a bridge)."""
+        if self.bridge is None:
+            return ""
+        st = self.bridge.stats
+        return (
+            f" (link bridge: {st.connections} connection(s), {st.tx_frames} frames from the "
+            f"board, {st.tx_dropped} dropped by its transmit ring)"
+        )
+
+    def describe_link(self) -> str:
+        """The link model in one line."""
+        return (self.link_model or LinkModel("ideal")).describe()
 
     @property
     def pid(self) -> int | None:
@@ -239,10 +265,12 @@ class Emulator:
         """Starts QEMU and waits until the link port accepts connections."""
         if self.process is not None:
             raise RuntimeError("emulator already started")
-        attempts = 3 if self.requested_port == 0 else 1
+        bridged = self.link_model is not None
+        attempts = 3 if self.requested_port == 0 or bridged else 1
         last_error = ""
         for _ in range(attempts):
-            self.port = self.requested_port or free_port()
+            self.qemu_port = free_port() if bridged else self.requested_port or free_port()
+            self.port = self.qemu_port
             with open(self.console_log, "wb") as log:
                 self.process = subprocess.Popen(
                     [*die_with_parent(), *self.command],
@@ -253,6 +281,17 @@ class Emulator:
                 )
             ok, last_error = self._wait_ready()
             if ok:
+                if self.link_model is not None:
+                    try:
+                        self.bridge = LinkBridge(
+                            self.link_model, self.qemu_port, self.requested_port
+                        ).start()
+                    except OSError as exc:
+                        self.stop()
+                        raise EmulatorError(
+                            f"the link bridge cannot listen on port {self.requested_port}: {exc}"
+                        ) from None
+                    self.port = self.bridge.port
                 return self
             self.stop()
         raise EmulatorError(f"QEMU did not start: {last_error}")
@@ -265,11 +304,11 @@ class Emulator:
             if code is not None:
                 return False, f"exit status {code}: {self.console_text().strip()[-500:]}"
             try:
-                with socket.create_connection(("127.0.0.1", self.port), timeout=0.2):
+                with socket.create_connection(("127.0.0.1", self.qemu_port), timeout=0.2):
                     return True, ""
             except OSError:
                 time.sleep(0.05)
-        return False, f"port {self.port} did not accept within {self.start_timeout} s"
+        return False, f"port {self.qemu_port} did not accept within {self.start_timeout} s"
 
     def running(self) -> bool:
         """True while QEMU runs."""
@@ -283,7 +322,10 @@ class Emulator:
             return ""
 
     def stop(self) -> None:
-        """Stops QEMU (SIGTERM, then SIGKILL after 2 s); idempotent."""
+        """Stops the bridge and QEMU (SIGTERM, then SIGKILL after 2 s); idempotent."""
+        if self.bridge is not None:
+            self.bridge.stop()
+            self.bridge = None
         proc = self.process
         self.process = None
         if proc is None:
@@ -327,16 +369,17 @@ def run_until_interrupted(emulator: Emulator) -> int:
             f"{emulator.pid})",
             flush=True,
         )
+        print(f"link: {emulator.describe_link()}", flush=True)
         print(f"firmware console: {emulator.console_log}", flush=True)
         print("press Ctrl-C to stop", flush=True)
         try:
             while emulator.running():
                 time.sleep(0.2)
         except Terminated:
-            print("stopping the emulator", flush=True)
+            print(f"stopping the emulator{emulator.bridge_summary()}", flush=True)
             raise
         except KeyboardInterrupt:
-            print("stopping the emulator", flush=True)
+            print(f"stopping the emulator{emulator.bridge_summary()}", flush=True)
             return 0
         text = emulator.console_text().strip()
         raise EmulatorError(f"QEMU exited on its own; console: {text[-500:] or '(empty)'}")

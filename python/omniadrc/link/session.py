@@ -49,7 +49,7 @@ import math
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -57,6 +57,7 @@ import numpy as np
 from omniadrc import _native
 from omniadrc.link.errors import BoardRefused, LinkError
 from omniadrc.link.faults import FaultInjector, FaultSpec
+from omniadrc.link.linkmodel import telemetry_divider_for
 from omniadrc.link.logfile import LogWriter, percentile_summary
 from omniadrc.link.serial_link import LinkEvent, Received, SerialLink
 from omniadrc.link.sources import RealtimeSource, Sample, SimSource, board_delay_samples
@@ -81,10 +82,13 @@ class StreamOptions:
     connect_timeout: float = 10.0
     ack_timeout: float = 0.25
     ack_retries: int = 20
-    reply_timeout: float = 0.25
+    reply_timeout: float = 1.0
     heartbeat_interval: float = 0.05
     reconnect_timeout: float = 10.0
-    telemetry_divider: int = 1
+    #: Telemetry every n-th pose; ``None``: chosen from the link's baud rate
+    #: (:func:`omniadrc.link.linkmodel.telemetry_divider_for`; 1 in lockstep, where the pace
+    #: is the round trip's and the plant needs every answer).
+    telemetry_divider: int | None = None
     speed_kp: float = 0.0
     speed_ki: float = 0.0
     speed_ff: float = 0.1
@@ -135,7 +139,7 @@ def board_config(scenario: dict[str, Any], options: StreamOptions) -> dict[str, 
         "speed_kp": options.speed_kp,
         "speed_ki": options.speed_ki,
         "speed_ff": options.speed_ff,
-        "telemetry_divider": options.telemetry_divider,
+        "telemetry_divider": options.telemetry_divider or 1,
     }
 
 
@@ -297,6 +301,9 @@ class Session:
             duration = float(scenario["run"]["duration"])
         self.duration = duration
         self.steps = max(1, round(duration / self.ts))
+        if self.options.telemetry_divider is None:
+            divider = 1 if self.lockstep else telemetry_divider_for(link.baudrate, self.ts)
+            self.options = replace(self.options, telemetry_divider=divider)
         link.on_event = self._on_link_event
         # the shadow of the board's decoder and pose gate (same Rust code as the firmware)
         self.shadow = _native.FrameDecoder("host")
@@ -330,7 +337,15 @@ class Session:
         self.bad_pose_seqs: set[int] = set()
         self.events: list[dict[str, Any]] = []
         self.armed_by_host = False
+        #: ``arm`` was sent (acknowledged or not): every exit path from then on disarms.
+        self.arm_sent = False
         self.disarm_requested = False
+        #: The Ctrl-C / SIGTERM / SIGHUP that ended the session, if one did.
+        self.interruption: KeyboardInterrupt | None = None
+        #: Acknowledgements owed by the board (command frames its decoder will accept, by
+        #: ``cmd_seq``) and received, for ``acks_lost``.
+        self.acks_owed: dict[int, int] = {}
+        self.acks_received: dict[int, int] = {}
         self.board_disarmed_at: float | None = None
         self.blackouts = [BlackoutRecord(w.start, w.duration) for w in self.faults.blackouts]
         self.last_valid_used: dict[str, Any] | None = None
@@ -387,6 +402,10 @@ class Session:
 
     def _expect(self, message: dict[str, Any]) -> None:
         """A message the board's decoder will accept: note the replies the board owes."""
+        if "cmd_seq" in message:
+            seq = message["cmd_seq"]
+            self.acks_owed[seq] = self.acks_owed.get(seq, 0) + 1
+            return
         if message["type"] != "pose":
             return
         verdict = self.gate.check(message)
@@ -479,6 +498,7 @@ class Session:
                 self._on_telemetry(r.t, m)
             elif kind == "ack":
                 self.acks[m["cmd_seq"]] = m
+                self.acks_received[m["cmd_seq"]] = self.acks_received.get(m["cmd_seq"], 0) + 1
             elif kind == "heartbeat_echo":
                 self.hb_echoed = max(self.hb_echoed, m["seq"])
                 sent = self.hb_time.pop(m["seq"], None)
@@ -753,6 +773,8 @@ class Session:
             "configured",
             f"tau = {config['delay_samples']} samples, p = {config['extended_states']}",
         )
+        # From here on every exit path disarms, even before the ack (Ctrl-C while arming).
+        self.arm_sent = True
         self.command("arm", pump=self._preroll_pose)
         self.gate.reset()
         self.armed_by_host = True
@@ -952,6 +974,35 @@ class Session:
         except LinkError as exc:
             self.event("shutdown_failed", str(exc))
             raise
+        except KeyboardInterrupt:
+            # A second Ctrl-C (or a signal) during the orderly stop: stop and disarm at once,
+            # unacknowledged, and leave.
+            self.stop_and_disarm_now()
+            self.event("shutdown_interrupted", "stop and disarm sent, not acknowledged")
+            raise
+
+    def stop_and_disarm_now(self) -> None:
+        """Sends ``stop`` and ``disarm`` once each, straight to the link (past the fault
+        injector), without waiting for their acknowledgements: the exit path of a second
+        Ctrl-C. The board disarms on the frame; were it lost, its 150 ms rule does."""
+        for kind in ("stop", "disarm"):
+            self.cmd_seq = (self.cmd_seq + 1) % 65536
+            msg = {"type": kind, "cmd_seq": self.cmd_seq}
+            frame = _native.encode_host(msg)
+            for m in self.shadow.feed(frame):
+                self._expect(m)
+            self.frames_sent += 1
+            self.link.write(frame)
+            self._log("tx", msg=msg)
+
+    def _await_acks(self, timeout: float) -> None:
+        """Receives until every acknowledgement owed has arrived (late ones after a retry
+        included) or ``timeout`` s passed; no command waits for them any more."""
+        deadline = self.clock() + timeout
+        while self.clock() < deadline and any(
+            self.acks_received.get(k, 0) < n for k, n in self.acks_owed.items()
+        ):
+            self.poll(max(0.0, deadline - self.clock()))
 
     # -- the whole session -----------------------------------------------------------------
 
@@ -977,12 +1028,14 @@ class Session:
                     self.run_lockstep()
                 else:
                     self.run_realtime()
-            except KeyboardInterrupt:
+            except KeyboardInterrupt as exc:
                 interrupted = True
-                self.event("interrupted", "Ctrl-C")
+                self.interruption = exc
+                self.event("interrupted", str(exc) or "Ctrl-C")
             finally:
-                if self.armed_by_host:
+                if self.armed_by_host or self.arm_sent:
                     self.shutdown()
+                    self._await_acks(1.0)
         finally:
             if self._status is not None:
                 self._status.close()
@@ -1022,6 +1075,11 @@ class Session:
             "blackout_frames": c.blackout_frames,
             "corrupted_used": sorted(set(self.unexpected_used)),
             "missing_replies": self.missing_replies,
+            "tx_dropped": delta("tx_dropped"),
+            "acks_lost": sum(
+                max(0, n - self.acks_received.get(k, 0)) for k, n in self.acks_owed.items()
+            ),
+            "telemetry_divider": self.options.telemetry_divider,
             "rx_errors": self.link.stats.errors,
             "reconnects": self.link.stats.reconnects,
             "faults": c.to_dict(),

@@ -146,6 +146,11 @@ class MocapSource(RealtimeSource):
     ``mock_pose`` (x, y, ψ) when not given, at ``mock_rate`` Hz. Positions are metres (the
     library converts); the quaternion has named components ``w, x, y, z``, so its order is not
     in doubt. A subject missing from a frame is occluded.
+
+    The library runs in a process of its own (``mocap_worker.py``): its ``connect`` and
+    ``waitForNextFrame`` block with the interpreter lock held and no time limit. A server that
+    does not answer within ``connect_timeout`` s, or that sends no frame for
+    ``frame_timeout`` s, is a :class:`LinkError` saying so; the worker is stopped.
     """
 
     name = "mocap"
@@ -160,12 +165,17 @@ class MocapSource(RealtimeSource):
         mock_pose: tuple[float, float, float] = (0.0, 0.0, 0.0),
         mock_rate: float = 200.0,
         clock: Callable[[], float] = time.monotonic,
+        connect_timeout: float = 5.0,
+        frame_timeout: float = 2.0,
     ) -> None:
         super().__init__(clock)
         if system not in self.SYSTEMS:
             raise ValueError(f"--system must be one of {', '.join(self.SYSTEMS)}, got {system!r}")
-        mc = require("motioncapture", "mocap")
+        require("motioncapture", "mocap")
         self.subject = subject
+        self.system = system
+        self.host = host
+        self.frame_timeout = frame_timeout
         cfg: dict[str, str] = {}
         if system == "mock":
             if mock_bodies is None:
@@ -180,25 +190,103 @@ class MocapSource(RealtimeSource):
             if not host:
                 raise ValueError(f"--host is required for --system {system}")
             cfg["hostname"] = host
-        try:
-            self.mocap = mc.connect(system, cfg)
-        except RuntimeError as exc:
-            raise LinkError(f"motion capture {system} at {host}: {exc}") from None
+        self._where = f"motion capture {system}" + (f" at {host}" if host else "")
+        self._buffer = b""
+        self._lines: list[str] = []
+        self._proc = _start_worker(system, cfg, subject)
+        line = self._next_line(connect_timeout)
+        if line is None:
+            self.close()
+            raise LinkError(
+                f"{self._where}: no connection within {connect_timeout:g} s (is the server "
+                "running, and its address and port right and reachable from here?)"
+            )
+        if line != "ready":
+            self.close()
+            raise LinkError(f"{self._where}: {line.removeprefix('error ')}")
+
+    def _read(self, timeout: float) -> bool:
+        """Reads what the worker wrote within ``timeout`` s into :attr:`_lines`; False when
+        nothing came (timeout) or the worker ended (then an ``error …`` line is queued)."""
+        import os
+        import select
+
+        assert self._proc is not None and self._proc.stdout is not None
+        fd = self._proc.stdout.fileno()
+        ready, _, _ = select.select([fd], [], [], max(0.0, timeout))
+        if not ready:
+            return False
+        chunk = os.read(fd, 65536)
+        if not chunk:
+            if not self._lines or not self._lines[-1].startswith("error"):
+                self._lines.append(
+                    f"error the motioncapture worker ended (status {self._proc.wait()})"
+                )
+            return False
+        self._buffer += chunk
+        *done, self._buffer = self._buffer.split(b"\n")
+        self._lines.extend(d.decode(errors="replace") for d in done if d)
+        return True
+
+    def _next_line(self, timeout: float) -> str | None:
+        """The worker's next line within ``timeout`` s (None on timeout)."""
+        deadline = time.monotonic() + timeout
+        while not self._lines:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return None
+            self._read(left)
+        return self._lines.pop(0)
 
     def next_sample(self) -> Sample:
-        self.mocap.waitForNextFrame()
-        t = self.clock()
+        while self._read(0.0):
+            pass
+        # The host fell behind: only the newest frame counts.
+        if len(self._lines) > 1 and not self._lines[-1].startswith("error"):
+            self.skipped += len(self._lines) - 1
+            self._lines = self._lines[-1:]
+        line = self._next_line(self.frame_timeout)
+        if line is None:
+            raise LinkError(f"{self._where}: no frame for {self.frame_timeout:g} s")
+        kind, _, rest = line.partition(" ")
+        if kind == "error":
+            raise LinkError(f"{self._where}: {rest}")
         self.samples += 1
-        body = self.mocap.rigidBodies.get(self.subject)
-        if body is None:
+        values = [float(v) for v in rest.split()]
+        t = values[0]
+        if kind != "frame":
             return Sample.occluded(t)
-        p = body.position
-        q = body.rotation
-        psi = yaw_from_quaternion_wxyz(q.w, q.x, q.y, q.z)
-        values = (float(p[0]), float(p[1]), psi)
-        if not all(math.isfinite(v) for v in values):
-            return Sample.occluded(t)
-        return Sample(t, values[0], values[1], values[2], True)
+        x, y, qw, qx, qy, qz = values[1:7]
+        return Sample(t, x, y, yaw_from_quaternion_wxyz(qw, qx, qy, qz), True)
+
+    def close(self) -> None:
+        """Stops the worker."""
+        proc = getattr(self, "_proc", None)
+        if proc is None:
+            return
+        self._proc = None
+        if proc.poll() is None:
+            proc.kill()
+        proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
+def _start_worker(system: str, cfg: dict[str, str], subject: str) -> Any:
+    """Starts ``mocap_worker.py`` with this interpreter (it dies with its parent)."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from omniadrc.link.emulator import die_with_parent
+
+    script = Path(__file__).with_name("mocap_worker.py")
+    return subprocess.Popen(
+        [*die_with_parent(), sys.executable, "-u", str(script), system, json.dumps(cfg),
+         subject],
+        stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+    )
 
 
 class ViconSource(RealtimeSource):
@@ -214,9 +302,11 @@ class ViconSource(RealtimeSource):
     name = "vicon"
 
     def __init__(
-        self, host: str, subject: str, clock: Callable[[], float] = time.monotonic
+        self, host: str, subject: str, clock: Callable[[], float] = time.monotonic,
+        frame_timeout: float = 2.0,
     ) -> None:
         super().__init__(clock)
+        self.frame_timeout = frame_timeout
         pv = require("pyvicon_datastream", "vicon")
         self.pv = pv
         self.client = pv.PyViconDatastream()
@@ -232,7 +322,10 @@ class ViconSource(RealtimeSource):
 
     def next_sample(self) -> Sample:
         pv = self.pv
+        deadline = time.monotonic() + self.frame_timeout
         while self.client.get_frame() != pv.Result.Success:
+            if time.monotonic() > deadline:
+                raise LinkError(f"VICON DataStream: no frame for {self.frame_timeout:g} s")
             time.sleep(0.0005)
         t = self.clock()
         self.samples += 1

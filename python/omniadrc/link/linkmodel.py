@@ -1,0 +1,490 @@
+"""The emulated link as slow as the real one: a bridge between the host and QEMU's serial port.
+
+QEMU's UART has no baud rate: a byte written to the emulated USART's data register reaches
+the TCP socket at once, so on the emulator telemetry at every step "fits" whatever its size.
+A real link does not: the board's UART sends one 8N1 byte per ``10 / baud`` s, and an ESP32
+Bluetooth SPP bridge adds latency and, now and then, a stall. :class:`LinkBridge` sits
+between the host and QEMU's TCP serial port and gives the emulated link those properties, in
+each direction (the figures and why: ``docs/link.md``):
+
+* **UART pacing** (models ``uart`` and ``bluetooth``): bytes cross the board's UART at
+  ``baud / 10`` bytes per second, in order, in both directions.
+* **The board's transmit ring** (board → host): the firmware queues each frame whole into a
+  1 KiB ring that its UART drains at the baud rate, and drops a frame that does not fit
+  (``tx_dropped``). QEMU's UART takes every byte at once, so the emulated firmware's ring never
+  fills; the bridge keeps the same ring in front of its paced UART instead and drops (and
+  counts, :attr:`BridgeStats.tx_dropped`) the frames the real board would drop.
+* **Bluetooth** (model ``bluetooth``): a one-way latency of :attr:`LinkModel.latency_ms` plus a
+  jitter redrawn every :attr:`LinkModel.jitter_slot_ms` (exponential, mean
+  :attr:`LinkModel.jitter_ms`), and stalls (nothing crosses the air, either way) of
+  :attr:`LinkModel.stall_ms` at exponentially distributed intervals of mean
+  :attr:`LinkModel.stall_interval_s`: the ESP32 leaving sniff mode. Bytes never overtake each
+  other. Both are pure functions of :attr:`LinkModel.seed` and of the time since the bridge
+  started, so a seed gives the same link every time.
+
+``ideal`` is no bridge at all: the host talks to QEMU's port directly (no baud rate, no
+latency), as fast as the emulator answers.
+
+>>> model = LinkModel("bluetooth", baud=115200, seed=1)
+>>> bridge = LinkBridge(model, target_port=4551, port=4550).start()  # doctest: +SKIP
+"""
+
+from __future__ import annotations
+
+import math
+import random
+import selectors
+import socket
+import threading
+import time
+from bisect import bisect_right
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+#: The link models of ``--link-model``.
+LINK_MODELS = ("ideal", "uart", "bluetooth")
+#: Bits on the wire per byte, 8N1: start bit, 8 data bits, stop bit.
+BITS_PER_BYTE = 10
+#: The firmware's transmit ring, bytes (``LINK_TX`` in ``firmware/src/board/stm32.rs``).
+BOARD_TX_RING = 1024
+#: Baud rates a board and its bridge support (``--baud``).
+SUPPORTED_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
+
+
+@dataclass(frozen=True)
+class LinkModel:
+    """What the emulated link does (figures: ``docs/link.md``; times in ms unless named).
+
+    ``kind``: ``ideal`` (no bridge), ``uart`` (baud pacing and the board's transmit ring),
+    ``bluetooth`` (``uart`` plus an ESP32 SPP bridge's latency, jitter and stalls).
+    """
+
+    kind: str = "bluetooth"
+    baud: int = 115200
+    seed: int = 0
+    #: One-way latency of the Bluetooth hop (both directions), ms.
+    latency_ms: float = 15.0
+    #: Mean of the exponential jitter added to the latency, ms.
+    jitter_ms: float = 5.0
+    #: The jitter is redrawn every this many ms (a piecewise-constant latency: bytes in one
+    #: slot travel together, as in one baseband packet).
+    jitter_slot_ms: float = 10.0
+    #: Mean time between stalls, s (exponential intervals).
+    stall_interval_s: float = 10.0
+    #: Shortest and longest stall, ms (uniform).
+    stall_ms: tuple[float, float] = (150.0, 400.0)
+    #: The board's transmit ring, bytes.
+    tx_ring: int = BOARD_TX_RING
+
+    def __post_init__(self) -> None:
+        if self.kind not in LINK_MODELS:
+            raise ValueError(
+                f"--link-model must be one of {', '.join(LINK_MODELS)}, got {self.kind!r}"
+            )
+        if self.baud <= 0:
+            raise ValueError(f"--baud must be > 0, got {self.baud}")
+        lo, hi = self.stall_ms
+        if not 0 <= lo <= hi:
+            raise ValueError(f"stall_ms must be 0 <= low <= high, got {self.stall_ms}")
+
+    @property
+    def bridged(self) -> bool:
+        """Whether this model needs a bridge (everything but ``ideal``)."""
+        return self.kind != "ideal"
+
+    @property
+    def byte_time(self) -> float:
+        """Seconds per byte on the UART (8N1)."""
+        return BITS_PER_BYTE / self.baud
+
+    def describe(self) -> str:
+        """One line for the console."""
+        if self.kind == "ideal":
+            return "ideal (no baud rate, no latency)"
+        text = f"{self.kind}, {self.baud} baud 8N1"
+        if self.kind == "bluetooth":
+            text += (
+                f", latency {self.latency_ms:g} ms + jitter (mean {self.jitter_ms:g} ms), "
+                f"stalls of {self.stall_ms[0]:g}-{self.stall_ms[1]:g} ms every "
+                f"~{self.stall_interval_s:g} s, seed {self.seed}"
+            )
+        return text
+
+
+class AirTime:
+    """The Bluetooth hop of a :class:`LinkModel` as a function of time since the start:
+    :meth:`arrival` says when a byte handed to the radio at ``t`` comes out of the other side.
+    Deterministic per seed (jitter slots and stall windows are drawn from seeded generators,
+    indexed by time, never by traffic)."""
+
+    def __init__(self, model: LinkModel, stream: int) -> None:
+        self.model = model
+        self._jitter_rng = random.Random(f"{model.seed}/jitter/{stream}")
+        self._jitter: list[float] = []
+        # Stalls hit both directions: the same schedule for either stream.
+        self._stall_rng = random.Random(f"{model.seed}/stalls")
+        self._stall_starts: list[float] = []
+        self._stall_ends: list[float] = []
+        self._stall_horizon = 0.0
+
+    def _jitter_at(self, t: float) -> float:
+        m = self.model
+        if m.jitter_ms <= 0:
+            return 0.0
+        slot = max(0, int(t / (m.jitter_slot_ms * 1e-3)))
+        while len(self._jitter) <= slot:
+            self._jitter.append(self._jitter_rng.expovariate(1.0 / m.jitter_ms) * 1e-3)
+        return self._jitter[slot]
+
+    def _extend_stalls(self, until: float) -> None:
+        m = self.model
+        if m.stall_interval_s <= 0:
+            self._stall_horizon = math.inf
+            return
+        while self._stall_horizon <= until:
+            start = self._stall_horizon + self._stall_rng.expovariate(1.0 / m.stall_interval_s)
+            length = self._stall_rng.uniform(*m.stall_ms) * 1e-3
+            self._stall_starts.append(start)
+            self._stall_ends.append(start + length)
+            self._stall_horizon = start + length
+
+    def stalled_until(self, t: float) -> float:
+        """``t``, or the end of the stall that ``t`` falls in."""
+        self._extend_stalls(t)
+        i = bisect_right(self._stall_starts, t) - 1
+        if i >= 0 and t < self._stall_ends[i]:
+            return self._stall_ends[i]
+        return t
+
+    def arrival(self, t: float) -> float:
+        """When a byte handed to the radio at ``t`` (s since the start) reaches the far side."""
+        t_out = t + self.model.latency_ms * 1e-3 + self._jitter_at(t)
+        return self.stalled_until(t_out)
+
+    def stalls(self, until: float) -> list[tuple[float, float]]:
+        """The stall windows ``(start, end)`` (s since the start) up to ``until``."""
+        self._extend_stalls(until)
+        return [
+            (s, e) for s, e in zip(self._stall_starts, self._stall_ends, strict=True)
+            if s <= until
+        ]
+
+
+@dataclass
+class BridgeStats:
+    """Counters of a bridge since it started (bytes delivered to each side, the frames the
+    board's transmit ring dropped, the longest backlog in each direction)."""
+
+    connections: int = 0
+    to_board_bytes: int = 0
+    to_host_bytes: int = 0
+    tx_frames: int = 0
+    tx_dropped: int = 0
+    max_to_board_backlog: int = 0
+    max_to_host_backlog: int = 0
+    max_delay_ms: dict[str, float] = field(default_factory=lambda: {"to_board": 0.0,
+                                                                     "to_host": 0.0})
+
+
+class _Direction:
+    """One direction of the bridge: bytes in at ``put``, out when due (in order)."""
+
+    def __init__(self, model: LinkModel, name: str, stream: int, uart_first: bool) -> None:
+        self.model = model
+        self.name = name
+        self.air = AirTime(model, stream) if model.kind == "bluetooth" else None
+        # host → board: radio, then the board's UART; board → host: UART, then radio.
+        self.uart_first = uart_first
+        self.uart_free = 0.0  # when the UART has sent everything queued so far
+        self.last_due = 0.0
+        self.queue: deque[tuple[float, float, bytes]] = deque()  # (due, put time, chunk)
+        self.backlog = 0
+
+    def reset(self) -> None:
+        self.uart_free = self.last_due = 0.0
+        self.queue.clear()
+        self.backlog = 0
+
+    def uart_pending(self, t: float) -> int:
+        """Bytes still in the UART (not yet on the wire) at ``t``."""
+        return max(0, math.ceil((self.uart_free - t) / self.model.byte_time - 1e-9))
+
+    def put(self, t: float, data: bytes) -> None:
+        """Schedules ``data`` handed in at ``t`` (s since the start); byte-wise due times,
+        grouped into chunks that leave together (a chunk per byte time at most)."""
+        bt = self.model.byte_time
+        start = t
+        if not self.uart_first and self.air is not None:
+            start = self.air.arrival(t)
+        first = max(start, self.uart_free)
+        self.uart_free = first + len(data) * bt
+        # Chunks of up to 16 bytes: fine-grained enough for the pacing (1.4 ms at 115200).
+        for i in range(0, len(data), 16):
+            piece = data[i : i + 16]
+            done = first + (i + len(piece)) * bt
+            due = done
+            if self.uart_first and self.air is not None:
+                due = self.air.arrival(done)
+            due = max(due, self.last_due)
+            self.last_due = due
+            self.queue.append((due, t, piece))
+        self.backlog += len(data)
+
+    def due(self, t: float) -> tuple[bytes, float]:
+        """The bytes due by ``t``, removed from the queue, and the longest time one of them
+        spent in the bridge, s."""
+        out = bytearray()
+        delay = 0.0
+        while self.queue and self.queue[0][0] <= t:
+            _, put, piece = self.queue.popleft()
+            out += piece
+            delay = max(delay, t - put)
+        self.backlog -= len(out)
+        return bytes(out), delay
+
+    def next_due(self) -> float | None:
+        return self.queue[0][0] if self.queue else None
+
+
+class LinkBridge:
+    """Listens on ``127.0.0.1:port`` (0: a free port) and relays one host connection at a time
+    to ``127.0.0.1:target_port`` (QEMU's serial port) through the :class:`LinkModel`, in a
+    background thread. A new host connection replaces the previous one (a host that was
+    killed), and reconnects to the target; what was in flight is discarded, as a power-cycled
+    radio would. :meth:`stop` (or the context manager) ends it."""
+
+    def __init__(
+        self, model: LinkModel, target_port: int, port: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        if not model.bridged:
+            raise ValueError("the ideal link model needs no bridge")
+        self.model = model
+        self.target_port = target_port
+        self.clock = clock
+        self.stats = BridgeStats()
+        self._listen = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._listen.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._listen.bind(("127.0.0.1", port))
+        self._listen.listen(4)
+        self._listen.setblocking(False)
+        self.port = int(self._listen.getsockname()[1])
+        self._t0 = clock()
+        self.to_board = _Direction(model, "to_board", 0, uart_first=False)
+        self.to_host = _Direction(model, "to_host", 1, uart_first=True)
+        self._host: socket.socket | None = None
+        self._board: socket.socket | None = None
+        self._frame = bytearray()  # board → host bytes of the frame being received
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.error: str | None = None
+
+    @property
+    def url(self) -> str:
+        """The pyserial URL of the host side."""
+        return f"socket://127.0.0.1:{self.port}"
+
+    def now(self) -> float:
+        """Seconds since the bridge was created (the model's time base)."""
+        return self.clock() - self._t0
+
+    def start(self) -> LinkBridge:
+        """Starts the relay thread."""
+        self._thread = threading.Thread(target=self._run, name="omniadrc-link-bridge",
+                                        daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stops the relay and closes every socket (idempotent)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        for s in (self._host, self._board, self._listen):
+            if s is not None:
+                try:
+                    s.close()
+                except OSError:
+                    pass
+        self._host = self._board = None
+
+    def __enter__(self) -> LinkBridge:
+        return self.start() if self._thread is None else self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    # -- the relay ---------------------------------------------------------------------------
+
+    def _drop_connection(self, sel: selectors.BaseSelector) -> None:
+        for s in (self._host, self._board):
+            if s is not None:
+                try:
+                    sel.unregister(s)
+                except (KeyError, ValueError):
+                    pass
+                try:
+                    s.close()
+                except OSError:
+                    pass
+        self._host = self._board = None
+        self.to_board.reset()
+        self.to_host.reset()
+        self._frame.clear()
+
+    def _accept(self, sel: selectors.BaseSelector) -> None:
+        try:
+            conn, _ = self._listen.accept()
+        except (BlockingIOError, OSError):
+            return
+        self._drop_connection(sel)
+        try:
+            board = socket.create_connection(("127.0.0.1", self.target_port), timeout=2.0)
+        except OSError as exc:
+            self.error = f"cannot reach the emulator's port {self.target_port}: {exc}"
+            conn.close()
+            return
+        for s in (conn, board):
+            s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            s.setblocking(False)
+        self._host, self._board = conn, board
+        sel.register(conn, selectors.EVENT_READ, "host")
+        sel.register(board, selectors.EVENT_READ, "board")
+        self.stats.connections += 1
+
+    def _from_board(self, t: float, data: bytes) -> None:
+        """Board → host: whole frames into the board's transmit ring (dropped when they do not
+        fit, as the firmware's ``link_write`` does), drained by the paced UART."""
+        d = self.to_host
+        for b in data:
+            self._frame.append(b)
+            if b != 0:
+                continue
+            frame = bytes(self._frame)
+            self._frame.clear()
+            if frame == b"\x00":
+                d.put(t, frame)
+                continue
+            self.stats.tx_frames += 1
+            if d.uart_pending(t) + len(frame) > self.model.tx_ring:
+                self.stats.tx_dropped += 1
+                continue
+            d.put(t, frame)
+        self.stats.max_to_host_backlog = max(self.stats.max_to_host_backlog, d.backlog)
+
+    def _send(self, sock: socket.socket | None, d: _Direction, t: float) -> int:
+        data, delay = d.due(t)
+        if not data or sock is None:
+            return 0
+        self.stats.max_delay_ms[d.name] = max(self.stats.max_delay_ms[d.name], delay * 1e3)
+        try:
+            sock.setblocking(True)
+            sock.sendall(data)
+            sock.setblocking(False)
+        except OSError:
+            return -1
+        return len(data)
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self._listen, selectors.EVENT_READ, "listen")
+        try:
+            while not self._stop.is_set():
+                waits = [w for w in (self.to_board.next_due(), self.to_host.next_due())
+                         if w is not None]
+                timeout = 0.05 if not waits else max(0.0, min(min(waits) - self.now(), 0.05))
+                for key, _ in sel.select(timeout):
+                    if key.data == "listen":
+                        self._accept(sel)
+                        continue
+                    sock = key.fileobj
+                    assert isinstance(sock, socket.socket)
+                    try:
+                        data = sock.recv(65536)
+                    except BlockingIOError:
+                        continue
+                    except OSError:
+                        data = b""
+                    if not data:
+                        self._drop_connection(sel)
+                        break
+                    t = self.now()
+                    if key.data == "host":
+                        self.to_board.put(t, data)
+                        self.stats.max_to_board_backlog = max(
+                            self.stats.max_to_board_backlog, self.to_board.backlog
+                        )
+                    else:
+                        self._from_board(t, data)
+                t = self.now()
+                for sock, d in ((self._board, self.to_board), (self._host, self.to_host)):
+                    n = self._send(sock, d, t)
+                    if n < 0:
+                        self._drop_connection(sel)
+                        break
+                    if d is self.to_board:
+                        self.stats.to_board_bytes += n
+                    else:
+                        self.stats.to_host_bytes += n
+        finally:
+            sel.close()
+
+
+# -- the link budget -------------------------------------------------------------------------
+
+#: Share of the UART's byte rate the regular traffic may use; the rest absorbs what comes
+#: unannounced (acknowledgements, safety reports) and the jitter of the pose source, and keeps
+#: the board's transmit ring from filling (see ``docs/link.md``).
+LINK_UTILISATION = 0.75
+#: Heartbeat echoes the board may owe per second (the host's heartbeat interval, 50 ms).
+ECHOES_PER_S = 20.0
+
+
+def frame_bytes(kind: str) -> int:
+    """Bytes on the wire of one board → host (``telemetry``, ``heartbeat_echo``, ``ack``) or
+    host → board (``pose``, ``heartbeat``) frame of the current protocol: body length
+    (``MESSAGE_BODY_LEN``) plus the framing measured on an encoded frame (header, CRC, COBS
+    overhead, delimiter; the host's frames include whatever authentication they carry)."""
+    from omniadrc import _native
+
+    body = int(_native.MESSAGE_BODY_LEN[kind])
+    host_kinds = ("pose", "heartbeat")
+    probe = {"type": "heartbeat", "seq": 1, "host_time_us": 0}
+    framing = len(_native.encode_host(probe)) - int(_native.MESSAGE_BODY_LEN["heartbeat"])
+    if kind not in host_kinds:
+        try:
+            echo = {"type": "heartbeat_echo", "seq": 1, "board_time_us": 0, "state_flags": 0}
+            framing = len(_native.encode_board(echo)) - int(
+                _native.MESSAGE_BODY_LEN["heartbeat_echo"]
+            )
+        except (KeyError, ValueError, TypeError):
+            pass  # the host frame's framing: an upper bound
+    return body + framing + body // 254 + 1
+
+
+def telemetry_divider_for(baud: int, sample_time: float) -> int:
+    """The smallest ``telemetry_divider`` whose board → host traffic (telemetry every n-th
+    pose at 1/``sample_time`` Hz, :data:`ECHOES_PER_S` heartbeat echoes) fits in
+    :data:`LINK_UTILISATION` of the UART's ``baud / 10`` bytes per second, so that the board
+    never has to drop a frame (telemetry, acknowledgement or safety report). ``ValueError``
+    naming the figures when the host's own poses and heartbeats do not fit either: no divider
+    helps then, a faster baud rate does."""
+    if baud <= 0:
+        raise ValueError(f"--baud must be > 0, got {baud}")
+    capacity = baud / BITS_PER_BYTE
+    budget = LINK_UTILISATION * capacity
+    rate = 1.0 / sample_time
+    up = rate * frame_bytes("pose") + ECHOES_PER_S * frame_bytes("heartbeat")
+    if up > budget:
+        raise ValueError(
+            f"at {baud} baud the poses alone need {up:.0f} B/s of the link's {capacity:.0f} B/s "
+            f"({rate:g} Hz of {frame_bytes('pose')}-byte frames): use a faster --baud "
+            f"(the board's OMNIADRC_LINK_BAUD and the bridge's)"
+        )
+    echoes = ECHOES_PER_S * frame_bytes("heartbeat_echo")
+    telemetry = rate * frame_bytes("telemetry")
+    if echoes >= budget:
+        raise ValueError(f"at {baud} baud the heartbeat echoes alone fill the link")
+    return max(1, math.ceil(telemetry / (budget - echoes) - 1e-9))
