@@ -192,6 +192,11 @@ def test_lost_frames_do_not_shift_the_reference():
         assert result.metrics["rmse"][axis] < 1.5 * clean["rmse"][axis] + 2e-3, axis
 
 
+#: ``stream`` against an emulator of its own, over the ideal link (the link model is not what
+#: these tests are about; ``tests/test_link_model.py`` tests the bluetooth one).
+IDEAL_EMULATOR = ("--port", "emulator", "--link-model", "ideal")
+
+
 def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
     env = dict(os.environ)
     return subprocess.run(
@@ -204,7 +209,7 @@ def _cli(*args: str, timeout: float = 240) -> subprocess.CompletedProcess[str]:
 def test_stream_cli_json_log_plot_and_replay(tmp_path):
     log = tmp_path / "run.jsonl"
     png = tmp_path / "run.png"
-    p = _cli("stream", "--port", "emulator", "--source", "sim", "--duration", "3", "--tau", "0.1",
+    p = _cli("stream", *IDEAL_EMULATOR, "--source", "sim", "--duration", "3", "--tau", "0.1",
              "--log", str(log), "--plot", str(png), "--json", "--no-status")
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
@@ -218,7 +223,7 @@ def test_stream_cli_json_log_plot_and_replay(tmp_path):
     p = _cli("plot", str(log), "--out", str(tmp_path / "again.png"))
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "again.png").stat().st_size > 10_000
-    p = _cli("stream", "--port", "emulator", "--source", "replay", "--replay", str(log),
+    p = _cli("stream", *IDEAL_EMULATOR, "--source", "replay", "--replay", str(log),
              "--replay-speed", "0", "--duration", "3", "--json", "--no-status")
     assert p.returncode == 0, p.stderr
     replayed = json.loads(p.stdout)
@@ -229,7 +234,7 @@ def test_stream_cli_json_log_plot_and_replay(tmp_path):
 def test_mock_motion_capture_end_to_end(tmp_path):
     pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
     log = tmp_path / "mocap.jsonl"
-    p = _cli("stream", "--port", "emulator", "--source", "mocap", "--system", "mock",
+    p = _cli("stream", *IDEAL_EMULATOR, "--source", "mocap", "--system", "mock",
              "--subject", "robot", "--duration", "2", "--log", str(log), "--json", "--no-status")
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
@@ -240,7 +245,7 @@ def test_mock_motion_capture_end_to_end(tmp_path):
 
 def test_stream_refuses_a_plant_delay_below_the_boards_and_names_the_option():
     """Checked before any port is opened: no emulator needed."""
-    p = _cli("stream", "--port", "emulator", "--source", "sim", "--scenario",
+    p = _cli("stream", *IDEAL_EMULATOR, "--source", "sim", "--scenario",
              "paper-experiment-disturbed", "--duration", "1", "--no-status")
     assert p.returncode == 2 and p.stdout == ""
     (line,) = p.stderr.strip().splitlines()
@@ -258,7 +263,7 @@ def test_lockstep_with_a_longer_plant_delay_matches_simulate(tmp_path):
     path.write_text(body.replace("delay = 0.1 #", "delay = 0.2 #", 1))
     sc = validate_scenario(apply_overrides(load_scenario(str(path)), duration=8.0))
     assert sc["controller"]["delay"] == 0.2 and sc["plant"]["delay"]["value"] == 0.25
-    p = _cli("stream", "--port", "emulator", "--source", "sim", "--scenario", str(path),
+    p = _cli("stream", *IDEAL_EMULATOR, "--source", "sim", "--scenario", str(path),
              "--duration", "8", "--json", "--no-status")
     assert p.returncode == 0, p.stderr
     assert "adds tau_plant(t) - 0.2 s" in p.stderr

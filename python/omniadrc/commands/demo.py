@@ -45,6 +45,10 @@ STREAM_DURATION = (60.0, 4.0)
 #: Keys of the side-by-side comparison.
 COMPARED = (("rmse", "RMSE"), ("iae", "IAE"), ("peak", "peak |e|"), ("rmse_steady", "RMSE steady"))
 AXES = (("x", "m"), ("y", "m"), ("psi", "rad"))
+#: The demo's link: ideal, because the lockstep's pace is one round trip per step, and over
+#: the bluetooth model (≈ 45 ms a round trip at 115200 baud) 60 s of robot time would take
+#: about 9 minutes of wall time; ``--link-model bluetooth`` runs it so (``docs/link.md``).
+DEMO_LINK_MODEL = "ideal"
 QEMU_HINT = "install QEMU: apt-get install qemu-system-arm (Debian/Ubuntu)"
 IMAGE_HINT = (
     "build the emulator image: make firmware (or bash scripts/firmware.sh build --board "
@@ -59,6 +63,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--quick", action="store_true", help="shortened runs (for tests and CI)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    from omniadrc.link.cli import add_link_model_arguments
+
+    parser.add_argument("--baud", type=int, default=115200,
+                        help="baud rate of the emulated link (--link-model uart|bluetooth)")
+    add_link_model_arguments(parser, default=DEMO_LINK_MODEL)
 
 
 def _say(text: str = "") -> None:
@@ -94,7 +103,9 @@ def stream_scenario(quick: bool) -> dict[str, Any]:
     )
 
 
-def run_stream(scenario: dict[str, Any], out: Path, progress: bool) -> tuple[Any, list[Path]]:
+def run_stream(
+    scenario: dict[str, Any], out: Path, progress: bool, link_model: Any = None
+) -> tuple[Any, list[Path]]:
     """Part 1: the session against the emulated firmware; its result and the files written."""
     from omniadrc.link.cli import format_result
     from omniadrc.link.emulator import Emulator
@@ -107,8 +118,9 @@ def run_stream(scenario: dict[str, Any], out: Path, progress: bool) -> tuple[Any
     console = out / "emulator_console.log"
     source = SimSource(scenario)
     started = time.perf_counter()
-    with Emulator(console_log=console) as emu:
+    with Emulator(console_log=console, link_model=link_model) as emu:
         _say(f"QEMU netduinoplus2 booted {emu.image} (link UART on {emu.url})")
+        _say(f"link: {emu.describe_link()}")
         _say(
             f"streaming {scenario['run']['duration']:g} s of robot time in lockstep: pose k → "
             "board → command for pose k → the simulated robot advances one T_s …"
@@ -229,7 +241,10 @@ def run(args: argparse.Namespace) -> int:
         _say(f"skipped: {problem}")
     else:
         try:
-            result, files = run_stream(scenario, stream_dir, progress)
+            from omniadrc.link.cli import link_model_from_args
+
+            model = link_model_from_args(args, default=DEMO_LINK_MODEL)
+            result, files = run_stream(scenario, stream_dir, progress, model)
             firmware = result.metrics
             written += files
         except OSError as exc:

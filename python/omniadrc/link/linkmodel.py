@@ -187,7 +187,7 @@ class BridgeStats:
                                                                      "to_host": 0.0})
 
 
-class _Direction:
+class Direction:
     """One direction of the bridge: bytes in at ``put``, out when due (in order)."""
 
     def __init__(self, model: LinkModel, name: str, stream: int, uart_first: bool) -> None:
@@ -209,6 +209,15 @@ class _Direction:
     def uart_pending(self, t: float) -> int:
         """Bytes still in the UART (not yet on the wire) at ``t``."""
         return max(0, math.ceil((self.uart_free - t) / self.model.byte_time - 1e-9))
+
+    def offer_frame(self, t: float, frame: bytes) -> bool:
+        """The board's ``link_write``: queues a whole frame if it fits in the transmit ring
+        (what the UART has not sent yet, plus the frame, at most :attr:`LinkModel.tx_ring`
+        bytes); False (dropped) otherwise."""
+        if self.uart_pending(t) + len(frame) > self.model.tx_ring:
+            return False
+        self.put(t, frame)
+        return True
 
     def put(self, t: float, data: bytes) -> None:
         """Schedules ``data`` handed in at ``t`` (s since the start); byte-wise due times,
@@ -271,8 +280,8 @@ class LinkBridge:
         self._listen.setblocking(False)
         self.port = int(self._listen.getsockname()[1])
         self._t0 = clock()
-        self.to_board = _Direction(model, "to_board", 0, uart_first=False)
-        self.to_host = _Direction(model, "to_host", 1, uart_first=True)
+        self.to_board = Direction(model, "to_board", 0, uart_first=False)
+        self.to_host = Direction(model, "to_host", 1, uart_first=True)
         self._host: socket.socket | None = None
         self._board: socket.socket | None = None
         self._frame = bytearray()  # board → host bytes of the frame being received
@@ -368,13 +377,11 @@ class LinkBridge:
                 d.put(t, frame)
                 continue
             self.stats.tx_frames += 1
-            if d.uart_pending(t) + len(frame) > self.model.tx_ring:
+            if not d.offer_frame(t, frame):
                 self.stats.tx_dropped += 1
-                continue
-            d.put(t, frame)
         self.stats.max_to_host_backlog = max(self.stats.max_to_host_backlog, d.backlog)
 
-    def _send(self, sock: socket.socket | None, d: _Direction, t: float) -> int:
+    def _send(self, sock: socket.socket | None, d: Direction, t: float) -> int:
         data, delay = d.due(t)
         if not data or sock is None:
             return 0
@@ -437,7 +444,7 @@ class LinkBridge:
 #: Share of the UART's byte rate the regular traffic may use; the rest absorbs what comes
 #: unannounced (acknowledgements, safety reports) and the jitter of the pose source, and keeps
 #: the board's transmit ring from filling (see ``docs/link.md``).
-LINK_UTILISATION = 0.75
+LINK_UTILISATION = 0.8
 #: Heartbeat echoes the board may owe per second (the host's heartbeat interval, 50 ms).
 ECHOES_PER_S = 20.0
 

@@ -1,0 +1,212 @@
+"""The emulated link as slow as the real one (``omniadrc.link.linkmodel``): the bridge paces
+bytes at the baud rate in each direction and drops what the board's transmit ring cannot
+hold; the bluetooth model's latency and stalls are deterministic per seed; the telemetry
+divider chosen from the baud rate leaves nothing the board must send to be dropped; and a
+default session over the bluetooth model, against the emulated board, loses no ack.
+
+The end-to-end tests are skipped, with the reason, only when QEMU or the emulator image is
+missing."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import time
+
+import pytest
+
+from omniadrc import _native as n
+from omniadrc.link.emulator import Emulator, EmulatorError, default_image
+from omniadrc.link.linkmodel import (
+    BITS_PER_BYTE,
+    ECHOES_PER_S,
+    AirTime,
+    Direction,
+    LinkBridge,
+    LinkModel,
+    frame_bytes,
+    telemetry_divider_for,
+)
+from omniadrc.link.serial_link import SerialLink
+from omniadrc.link.session import Session, StreamOptions
+from omniadrc.link.sources import MocapSource, SimSource
+from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
+
+
+def _reason() -> str | None:
+    if shutil.which("qemu-system-arm") is None:
+        return "qemu-system-arm is not installed"
+    try:
+        default_image()
+    except EmulatorError as exc:
+        return str(exc)
+    return None
+
+
+REASON = _reason()
+needs_emulator = pytest.mark.skipif(REASON is not None, reason=REASON or "")
+#: Baud rates at which a 200 Hz session fits (below 115200 the poses alone do not).
+BAUDS = (115200, 230400, 460800, 921600)
+
+
+def _read_until(sock: socket.socket, count: int, timeout: float) -> tuple[bytes, float]:
+    """``count`` bytes from ``sock`` and the time the last one came."""
+    data = b""
+    deadline = time.monotonic() + timeout
+    while len(data) < count and time.monotonic() < deadline:
+        sock.settimeout(max(0.01, deadline - time.monotonic()))
+        try:
+            chunk = sock.recv(65536)
+        except TimeoutError:
+            break
+        if not chunk:
+            break
+        data += chunk
+    return data, time.monotonic()
+
+
+def test_the_bridge_paces_each_direction_at_the_baud_rate_and_drops_what_the_ring_cannot_hold():
+    """A plain TCP server stands for QEMU's serial port. 1152 bytes host → board take 100 ms
+    at 115200 baud 8N1; 20 frames of 100 bytes written at once by the board: the 1 KiB ring
+    takes 10, the other 10 are dropped whole, and the 10 arrive paced (≈ 87 ms)."""
+    board_side = socket.socket()
+    board_side.bind(("127.0.0.1", 0))
+    board_side.listen(1)
+    model = LinkModel("uart", baud=115200)
+    with LinkBridge(model, board_side.getsockname()[1]) as bridge:
+        host = socket.create_connection(("127.0.0.1", bridge.port), timeout=2)
+        board, _ = board_side.accept()
+        payload = bytes(range(1, 256)) * 4 + bytes(range(1, 133))
+        assert len(payload) == 1152
+        t0 = time.monotonic()
+        host.sendall(payload)
+        got, t1 = _read_until(board, len(payload), 2.0)
+        assert got == payload
+        assert 0.095 <= t1 - t0 <= 0.2, t1 - t0
+        frames = [bytes([i + 1]) * 99 + b"\x00" for i in range(20)]
+        t0 = time.monotonic()
+        board.sendall(b"".join(frames))
+        got, t1 = _read_until(host, 1000, 2.0)
+        assert got == b"".join(frames[:10])
+        assert 0.08 <= t1 - t0 <= 0.2, t1 - t0
+        assert bridge.stats.tx_frames == 20 and bridge.stats.tx_dropped == 10
+        host.close()
+        board.close()
+    board_side.close()
+
+
+def test_bluetooth_latency_and_stalls_are_deterministic_per_seed_and_as_documented():
+    a = AirTime(LinkModel("bluetooth", seed=7), 0)
+    b = AirTime(LinkModel("bluetooth", seed=7), 0)
+    c = AirTime(LinkModel("bluetooth", seed=8), 0)
+    times = [i * 0.0037 for i in range(3000)]
+    assert [a.arrival(t) for t in times] == [b.arrival(t) for t in times]
+    assert [a.arrival(t) for t in times] != [c.arrival(t) for t in times]
+    stalls = AirTime(LinkModel("bluetooth", seed=3), 0).stalls(2000.0)
+    lengths = [e - s for s, e in stalls]
+    assert all(0.15 <= x <= 0.4 for x in lengths)
+    gaps = [s2 - e1 for (_, e1), (s2, _) in zip(stalls, stalls[1:], strict=False)]
+    assert 7.0 < sum(gaps) / len(gaps) < 13.0  # mean interval 10 s
+    # Outside stalls the one-way latency is 15 ms plus the jitter (exponential, mean 5 ms).
+    lat = [a.arrival(t) - t for t in times if a.stalled_until(t + 0.1) == t + 0.1]
+    assert min(lat) >= 0.015 and 0.017 < sum(lat) / len(lat) < 0.023
+
+
+def _board_output(model: LinkModel, divider: int, seconds: float = 10.0) -> int:
+    """Frames the board drops, through the bridge's transmit-ring model, sending telemetry for
+    every ``divider``-th pose at 200 Hz and :data:`ECHOES_PER_S` heartbeat echoes, with a burst
+    of an ack and two safety reports every second (virtual time)."""
+    d = Direction(model, "to_host", 1, uart_first=True)
+    tel = b"\x01" * (frame_bytes("telemetry") - 1) + b"\x00"
+    echo = b"\x01" * (frame_bytes("heartbeat_echo") - 1) + b"\x00"
+    ack = b"\x01" * (frame_bytes("ack") - 1) + b"\x00"
+    events: list[tuple[float, bytes]] = []
+    for k in range(int(seconds * 200)):
+        t = k * 0.005
+        if k % divider == 0:
+            events.append((t, tel))
+        if k % 200 == 100:
+            events += [(t, ack), (t, tel), (t, tel)]
+    events += [(i / ECHOES_PER_S + 0.001, echo) for i in range(int(seconds * ECHOES_PER_S))]
+    events.sort(key=lambda e: e[0])
+    return sum(not d.offer_frame(t, frame) for t, frame in events)
+
+
+@pytest.mark.parametrize("baud", BAUDS)
+def test_the_divider_chosen_from_the_baud_rate_leaves_nothing_to_drop(baud):
+    divider = telemetry_divider_for(baud, 0.005)
+    model = LinkModel("uart", baud=baud)
+    assert _board_output(model, divider) == 0
+    if divider > 1:
+        # one less, and the board would drop frames: the choice is the smallest that fits
+        assert _board_output(model, divider - 1) > 0
+    assert divider >= 3 if baud == 115200 else divider <= 2
+
+
+def test_a_baud_rate_too_slow_for_the_poses_is_refused_with_the_figures():
+    with pytest.raises(ValueError, match=r"at 57600 baud the poses alone need \d+ B/s"):
+        telemetry_divider_for(57600, 0.005)
+    assert 57600 / BITS_PER_BYTE < 200 * frame_bytes("pose")
+
+
+def _stall_seed(before: float) -> int:
+    """The first seed whose bluetooth model stalls between 1 s and ``before`` s."""
+    for seed in range(1000):
+        stalls = AirTime(LinkModel("bluetooth", seed=seed), 0).stalls(before)
+        if any(1.0 <= s and e <= before for s, e in stalls):
+            return seed
+    raise AssertionError("no seed stalls early")
+
+
+@needs_emulator
+def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
+    """A default lockstep session (1.5 s of robot time) over the bluetooth model, with a seed
+    whose link stalls during it: no ack lost, nothing dropped by the board or the bridge, no
+    missing reply, and the run is still ``simulate``'s (the lockstep waits for the link)."""
+    sc = validate_scenario(
+        apply_overrides(load_scenario("paper-experiment"), tau=0.1, duration=1.5)
+    )
+    model = LinkModel("bluetooth", seed=_stall_seed(4.0))
+    with Emulator(link_model=model) as emu:
+        link = SerialLink(emu.url).open()
+        try:
+            session = Session(link, SimSource(sc), sc, StreamOptions(status=False))
+            result = session.run()
+        finally:
+            link.close()
+        stats = emu.bridge.stats
+        stalls = emu.bridge.to_host.air.stalls(emu.bridge.now())
+    assert result.link["acks_lost"] == 0 and result.link["tx_dropped"] == 0
+    assert result.link["missing_replies"] == 0 and result.link["telemetry_divider"] == 1
+    assert stats.tx_dropped == 0 and stats.tx_frames > 300
+    # the stall happened while the session ran, and held bytes back that long
+    assert stalls and max(stats.max_delay_ms.values()) >= 1e3 * min(e - s for s, e in stalls)
+    ref = n.simulate(sc)["metrics"]
+    for axis in ("x", "y", "psi"):
+        assert result.metrics["rmse"][axis] == pytest.approx(ref["rmse"][axis], rel=1e-3)
+    # round trips of tens of ms, as the model says
+    assert result.timing["rtt_ms"]["p50"] > 30
+
+
+@needs_emulator
+def test_a_live_source_over_the_bluetooth_model_at_115200_baud_drops_nothing():
+    """The mock motion capture at 200 Hz, 115200 baud: the divider (3) keeps the board's
+    traffic within the UART's rate, so its transmit ring drops nothing, and no ack is lost."""
+    pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
+    sc = validate_scenario(
+        apply_overrides(load_scenario("paper-experiment"), tau=0.1, duration=2.0)
+    )
+    model = LinkModel("bluetooth", seed=1)
+    source = MocapSource("mock", "robot", mock_pose=(0.5, 0.06, 1.57), mock_rate=200)
+    with Emulator(link_model=model) as emu:
+        link = SerialLink(emu.url, baudrate=model.baud).open()
+        try:
+            result = Session(link, source, sc, StreamOptions(status=False)).run()
+        finally:
+            link.close()
+            source.close()
+        stats = emu.bridge.stats
+    assert result.link["telemetry_divider"] == telemetry_divider_for(115200, 0.005) >= 3
+    assert result.link["acks_lost"] == 0 and result.link["tx_dropped"] == 0
+    assert stats.tx_dropped == 0 and stats.tx_frames > 100
+    assert result.metrics["steps"] > 50  # the board ran on the poses
