@@ -235,7 +235,8 @@ def test_mock_motion_capture_end_to_end(tmp_path):
     pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
     log = tmp_path / "mocap.jsonl"
     p = _cli("stream", *IDEAL_EMULATOR, "--source", "mocap", "--system", "mock",
-             "--subject", "robot", "--duration", "2", "--log", str(log), "--json", "--no-status")
+             "--subject", "robot", "--duration", "2", "--log", str(log), "--json", "--no-status",
+             "--telemetry-divider", "1")
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     assert out["link"]["sent"] > 200 and out["link"]["rejected"] == 0

@@ -495,3 +495,15 @@ def telemetry_divider_for(baud: int, sample_time: float) -> int:
     if echoes >= budget:
         raise ValueError(f"at {baud} baud the heartbeat echoes alone fill the link")
     return max(1, math.ceil(telemetry / (budget - echoes) - 1e-9))
+
+
+def hold_pose_interval(baud: int, sample_time: float) -> float:
+    """Seconds between poses that the board answers one by one (the pre-roll, the poses that
+    keep the link alive while a command waits for its ack): the smallest multiple of
+    ``sample_time`` at which a telemetry frame per pose takes at most
+    :data:`LINK_UTILISATION` of the UART (15 ms at 115200 baud and 200 Hz; ``sample_time``
+    from 460800 baud on), below the board's 48 ms link-silence threshold down to 38400 baud."""
+    if baud <= 0:
+        raise ValueError(f"--baud must be > 0, got {baud}")
+    per_answer = frame_bytes("telemetry") * BITS_PER_BYTE / (LINK_UTILISATION * baud)
+    return sample_time * max(1, math.ceil(per_answer / sample_time - 1e-9))

@@ -57,7 +57,7 @@ import numpy as np
 from omniadrc import _native
 from omniadrc.link.errors import BoardRefused, LinkError
 from omniadrc.link.faults import FaultInjector, FaultSpec
-from omniadrc.link.linkmodel import telemetry_divider_for
+from omniadrc.link.linkmodel import hold_pose_interval, telemetry_divider_for
 from omniadrc.link.logfile import LogWriter, percentile_summary
 from omniadrc.link.serial_link import LinkEvent, Received, SerialLink
 from omniadrc.link.sources import RealtimeSource, Sample, SimSource, board_delay_samples
@@ -69,6 +69,9 @@ REPORT_NO_VALID_POSE = 0xFFFF_FFFF
 #: board checks its rules every millisecond (SysTick), so the emulated board sees the same
 #: granularity.
 BLACKOUT_TICK_US = 1000
+#: Pre-roll with a live source: the link is answering when one of the last this many poses
+#: got its telemetry (a board configured earlier answers every ``telemetry_divider``-th).
+PREROLL_WINDOW = 8
 #: Value sent for an absent velocity limit (the wire needs a finite positive number).
 UNLIMITED = 1.0e9
 
@@ -304,6 +307,10 @@ class Session:
         if self.options.telemetry_divider is None:
             divider = 1 if self.lockstep else telemetry_divider_for(link.baudrate, self.ts)
             self.options = replace(self.options, telemetry_divider=divider)
+        #: Wall time between the poses sent outside the trajectory (pre-roll, while a command
+        #: waits for its ack, after the stop), which the board answers one by one: a multiple
+        #: of T_s whose answers fit the link (:func:`hold_pose_interval`).
+        self.hold_interval = hold_pose_interval(link.baudrate, self.ts)
         link.on_event = self._on_link_event
         # the shadow of the board's decoder and pose gate (same Rust code as the firmware)
         self.shadow = _native.FrameDecoder("host")
@@ -639,7 +646,7 @@ class Session:
             while self.clock() < deadline:
                 if pump is not None and self.clock() >= next_pump:
                     pump()
-                    next_pump += self.ts
+                    next_pump += self.hold_interval
                 wait = max(0.0, min(deadline, next_pump if pump else deadline) - self.clock())
                 self.poll(wait)
                 ack = self.acks.pop(self.cmd_seq, None)
@@ -709,7 +716,11 @@ class Session:
             msg = self._pose_message(None, list(self.source.world.pose))
         else:
             assert isinstance(self.source, RealtimeSource)
-            msg = self._pose_message(self.source.preroll_sample())
+            # One pose per hold interval: the samples in between are not sent.
+            sample = self.source.preroll_sample()
+            for _ in range(round(self.hold_interval / self.ts) - 1):
+                sample = self.source.preroll_sample()
+            msg = self._pose_message(sample)
         if self.lockstep:
             self.pose_clock_us += round(self.ts * 1e6)
         else:
@@ -745,7 +756,10 @@ class Session:
                     if self.lockstep:
                         break
             if not self.lockstep:
-                got = any("telemetry" in self.replies.get(s, {}) for s in (seq_before, self.seq))
+                # A board still configured by an earlier session answers every n-th pose
+                # only (its telemetry_divider): any answer among the last poses counts.
+                window = range(max(1, seq_before - PREROLL_WINDOW + 2), self.seq + 1)
+                got = any("telemetry" in self.replies.get(s, {}) for s in window)
             bad = self.rx_errors > 0 or not self.link.connected
             if got and not bad:
                 if healthy_since is None:
@@ -947,7 +961,7 @@ class Session:
         while self.clock() < end:
             if self.clock() >= next_pose:
                 self._keep_alive_pose()
-                next_pose += self.ts
+                next_pose += self.hold_interval
             self.poll(max(0.0, min(end, next_pose) - self.clock()))
         self.run_counters = dict(self.last_telemetry["counters"]) if self.last_telemetry else None
 
