@@ -57,7 +57,7 @@ def board_flags(url: str, timeout: float = 2.0) -> int:
         deadline = time.monotonic() + timeout
         seq = 65_000
         while time.monotonic() < deadline:
-            link.write(n.encode_host({"type": "heartbeat", "seq": seq}))
+            link.write(n.encode_host({"type": "heartbeat", "seq": seq, "host_time_us": 0}))
             for r in link.poll(0.1):
                 if r.message["type"] == "heartbeat_echo" and r.message["seq"] == seq:
                     return int(r.message["state_flags"])

@@ -37,7 +37,7 @@ MARK_EVERY = 40
 
 def board_flags(link: SerialLink, seq: int = 60_000, timeout: float = 1.0) -> int:
     """The board's state flags from the echo of one raw heartbeat (no session involved)."""
-    link.write(n.encode_host({"type": "heartbeat", "seq": seq}))
+    link.write(n.encode_host({"type": "heartbeat", "seq": seq, "host_time_us": 0}))
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for r in link.poll(0.05):

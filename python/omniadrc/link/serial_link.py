@@ -125,7 +125,14 @@ class SerialLink:
         return self
 
     def close(self) -> None:
-        """Closes the port (idempotent)."""
+        """Closes the port (idempotent). A TCP port (the emulator) is closed gracefully: the
+        last frames written are followed by the end of the stream, and what the peer still
+        sends is read (≤ 0.2 s) before the socket closes. Closing a socket with unread data
+        resets the connection, and the peer may then lose the frames written last (the
+        ``disarm`` of a second Ctrl-C)."""
+        sock = getattr(self._port, "_socket", None)
+        if sock is not None:
+            _close_gracefully(sock)
         if self._port is not None:
             try:
                 self._port.close()
@@ -284,3 +291,25 @@ class SerialLink:
             if left <= 0:
                 return out
             self._wait_readable(min(left, 0.05))
+
+
+def _close_gracefully(sock: Any, timeout: float = 0.2, quiet: float = 0.02) -> None:
+    """Half-closes ``sock`` (FIN after the data written) and reads until the peer closes too,
+    sends nothing for ``quiet`` s, or ``timeout`` s passed."""
+    import socket
+
+    try:
+        sock.shutdown(socket.SHUT_WR)
+    except OSError:
+        return
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return
+        try:
+            ready, _, _ = select.select([sock], [], [], min(left, quiet))
+            if not ready or not sock.recv(65536):
+                return
+        except (OSError, ValueError):
+            return
