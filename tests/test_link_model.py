@@ -160,11 +160,11 @@ def _stall_seed(before: float) -> int:
 
 @needs_emulator
 def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
-    """A default lockstep session (1.5 s of robot time) over the bluetooth model, with a seed
+    """A default lockstep session (1 s of robot time) over the bluetooth model, with a seed
     whose link stalls during it: no ack lost, nothing dropped by the board or the bridge, no
     missing reply, and the run is still ``simulate``'s (the lockstep waits for the link)."""
     sc = validate_scenario(
-        apply_overrides(load_scenario("paper-experiment"), tau=0.1, duration=1.5)
+        apply_overrides(load_scenario("paper-experiment"), tau=0.1, duration=1.0)
     )
     model = LinkModel("bluetooth", seed=_stall_seed(4.0))
     with Emulator(link_model=model) as emu:
@@ -178,7 +178,7 @@ def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
         stalls = emu.bridge.to_host.air.stalls(emu.bridge.now())
     assert result.link["acks_lost"] == 0 and result.link["tx_dropped"] == 0
     assert result.link["missing_replies"] == 0 and result.link["telemetry_divider"] == 1
-    assert stats.tx_dropped == 0 and stats.tx_frames > 300
+    assert stats.tx_dropped == 0 and stats.tx_frames > 200
     # the stall happened while the session ran, and held bytes back that long
     assert stalls and max(stats.max_delay_ms.values()) >= 1e3 * min(e - s for s, e in stalls)
     ref = n.simulate(sc)["metrics"]

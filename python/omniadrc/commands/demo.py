@@ -46,8 +46,8 @@ STREAM_DURATION = (60.0, 4.0)
 COMPARED = (("rmse", "RMSE"), ("iae", "IAE"), ("peak", "peak |e|"), ("rmse_steady", "RMSE steady"))
 AXES = (("x", "m"), ("y", "m"), ("psi", "rad"))
 #: The demo's link: ideal, because the lockstep's pace is one round trip per step, and over
-#: the bluetooth model (≈ 45 ms a round trip at 115200 baud) 60 s of robot time would take
-#: about 9 minutes of wall time; ``--link-model bluetooth`` runs it so (``docs/link.md``).
+#: the bluetooth model (≈ 60 ms a round trip at 115200 baud) 60 s of robot time would take
+#: about 12 minutes of wall time; ``--link-model bluetooth`` runs it so (``docs/link.md``).
 DEMO_LINK_MODEL = "ideal"
 QEMU_HINT = "install QEMU: apt-get install qemu-system-arm (Debian/Ubuntu)"
 IMAGE_HINT = (
