@@ -28,7 +28,16 @@ Sequence (:meth:`Session.run`):
    command it reports (zero once the board zeroed its command or disarmed). A real board's
    own timer runs on in wall time, so with one the lockstep also keeps the robot's pace in wall
    time during a blackout.
-4. **Stop and disarm**, each acknowledged, on the end of the duration, Ctrl-C or an error.
+4. **Stop and disarm**, each acknowledged, on the end of the duration, Ctrl-C, ``SIGTERM`` or
+   ``SIGHUP`` (the command line turns them into the same unwinding) or an error (a pose
+   source's included), from the moment ``arm`` was sent (Ctrl-C while arming included). A
+   second Ctrl-C during this sends ``stop`` and ``disarm`` once more, unacknowledged, and
+   leaves at once. Then the acknowledgements still owed are awaited (≤ 1 s) for
+   ``acks_lost``.
+
+Link budget: the poses the board answers one by one outside the trajectory (pre-roll, while a
+command waits, after the stop) go at a pace whose answers fit the baud rate, and the
+telemetry divider is chosen from it (see ``docs/link.md``).
 
 Safety reports: telemetry frames the board sends on its own when it zeroes the command or
 disarms, marked by the state flag ``safety_report`` (``STATE_FLAGS["safety_report"]``); their
@@ -979,9 +988,9 @@ class Session:
         """Stop and disarm, each acknowledged (best effort after a link error). Hold poses
         keep the link alive once stopped, so that the board is disarmed by the host, not by
         its link-loss rule."""
-        self.injector.enabled = False
-        self.disarm_requested = True
         try:
+            self.injector.enabled = False
+            self.disarm_requested = True
             self._stop_if_running()
             self.command("disarm", pump=self._keep_alive_pose)
             self.event("disarmed")
