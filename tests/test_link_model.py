@@ -15,6 +15,7 @@ import time
 
 import pytest
 
+from conftest import run_cli
 from omniadrc import _native as n
 from omniadrc.link.emulator import Emulator, EmulatorError, default_image
 from omniadrc.link.linkmodel import (
@@ -210,3 +211,14 @@ def test_a_live_source_over_the_bluetooth_model_at_115200_baud_drops_nothing():
     assert result.link["acks_lost"] == 0 and result.link["tx_dropped"] == 0
     assert stats.tx_dropped == 0 and stats.tx_frames > 100
     assert result.metrics["steps"] > 50  # the board ran on the poses
+
+
+def test_link_options_are_checked_before_anything_starts():
+    r = run_cli(["stream", "--port", "socket://127.0.0.1:9", "--link-model", "uart",
+                 "--no-status"])
+    assert r.returncode == 2
+    assert "--link-model applies to --port emulator only" in r.stderr
+    r = run_cli(["stream", "--port", "emulator", "--telemetry-divider", "0", "--no-status"])
+    assert r.returncode == 2 and "--telemetry-divider must be in 1..=255, got 0" in r.stderr
+    r = run_cli(["emulate", "--baud", "0"])
+    assert r.returncode == 2 and "--baud must be > 0, got 0" in r.stderr
