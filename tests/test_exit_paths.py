@@ -1,9 +1,9 @@
 """Every way a host session ends leaves the board stopped and disarmed by the host: Ctrl-C,
 SIGTERM and SIGHUP during the run, a second Ctrl-C during the orderly stop, an exception in
 the pose source, and Ctrl-C while arming. Each is checked against the emulated board from
-outside, after the session is over: a fresh connection, a raw heartbeat, and the state flags
-of its echo (not armed, not running, and not disarmed by the board's own link-loss rule, which
-would mean the host's disarm never came). Also: an unreachable or silent motion-capture
+outside, after the session is over: a fresh connection and the board's ``status`` report (not
+armed, not running, and no safety event: a board disarmed by its own link-loss rule would
+mean the host's disarm never came). Also: an unreachable or silent motion-capture
 server ends within seconds with a clear error, and the session log reaches the disk at least
 every second and is synced on close.
 
@@ -33,6 +33,7 @@ from omniadrc.link.logfile import LogWriter, iter_records
 from omniadrc.link.serial_link import SerialLink
 from omniadrc.link.session import Session, StreamOptions
 from omniadrc.link.sources import MocapSource, RealtimeSource, Sample, SimSource
+from omniadrc.link.status import ask
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
 
 
@@ -51,26 +52,15 @@ needs_emulator = pytest.mark.skipif(REASON is not None, reason=REASON or "")
 FLAGS = n.STATE_FLAGS
 
 
-def board_flags(url: str, timeout: float = 2.0) -> int:
-    """The board's state flags, asked on a fresh connection by a raw heartbeat (no session)."""
-    with SerialLink(url) as link:
-        deadline = time.monotonic() + timeout
-        seq = 65_000
-        while time.monotonic() < deadline:
-            link.write(n.encode_host({"type": "heartbeat", "seq": seq, "host_time_us": 0}))
-            for r in link.poll(0.1):
-                if r.message["type"] == "heartbeat_echo" and r.message["seq"] == seq:
-                    return int(r.message["state_flags"])
-            seq += 1
-    raise AssertionError(f"the board on {url} did not echo a heartbeat")
-
-
 def assert_disarmed_by_the_host(url: str) -> None:
-    flags = board_flags(url)
-    names = n.state_flag_names(flags)
-    assert not flags & FLAGS["armed"], names
-    assert not flags & FLAGS["running"], names
-    assert not flags & FLAGS["link_lost_disarmed"], names
+    """The board's own ``status`` report, asked on a fresh connection (no session): not armed,
+    not running, and no safety event (the board did not disarm itself: the host's disarm came)."""
+    status = ask(url)
+    names = n.state_flag_names(status["state_flags"])
+    assert not status["state_flags"] & FLAGS["armed"], names
+    assert not status["state_flags"] & FLAGS["running"], names
+    assert not status["state_flags"] & FLAGS["link_lost_disarmed"], names
+    assert status["last_safety_event"] is None, status["last_safety_event"]
 
 
 def scenario(duration: float):

@@ -97,20 +97,31 @@ def test_the_bridge_paces_each_direction_at_the_baud_rate_and_drops_what_the_rin
 
 
 def test_bluetooth_latency_and_stalls_are_deterministic_per_seed_and_as_documented():
-    a = AirTime(LinkModel("bluetooth", seed=7), 0)
-    b = AirTime(LinkModel("bluetooth", seed=7), 0)
-    c = AirTime(LinkModel("bluetooth", seed=8), 0)
-    times = [i * 0.0037 for i in range(3000)]
-    assert [a.arrival(t) for t in times] == [b.arrival(t) for t in times]
-    assert [a.arrival(t) for t in times] != [c.arrival(t) for t in times]
-    stalls = AirTime(LinkModel("bluetooth", seed=3), 0).stalls(2000.0)
-    lengths = [e - s for s, e in stalls]
-    assert all(0.15 <= x <= 0.4 for x in lengths)
-    gaps = [s2 - e1 for (_, e1), (s2, _) in zip(stalls, stalls[1:], strict=False)]
-    assert 7.0 < sum(gaps) / len(gaps) < 13.0  # mean interval 10 s
-    # Outside stalls the one-way latency is 15 ms plus the jitter (exponential, mean 5 ms).
-    lat = [a.arrival(t) - t for t in times if a.stalled_until(t + 0.1) == t + 0.1]
+    # the same traffic (a byte every 3.7 ms both ways, then 1.5 s of silence, again) gives the
+    # same arrivals for a seed, other arrivals for another seed
+    times = [i * 0.0037 for i in range(1000)]
+    times += [times[-1] + 1.5 + t for t in times]
+
+    def arrivals(seed: int) -> tuple[list[float], AirTime]:
+        air = AirTime(LinkModel("bluetooth", seed=seed))
+        return [air.arrival(t, i % 2) for i, t in enumerate(times)], air
+
+    a, air = arrivals(7)
+    assert a == arrivals(7)[0] and a != arrivals(8)[0]
+    # leaving sniff mode stalls the link: at the first byte, and after the silence; never
+    # while traffic flows
+    stalls = air.stalls(times[-1])
+    assert [round(s, 6) for s, _ in stalls] == [0.0, round(times[1000], 6)]
+    assert all(0.15 <= e - s <= 0.4 for s, e in stalls)
+    assert a[0] >= stalls[0][1] + 0.015
+    # outside stalls the one-way latency is 15 ms plus the jitter (exponential, mean 5 ms)
+    lat = [x - t for x, t in zip(a, times, strict=True)
+           if not any(s <= t < e + 0.05 for s, e in stalls)]
     assert min(lat) >= 0.015 and 0.017 < sum(lat) / len(lat) < 0.023
+    # stalls in the middle of traffic, when asked for: at the mean interval given
+    random_stalls = AirTime(LinkModel("bluetooth", seed=3, stall_interval_s=10.0)).stalls(2000.0)
+    gaps = [s2 - e1 for (_, e1), (s2, _) in zip(random_stalls, random_stalls[1:], strict=False)]
+    assert 7.0 < sum(gaps) / len(gaps) < 13.0
 
 
 def _board_output(model: LinkModel, divider: int, seconds: float = 10.0) -> int:
@@ -150,24 +161,16 @@ def test_a_baud_rate_too_slow_for_the_poses_is_refused_with_the_figures():
     assert 57600 / BITS_PER_BYTE < 200 * frame_bytes("pose")
 
 
-def _stall_seed(before: float) -> int:
-    """The first seed whose bluetooth model stalls between 1 s and ``before`` s."""
-    for seed in range(1000):
-        stalls = AirTime(LinkModel("bluetooth", seed=seed), 0).stalls(before)
-        if any(1.0 <= s and e <= before for s, e in stalls):
-            return seed
-    raise AssertionError("no seed stalls early")
-
-
 @needs_emulator
 def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
-    """A default lockstep session (1 s of robot time) over the bluetooth model, with a seed
-    whose link stalls during it: no ack lost, nothing dropped by the board or the bridge, no
-    missing reply, and the run is still ``simulate``'s (the lockstep waits for the link)."""
+    """A default lockstep session (1 s of robot time) over the bluetooth model, whose link
+    stalls as it leaves sniff mode when the session begins: no ack lost, nothing dropped by the
+    board or the bridge, no missing reply, and the run is still ``simulate``'s (the lockstep
+    waits for the link)."""
     sc = validate_scenario(
         apply_overrides(load_scenario("paper-experiment"), tau=0.1, duration=1.0)
     )
-    model = LinkModel("bluetooth", seed=_stall_seed(4.0))
+    model = LinkModel("bluetooth")
     with Emulator(link_model=model) as emu:
         link = SerialLink(emu.url).open()
         try:
@@ -176,11 +179,11 @@ def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
         finally:
             link.close()
         stats = emu.bridge.stats
-        stalls = emu.bridge.to_host.air.stalls(emu.bridge.now())
+        stalls = emu.bridge.air.stalls(emu.bridge.now())
     assert result.link["acks_lost"] == 0 and result.link["tx_dropped"] == 0
     assert result.link["missing_replies"] == 0 and result.link["telemetry_divider"] == 1
     assert stats.tx_dropped == 0 and stats.tx_frames > 200
-    # the stall happened while the session ran, and held bytes back that long
+    # the stall happened, and held bytes back that long
     assert stalls and max(stats.max_delay_ms.values()) >= 1e3 * min(e - s for s, e in stalls)
     ref = n.simulate(sc)["metrics"]
     for axis in ("x", "y", "psi"):

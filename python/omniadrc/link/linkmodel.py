@@ -37,7 +37,6 @@ import selectors
 import socket
 import threading
 import time
-from bisect import bisect_right
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -70,10 +69,14 @@ class LinkModel:
     #: The jitter is redrawn every this many ms (a piecewise-constant latency: bytes in one
     #: slot travel together, as in one baseband packet).
     jitter_slot_ms: float = 10.0
-    #: Mean time between stalls, s (exponential intervals).
-    stall_interval_s: float = 10.0
+    #: Silence (both ways) after which the radio link is in sniff mode, s; the first byte
+    #: after it stalls the link for a time in :attr:`stall_ms` (0: never).
+    sniff_idle_s: float = 1.0
     #: Shortest and longest stall, ms (uniform).
     stall_ms: tuple[float, float] = (150.0, 400.0)
+    #: Mean time between stalls in the middle of traffic (interference), s (exponential
+    #: intervals); 0, the default: none.
+    stall_interval_s: float = 0.0
     #: The board's transmit ring, bytes.
     tx_ring: int = BOARD_TX_RING
 
@@ -106,69 +109,84 @@ class LinkModel:
         if self.kind == "bluetooth":
             text += (
                 f", latency {self.latency_ms:g} ms + jitter (mean {self.jitter_ms:g} ms), "
-                f"stalls of {self.stall_ms[0]:g}-{self.stall_ms[1]:g} ms every "
-                f"~{self.stall_interval_s:g} s, seed {self.seed}"
+                f"stalls of {self.stall_ms[0]:g}-{self.stall_ms[1]:g} ms leaving sniff mode "
+                f"(after {self.sniff_idle_s:g} s idle)"
+                + (f" and every ~{self.stall_interval_s:g} s" if self.stall_interval_s > 0
+                   else "")
+                + f", seed {self.seed}"
             )
         return text
 
 
 class AirTime:
-    """The Bluetooth hop of a :class:`LinkModel` as a function of time since the start:
-    :meth:`arrival` says when a byte handed to the radio at ``t`` comes out of the other side.
-    Deterministic per seed (jitter slots and stall windows are drawn from seeded generators,
-    indexed by time, never by traffic)."""
+    """The Bluetooth hop of a :class:`LinkModel`: :meth:`arrival` says when a byte handed to
+    the radio at ``t`` (s since the start) comes out of the other side. One object serves both
+    directions (the radio link is one). Deterministic per seed: the jitter of each slot, the
+    lengths of the sniff-exit stalls in turn and the random stall windows come from generators
+    seeded by :attr:`LinkModel.seed`; when a sniff-exit stall happens depends on the traffic
+    (the first byte after :attr:`LinkModel.sniff_idle_s` of silence either way)."""
 
-    def __init__(self, model: LinkModel, stream: int) -> None:
+    def __init__(self, model: LinkModel) -> None:
         self.model = model
-        self._jitter_rng = random.Random(f"{model.seed}/jitter/{stream}")
-        self._jitter: list[float] = []
-        # Stalls hit both directions: the same schedule for either stream.
-        self._stall_rng = random.Random(f"{model.seed}/stalls")
-        self._stall_starts: list[float] = []
-        self._stall_ends: list[float] = []
-        self._stall_horizon = 0.0
+        self._jitter_rng = [random.Random(f"{model.seed}/jitter/{i}") for i in (0, 1)]
+        self._jitter: list[list[float]] = [[], []]
+        self._sniff_rng = random.Random(f"{model.seed}/sniff")
+        self._random_rng = random.Random(f"{model.seed}/stalls")
+        self._windows: list[tuple[float, float]] = []  # sniff exits, in the order they happen
+        self._random: list[tuple[float, float]] = []  # random stalls, sorted
+        self._random_horizon = 0.0
+        self._last_activity = -math.inf
 
-    def _jitter_at(self, t: float) -> float:
+    def _jitter_at(self, t: float, stream: int) -> float:
         m = self.model
         if m.jitter_ms <= 0:
             return 0.0
         slot = max(0, int(t / (m.jitter_slot_ms * 1e-3)))
-        while len(self._jitter) <= slot:
-            self._jitter.append(self._jitter_rng.expovariate(1.0 / m.jitter_ms) * 1e-3)
-        return self._jitter[slot]
+        table = self._jitter[stream]
+        while len(table) <= slot:
+            table.append(self._jitter_rng[stream].expovariate(1.0 / m.jitter_ms) * 1e-3)
+        return table[slot]
 
-    def _extend_stalls(self, until: float) -> None:
+    def _extend_random(self, until: float) -> None:
         m = self.model
         if m.stall_interval_s <= 0:
-            self._stall_horizon = math.inf
             return
-        while self._stall_horizon <= until:
-            start = self._stall_horizon + self._stall_rng.expovariate(1.0 / m.stall_interval_s)
-            length = self._stall_rng.uniform(*m.stall_ms) * 1e-3
-            self._stall_starts.append(start)
-            self._stall_ends.append(start + length)
-            self._stall_horizon = start + length
+        while self._random_horizon <= until:
+            start = self._random_horizon + self._random_rng.expovariate(1.0 / m.stall_interval_s)
+            end = start + self._random_rng.uniform(*m.stall_ms) * 1e-3
+            self._random.append((start, end))
+            self._random_horizon = end
 
     def stalled_until(self, t: float) -> float:
         """``t``, or the end of the stall that ``t`` falls in."""
-        self._extend_stalls(t)
-        i = bisect_right(self._stall_starts, t) - 1
-        if i >= 0 and t < self._stall_ends[i]:
-            return self._stall_ends[i]
+        self._extend_random(t)
+        moved = True
+        while moved:
+            moved = False
+            for start, end in (*self._windows[-4:], *self._random[-64:]):
+                if start <= t < end:
+                    t, moved = end, True
         return t
 
-    def arrival(self, t: float) -> float:
-        """When a byte handed to the radio at ``t`` (s since the start) reaches the far side."""
-        t_out = t + self.model.latency_ms * 1e-3 + self._jitter_at(t)
+    def send(self, t: float) -> None:
+        """A byte is handed to the radio at ``t``: after :attr:`LinkModel.sniff_idle_s` of
+        silence the link is in sniff mode, and leaving it stalls the link (both ways)."""
+        m = self.model
+        if m.sniff_idle_s > 0 and t - self._last_activity > m.sniff_idle_s:
+            self._windows.append((t, t + self._sniff_rng.uniform(*m.stall_ms) * 1e-3))
+        self._last_activity = max(self._last_activity, t)
+
+    def arrival(self, t: float, stream: int = 0) -> float:
+        """When a byte handed to the radio at ``t`` in direction ``stream`` (0: host → board,
+        1: board → host) reaches the far side."""
+        self.send(t)
+        t_out = self.stalled_until(t) + self.model.latency_ms * 1e-3 + self._jitter_at(t, stream)
         return self.stalled_until(t_out)
 
     def stalls(self, until: float) -> list[tuple[float, float]]:
-        """The stall windows ``(start, end)`` (s since the start) up to ``until``."""
-        self._extend_stalls(until)
-        return [
-            (s, e) for s, e in zip(self._stall_starts, self._stall_ends, strict=True)
-            if s <= until
-        ]
+        """The stall windows ``(start, end)`` (s since the start) that began by ``until``."""
+        self._extend_random(until)
+        return sorted(w for w in (*self._windows, *self._random) if w[0] <= until)
 
 
 @dataclass
@@ -188,12 +206,17 @@ class BridgeStats:
 
 
 class Direction:
-    """One direction of the bridge: bytes in at ``put``, out when due (in order)."""
+    """One direction of the bridge: bytes in at ``put``, out when due (in order). ``air``:
+    the radio hop (shared by both directions), None for the ``uart`` model."""
 
-    def __init__(self, model: LinkModel, name: str, stream: int, uart_first: bool) -> None:
+    def __init__(
+        self, model: LinkModel, name: str, stream: int, uart_first: bool,
+        air: AirTime | None = None,
+    ) -> None:
         self.model = model
         self.name = name
-        self.air = AirTime(model, stream) if model.kind == "bluetooth" else None
+        self.stream = stream
+        self.air = air
         # host → board: radio, then the board's UART; board → host: UART, then radio.
         self.uart_first = uart_first
         self.uart_free = 0.0  # when the UART has sent everything queued so far
@@ -225,7 +248,7 @@ class Direction:
         bt = self.model.byte_time
         start = t
         if not self.uart_first and self.air is not None:
-            start = self.air.arrival(t)
+            start = self.air.arrival(t, self.stream)
         first = max(start, self.uart_free)
         self.uart_free = first + len(data) * bt
         # Chunks of up to 16 bytes: fine-grained enough for the pacing (1.4 ms at 115200).
@@ -234,7 +257,7 @@ class Direction:
             done = first + (i + len(piece)) * bt
             due = done
             if self.uart_first and self.air is not None:
-                due = self.air.arrival(done)
+                due = self.air.arrival(done, self.stream)
             due = max(due, self.last_due)
             self.last_due = due
             self.queue.append((due, t, piece))
@@ -280,8 +303,9 @@ class LinkBridge:
         self._listen.setblocking(False)
         self.port = int(self._listen.getsockname()[1])
         self._t0 = clock()
-        self.to_board = Direction(model, "to_board", 0, uart_first=False)
-        self.to_host = Direction(model, "to_host", 1, uart_first=True)
+        self.air = AirTime(model) if model.kind == "bluetooth" else None
+        self.to_board = Direction(model, "to_board", 0, uart_first=False, air=self.air)
+        self.to_host = Direction(model, "to_host", 1, uart_first=True, air=self.air)
         self._host: socket.socket | None = None
         self._board: socket.socket | None = None
         self._frame = bytearray()  # board → host bytes of the frame being received
