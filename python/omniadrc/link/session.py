@@ -747,11 +747,14 @@ class Session:
             sample = self.source.preroll_sample()
             for _ in range(round(self.hold_interval / self.ts) - 1):
                 sample = self.source.preroll_sample()
+            if not self.lockstep:
+                # The pose carries the host's clock now (the first one too: a first pose at
+                # time 0 followed by the monotonic clock's value would look implausibly far
+                # ahead to the board's gate, which then refuses every later pose).
+                self.pose_clock_us = max(self.pose_clock_us, round(self.clock() * 1e6))
             msg = self._pose_message(sample)
         if self.lockstep:
             self.pose_clock_us += round(self.ts * 1e6)
-        else:
-            self.pose_clock_us = round(self.clock() * 1e6)
         self.send_pose(msg, phase)
 
     def open_session(self) -> None:
