@@ -34,7 +34,16 @@ Sequence (:meth:`Session.run`):
    command it reports (zero once the board zeroed its command or disarmed). A real board's
    own timer runs on in wall time, so with one the lockstep also keeps the robot's pace in wall
    time during a blackout.
-4. **Stop and disarm**, each acknowledged, on the end of the duration, Ctrl-C or an error.
+4. **Stop and disarm**, each acknowledged, on the end of the duration, Ctrl-C, ``SIGTERM`` or
+   ``SIGHUP`` (the command line turns them into the same unwinding) or an error (a pose
+   source's included), from the moment ``arm`` was sent (Ctrl-C while arming included). A
+   second Ctrl-C during this sends ``stop`` and ``disarm`` once more, unacknowledged, and
+   leaves at once. Then the acknowledgements still owed are awaited (≤ 1 s) for
+   ``acks_lost``.
+
+Link budget: the poses the board answers one by one outside the trajectory (pre-roll, while a
+command waits, after the stop) go at a pace whose answers fit the baud rate, and the
+telemetry divider is chosen from it (see ``docs/link.md``).
 
 Safety reports: telemetry frames the board sends on its own when it zeroes the command or
 disarms, marked by the state flag ``safety_report`` (``STATE_FLAGS["safety_report"]``); their
@@ -56,7 +65,7 @@ import secrets
 import sys
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -64,6 +73,7 @@ import numpy as np
 from omniadrc import _native
 from omniadrc.link.errors import BoardRefused, LinkError
 from omniadrc.link.faults import FaultInjector, FaultSpec
+from omniadrc.link.linkmodel import hold_pose_interval, telemetry_divider_for
 from omniadrc.link.logfile import LogWriter, percentile_summary
 from omniadrc.link.serial_link import LinkEvent, Received, SerialLink
 from omniadrc.link.sources import RealtimeSource, Sample, SimSource, board_delay_samples
@@ -75,6 +85,9 @@ REPORT_NO_VALID_POSE = 0xFFFF_FFFF
 #: board checks its rules every millisecond (SysTick), so the emulated board sees the same
 #: granularity.
 BLACKOUT_TICK_US = 1000
+#: Pre-roll with a live source: the link is answering when one of the last this many poses
+#: got its telemetry (a board configured earlier answers every ``telemetry_divider``-th).
+PREROLL_WINDOW = 8
 #: Value sent for an absent velocity limit (the wire needs a finite positive number).
 UNLIMITED = 1.0e9
 
@@ -96,7 +109,10 @@ class StreamOptions:
     lockstep_reply_timeout: float = 10.0
     heartbeat_interval: float = 0.05
     reconnect_timeout: float = 10.0
-    telemetry_divider: int = 1
+    #: Telemetry every n-th pose; ``None``: chosen from the link's baud rate
+    #: (:func:`omniadrc.link.linkmodel.telemetry_divider_for`; 1 in lockstep, where the pace
+    #: is the round trip's and the plant needs every answer).
+    telemetry_divider: int | None = None
     speed_kp: float = 0.0
     speed_ki: float = 0.0
     speed_ff: float = 0.1
@@ -147,7 +163,7 @@ def board_config(scenario: dict[str, Any], options: StreamOptions) -> dict[str, 
         "speed_kp": options.speed_kp,
         "speed_ki": options.speed_ki,
         "speed_ff": options.speed_ff,
-        "telemetry_divider": options.telemetry_divider,
+        "telemetry_divider": options.telemetry_divider or 1,
     }
 
 
@@ -311,6 +327,13 @@ class Session:
             duration = float(scenario["run"]["duration"])
         self.duration = duration
         self.steps = max(1, round(duration / self.ts))
+        if self.options.telemetry_divider is None:
+            divider = 1 if self.lockstep else telemetry_divider_for(link.baudrate, self.ts)
+            self.options = replace(self.options, telemetry_divider=divider)
+        #: Wall time between the poses sent outside the trajectory (pre-roll, while a command
+        #: waits for its ack, after the stop), which the board answers one by one: a multiple
+        #: of T_s whose answers fit the link (:func:`hold_pose_interval`).
+        self.hold_interval = hold_pose_interval(link.baudrate, self.ts)
         link.on_event = self._on_link_event
         # the shadow of the board's decoder and pose gate (same Rust code as the firmware)
         self.shadow = _native.FrameDecoder("host")
@@ -346,7 +369,15 @@ class Session:
         self.bad_pose_seqs: set[int] = set()
         self.events: list[dict[str, Any]] = []
         self.armed_by_host = False
+        #: ``arm`` was sent (acknowledged or not): every exit path from then on disarms.
+        self.arm_sent = False
         self.disarm_requested = False
+        #: The Ctrl-C / SIGTERM / SIGHUP that ended the session, if one did.
+        self.interruption: KeyboardInterrupt | None = None
+        #: Acknowledgements owed by the board (command frames its decoder will accept, by
+        #: ``cmd_seq``) and received, for ``acks_lost``.
+        self.acks_owed: dict[int, int] = {}
+        self.acks_received: dict[int, int] = {}
         self.board_disarmed_at: float | None = None
         self.blackouts = [BlackoutRecord(w.start, w.duration) for w in self.faults.blackouts]
         self.last_valid_used: dict[str, Any] | None = None
@@ -403,6 +434,10 @@ class Session:
 
     def _expect(self, message: dict[str, Any]) -> None:
         """A message the board's decoder will accept: note the replies the board owes."""
+        if "cmd_seq" in message:
+            seq = message["cmd_seq"]
+            self.acks_owed[seq] = self.acks_owed.get(seq, 0) + 1
+            return
         if message["type"] != "pose":
             return
         verdict = self.gate.check(message)
@@ -496,6 +531,7 @@ class Session:
                 self._on_telemetry(r.t, m)
             elif kind == "ack":
                 self.acks[m["cmd_seq"]] = m
+                self.acks_received[m["cmd_seq"]] = self.acks_received.get(m["cmd_seq"], 0) + 1
             elif kind == "session":
                 if m["host_nonce"] == self.host_nonce:
                     self.session_reply = m
@@ -639,7 +675,7 @@ class Session:
             while self.clock() < deadline:
                 if pump is not None and self.clock() >= next_pump:
                     pump()
-                    next_pump += self.ts
+                    next_pump += self.hold_interval
                 wait = max(0.0, min(deadline, next_pump if pump else deadline) - self.clock())
                 self.poll(wait)
                 ack = self.acks.pop(self.cmd_seq, None)
@@ -713,7 +749,10 @@ class Session:
             msg = self._pose_message(None, list(self.source.world.pose))
         else:
             assert isinstance(self.source, RealtimeSource)
+            # One pose per hold interval: the samples in between are not sent.
             sample = self.source.preroll_sample()
+            for _ in range(round(self.hold_interval / self.ts) - 1):
+                sample = self.source.preroll_sample()
             self.pose_clock_us = max(self.pose_clock_us, round(self.clock() * 1e6))
             msg = self._pose_message(sample)
         self.send_pose(msg, phase)
@@ -779,7 +818,10 @@ class Session:
                     if self.lockstep:
                         break
             if not self.lockstep:
-                got = any("telemetry" in self.replies.get(s, {}) for s in (seq_before, self.seq))
+                # A board still configured by an earlier session answers every n-th pose
+                # only (its telemetry_divider): any answer among the last poses counts.
+                window = range(max(1, seq_before - PREROLL_WINDOW + 2), self.seq + 1)
+                got = any("telemetry" in self.replies.get(s, {}) for s in window)
             bad = self.rx_errors > 0 or not self.link.connected
             if got and not bad:
                 if healthy_since is None:
@@ -807,6 +849,8 @@ class Session:
             "configured",
             f"tau = {config['delay_samples']} samples, p = {config['extended_states']}",
         )
+        # From here on every exit path disarms, even before the ack (Ctrl-C while arming).
+        self.arm_sent = True
         self.command("arm", pump=self._preroll_pose)
         self.gate.reset()
         self.armed_by_host = True
@@ -946,7 +990,7 @@ class Session:
             self.send_pose(msg, "run")
             if getattr(self.source, "lockstep", False):
                 if msg["seq"] in self.replies and self._wait_reply(
-                    msg["seq"], self.options.reply_timeout
+                    msg["seq"], self.options.lockstep_reply_timeout
                 ) is None:
                     self.missing_replies += 1
             self.poll(0.0)
@@ -979,7 +1023,7 @@ class Session:
         while self.clock() < end:
             if self.clock() >= next_pose:
                 self._keep_alive_pose()
-                next_pose += self.ts
+                next_pose += self.hold_interval
             self.poll(max(0.0, min(end, next_pose) - self.clock()))
         self.run_counters = dict(self.last_telemetry["counters"]) if self.last_telemetry else None
 
@@ -997,15 +1041,44 @@ class Session:
         """Stop and disarm, each acknowledged (best effort after a link error). Hold poses
         keep the link alive once stopped, so that the board is disarmed by the host, not by
         its link-loss rule."""
-        self.injector.enabled = False
-        self.disarm_requested = True
         try:
+            self.injector.enabled = False
+            self.disarm_requested = True
             self._stop_if_running()
             self.command("disarm", pump=self._keep_alive_pose)
             self.event("disarmed")
         except LinkError as exc:
             self.event("shutdown_failed", str(exc))
             raise
+        except KeyboardInterrupt:
+            # A second Ctrl-C (or a signal) during the orderly stop: stop and disarm at once,
+            # unacknowledged, and leave.
+            self.stop_and_disarm_now()
+            self.event("shutdown_interrupted", "stop and disarm sent, not acknowledged")
+            raise
+
+    def stop_and_disarm_now(self) -> None:
+        """Sends ``stop`` and ``disarm`` once each, straight to the link (past the fault
+        injector), without waiting for their acknowledgements: the exit path of a second
+        Ctrl-C. The board disarms on the frame; were it lost, its 150 ms rule does."""
+        for kind in ("stop", "disarm"):
+            self.cmd_seq = (self.cmd_seq + 1) % 65536
+            msg = {"type": kind, "cmd_seq": self.cmd_seq}
+            frame = _native.encode_host(msg)
+            for m in self.shadow.feed(frame):
+                self._expect(m)
+            self.frames_sent += 1
+            self.link.write(frame)
+            self._log("tx", msg=msg)
+
+    def _await_acks(self, timeout: float) -> None:
+        """Receives until every acknowledgement owed has arrived (late ones after a retry
+        included) or ``timeout`` s passed; no command waits for them any more."""
+        deadline = self.clock() + timeout
+        while self.clock() < deadline and any(
+            self.acks_received.get(k, 0) < n for k, n in self.acks_owed.items()
+        ):
+            self.poll(max(0.0, deadline - self.clock()))
 
     # -- the whole session -----------------------------------------------------------------
 
@@ -1032,12 +1105,14 @@ class Session:
                     self.run_lockstep()
                 else:
                     self.run_realtime()
-            except KeyboardInterrupt:
+            except KeyboardInterrupt as exc:
                 interrupted = True
-                self.event("interrupted", "Ctrl-C")
+                self.interruption = exc
+                self.event("interrupted", str(exc) or "Ctrl-C")
             finally:
-                if self.armed_by_host:
+                if self.armed_by_host or self.arm_sent:
                     self.shutdown()
+                    self._await_acks(1.0)
         finally:
             if self._status is not None:
                 self._status.close()
@@ -1077,6 +1152,12 @@ class Session:
             "blackout_frames": c.blackout_frames,
             "corrupted_used": sorted(set(self.unexpected_used)),
             "missing_replies": self.missing_replies,
+            # the board's count of frames its transmit ring dropped (whole frames)
+            "tx_dropped": int(last["tx_dropped"] - first["tx_dropped"]) if last and first else 0,
+            "acks_lost": sum(
+                max(0, n - self.acks_received.get(k, 0)) for k, n in self.acks_owed.items()
+            ),
+            "telemetry_divider": self.options.telemetry_divider,
             "rx_errors": self.link.stats.errors,
             "reconnects": self.link.stats.reconnects,
             "session": None if self.session_reply is None else {
