@@ -28,7 +28,7 @@ help:
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet "maturin>=1.9.4,<2" numpy matplotlib pyserial tqdm pytest scipy hypothesis ruff motioncapture
+	$(PIP) install --quiet "maturin>=1.9.4,<2" numpy matplotlib pyserial tqdm pytest scipy hypothesis ruff motioncapture "dask[distributed]"
 	@touch $(STAMP)
 
 venv: $(STAMP)

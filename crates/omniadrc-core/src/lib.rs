@@ -23,6 +23,7 @@ pub mod kinematics;
 pub mod metrics;
 pub mod observer;
 pub mod predictor;
+pub mod predictor_design;
 pub mod protocol;
 pub mod reference;
 pub mod stability;

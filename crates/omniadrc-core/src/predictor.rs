@@ -10,7 +10,7 @@
 
 use nalgebra::Vector3;
 
-use crate::observer::ExtendedStateObserver;
+use crate::observer::{ExtendedStateObserver, MAX_EXTENDED_STATES};
 
 /// `F̂(t + τ) = Σ_(i=0)^(p−1) ρ̂i τ^i / i!` from the observer's current extended states
 /// (world frame). `horizon` is `τ` in seconds (the input delay, `τ ≥ 0`; `τ = 0` returns `ρ̂0`).
@@ -26,6 +26,182 @@ pub fn predict_disturbance(observer: &ExtendedStateObserver, horizon: f32) -> Ve
         sp = p + sp * factor;
     }
     Vector3::new(sx, sy, sp)
+}
+
+/// How the disturbance prediction is formed from the observer's extended states: how many
+/// Taylor terms, and the low-pass filter on the higher-derivative part (per axis x, y, ψ).
+///
+/// ```text
+/// T_q(t)    = Σ_(i=1)^(q−1) ρ̂i(t) τ^i / i!          (the derivative terms, q ≤ p)
+/// F̂(t + τ)  = ρ̂0(t) + [ω_f² / (s + ω_f)²] T_q(t)     (two cascaded first-order low-passes)
+/// ```
+///
+/// `terms` = q ∈ `1..=MAX_EXTENDED_STATES` (clamped to the observer's p when used: q = 1 is
+/// `F̂ = ρ̂0`, q = p the paper's full series); `filter_bandwidth` = ω_f in rad/s, 0 = no filter.
+/// [`PredictorSettings::taylor`] is the paper's predictor (every term, no filter). The
+/// automatic choice from τ, T_s, the observer design and the noise level is
+/// [`crate::predictor_design::automatic_settings`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PredictorSettings {
+    /// Taylor terms q per axis, `1..=MAX_EXTENDED_STATES` (clamped to p).
+    pub terms: [usize; 3],
+    /// ω_f per axis, rad/s, finite and ≥ 0 (0 = no filter).
+    pub filter_bandwidth: [f32; 3],
+}
+
+impl PredictorSettings {
+    /// The paper's predictor (method.md §4): all p terms, no filter.
+    pub const fn taylor() -> Self {
+        Self {
+            terms: [MAX_EXTENDED_STATES; 3],
+            filter_bandwidth: [0.0; 3],
+        }
+    }
+
+    /// Checks the ranges (see the fields).
+    pub fn validate(&self) -> Result<(), PredictorError> {
+        for axis in 0..3 {
+            let q = self.terms[axis];
+            if !(1..=MAX_EXTENDED_STATES).contains(&q) {
+                return Err(PredictorError::InvalidTerms { axis, terms: q });
+            }
+            let w = self.filter_bandwidth[axis];
+            if !(w.is_finite() && w >= 0.0) {
+                return Err(PredictorError::InvalidFilter { axis, value: w });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Default for PredictorSettings {
+    /// [`PredictorSettings::taylor`].
+    fn default() -> Self {
+        Self::taylor()
+    }
+}
+
+/// An invalid [`PredictorSettings`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum PredictorError {
+    /// `terms` must be in `1..=MAX_EXTENDED_STATES`.
+    InvalidTerms {
+        /// 0 = x, 1 = y, 2 = ψ.
+        axis: usize,
+        /// The rejected value.
+        terms: usize,
+    },
+    /// `filter_bandwidth` must be finite and ≥ 0 rad/s.
+    InvalidFilter {
+        /// 0 = x, 1 = y, 2 = ψ.
+        axis: usize,
+        /// The rejected value.
+        value: f32,
+    },
+}
+
+impl core::fmt::Display for PredictorError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let name = |a: usize| ["x", "y", "psi"].get(a).copied().unwrap_or("?");
+        match self {
+            Self::InvalidTerms { axis, terms } => write!(
+                f,
+                "predictor terms on axis {} must be in 1..={MAX_EXTENDED_STATES}, got {terms}",
+                name(*axis)
+            ),
+            Self::InvalidFilter { axis, value } => write!(
+                f,
+                "predictor filter on axis {} must be finite and >= 0 rad/s, got {value}",
+                name(*axis)
+            ),
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for PredictorError {}
+
+/// The disturbance predictor in the loop: [`PredictorSettings`] applied to an observer, with
+/// the filter's state (f32, fixed size). The filter is the exact discretisation of each
+/// first-order stage at `T_s`: `y ← y + α (x − y)`, `α = 1 − e^(−ω_f T_s)`; it starts at its
+/// input on the first call after [`reset`](Self::reset) (no start-up transient).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DisturbancePredictor {
+    settings: PredictorSettings,
+    /// `α` per axis (0 = no filter).
+    alpha: [f32; 3],
+    stage1: [f32; 3],
+    stage2: [f32; 3],
+    primed: bool,
+}
+
+impl DisturbancePredictor {
+    /// The predictor for `settings` at `sample_time` (s, > 0); `α` is computed in f64.
+    pub fn new(settings: &PredictorSettings, sample_time: f32) -> Result<Self, PredictorError> {
+        settings.validate()?;
+        let alpha = settings.filter_bandwidth.map(|w| {
+            if w > 0.0 {
+                (1.0 - libm::exp(-f64::from(w) * f64::from(sample_time))) as f32
+            } else {
+                0.0
+            }
+        });
+        Ok(Self {
+            settings: *settings,
+            alpha,
+            stage1: [0.0; 3],
+            stage2: [0.0; 3],
+            primed: false,
+        })
+    }
+
+    /// The settings in use.
+    pub fn settings(&self) -> &PredictorSettings {
+        &self.settings
+    }
+
+    /// Clears the filter (the next call starts it at its input).
+    pub fn reset(&mut self) {
+        self.primed = false;
+        self.stage1 = [0.0; 3];
+        self.stage2 = [0.0; 3];
+    }
+
+    /// `F̂(t + τ)` (world frame) from the observer's extended states now, advancing the filter
+    /// by one sample; `horizon` is τ (s, ≥ 0). Call once per control step.
+    pub fn predict(&mut self, observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
+        let rows = observer.extended_rows();
+        let mut out = [0.0f32; 3];
+        for axis in 0..3 {
+            let row = rows[axis];
+            let q = self.settings.terms[axis].min(row.len());
+            let a = self.alpha[axis];
+            if a == 0.0 {
+                // Unfiltered: the same operations as `predict_disturbance` (q = p: same bits).
+                let mut sum = 0.0f32;
+                for i in (0..q).rev() {
+                    sum = row[i] + sum * (horizon / (i + 1) as f32);
+                }
+                out[axis] = sum;
+                continue;
+            }
+            // Horner on ρ̂1 … ρ̂(q−1): T = τ (ρ̂1 + τ/2 (ρ̂2 + τ/3 (…))).
+            let mut sum = 0.0f32;
+            for i in (1..q).rev() {
+                sum = row[i] + sum * (horizon / (i + 1) as f32);
+            }
+            let higher = sum * horizon;
+            if !self.primed {
+                self.stage1[axis] = higher;
+                self.stage2[axis] = higher;
+            }
+            self.stage1[axis] += a * (higher - self.stage1[axis]);
+            self.stage2[axis] += a * (self.stage1[axis] - self.stage2[axis]);
+            out[axis] = row.first().copied().unwrap_or(0.0) + self.stage2[axis];
+        }
+        self.primed = true;
+        Vector3::from(out)
+    }
 }
 
 /// The same Taylor extrapolation on raw values: `Σ_i derivatives[i] · τ^i / i!`, where
@@ -51,7 +227,7 @@ pub fn taylor_extrapolate_vector(derivatives: &[Vector3<f32>], horizon: f32) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::observer::{Discretization, ObserverDesign, MAX_EXTENDED_STATES};
+    use crate::observer::{Discretization, ObserverDesign};
     use proptest::prelude::*;
 
     /// `F(t) = Σ a_i t^i` and its derivatives, f64.

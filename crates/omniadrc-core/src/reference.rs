@@ -64,6 +64,8 @@ pub enum ReferenceError {
         /// Its value.
         value: f32,
     },
+    /// A start-blend limit (duration, speed, acceleration) is not finite and > 0.
+    InvalidBlend(f32),
 }
 
 impl fmt::Display for ReferenceError {
@@ -71,6 +73,9 @@ impl fmt::Display for ReferenceError {
         match self {
             Self::NonFinite { name, value } => {
                 write!(f, "reference parameter {name} must be finite, got {value}")
+            }
+            Self::InvalidBlend(v) => {
+                write!(f, "reference start blend limits must be finite and > 0, got {v}")
             }
         }
     }
@@ -316,6 +321,176 @@ impl ReferenceSampler {
     /// Forgets the heading history.
     pub fn reset(&mut self) {
         self.previous_psi = None;
+    }
+}
+
+/// How the reference starts (see [`StartBlend`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ReferenceStart {
+    /// The curve as it is from `t = 0` (the paper's).
+    Curve,
+    /// Begin at the robot's first measured pose and join the curve smoothly.
+    Blend(BlendLimits),
+}
+
+/// The join of [`ReferenceStart::Blend`]: a nominal time and the limits on the blend's own
+/// speed and acceleration (added to the curve's; choose them with the curve's peak speed and
+/// the command limits in mind). Every field finite and > 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlendLimits {
+    /// Nominal join time T (s).
+    pub duration: f32,
+    /// Largest planar speed of the blend (m/s).
+    pub max_speed: f32,
+    /// Largest planar acceleration of the blend (m/s²).
+    pub max_acceleration: f32,
+    /// Largest heading rate of the blend (rad/s).
+    pub max_turn_rate: f32,
+    /// Largest heading acceleration of the blend (rad/s²).
+    pub max_angular_acceleration: f32,
+}
+
+impl BlendLimits {
+    /// Defaults: T = 5 s, 0.1 m/s, 0.2 m/s², 0.5 rad/s, 1 rad/s² (the experiment curve peaks at
+    /// 0.28 m/s against the 0.4 m/s limit: the blend keeps the sum below it).
+    pub const DEFAULT: Self = Self {
+        duration: 5.0,
+        max_speed: 0.1,
+        max_acceleration: 0.2,
+        max_turn_rate: 0.5,
+        max_angular_acceleration: 1.0,
+    };
+
+    /// Every field finite and > 0.
+    pub fn validate(&self) -> Result<(), ReferenceError> {
+        for v in [
+            self.duration,
+            self.max_speed,
+            self.max_acceleration,
+            self.max_turn_rate,
+            self.max_angular_acceleration,
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ReferenceError::InvalidBlend(v));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl ReferenceStart {
+    /// Checks the blend's limits.
+    pub fn validate(&self) -> Result<(), ReferenceError> {
+        match self {
+            Self::Curve => Ok(()),
+            Self::Blend(l) => l.validate(),
+        }
+    }
+}
+
+/// Peak of `|w'(σ)|` for the quintic `w` below: 15/8 at σ = 1/2.
+const BLEND_PEAK_SLOPE: f32 = 1.875;
+/// Peak of `|w''(σ)|`: `10/√3` at σ = 1/2 ± √3/6.
+const BLEND_PEAK_CURVATURE: f32 = 5.773_502_7;
+
+/// The start blend of a reference: from the first measured pose `ξ_m` at `t_0`, with the
+/// offset `Δ = ξ_m − ξ*(t_0)` (ψ wrapped),
+///
+/// ```text
+/// ξ*_b(t)  = ξ*(t) + w(σ) Δ,          σ = (t − t_0) / T_b ∈ [0, 1]  (ξ*_b = ξ* after)
+/// ξ̇*_b(t)  = ξ̇*(t) + w'(σ) Δ / T_b    (exact derivative: the controllers use ξ̇*(t + τ))
+/// w(σ)     = 1 − (10σ³ − 15σ⁴ + 6σ⁵)  (w(0) = 1, w(1) = 0; w', w'' zero at both ends)
+/// ```
+///
+/// so the reference starts at the robot with the curve's velocity and meets the curve at
+/// `t_0 + T_b` with matching velocity and acceleration. The join time is the nominal duration,
+/// lengthened when the offset needs more to keep the blend's own speed and acceleration
+/// within the [`BlendLimits`]: `T_b = max(T, 1.875 |Δ_xy| / v, √(5.77 |Δ_xy| / a),
+/// 1.875 |Δ_ψ| / ω, √(5.77 |Δ_ψ| / α))` (the peaks of `|w'|` and `|w''|` are 15/8 and 10/√3).
+/// f32, no heap: the same code on the board and in the simulator's metrics.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartBlend {
+    start: ReferenceStart,
+    offset: Pose,
+    t0: f32,
+    inverse_duration: f32,
+    started: bool,
+}
+
+impl StartBlend {
+    /// A blend waiting for its first measurement ([`ReferenceStart::Curve`]: never active).
+    pub fn new(start: ReferenceStart) -> Self {
+        Self {
+            start,
+            offset: Pose::zeros(),
+            t0: 0.0,
+            inverse_duration: 0.0,
+            started: false,
+        }
+    }
+
+    /// Forgets the start (the next [`begin`](Self::begin) sets it again).
+    pub fn reset(&mut self) {
+        *self = Self::new(self.start);
+    }
+
+    /// Whether the start has been set.
+    pub fn is_started(&self) -> bool {
+        self.started
+    }
+
+    /// The join time `T_b` (s), 0 before the start or for [`ReferenceStart::Curve`].
+    pub fn join_time(&self) -> f32 {
+        if self.inverse_duration > 0.0 {
+            1.0 / self.inverse_duration
+        } else {
+            0.0
+        }
+    }
+
+    /// Sets the start: the robot measured at `measured` at `t0` (s), where the curve is at
+    /// `curve_at_t0`. Only the first call after construction or [`reset`](Self::reset) counts.
+    pub fn begin(&mut self, t0: f32, measured: &Pose, curve_at_t0: &ReferenceSample) {
+        if self.started {
+            return;
+        }
+        self.started = true;
+        let ReferenceStart::Blend(l) = self.start else {
+            return;
+        };
+        let d = crate::angle::pose_error(measured, &curve_at_t0.pose);
+        let planar = libm::sqrtf(d.x * d.x + d.y * d.y);
+        let turn = d.z.abs();
+        let t = l
+            .duration
+            .max(BLEND_PEAK_SLOPE * planar / l.max_speed)
+            .max(libm::sqrtf(BLEND_PEAK_CURVATURE * planar / l.max_acceleration))
+            .max(BLEND_PEAK_SLOPE * turn / l.max_turn_rate)
+            .max(libm::sqrtf(
+                BLEND_PEAK_CURVATURE * turn / l.max_angular_acceleration,
+            ));
+        self.offset = d;
+        self.t0 = t0;
+        self.inverse_duration = 1.0 / t;
+    }
+
+    /// `ξ*_b(t)`, `ξ̇*_b(t)` from the curve's sample at `t` (s).
+    pub fn apply(&self, t: f32, curve: ReferenceSample) -> ReferenceSample {
+        if self.inverse_duration == 0.0 {
+            return curve;
+        }
+        let sigma = ((t - self.t0) * self.inverse_duration).max(0.0);
+        if sigma >= 1.0 {
+            return curve;
+        }
+        let s2 = sigma * sigma;
+        let w = 1.0 - s2 * sigma * (10.0 + sigma * (-15.0 + 6.0 * sigma));
+        let one = 1.0 - sigma;
+        let dw = -30.0 * s2 * one * one * self.inverse_duration;
+        ReferenceSample {
+            pose: curve.pose + self.offset * w,
+            velocity: curve.velocity + self.offset * dw,
+        }
     }
 }
 

@@ -31,7 +31,8 @@ use crate::observer::{Discretization, ObserverDesign, ObserverError, MAX_EXTENDE
 use crate::protocol::{
     controller_code, discretization_code, AckReason, BoardConfig, HeadingSpec, TrajectoryKind,
 };
-use crate::reference::{Heading, Reference};
+use crate::predictor::PredictorSettings;
+use crate::reference::{Heading, Reference, ReferenceStart};
 use crate::wheel_speed::WheelSpeedGains;
 
 /// Why a wire configuration cannot be used. Each variant names the problem.
@@ -170,6 +171,8 @@ impl TryFrom<&BoardConfig> for ControllerConfig {
                 max_wheel_speed: (config.max_wheel_speed != 0.0).then_some(config.max_wheel_speed),
             },
             kinematics,
+            predictor: PredictorSettings::taylor(),
+            reference_start: ReferenceStart::Curve,
         };
         controller.validate()?;
         Ok(controller)

@@ -141,6 +141,8 @@ impl Controller {
                 .map(|l| l.inner)
                 .unwrap_or_else(core_kin::VelocityLimits::paper_experiment),
             kinematics: kin,
+            predictor: omniadrc_core::predictor::PredictorSettings::taylor(),
+            reference_start: omniadrc_core::reference::ReferenceStart::Curve,
         };
         let reference = reference
             .map(|r| r.inner)

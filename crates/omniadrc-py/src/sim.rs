@@ -63,7 +63,8 @@ fn axis_dict<'py>(py: Python<'py>, v: &[f64; 3]) -> PyResult<Bound<'py, PyDict>>
 
 /// The metrics dict: `rmse`, `iae`, `peak`, `rmse_steady`, `iae_steady`, `peak_steady`
 /// (each `{"x", "y", "psi"}`), `diverged`, `divergence_time`, `horizon_s`, `steady_start_s`,
-/// `steps`.
+/// `steps`, `effort`, `effort_steady` (RMS command rate of change) and `floor` (`σ √(τ³/3)`),
+/// each `{"x", "y", "psi"}`.
 pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let put = |a: &AxisMetrics, suffix: &str| -> PyResult<()> {
@@ -79,6 +80,9 @@ pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bou
     d.set_item("horizon_s", m.horizon_s)?;
     d.set_item("steady_start_s", m.steady_start_s)?;
     d.set_item("steps", m.steps)?;
+    d.set_item("effort", axis_dict(py, &m.effort)?)?;
+    d.set_item("effort_steady", axis_dict(py, &m.effort_steady)?)?;
+    d.set_item("floor", axis_dict(py, &m.floor)?)?;
     Ok(d)
 }
 

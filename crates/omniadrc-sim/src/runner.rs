@@ -76,6 +76,14 @@ pub struct RunMetrics {
     pub steady_start_s: f64,
     /// Control steps that ran.
     pub steps: usize,
+    /// RMS of the command's rate of change per axis, `√(mean ((U_k − U_(k−1)) / T_s)²)` over
+    /// the run (body frame, m/s², m/s², rad/s²; the command as sent, after saturation); 0 when
+    /// the commands are not known (a world driven from outside).
+    pub effort: [f64; 3],
+    /// The same over the steady window.
+    pub effort_steady: [f64; 3],
+    /// The scenario's physical floor `σ √(τ³/3)` per axis ([`Scenario::prediction_floor`]).
+    pub floor: [f64; 3],
 }
 
 /// The time series of one run (see the module header for the layout). Frames: world for
@@ -230,6 +238,7 @@ fn config_error(e: ConfigError) -> SimError {
         ConfigError::Delay(_) => "controller.delay",
         ConfigError::Kinematics(_) => "robot",
         ConfigError::Reference(_) => "reference",
+        ConfigError::Predictor(_) => "predictor",
         ConfigError::InvalidSampleTime(_) => "run.sample_time",
         ConfigError::InvalidTrackingGain { .. } => "controller.tracking_gain",
         ConfigError::InvalidStageGain { .. } => "controller.stage_gain",
@@ -261,11 +270,14 @@ pub fn controller_config(scenario: &Scenario) -> Result<ControllerConfig, SimErr
             .map(|k| k as f32),
         limits: scenario.limits.to_limits(),
         kinematics: kinematics(scenario)?,
+        predictor: scenario.predictor_settings()?,
+        reference_start: scenario.start.to_core(),
     })
 }
 
 /// Builds the scenario's controller (capacity [`HOST_DELAY_CAPACITY`]) and resets it to the
-/// initial estimate. The scenario must be valid.
+/// initial estimate if the scenario gives one (else the observer starts at the first valid
+/// measurement). The scenario must be valid.
 pub fn build_controller(scenario: &Scenario) -> Result<BoxedController, SimError> {
     const N: usize = HOST_DELAY_CAPACITY;
     let config = controller_config(scenario)?;
@@ -291,8 +303,9 @@ pub fn build_controller(scenario: &Scenario) -> Result<BoxedController, SimError
             )
         }
     };
-    let e = scenario.initial_estimate();
-    controller.reset(&Pose::new(e[0] as f32, e[1] as f32, e[2] as f32));
+    if let Some(e) = scenario.initial_estimate() {
+        controller.reset(&Pose::new(e[0] as f32, e[1] as f32, e[2] as f32));
+    }
     Ok(controller)
 }
 
@@ -369,6 +382,8 @@ pub struct SimWorld {
     hold: CommandChannel,
     /// Set by [`SimWorld::with_board_delay`]: the board's delay and the plant's delay model.
     board: Option<BoardDelay>,
+    /// [`Scenario::prediction_floor`].
+    floor: [f64; 3],
 }
 
 /// The lockstep hand-over of [`SimWorld::with_board_delay`].
@@ -410,6 +425,7 @@ impl SimWorld {
             last_reference: [f64::NAN; 3],
             hold: CommandChannel::new([0.0; 3], 2),
             board: None,
+            floor: scenario.prediction_floor(),
         })
     }
 
@@ -619,6 +635,9 @@ impl SimWorld {
             horizon_s: steps as f64 * self.sample_time,
             steady_start_s: (self.steps / 2) as f64 * self.sample_time,
             steps,
+            effort: [0.0; 3],
+            effort_steady: [0.0; 3],
+            floor: self.floor,
         }
     }
 }
@@ -632,6 +651,11 @@ fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMet
     let mut delays = DelaySampler::new(&delay_model, seed);
     let in_flight = (delay_model.max_delay() / ts).ceil() as usize + 2;
     let mut channel = CommandChannel::new([0.0; 3], in_flight);
+    // Command rate of change: Σ ((U_k − U_(k−1)) / T_s)² over the run and the steady window.
+    let steady_from = world.steps() / 2;
+    let mut previous: Option<[f64; 3]> = None;
+    let (mut rate_all, mut rate_steady) = ([0.0f64; 3], [0.0f64; 3]);
+    let (mut n_all, mut n_steady) = (0usize, 0usize);
 
     while !world.done() {
         let t = world.time();
@@ -645,6 +669,22 @@ fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMet
         channel.send(t + delays.delay_at(t), sent);
         channel.deliver_until(t);
 
+        let command = v3(&out.command);
+        if let Some(prev) = previous {
+            let k = world.k();
+            n_all += 1;
+            if k >= steady_from {
+                n_steady += 1;
+            }
+            for j in 0..3 {
+                let r = (command[j] - prev[j]) / ts;
+                rate_all[j] += r * r;
+                if k >= steady_from {
+                    rate_steady[j] += r * r;
+                }
+            }
+        }
+        previous = Some(command);
         let finite = out.command.iter().all(|v| v.is_finite())
             && out.pose_estimate.iter().all(|v| v.is_finite());
         let running = world.record(&out.reference.pose, finite);
@@ -663,7 +703,11 @@ fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMet
         }
         world.integrate(&mut channel);
     }
-    Ok(world.metrics())
+    let rms = |sum: [f64; 3], n: usize| sum.map(|v| if n > 0 { (v / n as f64).sqrt() } else { 0.0 });
+    let mut metrics = world.metrics();
+    metrics.effort = rms(rate_all, n_all);
+    metrics.effort_steady = rms(rate_steady, n_steady);
+    Ok(metrics)
 }
 
 #[cfg(test)]

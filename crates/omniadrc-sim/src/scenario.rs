@@ -18,7 +18,9 @@
 //! | `[controller]` | `kind` (`proposed`), `tracking_gain` (1.5 1/s, scalar or `[kx, ky, kpsi]`), `delay` τ (0 s), `stages` m (automatic), `stage_gain` (3 1/s) |
 //! | `[limits]` | `max_vx`, `max_vy` (m/s), `max_w` (rad/s), `max_wheel_speed` (rad/s): all absent = unlimited |
 //! | `[plant]` | `delay` (absent = constant, equal to `controller.delay`; else a [`DelayModel`] table), `substeps` (4), `initial_pose` (absent = `ξ*(0)`), `max_wheel_speed` (absent = no motor clamp) |
-//! | `[estimator]` | `initial_estimate` (absent = the plant's initial pose) |
+//! | `[estimator]` | `initial_estimate` (absent = the observer starts at the first valid measurement, extended states zero) |
+//! | `[start]` | `reference` (`curve`; `blend`: from the first measured pose, see the core's `StartBlend`), `duration` (5 s), `max_speed` (0.1 m/s), `max_acceleration` (0.2 m/s²), `max_turn_rate` (0.5 rad/s), `max_angular_acceleration` (1 rad/s²) |
+//! | `[predictor]` | `mode` (`auto`: the core's rule `predictor_design`; `taylor`: the paper's series; `fixed`), `terms`, `filter` (rad/s, `fixed`), `noise` (absent = `[measurement]`'s), `mismatch` (0.3), `disturbance_amplitude` (0.03), `disturbance_frequency` (0.3 rad/s) |
 //! | `[disturbance]` | `terms` (none): `[[disturbance.terms]]` tables, see [`DisturbanceTerm`](crate::disturbance::DisturbanceTerm) |
 //! | `[measurement]` | `position_noise` (0 m), `heading_noise` (0 rad), `dropout_probability` (0) |
 //! | `[run]` | `duration` (50 s), `sample_time` (0.005 s), `seed` (0), `divergence_threshold` (1.0 m) |
@@ -35,7 +37,9 @@ use omniadrc_core::controller::{
 };
 use omniadrc_core::kinematics::{OmniKinematics, VelocityLimits};
 use omniadrc_core::observer::{Discretization, ObserverDesign, MAX_EXTENDED_STATES};
-use omniadrc_core::reference::{Heading, Reference};
+use omniadrc_core::predictor::PredictorSettings;
+use omniadrc_core::predictor_design::{automatic_settings, PredictorDesignInputs};
+use omniadrc_core::reference::{BlendLimits, Heading, Reference, ReferenceStart};
 use serde::{Deserialize, Serialize};
 
 use crate::delay::DelayModel;
@@ -73,6 +77,10 @@ pub struct Scenario {
     pub plant: PlantConfig,
     /// The controller's initial pose estimate.
     pub estimator: EstimatorConfig,
+    /// How the reference starts (`[start]`).
+    pub start: StartConfig,
+    /// How the disturbance prediction is formed (`[predictor]`).
+    pub predictor: PredictorConfig,
     /// External disturbance `F(t)`.
     pub disturbance: Disturbance,
     /// Measurement noise and dropout.
@@ -580,9 +588,139 @@ impl Default for PlantConfig {
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EstimatorConfig {
-    /// Initial pose estimate ξ̂(0) (extended states start at zero). Absent: the plant's
-    /// initial pose.
+    /// Initial pose estimate ξ̂(0) (extended states start at zero), the paper's way of
+    /// starting. Absent (default): the observer starts at the first valid measurement
+    /// (`ξ̂ = y`, extended states zero).
     pub initial_estimate: Option<[f64; 3]>,
+}
+
+/// `[start]`: how the reference starts.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StartConfig {
+    /// `curve` (default: the reference as it is, the paper's) or `blend` (begin at the first
+    /// measured pose, join the curve smoothly; see the core's `StartBlend`).
+    pub reference: StartKind,
+    /// Nominal join time, s (default 5).
+    pub duration: f64,
+    /// Largest planar speed of the blend, m/s (default 0.1).
+    pub max_speed: f64,
+    /// Largest planar acceleration of the blend, m/s² (default 0.2).
+    pub max_acceleration: f64,
+    /// Largest heading rate of the blend, rad/s (default 0.5).
+    pub max_turn_rate: f64,
+    /// Largest heading acceleration of the blend, rad/s² (default 1).
+    pub max_angular_acceleration: f64,
+}
+
+/// `[start] reference`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StartKind {
+    /// The curve from t = 0.
+    #[default]
+    Curve,
+    /// Blend from the first measured pose.
+    Blend,
+}
+
+impl Default for StartConfig {
+    fn default() -> Self {
+        let d = BlendLimits::DEFAULT;
+        Self {
+            reference: StartKind::Curve,
+            duration: f64::from(d.duration),
+            max_speed: f64::from(d.max_speed),
+            max_acceleration: f64::from(d.max_acceleration),
+            max_turn_rate: f64::from(d.max_turn_rate),
+            max_angular_acceleration: f64::from(d.max_angular_acceleration),
+        }
+    }
+}
+
+impl StartConfig {
+    /// The core's reference start.
+    pub fn to_core(&self) -> ReferenceStart {
+        match self.reference {
+            StartKind::Curve => ReferenceStart::Curve,
+            StartKind::Blend => ReferenceStart::Blend(BlendLimits {
+                duration: self.duration as f32,
+                max_speed: self.max_speed as f32,
+                max_acceleration: self.max_acceleration as f32,
+                max_turn_rate: self.max_turn_rate as f32,
+                max_angular_acceleration: self.max_angular_acceleration as f32,
+            }),
+        }
+    }
+}
+
+/// `[predictor] mode`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PredictorMode {
+    /// The core's automatic rule (`predictor_design::automatic_settings`) from τ, T_s, the
+    /// observer, K, the noise level and the mismatch to tolerate (the default).
+    #[default]
+    Auto,
+    /// The paper's series: all p terms, no filter.
+    Taylor,
+    /// `terms` and `filter` as given.
+    Fixed,
+}
+
+/// A count given as one number for the three axes or as `[x, y, psi]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(untagged, expecting = "a count: a number or [x, y, psi]")]
+pub enum AxisCount {
+    /// The same on the three axes.
+    Uniform(usize),
+    /// `[x, y, psi]`.
+    PerAxis([usize; 3]),
+}
+
+impl AxisCount {
+    /// The three counts.
+    pub fn per_axis(self) -> [usize; 3] {
+        match self {
+            Self::Uniform(k) => [k; 3],
+            Self::PerAxis(k) => k,
+        }
+    }
+}
+
+/// `[predictor]`: how `F̂(t + τ)` is formed from the extended states (proposed controller).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PredictorConfig {
+    /// `auto` (default), `taylor` (the paper's) or `fixed`.
+    pub mode: PredictorMode,
+    /// Taylor terms q (`fixed`), `1..=6`, clamped to p; absent = p.
+    pub terms: Option<AxisCount>,
+    /// Low-pass ω_f on the derivative terms (`fixed`), rad/s, ≥ 0 (0 = none); absent = 0.
+    pub filter: Option<AxisGain>,
+    /// Noise level the rule assumes (`auto`), per axis (m, m, rad). Absent: the scenario's
+    /// `measurement.position_noise` (x, y) and `heading_noise` (ψ).
+    pub noise: Option<[f64; 3]>,
+    /// Relative delay mismatch the rule makes the loop tolerate (`auto`), ≥ 0 (default 0.3).
+    pub mismatch: f64,
+    /// Amplitude of the slow disturbance the rule predicts for (`auto`), m/s (default 0.03).
+    pub disturbance_amplitude: f64,
+    /// Its angular frequency (`auto`), rad/s, > 0 (default 0.3).
+    pub disturbance_frequency: f64,
+}
+
+impl Default for PredictorConfig {
+    fn default() -> Self {
+        Self {
+            mode: PredictorMode::Auto,
+            terms: None,
+            filter: None,
+            noise: None,
+            mismatch: 0.3,
+            disturbance_amplitude: 0.03,
+            disturbance_frequency: 0.3,
+        }
+    }
 }
 
 /// `[run]`.
@@ -614,7 +752,7 @@ impl Default for RunConfig {
 
 /// A built-in scenario file: `(name, TOML text)`. These are the files of the Python package
 /// (`python/omniadrc/scenarios/`), compiled in so both sides read the same text.
-pub const BUILTIN_SCENARIOS: [(&str, &str); 3] = [
+pub const BUILTIN_SCENARIOS: [(&str, &str); 4] = [
     (
         "paper-simulation",
         include_str!("../../../python/omniadrc/scenarios/paper-simulation.toml"),
@@ -626,6 +764,10 @@ pub const BUILTIN_SCENARIOS: [(&str, &str); 3] = [
     (
         "paper-experiment-disturbed",
         include_str!("../../../python/omniadrc/scenarios/paper-experiment-disturbed.toml"),
+    ),
+    (
+        "lab-disturbed",
+        include_str!("../../../python/omniadrc/scenarios/lab-disturbed.toml"),
     ),
 ];
 
@@ -700,11 +842,80 @@ impl Scenario {
         })
     }
 
-    /// The controller's initial estimate: `estimator.initial_estimate` or the initial pose.
-    pub fn initial_estimate(&self) -> [f64; 3] {
-        self.estimator
-            .initial_estimate
-            .unwrap_or_else(|| self.initial_pose())
+    /// The controller's initial estimate `estimator.initial_estimate`; `None` = the observer
+    /// starts at the first valid measurement.
+    pub fn initial_estimate(&self) -> Option<[f64; 3]> {
+        self.estimator.initial_estimate
+    }
+
+    /// Random-walk intensity per axis, `√(Σ σ²)` over the disturbance's `random-walk` terms
+    /// (0 without one).
+    pub fn random_walk_sigma(&self) -> [f64; 3] {
+        let mut v = [0.0f64; 3];
+        for term in &self.disturbance.terms {
+            if let crate::disturbance::DisturbanceTerm::RandomWalk { sigma, .. } = term {
+                for j in 0..3 {
+                    v[j] += sigma[j] * sigma[j];
+                }
+            }
+        }
+        v.map(f64::sqrt)
+    }
+
+    /// The physical floor of the tracking error over the controller's delay τ: the part of a
+    /// random-walk disturbance (rate of intensity σ² per axis) that arrives after the command
+    /// was computed cannot be predicted, and integrates to a position error of RMS
+    /// `σ √(τ³/3)` (`∫_0^τ (W(s) − W(0)) ds` has variance `σ² τ³/3`). Per axis (m, m, rad); 0
+    /// without a random walk.
+    pub fn prediction_floor(&self) -> [f64; 3] {
+        let tau = self.controller.delay;
+        self.random_walk_sigma()
+            .map(|s| s * (tau * tau * tau / 3.0).sqrt())
+    }
+
+    /// The noise level the automatic predictor rule assumes (see [`PredictorConfig::noise`]).
+    pub fn predictor_noise(&self) -> [f64; 3] {
+        self.predictor.noise.unwrap_or([
+            self.measurement.position_noise,
+            self.measurement.position_noise,
+            self.measurement.heading_noise,
+        ])
+    }
+
+    /// The predictor settings the proposed controller uses: the paper's series, the fixed
+    /// values, or the core's automatic rule for this scenario's τ, T_s, observer, K, noise,
+    /// random walk and mismatch. The scenario must be valid.
+    pub fn predictor_settings(&self) -> Result<PredictorSettings, SimError> {
+        let p = &self.predictor;
+        let order = self.observer.order;
+        Ok(match p.mode {
+            PredictorMode::Taylor => PredictorSettings::taylor(),
+            PredictorMode::Fixed => PredictorSettings {
+                terms: p
+                    .terms
+                    .map_or([order; 3], AxisCount::per_axis)
+                    .map(|q| q.min(order)),
+                filter_bandwidth: p
+                    .filter
+                    .map_or([0.0; 3], AxisGain::per_axis)
+                    .map(|w| w as f32),
+            },
+            PredictorMode::Auto => {
+                let mut inputs = PredictorDesignInputs::new(
+                    self.observer.design(),
+                    self.run.sample_time,
+                    self.controller.delay,
+                    self.controller.tracking_gain.per_axis(),
+                    self.predictor_noise(),
+                );
+                inputs.random_walk = self.random_walk_sigma();
+                inputs.mismatch = p.mismatch;
+                inputs.disturbance_amplitude = p.disturbance_amplitude;
+                inputs.disturbance_frequency = p.disturbance_frequency;
+                automatic_settings(&inputs)
+                    .map_err(|e| SimError::invalid("observer", e.to_string()))?
+            }
+        })
     }
 
     /// The same scenario with controller delay τ, and the plant's delay moved with it: a
@@ -894,6 +1105,64 @@ impl Scenario {
                 check_finite(&format!("estimator.initial_estimate[{i}]"), x)?;
             }
         }
+
+        // [start]
+        let st = &self.start;
+        for (name, v) in [
+            ("start.duration", st.duration),
+            ("start.max_speed", st.max_speed),
+            ("start.max_acceleration", st.max_acceleration),
+            ("start.max_turn_rate", st.max_turn_rate),
+            ("start.max_angular_acceleration", st.max_angular_acceleration),
+        ] {
+            check_positive(name, v)?;
+        }
+
+        // [predictor]
+        let pr = &self.predictor;
+        if let Some(t) = pr.terms {
+            for (i, q) in t.per_axis().iter().enumerate() {
+                if !(1..=MAX_EXTENDED_STATES).contains(q) {
+                    return Err(SimError::invalid(
+                        "predictor.terms",
+                        format!("must be in 1..={MAX_EXTENDED_STATES}, got {q} (axis {i})"),
+                    ));
+                }
+            }
+        }
+        if let Some(f) = pr.filter {
+            for w in f.per_axis() {
+                if !(w.is_finite() && w >= 0.0) {
+                    return Err(SimError::invalid(
+                        "predictor.filter",
+                        format!("must be finite and >= 0 rad/s (0 = no filter), got {w}"),
+                    ));
+                }
+            }
+        }
+        if let Some(n) = pr.noise {
+            for (i, &v) in n.iter().enumerate() {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(SimError::invalid(
+                        &format!("predictor.noise[{i}]"),
+                        format!("must be finite and >= 0, got {v}"),
+                    ));
+                }
+            }
+        }
+        if !(pr.mismatch.is_finite() && (0.0..1.0).contains(&pr.mismatch)) {
+            return Err(SimError::invalid(
+                "predictor.mismatch",
+                format!("must be in [0, 1), got {}", pr.mismatch),
+            ));
+        }
+        if !(pr.disturbance_amplitude.is_finite() && pr.disturbance_amplitude >= 0.0) {
+            return Err(SimError::invalid(
+                "predictor.disturbance_amplitude",
+                format!("must be finite and >= 0, got {}", pr.disturbance_amplitude),
+            ));
+        }
+        check_positive("predictor.disturbance_frequency", pr.disturbance_frequency)?;
 
         // [disturbance], [measurement]
         self.disturbance.validate()?;

@@ -76,7 +76,8 @@ use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
 use crate::observer::{
     is_finite_pose, Discretization, ExtendedStateObserver, ObserverDesign, ObserverError,
 };
-use crate::reference::{Reference, ReferenceError, ReferenceSample};
+use crate::predictor::{PredictorError, PredictorSettings};
+use crate::reference::{Reference, ReferenceError, ReferenceSample, ReferenceStart, StartBlend};
 use core::fmt;
 use nalgebra::Vector3;
 
@@ -120,11 +121,19 @@ pub struct ControllerConfig {
     pub limits: VelocityLimits,
     /// Wheel kinematics (wheel speeds of the command, wheel-speed saturation).
     pub kinematics: OmniKinematics,
+    /// How [`PredictiveAdrc`] forms `F̂(t + τ)` (terms, filter); the other controllers ignore
+    /// it. [`PredictorSettings::taylor`] is the paper's series; the automatic choice is
+    /// [`crate::predictor_design::automatic_settings`].
+    pub predictor: PredictorSettings,
+    /// How the reference starts: the curve as it is (the paper's) or a blend from the first
+    /// measured pose ([`StartBlend`]).
+    pub reference_start: ReferenceStart,
 }
 
 impl ControllerConfig {
-    /// A configuration with the defaults: exact discretisation, [`DEFAULT_TRACKING_GAIN`] and
-    /// the paper's experimental limits ([`VelocityLimits::paper_experiment`]).
+    /// A configuration with the defaults: exact discretisation, [`DEFAULT_TRACKING_GAIN`],
+    /// the paper's experimental limits ([`VelocityLimits::paper_experiment`]), the paper's
+    /// Taylor predictor and reference (no start blend).
     pub fn with_defaults(
         observer: ObserverDesign,
         sample_time: f32,
@@ -139,6 +148,8 @@ impl ControllerConfig {
             tracking_gain: DEFAULT_TRACKING_GAIN,
             limits: VelocityLimits::paper_experiment(),
             kinematics,
+            predictor: PredictorSettings::taylor(),
+            reference_start: ReferenceStart::Curve,
         }
     }
 
@@ -161,6 +172,8 @@ impl ControllerConfig {
         self.kinematics.validate()?;
         self.limits.validate()?;
         self.observer.validate()?;
+        self.predictor.validate()?;
+        self.reference_start.validate()?;
         Ok(())
     }
 }
@@ -174,8 +187,10 @@ pub enum ConfigError {
     Delay(DelayError),
     /// Invalid kinematic parameters or velocity limits.
     Kinematics(KinematicsError),
-    /// Invalid reference parameters.
+    /// Invalid reference parameters (or start blend).
     Reference(ReferenceError),
+    /// Invalid predictor settings.
+    Predictor(PredictorError),
     /// `sample_time` (s) is not finite and > 0.
     InvalidSampleTime(f32),
     /// A tracking gain (1/s) is not finite and > 0.
@@ -213,6 +228,7 @@ impl fmt::Display for ConfigError {
             Self::Delay(e) => write!(f, "delay: {e}"),
             Self::Kinematics(e) => write!(f, "kinematics: {e}"),
             Self::Reference(e) => write!(f, "reference: {e}"),
+            Self::Predictor(e) => write!(f, "{e}"),
             Self::InvalidSampleTime(ts) => {
                 write!(f, "sample time must be finite and > 0 s, got {ts}")
             }
@@ -269,6 +285,12 @@ impl From<DelayError> for ConfigError {
 impl From<KinematicsError> for ConfigError {
     fn from(e: KinematicsError) -> Self {
         Self::Kinematics(e)
+    }
+}
+
+impl From<PredictorError> for ConfigError {
+    fn from(e: PredictorError) -> Self {
+        Self::Predictor(e)
     }
 }
 
@@ -340,6 +362,8 @@ pub(crate) struct LoopCore<const N: usize> {
     pub(crate) observer: ExtendedStateObserver,
     pub(crate) commands: DelayLine<BodyVelocity, N>,
     pub(crate) reference: Reference,
+    /// The start blend of the reference (inactive for [`ReferenceStart::Curve`]).
+    pub(crate) blend: StartBlend,
     pub(crate) kinematics: OmniKinematics,
     pub(crate) limits: VelocityLimits,
     pub(crate) gain: Vector3<f32>,
@@ -377,6 +401,7 @@ impl<const N: usize> LoopCore<N> {
             observer,
             commands: DelayLine::new(BodyVelocity::zeros()),
             reference,
+            blend: StartBlend::new(config.reference_start),
             kinematics: config.kinematics,
             limits: config.limits,
             gain: Vector3::from(config.tracking_gain),
@@ -411,8 +436,14 @@ impl<const N: usize> LoopCore<N> {
             self.observer.initialize(&y);
         }
         self.started = self.observer.is_initialized();
-        let reference_now = self.reference.sample(t);
-        let reference_ahead = self.reference.sample(t + self.delay);
+        if !self.blend.is_started() {
+            if let Some(y) = measured {
+                self.blend.begin(t, &y, &self.reference.sample(t));
+            }
+        }
+        let reference_now = self.blend.apply(t, self.reference.sample(t));
+        let ahead = t + self.delay;
+        let reference_ahead = self.blend.apply(ahead, self.reference.sample(ahead));
         let estimated = self.observer.is_initialized();
         StepStart {
             applied,
@@ -462,6 +493,7 @@ impl<const N: usize> LoopCore<N> {
         self.previous_applied = BodyVelocity::zeros();
         self.pending = None;
         self.started = false;
+        self.blend.reset();
     }
 
     /// `velocity − K ∘ error − offset`, componentwise (written out per component: the same

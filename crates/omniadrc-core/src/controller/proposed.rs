@@ -4,7 +4,7 @@
 use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};
 use crate::angle::{world_to_body, Pose};
 use crate::observer::ExtendedStateObserver;
-use crate::predictor::predict_disturbance;
+use crate::predictor::DisturbancePredictor;
 use crate::reference::Reference;
 use nalgebra::Vector3;
 
@@ -13,7 +13,8 @@ use nalgebra::Vector3;
 /// With `τ = d T_s`, in step 3 and 4 of the shared order (see [`crate::controller`]):
 ///
 /// ```text
-/// F̂(t + τ)  = Σ_(i<p) ρ̂i(t) τ^i / i!                     (predict_disturbance)
+/// F̂(t + τ)  = ρ̂0 + LPF[Σ_(1≤i<q) ρ̂i(t) τ^i / i!]         (DisturbancePredictor; the
+///                                                          paper's: q = p, no filter)
 /// U*(t)     = R(ψ*(t + τ))ᵀ ξ̇*(t + τ)                     (nominal feedforward)
 /// ε(t)      = ξ̂(t) − ξ*(t)                                 (ψ wrapped)
 /// ε(t + τ)  = e^(−K τ) ε(t)                                (per axis; decision of the spec)
@@ -27,6 +28,8 @@ pub struct PredictiveAdrc<const N: usize> {
     core: LoopCore<N>,
     /// `e^(−k_j τ)` per axis.
     decay: Vector3<f32>,
+    /// `F̂(t + τ)` from the extended states ([`ControllerConfig::predictor`]).
+    predictor: DisturbancePredictor,
 }
 
 impl<const N: usize> PredictiveAdrc<N> {
@@ -40,7 +43,12 @@ impl<const N: usize> PredictiveAdrc<N> {
                 .tracking_gain
                 .map(|k| libm::exp(-f64::from(k) * tau) as f32),
         );
-        Ok(Self { core, decay })
+        let predictor = DisturbancePredictor::new(&config.predictor, config.sample_time)?;
+        Ok(Self {
+            core,
+            decay,
+            predictor,
+        })
     }
 
     /// The observer (read-only).
@@ -58,7 +66,11 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
     fn step(&mut self, t: f32, measured: Option<&Pose>) -> ControlOutput {
         let start = self.core.begin(t, measured);
         // (3) Prediction: F̂(t + τ).
-        let predicted = predict_disturbance(&self.core.observer, self.core.delay);
+        let predicted = if start.estimated {
+            self.predictor.predict(&self.core.observer, self.core.delay)
+        } else {
+            Vector3::zeros()
+        };
         // (4) Control law.
         let ahead = &start.reference_ahead;
         let error = LoopCore::<N>::tracking_error(&start);
@@ -79,6 +91,7 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
 
     fn reset(&mut self, initial_estimate: &Pose) {
         self.core.reset(initial_estimate);
+        self.predictor.reset();
     }
 }
 
