@@ -32,12 +32,20 @@ pub fn predict_disturbance(observer: &ExtendedStateObserver, horizon: f32) -> Ve
 /// Taylor terms, and the low-pass filter on the higher-derivative part (per axis x, y, ψ).
 ///
 /// ```text
-/// T_q(t)    = Σ_(i=1)^(q−1) ρ̂i(t) τ^i / i!          (the derivative terms, q ≤ p)
-/// F̂(t + τ)  = ρ̂0(t) + [ω_f² / (s + ω_f)²] T_q(t)     (two cascaded first-order low-passes)
+/// h         = τ + 2/ω_0   (τ when ω_0 = 0)             (horizon, + the lag of the outer filter)
+/// T_q(t)    = Σ_(i=1)^(q−1) ρ̂i(t) h^i / i!             (the derivative terms, q ≤ p)
+/// G(t)      = ρ̂0(t) + [ω_f² / (s + ω_f)²] T_q(t)        (low-pass on the derivative terms)
+/// F̂(t + τ)  = [ω_0² / (s + ω_0)²] G(t)                  (outer low-pass, or G when ω_0 = 0)
 /// ```
 ///
+/// Each low-pass is two cascaded first-order stages (unit DC gain). The outer one slows the
+/// whole disturbance path, which is what makes the loop tolerate a delay mismatch (see
+/// [`crate::predictor_design`]); its low-frequency lag `2/ω_0` is compensated by predicting
+/// that much further ahead (exact for a disturbance polynomial of degree < q).
+///
 /// `terms` = q ∈ `1..=MAX_EXTENDED_STATES` (clamped to the observer's p when used: q = 1 is
-/// `F̂ = ρ̂0`, q = p the paper's full series); `filter_bandwidth` = ω_f in rad/s, 0 = no filter.
+/// `F̂ = ρ̂0`, q = p the paper's full series); `filter_bandwidth` = ω_f and
+/// `outer_bandwidth` = ω_0 in rad/s, 0 = no filter.
 /// [`PredictorSettings::taylor`] is the paper's predictor (every term, no filter). The
 /// automatic choice from τ, T_s, the observer design and the noise level is
 /// [`crate::predictor_design::automatic_settings`].
@@ -47,6 +55,8 @@ pub struct PredictorSettings {
     pub terms: [usize; 3],
     /// ω_f per axis, rad/s, finite and ≥ 0 (0 = no filter).
     pub filter_bandwidth: [f32; 3],
+    /// ω_0 per axis, rad/s, finite and ≥ 0 (0 = no outer filter).
+    pub outer_bandwidth: [f32; 3],
 }
 
 impl PredictorSettings {
@@ -55,6 +65,7 @@ impl PredictorSettings {
         Self {
             terms: [MAX_EXTENDED_STATES; 3],
             filter_bandwidth: [0.0; 3],
+            outer_bandwidth: [0.0; 3],
         }
     }
 
@@ -65,9 +76,10 @@ impl PredictorSettings {
             if !(1..=MAX_EXTENDED_STATES).contains(&q) {
                 return Err(PredictorError::InvalidTerms { axis, terms: q });
             }
-            let w = self.filter_bandwidth[axis];
-            if !(w.is_finite() && w >= 0.0) {
-                return Err(PredictorError::InvalidFilter { axis, value: w });
+            for w in [self.filter_bandwidth[axis], self.outer_bandwidth[axis]] {
+                if !(w.is_finite() && w >= 0.0) {
+                    return Err(PredictorError::InvalidFilter { axis, value: w });
+                }
             }
         }
         Ok(())
@@ -91,7 +103,7 @@ pub enum PredictorError {
         /// The rejected value.
         terms: usize,
     },
-    /// `filter_bandwidth` must be finite and ≥ 0 rad/s.
+    /// `filter_bandwidth` and `outer_bandwidth` must be finite and ≥ 0 rad/s.
     InvalidFilter {
         /// 0 = x, 1 = y, 2 = ψ.
         axis: usize,
@@ -130,8 +142,14 @@ pub struct DisturbancePredictor {
     settings: PredictorSettings,
     /// `α` per axis (0 = no filter).
     alpha: [f32; 3],
+    /// `α` of the outer filter per axis (0 = none).
+    outer_alpha: [f32; 3],
+    /// The horizon's extension `2/ω_0` per axis (s, 0 without the outer filter).
+    lead: [f32; 3],
     stage1: [f32; 3],
     stage2: [f32; 3],
+    outer1: [f32; 3],
+    outer2: [f32; 3],
     primed: bool,
 }
 
@@ -139,18 +157,24 @@ impl DisturbancePredictor {
     /// The predictor for `settings` at `sample_time` (s, > 0); `α` is computed in f64.
     pub fn new(settings: &PredictorSettings, sample_time: f32) -> Result<Self, PredictorError> {
         settings.validate()?;
-        let alpha = settings.filter_bandwidth.map(|w| {
+        let alpha_of = |w: f32| {
             if w > 0.0 {
                 (1.0 - libm::exp(-f64::from(w) * f64::from(sample_time))) as f32
             } else {
                 0.0
             }
-        });
+        };
         Ok(Self {
             settings: *settings,
-            alpha,
+            alpha: settings.filter_bandwidth.map(alpha_of),
+            outer_alpha: settings.outer_bandwidth.map(alpha_of),
+            lead: settings
+                .outer_bandwidth
+                .map(|w| if w > 0.0 { (2.0 / f64::from(w)) as f32 } else { 0.0 }),
             stage1: [0.0; 3],
             stage2: [0.0; 3],
+            outer1: [0.0; 3],
+            outer2: [0.0; 3],
             primed: false,
         })
     }
@@ -165,6 +189,8 @@ impl DisturbancePredictor {
         self.primed = false;
         self.stage1 = [0.0; 3];
         self.stage2 = [0.0; 3];
+        self.outer1 = [0.0; 3];
+        self.outer2 = [0.0; 3];
     }
 
     /// `F̂(t + τ)` (world frame) from the observer's extended states now, advancing the filter
@@ -176,7 +202,8 @@ impl DisturbancePredictor {
             let row = rows[axis];
             let q = self.settings.terms[axis].min(row.len());
             let a = self.alpha[axis];
-            if a == 0.0 {
+            let outer = self.outer_alpha[axis];
+            if a == 0.0 && outer == 0.0 {
                 // Unfiltered: the same operations as `predict_disturbance` (q = p: same bits).
                 let mut sum = 0.0f32;
                 for i in (0..q).rev() {
@@ -185,19 +212,33 @@ impl DisturbancePredictor {
                 out[axis] = sum;
                 continue;
             }
-            // Horner on ρ̂1 … ρ̂(q−1): T = τ (ρ̂1 + τ/2 (ρ̂2 + τ/3 (…))).
+            let h = horizon + self.lead[axis];
+            // Horner on ρ̂1 … ρ̂(q−1): T = h (ρ̂1 + h/2 (ρ̂2 + h/3 (…))).
             let mut sum = 0.0f32;
             for i in (1..q).rev() {
-                sum = row[i] + sum * (horizon / (i + 1) as f32);
+                sum = row[i] + sum * (h / (i + 1) as f32);
             }
-            let higher = sum * horizon;
-            if !self.primed {
-                self.stage1[axis] = higher;
-                self.stage2[axis] = higher;
+            let mut higher = sum * h;
+            if a > 0.0 {
+                if !self.primed {
+                    self.stage1[axis] = higher;
+                    self.stage2[axis] = higher;
+                }
+                self.stage1[axis] += a * (higher - self.stage1[axis]);
+                self.stage2[axis] += a * (self.stage1[axis] - self.stage2[axis]);
+                higher = self.stage2[axis];
             }
-            self.stage1[axis] += a * (higher - self.stage1[axis]);
-            self.stage2[axis] += a * (self.stage1[axis] - self.stage2[axis]);
-            out[axis] = row.first().copied().unwrap_or(0.0) + self.stage2[axis];
+            let mut value = row.first().copied().unwrap_or(0.0) + higher;
+            if outer > 0.0 {
+                if !self.primed {
+                    self.outer1[axis] = value;
+                    self.outer2[axis] = value;
+                }
+                self.outer1[axis] += outer * (value - self.outer1[axis]);
+                self.outer2[axis] += outer * (self.outer1[axis] - self.outer2[axis]);
+                value = self.outer2[axis];
+            }
+            out[axis] = value;
         }
         self.primed = true;
         Vector3::from(out)

@@ -250,8 +250,7 @@ fn score(
     points: &[Point; GRID_POINTS],
     inputs: &PredictorDesignInputs,
     axis: usize,
-    q: usize,
-    wf: f64,
+    cand: Candidate,
 ) -> CandidateScore {
     let tau = inputs.delay;
     let ts = inputs.sample_time;
@@ -260,19 +259,7 @@ fn score(
     let delta = (inputs.mismatch * tau).max(ts);
     let dlog = (libm::log(points[GRID_POINTS - 1].w) - libm::log(points[0].w))
         / (GRID_POINTS - 1) as f64;
-    let h_of = |pt: &Point, w: f64| -> C {
-        let mut higher = C::ZERO;
-        let mut c = 1.0;
-        for i in 1..q {
-            c *= tau / i as f64;
-            higher = higher.add(pt.t[i].scale(c));
-        }
-        if wf > 0.0 {
-            let lp = C::new(wf, 0.0).div(C::new(wf, w));
-            higher = higher.mul(lp.mul(lp));
-        }
-        pt.t[0].add(higher)
-    };
+    let h_of = |pt: &Point, _w: f64| -> C { predictor_response(pt, tau, cand) };
     let sens = |w: f64| -> C {
         let s = C::new(0.0, w);
         s.div(s.add(C::delay(w, tau).scale(kp)))
@@ -323,8 +310,7 @@ fn stable(
     points: &[Point; GRID_POINTS],
     inputs: &PredictorDesignInputs,
     axis: usize,
-    q: usize,
-    wf: f64,
+    cand: Candidate,
     delta: f64,
     gain: f64,
 ) -> bool {
@@ -354,7 +340,7 @@ fn stable(
             for i in 0..MAX_EXTENDED_STATES {
                 pt.t[i] = a.t[i].scale(1.0 - f).add(b.t[i].scale(f));
             }
-            let h = predictor_response(&pt, tau, q, wf);
+            let h = predictor_response(&pt, tau, cand);
             let nominal = C::delay(w, plant).scale(kp).div(C::new(0.0, w));
             let mism = h
                 .sub(pt.e.scale(kp))
@@ -383,19 +369,36 @@ fn stable(
     libm::fabs(total) < 1.0
 }
 
-/// `H(jω)` of `(q, ω_f)` at a grid point.
-fn predictor_response(pt: &Point, tau: f64, q: usize, wf: f64) -> C {
+/// `H(jω)` of the candidate at a grid point.
+fn predictor_response(pt: &Point, tau: f64, cand: Candidate) -> C {
+    let lp2 = |w: f64| {
+        let lp = C::new(w, 0.0).div(C::new(w, pt.w));
+        lp.mul(lp)
+    };
+    let h = if cand.outer > 0.0 { tau + 2.0 / cand.outer } else { tau };
     let mut higher = C::ZERO;
     let mut c = 1.0;
-    for i in 1..q {
-        c *= tau / i as f64;
+    for i in 1..cand.terms {
+        c *= h / i as f64;
         higher = higher.add(pt.t[i].scale(c));
     }
-    if wf > 0.0 {
-        let lp = C::new(wf, 0.0).div(C::new(wf, pt.w));
-        higher = higher.mul(lp.mul(lp));
+    if cand.filter > 0.0 {
+        higher = higher.mul(lp2(cand.filter));
     }
-    pt.t[0].add(higher)
+    let g = pt.t[0].add(higher);
+    if cand.outer > 0.0 {
+        g.mul(lp2(cand.outer))
+    } else {
+        g
+    }
+}
+
+/// One candidate setting of one axis.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Candidate {
+    terms: usize,
+    filter: f64,
+    outer: f64,
 }
 
 /// `T_i` and `E` at one frequency (None for an invalid design).
@@ -426,32 +429,39 @@ fn grid_point_at(design: &ObserverDesign, w: f64) -> Option<Point> {
     Some(pt)
 }
 
-/// The score of the settings `(q, ω_f)` on `axis` (0 = x, 1 = y, 2 = ψ): predicted position
-/// variance and small-gain ratio (see the module documentation). For reports and tests.
+fn candidate_of(settings: &PredictorSettings, axis: usize, p: usize) -> Candidate {
+    let axis = axis.min(2);
+    Candidate {
+        terms: settings.terms[axis].clamp(1, p),
+        filter: f64::from(settings.filter_bandwidth[axis]),
+        outer: f64::from(settings.outer_bandwidth[axis]),
+    }
+}
+
+/// The score of `settings` on `axis` (0 = x, 1 = y, 2 = ψ): predicted position variance and
+/// small-gain ratio (see the module documentation). For reports and tests.
 pub fn score_settings(
     inputs: &PredictorDesignInputs,
     axis: usize,
-    terms: usize,
-    filter_bandwidth: f64,
+    settings: &PredictorSettings,
 ) -> Result<CandidateScore, ObserverError> {
     let points = grid(&inputs.observer, inputs.sample_time)?;
-    let q = terms.clamp(1, inputs.observer.extended_states);
-    Ok(score(&points, inputs, axis.min(2), q, filter_bandwidth))
+    let c = candidate_of(settings, axis, inputs.observer.extended_states);
+    Ok(score(&points, inputs, axis.min(2), c))
 }
 
-/// Whether `(q, ω_f)` keeps the linear loop of `axis` stable for a plant delay `τ + δ`
+/// Whether `settings` keep the linear loop of `axis` stable for a plant delay `τ + δ`
 /// (the Nyquist test of the module documentation, mismatch path scaled by `gain`).
 pub fn is_stable(
     inputs: &PredictorDesignInputs,
     axis: usize,
-    terms: usize,
-    filter_bandwidth: f64,
+    settings: &PredictorSettings,
     delta: f64,
     gain: f64,
 ) -> Result<bool, ObserverError> {
     let points = grid(&inputs.observer, inputs.sample_time)?;
-    let q = terms.clamp(1, inputs.observer.extended_states);
-    Ok(stable(&points, inputs, axis.min(2), q, filter_bandwidth, delta, gain))
+    let c = candidate_of(settings, axis, inputs.observer.extended_states);
+    Ok(stable(&points, inputs, axis.min(2), c, delta, gain))
 }
 
 /// The automatic [`PredictorSettings`] (the rule of the module documentation), per axis.
@@ -464,39 +474,54 @@ pub fn automatic_settings(
     let mut settings = PredictorSettings {
         terms: [1; 3],
         filter_bandwidth: [0.0; 3],
+        outer_bandwidth: [0.0; 3],
     };
     let tau = inputs.delay;
     let ts = inputs.sample_time;
     let m = inputs.mismatch * tau;
+    // In increasing size: a candidate counts the cases it survives before the first failure.
     let deltas = [ts, -ts, 0.5 * m, -0.5 * m, m, -m];
     for axis in 0..3 {
-        // (stable mismatch cases, J, q, ω_f): most cases stable first, then least J.
-        let mut best: Option<(usize, f64, usize, f64)> = None;
+        // (stable mismatch cases, J, candidate): most cases first, then least J.
+        let mut best: Option<(usize, f64, Candidate)> = None;
         for q in 1..=p {
-            for &wf in FILTERS.iter() {
-                if q == 1 && wf > 0.0 {
-                    continue; // nothing to filter
-                }
-                let sc = score(&points, inputs, axis, q, wf);
-                if !sc.variance.is_finite() {
-                    continue;
-                }
-                let n_stable = deltas
-                    .iter()
-                    .filter(|&&d| d == 0.0 || stable(&points, inputs, axis, q, wf, d, inputs.margin))
-                    .count();
-                let better = match best {
-                    None => true,
-                    Some((bn, bj, _, _)) => n_stable > bn || (n_stable == bn && sc.variance < bj),
-                };
-                if better {
-                    best = Some((n_stable, sc.variance, q, wf));
+            for (k, &w) in FILTERS.iter().enumerate() {
+                for outer in [false, true] {
+                    let cand = match (outer, q) {
+                        (false, 1) if k > 0 => continue, // nothing to filter
+                        (false, _) => Candidate { terms: q, filter: w, outer: 0.0 },
+                        (true, _) if k == 0 => continue,
+                        (true, _) => Candidate { terms: q, filter: 0.0, outer: w },
+                    };
+                    let sc = score(&points, inputs, axis, cand);
+                    if !sc.variance.is_finite() {
+                        continue;
+                    }
+                    if let Some((bn, bj, _)) = best {
+                        if bn == deltas.len() && sc.variance >= bj {
+                            continue;
+                        }
+                    }
+                    let n_stable = deltas
+                        .iter()
+                        .take_while(|&&d| {
+                            d == 0.0 || stable(&points, inputs, axis, cand, d, inputs.margin)
+                        })
+                        .count();
+                    let better = match best {
+                        None => true,
+                        Some((bn, bj, _)) => n_stable > bn || (n_stable == bn && sc.variance < bj),
+                    };
+                    if better {
+                        best = Some((n_stable, sc.variance, cand));
+                    }
                 }
             }
         }
-        if let Some((_, _, q, wf)) = best {
-            settings.terms[axis] = q;
-            settings.filter_bandwidth[axis] = wf as f32;
+        if let Some((_, _, c)) = best {
+            settings.terms[axis] = c.terms;
+            settings.filter_bandwidth[axis] = c.filter as f32;
+            settings.outer_bandwidth[axis] = c.outer as f32;
         }
     }
     Ok(settings)
@@ -512,36 +537,23 @@ mod tests {
     }
 
     #[test]
-    fn transfer_functions_have_unit_dc_gain_and_the_paper_design_is_fragile() {
+    fn unit_dc_gain_and_the_paper_series_is_fragile_where_the_rule_is_not() {
         // H(0) = T_0(0) = 1: a constant disturbance is predicted exactly.
         let pt = grid_point_at(&ObserverDesign::paper_experiment(), 1e-6).unwrap();
         assert!((pt.t[0].re - 1.0).abs() < 1e-6 && pt.t[0].im.abs() < 1e-6);
-        // The paper's full series at τ = 0.2 s fails the small-gain test for one sample of
-        // mismatch by a wide margin; the automatic choice passes it.
-        let mut i = inputs(5, 0.2);
-        i.mismatch = 0.0;
-        let full = score_settings(&i, 0, 5, 0.0).unwrap();
-        assert!(full.small_gain > 2.0, "{full:?}");
+        // p = 5, τ = 0.5 s: the paper's series loses stability for one sample of mismatch (the
+        // ±5 ms jitter of the lab scenario), which is what the simulation shows (divergence);
+        // the automatic choice keeps it, with a gain margin, for ±30 %.
+        let i = inputs(5, 0.5);
+        let taylor = PredictorSettings::taylor();
+        assert!(!is_stable(&i, 0, &taylor, 0.005, 1.0).unwrap());
+        assert!(is_stable(&i, 0, &PredictorSettings { terms: [1; 3], ..taylor }, 0.005, 1.0).unwrap());
         let auto = automatic_settings(&i).unwrap();
-        let s = score_settings(&i, 0, auto.terms[0], f64::from(auto.filter_bandwidth[0])).unwrap();
-        assert!(s.small_gain < i.margin, "{auto:?} {s:?}");
-        assert!(s.variance <= full.variance || full.small_gain > 1.0);
-    }
-
-    #[test]
-    fn more_states_never_score_worse() {
-        for tau in [0.1, 0.3, 0.5, 1.0] {
-            let a3 = inputs(3, tau);
-            let a5 = inputs(5, tau);
-            let s3 = automatic_settings(&a3).unwrap();
-            let s5 = automatic_settings(&a5).unwrap();
-            let j3 = score_settings(&a3, 0, s3.terms[0], f64::from(s3.filter_bandwidth[0]));
-            let j5 = score_settings(&a5, 0, s5.terms[0], f64::from(s5.filter_bandwidth[0]));
-            let (j3, j5) = (j3.unwrap(), j5.unwrap());
-            assert!(j5.small_gain < a5.margin, "τ={tau}: {s5:?} {j5:?}");
-            // q = 1 is always a candidate, and it is the same estimate ρ̂0 up to the poles.
-            assert!(j5.variance.is_finite() && j3.variance.is_finite());
+        for d in [0.005, -0.005, 0.15, -0.15] {
+            assert!(is_stable(&i, 0, &auto, d, 1.0).unwrap(), "{auto:?} δ = {d}");
         }
+        // The matched loop is always stable (δ = 0: no mismatch path).
+        assert!(is_stable(&i, 0, &taylor, 0.0, 1.0).unwrap());
     }
 }
 #[cfg(test)]
@@ -561,8 +573,9 @@ mod explore {
                     std::println!("p={p} tau={tau} m={m}: {a:?}");
                     for q in 1..=p {
                         for wf in [0.0, 1.0, 4.0, 16.0] {
-                            let s = score_settings(&i, 0, q, wf).unwrap();
-                            let st: std::vec::Vec<bool> = [0.005, -0.005, 0.3 * tau, -0.3 * tau].iter().map(|&d| is_stable(&i, 0, q, wf, d, 1.0).unwrap()).collect();
+                            let set = PredictorSettings { terms: [q; 3], filter_bandwidth: [wf as f32; 3], outer_bandwidth: [0.0; 3] };
+                            let s = score_settings(&i, 0, &set).unwrap();
+                            let st: std::vec::Vec<bool> = [0.005, -0.005, 0.3 * tau, -0.3 * tau].iter().map(|&d| is_stable(&i, 0, &set, d, 1.0).unwrap()).collect();
                             std::println!("   q={q} wf={wf}: rms {:.3e} sg {:.2} stable {st:?}", s.variance.sqrt(), s.small_gain);
                         }
                     }

@@ -333,32 +333,32 @@ pub enum ReferenceStart {
     Blend(BlendLimits),
 }
 
-/// The join of [`ReferenceStart::Blend`]: a nominal time and the limits on the blend's own
-/// speed and acceleration (added to the curve's; choose them with the curve's peak speed and
-/// the command limits in mind). Every field finite and > 0.
+/// The join of [`ReferenceStart::Blend`]: a nominal (shortest) join time and the limits that
+/// the blended reference must respect (total speed and acceleration, the curve's included).
+/// Every field finite and > 0.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BlendLimits {
-    /// Nominal join time T (s).
+    /// Shortest join time T (s).
     pub duration: f32,
-    /// Largest planar speed of the blend (m/s).
+    /// Largest planar speed of the blended reference (m/s).
     pub max_speed: f32,
-    /// Largest planar acceleration of the blend (m/s²).
+    /// Largest planar acceleration of the blended reference (m/s²).
     pub max_acceleration: f32,
-    /// Largest heading rate of the blend (rad/s).
+    /// Largest heading rate of the blended reference (rad/s).
     pub max_turn_rate: f32,
-    /// Largest heading acceleration of the blend (rad/s²).
+    /// Largest heading acceleration of the blended reference (rad/s²).
     pub max_angular_acceleration: f32,
 }
 
 impl BlendLimits {
-    /// Defaults: T = 5 s, 0.1 m/s, 0.2 m/s², 0.5 rad/s, 1 rad/s² (the experiment curve peaks at
-    /// 0.28 m/s against the 0.4 m/s limit: the blend keeps the sum below it).
+    /// Defaults: T ≥ 5 s, 0.35 m/s, 0.3 m/s², 1.5 rad/s, 2 rad/s² (under the experiment's
+    /// command limits 0.4 m/s and 3.5 rad/s, with a margin for the feedback).
     pub const DEFAULT: Self = Self {
         duration: 5.0,
-        max_speed: 0.1,
-        max_acceleration: 0.2,
-        max_turn_rate: 0.5,
-        max_angular_acceleration: 1.0,
+        max_speed: 0.35,
+        max_acceleration: 0.3,
+        max_turn_rate: 1.5,
+        max_angular_acceleration: 2.0,
     };
 
     /// Every field finite and > 0.
@@ -388,30 +388,36 @@ impl ReferenceStart {
     }
 }
 
-/// Peak of `|w'(σ)|` for the quintic `w` below: 15/8 at σ = 1/2.
-const BLEND_PEAK_SLOPE: f32 = 1.875;
-/// Peak of `|w''(σ)|`: `10/√3` at σ = 1/2 ± √3/6.
-const BLEND_PEAK_CURVATURE: f32 = 5.773_502_7;
+/// Candidate join times: `T · 1.25^k`, k < this (T … 87 T).
+const BLEND_STRETCHES: usize = 21;
+/// Samples of σ ∈ [0, 1] on which a candidate join is checked against the limits.
+const BLEND_CHECKS: usize = 48;
 
-/// The start blend of a reference: from the first measured pose `ξ_m` at `t_0`, with the
-/// offset `Δ = ξ_m − ξ*(t_0)` (ψ wrapped),
+/// The start blend of a reference: from the first measured pose `ξ_m` at `t_0`,
 ///
 /// ```text
-/// ξ*_b(t)  = ξ*(t) + w(σ) Δ,          σ = (t − t_0) / T_b ∈ [0, 1]  (ξ*_b = ξ* after)
-/// ξ̇*_b(t)  = ξ̇*(t) + w'(σ) Δ / T_b    (exact derivative: the controllers use ξ̇*(t + τ))
-/// w(σ)     = 1 − (10σ³ − 15σ⁴ + 6σ⁵)  (w(0) = 1, w(1) = 0; w', w'' zero at both ends)
+/// ξ*_b(t)  = ξ*(t) + w(σ) (ξ_m − ξ*(t)),       σ = (t − t_0) / T_b ∈ [0, 1]  (ξ*_b = ξ* after)
+/// ξ̇*_b(t)  = (1 − w(σ)) ξ̇*(t) + w'(σ) (ξ_m − ξ*(t)) / T_b      (exact: the controllers use
+///                                                                 ξ̇*(t + τ))
+/// w(σ)     = 1 − (10σ³ − 15σ⁴ + 6σ⁵)         (w(0) = 1, w(1) = 0; w', w'' zero at both ends)
 /// ```
 ///
-/// so the reference starts at the robot with the curve's velocity and meets the curve at
-/// `t_0 + T_b` with matching velocity and acceleration. The join time is the nominal duration,
-/// lengthened when the offset needs more to keep the blend's own speed and acceleration
-/// within the [`BlendLimits`]: `T_b = max(T, 1.875 |Δ_xy| / v, √(5.77 |Δ_xy| / a),
-/// 1.875 |Δ_ψ| / ω, √(5.77 |Δ_ψ| / α))` (the peaks of `|w'|` and `|w''|` are 15/8 and 10/√3).
-/// f32, no heap: the same code on the board and in the simulator's metrics.
+/// so the reference starts at the robot, **at rest** (the robot cannot move before its first
+/// command arrives, τ later), and meets the curve at `t_0 + T_b` with the curve's velocity and
+/// acceleration. The heading difference is wrapped, then kept continuous from its value at
+/// `t_0` (valid while the curve turns by less than π during the join). The join time `T_b`
+/// is the first of `T · 1.25^k` (k = 0 … 20) for which the blended reference, sampled at 48
+/// points of the join, keeps its planar speed and acceleration and its heading rate and
+/// acceleration within the [`BlendLimits`] (acceleration by differences of the exact
+/// velocity); the last one if none does (a curve that itself exceeds the limits). It is
+/// computed once, at the first measurement. f32, no heap: the same code on the board and in
+/// the simulator.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StartBlend {
     start: ReferenceStart,
-    offset: Pose,
+    measured: Pose,
+    /// `ψ_m − ψ*(t_0)`, wrapped: the branch the heading difference is kept on.
+    heading_offset: f32,
     t0: f32,
     inverse_duration: f32,
     started: bool,
@@ -422,7 +428,8 @@ impl StartBlend {
     pub fn new(start: ReferenceStart) -> Self {
         Self {
             start,
-            offset: Pose::zeros(),
+            measured: Pose::zeros(),
+            heading_offset: 0.0,
             t0: 0.0,
             inverse_duration: 0.0,
             started: false,
@@ -448,30 +455,53 @@ impl StartBlend {
         }
     }
 
-    /// Sets the start: the robot measured at `measured` at `t0` (s), where the curve is at
-    /// `curve_at_t0`. Only the first call after construction or [`reset`](Self::reset) counts.
-    pub fn begin(&mut self, t0: f32, measured: &Pose, curve_at_t0: &ReferenceSample) {
+    /// Sets the start: the robot measured at `measured` at `t0` (s) on the curve `reference`.
+    /// Only the first call after construction or [`reset`](Self::reset) counts.
+    pub fn begin(&mut self, t0: f32, measured: &Pose, reference: &Reference) {
         if self.started {
             return;
         }
         self.started = true;
-        let ReferenceStart::Blend(l) = self.start else {
+        let ReferenceStart::Blend(limits) = self.start else {
             return;
         };
-        let d = crate::angle::pose_error(measured, &curve_at_t0.pose);
-        let planar = libm::sqrtf(d.x * d.x + d.y * d.y);
-        let turn = d.z.abs();
-        let t = l
-            .duration
-            .max(BLEND_PEAK_SLOPE * planar / l.max_speed)
-            .max(libm::sqrtf(BLEND_PEAK_CURVATURE * planar / l.max_acceleration))
-            .max(BLEND_PEAK_SLOPE * turn / l.max_turn_rate)
-            .max(libm::sqrtf(
-                BLEND_PEAK_CURVATURE * turn / l.max_angular_acceleration,
-            ));
-        self.offset = d;
+        self.measured = *measured;
+        self.heading_offset = crate::angle::wrap_angle(measured.z - reference.sample(t0).pose.z);
         self.t0 = t0;
-        self.inverse_duration = 1.0 / t;
+        let mut t = limits.duration;
+        for k in 0..BLEND_STRETCHES {
+            self.inverse_duration = 1.0 / t;
+            if k + 1 == BLEND_STRETCHES || self.within(&limits, reference) {
+                break;
+            }
+            t *= 1.25;
+        }
+    }
+
+    /// Whether the blend with the current `inverse_duration` respects `limits`.
+    fn within(&self, limits: &BlendLimits, reference: &Reference) -> bool {
+        let t_b = 1.0 / self.inverse_duration;
+        let h = t_b / BLEND_CHECKS as f32;
+        let mut previous: Option<Vector3<f32>> = None;
+        for i in 0..=BLEND_CHECKS {
+            let t = self.t0 + h * i as f32;
+            let v = self.apply(t, reference.sample(t)).velocity;
+            if v.x * v.x + v.y * v.y > limits.max_speed * limits.max_speed
+                || v.z.abs() > limits.max_turn_rate
+            {
+                return false;
+            }
+            if let Some(p) = previous {
+                let a = (v - p) / h;
+                if a.x * a.x + a.y * a.y > limits.max_acceleration * limits.max_acceleration
+                    || a.z.abs() > limits.max_angular_acceleration
+                {
+                    return false;
+                }
+            }
+            previous = Some(v);
+        }
+        true
     }
 
     /// `ξ*_b(t)`, `ξ̇*_b(t)` from the curve's sample at `t` (s).
@@ -487,9 +517,18 @@ impl StartBlend {
         let w = 1.0 - s2 * sigma * (10.0 + sigma * (-15.0 + 6.0 * sigma));
         let one = 1.0 - sigma;
         let dw = -30.0 * s2 * one * one * self.inverse_duration;
+        let heading = unwrap_near(
+            crate::angle::wrap_angle(self.measured.z - curve.pose.z),
+            self.heading_offset,
+        );
+        let d = Vector3::new(
+            self.measured.x - curve.pose.x,
+            self.measured.y - curve.pose.y,
+            heading,
+        );
         ReferenceSample {
-            pose: curve.pose + self.offset * w,
-            velocity: curve.velocity + self.offset * dw,
+            pose: curve.pose + d * w,
+            velocity: curve.velocity * (1.0 - w) + d * dw,
         }
     }
 }

@@ -175,6 +175,25 @@ pub fn normalize_scenario<'py>(
     to_py(py, &self::scenario(scenario)?)
 }
 
+/// The predictor settings the proposed controller of `scenario` uses (the automatic rule
+/// resolved): `{"terms": [x, y, psi], "filter": [...], "outer_filter": [...]}` (rad/s, 0 =
+/// none), plus `"mode"`.
+#[pyfunction]
+pub fn predictor_settings<'py>(
+    py: Python<'py>,
+    scenario: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let s = self::scenario(scenario)?;
+    let p = s.predictor_settings().map_err(sim_error)?;
+    let d = PyDict::new(py);
+    let order = s.observer.order;
+    d.set_item("mode", to_py(py, &s.predictor.mode)?)?;
+    d.set_item("terms", p.terms.map(|q| q.min(order)).to_vec())?;
+    d.set_item("filter", p.filter_bandwidth.map(f64::from).to_vec())?;
+    d.set_item("outer_filter", p.outer_bandwidth.map(f64::from).to_vec())?;
+    Ok(d)
+}
+
 /// Parses scenario TOML text with the Rust parser (the same files Python reads with
 /// `tomllib`), validated, as a normalised dict.
 #[pyfunction]

@@ -19,8 +19,8 @@
 //! | `[limits]` | `max_vx`, `max_vy` (m/s), `max_w` (rad/s), `max_wheel_speed` (rad/s): all absent = unlimited |
 //! | `[plant]` | `delay` (absent = constant, equal to `controller.delay`; else a [`DelayModel`] table), `substeps` (4), `initial_pose` (absent = `ξ*(0)`), `max_wheel_speed` (absent = no motor clamp) |
 //! | `[estimator]` | `initial_estimate` (absent = the observer starts at the first valid measurement, extended states zero) |
-//! | `[start]` | `reference` (`curve`; `blend`: from the first measured pose, see the core's `StartBlend`), `duration` (5 s), `max_speed` (0.1 m/s), `max_acceleration` (0.2 m/s²), `max_turn_rate` (0.5 rad/s), `max_angular_acceleration` (1 rad/s²) |
-//! | `[predictor]` | `mode` (`auto`: the core's rule `predictor_design`; `taylor`: the paper's series; `fixed`), `terms`, `filter` (rad/s, `fixed`), `noise` (absent = `[measurement]`'s), `mismatch` (0.3), `disturbance_amplitude` (0.03), `disturbance_frequency` (0.3 rad/s) |
+//! | `[start]` | `reference` (`curve`; `blend`: from the first measured pose, see the core's `StartBlend`), `duration` (shortest join, 5 s), limits of the blended reference `max_speed` (0.35 m/s), `max_acceleration` (0.3 m/s²), `max_turn_rate` (1.5 rad/s), `max_angular_acceleration` (2 rad/s²) |
+//! | `[predictor]` | `mode` (`auto`: the core's rule `predictor_design`; `taylor`: the paper's series; `fixed`), `terms`, `filter`, `outer_filter` (rad/s, `fixed`), `noise` (absent = `[measurement]`'s), `mismatch` (0.3), `margin` (1.5), `disturbance_amplitude` (0.03), `disturbance_frequency` (0.3 rad/s) |
 //! | `[disturbance]` | `terms` (none): `[[disturbance.terms]]` tables, see [`DisturbanceTerm`](crate::disturbance::DisturbanceTerm) |
 //! | `[measurement]` | `position_noise` (0 m), `heading_noise` (0 rad), `dropout_probability` (0) |
 //! | `[run]` | `duration` (50 s), `sample_time` (0.005 s), `seed` (0), `divergence_threshold` (1.0 m) |
@@ -601,15 +601,15 @@ pub struct StartConfig {
     /// `curve` (default: the reference as it is, the paper's) or `blend` (begin at the first
     /// measured pose, join the curve smoothly; see the core's `StartBlend`).
     pub reference: StartKind,
-    /// Nominal join time, s (default 5).
+    /// Shortest join time, s (default 5; lengthened until the limits below hold).
     pub duration: f64,
-    /// Largest planar speed of the blend, m/s (default 0.1).
+    /// Largest planar speed of the blended reference, m/s (default 0.35).
     pub max_speed: f64,
-    /// Largest planar acceleration of the blend, m/s² (default 0.2).
+    /// Largest planar acceleration of the blended reference, m/s² (default 0.3).
     pub max_acceleration: f64,
-    /// Largest heading rate of the blend, rad/s (default 0.5).
+    /// Largest heading rate of the blended reference, rad/s (default 1.5).
     pub max_turn_rate: f64,
-    /// Largest heading acceleration of the blend, rad/s² (default 1).
+    /// Largest heading acceleration of the blended reference, rad/s² (default 2).
     pub max_angular_acceleration: f64,
 }
 
@@ -698,11 +698,16 @@ pub struct PredictorConfig {
     pub terms: Option<AxisCount>,
     /// Low-pass ω_f on the derivative terms (`fixed`), rad/s, ≥ 0 (0 = none); absent = 0.
     pub filter: Option<AxisGain>,
+    /// Outer low-pass ω_0 on the whole prediction, its lag 2/ω_0 predicted away (`fixed`),
+    /// rad/s, ≥ 0 (0 = none); absent = 0.
+    pub outer_filter: Option<AxisGain>,
     /// Noise level the rule assumes (`auto`), per axis (m, m, rad). Absent: the scenario's
     /// `measurement.position_noise` (x, y) and `heading_noise` (ψ).
     pub noise: Option<[f64; 3]>,
     /// Relative delay mismatch the rule makes the loop tolerate (`auto`), ≥ 0 (default 0.3).
     pub mismatch: f64,
+    /// Gain margin the rule asks of the mismatch path (`auto`), ≥ 1 (default 1.5).
+    pub margin: f64,
     /// Amplitude of the slow disturbance the rule predicts for (`auto`), m/s (default 0.03).
     pub disturbance_amplitude: f64,
     /// Its angular frequency (`auto`), rad/s, > 0 (default 0.3).
@@ -715,8 +720,10 @@ impl Default for PredictorConfig {
             mode: PredictorMode::Auto,
             terms: None,
             filter: None,
+            outer_filter: None,
             noise: None,
             mismatch: 0.3,
+            margin: 1.5,
             disturbance_amplitude: 0.03,
             disturbance_frequency: 0.3,
         }
@@ -899,6 +906,10 @@ impl Scenario {
                     .filter
                     .map_or([0.0; 3], AxisGain::per_axis)
                     .map(|w| w as f32),
+                outer_bandwidth: p
+                    .outer_filter
+                    .map_or([0.0; 3], AxisGain::per_axis)
+                    .map(|w| w as f32),
             },
             PredictorMode::Auto => {
                 let mut inputs = PredictorDesignInputs::new(
@@ -910,6 +921,7 @@ impl Scenario {
                 );
                 inputs.random_walk = self.random_walk_sigma();
                 inputs.mismatch = p.mismatch;
+                inputs.margin = p.margin;
                 inputs.disturbance_amplitude = p.disturbance_amplitude;
                 inputs.disturbance_frequency = p.disturbance_frequency;
                 automatic_settings(&inputs)
@@ -1130,11 +1142,12 @@ impl Scenario {
                 }
             }
         }
-        if let Some(f) = pr.filter {
+        for (name, f) in [("predictor.filter", pr.filter), ("predictor.outer_filter", pr.outer_filter)] {
+            let Some(f) = f else { continue };
             for w in f.per_axis() {
                 if !(w.is_finite() && w >= 0.0) {
                     return Err(SimError::invalid(
-                        "predictor.filter",
+                        name,
                         format!("must be finite and >= 0 rad/s (0 = no filter), got {w}"),
                     ));
                 }
@@ -1154,6 +1167,12 @@ impl Scenario {
             return Err(SimError::invalid(
                 "predictor.mismatch",
                 format!("must be in [0, 1), got {}", pr.mismatch),
+            ));
+        }
+        if !(pr.margin.is_finite() && pr.margin >= 1.0) {
+            return Err(SimError::invalid(
+                "predictor.margin",
+                format!("must be a finite gain >= 1, got {}", pr.margin),
             ));
         }
         if !(pr.disturbance_amplitude.is_finite() && pr.disturbance_amplitude >= 0.0) {

@@ -438,7 +438,7 @@ impl<const N: usize> LoopCore<N> {
         self.started = self.observer.is_initialized();
         if !self.blend.is_started() {
             if let Some(y) = measured {
-                self.blend.begin(t, &y, &self.reference.sample(t));
+                self.blend.begin(t, &y, &self.reference);
             }
         }
         let reference_now = self.blend.apply(t, self.reference.sample(t));
