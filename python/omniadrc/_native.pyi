@@ -351,6 +351,14 @@ def normalize_scenario(scenario: Mapping[str, Any]) -> dict[str, Any]:
 def scenario_from_toml(text: str) -> dict[str, Any]:
     """Parses scenario TOML with the simulator's parser (normalised dict)."""
 
+def scenario_to_toml(scenario: Mapping[str, Any]) -> str:
+    """The validated scenario as TOML text (reads back to the same scenario)."""
+
+def predictor_settings(scenario: Mapping[str, Any]) -> dict[str, Any]:
+    """The proposed controller's predictor settings for the scenario (the automatic rule
+    resolved): ``mode``, ``terms``, ``filter``, ``outer_filter`` (per axis x, y, psi; rad/s,
+    0 = none)."""
+
 def scenario_with_delay(scenario: Mapping[str, Any], tau: float) -> dict[str, Any]:
     """The scenario with controller delay τ, the plant's delay moved with it."""
 

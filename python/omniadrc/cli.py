@@ -16,10 +16,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from omniadrc.commands import demo, gains, reproduce, simulate, sweep
+from omniadrc.commands import demo, gains, reproduce, simulate, sweep, tune
 
 #: Subcommand modules; each has ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args)``.
-COMMANDS = (gains, simulate, reproduce, sweep, demo)
+COMMANDS = (gains, simulate, reproduce, sweep, tune, demo)
 
 
 class UsageError(Exception):

@@ -348,6 +348,7 @@ def plot_sweep(
 
 _AXIS_LABELS = {
     "tau": "input delay τ [s]",
+    "plant_ratio": "plant delay / controller delay τ_plant / τ",
     "order": "extended states p",
     "k": "tracking gain K [1/s]",
     "rmse_x": "RMSE x [m]",

@@ -25,6 +25,7 @@ __all__ = [
     "load_scenario",
     "apply_overrides",
     "validate_scenario",
+    "with_mismatch",
     "OVERRIDE_FIELDS",
 ]
 
@@ -39,6 +40,12 @@ OVERRIDE_FIELDS = {
     "noise": "measurement.position_noise",
     "duration": "run.duration",
     "seed": "run.seed",
+    "predictor": "predictor.mode (auto, taylor, fixed)",
+    "predictor_terms": "predictor.terms (sets predictor.mode = fixed)",
+    "predictor_filter": "predictor.filter, rad/s (sets predictor.mode = fixed)",
+    "predictor_outer_filter": "predictor.outer_filter, rad/s (sets predictor.mode = fixed)",
+    "start": "start.reference (curve, blend)",
+    "mismatch": "plant delay = tau (1 + m): plant.delay's nominal (or constant value)",
 }
 
 
@@ -102,6 +109,12 @@ def apply_overrides(
     noise: float | None = None,
     duration: float | None = None,
     seed: int | None = None,
+    predictor: str | None = None,
+    predictor_terms: int | None = None,
+    predictor_filter: float | None = None,
+    predictor_outer_filter: float | None = None,
+    start: str | None = None,
+    mismatch: float | None = None,
 ) -> dict[str, Any]:
     """A copy of ``scenario`` with the given values set (None leaves a value as it is).
 
@@ -109,7 +122,10 @@ def apply_overrides(
     controller's (the simulator's rule: a constant plant delay becomes τ, a jitter model's
     nominal follows). ``disturbance`` replaces the scenario's disturbance with the simulator's
     preset of that name (``none``, ``constant``, ``sinusoid``, ``step``, ``slope``,
-    ``random-walk``).
+    ``random-walk``). ``predictor_terms`` / ``predictor_filter`` / ``predictor_outer_filter``
+    switch the predictor to ``fixed`` (other fixed values from the file, else p terms and no
+    filter). ``mismatch`` m makes the plant's delay ``τ (1 + m)`` while the controller keeps
+    τ: a jitter model's nominal, otherwise a constant.
     """
     s = copy.deepcopy(dict(scenario))
     if controller is not None:
@@ -128,8 +144,40 @@ def apply_overrides(
         _table(s, "run")["duration"] = duration
     if seed is not None:
         _table(s, "run")["seed"] = seed
+    if predictor is not None:
+        _table(s, "predictor")["mode"] = predictor
+    for key, value in (
+        ("terms", predictor_terms), ("filter", predictor_filter),
+        ("outer_filter", predictor_outer_filter),
+    ):
+        if value is not None:
+            table = _table(s, "predictor")
+            table["mode"] = "fixed"
+            table[key] = value
+    if start is not None:
+        _table(s, "start")["reference"] = start
     if tau is not None:
         s = _native.scenario_with_delay(s, tau)
+    if mismatch is not None:
+        s = with_mismatch(s, mismatch)
+    return s
+
+
+def with_mismatch(scenario: Mapping[str, Any], mismatch: float) -> dict[str, Any]:
+    """A copy of ``scenario`` whose plant delay is ``τ (1 + mismatch)`` (τ = the controller's
+    delay), the controller unchanged: a jitter model keeps its spread around the new nominal,
+    any other model becomes a constant. ``mismatch`` must be > −1."""
+    if not (isinstance(mismatch, int | float) and mismatch > -1.0):
+        raise ValueError(f"mismatch must be a number > -1, got {mismatch!r}")
+    s = copy.deepcopy(dict(scenario))
+    tau = float(_table(s, "controller").get("delay", 0.0))
+    plant = _table(s, "plant")
+    model = plant.get("delay")
+    value = tau * (1.0 + float(mismatch))
+    if isinstance(model, dict) and model.get("kind") == "jitter":
+        plant["delay"] = {**model, "nominal": value}
+    else:
+        plant["delay"] = {"kind": "constant", "value": value}
     return s
 
 

@@ -194,6 +194,13 @@ pub fn predictor_settings<'py>(
     Ok(d)
 }
 
+/// The scenario (validated) as TOML text that `scenario_from_toml` and the TOML loaders read
+/// back to the same scenario.
+#[pyfunction]
+pub fn scenario_to_toml(scenario: &Bound<'_, PyAny>) -> PyResult<String> {
+    self::scenario(scenario)?.to_toml_string().map_err(sim_error)
+}
+
 /// Parses scenario TOML text with the Rust parser (the same files Python reads with
 /// `tomllib`), validated, as a normalised dict.
 #[pyfunction]

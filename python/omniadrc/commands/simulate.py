@@ -1,10 +1,14 @@
 """Simulate one closed loop on a scenario and report its tracking metrics.
 
 The scenario is a shipped name (``paper-simulation``, ``paper-experiment``,
-``paper-experiment-disturbed``) or a TOML file; the options override its values. With
-``--json`` one JSON object is printed with the keys ``rmse``, ``iae``, ``peak``,
+``paper-experiment-disturbed``, ``lab-disturbed``) or a TOML file; the options override its
+values. With ``--json`` one JSON object is printed with the keys ``rmse``, ``iae``, ``peak``,
 ``rmse_steady`` (each ``{"x", "y", "psi"}``, metres and radians), ``diverged``,
-``divergence_time``, ``horizon_s`` and more; without it a readable table.
+``divergence_time``, ``horizon_s``, ``floor`` (``{"x", "y"}``: ``σ √(τ³/3)``, the error that no
+controller can avoid under the scenario's random-walk disturbance of intensity σ over the delay
+τ; 0 without one), ``effort`` (``{"x", "y", "psi"}``: the RMS of the command's rate of change,
+body frame, m/s² and rad/s²), ``predictor`` (the prediction settings in use) and more; without
+it a readable table.
 
 The JSON is strict (no ``NaN`` or ``Infinity`` tokens): a number that is not finite is written
 as ``null``. So is every steady metric (``rmse_steady``, ``iae_steady``, ``peak_steady``) of a
@@ -72,6 +76,29 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, default: str) -> Non
     parser.add_argument(
         "--seed", type=int, default=None, metavar="N", help="seed of every random source (run.seed)"
     )
+    parser.add_argument(
+        "--predictor", choices=("auto", "taylor", "fixed"), default=None,
+        help="disturbance prediction (predictor.mode): auto = the core's noise- and "
+        "mismatch-aware rule, taylor = the paper's full series",
+    )
+    parser.add_argument(
+        "--predictor-terms", type=int, default=None, metavar="Q",
+        help="Taylor terms q (predictor.terms; sets --predictor fixed)",
+    )
+    parser.add_argument(
+        "--predictor-filter", type=float, default=None, metavar="RAD_S",
+        help="low-pass on the derivative terms, rad/s, 0 = none (predictor.filter; fixed)",
+    )
+    parser.add_argument(
+        "--predictor-outer-filter", type=float, default=None, metavar="RAD_S",
+        help="low-pass on the whole prediction, its lag predicted away, rad/s, 0 = none "
+        "(predictor.outer_filter; fixed)",
+    )
+    parser.add_argument(
+        "--start", choices=("curve", "blend"), default=None,
+        help="reference start (start.reference): the curve as is, or a blend from the "
+        "robot's first measured pose",
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -94,6 +121,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="tracking gain, 1/s: K or kx,ky,kpsi (controller.tracking_gain)",
     )
     parser.add_argument(
+        "--mismatch", type=float, default=None, metavar="M",
+        help="plant delay tau (1 + M) while the controller assumes tau (e.g. 0.3 or -0.3)",
+    )
+    parser.add_argument(
         "--disturbance", choices=DISTURBANCES, default=None,
         help="replace the disturbance with a preset of size 0.05 m/s, rad/s",
     )
@@ -113,7 +144,8 @@ def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
         key: getattr(args, key, None)
         for key in (
             "controller", "tau", "order", "k", "discretization", "disturbance", "noise",
-            "duration", "seed",
+            "duration", "seed", "predictor", "predictor_terms", "predictor_filter",
+            "predictor_outer_filter", "start", "mismatch",
         )
     }
     return validate_scenario(apply_overrides(base, **overrides))
@@ -194,6 +226,7 @@ def format_table(scenario: Mapping[str, Any], metrics: Mapping[str, Any]) -> str
     labels = (
         ("rmse", "RMSE"), ("iae", "IAE [·s]"), ("peak", "peak |e|"),
         ("rmse_steady", "RMSE (steady)"), ("peak_steady", "peak |e| (steady)"),
+        ("floor", "floor σ√(τ³/3)"), ("effort", "effort [/s]"),
     )
     no_steady = all(math.isnan(v) for v in metrics["rmse_steady"].values())
     for key, label in labels:
@@ -230,7 +263,9 @@ def run(args: argparse.Namespace) -> int:
         out["scenario"] = scenario.get("name") or str(args.scenario)
         out["controller"] = scenario["controller"]["kind"]
         out["tau"] = scenario["controller"]["delay"]
-        print(json.dumps(out, allow_nan=False))
+        out["floor"] = {"x": metrics["floor"]["x"], "y": metrics["floor"]["y"]}
+        out["predictor"] = _native.predictor_settings(scenario)
+        print(json.dumps(json_safe(out), allow_nan=False))
     else:
         print(format_table(scenario, metrics))
         for label, path in (("log", args.log), ("plot", args.plot)):

@@ -7,6 +7,15 @@ grid, the simulator bisects the largest delay it tracks with bounded error (stea
 RMSE ≤ ``--criterion`` m, no divergence), written as ``largest_tracked_delay.md``/``.csv``
 and printed as a table.
 
+With ``--mismatch LIST`` every point is also run with the plant's delay ``τ (1 + m)`` for
+each m of the list while the controller assumes τ; the figure then shows the metric against
+``τ_plant / τ_controller`` (one line per τ and the other parameters), and the CSV has the
+columns ``mismatch`` and ``plant_ratio``.
+
+With ``--scheduler ADDRESS`` the grid runs on that Dask cluster (one task per point, the seed
+inside the scenario), otherwise on this machine's cores through the simulator's own thread
+pool. The results are the same either way.
+
 Lists are comma-separated (``0.1,0.2,0.5``) or ranges ``start:stop:step`` (stop included).
 """
 
@@ -107,6 +116,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--tolerance", type=float, default=0.01, metavar="S",
         help="resolution of the delay search, s (default 0.01)",
     )
+    parser.add_argument(
+        "--mismatch", type=float_list, default=None, metavar="LIST",
+        help="relative delay mismatches m: the plant's delay is tau (1 + m), the controller "
+        "assumes tau (e.g. -0.3,-0.1,0,0.1,0.3); plots the metric against tau_plant/tau",
+    )
+    parser.add_argument(
+        "--scheduler", default=None, metavar="ADDRESS",
+        help="run the grid on the Dask cluster at ADDRESS (tcp://host:8786)",
+    )
     parser.add_argument("--no-search", action="store_true", help="skip the delay search")
     parser.add_argument(
         "--out", default="out/sweep", metavar="DIR", help="output directory (default out/sweep)"
@@ -117,15 +135,16 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
     orders = args.order or [None]
     gains = args.k or [None]
     disturbances = args.disturbance or [None]
+    mismatches = getattr(args, "mismatch", None) or [None]
     points = []
-    for c, tau, p, k, dist in itertools.product(
-        args.controllers, args.tau, orders, gains, disturbances
+    for c, tau, p, k, dist, mis in itertools.product(
+        args.controllers, args.tau, orders, gains, disturbances, mismatches
     ):
         scenario = validate_scenario(
             apply_overrides(
                 base, controller=c, tau=tau, order=p, k=k, disturbance=dist,
                 discretization=args.discretization, noise=args.noise,
-                duration=args.duration, seed=args.seed,
+                duration=args.duration, seed=args.seed, mismatch=mis,
             )
         )
         params = {
@@ -135,6 +154,9 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
             "k": scenario["controller"]["tracking_gain"],
             "disturbance": dist or "scenario",
         }
+        if mis is not None:
+            params["mismatch"] = mis
+            params["plant_ratio"] = round(1.0 + mis, 12)
         points.append((params, scenario))
     return points
 
@@ -148,7 +170,14 @@ def run(args: argparse.Namespace) -> int:
     base = load_scenario(args.scenario)
     points = _grid(args, base)
     print(f"sweep: {len(points)} runs on {args.scenario} …", flush=True)
-    metrics = _native.simulate_batch([s for _, s in points], True)
+    scenarios = [s for _, s in points]
+    if args.scheduler:
+        from omniadrc.cluster import open_client, run_batches
+
+        with open_client(args.scheduler) as client:
+            metrics = [m for b in run_batches(client, [[s] for s in scenarios]) for m in b]
+    else:
+        metrics = _native.simulate_batch(scenarios, True)
     rows = [{**params, **_flat_metrics(m)} for (params, _), m in zip(points, metrics, strict=True)]
     if args.metric not in rows[0]:
         raise ValueError(
@@ -160,14 +189,21 @@ def run(args: argparse.Namespace) -> int:
         w = csv.DictWriter(fh, fieldnames=header)
         w.writeheader()
         w.writerows(rows)
-    varying = [
-        g for g in ("controller", "order", "k", "disturbance")
-        if len({str(r[g]) for r in rows}) > 1
-    ] or ["controller"]
-    plots.plot_sweep(
-        rows, out / "sweep.png", x="tau", metric=args.metric, group=varying,
-        title=f"{args.metric} against τ on {args.scenario} (× = diverged)",
-    )
+    candidates = ("controller", "order", "k", "disturbance")
+    if args.mismatch:
+        candidates = ("controller", "tau", "order", "k", "disturbance")
+    varying = [g for g in candidates if len({str(r[g]) for r in rows}) > 1] or ["controller"]
+    if args.mismatch:
+        plots.plot_sweep(
+            rows, out / "sweep.png", x="plant_ratio", metric=args.metric, group=varying,
+            title=f"{args.metric} against τ_plant / τ_controller on {args.scenario} "
+            "(× = diverged)",
+        )
+    else:
+        plots.plot_sweep(
+            rows, out / "sweep.png", x="tau", metric=args.metric, group=varying,
+            title=f"{args.metric} against τ on {args.scenario} (× = diverged)",
+        )
     print(f"wrote {out / 'sweep.csv'} and {out / 'sweep.png'}")
     if args.no_search:
         return 0

@@ -1,0 +1,340 @@
+"""Tune the proposed controller for one delay: observer design, tracking gain and predictor.
+
+The search (seeded random sampling, then local refinement around the best candidates) varies
+the observer's ω_n and p_d (and its order p with ``--orders``), the tracking gain K and the
+predictor (Taylor terms q, the low-pass on the derivative terms, the outer low-pass). Every
+candidate is simulated on the training seeds at the delays τ(1 − m), τ and τ(1 + m) of the
+plant (``--mismatch m``; the controller always assumes τ), on Dask: a ``LocalCluster`` on this
+machine's cores, or the cluster at ``--scheduler``. The best design is then evaluated on the
+held-out seeds, which the search never saw, and written as a complete scenario file
+``DIR/tuned.toml`` that ``omniadrc simulate --scenario DIR/tuned.toml`` runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import random
+import time
+from pathlib import Path
+from typing import Any
+
+from omniadrc import _native
+from omniadrc.commands.simulate import json_safe
+from omniadrc.commands.sweep import float_list, int_list
+from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario, with_mismatch
+
+NAME = "tune"
+HELP = "tune observer, gain and predictor for one delay (Dask); writes DIR/tuned.toml"
+
+#: Weight λ of the command roughness in the objective, s² (m of error per m/s² of effort).
+DEFAULT_EFFORT_WEIGHT = 1e-3
+#: Cost of a run that diverged, m.
+DIVERGED_COST = 1.0
+
+OBJECTIVE = (
+    "objective (minimised): the mean over the training seeds and the plant delays "
+    "tau(1-m), tau, tau(1+m) of  e + lambda * r,  where e = sqrt((ex^2 + ey^2)/2) is the steady "
+    "(second-half) position RMSE per axis, m, and r = sqrt((rx^2 + ry^2)/2) the steady RMS rate "
+    "of change of the command, m/s^2 (lambda = --effort-weight, s^2); a run that diverges costs "
+    f"{DIVERGED_COST:g} m."
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Register the options of ``omniadrc tune``."""
+    parser.description = (__doc__ or "").strip().splitlines()[0] + " " + OBJECTIVE
+    parser.add_argument(
+        "--scenario", default="lab-disturbed", metavar="NAME|FILE",
+        help="scenario to tune on (default lab-disturbed)",
+    )
+    parser.add_argument(
+        "--tau", type=float, default=None, metavar="S",
+        help="the delay to tune for, s (default: the scenario's controller.delay)",
+    )
+    parser.add_argument(
+        "--out", default="out/tune", metavar="DIR", help="output directory (default out/tune)"
+    )
+    parser.add_argument(
+        "--budget", type=int, default=40, metavar="N",
+        help="candidate designs evaluated (default 40)",
+    )
+    parser.add_argument(
+        "--scheduler", default=None, metavar="ADDRESS",
+        help="Dask scheduler, e.g. tcp://host:8786 (default: a LocalCluster on this machine)",
+    )
+    parser.add_argument(
+        "--mismatch", type=float, default=0.3, metavar="M",
+        help="relative delay mismatch in the objective: plant delays tau(1-M), tau, tau(1+M) "
+        "(default 0.3; 0 = matched only)",
+    )
+    parser.add_argument(
+        "--orders", type=int_list, default=None, metavar="LIST",
+        help="observer orders p to search (default: the scenario's p only)",
+    )
+    parser.add_argument(
+        "--train-seeds", type=int_list, default=[1, 2], metavar="LIST",
+        help="seeds of the search (default 1,2)",
+    )
+    parser.add_argument(
+        "--holdout-seeds", type=int_list, default=[101, 102, 103], metavar="LIST",
+        help="seeds of the final report, never used by the search (default 101,102,103)",
+    )
+    parser.add_argument(
+        "--effort-weight", type=float, default=DEFAULT_EFFORT_WEIGHT, metavar="LAMBDA",
+        help=f"weight of the command roughness, s^2 (default {DEFAULT_EFFORT_WEIGHT:g})",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=0, metavar="N", help="seed of the search itself (default 0)"
+    )
+    parser.add_argument(
+        "--duration", type=float, default=None, metavar="S",
+        help="simulated time per run, s (default: the scenario's)",
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+# -- candidates --------------------------------------------------------------------------------
+
+
+def _log_uniform(rng: random.Random, lo: float, hi: float) -> float:
+    return math.exp(rng.uniform(math.log(lo), math.log(hi)))
+
+
+def _sample(rng: random.Random, orders: list[int]) -> dict[str, Any]:
+    p = rng.choice(orders)
+    wn = _log_uniform(rng, 0.3, 6.0)
+    return {
+        "order": p,
+        "natural_frequency": wn,
+        "extra_pole": wn * _log_uniform(rng, 1.5, 20.0),
+        "tracking_gain": _log_uniform(rng, 0.2, 3.0),
+        "terms": rng.randint(1, p),
+        "filter": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.5, 30.0),
+        "outer_filter": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.2, 20.0),
+    }
+
+
+def _mutate(rng: random.Random, c: dict[str, Any], orders: list[int]) -> dict[str, Any]:
+    out = dict(c)
+    for key in ("natural_frequency", "tracking_gain"):
+        out[key] = c[key] * math.exp(rng.gauss(0.0, 0.25))
+    ratio = c["extra_pole"] / c["natural_frequency"] * math.exp(rng.gauss(0.0, 0.25))
+    out["extra_pole"] = out["natural_frequency"] * max(ratio, 1.2)
+    if rng.random() < 0.15:
+        out["order"] = rng.choice(orders)
+    if rng.random() < 0.3:
+        out["terms"] = c["terms"] + rng.choice((-1, 1))
+    out["terms"] = min(max(out["terms"], 1), out["order"])
+    for key in ("filter", "outer_filter"):
+        if rng.random() < 0.1:
+            out[key] = 0.0 if c[key] > 0 else 2.0
+        elif c[key] > 0:
+            out[key] = c[key] * math.exp(rng.gauss(0.0, 0.3))
+    return out
+
+
+def _baseline(scenario: dict[str, Any]) -> dict[str, Any]:
+    """The scenario's own design, with its predictor settings resolved."""
+    o = scenario["observer"]
+    k = scenario["controller"]["tracking_gain"]
+    ps = _native.predictor_settings(scenario)
+    return {
+        "order": o["order"],
+        "natural_frequency": o["natural_frequency"],
+        "extra_pole": o["extra_pole"],
+        "tracking_gain": k if isinstance(k, int | float) else float(sum(k) / len(k)),
+        "terms": int(ps["terms"][0]),
+        "filter": float(ps["filter"][0]),
+        "outer_filter": float(ps["outer_filter"][0]),
+    }
+
+
+def apply_params(scenario: dict[str, Any], params: dict[str, Any]) -> dict[str, Any]:
+    """The scenario with a candidate's design (predictor ``fixed``), validated."""
+    s = json.loads(json.dumps(scenario))
+    s["observer"].update(
+        order=params["order"], natural_frequency=params["natural_frequency"],
+        extra_pole=params["extra_pole"],
+    )
+    s["controller"]["kind"] = "proposed"
+    s["controller"]["tracking_gain"] = params["tracking_gain"]
+    s.setdefault("predictor", {}).update(
+        mode="fixed", terms=params["terms"], filter=params["filter"],
+        outer_filter=params["outer_filter"],
+    )
+    return validate_scenario(s)
+
+
+def _runs(scenario: dict[str, Any], seeds: list[int], mismatches: list[float]) -> list[dict]:
+    out = []
+    for m in mismatches:
+        for seed in seeds:
+            s = dict(scenario)
+            s["run"] = {**scenario["run"], "seed": seed}
+            out.append(validate_scenario(with_mismatch(s, m)) if m else s)
+    return out
+
+
+def _run_cost(metrics: dict[str, Any], weight: float) -> float:
+    st = metrics["rmse_steady"]
+    if metrics["diverged"] or not all(math.isfinite(st[a]) for a in ("x", "y")):
+        return DIVERGED_COST
+    e = math.sqrt((st["x"] ** 2 + st["y"] ** 2) / 2.0)
+    ef = metrics["effort_steady"]
+    r = math.sqrt((ef["x"] ** 2 + ef["y"] ** 2) / 2.0)
+    return min(e + weight * r, DIVERGED_COST)
+
+
+def _summary(metrics: list[dict[str, Any]]) -> dict[str, Any]:
+    """RMS over runs of the steady RMSE and effort per axis; divergences counted."""
+    ok = [m for m in metrics if not m["diverged"]]
+    out: dict[str, Any] = {"runs": len(metrics), "diverged": len(metrics) - len(ok)}
+    for key in ("rmse_steady", "effort_steady"):
+        out[key] = {
+            a: (math.sqrt(sum(m[key][a] ** 2 for m in ok) / len(ok)) if ok else None)
+            for a in ("x", "y", "psi")
+        }
+    return out
+
+
+# -- the command -------------------------------------------------------------------------------
+
+
+def run(args: argparse.Namespace) -> int:
+    """Search, evaluate on the held-out seeds, write DIR/tuned.toml, report."""
+    from tqdm import tqdm
+
+    from omniadrc.cluster import open_client, run_batches
+
+    if args.budget < 1:
+        raise ValueError(f"--budget must be at least 1, got {args.budget}")
+    if not (0.0 <= args.mismatch < 1.0):
+        raise ValueError(f"--mismatch must be in [0, 1), got {args.mismatch}")
+    if args.effort_weight < 0 or not math.isfinite(args.effort_weight):
+        raise ValueError(f"--effort-weight must be finite and >= 0, got {args.effort_weight}")
+    if set(args.train_seeds) & set(args.holdout_seeds):
+        raise ValueError("--train-seeds and --holdout-seeds must not share a seed")
+    started = time.perf_counter()
+    base = load_scenario(args.scenario)
+    scenario = validate_scenario(
+        apply_overrides(base, tau=args.tau, duration=args.duration, controller="proposed")
+    )
+    tau = scenario["controller"]["delay"]
+    orders = args.orders or [scenario["observer"]["order"]]
+    if any(not 1 <= p <= 6 for p in orders):
+        raise ValueError(f"--orders must be in 1..6, got {orders}")
+    mismatches = [0.0] if args.mismatch == 0 else [-args.mismatch, 0.0, args.mismatch]
+    rng = random.Random(args.seed)
+    weight = args.effort_weight
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    def batch(params: dict[str, Any], seeds: list[int], mism: list[float]) -> list[dict]:
+        return _runs(apply_params(scenario, params), seeds, mism)
+
+    first = max(1, args.budget // 2)
+    candidates: list[dict[str, Any]] = []
+    if scenario["observer"]["order"] in orders:
+        candidates.append(_baseline(scenario))
+    while len(candidates) < first:
+        candidates.append(_sample(rng, orders))
+    scored: list[tuple[float, dict[str, Any]]] = []
+    bar = tqdm(total=args.budget, desc="tune", unit="design", disable=args.json, leave=False)
+    with open_client(args.scheduler) as client:
+
+        def evaluate(cands: list[dict[str, Any]]) -> None:
+            batches = [batch(c, args.train_seeds, mismatches) for c in cands]
+            results = run_batches(client, batches, progress=bar.update)
+            for c, res in zip(cands, results, strict=True):
+                cost = sum(_run_cost(m, weight) for m in res) / len(res)
+                scored.append((cost, c))
+
+        evaluate(candidates)
+        while len(scored) < args.budget:
+            scored.sort(key=lambda t: t[0])
+            top = [c for _, c in scored[:4]]
+            n = min(len(top) * 4, args.budget - len(scored))
+            evaluate([_mutate(rng, top[i % len(top)], orders) for i in range(n)])
+        bar.close()
+        scored.sort(key=lambda t: t[0])
+        best_cost, best = scored[0]
+        train = run_batches(client, [batch(best, args.train_seeds, [0.0])])[0]
+        hold_m = [-args.mismatch, args.mismatch] if args.mismatch else []
+        hold = run_batches(
+            client, [batch(best, args.holdout_seeds, [m]) for m in [0.0, *hold_m]]
+        )
+
+    tuned = apply_params(scenario, best)
+    tuned["name"] = f"tuned-{scenario.get('name') or 'scenario'}-tau{tau:g}"
+    tuned["description"] = f"omniadrc tune on {args.scenario} for tau = {tau:g} s"
+    holdout = _summary(hold[0])
+    floor = hold[0][0]["floor"] if hold[0] else {"x": 0.0, "y": 0.0}
+    result: dict[str, Any] = {
+        "scenario": str(args.scenario),
+        "tau": tau,
+        "params": best,
+        "objective": best_cost,
+        "train": _summary(train),
+        "holdout": holdout,
+        "holdout_mismatch": {f"{m:+g}": _summary(h) for m, h in zip(hold_m, hold[1:])},
+        "floor": {"x": floor["x"], "y": floor["y"]},
+        "evaluations": len(scored),
+        "train_seeds": args.train_seeds,
+        "holdout_seeds": args.holdout_seeds,
+        "mismatch": args.mismatch,
+        "seconds": time.perf_counter() - started,
+        "tuned": str(out_dir / "tuned.toml"),
+    }
+    header = [
+        f"# {tuned['name']}: written by omniadrc tune (search seed {args.seed}, "
+        f"{len(scored)} designs).",
+        "# " + OBJECTIVE.replace("\n", " "),
+        f"# Objective of the best design on the training seeds {args.train_seeds}: "
+        f"{best_cost:.6g}.",
+        f"# Held-out seeds {args.holdout_seeds}, matched delay: steady RMSE x "
+        f"{_mm(holdout['rmse_steady']['x'])}, y {_mm(holdout['rmse_steady']['y'])}; floor "
+        f"sigma sqrt(tau^3/3) = {_mm(floor['x'])}.",
+        "# Run it: omniadrc simulate --scenario THIS_FILE",
+        "",
+    ]
+    text = "\n".join(header) + _native.scenario_to_toml(tuned)
+    (out_dir / "tuned.toml").write_text(text)
+    (out_dir / "tune.json").write_text(json.dumps(json_safe(result), indent=2) + "\n")
+    if args.json:
+        print(json.dumps(json_safe(result), allow_nan=False))
+    else:
+        print(_report(result))
+    return 0
+
+
+def _mm(v: float | None) -> str:
+    return "–" if v is None else f"{v * 1e3:.3f} mm"
+
+
+def _report(r: dict[str, Any]) -> str:
+    p = r["params"]
+    lines = [
+        f"tuned for tau = {r['tau']:g} s on {r['scenario']} ({r['evaluations']} designs, "
+        f"mismatch ±{r['mismatch']:g}, {r['seconds']:.1f} s)",
+        f"  observer p = {p['order']}, omega_n = {p['natural_frequency']:.4g} rad/s, "
+        f"p_d = {p['extra_pole']:.4g} rad/s; K = {p['tracking_gain']:.4g} 1/s; predictor "
+        f"q = {p['terms']}, filter {p['filter']:.4g} rad/s, outer {p['outer_filter']:.4g} rad/s",
+        f"  objective (train) {r['objective']:.6g}",
+    ]
+    for label, s in (("train", r["train"]), ("holdout", r["holdout"])):
+        st = s["rmse_steady"]
+        lines.append(
+            f"  {label:<8} steady RMSE x {_mm(st['x'])}, y {_mm(st['y'])} "
+            f"({s['runs']} runs, {s['diverged']} diverged)"
+        )
+    for m, s in r["holdout_mismatch"].items():
+        st = s["rmse_steady"]
+        lines.append(
+            f"  holdout, plant delay tau(1{m}): x {_mm(st['x'])}, y {_mm(st['y'])} "
+            f"({s['diverged']} diverged)"
+        )
+    lines.append(f"  floor sigma sqrt(tau^3/3): {_mm(r['floor']['x'])}")
+    lines.append(f"wrote {r['tuned']}")
+    return "\n".join(lines)
