@@ -45,6 +45,7 @@ OVERRIDE_FIELDS = {
     "predictor_filter": "predictor.filter, rad/s (sets predictor.mode = fixed)",
     "predictor_outer_filter": "predictor.outer_filter, rad/s (sets predictor.mode = fixed)",
     "start": "start.reference (curve, blend)",
+    "error_prediction": "controller.error_prediction (exponential, in-flight)",
     "mismatch": "plant delay = tau (1 + m): plant.delay's nominal (or constant value)",
 }
 
@@ -115,6 +116,7 @@ def apply_overrides(
     predictor_outer_filter: float | None = None,
     start: str | None = None,
     mismatch: float | None = None,
+    error_prediction: str | None = None,
 ) -> dict[str, Any]:
     """A copy of ``scenario`` with the given values set (None leaves a value as it is).
 
@@ -156,6 +158,8 @@ def apply_overrides(
             table[key] = value
     if start is not None:
         _table(s, "start")["reference"] = start
+    if error_prediction is not None:
+        _table(s, "controller")["error_prediction"] = error_prediction
     if tau is not None:
         s = _native.scenario_with_delay(s, tau)
     if mismatch is not None:

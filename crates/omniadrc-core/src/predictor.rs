@@ -193,6 +193,24 @@ impl DisturbancePredictor {
         self.outer2 = [0.0; 3];
     }
 
+    /// `∫_0^τ F̂(t + s) ds ≈ Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!` (world frame, unfiltered terms, q of the
+    /// settings): the drift the predicted disturbance adds over the delay. Does not touch the
+    /// filter.
+    pub fn integral(&self, observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
+        let rows = observer.extended_rows();
+        let mut out = [0.0f32; 3];
+        for axis in 0..3 {
+            let row = rows[axis];
+            let q = self.settings.terms[axis].min(row.len());
+            let mut sum = 0.0f32;
+            for i in (0..q).rev() {
+                sum = row[i] + sum * (horizon / (i + 2) as f32);
+            }
+            out[axis] = sum * horizon;
+        }
+        Vector3::from(out)
+    }
+
     /// `F̂(t + τ)` (world frame) from the observer's extended states now, advancing the filter
     /// by one sample; `horizon` is τ (s, ≥ 0). Call once per control step.
     pub fn predict(&mut self, observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
@@ -386,6 +404,43 @@ mod tests {
             let c = taylor_extrapolate(&[d[0][j], d[1][j], d[2][j], d[3][j]], 0.3);
             assert!((a[j] - c).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn settings_predictor_reproduces_the_paper_and_filters_with_lag_compensation() {
+        let mut obs = observer(5);
+        for (i, v) in [0.3f32, -0.2, 0.7, 1.5, -3.0].iter().enumerate() {
+            obs.set_extended_state(i, &Vector3::new(*v, -*v, 0.5 * v));
+        }
+        // The paper's settings: bit for bit the plain series.
+        let mut paper = DisturbancePredictor::new(&PredictorSettings::taylor(), 0.005).unwrap();
+        assert_eq!(paper.predict(&obs, 0.4), predict_disturbance(&obs, 0.4));
+        // q = 2 unfiltered: ρ̂0 + τ ρ̂1.
+        let two = PredictorSettings { terms: [2; 3], ..PredictorSettings::taylor() };
+        let mut p2 = DisturbancePredictor::new(&two, 0.005).unwrap();
+        assert!((p2.predict(&obs, 0.4).x - (0.3 - 0.2 * 0.4)).abs() < 1e-6);
+        // A ramp (ρ̂0 = a + b t, ρ̂1 = b): the outer filter's lag 2/ω_0 is predicted away, so in
+        // steady state F̂ = a + b (t + τ) exactly; without the lead it would lag by 2b/ω_0.
+        let outer = PredictorSettings {
+            terms: [2; 3],
+            filter_bandwidth: [0.0; 3],
+            outer_bandwidth: [4.0; 3],
+        };
+        let mut p = DisturbancePredictor::new(&outer, 0.005).unwrap();
+        let mut obs = observer(2);
+        let (a, b, tau) = (0.1f32, 0.02f32, 0.5f32);
+        let mut last = 0.0;
+        for k in 0..4000 {
+            let t = k as f32 * 0.005;
+            obs.set_extended_state(0, &Vector3::new(a + b * t, 0.0, 0.0));
+            obs.set_extended_state(1, &Vector3::new(b, 0.0, 0.0));
+            last = p.predict(&obs, tau).x - (a + b * (t + tau));
+        }
+        assert!(last.abs() < 2e-4, "ramp error {last}");
+        // Invalid settings are refused with the axis named.
+        let bad = PredictorSettings { terms: [1, 0, 1], ..PredictorSettings::taylor() };
+        let e = DisturbancePredictor::new(&bad, 0.005).unwrap_err();
+        assert!(e.to_string().contains("axis y"), "{e}");
     }
 
     proptest! {

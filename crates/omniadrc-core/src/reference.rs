@@ -538,6 +538,48 @@ mod tests {
     use super::*;
     use crate::angle::wrap_angle;
 
+    #[test]
+    fn start_blend_begins_at_rest_at_the_robot_and_joins_the_curve_within_limits() {
+        let r = Reference::paper_experiment();
+        let limits = BlendLimits::DEFAULT;
+        let mut b = StartBlend::new(ReferenceStart::Blend(limits));
+        let measured = Pose::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
+        assert_eq!(b.apply(0.0, r.sample(0.0)), r.sample(0.0), "inactive before begin");
+        b.begin(0.0, &measured, &r);
+        let t_b = b.join_time();
+        assert!(t_b >= limits.duration, "{t_b}");
+        let s0 = b.apply(0.0, r.sample(0.0));
+        assert!((s0.pose - measured).norm() < 1e-6, "{:?}", s0.pose);
+        assert!(s0.velocity.norm() < 1e-6, "starts at rest: {:?}", s0.velocity);
+        // Exact derivative (central differences), limits respected, curve joined.
+        let h = 1e-3f32;
+        let mut previous: Option<Vector3<f32>> = None;
+        for k in 1..400 {
+            let t = k as f32 * (t_b + 2.0) / 400.0;
+            let v = b.apply(t, r.sample(t)).velocity;
+            let fd = (b.apply(t + h, r.sample(t + h)).pose - b.apply(t - h, r.sample(t - h)).pose)
+                / (2.0 * h);
+            assert!((fd - v).abs().max() < 2e-3, "t = {t}: {fd:?} vs {v:?}");
+            assert!(v.x.hypot(v.y) <= limits.max_speed * 1.01 && v.z.abs() <= limits.max_turn_rate);
+            if let Some(p) = previous {
+                let a = (v - p) / ((t_b + 2.0) / 400.0);
+                assert!(a.x.hypot(a.y) <= limits.max_acceleration * 1.1, "t = {t}: {a:?}");
+            }
+            previous = Some(v);
+            if t >= t_b {
+                assert_eq!(b.apply(t, r.sample(t)), r.sample(t));
+            }
+        }
+        // The curve start is never active, and begin counts once.
+        let mut c = StartBlend::new(ReferenceStart::Curve);
+        c.begin(0.0, &measured, &r);
+        assert_eq!(c.apply(1.0, r.sample(1.0)), r.sample(1.0));
+        let mut again = b;
+        again.begin(3.0, &Pose::zeros(), &r);
+        assert_eq!(again, b);
+        assert!(BlendLimits { max_speed: 0.0, ..limits }.validate().is_err());
+    }
+
     fn check_derivatives(r: &Reference, t0: f32, t1: f32) {
         // Central differences in f32 with h = 1e-3 s; the heading difference wrapped.
         let h = 1.0e-3f32;

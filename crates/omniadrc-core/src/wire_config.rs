@@ -173,6 +173,7 @@ impl TryFrom<&BoardConfig> for ControllerConfig {
             kinematics,
             predictor: PredictorSettings::taylor(),
             reference_start: ReferenceStart::Curve,
+            error_prediction: crate::controller::ErrorPrediction::Exponential,
         };
         controller.validate()?;
         Ok(controller)

@@ -143,6 +143,7 @@ impl Controller {
             kinematics: kin,
             predictor: omniadrc_core::predictor::PredictorSettings::taylor(),
             reference_start: omniadrc_core::reference::ReferenceStart::Curve,
+            error_prediction: omniadrc_core::controller::ErrorPrediction::Exponential,
         };
         let reference = reference
             .map(|r| r.inner)

@@ -272,6 +272,7 @@ pub fn controller_config(scenario: &Scenario) -> Result<ControllerConfig, SimErr
         kinematics: kinematics(scenario)?,
         predictor: scenario.predictor_settings()?,
         reference_start: scenario.start.to_core(),
+        error_prediction: scenario.controller.error_prediction.into(),
     })
 }
 
@@ -899,6 +900,14 @@ mod tests {
         let _ = JitterDistribution::Uniform;
     }
 
+    /// A world driven from outside does not see the commands: its effort is zero.
+    fn without_effort(mut m: RunMetrics) -> RunMetrics {
+        assert!(m.effort.iter().all(|e| e.is_finite() && *e >= 0.0));
+        m.effort = [0.0; 3];
+        m.effort_steady = [0.0; 3];
+        m
+    }
+
     #[test]
     fn world_stepped_from_outside_reproduces_run() {
         // A caller that applies the controller's own delayed command (ControlOutput::applied,
@@ -908,7 +917,7 @@ mod tests {
         s.measurement.position_noise = 0.0005;
         s.measurement.dropout_probability = 0.05;
         s.plant.max_wheel_speed = Some(12.0);
-        let expected = run_metrics_only(&s).unwrap();
+        let expected = without_effort(run_metrics_only(&s).unwrap());
         let mut world = SimWorld::new(&s).unwrap();
         let mut controller = build_controller(&s).unwrap();
         let mut steps = 0;
@@ -958,7 +967,7 @@ mod tests {
         for model in models {
             let mut s = base.clone();
             s.plant.delay = model.clone();
-            let expected = run_metrics_only(&s).unwrap();
+            let expected = without_effort(run_metrics_only(&s).unwrap());
             let mut world = SimWorld::with_board_delay(&s, s.delay_samples()).unwrap();
             assert_eq!(world.board_delay_samples(), Some(20));
             let mut controller = build_controller(&s).unwrap();

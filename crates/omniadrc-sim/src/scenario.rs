@@ -15,7 +15,7 @@
 //! | `[robot]` | `wheel_radius` (0.03 m), `base_radius` (0.15 m), `delta` (π/6 rad) |
 //! | `[reference]` | `kind` (`paper-experiment`) + the kind's parameters, see [`ReferenceConfig`] |
 //! | `[observer]` | `order` p (5), `damping` ζ (1), `natural_frequency` ω_n (2 rad/s), `extra_pole` p_d (20 rad/s), `discretization` (`exact`) |
-//! | `[controller]` | `kind` (`proposed`), `tracking_gain` (1.5 1/s, scalar or `[kx, ky, kpsi]`), `delay` τ (0 s), `stages` m (automatic), `stage_gain` (3 1/s) |
+//! | `[controller]` | `kind` (`proposed`), `tracking_gain` (1.5 1/s, scalar or `[kx, ky, kpsi]`), `delay` τ (0 s), `stages` m (automatic), `stage_gain` (3 1/s), `error_prediction` (`exponential`; `in-flight`) |
 //! | `[limits]` | `max_vx`, `max_vy` (m/s), `max_w` (rad/s), `max_wheel_speed` (rad/s): all absent = unlimited |
 //! | `[plant]` | `delay` (absent = constant, equal to `controller.delay`; else a [`DelayModel`] table), `substeps` (4), `initial_pose` (absent = `ξ*(0)`), `max_wheel_speed` (absent = no motor clamp) |
 //! | `[estimator]` | `initial_estimate` (absent = the observer starts at the first valid measurement, extended states zero) |
@@ -32,7 +32,7 @@
 use core::f64::consts::FRAC_PI_6;
 
 use omniadrc_core::controller::{
-    SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
+    ErrorPrediction, SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
     MAX_SUB_PREDICTOR_STAGES,
 };
 use omniadrc_core::kinematics::{OmniKinematics, VelocityLimits};
@@ -518,6 +518,30 @@ pub struct ControllerSettings {
     /// Sub-predictor stage gain K_i > 0, 1/s (only `sub-predictors`; scalar or per axis).
     /// Absent: the core's `DEFAULT_STAGE_GAIN` (3 1/s).
     pub stage_gain: Option<AxisGain>,
+    /// How the proposed controller predicts the tracking error τ ahead: `exponential` (the
+    /// paper's `e^(−Kτ) ε(t)`, default) or `in-flight` (over the commands in flight, plus the
+    /// predicted disturbance's drift; host option).
+    pub error_prediction: ErrorPredictionConfig,
+}
+
+/// `[controller] error_prediction`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ErrorPredictionConfig {
+    /// `e^(−Kτ) ε(t)`.
+    #[default]
+    Exponential,
+    /// Over the commands in flight.
+    InFlight,
+}
+
+impl From<ErrorPredictionConfig> for ErrorPrediction {
+    fn from(e: ErrorPredictionConfig) -> Self {
+        match e {
+            ErrorPredictionConfig::Exponential => ErrorPrediction::Exponential,
+            ErrorPredictionConfig::InFlight => ErrorPrediction::InFlight,
+        }
+    }
 }
 
 impl ControllerSettings {
@@ -1223,7 +1247,17 @@ mod tests {
         assert_eq!(exp.limits.max_vx, Some(0.4));
         assert_eq!(exp.limits.max_w, Some(3.5));
         assert_eq!(exp.delay_samples(), 20);
-        assert_eq!(exp.initial_estimate(), [0.5, 0.0, 0.0]);
+        assert_eq!(exp.initial_estimate(), Some([0.5, 0.0, 0.0]));
+        assert_eq!(exp.predictor.mode, PredictorMode::Taylor);
+        let lab = Scenario::builtin("lab-disturbed").unwrap();
+        assert_eq!(lab.initial_estimate(), None);
+        assert_eq!(lab.start.reference, StartKind::Blend);
+        assert_eq!(lab.predictor.mode, PredictorMode::Auto);
+        assert_eq!(lab.run.duration, 100.0);
+        // The floor σ √(τ³/3): σ = 0.003, τ = 1 s → 1.732 mm.
+        let floor = lab.with_delay(1.0).unwrap().prediction_floor();
+        assert!((floor[0] - 0.003 / 3f64.sqrt()).abs() < 1e-12, "{floor:?}");
+        assert_eq!(Scenario::default().prediction_floor(), [0.0; 3]);
         let dist = Scenario::builtin("paper-experiment-disturbed").unwrap();
         assert_eq!(dist.measurement.position_noise, 0.0002);
         assert!(dist.disturbance.terms.len() >= 2);
@@ -1257,10 +1291,13 @@ mod tests {
         assert_eq!(s.run.sample_time, 0.005);
         assert_eq!(s.run.divergence_threshold, 1.0);
         assert_eq!(s.steps(), 10_000);
-        // Initial pose defaults to the reference at t = 0, the estimate to the pose.
+        // Initial pose defaults to the reference at t = 0; no initial estimate: the observer
+        // starts at the first valid measurement.
         let p = s.initial_pose();
         assert!((p[0] - 0.5).abs() < 1e-7 && p[1].abs() < 1e-7);
-        assert_eq!(s.initial_estimate(), p);
+        assert_eq!(s.initial_estimate(), None);
+        assert_eq!(s.predictor.mode, PredictorMode::Auto);
+        assert_eq!(s.start.reference, StartKind::Curve);
     }
 
     #[test]

@@ -288,6 +288,9 @@ mod tests {
             horizon_s: 1.0,
             steady_start_s: 0.5,
             steps: 200,
+            effort: [0.0; 3],
+            effort_steady: [0.0; 3],
+            floor: [0.0; 3],
         };
         let c = TrackingCriterion::default();
         assert!(c.accepts(&m));

@@ -95,6 +95,11 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, default: str) -> Non
         "(predictor.outer_filter; fixed)",
     )
     parser.add_argument(
+        "--error-prediction", choices=("exponential", "in-flight"), default=None,
+        help="tracking error tau ahead (controller.error_prediction): the paper's e^(-K tau), "
+        "or over the commands in flight",
+    )
+    parser.add_argument(
         "--start", choices=("curve", "blend"), default=None,
         help="reference start (start.reference): the curve as is, or a blend from the "
         "robot's first measured pose",
@@ -145,7 +150,7 @@ def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
         for key in (
             "controller", "tau", "order", "k", "discretization", "disturbance", "noise",
             "duration", "seed", "predictor", "predictor_terms", "predictor_filter",
-            "predictor_outer_filter", "start", "mismatch",
+            "predictor_outer_filter", "start", "mismatch", "error_prediction",
         )
     }
     return validate_scenario(apply_overrides(base, **overrides))

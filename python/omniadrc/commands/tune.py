@@ -1,8 +1,9 @@
 """Tune the proposed controller for one delay: observer design, tracking gain and predictor.
 
 The search (seeded random sampling, then local refinement around the best candidates) varies
-the observer's ω_n and p_d (and its order p with ``--orders``), the tracking gain K and the
-predictor (Taylor terms q, the low-pass on the derivative terms, the outer low-pass). Every
+the observer's ω_n and p_d (and its order p with ``--orders``), the tracking gain K, the
+predictor (Taylor terms q, the low-pass on the derivative terms, the outer low-pass) and the
+tracking-error prediction (the paper's ``exponential`` or ``in-flight``). Every
 candidate is simulated on the training seeds at the delays τ(1 − m), τ and τ(1 + m) of the
 plant (``--mismatch m``; the controller always assumes τ), on Dask: a ``LocalCluster`` on this
 machine's cores, or the cluster at ``--scheduler``. The best design is then evaluated on the
@@ -30,6 +31,8 @@ HELP = "tune observer, gain and predictor for one delay (Dask); writes DIR/tuned
 
 #: Weight λ of the command roughness in the objective, s² (m of error per m/s² of effort).
 DEFAULT_EFFORT_WEIGHT = 1e-3
+#: The tracking-error predictions searched (controller.error_prediction).
+ERROR_PREDICTIONS = ("exponential", "in-flight")
 #: Cost of a run that diverged, m.
 DIVERGED_COST = 1.0
 
@@ -113,6 +116,7 @@ def _sample(rng: random.Random, orders: list[int]) -> dict[str, Any]:
         "terms": rng.randint(1, p),
         "filter": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.5, 30.0),
         "outer_filter": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.2, 20.0),
+        "error_prediction": rng.choice(ERROR_PREDICTIONS),
     }
 
 
@@ -127,6 +131,8 @@ def _mutate(rng: random.Random, c: dict[str, Any], orders: list[int]) -> dict[st
     if rng.random() < 0.3:
         out["terms"] = c["terms"] + rng.choice((-1, 1))
     out["terms"] = min(max(out["terms"], 1), out["order"])
+    if rng.random() < 0.1:
+        out["error_prediction"] = rng.choice(ERROR_PREDICTIONS)
     for key in ("filter", "outer_filter"):
         if rng.random() < 0.1:
             out[key] = 0.0 if c[key] > 0 else 2.0
@@ -148,6 +154,7 @@ def _baseline(scenario: dict[str, Any]) -> dict[str, Any]:
         "terms": int(ps["terms"][0]),
         "filter": float(ps["filter"][0]),
         "outer_filter": float(ps["outer_filter"][0]),
+        "error_prediction": scenario["controller"].get("error_prediction", "exponential"),
     }
 
 
@@ -160,6 +167,7 @@ def apply_params(scenario: dict[str, Any], params: dict[str, Any]) -> dict[str, 
     )
     s["controller"]["kind"] = "proposed"
     s["controller"]["tracking_gain"] = params["tracking_gain"]
+    s["controller"]["error_prediction"] = params["error_prediction"]
     s.setdefault("predictor", {}).update(
         mode="fixed", terms=params["terms"], filter=params["filter"],
         outer_filter=params["outer_filter"],
@@ -320,7 +328,8 @@ def _report(r: dict[str, Any]) -> str:
         f"mismatch ±{r['mismatch']:g}, {r['seconds']:.1f} s)",
         f"  observer p = {p['order']}, omega_n = {p['natural_frequency']:.4g} rad/s, "
         f"p_d = {p['extra_pole']:.4g} rad/s; K = {p['tracking_gain']:.4g} 1/s; predictor "
-        f"q = {p['terms']}, filter {p['filter']:.4g} rad/s, outer {p['outer_filter']:.4g} rad/s",
+        f"q = {p['terms']}, filter {p['filter']:.4g} rad/s, outer {p['outer_filter']:.4g} rad/s; "
+        f"error prediction {p['error_prediction']}",
         f"  objective (train) {r['objective']:.6g}",
     ]
     for label, s in (("train", r["train"]), ("holdout", r["holdout"])):

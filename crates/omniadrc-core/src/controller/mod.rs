@@ -128,6 +128,24 @@ pub struct ControllerConfig {
     /// How the reference starts: the curve as it is (the paper's) or a blend from the first
     /// measured pose ([`StartBlend`]).
     pub reference_start: ReferenceStart,
+    /// How [`PredictiveAdrc`] predicts the tracking error τ ahead (the paper's `e^(−Kτ)`, or
+    /// over the commands in flight).
+    pub error_prediction: ErrorPrediction,
+}
+
+/// How [`PredictiveAdrc`] predicts the tracking error `ε(t + τ)`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum ErrorPrediction {
+    /// `ε(t + τ) = e^(−Kτ) ε(t)` (the spec's decision for the paper's law; the default). The
+    /// ideal loop is `ė = −K e^(−Kτ) e(t − τ)`: its effective gain is at most `1/(eτ)`.
+    #[default]
+    Exponential,
+    /// `ε(t + τ) = ξ̂(t + τ) − ξ*(t + τ)` with `ξ̂(t + τ)` integrated from `ξ̂(t)` over the `d`
+    /// commands in flight (the nominal model, as baseline B1) plus the predicted disturbance's
+    /// integral `Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!`. The ideal loop is `ė = −K e` without delay, so K is
+    /// not limited by `1/τ`; cost: `d` sine/cosine pairs per step (a host option: the board's
+    /// step budget is sized for the exponential law).
+    InFlight,
 }
 
 impl ControllerConfig {
@@ -150,6 +168,7 @@ impl ControllerConfig {
             kinematics,
             predictor: PredictorSettings::taylor(),
             reference_start: ReferenceStart::Curve,
+            error_prediction: ErrorPrediction::Exponential,
         }
     }
 

@@ -1,8 +1,11 @@
 //! The paper's controller: ESO + Taylor disturbance prediction + predicted error feedback
 //! (spec `method.md` §4, §5).
 
-use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};
-use crate::angle::{world_to_body, Pose};
+use super::{
+    predict_pose, ConfigError, ControlOutput, ControllerConfig, ErrorPrediction, LoopCore,
+    TrackingController,
+};
+use crate::angle::{pose_error, world_to_body, Pose};
 use crate::observer::ExtendedStateObserver;
 use crate::predictor::DisturbancePredictor;
 use crate::reference::Reference;
@@ -17,7 +20,9 @@ use nalgebra::Vector3;
 ///                                                          paper's: q = p, no filter)
 /// U*(t)     = R(ψ*(t + τ))ᵀ ξ̇*(t + τ)                     (nominal feedforward)
 /// ε(t)      = ξ̂(t) − ξ*(t)                                 (ψ wrapped)
-/// ε(t + τ)  = e^(−K τ) ε(t)                                (per axis; decision of the spec)
+/// ε(t + τ)  = e^(−K τ) ε(t)                                (per axis; decision of the spec;
+///                                                          or over the commands in flight,
+///                                                          ErrorPrediction::InFlight)
 /// U(t)      = U*(t) − R(ψ*(t + τ))ᵀ [K ε(t + τ) + F̂(t + τ)]
 /// ```
 ///
@@ -30,6 +35,8 @@ pub struct PredictiveAdrc<const N: usize> {
     decay: Vector3<f32>,
     /// `F̂(t + τ)` from the extended states ([`ControllerConfig::predictor`]).
     predictor: DisturbancePredictor,
+    /// [`ControllerConfig::error_prediction`].
+    error_prediction: ErrorPrediction,
 }
 
 impl<const N: usize> PredictiveAdrc<N> {
@@ -48,6 +55,7 @@ impl<const N: usize> PredictiveAdrc<N> {
             core,
             decay,
             predictor,
+            error_prediction: config.error_prediction,
         })
     }
 
@@ -73,12 +81,26 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
         };
         // (4) Control law.
         let ahead = &start.reference_ahead;
-        let error = LoopCore::<N>::tracking_error(&start);
-        let predicted_error = Vector3::new(
-            error.x * self.decay.x,
-            error.y * self.decay.y,
-            error.z * self.decay.z,
-        );
+        let predicted_error = match self.error_prediction {
+            ErrorPrediction::Exponential => {
+                let error = LoopCore::<N>::tracking_error(&start);
+                Vector3::new(
+                    error.x * self.decay.x,
+                    error.y * self.decay.y,
+                    error.z * self.decay.z,
+                )
+            }
+            ErrorPrediction::InFlight if start.estimated => {
+                // ξ̂(t + τ): the nominal model over U_(k−d) … U_(k−1), plus ∫ F̂ over the delay.
+                let pose = match self.core.commands.recent(self.core.delay_samples) {
+                    Ok(commands) => predict_pose(&start.estimate, commands, self.core.sample_time),
+                    Err(_) => start.estimate,
+                };
+                let drift = self.predictor.integral(&self.core.observer, self.core.delay);
+                pose_error(&(pose + drift), &ahead.pose)
+            }
+            ErrorPrediction::InFlight => Vector3::zeros(),
+        };
         let world = LoopCore::<N>::feedback(
             &ahead.velocity,
             &self.core.gain,
