@@ -46,6 +46,12 @@ class Metrics(TypedDict):
     horizon_s: float
     steady_start_s: float
     steps: int
+    effort: AxisValues
+    """RMS of the command's rate of change over the run (body frame, m/s², rad/s²)."""
+    effort_steady: AxisValues
+    """The same over the steady window."""
+    floor: AxisValues
+    """σ √(τ³/3) of the scenario's random walk (0 without one)."""
 
 # --- angles -------------------------------------------------------------------------------
 
