@@ -27,5 +27,6 @@ pub mod predictor_design;
 pub mod protocol;
 pub mod reference;
 pub mod stability;
+pub mod supervisor;
 pub mod wheel_speed;
 pub mod wire_config;

@@ -267,7 +267,7 @@ fn delay_line(c: &mut Checks) {
 fn observer(c: &mut Checks) {
     use omniadrc_core::angle::{BodyVelocity, Pose};
     use omniadrc_core::observer::{Discretization, ExtendedStateObserver, ObserverDesign};
-    // The paper's printed coefficients (method.md §3), gains from ξ̂ to the last state.
+    // The paper's printed coefficients (docs/method.md §3), gains from ξ̂ to the last state.
     let cases: [(ObserverDesign, &[f64]); 2] = [
         (
             ObserverDesign::paper_simulation(),
@@ -537,7 +537,10 @@ fn protocol(c: &mut Checks) {
         pose,
         start,
         HostMessage::Arm { cmd_seq: 65535 },
-        HostMessage::Heartbeat { seq: 0 },
+        HostMessage::Heartbeat {
+            seq: 0,
+            host_time_us: 0,
+        },
     ] {
         let ok = match encode_host(&m, &mut frame) {
             Ok(n) => {
@@ -629,7 +632,7 @@ fn protocol(c: &mut Checks) {
 // ------------------------------------------------------------------------------ firmware glue
 
 fn firmware_modules(c: &mut Checks) {
-    use omniadrc_firmware::wheel_speed::{WheelSpeedGains, WheelSpeedLoop};
+    use omniadrc_core::wheel_speed::{WheelSpeedGains, WheelSpeedLoop};
     // Open loop: duty = ff · ω*, clamped.
     let mut open = WheelSpeedLoop::new(WheelSpeedGains {
         kp: 0.0,

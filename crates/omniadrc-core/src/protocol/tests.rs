@@ -1,8 +1,8 @@
 //! Tests of the protocol as a whole: golden vectors, layout, round trips, corruption,
-//! resynchronisation, and a short run of the fuzz campaign.
+//! resynchronisation. (The fuzz campaign is `crates/omniadrc-fuzz`.)
 
+use super::arbitrary::RandomBits;
 use super::cobs::tests::biased_bytes;
-use super::fuzz::{fuzz_decoder, fuzz_one, FuzzCase, FuzzRng};
 use super::*;
 use proptest::prelude::*;
 
@@ -79,8 +79,8 @@ fn sample_config() -> BoardConfig {
 
 #[test]
 fn golden_vectors() {
-    let vectors: [(HostMessage, &str, &str); 2] = [
-        (arm(0x1234), "01103412b6994dcd", "0901103412b6994dcd00"),
+    let vectors: [(HostMessage, &str, &str); 3] = [
+        (arm(0x1234), "021034125836f8df", "09021034125836f8df00"),
         (
             HostMessage::Pose(PoseSample {
                 seq: 1,
@@ -90,8 +90,16 @@ fn golden_vectors() {
                 psi: 1.0,
                 valid: true,
             }),
-            "010101000000e8030000000000000000003f000080be0000803f01358e6312",
-            "04010101010103e8030101010101010101023f010380be0108803f01358e631200",
+            "020101000000e8030000000000000000003f000080be0000803f01f6a3f7a1",
+            "04020101010103e8030101010101010101023f010380be0108803f01f6a3f7a100",
+        ),
+        (
+            HostMessage::Heartbeat {
+                seq: 7,
+                host_time_us: 123_456_789,
+            },
+            "02020700000015cd5b07000000008e04e969",
+            "0402020701010515cd5b07010101058e04e96900",
         ),
     ];
     let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
@@ -105,15 +113,15 @@ fn golden_vectors() {
         accepted: false,
         reason: AckReason::DelayTooLong,
     };
-    assert_eq!(hex(&board_payload(&ack)), "0183070000095938d368");
-    assert_eq!(hex(&board_frame(&ack)), "040183070106095938d36800");
+    assert_eq!(hex(&board_payload(&ack)), "028307000009f74a47ee");
+    assert_eq!(hex(&board_frame(&ack)), "04028307010609f74a47ee00");
 }
 
 #[test]
 fn sizes_match_the_reference_table() {
     let expected = [
         (MessageType::Pose, 25),
-        (MessageType::Heartbeat, 4),
+        (MessageType::Heartbeat, 12),
         (MessageType::Arm, 2),
         (MessageType::Disarm, 2),
         (MessageType::StartTrajectory, 61),
@@ -132,7 +140,7 @@ fn sizes_match_the_reference_table() {
     assert_eq!(MAX_FRAME, 130);
     assert_eq!(MIN_PAYLOAD, 6);
     // Random messages of every kind: payload = body + 6, frame = payload + 2.
-    let mut rng = FuzzRng::new(3);
+    let mut rng = seeded(3);
     let mut seen = std::collections::HashSet::new();
     for _ in 0..2000 {
         let h = rng.host_message();
@@ -243,17 +251,17 @@ fn with_crc(mut p: Vec<u8>) -> Vec<u8> {
 #[test]
 fn each_error_kind_is_reported_and_counted() {
     let good = host_payload(&arm(5));
-    // Version 2 with a valid CRC.
+    // Version 1 (the previous one) with a valid CRC.
     let mut v2 = good.clone();
-    v2[0] = 2;
+    v2[0] = 1;
     let v2 = with_crc(v2);
     assert_eq!(
         decode_host(&v2),
-        Err(ProtocolError::BadVersion { version: 2 })
+        Err(ProtocolError::BadVersion { version: 1 })
     );
     // Same change without fixing the CRC: a CRC error, not a version error.
     let mut v2bad = good.clone();
-    v2bad[0] = 2;
+    v2bad[0] = 1;
     assert!(matches!(
         decode_host(&v2bad),
         Err(ProtocolError::Crc { .. })
@@ -539,12 +547,30 @@ fn errors_display() {
 // ---------------------------------------------------------------------------------------------
 // Properties.
 
+/// proptest's own generator, seeded, as a source of random messages.
+struct Seeded(proptest::test_runner::TestRng);
+
+impl RandomBits for Seeded {
+    fn next_u64(&mut self) -> u64 {
+        self.0.next_u64()
+    }
+}
+
+fn seeded(seed: u64) -> Seeded {
+    let mut bytes = [0u8; 32];
+    bytes[..8].copy_from_slice(&seed.to_le_bytes());
+    Seeded(proptest::test_runner::TestRng::from_seed(
+        proptest::test_runner::RngAlgorithm::ChaCha,
+        &bytes,
+    ))
+}
+
 fn host_msg() -> impl Strategy<Value = HostMessage> {
-    any::<u64>().prop_map(|s| FuzzRng::new(s).host_message())
+    any::<u64>().prop_map(|s| seeded(s).host_message())
 }
 
 fn board_msg() -> impl Strategy<Value = BoardMessage> {
-    any::<u64>().prop_map(|s| FuzzRng::new(s).board_message())
+    any::<u64>().prop_map(|s| seeded(s).board_message())
 }
 
 fn has_nan<T: core::fmt::Debug>(m: &T) -> bool {
@@ -611,7 +637,7 @@ proptest! {
     fn stream_and_one_shot_cobs_agree(
         data in biased_bytes(&[1, 0xFF, 2, 3, 4, 5, 6, 7, 8], 700)
     ) {
-        prop_assert!(fuzz::cobs_agree(&data));
+        prop_assert!(cobs_agree(&data));
     }
 }
 
@@ -707,23 +733,28 @@ proptest! {
         prop_assert_eq!(ok, expected);
     }
 
-    /// The deterministic campaign, one case per kind per seed.
-    #[test]
-    fn fuzz_cases_pass(seed in any::<u64>()) {
-        for kind in FuzzCase::ALL {
-            prop_assert!(fuzz_one(seed, kind).passed, "{:?} seed {}", kind, seed);
-        }
-    }
 }
 
-#[test]
-fn fuzz_campaign_is_deterministic_and_clean() {
-    let r = fuzz_decoder(0x5EED, 5000);
-    assert_eq!(r.cases, 5000);
-    assert_eq!(r.failures, 0, "{r}");
-    assert!(r.per_kind.iter().all(|&n| n == 500));
-    assert!(r.rejected_frames > 1000);
-    assert_eq!(r, fuzz_decoder(0x5EED, 5000));
-    let text = r.to_string();
-    assert!(text.starts_with("fuzz_cases: 5000\nfuzz_failures: 0\n"));
+/// Checks one COBS property on random data (used by the campaign's tests): the stream
+/// decoder and the one-shot decoder agree.
+fn cobs_agree(data: &[u8]) -> bool {
+    let mut one = [0u8; 1024];
+    let a = cobs::decode(data, &mut one);
+    let mut d = cobs::CobsDecoder::new();
+    let mut n = 0usize;
+    let mut two = [0u8; 1024];
+    for &b in data {
+        if b == 0 {
+            return a == Err(cobs::CobsError::ZeroByte);
+        }
+        if let Some(v) = d.feed(b) {
+            two[n] = v;
+            n += 1;
+        }
+    }
+    match (a, d.finish()) {
+        (Ok(len), Ok(())) => len == n && one[..len] == two[..n],
+        (Err(e), Err(f)) => e == f,
+        _ => false,
+    }
 }
