@@ -92,6 +92,7 @@ test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmw
 bench: develop
 	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 3000000
 	$(PY) benchmarks/bench.py
+	$(PY) benchmarks/tune_bench.py
 	bash scripts/firmware.sh bench
 
 # Opt-in (not part of `make test`): the long protocol fuzz campaign, 10^8 cases (about

@@ -29,6 +29,8 @@ from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario,
 NAME = "tune"
 HELP = "tune observer, gain and predictor for one delay (Dask); writes DIR/tuned.toml"
 
+#: Designs evaluated by default (about a minute on two cores at τ = 1 s, 100 s runs).
+DEFAULT_BUDGET = 96
 #: Weight λ of the command roughness in the objective, s² (m of error per m/s² of effort).
 DEFAULT_EFFORT_WEIGHT = 1e-3
 #: The tracking-error predictions searched (controller.error_prediction).
@@ -60,8 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--out", default="out/tune", metavar="DIR", help="output directory (default out/tune)"
     )
     parser.add_argument(
-        "--budget", type=int, default=40, metavar="N",
-        help="candidate designs evaluated (default 40)",
+        "--budget", type=int, default=DEFAULT_BUDGET, metavar="N",
+        help=f"candidate designs evaluated (default {DEFAULT_BUDGET})",
     )
     parser.add_argument(
         "--scheduler", default=None, metavar="ADDRESS",

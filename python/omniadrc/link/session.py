@@ -94,8 +94,29 @@ class StreamOptions:
 # -- scenario → wire ---------------------------------------------------------------------------
 
 
+def host_only_settings(scenario: dict[str, Any]) -> list[str]:
+    """The settings of a normalised scenario that the board cannot run (the protocol does not
+    carry them; the board runs the paper's law), as ``field = value`` texts; empty if none."""
+    found = []
+    c = scenario["controller"]
+    if c["kind"] == "proposed" and scenario.get("predictor", {}).get("mode", "taylor") != "taylor":
+        found.append(f"predictor.mode = {scenario['predictor']['mode']} (use --predictor taylor)")
+    if scenario.get("start", {}).get("reference", "curve") != "curve":
+        found.append("start.reference = blend (use --start curve)")
+    if c.get("error_prediction", "exponential") != "exponential":
+        found.append(f"controller.error_prediction = {c['error_prediction']}")
+    return found
+
+
 def board_config(scenario: dict[str, Any], options: StreamOptions) -> dict[str, Any]:
-    """The ``set_config`` body for a normalised scenario (see ``BoardConfig`` in the core)."""
+    """The ``set_config`` body for a normalised scenario (see ``BoardConfig`` in the core).
+    ``ValueError`` naming them for host-only settings (:func:`host_only_settings`)."""
+    host_only = host_only_settings(scenario)
+    if host_only:
+        raise ValueError(
+            "the board runs the paper's predictor and reference; host-only settings: "
+            + "; ".join(host_only)
+        )
     o = scenario["observer"]
     c = scenario["controller"]
     lim = scenario["limits"]

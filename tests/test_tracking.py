@@ -1,0 +1,98 @@
+"""Issue 10: the clean start, the automatic predictor, the floor and effort, mismatch sweeps,
+``omniadrc tune`` on Dask, and the board's refusal of host-only settings."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+
+from omniadrc import _native
+from omniadrc.link.session import StreamOptions, board_config
+from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario, with_mismatch
+
+
+def test_lab_disturbed_starts_cleanly_and_reports_floor_and_effort(cli):
+    r = cli(["simulate", "--scenario", "lab-disturbed", "--tau", "0.3", "--duration", "30",
+             "--json"])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert not out["diverged"]
+    # The reference begins at the robot: no start transient in the whole-run error.
+    assert out["rmse"]["x"] < 4.2e-3 and out["rmse"]["y"] < 7.2e-3, out["rmse"]
+    # σ √(τ³/3) for σ = 0.003 m/s/√s at τ = 0.3 s.
+    assert out["floor"] == pytest.approx({"x": 0.003 * math.sqrt(0.3**3 / 3)} | {
+        "y": 0.003 * math.sqrt(0.3**3 / 3)})
+    assert set(out["effort"]) == {"x", "y", "psi"} and all(v > 0 for v in out["effort"].values())
+    assert out["predictor"]["mode"] == "auto"
+    # The paper's start (printed estimate, curve from t = 0) is far worse over the whole run.
+    paper = cli(["simulate", "--scenario", "paper-experiment-disturbed", "--tau", "0.3",
+                 "--duration", "30", "--json"])
+    assert json.loads(paper.stdout)["rmse"]["y"] > 3 * out["rmse"]["y"]
+    # No random walk: the floor is zero.
+    r = cli(["simulate", "--scenario", "paper-experiment", "--duration", "2", "--json"])
+    assert json.loads(r.stdout)["floor"] == {"x": 0.0, "y": 0.0}
+
+
+def test_auto_predictor_keeps_p5_from_breaking_where_the_paper_series_does():
+    base = apply_overrides(load_scenario("lab-disturbed"), tau=0.5, duration=40)
+    runs = [validate_scenario(apply_overrides(base, order=5, predictor=mode))
+            for mode in ("auto", "taylor")]
+    auto, taylor = _native.simulate_batch(runs)
+    assert not auto["diverged"] and auto["rmse_steady"]["x"] < 0.02
+    assert taylor["diverged"] or taylor["rmse_steady"]["x"] > 5 * auto["rmse_steady"]["x"]
+
+
+def test_mismatch_moves_only_the_plant_and_sweep_plots_against_the_ratio(cli, tmp_path):
+    s = validate_scenario(apply_overrides(load_scenario("lab-disturbed"), tau=0.5))
+    m = with_mismatch(s, 0.3)
+    assert m["controller"]["delay"] == 0.5
+    assert m["plant"]["delay"]["nominal"] == pytest.approx(0.65)
+    assert m["plant"]["delay"]["kind"] == "jitter"
+    with pytest.raises(ValueError, match="mismatch"):
+        with_mismatch(s, -1.5)
+    r = cli(["sweep", "--scenario", "lab-disturbed", "--controllers", "proposed", "--tau", "0.2",
+             "--mismatch=-0.3,0,0.3", "--duration", "10", "--no-search",
+             "--out", str(tmp_path)])
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(open(tmp_path / "sweep.csv")))
+    assert [float(row["plant_ratio"]) for row in rows] == [0.7, 1.0, 1.3]
+    assert (tmp_path / "sweep.png").stat().st_size > 0
+
+
+def test_board_refuses_host_only_settings():
+    lab = validate_scenario(load_scenario("lab-disturbed"))
+    with pytest.raises(ValueError, match="predictor.mode.*start.reference"):
+        board_config(lab, StreamOptions())
+    paper = validate_scenario(load_scenario("paper-experiment-disturbed"))
+    assert board_config(paper, StreamOptions())["extended_states"] == 5
+
+
+def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):
+    args = ["tune", "--scenario", "lab-disturbed", "--tau", "0.5", "--budget", "3",
+            "--duration", "8", "--train-seeds", "1", "--holdout-seeds", "7",
+            "--out", str(tmp_path), "--json"]
+    r = cli(args)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert {"params", "train", "holdout", "floor", "seconds"} <= set(out)
+    for part in ("train", "holdout"):
+        assert set(out[part]["rmse_steady"]) == {"x", "y", "psi"}
+    assert out["evaluations"] == 3 and out["holdout_seeds"] == [7]
+    assert set(out["holdout_mismatch"]) == {"-0.3", "+0.3"}
+    tuned = tmp_path / "tuned.toml"
+    run = cli(["simulate", "--scenario", str(tuned), "--json"])
+    assert run.returncode == 0, run.stderr
+    again = json.loads(run.stdout)
+    assert again["tau"] == 0.5 and again["predictor"]["mode"] == "fixed"
+    # The tuned file's seed is the scenario's; held-out seed 7 through the file reproduces
+    # the report exactly (results do not depend on where a run ran).
+    rerun = cli(["simulate", "--scenario", str(tuned), "--seed", "7", "--json"])
+    assert json.loads(rerun.stdout)["rmse_steady"] == pytest.approx(
+        out["holdout"]["rmse_steady"], rel=1e-12)
+    help_text = cli(["tune", "--help"]).stdout
+    assert "objective" in help_text and "lambda" in help_text
+    bad = cli(["tune", "--train-seeds", "1", "--holdout-seeds", "1", "--out", str(tmp_path)])
+    assert bad.returncode == 2 and "must not share" in bad.stderr
