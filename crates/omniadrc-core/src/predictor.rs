@@ -168,9 +168,13 @@ impl DisturbancePredictor {
             settings: *settings,
             alpha: settings.filter_bandwidth.map(alpha_of),
             outer_alpha: settings.outer_bandwidth.map(alpha_of),
-            lead: settings
-                .outer_bandwidth
-                .map(|w| if w > 0.0 { (2.0 / f64::from(w)) as f32 } else { 0.0 }),
+            lead: settings.outer_bandwidth.map(|w| {
+                if w > 0.0 {
+                    (2.0 / f64::from(w)) as f32
+                } else {
+                    0.0
+                }
+            }),
             stage1: [0.0; 3],
             stage2: [0.0; 3],
             outer1: [0.0; 3],
@@ -416,7 +420,10 @@ mod tests {
         let mut paper = DisturbancePredictor::new(&PredictorSettings::taylor(), 0.005).unwrap();
         assert_eq!(paper.predict(&obs, 0.4), predict_disturbance(&obs, 0.4));
         // q = 2 unfiltered: ρ̂0 + τ ρ̂1.
-        let two = PredictorSettings { terms: [2; 3], ..PredictorSettings::taylor() };
+        let two = PredictorSettings {
+            terms: [2; 3],
+            ..PredictorSettings::taylor()
+        };
         let mut p2 = DisturbancePredictor::new(&two, 0.005).unwrap();
         assert!((p2.predict(&obs, 0.4).x - (0.3 - 0.2 * 0.4)).abs() < 1e-6);
         // A ramp (ρ̂0 = a + b t, ρ̂1 = b): the outer filter's lag 2/ω_0 is predicted away, so in
@@ -438,7 +445,10 @@ mod tests {
         }
         assert!(last.abs() < 2e-4, "ramp error {last}");
         // Invalid settings are refused with the axis named.
-        let bad = PredictorSettings { terms: [1, 0, 1], ..PredictorSettings::taylor() };
+        let bad = PredictorSettings {
+            terms: [1, 0, 1],
+            ..PredictorSettings::taylor()
+        };
         let e = DisturbancePredictor::new(&bad, 0.005).unwrap_err();
         assert!(e.to_string().contains("axis y"), "{e}");
     }

@@ -1,7 +1,8 @@
 //! The automatic predictor design: how many Taylor terms q and which low-pass ω_f on the
 //! higher-derivative terms ([`PredictorSettings`]), chosen per axis from the delay τ, the sample
 //! time T_s, the observer design, the tracking gain, the measurement noise and the delay
-//! mismatch to tolerate. Configuration time only (f64, no heap, fixed frequency grid).
+//! mismatch to tolerate. Configuration time only (f64, no heap, fixed frequency grid of about
+//! 30 KB on the stack: a host-side computation, not for the board).
 //!
 //! # The linear model behind the rule (one axis, heading held)
 //!
@@ -89,8 +90,7 @@ pub const GRID_POINTS: usize = 240;
 
 /// The filter bandwidths tried (rad/s; 0 = no filter first).
 const FILTERS: [f64; 16] = [
-    0.0, 0.25, 0.354, 0.5, 0.707, 1.0, 1.414, 2.0, 2.828, 4.0, 5.657, 8.0, 11.31, 16.0, 22.63,
-    32.0,
+    0.0, 0.25, 0.354, 0.5, 0.707, 1.0, 1.414, 2.0, 2.828, 4.0, 5.657, 8.0, 11.31, 16.0, 22.63, 32.0,
 ];
 
 /// What the automatic rule needs to know (SI units). Use [`PredictorDesignInputs::new`] for
@@ -257,8 +257,8 @@ fn score(
     let k = inputs.tracking_gain[axis];
     let kp = k * libm::exp(-k * tau);
     let delta = (inputs.mismatch * tau).max(ts);
-    let dlog = (libm::log(points[GRID_POINTS - 1].w) - libm::log(points[0].w))
-        / (GRID_POINTS - 1) as f64;
+    let dlog =
+        (libm::log(points[GRID_POINTS - 1].w) - libm::log(points[0].w)) / (GRID_POINTS - 1) as f64;
     let h_of = |pt: &Point, _w: f64| -> C { predictor_response(pt, tau, cand) };
     let sens = |w: f64| -> C {
         let s = C::new(0.0, w);
@@ -375,7 +375,11 @@ fn predictor_response(pt: &Point, tau: f64, cand: Candidate) -> C {
         let lp = C::new(w, 0.0).div(C::new(w, pt.w));
         lp.mul(lp)
     };
-    let h = if cand.outer > 0.0 { tau + 2.0 / cand.outer } else { tau };
+    let h = if cand.outer > 0.0 {
+        tau + 2.0 / cand.outer
+    } else {
+        tau
+    };
     let mut higher = C::ZERO;
     let mut c = 1.0;
     for i in 1..cand.terms {
@@ -489,9 +493,17 @@ pub fn automatic_settings(
                 for outer in [false, true] {
                     let cand = match (outer, q) {
                         (false, 1) if k > 0 => continue, // nothing to filter
-                        (false, _) => Candidate { terms: q, filter: w, outer: 0.0 },
+                        (false, _) => Candidate {
+                            terms: q,
+                            filter: w,
+                            outer: 0.0,
+                        },
                         (true, _) if k == 0 => continue,
-                        (true, _) => Candidate { terms: q, filter: 0.0, outer: w },
+                        (true, _) => Candidate {
+                            terms: q,
+                            filter: 0.0,
+                            outer: w,
+                        },
                     };
                     let sc = score(&points, inputs, axis, cand);
                     if !sc.variance.is_finite() {
@@ -547,40 +559,22 @@ mod tests {
         let i = inputs(5, 0.5);
         let taylor = PredictorSettings::taylor();
         assert!(!is_stable(&i, 0, &taylor, 0.005, 1.0).unwrap());
-        assert!(is_stable(&i, 0, &PredictorSettings { terms: [1; 3], ..taylor }, 0.005, 1.0).unwrap());
+        assert!(is_stable(
+            &i,
+            0,
+            &PredictorSettings {
+                terms: [1; 3],
+                ..taylor
+            },
+            0.005,
+            1.0
+        )
+        .unwrap());
         let auto = automatic_settings(&i).unwrap();
         for d in [0.005, -0.005, 0.15, -0.15] {
             assert!(is_stable(&i, 0, &auto, d, 1.0).unwrap(), "{auto:?} δ = {d}");
         }
         // The matched loop is always stable (δ = 0: no mismatch path).
         assert!(is_stable(&i, 0, &taylor, 0.0, 1.0).unwrap());
-    }
-}
-#[cfg(test)]
-mod explore {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn print_table() {
-        for p in [3usize, 5] {
-            for tau in [0.1, 0.3, 0.5, 1.0] {
-                let d = ObserverDesign::new(p, 1.0, 2.0, 20.0).unwrap();
-                let mut i = PredictorDesignInputs::new(d, 0.005, tau, [1.0; 3], [2e-4, 2e-4, 2e-3]);
-                i.random_walk = [0.003; 3];
-                for m in [0.0, 0.3] {
-                    i.mismatch = m;
-                    let a = automatic_settings(&i).unwrap();
-                    std::println!("p={p} tau={tau} m={m}: {a:?}");
-                    for q in 1..=p {
-                        for wf in [0.0, 1.0, 4.0, 16.0] {
-                            let set = PredictorSettings { terms: [q; 3], filter_bandwidth: [wf as f32; 3], outer_bandwidth: [0.0; 3] };
-                            let s = score_settings(&i, 0, &set).unwrap();
-                            let st: std::vec::Vec<bool> = [0.005, -0.005, 0.3 * tau, -0.3 * tau].iter().map(|&d| is_stable(&i, 0, &set, d, 1.0).unwrap()).collect();
-                            std::println!("   q={q} wf={wf}: rms {:.3e} sg {:.2} stable {st:?}", s.variance.sqrt(), s.small_gain);
-                        }
-                    }
-                }
-            }
-        }
     }
 }

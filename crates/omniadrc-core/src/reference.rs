@@ -75,7 +75,10 @@ impl fmt::Display for ReferenceError {
                 write!(f, "reference parameter {name} must be finite, got {value}")
             }
             Self::InvalidBlend(v) => {
-                write!(f, "reference start blend limits must be finite and > 0, got {v}")
+                write!(
+                    f,
+                    "reference start blend limits must be finite and > 0, got {v}"
+                )
             }
         }
     }
@@ -544,13 +547,21 @@ mod tests {
         let limits = BlendLimits::DEFAULT;
         let mut b = StartBlend::new(ReferenceStart::Blend(limits));
         let measured = Pose::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
-        assert_eq!(b.apply(0.0, r.sample(0.0)), r.sample(0.0), "inactive before begin");
+        assert_eq!(
+            b.apply(0.0, r.sample(0.0)),
+            r.sample(0.0),
+            "inactive before begin"
+        );
         b.begin(0.0, &measured, &r);
         let t_b = b.join_time();
         assert!(t_b >= limits.duration, "{t_b}");
         let s0 = b.apply(0.0, r.sample(0.0));
         assert!((s0.pose - measured).norm() < 1e-6, "{:?}", s0.pose);
-        assert!(s0.velocity.norm() < 1e-6, "starts at rest: {:?}", s0.velocity);
+        assert!(
+            s0.velocity.norm() < 1e-6,
+            "starts at rest: {:?}",
+            s0.velocity
+        );
         // Exact derivative (central differences), limits respected, curve joined.
         let h = 1e-3f32;
         let mut previous: Option<Vector3<f32>> = None;
@@ -563,7 +574,10 @@ mod tests {
             assert!(v.x.hypot(v.y) <= limits.max_speed * 1.01 && v.z.abs() <= limits.max_turn_rate);
             if let Some(p) = previous {
                 let a = (v - p) / ((t_b + 2.0) / 400.0);
-                assert!(a.x.hypot(a.y) <= limits.max_acceleration * 1.1, "t = {t}: {a:?}");
+                assert!(
+                    a.x.hypot(a.y) <= limits.max_acceleration * 1.1,
+                    "t = {t}: {a:?}"
+                );
             }
             previous = Some(v);
             if t >= t_b {
@@ -577,7 +591,12 @@ mod tests {
         let mut again = b;
         again.begin(3.0, &Pose::zeros(), &r);
         assert_eq!(again, b);
-        assert!(BlendLimits { max_speed: 0.0, ..limits }.validate().is_err());
+        assert!(BlendLimits {
+            max_speed: 0.0,
+            ..limits
+        }
+        .validate()
+        .is_err());
     }
 
     fn check_derivatives(r: &Reference, t0: f32, t1: f32) {

@@ -28,10 +28,10 @@ use crate::controller::{
 };
 use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
 use crate::observer::{Discretization, ObserverDesign, ObserverError, MAX_EXTENDED_STATES};
+use crate::predictor::PredictorSettings;
 use crate::protocol::{
     controller_code, discretization_code, AckReason, BoardConfig, HeadingSpec, TrajectoryKind,
 };
-use crate::predictor::PredictorSettings;
 use crate::reference::{Heading, Reference, ReferenceStart};
 use crate::wheel_speed::WheelSpeedGains;
 

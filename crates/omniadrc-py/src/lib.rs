@@ -46,7 +46,8 @@ mod _native {
     #[pymodule_export]
     use super::sim::{
         builtin_scenario_names, disturbance_preset, integrate_plant, largest_tracked_delay,
-        normalize_scenario, predictor_settings, scenario_from_toml, scenario_to_toml, scenario_with_delay, simulate, simulate_batch,
+        normalize_scenario, predictor_settings, scenario_from_toml, scenario_to_toml,
+        scenario_with_delay, simulate, simulate_batch,
     };
     #[pymodule_export]
     use super::stability::{closed_loop_eigenvalues, closed_loop_matrix, is_hurwitz};

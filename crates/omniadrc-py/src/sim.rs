@@ -198,7 +198,9 @@ pub fn predictor_settings<'py>(
 /// back to the same scenario.
 #[pyfunction]
 pub fn scenario_to_toml(scenario: &Bound<'_, PyAny>) -> PyResult<String> {
-    self::scenario(scenario)?.to_toml_string().map_err(sim_error)
+    self::scenario(scenario)?
+        .to_toml_string()
+        .map_err(sim_error)
 }
 
 /// Parses scenario TOML text with the Rust parser (the same files Python reads with

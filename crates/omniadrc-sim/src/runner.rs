@@ -704,7 +704,8 @@ fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMet
         }
         world.integrate(&mut channel);
     }
-    let rms = |sum: [f64; 3], n: usize| sum.map(|v| if n > 0 { (v / n as f64).sqrt() } else { 0.0 });
+    let rms =
+        |sum: [f64; 3], n: usize| sum.map(|v| if n > 0 { (v / n as f64).sqrt() } else { 0.0 });
     let mut metrics = world.metrics();
     metrics.effort = rms(rate_all, n_all);
     metrics.effort_steady = rms(rate_steady, n_steady);

@@ -32,8 +32,8 @@
 use core::f64::consts::FRAC_PI_6;
 
 use omniadrc_core::controller::{
-    ErrorPrediction, SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
-    MAX_SUB_PREDICTOR_STAGES,
+    ErrorPrediction, SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN,
+    HOST_DELAY_CAPACITY, MAX_SUB_PREDICTOR_STAGES,
 };
 use omniadrc_core::kinematics::{OmniKinematics, VelocityLimits};
 use omniadrc_core::observer::{Discretization, ObserverDesign, MAX_EXTENDED_STATES};
@@ -1149,7 +1149,10 @@ impl Scenario {
             ("start.max_speed", st.max_speed),
             ("start.max_acceleration", st.max_acceleration),
             ("start.max_turn_rate", st.max_turn_rate),
-            ("start.max_angular_acceleration", st.max_angular_acceleration),
+            (
+                "start.max_angular_acceleration",
+                st.max_angular_acceleration,
+            ),
         ] {
             check_positive(name, v)?;
         }
@@ -1166,7 +1169,10 @@ impl Scenario {
                 }
             }
         }
-        for (name, f) in [("predictor.filter", pr.filter), ("predictor.outer_filter", pr.outer_filter)] {
+        for (name, f) in [
+            ("predictor.filter", pr.filter),
+            ("predictor.outer_filter", pr.outer_filter),
+        ] {
             let Some(f) = f else { continue };
             for w in f.per_axis() {
                 if !(w.is_finite() && w >= 0.0) {
@@ -1181,7 +1187,7 @@ impl Scenario {
             for (i, &v) in n.iter().enumerate() {
                 if !(v.is_finite() && v >= 0.0) {
                     return Err(SimError::invalid(
-                        &format!("predictor.noise[{i}]"),
+                        format!("predictor.noise[{i}]"),
                         format!("must be finite and >= 0, got {v}"),
                     ));
                 }

@@ -23,7 +23,7 @@ from typing import Any
 
 from omniadrc import _native
 from omniadrc.commands.simulate import json_safe
-from omniadrc.commands.sweep import float_list, int_list
+from omniadrc.commands.sweep import int_list
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario, with_mismatch
 
 NAME = "tune"
@@ -288,7 +288,7 @@ def run(args: argparse.Namespace) -> int:
         "objective": best_cost,
         "train": _summary(train),
         "holdout": holdout,
-        "holdout_mismatch": {f"{m:+g}": _summary(h) for m, h in zip(hold_m, hold[1:])},
+        "holdout_mismatch": {f"{m:+g}": _summary(h) for m, h in zip(hold_m, hold[1:], strict=True)},
         "floor": {"x": floor["x"], "y": floor["y"]},
         "evaluations": len(scored),
         "train_seeds": args.train_seeds,

@@ -96,7 +96,9 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
                     Ok(commands) => predict_pose(&start.estimate, commands, self.core.sample_time),
                     Err(_) => start.estimate,
                 };
-                let drift = self.predictor.integral(&self.core.observer, self.core.delay);
+                let drift = self
+                    .predictor
+                    .integral(&self.core.observer, self.core.delay);
                 pose_error(&(pose + drift), &ahead.pose)
             }
             ErrorPrediction::InFlight => Vector3::zeros(),
