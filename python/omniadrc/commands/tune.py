@@ -251,7 +251,8 @@ def run(args: argparse.Namespace) -> int:
     while len(candidates) < first:
         candidates.append(_sample(rng, orders))
     scored: list[tuple[float, dict[str, Any]]] = []
-    bar = tqdm(total=args.budget, desc="tune", unit="design", disable=args.json, leave=False)
+    # On stderr; tqdm turns itself off when stderr is not a terminal.
+    bar = tqdm(total=args.budget, desc="tune", unit="design", disable=None, leave=False)
     with open_client(args.scheduler) as client:
 
         def evaluate(cands: list[dict[str, Any]]) -> None:
