@@ -34,7 +34,7 @@ help:
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet "maturin>=1.9.4,<2" numpy matplotlib pyserial tqdm pytest scipy hypothesis ruff motioncapture
+	$(PIP) install --quiet "maturin>=1.9.4,<2" numpy matplotlib pyserial tqdm pytest scipy hypothesis ruff motioncapture "dask[distributed]"
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -98,6 +98,7 @@ test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmw
 bench: develop
 	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 3000000
 	$(PY) benchmarks/bench.py
+	$(PY) benchmarks/tune_bench.py
 	bash scripts/firmware.sh bench
 
 # Opt-in (not part of `make test`): the long protocol fuzz campaign, 10^8 cases (about

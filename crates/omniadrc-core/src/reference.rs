@@ -64,6 +64,8 @@ pub enum ReferenceError {
         /// Its value.
         value: f32,
     },
+    /// A start-blend limit (duration, speed, acceleration) is not finite and > 0.
+    InvalidBlend(f32),
 }
 
 impl fmt::Display for ReferenceError {
@@ -71,6 +73,12 @@ impl fmt::Display for ReferenceError {
         match self {
             Self::NonFinite { name, value } => {
                 write!(f, "reference parameter {name} must be finite, got {value}")
+            }
+            Self::InvalidBlend(v) => {
+                write!(
+                    f,
+                    "reference start blend limits must be finite and > 0, got {v}"
+                )
             }
         }
     }
@@ -319,10 +327,277 @@ impl ReferenceSampler {
     }
 }
 
+/// How the reference starts (see [`StartBlend`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ReferenceStart {
+    /// The curve as it is from `t = 0` (the paper's).
+    Curve,
+    /// Begin at the robot's first measured pose and join the curve smoothly.
+    Blend(BlendLimits),
+}
+
+/// The join of [`ReferenceStart::Blend`]: a nominal (shortest) join time and the limits that
+/// the blended reference must respect (total speed and acceleration, the curve's included).
+/// Every field finite and > 0.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlendLimits {
+    /// Shortest join time T (s).
+    pub duration: f32,
+    /// Largest planar speed of the blended reference (m/s).
+    pub max_speed: f32,
+    /// Largest planar acceleration of the blended reference (m/s²).
+    pub max_acceleration: f32,
+    /// Largest heading rate of the blended reference (rad/s).
+    pub max_turn_rate: f32,
+    /// Largest heading acceleration of the blended reference (rad/s²).
+    pub max_angular_acceleration: f32,
+}
+
+impl BlendLimits {
+    /// Defaults: T ≥ 5 s, 0.35 m/s, 0.3 m/s², 1.5 rad/s, 2 rad/s² (under the experiment's
+    /// command limits 0.4 m/s and 3.5 rad/s, with a margin for the feedback).
+    pub const DEFAULT: Self = Self {
+        duration: 5.0,
+        max_speed: 0.35,
+        max_acceleration: 0.3,
+        max_turn_rate: 1.5,
+        max_angular_acceleration: 2.0,
+    };
+
+    /// Every field finite and > 0.
+    pub fn validate(&self) -> Result<(), ReferenceError> {
+        for v in [
+            self.duration,
+            self.max_speed,
+            self.max_acceleration,
+            self.max_turn_rate,
+            self.max_angular_acceleration,
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ReferenceError::InvalidBlend(v));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl ReferenceStart {
+    /// Checks the blend's limits.
+    pub fn validate(&self) -> Result<(), ReferenceError> {
+        match self {
+            Self::Curve => Ok(()),
+            Self::Blend(l) => l.validate(),
+        }
+    }
+}
+
+/// Candidate join times: `T · 1.25^k`, k < this (T … 87 T).
+const BLEND_STRETCHES: usize = 21;
+/// Samples of σ ∈ [0, 1] on which a candidate join is checked against the limits.
+const BLEND_CHECKS: usize = 48;
+
+/// The start blend of a reference: from the first measured pose `ξ_m` at `t_0`,
+///
+/// ```text
+/// ξ*_b(t)  = ξ*(t) + w(σ) (ξ_m − ξ*(t)),       σ = (t − t_0) / T_b ∈ [0, 1]  (ξ*_b = ξ* after)
+/// ξ̇*_b(t)  = (1 − w(σ)) ξ̇*(t) + w'(σ) (ξ_m − ξ*(t)) / T_b      (exact: the controllers use
+///                                                                 ξ̇*(t + τ))
+/// w(σ)     = 1 − (10σ³ − 15σ⁴ + 6σ⁵)         (w(0) = 1, w(1) = 0; w', w'' zero at both ends)
+/// ```
+///
+/// so the reference starts at the robot, **at rest** (the robot cannot move before its first
+/// command arrives, τ later), and meets the curve at `t_0 + T_b` with the curve's velocity and
+/// acceleration. The heading difference is wrapped, then kept continuous from its value at
+/// `t_0` (valid while the curve turns by less than π during the join). The join time `T_b`
+/// is the first of `T · 1.25^k` (k = 0 … 20) for which the blended reference, sampled at 48
+/// points of the join, keeps its planar speed and acceleration and its heading rate and
+/// acceleration within the [`BlendLimits`] (acceleration by differences of the exact
+/// velocity); the last one if none does (a curve that itself exceeds the limits). It is
+/// computed once, at the first measurement. f32, no heap: the same code on the board and in
+/// the simulator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StartBlend {
+    start: ReferenceStart,
+    measured: Pose,
+    /// `ψ_m − ψ*(t_0)`, wrapped: the branch the heading difference is kept on.
+    heading_offset: f32,
+    t0: f32,
+    inverse_duration: f32,
+    started: bool,
+}
+
+impl StartBlend {
+    /// A blend waiting for its first measurement ([`ReferenceStart::Curve`]: never active).
+    pub fn new(start: ReferenceStart) -> Self {
+        Self {
+            start,
+            measured: Pose::zeros(),
+            heading_offset: 0.0,
+            t0: 0.0,
+            inverse_duration: 0.0,
+            started: false,
+        }
+    }
+
+    /// Forgets the start (the next [`begin`](Self::begin) sets it again).
+    pub fn reset(&mut self) {
+        *self = Self::new(self.start);
+    }
+
+    /// Whether the start has been set.
+    pub fn is_started(&self) -> bool {
+        self.started
+    }
+
+    /// The join time `T_b` (s), 0 before the start or for [`ReferenceStart::Curve`].
+    pub fn join_time(&self) -> f32 {
+        if self.inverse_duration > 0.0 {
+            1.0 / self.inverse_duration
+        } else {
+            0.0
+        }
+    }
+
+    /// Sets the start: the robot measured at `measured` at `t0` (s) on the curve `reference`.
+    /// Only the first call after construction or [`reset`](Self::reset) counts.
+    pub fn begin(&mut self, t0: f32, measured: &Pose, reference: &Reference) {
+        if self.started {
+            return;
+        }
+        self.started = true;
+        let ReferenceStart::Blend(limits) = self.start else {
+            return;
+        };
+        self.measured = *measured;
+        self.heading_offset = crate::angle::wrap_angle(measured.z - reference.sample(t0).pose.z);
+        self.t0 = t0;
+        let mut t = limits.duration;
+        for k in 0..BLEND_STRETCHES {
+            self.inverse_duration = 1.0 / t;
+            if k + 1 == BLEND_STRETCHES || self.within(&limits, reference) {
+                break;
+            }
+            t *= 1.25;
+        }
+    }
+
+    /// Whether the blend with the current `inverse_duration` respects `limits`.
+    fn within(&self, limits: &BlendLimits, reference: &Reference) -> bool {
+        let t_b = 1.0 / self.inverse_duration;
+        let h = t_b / BLEND_CHECKS as f32;
+        let mut previous: Option<Vector3<f32>> = None;
+        for i in 0..=BLEND_CHECKS {
+            let t = self.t0 + h * i as f32;
+            let v = self.apply(t, reference.sample(t)).velocity;
+            if v.x * v.x + v.y * v.y > limits.max_speed * limits.max_speed
+                || v.z.abs() > limits.max_turn_rate
+            {
+                return false;
+            }
+            if let Some(p) = previous {
+                let a = (v - p) / h;
+                if a.x * a.x + a.y * a.y > limits.max_acceleration * limits.max_acceleration
+                    || a.z.abs() > limits.max_angular_acceleration
+                {
+                    return false;
+                }
+            }
+            previous = Some(v);
+        }
+        true
+    }
+
+    /// `ξ*_b(t)`, `ξ̇*_b(t)` from the curve's sample at `t` (s).
+    pub fn apply(&self, t: f32, curve: ReferenceSample) -> ReferenceSample {
+        if self.inverse_duration == 0.0 {
+            return curve;
+        }
+        let sigma = ((t - self.t0) * self.inverse_duration).max(0.0);
+        if sigma >= 1.0 {
+            return curve;
+        }
+        let s2 = sigma * sigma;
+        let w = 1.0 - s2 * sigma * (10.0 + sigma * (-15.0 + 6.0 * sigma));
+        let one = 1.0 - sigma;
+        let dw = -30.0 * s2 * one * one * self.inverse_duration;
+        let heading = unwrap_near(
+            crate::angle::wrap_angle(self.measured.z - curve.pose.z),
+            self.heading_offset,
+        );
+        let d = Vector3::new(
+            self.measured.x - curve.pose.x,
+            self.measured.y - curve.pose.y,
+            heading,
+        );
+        ReferenceSample {
+            pose: curve.pose + d * w,
+            velocity: curve.velocity * (1.0 - w) + d * dw,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::angle::wrap_angle;
+
+    #[test]
+    fn start_blend_begins_at_rest_at_the_robot_and_joins_the_curve_within_limits() {
+        let r = Reference::paper_experiment();
+        let limits = BlendLimits::DEFAULT;
+        let mut b = StartBlend::new(ReferenceStart::Blend(limits));
+        let measured = Pose::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
+        assert_eq!(
+            b.apply(0.0, r.sample(0.0)),
+            r.sample(0.0),
+            "inactive before begin"
+        );
+        b.begin(0.0, &measured, &r);
+        let t_b = b.join_time();
+        assert!(t_b >= limits.duration, "{t_b}");
+        let s0 = b.apply(0.0, r.sample(0.0));
+        assert!((s0.pose - measured).norm() < 1e-6, "{:?}", s0.pose);
+        assert!(
+            s0.velocity.norm() < 1e-6,
+            "starts at rest: {:?}",
+            s0.velocity
+        );
+        // Exact derivative (central differences), limits respected, curve joined.
+        let h = 1e-3f32;
+        let mut previous: Option<Vector3<f32>> = None;
+        for k in 1..400 {
+            let t = k as f32 * (t_b + 2.0) / 400.0;
+            let v = b.apply(t, r.sample(t)).velocity;
+            let fd = (b.apply(t + h, r.sample(t + h)).pose - b.apply(t - h, r.sample(t - h)).pose)
+                / (2.0 * h);
+            assert!((fd - v).abs().max() < 2e-3, "t = {t}: {fd:?} vs {v:?}");
+            assert!(v.x.hypot(v.y) <= limits.max_speed * 1.01 && v.z.abs() <= limits.max_turn_rate);
+            if let Some(p) = previous {
+                let a = (v - p) / ((t_b + 2.0) / 400.0);
+                assert!(
+                    a.x.hypot(a.y) <= limits.max_acceleration * 1.1,
+                    "t = {t}: {a:?}"
+                );
+            }
+            previous = Some(v);
+            if t >= t_b {
+                assert_eq!(b.apply(t, r.sample(t)), r.sample(t));
+            }
+        }
+        // The curve start is never active, and begin counts once.
+        let mut c = StartBlend::new(ReferenceStart::Curve);
+        c.begin(0.0, &measured, &r);
+        assert_eq!(c.apply(1.0, r.sample(1.0)), r.sample(1.0));
+        let mut again = b;
+        again.begin(3.0, &Pose::zeros(), &r);
+        assert_eq!(again, b);
+        assert!(BlendLimits {
+            max_speed: 0.0,
+            ..limits
+        }
+        .validate()
+        .is_err());
+    }
 
     fn check_derivatives(r: &Reference, t0: f32, t1: f32) {
         // Central differences in f32 with h = 1e-3 s; the heading difference wrapped.

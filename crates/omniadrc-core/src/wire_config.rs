@@ -28,10 +28,11 @@ use crate::controller::{
 };
 use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
 use crate::observer::{Discretization, ObserverDesign, ObserverError, MAX_EXTENDED_STATES};
+use crate::predictor::PredictorSettings;
 use crate::protocol::{
     controller_code, discretization_code, AckReason, BoardConfig, HeadingSpec, TrajectoryKind,
 };
-use crate::reference::{Heading, Reference};
+use crate::reference::{Heading, Reference, ReferenceStart};
 use crate::wheel_speed::WheelSpeedGains;
 
 /// Why a wire configuration cannot be used. Each variant names the problem.
@@ -170,6 +171,9 @@ impl TryFrom<&BoardConfig> for ControllerConfig {
                 max_wheel_speed: (config.max_wheel_speed != 0.0).then_some(config.max_wheel_speed),
             },
             kinematics,
+            predictor: PredictorSettings::taylor(),
+            reference_start: ReferenceStart::Curve,
+            error_prediction: crate::controller::ErrorPrediction::Exponential,
         };
         controller.validate()?;
         Ok(controller)

@@ -141,6 +141,9 @@ impl Controller {
                 .map(|l| l.inner)
                 .unwrap_or_else(core_kin::VelocityLimits::paper_experiment),
             kinematics: kin,
+            predictor: omniadrc_core::predictor::PredictorSettings::taylor(),
+            reference_start: omniadrc_core::reference::ReferenceStart::Curve,
+            error_prediction: omniadrc_core::controller::ErrorPrediction::Exponential,
         };
         let reference = reference
             .map(|r| r.inner)
