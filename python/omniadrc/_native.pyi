@@ -223,6 +223,12 @@ class Reference:
     @staticmethod
     def paper_experiment() -> Reference: ...
     @staticmethod
+    def of_scenario(scenario: Mapping[str, Any]) -> Reference:
+        """The reference of a scenario's ``[reference]`` table."""
+    @staticmethod
+    def from_trajectory(trajectory: Mapping[str, Any]) -> Reference:
+        """The reference of a wire trajectory dict (a ``start_trajectory``'s ``trajectory``)."""
+    @staticmethod
     def lissajous(
         amplitude_x: float,
         amplitude_y: float,
@@ -377,6 +383,21 @@ def builtin_scenario_names() -> list[str]:
 
 def builtin_scenario_text(name: str) -> str:
     """The TOML text of a built-in scenario, comments included; ``ValueError`` if unknown."""
+
+def board_setup(
+    scenario: Mapping[str, Any],
+    *,
+    speed_kp: float = 0.0,
+    speed_ki: float = 0.0,
+    speed_ff: float = 0.1,
+    telemetry_divider: int = 1,
+) -> dict[str, Any]:
+    """``{"config", "trajectory", "initial_estimate"}``: the scenario as the board receives it
+    (the ``set_config`` body and the ``start_trajectory`` fields, protocol dicts); the one
+    mapping from scenario to board. ``ValueError`` naming what the board cannot run."""
+
+def scenario_delay_samples(scenario: Mapping[str, Any]) -> int:
+    """``round(controller.delay / run.sample_time)``, the one delay rounding."""
 
 class DelaySearchResult(TypedDict):
     controller: ControllerKind

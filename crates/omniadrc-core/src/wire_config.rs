@@ -1,5 +1,6 @@
 //! From the wire protocol's configuration messages to the core's types: a `SetConfig`
-//! ([`BoardConfig`]) becomes a [`ControllerConfig`], a [`ControllerKind`] and the wheel-speed
+//! ([`BoardConfig`]) becomes a [`ControllerConfig`], a [`ControllerKind`] (the core's one
+//! table of names and codes) and the wheel-speed
 //! loop's gains ([`BoardSettings`]); a `StartTrajectory` kind ([`TrajectoryKind`]) becomes a
 //! [`Reference`]; and the two make one of the four controllers ([`AnyController`]).
 //!
@@ -15,14 +16,14 @@
 //! | `sample_time`, `delay_samples`, `tracking_gain` | [`ControllerConfig`] |
 //! | `max_vx`, `max_vy`, `max_w`, `max_wheel_speed` (0 = none) | [`VelocityLimits`] |
 //! | `wheel_radius`, `base_radius`, `wheel_angle` | [`OmniKinematics`] |
-//! | `controller` ([`controller_code`]), `predictor_stages` | [`ControllerKind`] |
+//! | `controller` ([`controller_code`](crate::protocol::controller_code)), `predictor_stages` | [`ControllerKind`], stages ([`controller_from_codes`]) |
 //! | `speed_kp`, `speed_ki`, `speed_ff` | [`WheelSpeedGains`] |
 
 use core::fmt;
 
 use crate::angle::Pose;
 use crate::controller::{
-    AdrcNoPrediction, ConfigError, ControlOutput, ControllerConfig, PredictiveAdrc,
+    AdrcNoPrediction, ConfigError, ControlOutput, ControllerConfig, ControllerKind, PredictiveAdrc,
     StatePredictorController, SubPredictorController, SubPredictorDesign, TrackingController,
     DEFAULT_STAGE_GAIN,
 };
@@ -30,7 +31,7 @@ use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
 use crate::observer::{Discretization, ObserverDesign, ObserverError, MAX_EXTENDED_STATES};
 use crate::predictor::PredictorSettings;
 use crate::protocol::{
-    controller_code, discretization_code, AckReason, BoardConfig, HeadingSpec, TrajectoryKind,
+    discretization_code, AckReason, BoardConfig, HeadingSpec, LissajousParams, TrajectoryKind,
 };
 use crate::reference::{Heading, Reference, ReferenceStart};
 use crate::wheel_speed::WheelSpeedGains;
@@ -42,7 +43,7 @@ pub enum WireConfigError {
     Rejected(AckReason),
     /// `discretization` is not a [`discretization_code`].
     UnknownDiscretization(u8),
-    /// `controller` is not a [`controller_code`].
+    /// `controller` is not a [`controller_code`](crate::protocol::controller_code).
     UnknownController(u8),
     /// `predictor_stages` must be > 0 for the sub-predictor controller and 0 for the others.
     StagesMismatch {
@@ -106,39 +107,23 @@ pub fn discretization_from_code(code: u8) -> Result<Discretization, WireConfigEr
     }
 }
 
-/// Which of the four controllers a configuration selects.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ControllerKind {
-    /// The paper's predictive ADRC ([`PredictiveAdrc`]).
-    Predictive,
-    /// ADRC without prediction, baseline B0 ([`AdrcNoPrediction`]).
-    NoPrediction,
-    /// State predictor, baseline B1 ([`StatePredictorController`]).
-    StatePredictor,
-    /// Chain of sub-predictors with this many stages, baseline B2
-    /// ([`SubPredictorController`], stage gain [`DEFAULT_STAGE_GAIN`]).
-    SubPredictor(usize),
-}
-
-impl ControllerKind {
-    /// From the wire's `controller` ([`controller_code`]) and `predictor_stages`.
-    pub fn from_codes(controller: u8, predictor_stages: u8) -> Result<Self, WireConfigError> {
-        let kind = match controller {
-            controller_code::PREDICTIVE_ADRC => Self::Predictive,
-            controller_code::ADRC_NO_PREDICTION => Self::NoPrediction,
-            controller_code::STATE_PREDICTOR => Self::StatePredictor,
-            controller_code::SUB_PREDICTOR => Self::SubPredictor(usize::from(predictor_stages)),
-            other => return Err(WireConfigError::UnknownController(other)),
-        };
-        let sub = matches!(kind, Self::SubPredictor(_));
-        if sub != (predictor_stages > 0) {
-            return Err(WireConfigError::StagesMismatch {
-                controller,
-                stages: predictor_stages,
-            });
-        }
-        Ok(kind)
+/// The controller a configuration selects: its [`ControllerKind`] (from the wire's
+/// `controller`, a [`controller_code`](crate::protocol::controller_code)) and the sub-predictor stage count (the wire's
+/// `predictor_stages`: > 0 for [`ControllerKind::SubPredictors`], 0 for the others).
+pub fn controller_from_codes(
+    controller: u8,
+    predictor_stages: u8,
+) -> Result<(ControllerKind, usize), WireConfigError> {
+    let kind = ControllerKind::from_wire_code(controller)
+        .ok_or(WireConfigError::UnknownController(controller))?;
+    let sub = kind == ControllerKind::SubPredictors;
+    if sub != (predictor_stages > 0) {
+        return Err(WireConfigError::StagesMismatch {
+            controller,
+            stages: predictor_stages,
+        });
     }
+    Ok((kind, usize::from(predictor_stages)))
 }
 
 impl TryFrom<&BoardConfig> for ControllerConfig {
@@ -187,6 +172,9 @@ pub struct BoardSettings {
     pub controller: ControllerConfig,
     /// Which controller.
     pub kind: ControllerKind,
+    /// Sub-predictor stages (the stage gain on the board is [`DEFAULT_STAGE_GAIN`]); 0 for the
+    /// other controllers.
+    pub stages: usize,
     /// Wheel-speed loop gains.
     pub wheel: WheelSpeedGains,
     /// Telemetry every n-th step (≥ 1).
@@ -207,9 +195,11 @@ impl BoardSettings {
             ki: config.speed_ki,
             feed_forward: config.speed_ff,
         };
+        let (kind, stages) = controller_from_codes(config.controller, config.predictor_stages)?;
         let settings = Self {
             controller: ControllerConfig::try_from(config)?,
-            kind: ControllerKind::from_codes(config.controller, config.predictor_stages)?,
+            kind,
+            stages,
             wheel,
             telemetry_divider: config.telemetry_divider,
         };
@@ -243,6 +233,46 @@ impl From<&TrajectoryKind> for Reference {
     }
 }
 
+impl From<&Reference> for TrajectoryKind {
+    /// The `StartTrajectory` kind of a reference, the exact inverse of
+    /// `From<&TrajectoryKind> for Reference` for `Constant` and `Lissajous` (the paper curves
+    /// are Lissajous curves here; send [`TrajectoryKind::PaperExperiment`] or
+    /// [`TrajectoryKind::PaperSimulation`] by name to keep their names on the wire).
+    fn from(reference: &Reference) -> Self {
+        match *reference {
+            Reference::Constant(p) => TrajectoryKind::Constant {
+                x: p.x,
+                y: p.y,
+                psi: p.z,
+            },
+            Reference::Lissajous {
+                center_x,
+                center_y,
+                amplitude_x,
+                amplitude_y,
+                frequency_x,
+                frequency_y,
+                phase_x,
+                phase_y,
+                heading,
+            } => TrajectoryKind::Lissajous(LissajousParams {
+                cx: center_x,
+                cy: center_y,
+                ax: amplitude_x,
+                ay: amplitude_y,
+                wx: frequency_x,
+                wy: frequency_y,
+                phx: phase_x,
+                phy: phase_y,
+                heading: match heading {
+                    Heading::Fixed(psi) => HeadingSpec::Fixed(psi),
+                    Heading::Tangent => HeadingSpec::Tangent,
+                },
+            }),
+        }
+    }
+}
+
 /// One of the four controllers, chosen at run time, with the delay-line capacity `N`
 /// (statically dispatched).
 #[derive(Debug, Clone)]
@@ -259,44 +289,46 @@ pub enum AnyController<const N: usize> {
 }
 
 impl<const N: usize> AnyController<N> {
-    /// Builds the configured controller for `reference`.
+    /// Builds the configured controller for `reference` (sub-predictors with the board's
+    /// stage count and [`DEFAULT_STAGE_GAIN`]).
     pub fn new(settings: &BoardSettings, reference: Reference) -> Result<Self, ConfigError> {
-        Self::build(settings.kind, &settings.controller, reference)
+        let design = SubPredictorDesign {
+            stages: settings.stages,
+            stage_gain: DEFAULT_STAGE_GAIN,
+        };
+        Self::build(settings.kind, &settings.controller, &design, reference)
     }
 
-    /// Builds the controller of `kind` from `config` for `reference`.
+    /// Builds the controller of `kind` from `config` for `reference`: the one controller
+    /// factory of the board, the simulator and the bindings. `sub_predictor` is used by
+    /// [`ControllerKind::SubPredictors`] only.
     pub fn build(
         kind: ControllerKind,
         config: &ControllerConfig,
+        sub_predictor: &SubPredictorDesign,
         reference: Reference,
     ) -> Result<Self, ConfigError> {
         Ok(match kind {
-            ControllerKind::Predictive => Self::Predictive(PredictiveAdrc::new(config, reference)?),
+            ControllerKind::Proposed => Self::Predictive(PredictiveAdrc::new(config, reference)?),
             ControllerKind::NoPrediction => {
                 Self::NoPrediction(AdrcNoPrediction::new(config, reference)?)
             }
             ControllerKind::StatePredictor => {
                 Self::StatePredictor(StatePredictorController::new(config, reference)?)
             }
-            ControllerKind::SubPredictor(stages) => {
-                let design = SubPredictorDesign {
-                    stages,
-                    stage_gain: DEFAULT_STAGE_GAIN,
-                };
-                Self::SubPredictor(SubPredictorController::with_design(
-                    config, &design, reference,
-                )?)
-            }
+            ControllerKind::SubPredictors => Self::SubPredictor(
+                SubPredictorController::with_design(config, sub_predictor, reference)?,
+            ),
         })
     }
 
     /// Which controller this is.
     pub fn kind(&self) -> ControllerKind {
         match self {
-            Self::Predictive(_) => ControllerKind::Predictive,
+            Self::Predictive(_) => ControllerKind::Proposed,
             Self::NoPrediction(_) => ControllerKind::NoPrediction,
             Self::StatePredictor(_) => ControllerKind::StatePredictor,
-            Self::SubPredictor(c) => ControllerKind::SubPredictor(c.design().stages),
+            Self::SubPredictor(_) => ControllerKind::SubPredictors,
         }
     }
 }
@@ -325,7 +357,7 @@ impl<const N: usize> TrackingController for AnyController<N> {
 mod tests {
     use super::*;
     use crate::controller::BOARD_DELAY_CAPACITY;
-    use crate::protocol::LissajousParams;
+    use crate::protocol::controller_code;
 
     fn wire() -> BoardConfig {
         BoardConfig {
@@ -354,6 +386,28 @@ mod tests {
     }
 
     #[test]
+    fn references_and_trajectory_kinds_convert_both_ways_exactly() {
+        let references = [
+            Reference::paper_experiment(),
+            Reference::paper_simulation(),
+            Reference::Constant(Pose::new(0.5, -0.25, 1.0)),
+            Reference::ellipse(0.1, 0.2, 0.5, 0.3, 0.7, 0.4, Heading::Fixed(0.3)),
+        ];
+        for r in references {
+            let kind = TrajectoryKind::from(&r);
+            assert_eq!(Reference::from(&kind), r);
+            assert_eq!(TrajectoryKind::from(&Reference::from(&kind)), kind);
+        }
+        assert!(matches!(
+            TrajectoryKind::from(&Reference::paper_simulation()),
+            TrajectoryKind::Lissajous(LissajousParams {
+                heading: HeadingSpec::Tangent,
+                ..
+            })
+        ));
+    }
+
+    #[test]
     fn fields_map_to_the_core_types() {
         let s = BoardSettings::from_wire::<BOARD_DELAY_CAPACITY>(&wire()).unwrap();
         let c = s.controller;
@@ -374,7 +428,7 @@ mod tests {
             c.kinematics,
             OmniKinematics::new(0.05, 0.15, core::f32::consts::FRAC_PI_6).unwrap()
         );
-        assert_eq!(s.kind, ControllerKind::Predictive);
+        assert_eq!(s.kind, ControllerKind::Proposed);
         assert_eq!(
             s.wheel,
             WheelSpeedGains {
@@ -399,7 +453,7 @@ mod tests {
             (
                 controller_code::PREDICTIVE_ADRC,
                 0,
-                ControllerKind::Predictive,
+                ControllerKind::Proposed,
             ),
             (
                 controller_code::ADRC_NO_PREDICTION,
@@ -414,7 +468,7 @@ mod tests {
             (
                 controller_code::SUB_PREDICTOR,
                 4,
-                ControllerKind::SubPredictor(4),
+                ControllerKind::SubPredictors,
             ),
         ];
         for (code, stages, kind) in cases {
@@ -422,7 +476,8 @@ mod tests {
             w.controller = code;
             w.predictor_stages = stages;
             let s = BoardSettings::from_wire::<64>(&w).unwrap();
-            assert_eq!(s.kind, kind);
+            assert_eq!((s.kind, s.stages), (kind, usize::from(stages)));
+            assert_eq!(kind.wire_code(), code);
             let reference = Reference::from(&TrajectoryKind::PaperExperiment);
             let mut c = AnyController::<64>::new(&s, reference).unwrap();
             assert_eq!(c.kind(), kind);
@@ -430,7 +485,7 @@ mod tests {
             let y = Pose::new(0.5, 0.0, 0.0);
             let out = c.step(0.0, Some(&y));
             let direct = match kind {
-                ControllerKind::Predictive => PredictiveAdrc::<64>::new(&s.controller, reference)
+                ControllerKind::Proposed => PredictiveAdrc::<64>::new(&s.controller, reference)
                     .unwrap()
                     .step(0.0, Some(&y)),
                 ControllerKind::NoPrediction => {
@@ -443,10 +498,10 @@ mod tests {
                         .unwrap()
                         .step(0.0, Some(&y))
                 }
-                ControllerKind::SubPredictor(m) => SubPredictorController::<64>::with_design(
+                ControllerKind::SubPredictors => SubPredictorController::<64>::with_design(
                     &s.controller,
                     &SubPredictorDesign {
-                        stages: m,
+                        stages: s.stages,
                         stage_gain: DEFAULT_STAGE_GAIN,
                     },
                     reference,
@@ -493,11 +548,11 @@ mod tests {
             Err(WireConfigError::Controller(ConfigError::Kinematics(_)))
         ));
         assert_eq!(
-            ControllerKind::from_codes(9, 0),
+            controller_from_codes(9, 0),
             Err(WireConfigError::UnknownController(9))
         );
-        assert!(ControllerKind::from_codes(controller_code::SUB_PREDICTOR, 0).is_err());
-        let e = ControllerKind::from_codes(controller_code::STATE_PREDICTOR, 2).unwrap_err();
+        assert!(controller_from_codes(controller_code::SUB_PREDICTOR, 0).is_err());
+        let e = controller_from_codes(controller_code::STATE_PREDICTOR, 2).unwrap_err();
         assert!(e.to_string().contains("predictor_stages 2"), "{e}");
         // What only the constructor knows: 3 stages do not divide 40 samples.
         let mut w = wire();

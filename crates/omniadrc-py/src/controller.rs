@@ -2,12 +2,12 @@
 //! class, configured by keywords.
 
 use omniadrc_core::controller::{
-    AdrcNoPrediction, ControlOutput, ControllerConfig, PredictiveAdrc, StatePredictorController,
-    SubPredictorController, SubPredictorDesign, TrackingController, DEFAULT_STAGE_GAIN,
-    DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
+    ControlOutput, ControllerConfig, ControllerKind, SubPredictorDesign, TrackingController,
+    DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
 };
 use omniadrc_core::delay_line::delay_samples;
 use omniadrc_core::kinematics as core_kin;
+use omniadrc_core::wire_config::AnyController;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -17,36 +17,16 @@ use crate::kinematics::{OmniKinematics, VelocityLimits};
 use crate::observer::design;
 use crate::reference::Reference;
 
-/// Controller names accepted by `Controller(kind=…)`, as on the command line.
-pub const CONTROLLER_KINDS: [&str; 4] = [
-    "proposed",
-    "no-prediction",
-    "state-predictor",
-    "sub-predictors",
-];
+/// Controller names accepted by `Controller(kind=…)`, as on the command line: the core's one
+/// table (`ControllerKind::ALL`), exported to Python as `CONTROLLER_KINDS`.
+pub fn controller_kinds() -> Vec<&'static str> {
+    ControllerKind::ALL.iter().map(|k| k.name()).collect()
+}
 
 /// Default wheel radius r (m) when no kinematics are given (the paper does not state it).
 pub const DEFAULT_WHEEL_RADIUS: f64 = 0.03;
 /// Default centre-to-wheel distance L (m) when no kinematics are given.
 pub const DEFAULT_BASE_RADIUS: f64 = 0.15;
-
-enum AnyController {
-    Proposed(Box<PredictiveAdrc<HOST_DELAY_CAPACITY>>),
-    NoPrediction(Box<AdrcNoPrediction<HOST_DELAY_CAPACITY>>),
-    StatePredictor(Box<StatePredictorController<HOST_DELAY_CAPACITY>>),
-    SubPredictors(Box<SubPredictorController<HOST_DELAY_CAPACITY>>),
-}
-
-impl AnyController {
-    fn as_dyn(&mut self) -> &mut dyn TrackingController {
-        match self {
-            Self::Proposed(c) => c.as_mut(),
-            Self::NoPrediction(c) => c.as_mut(),
-            Self::StatePredictor(c) => c.as_mut(),
-            Self::SubPredictors(c) => c.as_mut(),
-        }
-    }
-}
 
 /// A gain given as one float (all axes) or three floats `[k_x, k_y, k_ψ]`.
 fn gain3(obj: Option<&Bound<'_, PyAny>>, default: [f32; 3], name: &str) -> PyResult<[f32; 3]> {
@@ -80,8 +60,8 @@ fn gain3(obj: Option<&Bound<'_, PyAny>>, default: [f32; 3], name: &str) -> PyRes
 /// * B2 only: `stages` m (default: h = τ/m ≤ 0.1 s), `stage_gain` (1/s, default 3).
 #[pyclass(module = "omniadrc._native")]
 pub struct Controller {
-    inner: AnyController,
-    kind: &'static str,
+    inner: Box<AnyController<HOST_DELAY_CAPACITY>>,
+    kind: ControllerKind,
     config: ControllerConfig,
 }
 
@@ -107,16 +87,12 @@ impl Controller {
         stages: Option<usize>,
         stage_gain: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let kind = CONTROLLER_KINDS
-            .iter()
-            .copied()
-            .find(|&k| k == kind)
-            .ok_or_else(|| {
-                PyValueError::new_err(format!(
-                    "controller kind must be one of {}, got {kind:?}",
-                    CONTROLLER_KINDS.join(", ")
-                ))
-            })?;
+        let kind = ControllerKind::from_name(kind).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "controller kind must be one of {}, got {kind:?}",
+                controller_kinds().join(", ")
+            ))
+        })?;
         let default_order = 5usize.into_pyobject(py)?.into_any();
         let observer = design(order.unwrap_or(&default_order), zeta, wn, pd)?;
         let disc = crate::convert::discretization(discretization)?;
@@ -148,33 +124,19 @@ impl Controller {
         let reference = reference
             .map(|r| r.inner)
             .unwrap_or_else(omniadrc_core::reference::Reference::paper_experiment);
-        if kind != "sub-predictors" && (stages.is_some() || stage_gain.is_some()) {
+        if kind != ControllerKind::SubPredictors && (stages.is_some() || stage_gain.is_some()) {
             return Err(PyValueError::new_err(
                 "stages and stage_gain apply to the sub-predictors controller only",
             ));
         }
-        let inner = match kind {
-            "proposed" => AnyController::Proposed(Box::new(
-                PredictiveAdrc::new(&config, reference).map_err(value_error)?,
-            )),
-            "no-prediction" => AnyController::NoPrediction(Box::new(
-                AdrcNoPrediction::new(&config, reference).map_err(value_error)?,
-            )),
-            "state-predictor" => AnyController::StatePredictor(Box::new(
-                StatePredictorController::new(&config, reference).map_err(value_error)?,
-            )),
-            _ => {
-                let mut design = SubPredictorDesign::for_delay(d, sample_time);
-                if let Some(m) = stages {
-                    design.stages = m;
-                }
-                design.stage_gain = gain3(stage_gain, DEFAULT_STAGE_GAIN, "stage_gain")?;
-                AnyController::SubPredictors(Box::new(
-                    SubPredictorController::with_design(&config, &design, reference)
-                        .map_err(value_error)?,
-                ))
-            }
-        };
+        let mut design = SubPredictorDesign::for_delay(d, sample_time);
+        if let Some(m) = stages {
+            design.stages = m;
+        }
+        design.stage_gain = gain3(stage_gain, DEFAULT_STAGE_GAIN, "stage_gain")?;
+        // The core's one controller factory (the board and the simulator use it too).
+        let inner =
+            Box::new(AnyController::build(kind, &config, &design, reference).map_err(value_error)?);
         Ok(Self {
             inner,
             kind,
@@ -194,21 +156,21 @@ impl Controller {
         measured: Option<ArrayLike1<'py>>,
     ) -> PyResult<Bound<'py, PyDict>> {
         let measured = measured.map(|m| vec3(&m, "measured")).transpose()?;
-        let out = self.inner.as_dyn().step(t as f32, measured.as_ref());
+        let out = self.inner.step(t as f32, measured.as_ref());
         output_dict(py, &out)
     }
 
     /// Restarts the controller with ξ̂ = `initial_estimate`, ρ̂ = 0 and zero past commands.
     fn reset(&mut self, initial_estimate: ArrayLike1<'_>) -> PyResult<()> {
         let pose = vec3(&initial_estimate, "initial_estimate")?;
-        self.inner.as_dyn().reset(&pose);
+        self.inner.reset(&pose);
         Ok(())
     }
 
     /// The controller kind.
     #[getter]
     fn kind(&self) -> &'static str {
-        self.kind
+        self.kind.name()
     }
 
     /// The delay compensated, `d·ts` (s).
@@ -250,8 +212,8 @@ impl Controller {
     /// Number of sub-predictor stages m (None for the other controllers).
     #[getter]
     fn stages(&self) -> Option<usize> {
-        match &self.inner {
-            AnyController::SubPredictors(c) => Some(c.design().stages),
+        match self.inner.as_ref() {
+            AnyController::SubPredictor(c) => Some(c.design().stages),
             _ => None,
         }
     }
@@ -259,8 +221,8 @@ impl Controller {
     /// Sub-predictor stage gains K_i per axis, 1/s (None for the other controllers).
     #[getter]
     fn stage_gain(&self) -> Option<[f64; 3]> {
-        match &self.inner {
-            AnyController::SubPredictors(c) => Some(c.design().stage_gain.map(f64::from)),
+        match self.inner.as_ref() {
+            AnyController::SubPredictor(c) => Some(c.design().stage_gain.map(f64::from)),
             _ => None,
         }
     }
@@ -268,7 +230,7 @@ impl Controller {
     fn __repr__(&self) -> String {
         format!(
             "Controller(kind={:?}, order={}, ts={}, tau={}, k={:?})",
-            self.kind,
+            self.kind.name(),
             self.config.observer.extended_states,
             self.config.sample_time,
             self.config.delay(),

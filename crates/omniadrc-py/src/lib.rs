@@ -45,9 +45,10 @@ mod _native {
     use super::reference::Reference;
     #[pymodule_export]
     use super::sim::{
-        builtin_scenario_names, builtin_scenario_text, disturbance_preset, integrate_plant,
-        largest_tracked_delay, normalize_scenario, predictor_settings, scenario_from_toml,
-        scenario_to_toml, scenario_with_delay, simulate, simulate_batch,
+        board_setup, builtin_scenario_names, builtin_scenario_text, disturbance_preset,
+        integrate_plant, largest_tracked_delay, normalize_scenario, predictor_settings,
+        scenario_delay_samples, scenario_from_toml, scenario_to_toml, scenario_with_delay,
+        simulate, simulate_batch,
     };
     #[pymodule_export]
     use super::stability::{closed_loop_eigenvalues, closed_loop_matrix, is_hurwitz};
@@ -67,10 +68,7 @@ mod _native {
             "HOST_DELAY_CAPACITY",
             omniadrc_core::controller::HOST_DELAY_CAPACITY,
         )?;
-        m.add(
-            "CONTROLLER_KINDS",
-            super::controller::CONTROLLER_KINDS.to_vec(),
-        )?;
+        m.add("CONTROLLER_KINDS", super::controller::controller_kinds())?;
         super::protocol::register(m)?;
         Ok(())
     }

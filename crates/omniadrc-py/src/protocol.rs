@@ -18,11 +18,12 @@
 
 use std::borrow::Cow;
 
+use omniadrc_core::controller::ControllerKind;
 use omniadrc_core::protocol::{
-    self as proto, controller_code, discretization_code, state_flags, AckReason, BoardConfig,
-    BoardMessage, BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams,
-    PayloadDecoder, PoseGate, PoseLimits, PoseRejection, PoseSample, PoseUse, ProtocolError,
-    SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind,
+    self as proto, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
+    BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams, PayloadDecoder, PoseGate,
+    PoseLimits, PoseRejection, PoseSample, PoseUse, ProtocolError, SafetyEvent, SafetyEventKind,
+    Telemetry, TrajectoryKind,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -33,13 +34,17 @@ use crate::convert::value_error;
 // ---------------------------------------------------------------------------------------------
 // Names of codes.
 
-/// Controller names (as in `omniadrc simulate --controller`) and their wire codes.
-const CONTROLLERS: [(&str, u8); 4] = [
-    ("proposed", controller_code::PREDICTIVE_ADRC),
-    ("no-prediction", controller_code::ADRC_NO_PREDICTION),
-    ("state-predictor", controller_code::STATE_PREDICTOR),
-    ("sub-predictors", controller_code::SUB_PREDICTOR),
-];
+/// Controller names (as in `omniadrc simulate --controller`) and their wire codes: the core's
+/// one table (`ControllerKind`).
+const CONTROLLERS: [(&str, u8); 4] = {
+    let k = ControllerKind::ALL;
+    [
+        (k[0].name(), k[0].wire_code()),
+        (k[1].name(), k[1].wire_code()),
+        (k[2].name(), k[2].wire_code()),
+        (k[3].name(), k[3].wire_code()),
+    ]
+};
 
 /// Discretisation names and their wire codes.
 const DISCRETIZATIONS: [(&str, u8); 2] = [
@@ -404,6 +409,14 @@ fn parse_trajectory(f: &mut Fields<'_>) -> PyResult<TrajectoryKind> {
     })
 }
 
+/// A wire trajectory from its dict (the `trajectory` of a `start_trajectory` message).
+pub(crate) fn trajectory_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<TrajectoryKind> {
+    let mut f = Fields::new(obj, "trajectory")?;
+    let kind = parse_trajectory(&mut f)?;
+    f.finish()?;
+    Ok(kind)
+}
+
 fn parse_config(f: &mut Fields<'_>) -> PyResult<BoardConfig> {
     let delay_samples = f.u16("delay_samples")?;
     let extended_states = f.u8("extended_states")?;
@@ -649,6 +662,98 @@ fn list3<'py>(py: Python<'py>, v: &[f32; 3]) -> PyResult<Bound<'py, PyList>> {
     PyList::new(py, v.iter().map(|&x| f64::from(x)))
 }
 
+/// The dict of a wire trajectory (`decode_host`'s `trajectory`); floats through `num`.
+pub(crate) fn trajectory_to_dict<'py>(
+    py: Python<'py>,
+    kind: &TrajectoryKind,
+    num: fn(f32) -> f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let t = PyDict::new(py);
+    match *kind {
+        TrajectoryKind::PaperExperiment => t.set_item("kind", "paper_experiment")?,
+        TrajectoryKind::PaperSimulation => t.set_item("kind", "paper_simulation")?,
+        TrajectoryKind::Lissajous(l) => {
+            t.set_item("kind", "lissajous")?;
+            for (k, v) in [
+                ("cx", l.cx),
+                ("cy", l.cy),
+                ("ax", l.ax),
+                ("ay", l.ay),
+                ("wx", l.wx),
+                ("wy", l.wy),
+                ("phx", l.phx),
+                ("phy", l.phy),
+            ] {
+                t.set_item(k, num(v))?;
+            }
+            match l.heading {
+                HeadingSpec::Tangent => t.set_item("heading", "tangent")?,
+                HeadingSpec::Fixed(psi) => t.set_item("heading", num(psi))?,
+            }
+        }
+        TrajectoryKind::Constant { x, y, psi } => {
+            t.set_item("kind", "constant")?;
+            t.set_item("x", num(x))?;
+            t.set_item("y", num(y))?;
+            t.set_item("psi", num(psi))?;
+        }
+    }
+    Ok(t)
+}
+
+/// The dict of a `SetConfig` body (`decode_host`'s `config`); floats through `num`.
+pub(crate) fn config_to_dict<'py>(
+    py: Python<'py>,
+    c: &BoardConfig,
+    num: fn(f32) -> f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let cd = PyDict::new(py);
+    cd.set_item("delay_samples", c.delay_samples)?;
+    cd.set_item("extended_states", c.extended_states)?;
+    // Codes outside the tables can be decoded (the board then refuses them); they are
+    // given as their integer code.
+    match name_of(&DISCRETIZATIONS, c.discretization) {
+        Some(n) => cd.set_item("discretization", n)?,
+        None => cd.set_item("discretization", c.discretization)?,
+    }
+    match name_of(&CONTROLLERS, c.controller) {
+        Some(n) => cd.set_item("controller", n)?,
+        None => cd.set_item("controller", c.controller)?,
+    }
+    cd.set_item("predictor_stages", c.predictor_stages)?;
+    for (k, v) in [
+        ("sample_time", c.sample_time),
+        ("damping", c.damping),
+        ("natural_frequency", c.natural_frequency),
+        ("extra_pole", c.extra_pole),
+    ] {
+        cd.set_item(k, num(v))?;
+    }
+    cd.set_item("tracking_gain", PyList::new(py, c.tracking_gain.map(num))?)?;
+    for (k, v) in [
+        ("max_vx", c.max_vx),
+        ("max_vy", c.max_vy),
+        ("max_w", c.max_w),
+        ("max_wheel_speed", c.max_wheel_speed),
+        ("wheel_radius", c.wheel_radius),
+        ("base_radius", c.base_radius),
+        ("wheel_angle", c.wheel_angle),
+        ("speed_kp", c.speed_kp),
+        ("speed_ki", c.speed_ki),
+        ("speed_ff", c.speed_ff),
+    ] {
+        cd.set_item(k, num(v))?;
+    }
+    cd.set_item("telemetry_divider", c.telemetry_divider)?;
+    Ok(cd)
+}
+
+/// `v` as the shortest decimal that reads back as the same f32 (0.005f32 → 0.005), for dicts
+/// a person reads; encoding it again gives the same f32.
+pub(crate) fn tidy(v: f32) -> f64 {
+    format!("{v}").parse().unwrap_or(f64::from(v))
+}
+
 fn host_to_dict<'py>(py: Python<'py>, m: &HostMessage) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     match m {
@@ -699,36 +804,7 @@ fn host_to_dict<'py>(py: Python<'py>, m: &HostMessage) -> PyResult<Bound<'py, Py
             d.set_item("type", "start_trajectory")?;
             d.set_item("cmd_seq", *cmd_seq)?;
             d.set_item("start_time_us", *start_time_us)?;
-            let t = PyDict::new(py);
-            match kind {
-                TrajectoryKind::PaperExperiment => t.set_item("kind", "paper_experiment")?,
-                TrajectoryKind::PaperSimulation => t.set_item("kind", "paper_simulation")?,
-                TrajectoryKind::Lissajous(l) => {
-                    t.set_item("kind", "lissajous")?;
-                    for (k, v) in [
-                        ("cx", l.cx),
-                        ("cy", l.cy),
-                        ("ax", l.ax),
-                        ("ay", l.ay),
-                        ("wx", l.wx),
-                        ("wy", l.wy),
-                        ("phx", l.phx),
-                        ("phy", l.phy),
-                    ] {
-                        t.set_item(k, f64::from(v))?;
-                    }
-                    match l.heading {
-                        HeadingSpec::Tangent => t.set_item("heading", "tangent")?,
-                        HeadingSpec::Fixed(psi) => t.set_item("heading", f64::from(psi))?,
-                    }
-                }
-                TrajectoryKind::Constant { x, y, psi } => {
-                    t.set_item("kind", "constant")?;
-                    t.set_item("x", f64::from(*x))?;
-                    t.set_item("y", f64::from(*y))?;
-                    t.set_item("psi", f64::from(*psi))?;
-                }
-            }
+            let t = trajectory_to_dict(py, kind, f64::from)?;
             d.set_item("trajectory", t)?;
             match initial_estimate {
                 Some(e) => d.set_item("initial_estimate", list3(py, e)?)?,
@@ -738,44 +814,7 @@ fn host_to_dict<'py>(py: Python<'py>, m: &HostMessage) -> PyResult<Bound<'py, Py
         HostMessage::SetConfig { cmd_seq, config: c } => {
             d.set_item("type", "set_config")?;
             d.set_item("cmd_seq", *cmd_seq)?;
-            let cd = PyDict::new(py);
-            cd.set_item("delay_samples", c.delay_samples)?;
-            cd.set_item("extended_states", c.extended_states)?;
-            // Codes outside the tables can be decoded (the board then refuses them); they are
-            // given as their integer code.
-            match name_of(&DISCRETIZATIONS, c.discretization) {
-                Some(n) => cd.set_item("discretization", n)?,
-                None => cd.set_item("discretization", c.discretization)?,
-            }
-            match name_of(&CONTROLLERS, c.controller) {
-                Some(n) => cd.set_item("controller", n)?,
-                None => cd.set_item("controller", c.controller)?,
-            }
-            cd.set_item("predictor_stages", c.predictor_stages)?;
-            for (k, v) in [
-                ("sample_time", c.sample_time),
-                ("damping", c.damping),
-                ("natural_frequency", c.natural_frequency),
-                ("extra_pole", c.extra_pole),
-            ] {
-                cd.set_item(k, f64::from(v))?;
-            }
-            cd.set_item("tracking_gain", list3(py, &c.tracking_gain)?)?;
-            for (k, v) in [
-                ("max_vx", c.max_vx),
-                ("max_vy", c.max_vy),
-                ("max_w", c.max_w),
-                ("max_wheel_speed", c.max_wheel_speed),
-                ("wheel_radius", c.wheel_radius),
-                ("base_radius", c.base_radius),
-                ("wheel_angle", c.wheel_angle),
-                ("speed_kp", c.speed_kp),
-                ("speed_ki", c.speed_ki),
-                ("speed_ff", c.speed_ff),
-            ] {
-                cd.set_item(k, f64::from(v))?;
-            }
-            cd.set_item("telemetry_divider", c.telemetry_divider)?;
+            let cd = config_to_dict(py, c, f64::from)?;
             d.set_item("config", cd)?;
         }
     }

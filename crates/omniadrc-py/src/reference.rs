@@ -56,6 +56,22 @@ impl Reference {
         }
     }
 
+    /// The reference of a scenario (its `[reference]` table, as the simulator and the board
+    /// run it). `ValueError` naming the field for an invalid scenario.
+    #[staticmethod]
+    fn of_scenario(scenario: &Bound<'_, PyAny>) -> PyResult<Self> {
+        checked(crate::sim::scenario(scenario)?.reference.to_reference())
+    }
+
+    /// The reference of a wire trajectory dict (the `trajectory` of a `start_trajectory`
+    /// message, e.g. from a session log): the board's own mapping
+    /// (`omniadrc_core::wire_config`). `ValueError` naming the field if it is not one.
+    #[staticmethod]
+    fn from_trajectory(trajectory: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let kind = crate::protocol::trajectory_from_dict(trajectory)?;
+        checked(CoreReference::from(&kind))
+    }
+
     /// The paper's experiment curve: x* = 0.5 cos(2πt/25), y* = 0.5 sin(4πt/25), ψ* = 0.
     #[staticmethod]
     fn paper_experiment() -> Self {

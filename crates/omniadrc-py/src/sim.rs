@@ -397,3 +397,46 @@ pub fn builtin_scenario_text(name: &str) -> PyResult<&'static str> {
             ))
         })
 }
+
+/// The scenario as the board receives it: `{"config": …, "trajectory": …,
+/// "initial_estimate": [x, y, ψ] | None}`, the `set_config` body, the `start_trajectory`
+/// trajectory and its initial estimate in the protocol's dict form (what `encode_host` takes;
+/// floats as the shortest decimal of their f32). The one mapping from scenario fields to board
+/// fields (`omniadrc_sim::board`, which documents it); `speed_*` and `telemetry_divider` are
+/// the board's own. `ValueError` naming the field for what the board cannot run.
+#[pyfunction]
+#[pyo3(signature = (scenario, *, speed_kp=0.0, speed_ki=0.0, speed_ff=0.1, telemetry_divider=1))]
+pub fn board_setup<'py>(
+    py: Python<'py>,
+    scenario: &Bound<'py, PyAny>,
+    speed_kp: f32,
+    speed_ki: f32,
+    speed_ff: f32,
+    telemetry_divider: u8,
+) -> PyResult<Bound<'py, PyDict>> {
+    use crate::protocol::{config_to_dict, tidy, trajectory_to_dict};
+    let s = self::scenario(scenario)?;
+    let link = omniadrc_sim::BoardLinkSettings {
+        speed_kp,
+        speed_ki,
+        speed_ff,
+        telemetry_divider,
+    };
+    let b = omniadrc_sim::board_setup(&s, &link).map_err(sim_error)?;
+    let d = PyDict::new(py);
+    d.set_item("config", config_to_dict(py, &b.config, tidy)?)?;
+    d.set_item("trajectory", trajectory_to_dict(py, &b.trajectory, tidy)?)?;
+    match b.initial_estimate {
+        Some(e) => d.set_item("initial_estimate", PyList::new(py, e.map(tidy))?)?,
+        None => d.set_item("initial_estimate", py.None())?,
+    }
+    Ok(d)
+}
+
+/// The controller's delay in samples of a (validated) scenario, `round(controller.delay /
+/// run.sample_time)`: the one rounding, used by the simulator and sent to the board as
+/// `delay_samples`. `ValueError` if the delay is not a whole number of samples.
+#[pyfunction]
+pub fn scenario_delay_samples(scenario: &Bound<'_, PyAny>) -> PyResult<usize> {
+    Ok(self::scenario(scenario)?.delay_samples())
+}

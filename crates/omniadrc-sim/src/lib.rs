@@ -16,6 +16,7 @@
 //!
 //! Every random source is seeded from `run.seed`: a run is a pure function of its scenario.
 
+pub mod board;
 pub mod delay;
 pub mod disturbance;
 pub mod error;
@@ -26,6 +27,7 @@ pub mod runner;
 pub mod scenario;
 pub mod sweep;
 
+pub use board::{board_setup, BoardLinkSettings, BoardSetup};
 pub use delay::{DelayModel, JitterDistribution};
 pub use disturbance::{Disturbance, DisturbanceTerm};
 pub use error::SimError;

@@ -17,12 +17,12 @@
 
 use omniadrc_core::angle::Pose;
 use omniadrc_core::controller::{
-    AdrcNoPrediction, ConfigError, ControlOutput, ControllerConfig, PredictiveAdrc,
-    StatePredictorController, SubPredictorController, SubPredictorDesign, TrackingController,
+    ConfigError, ControlOutput, ControllerConfig, SubPredictorDesign, TrackingController,
     HOST_DELAY_CAPACITY,
 };
 use omniadrc_core::kinematics::OmniKinematics;
 use omniadrc_core::metrics::TrackingMetrics;
+use omniadrc_core::wire_config::AnyController;
 use serde::{Deserialize, Serialize};
 
 use crate::delay::{CommandChannel, DelaySampler};
@@ -30,7 +30,7 @@ use crate::disturbance::DisturbanceField;
 use crate::error::SimError;
 use crate::measurement::{wrap_angle, PoseSensor};
 use crate::plant::Plant;
-use crate::scenario::{ControllerKind, Scenario};
+use crate::scenario::Scenario;
 
 /// RMSE, IAE and peak absolute error per axis `[x, y, ψ]` (m, m, rad; IAE in m·s, rad·s).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -283,27 +283,16 @@ pub fn build_controller(scenario: &Scenario) -> Result<BoxedController, SimError
     const N: usize = HOST_DELAY_CAPACITY;
     let config = controller_config(scenario)?;
     let reference = scenario.reference.to_reference();
-    let mut controller: BoxedController = match scenario.controller.kind {
-        ControllerKind::Proposed => {
-            Box::new(PredictiveAdrc::<N>::new(&config, reference).map_err(config_error)?)
-        }
-        ControllerKind::NoPrediction => {
-            Box::new(AdrcNoPrediction::<N>::new(&config, reference).map_err(config_error)?)
-        }
-        ControllerKind::StatePredictor => {
-            Box::new(StatePredictorController::<N>::new(&config, reference).map_err(config_error)?)
-        }
-        ControllerKind::SubPredictors => {
-            let design = SubPredictorDesign {
-                stages: scenario.sub_predictor_stages(),
-                stage_gain: scenario.controller.stage_gain().map(|k| k as f32),
-            };
-            Box::new(
-                SubPredictorController::<N>::with_design(&config, &design, reference)
-                    .map_err(config_error)?,
-            )
-        }
+    // B2's design (used by the sub-predictor controller only).
+    let design = SubPredictorDesign {
+        stages: scenario.sub_predictor_stages(),
+        stage_gain: scenario.controller.stage_gain().map(|k| k as f32),
     };
+    // The core's one controller factory (the board and the bindings use it too).
+    let mut controller: BoxedController = Box::new(
+        AnyController::<N>::build(scenario.controller.kind, &config, &design, reference)
+            .map_err(config_error)?,
+    );
     if let Some(e) = scenario.initial_estimate() {
         controller.reset(&Pose::new(e[0] as f32, e[1] as f32, e[2] as f32));
     }
@@ -717,7 +706,7 @@ mod tests {
     use super::*;
     use crate::delay::{DelayModel, JitterDistribution};
     use crate::disturbance::Disturbance;
-    use crate::scenario::AxisGain;
+    use crate::scenario::{AxisGain, ControllerKind};
 
     fn scenario(name: &str) -> Scenario {
         Scenario::builtin(name).unwrap()

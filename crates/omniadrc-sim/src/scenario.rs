@@ -433,43 +433,34 @@ impl ObserverConfig {
     }
 }
 
-/// Which controller runs (the names of the command line's `--controller`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum ControllerKind {
-    /// The paper's predictive ADRC (Taylor disturbance predictor).
-    #[default]
-    Proposed,
-    /// B0: the same ADRC without prediction.
-    NoPrediction,
-    /// B1: model-based state predictor.
-    StatePredictor,
-    /// B2: sequential sub-predictors (the paper's comparison).
-    SubPredictors,
-}
+/// Which controller runs: the core's one table of controller names (`proposed`,
+/// `no-prediction`, `state-predictor`, `sub-predictors`), read and written by name
+/// ([`controller_kind_name`]).
+pub use omniadrc_core::controller::ControllerKind;
 
-impl ControllerKind {
-    /// All kinds, in the order of the reports.
-    pub const ALL: [ControllerKind; 4] = [
-        Self::Proposed,
-        Self::NoPrediction,
-        Self::StatePredictor,
-        Self::SubPredictors,
+/// serde of a [`ControllerKind`] as its name (`#[serde(with = "controller_kind_name")]`); an
+/// unknown name is serde's "unknown variant" error listing the names.
+pub mod controller_kind_name {
+    use super::ControllerKind;
+    use serde::de::Error;
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    const NAMES: [&str; 4] = [
+        ControllerKind::ALL[0].name(),
+        ControllerKind::ALL[1].name(),
+        ControllerKind::ALL[2].name(),
+        ControllerKind::ALL[3].name(),
     ];
 
-    /// The command-line / file name (`"sub-predictors"`).
-    pub fn name(self) -> &'static str {
-        match self {
-            Self::Proposed => "proposed",
-            Self::NoPrediction => "no-prediction",
-            Self::StatePredictor => "state-predictor",
-            Self::SubPredictors => "sub-predictors",
-        }
+    /// Writes the name.
+    pub fn serialize<S: Serializer>(kind: &ControllerKind, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(kind.name())
     }
 
-    /// The kind called `name`, if any.
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.name() == name)
+    /// Reads a name.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<ControllerKind, D::Error> {
+        let name = String::deserialize(d)?;
+        ControllerKind::from_name(&name).ok_or_else(|| D::Error::unknown_variant(&name, &NAMES))
     }
 }
 
@@ -505,6 +496,7 @@ impl Default for AxisGain {
 #[serde(deny_unknown_fields, default)]
 pub struct ControllerSettings {
     /// `proposed` (default), `no-prediction`, `state-predictor` or `sub-predictors`.
+    #[serde(with = "controller_kind_name")]
     pub kind: ControllerKind,
     /// Tracking gain K = diag(kx, ky, kψ) > 0, 1/s (default 1.5, the core's
     /// `DEFAULT_TRACKING_GAIN`; not given in the paper).

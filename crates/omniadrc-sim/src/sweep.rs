@@ -103,6 +103,7 @@ pub struct DelayTrial {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DelaySearchResult {
     /// The controller searched.
+    #[serde(with = "crate::scenario::controller_kind_name")]
     pub controller: ControllerKind,
     /// The largest delay that tracks (see the module documentation), s; `None` if the
     /// smallest delay tried already fails.

@@ -35,7 +35,8 @@ from omniadrc.scenario import apply_overrides, load_scenario, scenario_names, va
 NAME = "simulate"
 HELP = "simulate one closed loop on a scenario and print its metrics"
 
-CONTROLLERS = ("proposed", "no-prediction", "state-predictor", "sub-predictors")
+#: The controller names: the core's one table (``ControllerKind``), from the native module.
+CONTROLLERS: tuple[str, ...] = tuple(_native.CONTROLLER_KINDS)
 DISTURBANCES = ("none", "constant", "sinusoid", "step", "slope", "random-walk")
 
 

@@ -282,26 +282,15 @@ def log_to_run(log: SessionLog) -> dict[str, Any]:
 
 
 def _reference_from_header(header: Mapping[str, Any]) -> Any:
-    """The core reference of the trajectory the session started (None if unknown)."""
+    """The core reference of the trajectory the session started (None if unknown), mapped by
+    the board's own rule (``_native.Reference.from_trajectory``)."""
     from omniadrc import _native
 
     start = header.get("trajectory") or {}
-    traj = start.get("trajectory") or {}
-    kind = traj.get("kind")
-    if kind == "paper_experiment":
-        return _native.Reference.paper_experiment()
-    if kind == "paper_simulation":
-        return _native.Reference.paper_simulation()
-    if kind == "constant":
-        return _native.Reference.constant([traj["x"], traj["y"], traj["psi"]])
-    if kind == "lissajous":
-        heading = traj["heading"]
-        return _native.Reference.lissajous(
-            traj["ax"], traj["ay"], traj["wx"], traj["wy"],
-            center_x=traj["cx"], center_y=traj["cy"], phase_x=traj["phx"], phase_y=traj["phy"],
-            heading=heading,
-        )
-    return None
+    traj = start.get("trajectory")
+    if not traj:
+        return None
+    return _native.Reference.from_trajectory(traj)
 
 
 def percentile_summary(values_s: list[float] | np.ndarray) -> dict[str, float | int | None]:

@@ -76,7 +76,7 @@ from omniadrc.link.faults import FaultInjector, FaultSpec
 from omniadrc.link.linkmodel import hold_pose_interval, telemetry_divider_for
 from omniadrc.link.logfile import LogWriter, percentile_summary
 from omniadrc.link.serial_link import LinkEvent, Received, SerialLink
-from omniadrc.link.sources import RealtimeSource, Sample, SimSource, board_delay_samples
+from omniadrc.link.sources import RealtimeSource, Sample, SimSource
 
 FLAGS = _native.STATE_FLAGS
 #: ``step_cost`` of a safety report when the board knows no valid pose to measure from.
@@ -88,8 +88,6 @@ BLACKOUT_TICK_US = 1000
 #: Pre-roll with a live source: the link is answering when one of the last this many poses
 #: got its telemetry (a board configured earlier answers every ``telemetry_divider``-th).
 PREROLL_WINDOW = 8
-#: Value sent for an absent velocity limit (the wire needs a finite positive number).
-UNLIMITED = 1.0e9
 
 
 @dataclass
@@ -120,114 +118,26 @@ class StreamOptions:
 
 
 # -- scenario → wire ---------------------------------------------------------------------------
+#
+# The mapping itself is the simulator's (``omniadrc_sim::board``, through
+# ``_native.board_setup``): the same delay rounding, sub-predictor stages and reference as a
+# simulation of the scenario, and one error naming every setting the board cannot run.
 
 
-def host_only_settings(scenario: dict[str, Any]) -> list[str]:
-    """The settings of a normalised scenario that the board cannot run (the protocol does not
-    carry them; the board runs the paper's law), as ``field = value`` texts; empty if none."""
-    found = []
-    c = scenario["controller"]
-    if c["kind"] == "proposed" and scenario.get("predictor", {}).get("mode", "taylor") != "taylor":
-        found.append(f"predictor.mode = {scenario['predictor']['mode']} (use --predictor taylor)")
-    if scenario.get("start", {}).get("reference", "curve") != "curve":
-        found.append("start.reference = blend (use --start curve)")
-    if c.get("error_prediction", "exponential") != "exponential":
-        found.append(f"controller.error_prediction = {c['error_prediction']}")
-    return found
+def board_setup(scenario: dict[str, Any], options: StreamOptions | None = None) -> dict[str, Any]:
+    """``{"config", "trajectory", "initial_estimate"}`` of a scenario for the board: the
+    ``set_config`` body and the ``start_trajectory`` fields (``_native.board_setup``).
+    ``ValueError`` naming the field for what the board cannot run."""
+    o = options or StreamOptions()
+    return _native.board_setup(
+        scenario, speed_kp=o.speed_kp, speed_ki=o.speed_ki, speed_ff=o.speed_ff,
+        telemetry_divider=o.telemetry_divider or 1,
+    )
 
 
 def board_config(scenario: dict[str, Any], options: StreamOptions) -> dict[str, Any]:
-    """The ``set_config`` body for a normalised scenario (see ``BoardConfig`` in the core).
-    ``ValueError`` naming them for host-only settings (:func:`host_only_settings`)."""
-    host_only = host_only_settings(scenario)
-    if host_only:
-        raise ValueError(
-            "the board runs the paper's predictor and reference; host-only settings: "
-            + "; ".join(host_only)
-        )
-    o = scenario["observer"]
-    c = scenario["controller"]
-    lim = scenario["limits"]
-    robot = scenario["robot"]
-    ts = float(scenario["run"]["sample_time"])
-    k = c["tracking_gain"]
-    gains = [float(k)] * 3 if isinstance(k, int | float) else [float(v) for v in k]
-    stages = 0
-    if c["kind"] == "sub-predictors":
-        if not c.get("stages"):
-            raise ValueError("controller.stages must be set for the board's sub-predictors")
-        stages = int(c["stages"])
-    delay_samples = board_delay_samples(scenario)
-
-    def limit(v: Any) -> float:
-        return UNLIMITED if v is None else float(v)
-
-    return {
-        "delay_samples": delay_samples,
-        "extended_states": int(o["order"]),
-        "discretization": o["discretization"],
-        "controller": c["kind"],
-        "predictor_stages": stages,
-        "sample_time": ts,
-        "damping": float(o["damping"]),
-        "natural_frequency": float(o["natural_frequency"]),
-        "extra_pole": float(o["extra_pole"]),
-        "tracking_gain": gains,
-        "max_vx": limit(lim.get("max_vx")),
-        "max_vy": limit(lim.get("max_vy")),
-        "max_w": limit(lim.get("max_w")),
-        "max_wheel_speed": 0.0 if lim.get("max_wheel_speed") is None
-        else float(lim["max_wheel_speed"]),
-        "wheel_radius": float(robot["wheel_radius"]),
-        "base_radius": float(robot["base_radius"]),
-        "wheel_angle": float(robot["delta"]),
-        "speed_kp": options.speed_kp,
-        "speed_ki": options.speed_ki,
-        "speed_ff": options.speed_ff,
-        "telemetry_divider": options.telemetry_divider or 1,
-    }
-
-
-def trajectory(scenario: dict[str, Any]) -> dict[str, Any]:
-    """The wire trajectory of the scenario's ``reference`` (ellipse, circle and figure-eight
-    are Lissajous curves on the wire)."""
-    r = scenario["reference"]
-    kind = r["kind"]
-    if kind == "paper-experiment":
-        return {"kind": "paper_experiment"}
-    if kind == "paper-simulation":
-        return {"kind": "paper_simulation"}
-    if kind == "constant":
-        x, y, psi = r["pose"]
-        return {"kind": "constant", "x": x, "y": y, "psi": psi}
-    center = r.get("center") or [0.0, 0.0]
-    heading: Any = "tangent" if r.get("heading") == "tangent" else float(r.get("heading_angle", 0))
-    if kind == "lissajous":
-        ax, ay = r["amplitudes"]
-        wx, wy = r["angular_frequencies"]
-        phx, phy = r.get("phases") or [0.0, 0.0]
-    elif kind in ("ellipse", "circle"):
-        ax, ay = r["semi_axes"] if kind == "ellipse" else (r["radius"], r["radius"])
-        wx = wy = r["angular_frequency"]
-        phx = phy = r.get("phase", 0.0)
-    elif kind == "figure-eight":
-        ax, ay = r["amplitudes"]
-        wx, wy = r["angular_frequency"], 2.0 * r["angular_frequency"]
-        phx = phy = 0.0
-    else:
-        raise ValueError(f"reference kind {kind!r} cannot be sent to the board")
-    return {
-        "kind": "lissajous", "cx": center[0], "cy": center[1], "ax": ax, "ay": ay,
-        "wx": wx, "wy": wy, "phx": phx, "phy": phy, "heading": heading,
-    }
-
-
-def initial_estimate(scenario: dict[str, Any]) -> list[float] | None:
-    """ξ̂(0) of the scenario (the estimator's, else the plant's initial pose), or None."""
-    est = scenario.get("estimator", {}).get("initial_estimate")
-    if est is None:
-        est = scenario.get("plant", {}).get("initial_pose")
-    return None if est is None else [float(v) for v in est]
+    """The ``set_config`` body for a scenario (see :func:`board_setup`)."""
+    return dict(board_setup(scenario, options)["config"])
 
 
 # -- bookkeeping -----------------------------------------------------------------------------
@@ -863,7 +773,8 @@ class Session:
 
     def setup(self) -> None:
         """Configure, arm, start."""
-        config = board_config(self.scenario, self.options)
+        wire = board_setup(self.scenario, self.options)
+        config = wire["config"]
         self.config_msg = {"config": config}
         self.command("set_config", self.config_msg, pump=self._preroll_pose)
         self.event(
@@ -878,8 +789,8 @@ class Session:
         self.event("armed")
         start = {
             "start_time_us": 0,
-            "trajectory": trajectory(self.scenario),
-            "initial_estimate": initial_estimate(self.scenario),
+            "trajectory": wire["trajectory"],
+            "initial_estimate": wire["initial_estimate"],
         }
         self.start_msg = start
         # No pose may reach the board between start and the first trajectory pose in
@@ -1224,9 +1135,8 @@ class Session:
 
 
 def _reference_of(scenario: dict[str, Any]) -> Any:
-    from omniadrc.link.logfile import _reference_from_header
-
-    return _reference_from_header({"trajectory": {"trajectory": trajectory(scenario)}})
+    """The core reference the board runs for ``scenario`` (the simulator's mapping)."""
+    return _native.Reference.of_scenario(scenario)
 
 
 def realtime_metrics(

@@ -439,14 +439,12 @@ class ReplaySource(RealtimeSource):
 
 
 def board_delay_samples(scenario: dict[str, Any]) -> int:
-    """The board's imposed delay in samples, ``round(controller.delay / run.sample_time)``
-    (what ``set_config`` sends as ``delay_samples``); ValueError if it is not a whole number."""
-    ts = float(scenario["run"]["sample_time"])
-    delay = float(scenario["controller"]["delay"])
-    samples = round(delay / ts)
-    if abs(samples * ts - delay) > 1e-9 * max(1.0, delay):
-        raise ValueError(f"controller.delay {delay} s is not a whole number of samples of {ts} s")
-    return samples
+    """The board's imposed delay in samples (what ``set_config`` sends as ``delay_samples``):
+    the simulator's rounding of ``controller.delay / run.sample_time``
+    (``_native.scenario_delay_samples``); ValueError if it is not a whole number of samples."""
+    from omniadrc import _native
+
+    return int(_native.scenario_delay_samples(scenario))
 
 
 def extra_plant_delay(scenario: dict[str, Any]) -> str | None:

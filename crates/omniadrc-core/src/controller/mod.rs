@@ -81,6 +81,63 @@ use crate::reference::{Reference, ReferenceError, ReferenceSample, ReferenceStar
 use core::fmt;
 use nalgebra::Vector3;
 
+/// Which of the four controllers: the one table of their names (command line, scenario files,
+/// Python) and wire codes (`protocol::controller_code`), used by the simulator, the bindings
+/// and the board alike.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum ControllerKind {
+    /// The paper's predictive ADRC ([`PredictiveAdrc`]), `proposed`.
+    #[default]
+    Proposed,
+    /// B0, the same ADRC without prediction ([`AdrcNoPrediction`]), `no-prediction`.
+    NoPrediction,
+    /// B1, the model-based state predictor ([`StatePredictorController`]), `state-predictor`.
+    StatePredictor,
+    /// B2, sequential sub-predictors ([`SubPredictorController`]), `sub-predictors`.
+    SubPredictors,
+}
+
+impl ControllerKind {
+    /// All kinds, in the order of the reports.
+    pub const ALL: [ControllerKind; 4] = [
+        Self::Proposed,
+        Self::NoPrediction,
+        Self::StatePredictor,
+        Self::SubPredictors,
+    ];
+
+    /// The name on the command line, in scenario files and in Python (`"sub-predictors"`).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Proposed => "proposed",
+            Self::NoPrediction => "no-prediction",
+            Self::StatePredictor => "state-predictor",
+            Self::SubPredictors => "sub-predictors",
+        }
+    }
+
+    /// The kind of a [`name`](Self::name), `None` for any other text.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.name() == name)
+    }
+
+    /// The wire code (`protocol::controller_code`).
+    pub const fn wire_code(self) -> u8 {
+        use crate::protocol::controller_code;
+        match self {
+            Self::Proposed => controller_code::PREDICTIVE_ADRC,
+            Self::NoPrediction => controller_code::ADRC_NO_PREDICTION,
+            Self::StatePredictor => controller_code::STATE_PREDICTOR,
+            Self::SubPredictors => controller_code::SUB_PREDICTOR,
+        }
+    }
+
+    /// The kind of a wire code, `None` for an unknown code.
+    pub fn from_wire_code(code: u8) -> Option<Self> {
+        Self::ALL.into_iter().find(|k| k.wire_code() == code)
+    }
+}
+
 /// Delay-line capacity for host runs: 2048 samples, 10.24 s at 200 Hz.
 pub const HOST_DELAY_CAPACITY: usize = 2048;
 
