@@ -138,6 +138,17 @@ pub const RULE_LEAD_US: u64 = 2_000;
 /// runs: stalls of over a second were seen with two busy loops beside the tests), yet an
 /// emulated board whose lockstep host was killed still disarms.
 pub const HOST_SILENCE_BACKSTOP_US: u64 = 10_000_000;
+/// How much the pose latency (board clock at arrival − the pose's `host_time_us`) may grow
+/// beyond the session's own latency, µs. Poses that queue up in a Bluetooth or ESP32 buffer
+/// arrive late but in order; past this bound a pose is not taken as a measurement (counted in
+/// `stale_poses`), so the board acts as on a lost link: zero command 50 ms after the last
+/// timely pose, disarm at 150 ms. Not applied in a virtual-time session (its timestamps are
+/// not real time).
+pub const MAX_LATENCY_GROWTH_US: u64 = 50_000;
+/// Clock drift between host and board that the latency bound tolerates, parts per million of
+/// the time since the session's best latency (crystals are within ±50 ppm; 200 leaves room):
+/// the reference latency creeps up by this much, so hours of drift never look like a backlog.
+pub const LATENCY_DRIFT_PPM: u64 = 200;
 /// Lost pose frames replaced by prediction steps before a step, at most.
 pub const MAX_CATCH_UP_STEPS: u32 = 32;
 /// Heartbeat LED half period (µs of the board clock).
@@ -183,6 +194,10 @@ pub struct Supervisor {
     sessions: u32,
     /// The last safety event since reset.
     last_safety: Option<SafetyEvent>,
+    /// The session's best pose latency: (board µs − host µs at that pose, board µs then).
+    best_latency: Option<(i128, u64)>,
+    /// Board time (µs) of step 0 of the running trajectory (the controller's time bound).
+    step0_board_us: Option<u64>,
     /// The safety clock's newest reading, µs.
     clock_us: u64,
     /// [`SafetyClock::HostTime`]: (the clock as the host last set it, board time of the frame
@@ -244,6 +259,8 @@ impl Supervisor {
             boot_nonce: 0,
             sessions: 0,
             last_safety: None,
+            best_latency: None,
+            step0_board_us: None,
             clock_us: 0,
             anchor: None,
             last_pose_host_us: None,
@@ -390,6 +407,7 @@ impl Supervisor {
             self.controller = None;
             self.last_valid_us = None;
             self.last_pose_us = None;
+            self.best_latency = None;
             if B::SAFETY_CLOCK == SafetyClock::HostTime {
                 self.anchor = None;
                 self.last_pose_host_us = None;
@@ -593,6 +611,8 @@ impl Supervisor {
         let zero = self.zero_rule();
         if zero {
             board.motors().set_duties([0.0; 3]);
+            self.wheels.reset();
+            self.last_step_board_us = None;
             if !self.zeroed {
                 self.report_due = true;
             }
@@ -621,8 +641,47 @@ impl Supervisor {
         send(board, &BoardMessage::Telemetry(t));
     }
 
+    /// True when `pose` arrives more than [`MAX_LATENCY_GROWTH_US`] later than the session's
+    /// best latency allows (see there); updates the best latency.
+    fn arrives_late<B: BoardIo>(&mut self, board: &B, pose: &PoseSample) -> bool {
+        if self.virtual_time && B::SAFETY_CLOCK == SafetyClock::HostTime {
+            return false;
+        }
+        let now = board.micros();
+        let offset = i128::from(now) - i128::from(pose.host_time_us);
+        let reference = self.best_latency.map(|(best, at)| {
+            best + i128::from(now.saturating_sub(at)) * i128::from(LATENCY_DRIFT_PPM) / 1_000_000
+        });
+        match reference {
+            Some(r) if offset > r + i128::from(MAX_LATENCY_GROWTH_US) => true,
+            Some(r) if offset >= r => false,
+            _ => {
+                self.best_latency = Some((offset, now));
+                false
+            }
+        }
+    }
+
+    /// Whether step `step` would run the controller ahead of the board's own clock: at most
+    /// one step per sample time of board time since step 0, plus one (a host source faster
+    /// than 1/T_s, or a backlog drained in a burst, does not speed the reference up). Not
+    /// applied in a virtual-time session.
+    fn ahead_of_board_clock<B: BoardIo>(&self, board: &B, step: u32, sample_time: f64) -> bool {
+        if self.virtual_time && B::SAFETY_CLOCK == SafetyClock::HostTime {
+            return false;
+        }
+        self.step0_board_us.is_some_and(|at| {
+            let elapsed = board.micros().saturating_sub(at) as f64 * 1e-6;
+            f64::from(step) > libm::floor(elapsed / sample_time) + 1.0
+        })
+    }
+
     fn on_pose<B: BoardIo>(&mut self, board: &mut B, pose: &PoseSample) {
-        let checked = self.gate.check(pose);
+        let mut checked = self.gate.check(pose);
+        if checked.is_ok() && self.arrives_late(board, pose) {
+            // Late: not a measurement, no time from it (counted as stale).
+            checked = Err(crate::protocol::PoseRejection::Older);
+        }
         self.clock_us = self.read_clock(board);
         let used = match checked {
             Ok(used) => used,
@@ -680,15 +739,28 @@ impl Supervisor {
                     start_us: pose.host_time_us,
                     next: 0,
                 };
+                self.step0_board_us = Some(board.micros());
             }
         }
 
         let measured = (used == PoseUse::Measured).then(|| Pose::new(pose.x, pose.y, pose.psi));
-        let report = match (self.run, self.controller.as_mut(), self.settings) {
-            (Run::Running { start_us, next }, Some(controller), Some(settings)) => {
+        // The host's time ran ahead of the board's: the pose counted for the link rules, but
+        // runs no step (answered as idle).
+        let ahead = match (self.run, self.settings) {
+            (Run::Running { start_us, next }, Some(settings)) => {
                 let sample_time = f64::from(settings.controller.sample_time);
                 let step =
                     grid_step(pose.host_time_us.saturating_sub(start_us), sample_time).max(next);
+                self.ahead_of_board_clock(board, step, sample_time)
+            }
+            _ => false,
+        };
+        let report = match (self.run, self.controller.as_mut(), self.settings) {
+            (Run::Running { start_us, next }, Some(controller), Some(settings)) if !ahead => {
+                let sample_time = f64::from(settings.controller.sample_time);
+                let step =
+                    grid_step(pose.host_time_us.saturating_sub(start_us), sample_time).max(next);
+
                 let at = |k: u32| (f64::from(k) * sample_time) as f32;
                 // Lost frames: their steps on the observer's prediction alone.
                 for k in step - (step - next).min(MAX_CATCH_UP_STEPS)..step {
@@ -707,7 +779,15 @@ impl Supervisor {
                     .controller
                     .kinematics
                     .wheel_speeds(&crate::angle::BodyVelocity::from(applied));
-                self.drive_wheels(board, targets, settings.controller.sample_time);
+                if zero {
+                    // A zero command is zero duty: no speed loop (a stalled wheel's wound-up
+                    // integral must not keep pushing), and its integrals start afresh.
+                    self.wheels.reset();
+                    self.last_step_board_us = None;
+                    board.motors().set_duties([0.0; 3]);
+                } else {
+                    self.drive_wheels(board, targets, settings.controller.sample_time);
+                }
                 let cost = B::step_cost(board.ticks().saturating_sub(ticks_before));
                 self.last_step_cost = cost;
                 self.run = Run::Running {

@@ -967,3 +967,98 @@ proptest! {
         check_invariants(&mut Rig::<true>::new(), &actions)?;
     }
 }
+
+/// Poses stamped every 5 ms by the host but delivered every `arrival_us` of board time (a
+/// link that drains slower than the source: the backlog grows).
+fn backed_up_link(arrival_us: u64, poses: u32) -> (Vec<Telemetry>, Vec<Telemetry>) {
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let mut answers = Vec::new();
+    let mut safety = Vec::new();
+    for _ in 0..poses {
+        rig.host_us += TS_US;
+        rig.board.now_us += arrival_us;
+        rig.seq += 1;
+        let out = rig.send(&HostMessage::Pose(PoseSample {
+            seq: rig.seq,
+            host_time_us: rig.host_us,
+            x: 0.5,
+            y: 0.0,
+            psi: 0.0,
+            valid: true,
+        }));
+        for t in telemetry(&out) {
+            if t.state_flags & state_flags::SAFETY_REPORT != 0 {
+                safety.push(t);
+            } else {
+                answers.push(t);
+            }
+        }
+    }
+    (answers, safety)
+}
+
+#[test]
+fn rule_a_backed_up_link_is_a_lost_link_once_latency_grew_50ms() {
+    // 200 Hz stamps drained at 180 Hz: the latency grows 0.56 ms per pose, past 50 ms after
+    // about 90 poses (0.5 s); then the poses are stale, and the board zeroes and disarms.
+    let (answers, safety) = backed_up_link(1_000_000 / 180, 3_600);
+    let kinds: Vec<_> = safety
+        .iter()
+        .map(|t| t.state_flags & (ARMED | ZERO))
+        .collect();
+    assert_eq!(
+        kinds,
+        vec![ARMED | ZERO, ZERO],
+        "one zero report, then one disarm report"
+    );
+    let last_running = answers
+        .iter()
+        .filter(|t| t.state_flags & RUNNING != 0)
+        .count();
+    assert!(
+        (85..=100).contains(&last_running),
+        "{last_running} steps before the bound"
+    );
+    assert_eq!(
+        answers.len(),
+        last_running,
+        "late poses are not answered: a lost link"
+    );
+}
+
+#[test]
+fn rule_a_link_at_its_own_pace_with_drift_is_not_a_backlog() {
+    // The board's clock 150 ppm fast against the host's, for 100 s: 15 ms of drift, and at
+    // the same pace no backlog at all.
+    let (answers, safety) = backed_up_link(5_000 + 5_000 * 150 / 1_000_000, 2_000);
+    assert!(safety.is_empty(), "{safety:?}");
+    assert!(answers
+        .iter()
+        .all(|t| t.state_flags & (ARMED | RUNNING) == ARMED | RUNNING));
+}
+
+#[test]
+fn rule_the_controller_never_runs_ahead_of_the_board_clock() {
+    // A source faster than 1/T_s: poses stamped and delivered every 2.5 ms. The host's stamps
+    // round to every other step, and a pose whose step has run takes the next one: without the
+    // bound the controller's time would run ahead of the board's twice as fast.
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let start_board = rig.board.now_us;
+    let start_step = telemetry(&rig.pose(TS_US, true))[0].step;
+    let mut last = start_step;
+    for _ in 0..400 {
+        let t = telemetry(&rig.pose(TS_US / 2, true));
+        last = last.max(t[0].step);
+        let elapsed_steps = (rig.board.now_us - start_board) / TS_US;
+        assert!(
+            u64::from(last - start_step) <= elapsed_steps + 2,
+            "{last} at {elapsed_steps}"
+        );
+    }
+    assert!(
+        last - start_step >= 195,
+        "the controller keeps the board's pace: {last}"
+    );
+}
