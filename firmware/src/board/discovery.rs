@@ -231,8 +231,7 @@ impl Board for Discovery {
     }
 
     fn start_watchdog(&mut self) {
-        // LSI / 8 (PR = 1) with reload 1000: 250 ms at 32 kHz (170–470 ms over the LSI range).
-        stm32::iwdg_start(1, 1_000);
+        stm32::iwdg_start(super::WATCHDOG_PRESCALER, super::WATCHDOG_RELOAD);
     }
 
     fn console(&mut self, _text: &str) {}

@@ -122,7 +122,7 @@ impl Board for Emulator {
 
     fn start_watchdog(&mut self) {
         // Not modelled by QEMU 7.2; written anyway so both builds run the same sequence.
-        stm32::iwdg_start(1, 1_000);
+        stm32::iwdg_start(super::WATCHDOG_PRESCALER, super::WATCHDOG_RELOAD);
     }
 
     fn console(&mut self, text: &str) {

@@ -50,6 +50,15 @@ pub use omniadrc_core::supervisor::{
 };
 pub use stm32::SYSTICK_HZ;
 
+/// Independent watchdog prescaler code: LSI / 8 (RM0090 §21.4.2).
+pub const WATCHDOG_PRESCALER: u32 = 1;
+/// Independent watchdog reload: 250 periods of LSI / 8, 62.5 ms at the nominal 32 kHz, 43 to
+/// 118 ms over the LSI's 17–47 kHz. It must fire before the 150 ms disarm rule would: a main
+/// loop that hangs (it feeds the watchdog only after the safety rules ran, at least once per
+/// millisecond) resets the chip, motors off, before the link rules could have acted. 43 ms
+/// leaves a wide margin over the longest pass (a 1,024-byte burst and one control step).
+pub const WATCHDOG_RELOAD: u32 = 250;
+
 /// USART and pins of the link on the real board (build-time setting `OMNIADRC_LINK_PINS`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LinkPins {
