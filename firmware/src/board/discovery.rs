@@ -181,6 +181,16 @@ impl Board for Discovery {
 
     fn init() -> Self {
         super::claim_board();
+        // Motors off before anything else (the clock set-up below may wait for the crystal):
+        // GPIOE clocked, the drivers' enable and the PWM pins driven low. Until here the
+        // external pull-downs hold them (see the wiring notes in firmware/README.md).
+        rcc::AHB1ENR.set_bits(1 << 4);
+        cortex_m::asm::dsb();
+        for pin in [ENABLE_PIN, 9, 11, 13] {
+            write_pin(gpio::E, pin, false);
+            configure_pin(gpio::E, pin, PinMode::Output, false);
+        }
+        stm32::stack_guard_init();
         // RCC_CSR.IWDGRSTF (bit 29), then RMVF (bit 24) clears the reset flags (RM0090 §7.3.21).
         let watchdog_reset = rcc::CSR.read() & (1 << 29) != 0;
         rcc::CSR.set_bits(1 << 24);

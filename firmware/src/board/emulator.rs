@@ -101,6 +101,7 @@ impl Board for Emulator {
 
     fn init() -> Self {
         super::claim_board();
+        stm32::stack_guard_init();
         stm32::systick_init();
         // QEMU ignores the baud rate; the value is the real one for an 84 MHz APB2.
         stm32::link_init(
@@ -139,7 +140,10 @@ impl Board for Emulator {
             static _stack_end: u32;
         }
         let top = core::ptr::addr_of!(_stack_start) as usize;
-        let mut at = core::ptr::addr_of!(_stack_end) as usize;
+        // Above the MPU's no-access stack guard (reading it would fault).
+        let guard = stm32::STACK_GUARD_BYTES;
+        let mut at =
+            ((core::ptr::addr_of!(_stack_end) as usize + guard - 1) & !(guard - 1)) + guard;
         // The paint is scrubbed from the top down; the first unpainted word from the bottom
         // is the deepest point reached.
         while at < top {

@@ -314,4 +314,12 @@ pub mod scs {
     }
     /// Application interrupt and reset control (AIRCR): VECTKEY 0x05FA, SYSRESETREQ bit 2.
     pub const AIRCR: Reg = Reg(0xE000_ED0C);
+    /// MPU control (MPU_CTRL): ENABLE 0, HFNMIENA 1, PRIVDEFENA 2 (ARMv7-M ARM §B3.5).
+    pub const MPU_CTRL: Reg = Reg(0xE000_ED94);
+    /// MPU region number (MPU_RNR).
+    pub const MPU_RNR: Reg = Reg(0xE000_ED98);
+    /// MPU region base address (MPU_RBAR): ADDR [31:5], VALID 4, REGION [3:0].
+    pub const MPU_RBAR: Reg = Reg(0xE000_ED9C);
+    /// MPU region attributes and size (MPU_RASR): XN 28, AP [26:24], SIZE [5:1], ENABLE 0.
+    pub const MPU_RASR: Reg = Reg(0xE000_EDA0);
 }

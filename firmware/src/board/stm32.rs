@@ -238,6 +238,32 @@ pub fn iwdg_start(prescaler: u32, reload: u32) {
     iwdg::KR.write(iwdg::KEY_REFRESH);
 }
 
+/// Size of the stack guard region, bytes (the MPU's smallest region).
+pub const STACK_GUARD_BYTES: usize = 32;
+
+/// Makes the 32 bytes just above the static data (the bottom of the stack, which grows down
+/// towards them) a no-access MPU region, with the default memory map for everything else. A
+/// stack that overflows then faults at the guard instead of silently overwriting the static
+/// state (the supervisor, the delay line); the fault handler stops the motors, or, when even
+/// stacking the exception faults, the core locks up and the independent watchdog resets the
+/// chip (pins floating, held off by the wiring's pull-downs). Returns the guard's address.
+pub fn stack_guard_init() -> usize {
+    extern "C" {
+        static __euninit: u32;
+    }
+    let end = core::ptr::addr_of!(__euninit) as usize;
+    let base = (end + STACK_GUARD_BYTES - 1) & !(STACK_GUARD_BYTES - 1);
+    // SIZE = log2(32) - 1 = 4; AP = 000 (no access); XN.
+    scs::MPU_RNR.write(0);
+    scs::MPU_RBAR.write(base as u32);
+    scs::MPU_RASR.write((1 << 28) | (4 << 1) | 1);
+    // PRIVDEFENA: the default map elsewhere; ENABLE.
+    scs::MPU_CTRL.write((1 << 2) | 1);
+    cortex_m::asm::dsb();
+    cortex_m::asm::isb();
+    base
+}
+
 /// Reloads the independent watchdog counter.
 #[inline]
 pub fn iwdg_refresh() {
