@@ -87,6 +87,16 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8) -> (u32, u32) {
             valid: true,
         })
     };
+    // A session on the host's (virtual) time: the poses below are stamped 5 ms apart and fed
+    // as fast as the chip takes them.
+    feed(
+        app,
+        board,
+        &HostMessage::Hello {
+            host_nonce: u64::from(p) + 1,
+            virtual_time: true,
+        },
+    );
     feed(
         app,
         board,

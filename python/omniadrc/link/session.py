@@ -1039,14 +1039,27 @@ class Session:
         # Stop at once (the board must not run on without poses), then collect the last
         # answers while hold poses keep the link alive (no control step runs any more).
         self._stop_if_running()
-        end = self.clock() + 0.1
+        # 0.1 s at least; in lockstep, until every pose the board owes an answer has it (a
+        # reordered frame flushed just now may be answered last), within the lockstep timeout.
+        start = self.clock()
+        owed_up_to = self.seq
+        end = start + 0.1
+        last = start + (self.options.lockstep_reply_timeout if self.lockstep else 0.1)
         next_pose = self.clock()
-        while self.clock() < end:
+        while self.clock() < end or (self.clock() < last and self._replies_owed(owed_up_to)):
             if self.clock() >= next_pose:
                 self._keep_alive_pose()
                 next_pose += self.hold_interval
-            self.poll(max(0.0, min(end, next_pose) - self.clock()))
+            self.poll(max(0.0, min(max(end, self.clock() + 0.01), next_pose) - self.clock()))
         self.run_counters = dict(self.last_telemetry["counters"]) if self.last_telemetry else None
+
+    def _replies_owed(self, up_to: int) -> bool:
+        """A pose up to ``up_to`` that the board's gate accepts (as the shadow gate says) is
+        still unanswered."""
+        return any(
+            "telemetry" not in r for seq, r in self.replies.items()
+            if seq <= up_to and r["verdict"] in ("measured", "occluded")
+        )
 
     def _stop_if_running(self) -> None:
         """``stop``, acknowledged, when the board's last telemetry says it runs."""

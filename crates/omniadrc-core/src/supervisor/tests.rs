@@ -968,16 +968,17 @@ proptest! {
     }
 }
 
-/// Poses stamped every 5 ms by the host but delivered every `arrival_us` of board time (a
-/// link that drains slower than the source: the backlog grows).
-fn backed_up_link(arrival_us: u64, poses: u32) -> (Vec<Telemetry>, Vec<Telemetry>) {
+/// Poses stamped every 5 ms by the host but delivered every 5 ms × `num / den` of board time
+/// (`num > den`: a link that drains slower than the source, the backlog grows; or a board clock
+/// that runs fast).
+fn backed_up_link(num: u64, den: u64, poses: u64) -> (Vec<Telemetry>, Vec<Telemetry>) {
     let mut rig = Rig::<false>::new();
     rig.arm_and_run();
     let mut answers = Vec::new();
     let mut safety = Vec::new();
-    for _ in 0..poses {
+    for k in 0..poses {
         rig.host_us += TS_US;
-        rig.board.now_us += arrival_us;
+        rig.board.now_us += (k + 1) * TS_US * num / den - k * TS_US * num / den;
         rig.seq += 1;
         let out = rig.send(&HostMessage::Pose(PoseSample {
             seq: rig.seq,
@@ -1002,7 +1003,7 @@ fn backed_up_link(arrival_us: u64, poses: u32) -> (Vec<Telemetry>, Vec<Telemetry
 fn rule_a_backed_up_link_is_a_lost_link_once_latency_grew_50ms() {
     // 200 Hz stamps drained at 180 Hz: the latency grows 0.56 ms per pose, past 50 ms after
     // about 90 poses (0.5 s); then the poses are stale, and the board zeroes and disarms.
-    let (answers, safety) = backed_up_link(1_000_000 / 180, 3_600);
+    let (answers, safety) = backed_up_link(200, 180, 3_600);
     let kinds: Vec<_> = safety
         .iter()
         .map(|t| t.state_flags & (ARMED | ZERO))
@@ -1029,9 +1030,9 @@ fn rule_a_backed_up_link_is_a_lost_link_once_latency_grew_50ms() {
 
 #[test]
 fn rule_a_link_at_its_own_pace_with_drift_is_not_a_backlog() {
-    // The board's clock 150 ppm fast against the host's, for 100 s: 15 ms of drift, and at
-    // the same pace no backlog at all.
-    let (answers, safety) = backed_up_link(5_000 + 5_000 * 150 / 1_000_000, 2_000);
+    // The board's clock 150 ppm fast against the host's, for 400 s: 60 ms of drift, more than
+    // the 50 ms bound but within the 200 ppm it allows for drift; at the same pace, no backlog.
+    let (answers, safety) = backed_up_link(1_000_150, 1_000_000, 80_000);
     assert!(safety.is_empty(), "{safety:?}");
     assert!(answers
         .iter()
