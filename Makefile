@@ -3,7 +3,8 @@
 #   make demo      set everything up in .venv and run the main job on the built-in default
 #   make test      set up and run every test and check (Rust, Python, firmware on the emulated chip)
 #   make firmware  build the board and emulator firmware images (ELF + BIN), print flash/RAM use
-#   make bench     benchmarks that print figures (simulator speed, firmware cost, fuzzing)
+#   make bench     benchmarks that print figures (simulator speed, tune time and floor ratio,
+#                  firmware cost, fuzzing)
 #   make fuzz-long the protocol fuzz campaign at 10^8 cases (opt-in, long)
 #   make test-under-load  the emulator tests 5 times beside two busy loops (opt-in)
 #   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~30 min)
