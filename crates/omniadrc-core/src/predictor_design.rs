@@ -67,20 +67,29 @@
 //!
 //! # The rule
 //!
-//! For each axis, every candidate `q ∈ 1..=p` and `ω_f ∈ {none} ∪ {0.25 · 2^(k/2)}` rad/s
-//! (k = 0 … 14, 0.25 … 32 rad/s) is scored by the predicted position variance
-//! `J = noise + sinusoid + random walk` above; the admissible candidates are those whose
-//! small-gain ratio stays below `margin` for a mismatch `δ = ±max(m τ, T_s)` (m =
-//! [`PredictorDesignInputs::mismatch`]; one sample at least, for the link's jitter). The
-//! admissible candidate with the least `J` wins; if none is admissible, the one with the least
-//! small-gain ratio (the most robust). Frequencies are on a logarithmic grid of
-//! [`GRID_POINTS`] points from 0.01 rad/s to the Nyquist frequency `π/T_s`.
+//! The condition above is sufficient only (it ignores phase) and rejects designs that are
+//! stable, so admissibility is decided by the exact test on the same linear loop: `L(s)` has
+//! one pole, at `s = 0`, and the loop is stable when the phase of `1 + L(jω)` rises by exactly
+//! π/2 from ω → 0 (where `L ≈ k'/(jω)`) to the Nyquist frequency ([`is_stable`]).
 //!
-//! Why not fewer knobs: the truncation alone cannot keep the derivative terms that predict a
-//! slow disturbance while removing their noise; the filter alone cannot remove the large
-//! low-frequency phase error of a high-order term at long τ. The two together, scored on the
-//! same model, never do worse than `q = 1` (which is a candidate), so adding observer states
-//! cannot make the predicted error worse.
+//! For each axis, the candidates are `q ∈ 1..=p` with either a low-pass on the derivative
+//! terms `ω_f ∈ {none} ∪ {0.25 · 2^(k/2)}` rad/s (k = 0 … 14, 0.25 … 32 rad/s) or an outer
+//! low-pass `ω_0` on the same grid (its low-frequency lag `2/ω_0` predicted away, see
+//! [`PredictorSettings`]). Each is scored by the predicted position variance
+//! `J = noise + sinusoid + random walk` above, and checked for stability with the mismatch
+//! path scaled by the gain margin [`PredictorDesignInputs::margin`] at the plant delays
+//! `τ ± T_s` (one sample: the link's jitter), `τ (1 ± m/2)` and `τ (1 ± m)`
+//! (m = [`PredictorDesignInputs::mismatch`]), in that order. The candidate that stays stable
+//! for the most of these cases (counted up to the first failure) wins, ties broken by the
+//! least `J`. Frequencies are on a logarithmic grid of [`GRID_POINTS`] points from 0.01 rad/s
+//! to `π/T_s`, refined between points so that no delay's phase moves more than 0.3 rad a step.
+//!
+//! Why these knobs: the truncation alone cannot keep the derivative terms that predict a slow
+//! disturbance while removing their noise; the derivative filter alone cannot keep the loop
+//! stable under a large mismatch, which needs the whole disturbance path slow against
+//! `1/(mτ)`: that is the outer filter, whose lag the longer horizon compensates. `q = 1`
+//! without filter (the plain ESO estimate) is always a candidate. The price of robustness to a
+//! large mismatch is matched accuracy: with `mismatch = 0` the rule keeps more of the series.
 
 use crate::observer::{ObserverDesign, ObserverError, MAX_EXTENDED_STATES};
 use crate::predictor::PredictorSettings;
