@@ -61,14 +61,14 @@
 //! (`ω ≈ k'`) and grows above it at low frequency. The condition is sufficient, not necessary;
 //! saturation, jitter and the heading's rotation are outside it. Since `|1 − e^(−jωδ)| ≤ 2`,
 //! a design with `|H − k'E| < |1 + …|/2` everywhere tolerates any constant mismatch. The
-//! factor `|1 − e^(−jωδ)| ≈ ωδ` is small only below `1/δ`, which is why a one-sample error
-//! (δ = T_s) already breaks the paper's p = 5 design at τ = 0.2 s: its `|H|` reaches several
-//! hundred near `p_d`.
+//! factor `|1 − e^(−jωδ)| ≈ ωδ` is small only below `1/δ`, while the paper's series has a gain
+//! of about `(τ p_d)^i / i!` near the fast poles `p_d`: this is why a one-sample error (δ = T_s)
+//! already breaks its p = 5 design at τ = 0.2–0.5 s.
 //!
 //! # The rule
 //!
-//! The condition above is sufficient only (it ignores phase) and rejects designs that are
-//! stable, so admissibility is decided by the exact test on the same linear loop: `L(s)` has
+//! The condition above is sufficient only (it ignores phase), so admissibility is decided by
+//! the exact test on the same linear loop instead: `L(s)` has
 //! one pole, at `s = 0`, and the loop is stable when the phase of `1 + L(jω)` rises by exactly
 //! π/2 from ω → 0 (where `L ≈ k'/(jω)`) to the Nyquist frequency ([`is_stable`]).
 //!
