@@ -6,6 +6,7 @@
 #   make bench     benchmarks that print figures (simulator speed, tune time and floor ratio,
 #                  firmware cost, fuzzing)
 #   make fuzz-long the protocol fuzz campaign at 10^8 cases (opt-in, long)
+#   make wheel     the wheel (dist/) with the firmware images; wheel-install-check: fresh venv
 #   make test-under-load  the emulator tests 5 times beside two busy loops (opt-in)
 #   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~30 min)
 #
@@ -23,7 +24,7 @@ OUT        ?= out
 CARGO      ?= cargo
 
 .PHONY: all demo test firmware bench develop venv lint rust-test py-test firmware-test \
-        firmware-emulator firmware-link-check core-thumb fuzz-long clean help system-deps \
+        firmware-emulator firmware-link-check core-thumb fuzz-long wheel wheel-install-check clean help system-deps \
         test-under-load mutants
 
 all: test
@@ -87,7 +88,12 @@ firmware-link-check: develop
 test-under-load: develop firmware-emulator
 	bash scripts/test-under-load.sh 5
 
-test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check
+# Mutation testing (opt-in): cargo-mutants on the core's protocol and controllers, mutmut on
+# the session's safety paths and the scenario overrides; survivors in out/mutants/survivors.md.
+mutants: develop firmware-emulator
+	bash scripts/mutants.sh all
+
+test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check wheel
 	@echo "make test: all checks passed"
 
 bench: develop
@@ -101,6 +107,15 @@ bench: develop
 FUZZ_SEED ?= 20261215
 fuzz-long:
 	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 100000000 --seed $(FUZZ_SEED)
+
+# The wheel with the firmware images as package data (emulator ELF, Discovery ELF and BIN),
+# into dist/, checked to hold every image byte for byte. wheel-install-check installs it into
+# a fresh venv outside the checkout and runs firmware-path, emulate, stream and demo --quick.
+wheel: $(STAMP) firmware
+	bash scripts/wheel.sh build --out dist
+
+wheel-install-check: wheel
+	bash scripts/wheel.sh install-check "$$(ls dist/omniadrc-*.whl | head -n1)"
 
 clean:
 	rm -rf $(OUT) target firmware/target

@@ -9,7 +9,10 @@ QEMU's first ``-serial``) is a TCP server on ``127.0.0.1:PORT`` that pyserial op
 ...     link = SerialLink(emu.url)
 
 The image is built by ``make firmware`` (or ``bash scripts/firmware.sh build --board
-emulator``); its path is found by :func:`default_image` unless given.
+emulator``); its path is found by :func:`default_image` unless given. A wheel built by
+``make wheel`` carries the emulator image and the Discovery images (ELF and BIN) as package
+data (``omniadrc/images/``); :func:`firmware_image` finds any of them, and
+``omniadrc firmware-path`` prints where the image to flash is.
 
 **No QEMU outlives its starter.** QEMU runs in its own session (a Ctrl-C at the terminal
 reaches only the host program, which then stops QEMU itself) and with the parent-death signal
@@ -24,6 +27,7 @@ follows the *thread* that started QEMU: start it from a thread that lives as lon
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 import shutil
 import signal
@@ -37,6 +41,7 @@ from pathlib import Path
 from types import FrameType, TracebackType
 
 from omniadrc.link.errors import EmulatorError
+from omniadrc.link.linkmodel import LinkBridge, LinkModel
 
 #: Environment variable that overrides the image path.
 IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
@@ -44,6 +49,15 @@ IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
 #: Where ``scripts/firmware.sh build --board emulator`` leaves the image, relative to the
 #: repository root.
 IMAGE_CANDIDATES: tuple[str, ...] = ("firmware/out/emulator/omniadrc.elf",)
+
+#: The boards whose images a wheel carries, and the images of each (``make wheel``).
+PACKAGED_IMAGES: dict[str, tuple[str, ...]] = {
+    "emulator": ("omniadrc.elf",),
+    "discovery": ("omniadrc.elf", "omniadrc.bin", "link_echo.elf", "link_echo.bin"),
+}
+
+#: The package-data folder of the images in an installed wheel: ``<board>/<name>``.
+PACKAGED_IMAGE_DIR = Path(__file__).resolve().parents[1] / "images"
 
 #: ``-icount`` argument giving one virtual nanosecond per instruction (so the firmware's
 #: SysTick counts instructions; see ``firmware/README.md``, "The emulator").
@@ -66,7 +80,8 @@ def repository_root() -> Path | None:
 
 
 def default_image() -> Path:
-    """Path of the emulator image: ``$OMNIADRC_EMULATOR_IMAGE``, else the build output.
+    """Path of the emulator image: ``$OMNIADRC_EMULATOR_IMAGE``, else the image packaged in
+    the wheel, else the build output of the source checkout.
 
     Raises :class:`EmulatorError` (saying how to build it) when there is none.
     """
@@ -76,14 +91,36 @@ def default_image() -> Path:
         if not path.is_file():
             raise EmulatorError(f"{IMAGE_ENV}={env}: no such file; {BUILD_HINT}")
         return path
+    return firmware_image("emulator", "elf")
+
+
+def firmware_image(board: str = "discovery", fmt: str = "elf", name: str = "omniadrc") -> Path:
+    """Path of a firmware image: ``<board>/<name>.<fmt>`` (``board`` ``discovery`` or
+    ``emulator``, ``fmt`` ``elf`` or ``bin``), from the wheel's package data, else from the
+    build output of the source checkout (``firmware/out/``).
+
+    Raises ``ValueError`` for an unknown board, format or name, and :class:`EmulatorError`
+    (saying how to build it) when the image is in neither place.
+    """
+    if board not in PACKAGED_IMAGES:
+        raise ValueError(f"board must be one of {', '.join(PACKAGED_IMAGES)}, got {board!r}")
+    if fmt not in ("elf", "bin"):
+        raise ValueError(f"format must be elf or bin, got {fmt!r}")
+    if name not in ("omniadrc", "link_echo"):
+        raise ValueError(f"image must be omniadrc or link_echo, got {name!r}")
+    file = f"{name}.{fmt}"
+    packaged = PACKAGED_IMAGE_DIR / board / file
+    if packaged.is_file():
+        return packaged
     root = repository_root()
     if root is not None:
-        for candidate in IMAGE_CANDIDATES:
-            path = root / candidate
-            if path.is_file():
-                return path
+        path = root / "firmware" / "out" / board / file
+        if path.is_file():
+            return path
     where = f" under {root}" if root is not None else ""
-    raise EmulatorError(f"the firmware emulator image was not found{where}; {BUILD_HINT}")
+    what = "emulator image" if board == "emulator" else f"{board} image {file}"
+    hint = BUILD_HINT if board == "emulator" else "build it with `make firmware`"
+    raise EmulatorError(f"the firmware {what} was not found{where}; {hint}")
 
 
 def find_qemu() -> str:
@@ -97,20 +134,21 @@ def find_qemu() -> str:
     return path
 
 
-def die_with_parent() -> list[str]:
+@functools.cache
+def die_with_parent() -> tuple[str, ...]:
     """The command prefix that makes the program it executes receive ``SIGTERM`` when its
     parent ends (``setpriv --pdeathsig TERM --``, util-linux); empty when ``setpriv`` is
     missing or too old, in which case only the signal handlers protect against orphans."""
     path = shutil.which("setpriv")
     if path is None:
-        return []
+        return ()
     try:
         text = subprocess.run(
             [path, "--help"], capture_output=True, text=True, timeout=5, check=False
         ).stdout
     except (OSError, subprocess.SubprocessError):
-        return []
-    return [path, "--pdeathsig", "TERM", "--"] if "--pdeathsig" in text else []
+        return ()
+    return (path, "--pdeathsig", "TERM", "--") if "--pdeathsig" in text else ()
 
 
 class Terminated(KeyboardInterrupt):
@@ -192,6 +230,11 @@ class Emulator:
         file when ``None`` (its path is :attr:`console_log`).
     start_timeout:
         Seconds to wait for the TCP port to accept.
+    link_model:
+        How slow the link is (:class:`omniadrc.link.linkmodel.LinkModel`): ``None`` or
+        ``ideal`` connects the host to QEMU's port directly; ``uart`` and ``bluetooth`` put a
+        :class:`~omniadrc.link.linkmodel.LinkBridge` on ``port`` in front of QEMU, which then
+        listens on a free port of its own (:attr:`qemu_port`).
     """
 
     def __init__(
@@ -201,6 +244,7 @@ class Emulator:
         icount: str | None = None,
         console_log: str | Path | None = None,
         start_timeout: float = 10.0,
+        link_model: LinkModel | None = None,
     ) -> None:
         self.qemu = find_qemu()
         self.image = Path(image) if image is not None else default_image()
@@ -219,16 +263,35 @@ class Emulator:
             console_log = name
         self.console_log = Path(console_log)
         self.process: subprocess.Popen[bytes] | None = None
+        self.link_model = link_model if link_model is not None and link_model.bridged else None
+        self.bridge: LinkBridge | None = None
+        #: QEMU's own serial port (the same as :attr:`port` without a bridge).
+        self.qemu_port = port
 
     @property
     def url(self) -> str:
-        """The pyserial URL of the link UART (``socket://127.0.0.1:PORT``)."""
+        """The pyserial URL of the link (``socket://127.0.0.1:PORT``; the bridge's with a link
+        model, else QEMU's UART)."""
         return f"socket://127.0.0.1:{self.port}"
 
     @property
     def command(self) -> list[str]:
         """The QEMU command line (with the port in use)."""
-        return qemu_command(self.image, self.port, self.icount, self.qemu)
+        return qemu_command(self.image, self.qemu_port, self.icount, self.qemu)
+
+    def bridge_summary(self) -> str:
+        """What the bridge carried, for the console (empty without a bridge)."""
+        if self.bridge is None:
+            return ""
+        st = self.bridge.stats
+        return (
+            f" (link bridge: {st.connections} connection(s), {st.tx_frames} frames from the "
+            f"board, {st.tx_dropped} dropped by its transmit ring)"
+        )
+
+    def describe_link(self) -> str:
+        """The link model in one line."""
+        return (self.link_model or LinkModel("ideal")).describe()
 
     @property
     def pid(self) -> int | None:
@@ -239,10 +302,12 @@ class Emulator:
         """Starts QEMU and waits until the link port accepts connections."""
         if self.process is not None:
             raise RuntimeError("emulator already started")
-        attempts = 3 if self.requested_port == 0 else 1
+        bridged = self.link_model is not None
+        attempts = 3 if self.requested_port == 0 or bridged else 1
         last_error = ""
         for _ in range(attempts):
-            self.port = self.requested_port or free_port()
+            self.qemu_port = free_port() if bridged else self.requested_port or free_port()
+            self.port = self.qemu_port
             with open(self.console_log, "wb") as log:
                 self.process = subprocess.Popen(
                     [*die_with_parent(), *self.command],
@@ -253,6 +318,17 @@ class Emulator:
                 )
             ok, last_error = self._wait_ready()
             if ok:
+                if self.link_model is not None:
+                    try:
+                        self.bridge = LinkBridge(
+                            self.link_model, self.qemu_port, self.requested_port
+                        ).start()
+                    except OSError as exc:
+                        self.stop()
+                        raise EmulatorError(
+                            f"the link bridge cannot listen on port {self.requested_port}: {exc}"
+                        ) from None
+                    self.port = self.bridge.port
                 return self
             self.stop()
         raise EmulatorError(f"QEMU did not start: {last_error}")
@@ -265,11 +341,11 @@ class Emulator:
             if code is not None:
                 return False, f"exit status {code}: {self.console_text().strip()[-500:]}"
             try:
-                with socket.create_connection(("127.0.0.1", self.port), timeout=0.2):
+                with socket.create_connection(("127.0.0.1", self.qemu_port), timeout=0.2):
                     return True, ""
             except OSError:
                 time.sleep(0.05)
-        return False, f"port {self.port} did not accept within {self.start_timeout} s"
+        return False, f"port {self.qemu_port} did not accept within {self.start_timeout} s"
 
     def running(self) -> bool:
         """True while QEMU runs."""
@@ -283,7 +359,10 @@ class Emulator:
             return ""
 
     def stop(self) -> None:
-        """Stops QEMU (SIGTERM, then SIGKILL after 2 s); idempotent."""
+        """Stops the bridge and QEMU (SIGTERM, then SIGKILL after 2 s); idempotent."""
+        if self.bridge is not None:
+            self.bridge.stop()
+            self.bridge = None
         proc = self.process
         self.process = None
         if proc is None:
@@ -327,16 +406,17 @@ def run_until_interrupted(emulator: Emulator) -> int:
             f"{emulator.pid})",
             flush=True,
         )
+        print(f"link: {emulator.describe_link()}", flush=True)
         print(f"firmware console: {emulator.console_log}", flush=True)
         print("press Ctrl-C to stop", flush=True)
         try:
             while emulator.running():
                 time.sleep(0.2)
         except Terminated:
-            print("stopping the emulator", flush=True)
+            print(f"stopping the emulator{emulator.bridge_summary()}", flush=True)
             raise
         except KeyboardInterrupt:
-            print("stopping the emulator", flush=True)
+            print(f"stopping the emulator{emulator.bridge_summary()}", flush=True)
             return 0
         text = emulator.console_text().strip()
         raise EmulatorError(f"QEMU exited on its own; console: {text[-500:] or '(empty)'}")
