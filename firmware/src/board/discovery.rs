@@ -181,6 +181,16 @@ impl Board for Discovery {
 
     fn init() -> Self {
         super::claim_board();
+        // Motors off before anything else (the clock set-up below may wait for the crystal):
+        // GPIOE clocked, the drivers' enable and the PWM pins driven low. Until here the
+        // external pull-downs hold them (see the wiring notes in firmware/README.md).
+        rcc::AHB1ENR.set_bits(1 << 4);
+        cortex_m::asm::dsb();
+        for pin in [ENABLE_PIN, 9, 11, 13] {
+            write_pin(gpio::E, pin, false);
+            configure_pin(gpio::E, pin, PinMode::Output, false);
+        }
+        stm32::stack_guard_init();
         // RCC_CSR.IWDGRSTF (bit 29), then RMVF (bit 24) clears the reset flags (RM0090 §7.3.21).
         let watchdog_reset = rcc::CSR.read() & (1 << 29) != 0;
         rcc::CSR.set_bits(1 << 24);
@@ -231,8 +241,7 @@ impl Board for Discovery {
     }
 
     fn start_watchdog(&mut self) {
-        // LSI / 8 (PR = 1) with reload 1000: 250 ms at 32 kHz (170–470 ms over the LSI range).
-        stm32::iwdg_start(1, 1_000);
+        stm32::iwdg_start(super::WATCHDOG_PRESCALER, super::WATCHDOG_RELOAD);
     }
 
     fn console(&mut self, _text: &str) {}
