@@ -16,11 +16,12 @@ each direction (the figures and why: ``docs/link.md``):
   counts, :attr:`BridgeStats.tx_dropped`) the frames the real board would drop.
 * **Bluetooth** (model ``bluetooth``): a one-way latency of :attr:`LinkModel.latency_ms` plus a
   jitter redrawn every :attr:`LinkModel.jitter_slot_ms` (exponential, mean
-  :attr:`LinkModel.jitter_ms`), and stalls (nothing crosses the air, either way) of
-  :attr:`LinkModel.stall_ms` at exponentially distributed intervals of mean
-  :attr:`LinkModel.stall_interval_s`: the ESP32 leaving sniff mode. Bytes never overtake each
-  other. Both are pure functions of :attr:`LinkModel.seed` and of the time since the bridge
-  started, so a seed gives the same link every time.
+  :attr:`LinkModel.jitter_ms`), and a stall (nothing crosses the air, either way) of
+  :attr:`LinkModel.stall_ms` when the link leaves sniff mode: at the first byte after
+  :attr:`LinkModel.sniff_idle_s` of silence. Optional stalls in the middle of traffic
+  (:attr:`LinkModel.stall_interval_s`). Bytes never overtake each other. Everything random is
+  drawn from generators seeded by :attr:`LinkModel.seed`, so a seed and a traffic pattern give
+  the same link every time.
 
 ``ideal`` is no bridge at all: the host talks to QEMU's port directly (no baud rate, no
 latency), as fast as the emulator answers.
