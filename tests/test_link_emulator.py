@@ -217,7 +217,9 @@ def test_stream_cli_json_log_plot_and_replay(tmp_path):
     sim = json.loads(_cli("simulate", "--duration", "3", "--tau", "0.1", "--json").stdout)
     for key in ("rmse", "iae", "peak", "rmse_steady", "diverged", "horizon_s"):
         assert key in out and key in sim
-    assert set(out["link"]) >= {"sent", "corrupted", "rejected", "duplicates_refused"}
+    assert set(out["link"]) >= {"sent", "corrupted", "rejected", "duplicates_refused",
+                                "tx_dropped", "acks_lost"}
+    assert out["link"]["tx_dropped"] == out["link"]["acks_lost"] == 0
     assert out["safety"] == {"blackouts": [], "board_disarmed_at_s": None}
     assert out["timing"]["inter_arrival_ms"]["p99"] is not None
     assert png.stat().st_size > 10_000

@@ -223,5 +223,8 @@ def test_link_options_are_checked_before_anything_starts():
     assert "--link-model applies to --port emulator only" in r.stderr
     r = run_cli(["stream", "--port", "emulator", "--telemetry-divider", "0", "--no-status"])
     assert r.returncode == 2 and "--telemetry-divider must be in 1..=255, got 0" in r.stderr
+    r = run_cli(["stream", "--port", "socket://127.0.0.1:9", "--source", "sim",
+                 "--telemetry-divider", "3", "--no-status"])
+    assert r.returncode == 2 and "a lockstep session needs the board's answer" in r.stderr
     r = run_cli(["emulate", "--baud", "0"])
     assert r.returncode == 2 and "--baud must be > 0, got 0" in r.stderr

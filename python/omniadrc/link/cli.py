@@ -239,6 +239,12 @@ def run_stream(args: argparse.Namespace) -> int:
         )
     if args.telemetry_divider is not None and not 1 <= args.telemetry_divider <= 255:
         raise ValueError(f"--telemetry-divider must be in 1..=255, got {args.telemetry_divider}")
+    lockstep = args.source == "sim" or (args.source == "replay" and args.replay_speed == 0)
+    if lockstep and (args.telemetry_divider or 1) != 1:
+        raise ValueError(
+            f"--telemetry-divider {args.telemetry_divider}: a lockstep session needs the "
+            "board's answer to every pose (the divider is 1 there)"
+        )
     faults = parse_faults(args.faults)
     scenario = scenario_from_args(args)
     if args.source == "sim":

@@ -325,6 +325,11 @@ class Session:
             duration = float(scenario["run"]["duration"])
         self.duration = duration
         self.steps = max(1, round(duration / self.ts))
+        if self.lockstep and (self.options.telemetry_divider or 1) != 1:
+            raise ValueError(
+                f"--telemetry-divider {self.options.telemetry_divider}: a lockstep session "
+                "needs the board's answer to every pose (the divider is 1 there)"
+            )
         if self.options.telemetry_divider is None:
             divider = 1 if self.lockstep else telemetry_divider_for(link.baudrate, self.ts)
             self.options = replace(self.options, telemetry_divider=divider)
