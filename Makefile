@@ -5,6 +5,7 @@
 #   make firmware  build the board and emulator firmware images (ELF + BIN), print flash/RAM use
 #   make bench     benchmarks that print figures (simulator speed, firmware cost, fuzzing)
 #   make fuzz-long the protocol fuzz campaign at 10^8 cases (opt-in, long)
+#   make wheel     the wheel (dist/) with the firmware images; wheel-install-check: fresh venv
 #   make test-under-load  the emulator tests 5 times beside two busy loops (opt-in)
 #   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~30 min)
 #
@@ -22,7 +23,7 @@ OUT        ?= out
 CARGO      ?= cargo
 
 .PHONY: all demo test firmware bench develop venv lint rust-test py-test firmware-test \
-        firmware-emulator firmware-link-check core-thumb fuzz-long clean help system-deps \
+        firmware-emulator firmware-link-check core-thumb fuzz-long wheel wheel-install-check clean help system-deps \
         test-under-load mutants
 
 all: test
@@ -33,7 +34,7 @@ help:
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet "maturin>=1.9.4,<2" numpy matplotlib pyserial tqdm pytest scipy hypothesis ruff motioncapture
+	$(PIP) install --quiet "maturin>=1.9.4,<2" numpy matplotlib pyserial tqdm pytest scipy hypothesis ruff motioncapture "dask[distributed]"
 	@touch $(STAMP)
 
 venv: $(STAMP)
@@ -86,12 +87,18 @@ firmware-link-check: develop
 test-under-load: develop firmware-emulator
 	bash scripts/test-under-load.sh 5
 
-test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check
+# Mutation testing (opt-in): cargo-mutants on the core's protocol and controllers, mutmut on
+# the session's safety paths and the scenario overrides; survivors in out/mutants/survivors.md.
+mutants: develop firmware-emulator
+	bash scripts/mutants.sh all
+
+test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check wheel
 	@echo "make test: all checks passed"
 
 bench: develop
 	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 3000000
 	$(PY) benchmarks/bench.py
+	$(PY) benchmarks/tune_bench.py
 	bash scripts/firmware.sh bench
 
 # Opt-in (not part of `make test`): the long protocol fuzz campaign, 10^8 cases (about
@@ -99,6 +106,15 @@ bench: develop
 FUZZ_SEED ?= 20261215
 fuzz-long:
 	$(CARGO) run --release --quiet -p omniadrc-fuzz --bin fuzz_protocol -- --cases 100000000 --seed $(FUZZ_SEED)
+
+# The wheel with the firmware images as package data (emulator ELF, Discovery ELF and BIN),
+# into dist/, checked to hold every image byte for byte. wheel-install-check installs it into
+# a fresh venv outside the checkout and runs firmware-path, emulate, stream and demo --quick.
+wheel: $(STAMP) firmware
+	bash scripts/wheel.sh build --out dist
+
+wheel-install-check: wheel
+	bash scripts/wheel.sh install-check "$$(ls dist/omniadrc-*.whl | head -n1)"
 
 clean:
 	rm -rf $(OUT) target firmware/target

@@ -6,6 +6,7 @@ Skipped, with the reason, only when QEMU or the emulator image is missing."""
 
 from __future__ import annotations
 
+import math
 import shutil
 import time
 
@@ -69,10 +70,19 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
         link = SerialLink(emu.url).open()
         try:
             before = board_flags(link, seq=59_999)
+            # Before the session the board counts a CRC error and a rejected (NaN) pose.
+            frame = bytearray(n.encode_host({"type": "heartbeat", "seq": 1}))
+            frame[3] ^= 0x10
+            link.write(bytes(frame))
+            link.write(n.encode_host({"type": "pose", "seq": 3, "host_time_us": 1,
+                                      "x": math.nan, "y": 0.0, "psi": 0.0, "valid": True}))
+            board_flags(link, seq=59_998)
             session = MarkingSession(
                 link, SimSource(sc), sc, StreamOptions(status=False), parse_faults(""), None
             )
+            wall = time.monotonic()
             result = session.run()
+            wall = time.monotonic() - wall
             after = board_flags(link)
         finally:
             link.close()
@@ -98,3 +108,43 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
     assert len(session.marked) >= 300 // MARK_EVERY and answered == session.marked
     assert result.link["corrupted_used"] == session.marked
     assert result.link["missing_replies"] == 0
+    # The link figures are the session's own: the board's counters since boot hold the errors
+    # sent before it, the session's deltas do not.
+    counters = session.last_telemetry["counters"]
+    assert counters["crc_errors"] >= 1 and counters["rejected_poses"] >= 1
+    assert result.link["rejected"] == 0 and result.link["rejected_poses"] == 0
+    # Round-trip times: one per answered pose, each shorter than the whole session.
+    rtt = result.timing["rtt_ms"]
+    assert rtt["n"] >= len(answered) and 0 < rtt["p50"] <= rtt["max"] < 1e3 * wall
+
+
+@pytest.mark.skipif(REASON is not None, reason=REASON or "")
+def test_the_poses_the_host_expects_answered_or_refused_are_what_the_board_did():
+    """NaN, out-of-range, duplicated and reordered poses for 1.5 s: the board's own counters
+    (refused as stale, rejected by its gate) and its telemetry (one answer per accepted pose)
+    match, one for one, what the session expected from each frame it sent."""
+    sc = validate_scenario(apply_overrides(load_scenario("paper-experiment"), tau=0.1,
+                                           duration=1.5))
+    with Emulator() as emu:
+        link = SerialLink(emu.url).open()
+        try:
+            session = Session(
+                link, SimSource(sc), sc, StreamOptions(status=False),
+                parse_faults("nan=0.03,range=0.03,dup=0.06,reorder=0.06,seed=4"), None,
+            )
+            result = session.run()
+        finally:
+            link.close()
+    link_ = result.link
+    assert link_["bad_poses_sent"] > 5 and link_["duplicates_sent"] > 5 and link_["reordered"] > 5
+    # the board's counters (telemetry) against the session's expectations
+    # (a bad pose reordered behind a newer one is refused as stale instead)
+    assert link_["rejected_poses"] == link_["expected_rejected_poses"] > 5
+    assert link_["duplicates_refused"] == link_["expected_duplicates_refused"] > 0
+    assert link_["duplicates_refused"] >= link_["duplicates_sent"]
+    # every pose the host expected an answer to got exactly its telemetry, no other did
+    answered = {s for s, r in session.replies.items() if "telemetry" in r}
+    expected = {s for s, r in session.replies.items() if r["verdict"] in ("measured", "occluded")}
+    assert answered == expected and link_["missing_replies"] == 0
+    assert result.counts["expected_replies"] == len(expected)
+    assert link_["corrupted_used"] == [] and not result.metrics["diverged"]

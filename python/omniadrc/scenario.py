@@ -1,6 +1,6 @@
 """Scenario files: loading (``tomllib``), command-line overrides, validation by the simulator.
 
-A scenario is a dict with the structure of a TOML file in ``omniadrc/scenarios/`` (tables
+A scenario is a dict with the structure of a TOML file of the repository's ``scenarios/`` (tables
 ``robot``, ``reference``, ``observer``, ``controller``, ``limits``, ``plant``, ``estimator``,
 ``disturbance``, ``measurement``, ``run``; every field optional, defaults documented in
 ``crates/omniadrc-sim/src/scenario.rs`` and in the shipped files). Python only reads the file
@@ -14,7 +14,6 @@ import copy
 import os
 import tomllib
 from collections.abc import Mapping
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +24,7 @@ __all__ = [
     "load_scenario",
     "apply_overrides",
     "validate_scenario",
+    "with_mismatch",
     "OVERRIDE_FIELDS",
 ]
 
@@ -39,20 +39,20 @@ OVERRIDE_FIELDS = {
     "noise": "measurement.position_noise",
     "duration": "run.duration",
     "seed": "run.seed",
+    "predictor": "predictor.mode (auto, taylor, fixed)",
+    "predictor_terms": "predictor.terms (sets predictor.mode = fixed)",
+    "predictor_filter": "predictor.filter, rad/s (sets predictor.mode = fixed)",
+    "predictor_outer_filter": "predictor.outer_filter, rad/s (sets predictor.mode = fixed)",
+    "start": "start.reference (curve, blend)",
+    "error_prediction": "controller.error_prediction (exponential, in-flight)",
+    "mismatch": "plant delay = tau (1 + m): plant.delay's nominal (or constant value)",
 }
 
 
-def _scenario_dir() -> Any:
-    return resources.files("omniadrc").joinpath("scenarios")
-
-
 def scenario_names() -> list[str]:
-    """Names of the scenario files shipped with the package (without ``.toml``), sorted."""
-    return sorted(
-        entry.name[: -len(".toml")]
-        for entry in _scenario_dir().iterdir()
-        if entry.name.endswith(".toml")
-    )
+    """Names of the shipped scenarios, sorted: the files of the repository's ``scenarios/``
+    folder, compiled into the native module (``_native.builtin_scenario_text``)."""
+    return sorted(_native.builtin_scenario_names())
 
 
 def load_scenario(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -69,13 +69,12 @@ def load_scenario(name_or_path: str | os.PathLike[str]) -> dict[str, Any]:
         data = path.read_bytes()
         origin = text_name
     else:
-        entry = _scenario_dir().joinpath(f"{text_name}.toml")
-        if not entry.is_file():
+        if text_name not in scenario_names():
             names = ", ".join(scenario_names())
             raise ValueError(
                 f"unknown scenario {text_name!r}: not a file, and not one of {names}"
             )
-        data = entry.read_bytes()
+        data = _native.builtin_scenario_text(text_name).encode("utf-8")
         origin = f"{text_name}.toml"
     try:
         return tomllib.loads(data.decode("utf-8"))
@@ -102,6 +101,13 @@ def apply_overrides(
     noise: float | None = None,
     duration: float | None = None,
     seed: int | None = None,
+    predictor: str | None = None,
+    predictor_terms: int | None = None,
+    predictor_filter: float | None = None,
+    predictor_outer_filter: float | None = None,
+    start: str | None = None,
+    mismatch: float | None = None,
+    error_prediction: str | None = None,
 ) -> dict[str, Any]:
     """A copy of ``scenario`` with the given values set (None leaves a value as it is).
 
@@ -109,7 +115,10 @@ def apply_overrides(
     controller's (the simulator's rule: a constant plant delay becomes τ, a jitter model's
     nominal follows). ``disturbance`` replaces the scenario's disturbance with the simulator's
     preset of that name (``none``, ``constant``, ``sinusoid``, ``step``, ``slope``,
-    ``random-walk``).
+    ``random-walk``). ``predictor_terms`` / ``predictor_filter`` / ``predictor_outer_filter``
+    switch the predictor to ``fixed`` (other fixed values from the file, else p terms and no
+    filter). ``mismatch`` m makes the plant's delay ``τ (1 + m)`` while the controller keeps
+    τ: a jitter model's nominal, otherwise a constant.
     """
     s = copy.deepcopy(dict(scenario))
     if controller is not None:
@@ -128,8 +137,42 @@ def apply_overrides(
         _table(s, "run")["duration"] = duration
     if seed is not None:
         _table(s, "run")["seed"] = seed
+    if predictor is not None:
+        _table(s, "predictor")["mode"] = predictor
+    for key, value in (
+        ("terms", predictor_terms), ("filter", predictor_filter),
+        ("outer_filter", predictor_outer_filter),
+    ):
+        if value is not None:
+            table = _table(s, "predictor")
+            table["mode"] = "fixed"
+            table[key] = value
+    if start is not None:
+        _table(s, "start")["reference"] = start
+    if error_prediction is not None:
+        _table(s, "controller")["error_prediction"] = error_prediction
     if tau is not None:
         s = _native.scenario_with_delay(s, tau)
+    if mismatch is not None:
+        s = with_mismatch(s, mismatch)
+    return s
+
+
+def with_mismatch(scenario: Mapping[str, Any], mismatch: float) -> dict[str, Any]:
+    """A copy of ``scenario`` whose plant delay is ``τ (1 + mismatch)`` (τ = the controller's
+    delay), the controller unchanged: a jitter model keeps its spread around the new nominal,
+    any other model becomes a constant. ``mismatch`` must be > −1."""
+    if not (isinstance(mismatch, int | float) and mismatch > -1.0):
+        raise ValueError(f"mismatch must be a number > -1, got {mismatch!r}")
+    s = copy.deepcopy(dict(scenario))
+    tau = float(_table(s, "controller").get("delay", 0.0))
+    plant = _table(s, "plant")
+    model = plant.get("delay")
+    value = tau * (1.0 + float(mismatch))
+    if isinstance(model, dict) and model.get("kind") == "jitter":
+        plant["delay"] = {**model, "nominal": value}
+    else:
+        plant["delay"] = {"kind": "constant", "value": value}
     return s
 
 

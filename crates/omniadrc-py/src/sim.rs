@@ -63,7 +63,8 @@ fn axis_dict<'py>(py: Python<'py>, v: &[f64; 3]) -> PyResult<Bound<'py, PyDict>>
 
 /// The metrics dict: `rmse`, `iae`, `peak`, `rmse_steady`, `iae_steady`, `peak_steady`
 /// (each `{"x", "y", "psi"}`), `diverged`, `divergence_time`, `horizon_s`, `steady_start_s`,
-/// `steps`.
+/// `steps`, `effort`, `effort_steady` (RMS command rate of change) and `floor` (`σ √(τ³/3)`),
+/// each `{"x", "y", "psi"}`.
 pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let put = |a: &AxisMetrics, suffix: &str| -> PyResult<()> {
@@ -79,6 +80,9 @@ pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bou
     d.set_item("horizon_s", m.horizon_s)?;
     d.set_item("steady_start_s", m.steady_start_s)?;
     d.set_item("steps", m.steps)?;
+    d.set_item("effort", axis_dict(py, &m.effort)?)?;
+    d.set_item("effort_steady", axis_dict(py, &m.effort_steady)?)?;
+    d.set_item("floor", axis_dict(py, &m.floor)?)?;
     Ok(d)
 }
 
@@ -169,6 +173,34 @@ pub fn normalize_scenario<'py>(
     scenario: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyAny>> {
     to_py(py, &self::scenario(scenario)?)
+}
+
+/// The predictor settings the proposed controller of `scenario` uses (the automatic rule
+/// resolved): `{"terms": [x, y, psi], "filter": [...], "outer_filter": [...]}` (rad/s, 0 =
+/// none), plus `"mode"`.
+#[pyfunction]
+pub fn predictor_settings<'py>(
+    py: Python<'py>,
+    scenario: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let s = self::scenario(scenario)?;
+    let p = s.predictor_settings().map_err(sim_error)?;
+    let d = PyDict::new(py);
+    let order = s.observer.order;
+    d.set_item("mode", to_py(py, &s.predictor.mode)?)?;
+    d.set_item("terms", p.terms.map(|q| q.min(order)).to_vec())?;
+    d.set_item("filter", p.filter_bandwidth.map(f64::from).to_vec())?;
+    d.set_item("outer_filter", p.outer_bandwidth.map(f64::from).to_vec())?;
+    Ok(d)
+}
+
+/// The scenario (validated) as TOML text that `scenario_from_toml` and the TOML loaders read
+/// back to the same scenario.
+#[pyfunction]
+pub fn scenario_to_toml(scenario: &Bound<'_, PyAny>) -> PyResult<String> {
+    self::scenario(scenario)?
+        .to_toml_string()
+        .map_err(sim_error)
 }
 
 /// Parses scenario TOML text with the Rust parser (the same files Python reads with
@@ -338,12 +370,30 @@ pub fn integrate_plant<'py>(
     Ok(series_array(py, &poses))
 }
 
-/// Names of the built-in scenarios (compiled into the simulator from the package's
-/// `scenarios/` directory).
+/// Names of the built-in scenarios (the files of the repository's `scenarios/` folder,
+/// compiled into the simulator), sorted.
 #[pyfunction]
 pub fn builtin_scenario_names() -> Vec<&'static str> {
     omniadrc_sim::scenario::BUILTIN_SCENARIOS
         .iter()
         .map(|(n, _)| *n)
         .collect()
+}
+
+/// The TOML text of the built-in scenario `name`, exactly as the file reads (comments
+/// included). `ValueError` naming the known scenarios for any other name.
+#[pyfunction]
+pub fn builtin_scenario_text(name: &str) -> PyResult<&'static str> {
+    let files = &omniadrc_sim::scenario::BUILTIN_SCENARIOS;
+    files
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+        .ok_or_else(|| {
+            let names: Vec<&str> = files.iter().map(|(n, _)| *n).collect();
+            PyValueError::new_err(format!(
+                "unknown scenario {name:?}: not one of {}",
+                names.join(", ")
+            ))
+        })
 }

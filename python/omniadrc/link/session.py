@@ -122,8 +122,29 @@ class StreamOptions:
 # -- scenario → wire ---------------------------------------------------------------------------
 
 
+def host_only_settings(scenario: dict[str, Any]) -> list[str]:
+    """The settings of a normalised scenario that the board cannot run (the protocol does not
+    carry them; the board runs the paper's law), as ``field = value`` texts; empty if none."""
+    found = []
+    c = scenario["controller"]
+    if c["kind"] == "proposed" and scenario.get("predictor", {}).get("mode", "taylor") != "taylor":
+        found.append(f"predictor.mode = {scenario['predictor']['mode']} (use --predictor taylor)")
+    if scenario.get("start", {}).get("reference", "curve") != "curve":
+        found.append("start.reference = blend (use --start curve)")
+    if c.get("error_prediction", "exponential") != "exponential":
+        found.append(f"controller.error_prediction = {c['error_prediction']}")
+    return found
+
+
 def board_config(scenario: dict[str, Any], options: StreamOptions) -> dict[str, Any]:
-    """The ``set_config`` body for a normalised scenario (see ``BoardConfig`` in the core)."""
+    """The ``set_config`` body for a normalised scenario (see ``BoardConfig`` in the core).
+    ``ValueError`` naming them for host-only settings (:func:`host_only_settings`)."""
+    host_only = host_only_settings(scenario)
+    if host_only:
+        raise ValueError(
+            "the board runs the paper's predictor and reference; host-only settings: "
+            + "; ".join(host_only)
+        )
     o = scenario["observer"]
     c = scenario["controller"]
     lim = scenario["limits"]
@@ -319,6 +340,8 @@ class Session:
         self.clock = clock
         self.t0 = clock()
         self.lockstep = bool(getattr(source, "lockstep", False))
+        #: Lockstep with the simulated robot: the timestamps are its time, not real time.
+        self.virtual_time = self.lockstep and isinstance(source, SimSource)
         self.ts = float(scenario["run"]["sample_time"])
         duration = self.options.duration
         if duration is None:
@@ -484,8 +507,8 @@ class Session:
 
     def _host_time_us(self) -> int:
         """The host's clock for a heartbeat, µs, on the poses' time base: the robot's time in
-        lockstep, the monotonic clock otherwise (never behind the newest pose's time)."""
-        if self.lockstep:
+        lockstep with it, the monotonic clock otherwise (never behind the newest pose's time)."""
+        if self.virtual_time:
             return self.pose_clock_us
         return max(self.pose_clock_us, round(self.clock() * 1e6))
 
@@ -744,7 +767,11 @@ class Session:
         self._preroll_pose("shutdown")
 
     def _preroll_pose(self, phase: str = "preroll") -> None:
-        if self.lockstep and isinstance(self.source, SimSource):
+        # The pose's time first, then the pose: robot time advances by T_s per pose; a live
+        # source's poses carry the host's monotonic clock.
+        if self.virtual_time:
+            assert isinstance(self.source, SimSource)
+            self.pose_clock_us += round(self.ts * 1e6)
             msg = self._pose_message(None, list(self.source.world.pose))
         else:
             assert isinstance(self.source, RealtimeSource)
@@ -752,20 +779,14 @@ class Session:
             sample = self.source.preroll_sample()
             for _ in range(round(self.hold_interval / self.ts) - 1):
                 sample = self.source.preroll_sample()
-            if not self.lockstep:
-                # The pose carries the host's clock now (the first one too: a first pose at
-                # time 0 followed by the monotonic clock's value would look implausibly far
-                # ahead to the board's gate, which then refuses every later pose).
-                self.pose_clock_us = max(self.pose_clock_us, round(self.clock() * 1e6))
+            self.pose_clock_us = max(self.pose_clock_us, round(self.clock() * 1e6))
             msg = self._pose_message(sample)
-        if self.lockstep:
-            self.pose_clock_us += round(self.ts * 1e6)
         self.send_pose(msg, phase)
 
     def open_session(self) -> None:
         """``hello`` until the board answers (see the module documentation)."""
         o = self.options
-        msg = {"type": "hello", "host_nonce": self.host_nonce, "virtual_time": self.lockstep}
+        msg = {"type": "hello", "host_nonce": self.host_nonce, "virtual_time": self.virtual_time}
         frame = _native.encode_host(msg)
         self._log("tx", msg=msg)
         start = self.now()

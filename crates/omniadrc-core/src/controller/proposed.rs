@@ -1,10 +1,13 @@
 //! The paper's controller: ESO + Taylor disturbance prediction + predicted error feedback
 //! (`docs/method.md` §4, §5).
 
-use super::{ConfigError, ControlOutput, ControllerConfig, LoopCore, TrackingController};
-use crate::angle::{world_to_body, Pose};
+use super::{
+    predict_pose, ConfigError, ControlOutput, ControllerConfig, ErrorPrediction, LoopCore,
+    TrackingController,
+};
+use crate::angle::{pose_error, world_to_body, Pose};
 use crate::observer::ExtendedStateObserver;
-use crate::predictor::predict_disturbance;
+use crate::predictor::DisturbancePredictor;
 use crate::reference::Reference;
 use nalgebra::Vector3;
 
@@ -13,10 +16,13 @@ use nalgebra::Vector3;
 /// With `τ = d T_s`, in step 3 and 4 of the shared order (see [`crate::controller`]):
 ///
 /// ```text
-/// F̂(t + τ)  = Σ_(i<p) ρ̂i(t) τ^i / i!                     (predict_disturbance)
+/// F̂(t + τ)  = ρ̂0 + LPF[Σ_(1≤i<q) ρ̂i(t) τ^i / i!]         (DisturbancePredictor; the
+///                                                          paper's: q = p, no filter)
 /// U*(t)     = R(ψ*(t + τ))ᵀ ξ̇*(t + τ)                     (nominal feedforward)
 /// ε(t)      = ξ̂(t) − ξ*(t)                                 (ψ wrapped)
-/// ε(t + τ)  = e^(−K τ) ε(t)                                (per axis; decision of the spec)
+/// ε(t + τ)  = e^(−K τ) ε(t)                                (per axis; decision of the spec;
+///                                                          or over the commands in flight,
+///                                                          ErrorPrediction::InFlight)
 /// U(t)      = U*(t) − R(ψ*(t + τ))ᵀ [K ε(t + τ) + F̂(t + τ)]
 /// ```
 ///
@@ -27,6 +33,10 @@ pub struct PredictiveAdrc<const N: usize> {
     core: LoopCore<N>,
     /// `e^(−k_j τ)` per axis.
     decay: Vector3<f32>,
+    /// `F̂(t + τ)` from the extended states ([`ControllerConfig::predictor`]).
+    predictor: DisturbancePredictor,
+    /// [`ControllerConfig::error_prediction`].
+    error_prediction: ErrorPrediction,
 }
 
 impl<const N: usize> PredictiveAdrc<N> {
@@ -40,7 +50,13 @@ impl<const N: usize> PredictiveAdrc<N> {
                 .tracking_gain
                 .map(|k| libm::exp(-f64::from(k) * tau) as f32),
         );
-        Ok(Self { core, decay })
+        let predictor = DisturbancePredictor::new(&config.predictor, config.sample_time)?;
+        Ok(Self {
+            core,
+            decay,
+            predictor,
+            error_prediction: config.error_prediction,
+        })
     }
 
     /// The observer (read-only).
@@ -58,15 +74,35 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
     fn step(&mut self, t: f32, measured: Option<&Pose>) -> ControlOutput {
         let start = self.core.begin(t, measured);
         // (3) Prediction: F̂(t + τ).
-        let predicted = predict_disturbance(&self.core.observer, self.core.delay);
+        let predicted = if start.estimated {
+            self.predictor.predict(&self.core.observer, self.core.delay)
+        } else {
+            Vector3::zeros()
+        };
         // (4) Control law.
         let ahead = &start.reference_ahead;
-        let error = LoopCore::<N>::tracking_error(&start);
-        let predicted_error = Vector3::new(
-            error.x * self.decay.x,
-            error.y * self.decay.y,
-            error.z * self.decay.z,
-        );
+        let predicted_error = match self.error_prediction {
+            ErrorPrediction::Exponential => {
+                let error = LoopCore::<N>::tracking_error(&start);
+                Vector3::new(
+                    error.x * self.decay.x,
+                    error.y * self.decay.y,
+                    error.z * self.decay.z,
+                )
+            }
+            ErrorPrediction::InFlight if start.estimated => {
+                // ξ̂(t + τ): the nominal model over U_(k−d) … U_(k−1), plus ∫ F̂ over the delay.
+                let pose = match self.core.commands.recent(self.core.delay_samples) {
+                    Ok(commands) => predict_pose(&start.estimate, commands, self.core.sample_time),
+                    Err(_) => start.estimate,
+                };
+                let drift = self
+                    .predictor
+                    .integral(&self.core.observer, self.core.delay);
+                pose_error(&(pose + drift), &ahead.pose)
+            }
+            ErrorPrediction::InFlight => Vector3::zeros(),
+        };
         let world = LoopCore::<N>::feedback(
             &ahead.velocity,
             &self.core.gain,
@@ -79,6 +115,7 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
 
     fn reset(&mut self, initial_estimate: &Pose) {
         self.core.reset(initial_estimate);
+        self.predictor.reset();
     }
 }
 
