@@ -995,10 +995,7 @@ class Session:
         self.running = True
         self.injector.enabled = True
         t_start = self.now()
-        self.run_start_us = (
-            self.pose_clock_us + round(self.ts * 1e6) if self.lockstep
-            else round(self.clock() * 1e6)
-        )
+        self.run_start_us = round(self.clock() * 1e6)
         k = 0
         reference = _reference_of(self.scenario)
         while True:
@@ -1014,14 +1011,7 @@ class Session:
             except StopIteration:
                 self.event("source_ended", f"after {k} samples")
                 break
-            if paced:
-                # Lockstep (a replay as fast as the board answers): the poses' time is the
-                # sample grid, continuing the pre-roll's, as for the simulated robot; the wall
-                # clock would jump (the board's gate refuses a jump of over 60 s) and say
-                # nothing of the steps.
-                self.pose_clock_us += round(self.ts * 1e6)
-            else:
-                self.pose_clock_us = round(sample.t * 1e6)
+            self.pose_clock_us = round(sample.t * 1e6)
             msg = self._pose_message(sample)
             self.send_pose(msg, "run")
             if getattr(self.source, "lockstep", False):
