@@ -71,7 +71,7 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
         try:
             before = board_flags(link, seq=59_999)
             # Before the session the board counts a CRC error and a rejected (NaN) pose.
-            frame = bytearray(n.encode_host({"type": "heartbeat", "seq": 1}))
+            frame = bytearray(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 0}))
             frame[3] ^= 0x10
             link.write(bytes(frame))
             link.write(n.encode_host({"type": "pose", "seq": 3, "host_time_us": 1,

@@ -38,7 +38,8 @@ FLAGS = n.STATE_FLAGS
 def test_mock_mocap_metrics_are_those_of_the_boards_telemetry(tmp_path):
     pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
     log = tmp_path / "mocap.jsonl"
-    r = run_cli(["stream", "--port", "emulator", "--source", "mocap", "--system", "mock",
+    r = run_cli(["stream", "--port", "emulator", "--link-model", "ideal", "--source", "mocap",
+                 "--system", "mock",
                  "--subject", "robot", "--duration", "2", "--log", str(log), "--json",
                  "--no-status"])
     assert r.returncode == 0, r.stderr

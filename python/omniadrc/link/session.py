@@ -1099,11 +1099,20 @@ class Session:
 
     def _await_acks(self, timeout: float) -> None:
         """Receives until every acknowledgement owed has arrived (late ones after a retry
-        included) or ``timeout`` s passed; no command waits for them any more."""
+        included) and, in lockstep (where the board answers every accepted pose), the answer
+        to the last pose sent, or ``timeout`` s passed; no command waits for them any more."""
         deadline = self.clock() + timeout
-        while self.clock() < deadline and any(
-            self.acks_received.get(k, 0) < n for k, n in self.acks_owed.items()
-        ):
+
+        def owed() -> bool:
+            if any(self.acks_received.get(k, 0) < n for k, n in self.acks_owed.items()):
+                return True
+            if not self.lockstep:
+                return False
+            last = max((k for k, r in self.replies.items()
+                        if r["verdict"] in ("measured", "occluded")), default=None)
+            return last is not None and "telemetry" not in self.replies[last]
+
+        while self.clock() < deadline and owed():
             self.poll(max(0.0, deadline - self.clock()))
 
     # -- the whole session -----------------------------------------------------------------
