@@ -26,6 +26,7 @@ from omniadrc.link.linkmodel import (
     LinkBridge,
     LinkModel,
     frame_bytes,
+    hold_pose_interval,
     telemetry_divider_for,
 )
 from omniadrc.link.serial_link import SerialLink
@@ -125,9 +126,11 @@ def test_bluetooth_latency_and_stalls_are_deterministic_per_seed_and_as_document
 
 
 def _board_output(model: LinkModel, divider: int, seconds: float = 10.0) -> int:
-    """Frames the board drops, through the bridge's transmit-ring model, sending telemetry for
-    every ``divider``-th pose at 200 Hz and :data:`ECHOES_PER_S` heartbeat echoes, with a burst
-    of an ack and two safety reports every second (virtual time)."""
+    """Frames the board drops, through the bridge's transmit-ring model, answering every
+    ``divider``-th pose of a 200 Hz source whose poses come bunched now and then (every
+    second, 20 ms of poses arrive at once, as the radio's jitter bunches them), with
+    :data:`ECHOES_PER_S` heartbeat echoes and, every second, an ack and two safety reports
+    (virtual time)."""
     d = Direction(model, "to_host", 1, uart_first=True)
     tel = b"\x01" * (frame_bytes("telemetry") - 1) + b"\x00"
     echo = b"\x01" * (frame_bytes("heartbeat_echo") - 1) + b"\x00"
@@ -135,6 +138,8 @@ def _board_output(model: LinkModel, divider: int, seconds: float = 10.0) -> int:
     events: list[tuple[float, bytes]] = []
     for k in range(int(seconds * 200)):
         t = k * 0.005
+        if k % 200 < 4:  # bunched: these arrive together
+            t = (k - k % 200 + 4) * 0.005
         if k % divider == 0:
             events.append((t, tel))
         if k % 200 == 100:
@@ -149,10 +154,13 @@ def test_the_divider_chosen_from_the_baud_rate_leaves_nothing_to_drop(baud):
     divider = telemetry_divider_for(baud, 0.005)
     model = LinkModel("uart", baud=baud)
     assert _board_output(model, divider) == 0
-    if divider > 1:
-        # one less, and the board would drop frames: the choice is the smallest that fits
-        assert _board_output(model, divider - 1) > 0
-    assert divider >= 3 if baud == 115200 else divider <= 2
+    if baud < 460800:
+        # telemetry at every step, and the board would drop frames
+        assert divider > 1 and _board_output(model, 1) > 0
+    # the pre-roll's answered poses fit as well
+    per_s = 1.0 / hold_pose_interval(baud, 0.005)
+    used = per_s * frame_bytes("telemetry") + ECHOES_PER_S * frame_bytes("heartbeat_echo")
+    assert used <= 0.7 * baud / BITS_PER_BYTE
 
 
 def test_a_baud_rate_too_slow_for_the_poses_is_refused_with_the_figures():
@@ -194,7 +202,7 @@ def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
 
 @needs_emulator
 def test_a_live_source_over_the_bluetooth_model_at_115200_baud_drops_nothing():
-    """The mock motion capture at 200 Hz, 115200 baud: the divider (3) keeps the board's
+    """The mock motion capture at 200 Hz, 115200 baud: the divider (4) keeps the board's
     traffic within the UART's rate, so its transmit ring drops nothing, and no ack is lost."""
     pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
     sc = validate_scenario(

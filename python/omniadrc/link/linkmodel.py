@@ -468,8 +468,12 @@ class LinkBridge:
 
 #: Share of the UART's byte rate the regular traffic may use; the rest absorbs what comes
 #: unannounced (acknowledgements, safety reports) and the jitter of the pose source, and keeps
-#: the board's transmit ring from filling (see ``docs/link.md``).
-LINK_UTILISATION = 0.8
+#: the board's transmit ring from filling (see ``docs/link.md``). A live source is not a
+#: metronome: under load its samples come in bursts, which the margin and the 1 KiB ring
+#: absorb.
+LINK_UTILISATION = 0.6
+#: Share of the UART's byte rate the host's own poses and heartbeats may use.
+UPLINK_UTILISATION = 0.9
 #: Heartbeat echoes the board may owe per second (the host's heartbeat interval, 50 ms).
 ECHOES_PER_S = 20.0
 
@@ -501,15 +505,17 @@ def telemetry_divider_for(baud: int, sample_time: float) -> int:
     pose at 1/``sample_time`` Hz, :data:`ECHOES_PER_S` heartbeat echoes) fits in
     :data:`LINK_UTILISATION` of the UART's ``baud / 10`` bytes per second, so that the board
     never has to drop a frame (telemetry, acknowledgement or safety report). ``ValueError``
-    naming the figures when the host's own poses and heartbeats do not fit either: no divider
-    helps then, a faster baud rate does."""
+    naming the figures when the host's own poses and heartbeats do not fit in
+    :data:`UPLINK_UTILISATION` of it: no divider helps then, a faster baud rate does."""
     if baud <= 0:
         raise ValueError(f"--baud must be > 0, got {baud}")
     capacity = baud / BITS_PER_BYTE
     budget = LINK_UTILISATION * capacity
     rate = 1.0 / sample_time
     up = rate * frame_bytes("pose") + ECHOES_PER_S * frame_bytes("heartbeat")
-    if up > budget:
+    # Host → board nothing is dropped (the bridge's and the host's buffers are large), but
+    # at more than the UART's rate the poses would queue up without end.
+    if up > UPLINK_UTILISATION * capacity:
         raise ValueError(
             f"at {baud} baud the poses alone need {up:.0f} B/s of the link's {capacity:.0f} B/s "
             f"({rate:g} Hz of {frame_bytes('pose')}-byte frames): use a faster --baud "
@@ -526,8 +532,8 @@ def hold_pose_interval(baud: int, sample_time: float) -> float:
     """Seconds between poses that the board answers one by one (the pre-roll, the poses that
     keep the link alive while a command waits for its ack): the smallest multiple of
     ``sample_time`` at which a telemetry frame per pose takes at most
-    :data:`LINK_UTILISATION` of the UART (15 ms at 115200 baud and 200 Hz; ``sample_time``
-    from 460800 baud on), below the board's 48 ms link-silence threshold down to 38400 baud."""
+    :data:`LINK_UTILISATION` of the UART (20 ms at 115200 baud and 200 Hz; ``sample_time``
+    from 460800 baud on), below the board's 48 ms link-silence threshold down to 57600 baud."""
     if baud <= 0:
         raise ValueError(f"--baud must be > 0, got {baud}")
     per_answer = frame_bytes("telemetry") * BITS_PER_BYTE / (LINK_UTILISATION * baud)

@@ -1058,7 +1058,10 @@ class Session:
         tel = self.last_telemetry
         if tel is not None and tel["state_flags"] & FLAGS["running"]:
             try:
-                self.command("stop")
+                # A live session keeps the link alive while the ack comes (a Bluetooth round
+                # trip is longer than the board's 48 ms of link silence); in lockstep a pose
+                # would be a step, and the emulator's time waits for the host.
+                self.command("stop", pump=None if self.lockstep else self._keep_alive_pose)
                 self.event("stopped")
             except BoardRefused as exc:
                 self.event("stop_refused", exc.reason)
