@@ -48,6 +48,9 @@ LINK_MODELS = ("ideal", "uart", "bluetooth")
 BITS_PER_BYTE = 10
 #: The firmware's transmit ring, bytes (``LINK_TX`` in ``firmware/src/board/stm32.rs``).
 BOARD_TX_RING = 1024
+#: Bytes the board's UART may take at once when the bridge delivers late (its receive FIFO and
+#: the time the bridge thread may oversleep): beyond this, the bridge re-paces.
+UART_BURST_BYTES = 16
 #: Baud rates a board and its bridge support (``--baud``).
 SUPPORTED_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 
@@ -264,17 +267,18 @@ class Direction:
             self.queue.append((due, t, piece))
         self.backlog += len(data)
 
-    def due(self, t: float) -> tuple[bytes, float]:
-        """The bytes due by ``t``, removed from the queue, and the longest time one of them
-        spent in the bridge, s."""
+    def due(self, t: float) -> tuple[bytes, float, float]:
+        """The bytes due by ``t``, removed from the queue; the longest time one of them spent
+        in the bridge, s; and how late the last of them leaves (``t`` − its due time, s)."""
         out = bytearray()
-        delay = 0.0
+        delay = late = 0.0
         while self.queue and self.queue[0][0] <= t:
-            _, put, piece = self.queue.popleft()
+            due, put, piece = self.queue.popleft()
             out += piece
             delay = max(delay, t - put)
+            late = t - due
         self.backlog -= len(out)
-        return bytes(out), delay
+        return bytes(out), delay, late
 
     def next_due(self) -> float | None:
         return self.queue[0][0] if self.queue else None
@@ -310,6 +314,8 @@ class LinkBridge:
         self._host: socket.socket | None = None
         self._board: socket.socket | None = None
         self._frame = bytearray()  # board → host bytes of the frame being received
+        self._tokens = float(UART_BURST_BYTES)  # bytes the board's UART may take now
+        self._tokens_t = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: str | None = None
@@ -407,9 +413,24 @@ class LinkBridge:
         self.stats.max_to_host_backlog = max(self.stats.max_to_host_backlog, d.backlog)
 
     def _send(self, sock: socket.socket | None, d: Direction, t: float) -> int:
-        data, delay = d.due(t)
+        data, delay, late = d.due(t)
         if not data or sock is None:
             return 0
+        if d is self.to_board:
+            # The board never receives faster than its UART: a bridge thread that woke late
+            # (a loaded machine) must not hand it a stretch of paced bytes at once.
+            bt = self.model.byte_time
+            self._tokens = min(UART_BURST_BYTES, self._tokens + (t - self._tokens_t) / bt)
+            self._tokens_t = t
+            n = int(self._tokens)
+            if n < len(data):
+                rest = data[n:]
+                d.queue.appendleft((t, t, rest))
+                d.backlog += len(rest)
+                data = data[:n]
+                if not data:
+                    return 0
+            self._tokens -= len(data)
         self.stats.max_delay_ms[d.name] = max(self.stats.max_delay_ms[d.name], delay * 1e3)
         try:
             sock.setblocking(True)
@@ -426,7 +447,7 @@ class LinkBridge:
             while not self._stop.is_set():
                 waits = [w for w in (self.to_board.next_due(), self.to_host.next_due())
                          if w is not None]
-                timeout = 0.05 if not waits else max(0.0, min(min(waits) - self.now(), 0.05))
+                timeout = 0.05 if not waits else max(0.0005, min(min(waits) - self.now(), 0.05))
                 for key, _ in sel.select(timeout):
                     if key.data == "listen":
                         self._accept(sel)
