@@ -401,15 +401,16 @@ def run_until_interrupted(emulator: Emulator) -> int:
     own (a firmware fault).
     """
     with emulator:
-        print(
-            f"emulator running: {emulator.url}  (image {emulator.image}, qemu pid "
-            f"{emulator.pid})",
-            flush=True,
-        )
-        print(f"link: {emulator.describe_link()}", flush=True)
-        print(f"firmware console: {emulator.console_log}", flush=True)
-        print("press Ctrl-C to stop", flush=True)
         try:
+            # Inside the try: a Ctrl-C as soon as the first line is out stops cleanly too.
+            print(
+                f"emulator running: {emulator.url}  (image {emulator.image}, qemu pid "
+                f"{emulator.pid})",
+                flush=True,
+            )
+            print(f"link: {emulator.describe_link()}", flush=True)
+            print(f"firmware console: {emulator.console_log}", flush=True)
+            print("press Ctrl-C to stop", flush=True)
             while emulator.running():
                 time.sleep(0.2)
         except Terminated:
