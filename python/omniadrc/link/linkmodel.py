@@ -16,11 +16,12 @@ each direction (the figures and why: ``docs/link.md``):
   counts, :attr:`BridgeStats.tx_dropped`) the frames the real board would drop.
 * **Bluetooth** (model ``bluetooth``): a one-way latency of :attr:`LinkModel.latency_ms` plus a
   jitter redrawn every :attr:`LinkModel.jitter_slot_ms` (exponential, mean
-  :attr:`LinkModel.jitter_ms`), and stalls (nothing crosses the air, either way) of
-  :attr:`LinkModel.stall_ms` at exponentially distributed intervals of mean
-  :attr:`LinkModel.stall_interval_s`: the ESP32 leaving sniff mode. Bytes never overtake each
-  other. Both are pure functions of :attr:`LinkModel.seed` and of the time since the bridge
-  started, so a seed gives the same link every time.
+  :attr:`LinkModel.jitter_ms`), and a stall (nothing crosses the air, either way) of
+  :attr:`LinkModel.stall_ms` when the link leaves sniff mode: at the first byte after
+  :attr:`LinkModel.sniff_idle_s` of silence. Optional stalls in the middle of traffic
+  (:attr:`LinkModel.stall_interval_s`). Bytes never overtake each other. Everything random is
+  drawn from generators seeded by :attr:`LinkModel.seed`, so a seed and a traffic pattern give
+  the same link every time.
 
 ``ideal`` is no bridge at all: the host talks to QEMU's port directly (no baud rate, no
 latency), as fast as the emulator answers.
@@ -47,6 +48,9 @@ LINK_MODELS = ("ideal", "uart", "bluetooth")
 BITS_PER_BYTE = 10
 #: The firmware's transmit ring, bytes (``LINK_TX`` in ``firmware/src/board/stm32.rs``).
 BOARD_TX_RING = 1024
+#: Bytes the board's UART may take at once when the bridge delivers late (its receive FIFO and
+#: the time the bridge thread may oversleep): beyond this, the bridge re-paces.
+UART_BURST_BYTES = 16
 #: Baud rates a board and its bridge support (``--baud``).
 SUPPORTED_BAUDS = (9600, 19200, 38400, 57600, 115200, 230400, 460800, 921600)
 
@@ -263,17 +267,18 @@ class Direction:
             self.queue.append((due, t, piece))
         self.backlog += len(data)
 
-    def due(self, t: float) -> tuple[bytes, float]:
-        """The bytes due by ``t``, removed from the queue, and the longest time one of them
-        spent in the bridge, s."""
+    def due(self, t: float) -> tuple[bytes, float, float]:
+        """The bytes due by ``t``, removed from the queue; the longest time one of them spent
+        in the bridge, s; and how late the last of them leaves (``t`` − its due time, s)."""
         out = bytearray()
-        delay = 0.0
+        delay = late = 0.0
         while self.queue and self.queue[0][0] <= t:
-            _, put, piece = self.queue.popleft()
+            due, put, piece = self.queue.popleft()
             out += piece
             delay = max(delay, t - put)
+            late = t - due
         self.backlog -= len(out)
-        return bytes(out), delay
+        return bytes(out), delay, late
 
     def next_due(self) -> float | None:
         return self.queue[0][0] if self.queue else None
@@ -309,6 +314,8 @@ class LinkBridge:
         self._host: socket.socket | None = None
         self._board: socket.socket | None = None
         self._frame = bytearray()  # board → host bytes of the frame being received
+        self._tokens = float(UART_BURST_BYTES)  # bytes the board's UART may take now
+        self._tokens_t = 0.0
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.error: str | None = None
@@ -406,9 +413,24 @@ class LinkBridge:
         self.stats.max_to_host_backlog = max(self.stats.max_to_host_backlog, d.backlog)
 
     def _send(self, sock: socket.socket | None, d: Direction, t: float) -> int:
-        data, delay = d.due(t)
+        data, delay, late = d.due(t)
         if not data or sock is None:
             return 0
+        if d is self.to_board:
+            # The board never receives faster than its UART: a bridge thread that woke late
+            # (a loaded machine) must not hand it a stretch of paced bytes at once.
+            bt = self.model.byte_time
+            self._tokens = min(UART_BURST_BYTES, self._tokens + (t - self._tokens_t) / bt)
+            self._tokens_t = t
+            n = int(self._tokens)
+            if n < len(data):
+                rest = data[n:]
+                d.queue.appendleft((t, t, rest))
+                d.backlog += len(rest)
+                data = data[:n]
+                if not data:
+                    return 0
+            self._tokens -= len(data)
         self.stats.max_delay_ms[d.name] = max(self.stats.max_delay_ms[d.name], delay * 1e3)
         try:
             sock.setblocking(True)
@@ -425,7 +447,7 @@ class LinkBridge:
             while not self._stop.is_set():
                 waits = [w for w in (self.to_board.next_due(), self.to_host.next_due())
                          if w is not None]
-                timeout = 0.05 if not waits else max(0.0, min(min(waits) - self.now(), 0.05))
+                timeout = 0.05 if not waits else max(0.0005, min(min(waits) - self.now(), 0.05))
                 for key, _ in sel.select(timeout):
                     if key.data == "listen":
                         self._accept(sel)
@@ -467,8 +489,12 @@ class LinkBridge:
 
 #: Share of the UART's byte rate the regular traffic may use; the rest absorbs what comes
 #: unannounced (acknowledgements, safety reports) and the jitter of the pose source, and keeps
-#: the board's transmit ring from filling (see ``docs/link.md``).
-LINK_UTILISATION = 0.8
+#: the board's transmit ring from filling (see ``docs/link.md``). A live source is not a
+#: metronome: under load its samples come in bursts, which the margin and the 1 KiB ring
+#: absorb.
+LINK_UTILISATION = 0.6
+#: Share of the UART's byte rate the host's own poses and heartbeats may use.
+UPLINK_UTILISATION = 0.9
 #: Heartbeat echoes the board may owe per second (the host's heartbeat interval, 50 ms).
 ECHOES_PER_S = 20.0
 
@@ -500,15 +526,17 @@ def telemetry_divider_for(baud: int, sample_time: float) -> int:
     pose at 1/``sample_time`` Hz, :data:`ECHOES_PER_S` heartbeat echoes) fits in
     :data:`LINK_UTILISATION` of the UART's ``baud / 10`` bytes per second, so that the board
     never has to drop a frame (telemetry, acknowledgement or safety report). ``ValueError``
-    naming the figures when the host's own poses and heartbeats do not fit either: no divider
-    helps then, a faster baud rate does."""
+    naming the figures when the host's own poses and heartbeats do not fit in
+    :data:`UPLINK_UTILISATION` of it: no divider helps then, a faster baud rate does."""
     if baud <= 0:
         raise ValueError(f"--baud must be > 0, got {baud}")
     capacity = baud / BITS_PER_BYTE
     budget = LINK_UTILISATION * capacity
     rate = 1.0 / sample_time
     up = rate * frame_bytes("pose") + ECHOES_PER_S * frame_bytes("heartbeat")
-    if up > budget:
+    # Host → board nothing is dropped (the bridge's and the host's buffers are large), but
+    # at more than the UART's rate the poses would queue up without end.
+    if up > UPLINK_UTILISATION * capacity:
         raise ValueError(
             f"at {baud} baud the poses alone need {up:.0f} B/s of the link's {capacity:.0f} B/s "
             f"({rate:g} Hz of {frame_bytes('pose')}-byte frames): use a faster --baud "
@@ -525,8 +553,8 @@ def hold_pose_interval(baud: int, sample_time: float) -> float:
     """Seconds between poses that the board answers one by one (the pre-roll, the poses that
     keep the link alive while a command waits for its ack): the smallest multiple of
     ``sample_time`` at which a telemetry frame per pose takes at most
-    :data:`LINK_UTILISATION` of the UART (15 ms at 115200 baud and 200 Hz; ``sample_time``
-    from 460800 baud on), below the board's 48 ms link-silence threshold down to 38400 baud."""
+    :data:`LINK_UTILISATION` of the UART (20 ms at 115200 baud and 200 Hz; ``sample_time``
+    from 460800 baud on), below the board's 48 ms link-silence threshold down to 57600 baud."""
     if baud <= 0:
         raise ValueError(f"--baud must be > 0, got {baud}")
     per_answer = frame_bytes("telemetry") * BITS_PER_BYTE / (LINK_UTILISATION * baud)

@@ -258,6 +258,11 @@ class Session:
             duration = float(scenario["run"]["duration"])
         self.duration = duration
         self.steps = max(1, round(duration / self.ts))
+        if self.lockstep and (self.options.telemetry_divider or 1) != 1:
+            raise ValueError(
+                f"--telemetry-divider {self.options.telemetry_divider}: a lockstep session "
+                "needs the board's answer to every pose (the divider is 1 there)"
+            )
         if self.options.telemetry_divider is None:
             divider = 1 if self.lockstep else telemetry_divider_for(link.baudrate, self.ts)
             self.options = replace(self.options, telemetry_divider=divider)
@@ -977,7 +982,10 @@ class Session:
         tel = self.last_telemetry
         if tel is not None and tel["state_flags"] & FLAGS["running"]:
             try:
-                self.command("stop")
+                # A live session keeps the link alive while the ack comes (a Bluetooth round
+                # trip is longer than the board's 48 ms of link silence); in lockstep a pose
+                # would be a step, and the emulator's time waits for the host.
+                self.command("stop", pump=None if self.lockstep else self._keep_alive_pose)
                 self.event("stopped")
             except BoardRefused as exc:
                 self.event("stop_refused", exc.reason)
@@ -1018,11 +1026,20 @@ class Session:
 
     def _await_acks(self, timeout: float) -> None:
         """Receives until every acknowledgement owed has arrived (late ones after a retry
-        included) or ``timeout`` s passed; no command waits for them any more."""
+        included) and, in lockstep (where the board answers every accepted pose), the answer
+        to the last pose sent, or ``timeout`` s passed; no command waits for them any more."""
         deadline = self.clock() + timeout
-        while self.clock() < deadline and any(
-            self.acks_received.get(k, 0) < n for k, n in self.acks_owed.items()
-        ):
+
+        def owed() -> bool:
+            if any(self.acks_received.get(k, 0) < n for k, n in self.acks_owed.items()):
+                return True
+            if not self.lockstep:
+                return False
+            last = max((k for k, r in self.replies.items()
+                        if r["verdict"] in ("measured", "occluded")), default=None)
+            return last is not None and "telemetry" not in self.replies[last]
+
+        while self.clock() < deadline and owed():
             self.poll(max(0.0, deadline - self.clock()))
 
     # -- the whole session -----------------------------------------------------------------
