@@ -145,8 +145,8 @@
 //!
 //! # Link budget (UART 8N1: 10 bits per byte)
 //!
-//! At 200 Hz the poses need 34 × 200 = 6.8 kB/s (59 % of 115200 baud). Telemetry after every
-//! step needs 127 × 200 = 25.4 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥ 460800
+//! At 200 Hz the poses need 33 × 200 = 6.6 kB/s (57 % of 115200 baud). Telemetry after every
+//! step needs 126 × 200 = 25.2 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥ 460800
 //! baud for telemetry at every step, or a [`BoardConfig::telemetry_divider`] (the host picks
 //! 4 at 115200 baud, see `docs/link.md`). The emulator's serial port is not paced by the baud
 //! rate unless a link model paces it (`omniadrc emulate --link-model`).
