@@ -613,12 +613,19 @@ mod tests {
             }
         );
         assert!(e.to_string().contains("axis y"));
-        let mut c = ok;
-        c.sample_time = -1.0;
-        assert!(matches!(
-            AdrcNoPrediction::<256>::new(&c, Reference::paper_experiment()),
-            Err(ConfigError::InvalidSampleTime(_))
-        ));
+        // T_s must be finite and > 0: the boundary 0 and NaN are refused too.
+        for ts in [-1.0, 0.0, f32::NAN, f32::INFINITY] {
+            let mut c = ok;
+            c.sample_time = ts;
+            assert!(
+                matches!(c.validate(), Err(ConfigError::InvalidSampleTime(_))),
+                "{ts}"
+            );
+            assert!(matches!(
+                AdrcNoPrediction::<256>::new(&c, Reference::paper_experiment()),
+                Err(ConfigError::InvalidSampleTime(_))
+            ));
+        }
         let mut c = ok;
         c.delay_samples = 257;
         let e =
