@@ -120,7 +120,7 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
 
 @pytest.mark.skipif(REASON is not None, reason=REASON or "")
 def test_the_poses_the_host_expects_answered_or_refused_are_what_the_board_did():
-    """NaN, out-of-range, duplicated and reordered poses for 1.5 s: the board's own counters
+    """NaN, out-of-range, duplicated, reordered and occluded poses for 1.5 s: the board's counters
     (refused as stale, rejected by its gate) and its telemetry (one answer per accepted pose)
     match, one for one, what the session expected from each frame it sent."""
     sc = validate_scenario(apply_overrides(load_scenario("paper-experiment"), tau=0.1,
@@ -130,7 +130,8 @@ def test_the_poses_the_host_expects_answered_or_refused_are_what_the_board_did()
         try:
             session = Session(
                 link, SimSource(sc), sc, StreamOptions(status=False),
-                parse_faults("nan=0.03,range=0.03,dup=0.06,reorder=0.06,seed=4"), None,
+                parse_faults("nan=0.03,range=0.03,dup=0.06,reorder=0.06,occlude=0.04@0.8,seed=4"),
+                None,
             )
             result = session.run()
         finally:
@@ -142,9 +143,11 @@ def test_the_poses_the_host_expects_answered_or_refused_are_what_the_board_did()
     assert link_["rejected_poses"] == link_["expected_rejected_poses"] > 5
     assert link_["duplicates_refused"] == link_["expected_duplicates_refused"] > 0
     assert link_["duplicates_refused"] >= link_["duplicates_sent"]
-    # every pose the host expected an answer to got exactly its telemetry, no other did
+    # every pose the host expected an answer to got exactly its telemetry, no other did (up to
+    # the last answer: the hold poses of the shutdown may still be on their way)
     answered = {s for s, r in session.replies.items() if "telemetry" in r}
     expected = {s for s, r in session.replies.items() if r["verdict"] in ("measured", "occluded")}
-    assert answered == expected and link_["missing_replies"] == 0
+    assert answered == {s for s in expected if s <= max(answered)}
+    assert len(answered) > 250 and link_["missing_replies"] == 0
     assert result.counts["expected_replies"] == len(expected)
     assert link_["corrupted_used"] == [] and not result.metrics["diverged"]
