@@ -65,6 +65,9 @@ def test_emulate_leaves_no_qemu_behind(signum, status):
         match = re.search(r"socket://127\.0\.0\.1:(\d+) .*qemu pid (\d+)", line)
         assert match, line + proc.stderr.read() if proc.poll() is not None else line
         port, qemu = int(match.group(1)), int(match.group(2))
+        while "press Ctrl-C" not in line:  # the loop that waits for the signal has begun
+            line = proc.stdout.readline()
+            assert line, proc.stderr.read()
         assert _alive(qemu) and _ppid(qemu) == proc.pid
         assert "qemu-system-arm" in Path(f"/proc/{qemu}/cmdline").read_text()
         socket.create_connection(("127.0.0.1", port), timeout=2).close()

@@ -330,8 +330,8 @@ def run_until_interrupted(emulator: Emulator) -> int:
             flush=True,
         )
         print(f"firmware console: {emulator.console_log}", flush=True)
-        print("press Ctrl-C to stop", flush=True)
         try:
+            print("press Ctrl-C to stop", flush=True)
             while emulator.running():
                 time.sleep(0.2)
         except Terminated:
