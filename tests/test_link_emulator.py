@@ -215,11 +215,21 @@ def test_stream_cli_json_log_plot_and_replay(tmp_path):
     assert p.returncode == 0, p.stderr
     out = json.loads(p.stdout)
     sim = json.loads(_cli("simulate", "--duration", "3", "--tau", "0.1", "--json").stdout)
-    for key in ("rmse", "iae", "peak", "rmse_steady", "diverged", "horizon_s"):
-        assert key in out and key in sim
-    assert set(out["link"]) >= {"sent", "corrupted", "rejected", "duplicates_refused",
-                                "tx_dropped", "acks_lost"}
-    assert out["link"]["tx_dropped"] == out["link"]["acks_lost"] == 0
+    # the board closing the loop in lockstep computes what the host simulator computes
+    assert out["horizon_s"] == sim["horizon_s"] == 3.0 and not out["diverged"]
+    for key in ("rmse", "iae", "peak", "rmse_steady"):
+        for axis in ("x", "y", "psi"):
+            assert out[key][axis] == pytest.approx(sim[key][axis], rel=1e-3, abs=1e-7)
+    link = out["link"]
+    assert link["sent"] == 600  # 3 s at 200 Hz, every frame once
+    assert link["corrupted"] == link["rejected"] == link["duplicates_refused"] == 0
+    assert link["tx_dropped"] == link["acks_lost"] == link["missing_replies"] == 0
+    # one round trip per answered pose, the pre-roll's and the shutdown's included
+    answered = sum(1 for line in log.read_text().splitlines()
+                   if '"type":"telemetry"' in line.replace(" ", "")
+                   and '"safety_report"' not in line)
+    assert out["timing"]["rtt_ms"]["n"] >= link["sent"]
+    assert out["timing"]["rtt_ms"]["n"] <= answered
     assert out["safety"] == {"blackouts": [], "board_disarmed_at_s": None}
     assert out["timing"]["inter_arrival_ms"]["p99"] is not None
     assert png.stat().st_size > 10_000
@@ -231,6 +241,8 @@ def test_stream_cli_json_log_plot_and_replay(tmp_path):
     assert p.returncode == 0, p.stderr
     replayed = json.loads(p.stdout)
     assert replayed["link"]["sent"] == 600 and replayed["link"]["missing_replies"] == 0
+    assert replayed["horizon_s"] == pytest.approx(3.0, abs=0.01)
+    assert replayed["link"]["rejected"] == replayed["link"]["corrupted"] == 0
 
 
 @needs_emulator
