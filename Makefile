@@ -79,7 +79,9 @@ rust-test:
 py-test: develop
 	$(VENV)/bin/pytest -q tests
 
-# The firmware image end to end over its emulated UART (refusals, dedup, delay, safety rules).
+# The firmware image end to end over its emulated UART (refusals, dedup, delay, safety rules),
+# printed check by check. `make test` runs the same checks in pytest
+# (tests/test_firmware_link_check.py).
 firmware-link-check: develop
 	bash scripts/firmware.sh link-check
 
@@ -93,7 +95,7 @@ test-under-load: develop firmware-emulator
 mutants: develop firmware-emulator
 	bash scripts/mutants.sh all
 
-test: system-deps lint rust-test core-thumb firmware firmware-test py-test firmware-link-check wheel
+test: system-deps lint rust-test core-thumb firmware firmware-test py-test wheel
 	@echo "make test: all checks passed"
 
 bench: develop

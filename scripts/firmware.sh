@@ -171,8 +171,14 @@ need_qemu() {
         die "$QEMU not found: apt-get install -y qemu-system-arm"
 }
 
-qemu_base=(-M netduinoplus2 -nographic -monitor none
-    -semihosting-config enable=on,target=native)
+# The QEMU command line is the project's one (python/omniadrc/link/qemu.py, run as a plain
+# script: no venv needed): qemu_cmd ARRAY --image ELF [--port N] [--icount NAME].
+qemu_cmd() {
+    local -n _out="$1"
+    shift
+    mapfile -t _out < <(python3 "$ROOT/python/omniadrc/link/qemu.py" --qemu "$QEMU" "$@")
+    [[ ${#_out[@]} -gt 0 ]] || die "python/omniadrc/link/qemu.py gave no QEMU command"
+}
 
 # No QEMU outlives this script: what runs it gets SIGTERM when the script ends in any way
 # (setpriv --pdeathsig, util-linux); `timeout --foreground` passes SIGTERM, SIGHUP and a
@@ -195,8 +201,9 @@ cmd_test() {
     local elf="$FW/out/emulator/core_tests.elf" status=0
     say "running $elf in QEMU netduinoplus2 (timeout ${TEST_TIMEOUT}s)"
     # The semihosting console goes to QEMU's stderr; send it to stdout for test logs.
-    "${guard[@]}" timeout --foreground "$TEST_TIMEOUT" "$QEMU" "${qemu_base[@]}" -serial null \
-        -kernel "$elf" 2>&1 || status=$?
+    local qemu=()
+    qemu_cmd qemu --image "$elf"
+    "${guard[@]}" timeout --foreground "$TEST_TIMEOUT" "${qemu[@]}" 2>&1 || status=$?
     if [[ $status -eq 124 ]]; then
         say "on-chip tests timed out after ${TEST_TIMEOUT}s"
     elif [[ $status -ne 0 ]]; then
@@ -214,8 +221,10 @@ cmd_bench() {
     local elf="$FW/out/emulator/step_bench.elf" status=0
     say "running $elf under -icount shift=0 (one instruction per virtual ns)"
     # stdout: the figures only (fw_instructions_per_step...: N), for make bench.
-    "${guard[@]}" timeout --foreground "$TEST_TIMEOUT" "$QEMU" "${qemu_base[@]}" \
-        -icount shift=0,align=off,sleep=off -serial null -kernel "$elf" 2>&1 | grep -E '^(fw_|step_bench)' || status=$?
+    local qemu=()
+    qemu_cmd qemu --image "$elf" --icount count-only
+    "${guard[@]}" timeout --foreground "$TEST_TIMEOUT" "${qemu[@]}" 2>&1 |
+        grep -E '^(fw_|step_bench)' || status=$?
     [[ $status -eq 0 ]] || say "step benchmark failed (status $status)"
     return "$status"
 }
@@ -259,13 +268,14 @@ cmd_emulate() {
         build_board emulator "$profile" "$image" >&2
     fi
     [[ -f "$elf" ]] || die "no emulator image $elf (scripts/firmware.sh build --board emulator --release)"
-    local args=("${qemu_base[@]}" -serial "tcp:127.0.0.1:$port,server=on,wait=off,nodelay=on" -kernel "$elf")
-    # sleep=on: the guest's idle time passes in real time. The firmware's safety clock runs on
-    # virtual time while no pose arrives; sleep=off would jump it ahead whenever the guest
-    # idles, which looks like link silence (bench keeps sleep=off: step_bench never idles).
-    [[ $icount -eq 1 ]] && args+=(-icount shift=0,align=off,sleep=on)
+    # --icount instructions keeps sleep=on: the guest's idle time passes in real time (a live
+    # session's clock runs on QEMU's time; sleep=off would jump it ahead whenever the guest
+    # idles, which looks like link silence; bench keeps sleep=off: step_bench never idles).
+    local qemu=() extra=()
+    [[ $icount -eq 1 ]] && extra=(--icount instructions)
+    qemu_cmd qemu --image "$elf" --port "$port" "${extra[@]}"
     say "link UART (USART1) on tcp:127.0.0.1:$port (pyserial: socket://127.0.0.1:$port)"
-    exec "${guard[@]}" "$QEMU" "${args[@]}"
+    exec "${guard[@]}" "${qemu[@]}"
 }
 
 main() {

@@ -14,6 +14,8 @@ command at 50 ms, disarmed at 150 ms, on QEMU's virtual time) and a pose arrivin
 
     python firmware/tools/emulator_check.py [--image ELF] [--steps N]
 
+``tests/test_firmware_link_check.py`` runs the same checks under pytest (``make test``).
+
 Prints ``PASS``/``FAIL`` lines and ``N passed, N failed``; exits 0 when all passed. The plant
 here is a test oracle (forward Euler of ξ̇ = R(ψ) U), not control code.
 """
@@ -36,6 +38,8 @@ sys.path.insert(0, str(ROOT / "python"))
 try:
     from omniadrc import _native as native
     from omniadrc.link.emulator import die_with_parent
+    from omniadrc.link.qemu import ICOUNT as QEMU_ICOUNT
+    from omniadrc.link.qemu import qemu_command
 except ImportError as error:  # pragma: no cover - environment problem, not a test result
     sys.exit(f"emulator_check: the native module is not built ({error}); run `make develop`")
 
@@ -51,7 +55,7 @@ SAFETY_REPORT, CONFIGURED = _F["safety_report"], _F["configured"]
 #: QEMU's instruction counting with idle time in real time (``sleep=on``): with ``sleep=off``
 #: virtual time jumps to the next timer deadline whenever the guest idles, so the board would
 #: see the host's thinking time as link silence of arbitrary length.
-ICOUNT = "shift=0,align=off,sleep=on"
+ICOUNT = QEMU_ICOUNT["instructions"]
 
 
 def paper_config(**changes: object) -> dict:
@@ -201,9 +205,12 @@ class Link:
 
 
 class Checks:
+    """The checks' tally; ``failures``: the names of the failed ones."""
+
     def __init__(self) -> None:
         self.passed = 0
         self.failed = 0
+        self.failures: list[str] = []
 
     def check(self, name: str, ok: bool, detail: object = "") -> bool:
         if ok:
@@ -211,6 +218,7 @@ class Checks:
             print(f"PASS {name}")
         else:
             self.failed += 1
+            self.failures.append(name)
             print(f"FAIL {name}: {detail}")
         return ok
 
@@ -604,6 +612,36 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
     )
 
 
+def check_image(image: Path, steps: int = 2000, icount: bool = True) -> Checks:
+    """Boots ``image`` in QEMU (the project's one command line, ``omniadrc.link.qemu``) and
+    runs every check against it; the results (QEMU is stopped however the checks end, and its
+    console is printed)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    log = tempfile.NamedTemporaryFile(prefix="omniadrc-qemu-", suffix=".log", delete=False)
+    # QEMU stops with this process, however it ends (see omniadrc.link.emulator).
+    qemu = subprocess.Popen(
+        [*die_with_parent(), *qemu_command(str(image), port, ICOUNT if icount else None)],
+        stdin=subprocess.DEVNULL,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    c = Checks()
+    try:
+        link = Link(port)
+        run_checks(link, steps, c)
+    finally:
+        qemu.terminate()
+        qemu.wait(timeout=10)
+        log.close()
+        console = Path(log.name).read_text(errors="replace").strip()
+        if console:
+            print("  firmware console:", console.replace("\n", " | "))
+        os.unlink(log.name)
+    return c
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--image", default=str(ROOT / "firmware/out/emulator/omniadrc.elf"))
@@ -618,44 +656,7 @@ def main() -> int:
         sys.exit(
             f"emulator_check: no image {args.image} (scripts/firmware.sh build --board emulator)"
         )
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    log = tempfile.NamedTemporaryFile(prefix="omniadrc-qemu-", suffix=".log", delete=False)
-    # QEMU stops with this process, however it ends (see omniadrc.link.emulator).
-    qemu = subprocess.Popen(
-        [
-            *die_with_parent(),
-            "qemu-system-arm",
-            "-M",
-            "netduinoplus2",
-            "-nographic",
-            "-monitor",
-            "none",
-            "-semihosting-config",
-            "enable=on,target=native",
-            *([] if args.no_icount else ["-icount", ICOUNT]),
-            "-serial",
-            f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
-            "-kernel",
-            args.image,
-        ],
-        stdin=subprocess.DEVNULL,
-        stdout=log,
-        stderr=subprocess.STDOUT,
-    )
-    c = Checks()
-    try:
-        link = Link(port)
-        run_checks(link, args.steps, c)
-    finally:
-        qemu.terminate()
-        qemu.wait(timeout=10)
-        log.close()
-        console = Path(log.name).read_text(errors="replace").strip()
-        if console:
-            print("  firmware console:", console.replace("\n", " | "))
-        os.unlink(log.name)
+    c = check_image(Path(args.image), args.steps, icount=not args.no_icount)
     print(f"{c.passed} passed, {c.failed} failed")
     return 0 if c.failed == 0 else 1
 

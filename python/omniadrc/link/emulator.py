@@ -42,6 +42,7 @@ from types import FrameType, TracebackType
 
 from omniadrc.link.errors import EmulatorError
 from omniadrc.link.linkmodel import LinkBridge, LinkModel
+from omniadrc.link.qemu import ICOUNT, qemu_command
 
 #: Environment variable that overrides the image path.
 IMAGE_ENV = "OMNIADRC_EMULATOR_IMAGE"
@@ -61,7 +62,7 @@ PACKAGED_IMAGE_DIR = Path(__file__).resolve().parents[1] / "images"
 
 #: ``-icount`` argument giving one virtual nanosecond per instruction (so the firmware's
 #: SysTick counts instructions; see ``firmware/README.md``, "The emulator").
-ICOUNT_INSTRUCTIONS = "shift=0,align=off,sleep=on"
+ICOUNT_INSTRUCTIONS = ICOUNT["instructions"]
 
 BUILD_HINT = "build it with `make firmware` (or `bash scripts/firmware.sh build --board emulator`)"
 
@@ -188,32 +189,6 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def qemu_command(
-    image: Path, port: int, icount: str | None = None, qemu: str = "qemu-system-arm"
-) -> list[str]:
-    """The QEMU command line that runs ``image`` with its link UART on ``127.0.0.1:port``.
-
-    ``icount`` (e.g. :data:`ICOUNT_INSTRUCTIONS`) adds ``-icount`` for instruction counting.
-    """
-    cmd = [
-        qemu,
-        "-M",
-        "netduinoplus2",
-        "-nographic",
-        "-monitor",
-        "none",
-        "-semihosting-config",
-        "enable=on,target=native",
-        "-serial",
-        f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on",
-        "-kernel",
-        str(image),
-    ]
-    if icount:
-        cmd[1:1] = ["-icount", icount]
-    return cmd
-
-
 class Emulator:
     """Context manager that boots the emulator image in QEMU and stops it on exit.
 
@@ -277,7 +252,7 @@ class Emulator:
     @property
     def command(self) -> list[str]:
         """The QEMU command line (with the port in use)."""
-        return qemu_command(self.image, self.qemu_port, self.icount, self.qemu)
+        return qemu_command(str(self.image), self.qemu_port, self.icount, self.qemu)
 
     def bridge_summary(self) -> str:
         """What the bridge carried, for the console (empty without a bridge)."""
