@@ -157,3 +157,80 @@ def test_status_of_a_port_without_a_board_is_one_clear_line(tmp_path):
     assert r.returncode == 1 and r.stdout == ""
     (line,) = r.stderr.strip().splitlines()
     assert line.startswith("omniadrc status: error:") and url.split("//")[-1] in line
+
+
+def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
+    """A live (real-time) session by hand over the emulated UART at ``baud``: poses stamped
+    with the host's clock at 200 Hz, before and during the trajectory. Returns the board's
+    telemetry during the run and its status after."""
+    from omniadrc.link.linkmodel import LinkModel
+
+    config = {**_config(), "telemetry_divider": 8}  # what a 57600-baud UART can carry back
+    with Emulator(link_model=LinkModel("uart", baud=baud)) as emu:
+        link = SerialLink(emu.url, baudrate=baud).open()
+        got: list[dict] = []
+        seq = 0
+
+        def pose_and_pump(until: float) -> None:
+            nonlocal seq
+            seq += 1
+            link.write(n.encode_host({
+                "type": "pose", "seq": seq, "host_time_us": round(time.monotonic() * 1e6),
+                "x": 0.5, "y": 0.0, "psi": 0.0, "valid": True}))
+            while True:
+                got.extend(r.message for r in link.poll(max(0.0, until - time.monotonic())))
+                if time.monotonic() >= until:
+                    return
+
+        def answer(kind: str) -> dict:
+            deadline = time.monotonic() + 3.0
+            while time.monotonic() < deadline:
+                for m in got:
+                    if m["type"] == kind:
+                        got.remove(m)
+                        return m
+                pose_and_pump(time.monotonic() + 0.005)
+            raise AssertionError(f"no {kind}")
+
+        try:
+            for _ in range(20):  # QEMU drops what arrives before the firmware's UART is up
+                link.write(n.encode_host({"type": "hello", "host_nonce": 77,
+                                          "virtual_time": False}))
+                pose_and_pump(time.monotonic() + 0.1)
+                if any(m["type"] == "session" for m in got):
+                    break
+            assert answer("session")["accepted"]
+            for cmd_seq, msg in enumerate([
+                {"type": "set_config", "config": config}, {"type": "arm"},
+                {"type": "start_trajectory", "start_time_us": 0,
+                 "trajectory": {"kind": "paper_experiment"}, "initial_estimate": None},
+            ], start=1):
+                link.write(n.encode_host({**msg, "cmd_seq": cmd_seq}))
+                ack = answer("ack")
+                assert ack["accepted"], (msg["type"], ack)
+            got.clear()
+            t0 = time.monotonic()
+            for k in range(poses):
+                pose_and_pump(t0 + (k + 1) * 0.005)
+        finally:
+            link.close()
+        status = ask(emu.url, baud=baud)
+    return [m for m in got if m["type"] == "telemetry"], status
+
+
+def test_a_backed_up_link_is_a_lost_link():
+    """200 Hz of 33-byte poses need 6,600 bytes/s: a 57600-baud UART carries 5,760, so the
+    poses queue up in order, ever later. The board bounds how
+    much the latency may grow (50 ms beyond the session's own) and then acts as on a lost
+    link: zero command, disarm, both reported, the late poses counted as stale."""
+    tel, status = _live_run(57600)
+    reports = [m for m in tel if m["state_flags"] & F["safety_report"]]
+    assert [bool(r["state_flags"] & F["armed"]) for r in reports] == [True, False], reports
+    assert 47_000 <= reports[0]["step_cost"] <= 50_000
+    assert 147_000 <= reports[1]["step_cost"] <= 150_000
+    assert status["counters"]["stale_poses"] > 10
+    assert not status["state_flags"] & F["armed"]
+
+    running = [m for m in tel if m["state_flags"] & F["running"]
+               and not m["state_flags"] & F["safety_report"]]
+    assert running, "the trajectory ran before the backlog grew"
