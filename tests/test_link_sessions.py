@@ -220,9 +220,9 @@ def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
 
 def test_a_backed_up_link_is_a_lost_link():
     """200 Hz of 33-byte poses need 6,600 bytes/s: a 57600-baud UART carries 5,760, so the
-    poses queue up in order, ever later. The board bounds how
-    much the latency may grow (50 ms beyond the session's own) and then acts as on a lost
-    link: zero command, disarm, both reported, the late poses counted as stale."""
+    poses queue up in order, ever later. The board bounds how much the latency may grow
+    (50 ms beyond the session's own) and then acts as on a lost link: zero command, disarm,
+    both reported, the late poses counted as stale."""
     tel, status = _live_run(57600)
     reports = [m for m in tel if m["state_flags"] & F["safety_report"]]
     assert [bool(r["state_flags"] & F["armed"]) for r in reports] == [True, False], reports
