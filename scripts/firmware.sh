@@ -119,7 +119,7 @@ build_board() {
     mkdir -p "$out"
     if [[ ${#bins[@]} -eq 0 ]]; then
         bins=(omniadrc link_echo)
-        [[ "$board" == emulator ]] && bins+=(core_tests step_bench)
+        [[ "$board" == emulator ]] && bins+=(core_tests step_bench stack_guard_check)
     fi
     objcopy="$(find_objcopy || true)"
     for b in "${bins[@]}"; do
@@ -197,7 +197,7 @@ cmd_test() {
         esac
     done
     need_qemu
-    build_board emulator "$profile" core_tests
+    build_board emulator "$profile" core_tests stack_guard_check
     local elf="$FW/out/emulator/core_tests.elf" status=0
     say "running $elf in QEMU netduinoplus2 (timeout ${TEST_TIMEOUT}s)"
     # The semihosting console goes to QEMU's stderr; send it to stdout for test logs.
@@ -211,7 +211,18 @@ cmd_test() {
     else
         say "on-chip tests passed"
     fi
-    return "$status"
+    [[ $status -eq 0 ]] || return "$status"
+    # The stack guard: reading it must fault (the HardFault handler exits with 102).
+    local guard_status=0 output
+    qemu_cmd qemu --image "$FW/out/emulator/stack_guard_check.elf"
+    output="$("${guard[@]}" timeout --foreground "$TEST_TIMEOUT" "${qemu[@]}" 2>&1)" || guard_status=$?
+    echo "$output"
+    if [[ $guard_status -eq 102 && "$output" == *"FATAL: hard fault"* ]]; then
+        echo "PASS stack_guard_faults"
+    else
+        echo "FAIL stack_guard_faults (QEMU exit status $guard_status)"
+        return 1
+    fi
 }
 
 cmd_bench() {

@@ -50,6 +50,16 @@ pub use omniadrc_core::supervisor::{
 };
 pub use stm32::SYSTICK_HZ;
 
+/// Reads the first word of the MPU's stack guard region (see `stm32::stack_guard_init`): on a
+/// board whose guard is in place this faults (the HardFault handler stops the motors and, on
+/// the emulator, ends QEMU with status 102) and never returns. The `stack_guard_check` image's
+/// one job.
+pub fn probe_stack_guard() -> u32 {
+    // SAFETY: a volatile read of an address in the board's SRAM (just above the static data);
+    // without the guard it reads a word of the unused stack, with it the MPU refuses it.
+    unsafe { core::ptr::read_volatile(stm32::stack_guard_base() as *const u32) }
+}
+
 /// Independent watchdog prescaler code: LSI / 8 (RM0090 §21.4.2).
 pub const WATCHDOG_PRESCALER: u32 = 1;
 /// Independent watchdog reload: 250 periods of LSI / 8, 62.5 ms at the nominal 32 kHz, 43 to

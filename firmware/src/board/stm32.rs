@@ -241,6 +241,15 @@ pub fn iwdg_start(prescaler: u32, reload: u32) {
 /// Size of the stack guard region, bytes (the MPU's smallest region).
 pub const STACK_GUARD_BYTES: usize = 32;
 
+/// The address of the stack guard: the end of the static data, rounded up to the region size.
+pub fn stack_guard_base() -> usize {
+    extern "C" {
+        static __euninit: u32;
+    }
+    let end = core::ptr::addr_of!(__euninit) as usize;
+    (end + STACK_GUARD_BYTES - 1) & !(STACK_GUARD_BYTES - 1)
+}
+
 /// Makes the 32 bytes just above the static data (the bottom of the stack, which grows down
 /// towards them) a no-access MPU region, with the default memory map for everything else. A
 /// stack that overflows then faults at the guard instead of silently overwriting the static
@@ -248,11 +257,7 @@ pub const STACK_GUARD_BYTES: usize = 32;
 /// stacking the exception faults, the core locks up and the independent watchdog resets the
 /// chip (pins floating, held off by the wiring's pull-downs). Returns the guard's address.
 pub fn stack_guard_init() -> usize {
-    extern "C" {
-        static __euninit: u32;
-    }
-    let end = core::ptr::addr_of!(__euninit) as usize;
-    let base = (end + STACK_GUARD_BYTES - 1) & !(STACK_GUARD_BYTES - 1);
+    let base = stack_guard_base();
     // SIZE = log2(32) - 1 = 4; AP = 000 (no access); XN.
     scs::MPU_RNR.write(0);
     scs::MPU_RBAR.write(base as u32);
