@@ -14,6 +14,28 @@ import pytest
 from omniadrc.cli import main
 
 
+def emulator_missing() -> str | None:
+    """Why the emulated board cannot run here (``qemu-system-arm`` or the emulator image is
+    missing: ``make firmware`` builds it; CI has both), or ``None``."""
+    import shutil
+
+    from omniadrc.link.emulator import EmulatorError, default_image
+
+    if shutil.which("qemu-system-arm") is None:
+        return "qemu-system-arm is not installed"
+    try:
+        default_image()
+    except EmulatorError as exc:
+        return str(exc)
+    return None
+
+
+#: Why the emulator tests are skipped here, or ``None`` when they run.
+EMULATOR_MISSING = emulator_missing()
+#: Marks a test that needs the emulated board (skipped, saying why, without it).
+needs_emulator = pytest.mark.skipif(EMULATOR_MISSING is not None, reason=EMULATOR_MISSING or "")
+
+
 @dataclass
 class CliResult:
     """What one call of the command line gave: exit status and both output streams."""

@@ -4,28 +4,16 @@ emulator against ``simulate``, the reproduction, the delay table; and without th
 from __future__ import annotations
 
 import csv
-import shutil
 import sys
 from pathlib import Path
 
 import pytest
 
 import omniadrc
-from conftest import run_cli
-from omniadrc.link.emulator import IMAGE_ENV, EmulatorError, default_image
+from conftest import EMULATOR_MISSING, run_cli
+from omniadrc.link.emulator import IMAGE_ENV
 
-
-def _emulator_reason() -> str | None:
-    if shutil.which("qemu-system-arm") is None:
-        return "qemu-system-arm is not installed"
-    try:
-        default_image()
-    except EmulatorError as exc:
-        return str(exc)
-    return None
-
-
-REASON = _emulator_reason()
+REASON = EMULATOR_MISSING
 
 
 def _demo(out: Path):

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import re
-import shutil
 import signal
 import socket
 import subprocess
@@ -18,20 +17,9 @@ from pathlib import Path
 
 import pytest
 
-from omniadrc.link.emulator import EmulatorError, default_image
+from conftest import EMULATOR_MISSING
 
-
-def _reason() -> str | None:
-    if shutil.which("qemu-system-arm") is None:
-        return "qemu-system-arm is not installed"
-    try:
-        default_image()
-    except EmulatorError as exc:
-        return str(exc)
-    return None
-
-
-REASON = _reason()
+REASON = EMULATOR_MISSING
 
 
 def _alive(pid: int) -> bool:

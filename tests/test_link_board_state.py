@@ -7,31 +7,20 @@ Skipped, with the reason, only when QEMU or the emulator image is missing."""
 from __future__ import annotations
 
 import math
-import shutil
 import time
 
 import pytest
 
+from conftest import EMULATOR_MISSING
 from omniadrc import _native as n
-from omniadrc.link.emulator import Emulator, EmulatorError, default_image
+from omniadrc.link.emulator import Emulator
 from omniadrc.link.faults import parse_faults
 from omniadrc.link.serial_link import SerialLink
 from omniadrc.link.session import Session, StreamOptions
 from omniadrc.link.sources import SimSource
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
 
-
-def _reason() -> str | None:
-    if shutil.which("qemu-system-arm") is None:
-        return "qemu-system-arm is not installed"
-    try:
-        default_image()
-    except EmulatorError as exc:
-        return str(exc)
-    return None
-
-
-REASON = _reason()
+REASON = EMULATOR_MISSING
 FLAGS = n.STATE_FLAGS
 MARK_EVERY = 40
 

@@ -9,33 +9,22 @@ from __future__ import annotations
 import json
 import math
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from conftest import EMULATOR_MISSING
 from omniadrc import _native as n
-from omniadrc.link.emulator import Emulator, EmulatorError, default_image
+from omniadrc.link.emulator import Emulator, EmulatorError
 from omniadrc.link.faults import parse_faults
 from omniadrc.link.serial_link import SerialLink
 from omniadrc.link.session import Session, StreamOptions
 from omniadrc.link.sources import SimSource
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
 
-
-def _image_or_reason() -> str | None:
-    if shutil.which("qemu-system-arm") is None:
-        return "qemu-system-arm is not installed"
-    try:
-        default_image()
-    except EmulatorError as exc:
-        return str(exc)
-    return None
-
-
-REASON = _image_or_reason()
+REASON = EMULATOR_MISSING
 needs_emulator = pytest.mark.skipif(REASON is not None, reason=REASON or "")
 FLAGS = n.STATE_FLAGS
 

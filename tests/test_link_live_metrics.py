@@ -9,28 +9,15 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 
 import numpy as np
 import pytest
 
-from conftest import run_cli
+from conftest import EMULATOR_MISSING, run_cli
 from omniadrc import _native as n
-from omniadrc.link.emulator import EmulatorError, default_image
 from omniadrc.link.logfile import read_log
 
-
-def _reason() -> str | None:
-    if shutil.which("qemu-system-arm") is None:
-        return "qemu-system-arm is not installed"
-    try:
-        default_image()
-    except EmulatorError as exc:
-        return str(exc)
-    return None
-
-
-REASON = _reason()
+REASON = EMULATOR_MISSING
 FLAGS = n.STATE_FLAGS
 
 

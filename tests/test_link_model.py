@@ -9,15 +9,14 @@ missing."""
 
 from __future__ import annotations
 
-import shutil
 import socket
 import time
 
 import pytest
 
-from conftest import run_cli
+from conftest import EMULATOR_MISSING, run_cli
 from omniadrc import _native as n
-from omniadrc.link.emulator import Emulator, EmulatorError, default_image
+from omniadrc.link.emulator import Emulator
 from omniadrc.link.linkmodel import (
     BITS_PER_BYTE,
     ECHOES_PER_S,
@@ -34,18 +33,7 @@ from omniadrc.link.session import Session, StreamOptions
 from omniadrc.link.sources import MocapSource, SimSource
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
 
-
-def _reason() -> str | None:
-    if shutil.which("qemu-system-arm") is None:
-        return "qemu-system-arm is not installed"
-    try:
-        default_image()
-    except EmulatorError as exc:
-        return str(exc)
-    return None
-
-
-REASON = _reason()
+REASON = EMULATOR_MISSING
 needs_emulator = pytest.mark.skipif(REASON is not None, reason=REASON or "")
 #: Baud rates at which a 200 Hz session fits (below 115200 the poses alone do not).
 BAUDS = (115200, 230400, 460800, 921600)

@@ -15,26 +15,13 @@ from pathlib import Path
 
 import pytest
 
-from conftest import run_cli
+from conftest import EMULATOR_MISSING, run_cli
 from omniadrc import _native as n
-from omniadrc.link.emulator import Emulator, EmulatorError, default_image
+from omniadrc.link.emulator import Emulator, default_image
 from omniadrc.link.serial_link import SerialLink
 from omniadrc.link.status import ask
 
-
-def _reason() -> str | None:
-    import shutil
-
-    if shutil.which("qemu-system-arm") is None:
-        return "qemu-system-arm is not installed"
-    try:
-        default_image()
-    except EmulatorError as exc:
-        return str(exc)
-    return None
-
-
-REASON = _reason()
+REASON = EMULATOR_MISSING
 pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
 F = n.STATE_FLAGS
 
