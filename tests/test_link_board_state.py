@@ -25,14 +25,18 @@ FLAGS = n.STATE_FLAGS
 MARK_EVERY = 40
 
 
-def board_flags(link: SerialLink, seq: int = 60_000, timeout: float = 1.0) -> int:
-    """The board's state flags from the echo of one raw heartbeat (no session involved)."""
-    link.write(n.encode_host({"type": "heartbeat", "seq": seq, "host_time_us": 0}))
+def board_flags(link: SerialLink, seq: int = 60_000, timeout: float = 3.0) -> int:
+    """The board's state flags from the echo of a raw heartbeat (no session involved), sent
+    again every 0.25 s until echoed (bytes written at once on a fresh connection to QEMU's
+    port may be lost, as a host retries after opening a port)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        for r in link.poll(0.05):
-            if r.message["type"] == "heartbeat_echo" and r.message["seq"] == seq:
-                return int(r.message["state_flags"])
+        link.write(n.encode_host({"type": "heartbeat", "seq": seq, "host_time_us": 0}))
+        retry = min(deadline, time.monotonic() + 0.25)
+        while time.monotonic() < retry:
+            for r in link.poll(0.05):
+                if r.message["type"] == "heartbeat_echo" and r.message["seq"] == seq:
+                    return int(r.message["state_flags"])
     raise AssertionError("the board did not echo the heartbeat")
 
 
