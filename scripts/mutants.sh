@@ -28,7 +28,8 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT="$ROOT/out/mutants"
 what="${1:-all}"
-jobs="${MUTANTS_JOBS:-1}"
+jobs="${MUTANTS_JOBS:-2}"
+py_jobs="${MUTANTS_PY_JOBS:-2}"
 py="$ROOT/.venv/bin/python"
 mkdir -p "$OUT"
 survivors="$OUT/survivors.md"
@@ -56,7 +57,7 @@ run_cargo() {
     # (Cargo.toml): opt-level 1, no debug info. Properties on proptest's default count run 64
     # cases (make test keeps the full count).
     PROPTEST_CASES=64 cargo mutants -p omniadrc-core --profile mutants --copy-target=true \
-        --no-shuffle --jobs "$jobs" --timeout 120 --build-timeout 600 "${shard[@]}" "${files[@]}" \
+        --no-shuffle --jobs "$jobs" --timeout 20 --build-timeout 600 "${shard[@]}" "${files[@]}" \
         -o "$OUT/cargo" >"$OUT/cargo.log" 2>&1
     local status=$?
     # 0: all caught; 2: some missed; 3: some timed out; other: the tool failed.
@@ -132,6 +133,8 @@ stage_python() {
     find "$stage/src" -name __pycache__ -prune -exec rm -rf {} +
     local t
     for t in "${PY_TESTS[@]}"; do cp "$ROOT/tests/$t" "$stage/tests/"; done
+    # The shipped scenario files (tests compare them with the package's copy).
+    cp -r "$ROOT/scenarios" "$stage/"
     cat >>"$stage/tests/conftest.py" <<'EOF'
 
 
@@ -153,6 +156,7 @@ source_paths = ["src/omniadrc/"]
 only_mutate = ["src/omniadrc/scenario.py", "src/omniadrc/link/session.py"]
 pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-x"]
 pytest_add_cli_args_test_selection = ["tests"]
+also_copy = ["scenarios"]
 use_git_change_detection = false
 # The native module runs a thread pool (rayon): fork workers from a server that never ran it.
 process_isolation = "forkserver"
@@ -165,7 +169,7 @@ run_mutmut() {
     (
         cd "$OUT/python" &&
             OMNIADRC_EMULATOR_IMAGE="$ROOT/firmware/out/emulator/omniadrc.elf" \
-                "$ROOT/.venv/bin/mutmut" run --max-children "$jobs" "${PY_PATTERNS[@]}"
+                "$ROOT/.venv/bin/mutmut" run --max-children "$py_jobs" "${PY_PATTERNS[@]}"
     ) >"$OUT/mutmut.log" 2>&1 || die "mutmut failed, see $OUT/mutmut.log"
     (cd "$OUT/python" && "$ROOT/.venv/bin/mutmut" results --all true) >"$OUT/mutmut-results.txt" 2>&1
 }
@@ -229,7 +233,8 @@ if [[ "$what" == rust || "$what" == all ]]; then
         die "cannot install cargo-mutants (cargo install --locked cargo-mutants)"
     run_cargo protocol/cobs.rs protocol/crc.rs protocol/frame.rs protocol/decoder.rs \
         protocol/validate.rs protocol/message.rs controller/mod.rs controller/proposed.rs \
-        controller/no_prediction.rs controller/state_predictor.rs controller/sub_predictors.rs
+        controller/no_prediction.rs controller/state_predictor.rs controller/sub_predictors.rs \
+        supervisor/mod.rs
 fi
 if [[ "$what" == python || "$what" == all ]]; then
     run_mutmut

@@ -806,4 +806,22 @@ mod tests {
         check_reset_replays(StatePredictorController::<64>::new(&cfg, r).unwrap());
         check_reset_replays(SubPredictorController::<64>::new(&cfg, r).unwrap());
     }
+
+    #[test]
+    fn controller_names_and_wire_codes_are_the_documented_table() {
+        let table = [
+            (ControllerKind::Proposed, "proposed"),
+            (ControllerKind::NoPrediction, "no-prediction"),
+            (ControllerKind::StatePredictor, "state-predictor"),
+            (ControllerKind::SubPredictors, "sub-predictors"),
+        ];
+        for (kind, name) in table {
+            assert_eq!(kind.name(), name);
+            assert_eq!(ControllerKind::from_name(name), Some(kind));
+            assert_eq!(ControllerKind::from_wire_code(kind.wire_code()), Some(kind));
+        }
+        assert_eq!(ControllerKind::from_name("Proposed"), None);
+        assert_eq!(ControllerKind::from_name(""), None);
+        assert_eq!(ControllerKind::from_wire_code(0xEE), None);
+    }
 }

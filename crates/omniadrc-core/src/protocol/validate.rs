@@ -305,6 +305,37 @@ mod tests {
         );
     }
 
+    #[test]
+    fn a_newer_seq_with_the_same_host_time_is_used() {
+        // Two motion-capture frames can carry one timestamp (a host clock of coarse
+        // resolution): the later seq is a new sample, not an older one.
+        let mut g = PoseGate::new(PoseLimits::DEFAULT);
+        assert_eq!(g.check(&pose(5, 7000, 0.0, 0.0, 0.0, true)), Ok(PoseUse::Measured));
+        assert_eq!(g.check(&pose(6, 7000, 0.1, 0.0, 0.0, true)), Ok(PoseUse::Measured));
+        assert_eq!(g.last(), Some((6, 7000)));
+    }
+
+    #[test]
+    fn every_rejection_has_its_own_text() {
+        let all = [
+            PoseRejection::Duplicate,
+            PoseRejection::Older,
+            PoseRejection::NonFinite,
+            PoseRejection::OutOfRange,
+            PoseRejection::Implausible,
+        ];
+        let texts: Vec<String> = all.iter().map(|r| format!("{r}")).collect();
+        for (r, t) in all.iter().zip(&texts) {
+            assert!(t.len() > 10, "{r:?} has no text");
+        }
+        for i in 0..all.len() {
+            for j in i + 1..all.len() {
+                assert_ne!(texts[i], texts[j]);
+            }
+        }
+        assert_eq!(texts[0], "duplicate pose sample");
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(2000))]
 
