@@ -35,7 +35,8 @@ help:
 $(STAMP): pyproject.toml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet "maturin>=1.9.4,<2" numpy matplotlib pyserial tqdm pytest scipy hypothesis ruff motioncapture "dask[distributed]"
+	$(PIP) install --quiet "maturin>=1.9.4,<2" numpy matplotlib pyserial tqdm pytest scipy hypothesis ruff motioncapture "dask[distributed]" \
+		"rerun-sdk>=0.46,<0.47"
 	@touch $(STAMP)
 
 venv: $(STAMP)

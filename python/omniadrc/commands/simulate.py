@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from omniadrc import _native
+from omniadrc import _native, view
 from omniadrc.scenario import apply_overrides, load_scenario, scenario_names, validate_scenario
 
 NAME = "simulate"
@@ -141,6 +141,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--log", metavar="FILE.csv", default=None, help="write the time series as CSV"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    view.add_arguments(parser)
 
 
 def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -251,10 +252,19 @@ def format_table(scenario: Mapping[str, Any], metrics: Mapping[str, Any]) -> str
 def run(args: argparse.Namespace) -> int:
     """Run the scenario and print/write what was asked."""
     scenario = scenario_from_args(args)
+    if view.wanted(args):
+        view.import_rerun()  # a missing extra fails before the run, not after it
     result = _native.simulate(scenario)
     metrics = result["metrics"]
     if args.log:
         write_log(result, args.log)
+    if view.wanted(args):
+        c = scenario["controller"]
+        view.record_simulation(
+            result, scenario, view=args.view, rrd=args.rrd,
+            name=f"simulate {scenario.get('name') or args.scenario}: {c['kind']}, "
+            f"τ = {c['delay']:g} s",
+        )
     if args.plot:
         from omniadrc import plots
 
@@ -274,7 +284,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(json_safe(out), allow_nan=False))
     else:
         print(format_table(scenario, metrics))
-        for label, path in (("log", args.log), ("plot", args.plot)):
+        for label, path in (("log", args.log), ("plot", args.plot),
+                            ("rrd", getattr(args, "rrd", None))):
             if path:
                 print(f"{label}: {path}")
     return 0

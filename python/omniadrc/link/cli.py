@@ -146,6 +146,9 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", default=None, metavar="FILE.png", help="figure of the run")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--no-status", action="store_true", help="no live status line")
+    from omniadrc import view
+
+    view.add_arguments(p)
     g = p.add_argument_group("motion capture")
     g.add_argument("--host", default=None, help="motion-capture server address")
     g.add_argument("--subject", default="robot", help="rigid body / subject name")
@@ -238,6 +241,7 @@ def run_stream(args: argparse.Namespace) -> int:
     from omniadrc.link.logfile import LogWriter
     from omniadrc.link.serial_link import SerialLink
     from omniadrc.link.session import Session, StreamOptions
+    from omniadrc.view import import_rerun, open_live, wanted
 
     if args.link_model is not None and args.port != "emulator":
         raise ValueError(
@@ -251,6 +255,8 @@ def run_stream(args: argparse.Namespace) -> int:
             f"--telemetry-divider {args.telemetry_divider}: a lockstep session needs the "
             "board's answer to every pose (the divider is 1 there)"
         )
+    if wanted(args):
+        import_rerun()  # a missing extra fails before the session, not after it
     faults = parse_faults(args.faults)
     scenario = scenario_from_args(args)
     if args.source == "sim":
@@ -273,10 +279,15 @@ def run_stream(args: argparse.Namespace) -> int:
         emulator = Emulator(link_model=link_model_from_args(args)).start()
         url = emulator.url
     log = LogWriter(args.log) if args.log else None
+    live = None
     try:
+        live = open_live(
+            args, scenario, truth=args.source == "sim",
+            name=f"stream {args.source} via {args.port}",
+        )
         link = SerialLink(url, baudrate=args.baud).open()
         try:
-            session = Session(link, source, scenario, options, faults, log)
+            session = Session(link, source, scenario, options, faults, log, view=live)
             result = session.run()
         finally:
             link.close()
@@ -284,6 +295,8 @@ def run_stream(args: argparse.Namespace) -> int:
         source.close()
         if log is not None:
             log.close()
+        if live is not None:
+            live.close()
         if emulator is not None:
             emulator.close()
     if args.plot:
@@ -308,7 +321,7 @@ def run_stream(args: argparse.Namespace) -> int:
 
             counters = FaultCounters(**result.link["faults"])
             print(describe(counters, faults))
-        for label, path in (("log", args.log), ("plot", args.plot)):
+        for label, path in (("log", args.log), ("plot", args.plot), ("rrd", args.rrd)):
             if path:
                 print(f"{label}: {path}")
     if isinstance(session.interruption, Terminated):

@@ -239,6 +239,7 @@ class Session:
         faults: FaultSpec | None = None,
         log: LogWriter | None = None,
         clock: Callable[[], float] = time.monotonic,
+        view: Any = None,
     ) -> None:
         self.link = link
         self.source = source
@@ -247,6 +248,9 @@ class Session:
         self.faults = faults or FaultSpec()
         self.injector = FaultInjector(self.faults)
         self.log = log
+        #: The live view (``--view``/``--rrd``, an :class:`omniadrc.view.LiveView`) or
+        #: ``None``; its hooks never raise.
+        self.view = view
         self.clock = clock
         self.t0 = clock()
         self.lockstep = bool(getattr(source, "lockstep", False))
@@ -346,6 +350,8 @@ class Session:
         """Records a session event (log, status line)."""
         self.events.append({"t": self.now(), "event": kind, "detail": detail})
         self._log("event", event=kind, detail=detail)
+        if self.view is not None:
+            self.view.event(self.run_t, self.now(), kind, detail)
         if self._status is not None:
             self._status.write(f"[{self.now():8.3f} s] {kind}: {detail}")
 
@@ -413,6 +419,8 @@ class Session:
             self.corrupted_seqs.add(msg["seq"])
         self.poses_sent += 1
         self._log("pose", msg=msg, fault=tags, phase=phase)
+        if self.view is not None:
+            self.view.pose(msg)
         self._sent_in_window.append(self.clock())
 
     def _host_time_us(self) -> int:
@@ -486,11 +494,15 @@ class Session:
             self.first_counters = dict(m["counters"])
         self.last_telemetry = m
         if m["state_flags"] & FLAGS["safety_report"]:
+            if self.view is not None:
+                self.view.telemetry(m, None, self.missing_replies)
             self._on_safety_report(m)
             return
         sent = self.tx_time.get(seq)
         if sent is not None:
             self.rtt.append(t - sent)
+        if self.view is not None:
+            self.view.telemetry(m, None if sent is None else t - sent, self.missing_replies)
         if self.running:
             self.arrivals.append(t)
         if seq in self.corrupted_seqs or seq in self.bad_pose_seqs:
@@ -899,6 +911,8 @@ class Session:
             "sim", k=k, time=k * self.ts, pose=pose, reference=reference, error=error,
             applied=applied, measured=None if measured is None else list(measured),
         )
+        if self.view is not None:
+            self.view.step(k, pose, reference, error)
 
     def run_realtime(self) -> None:
         """The trajectory with a live source, at the source's rate."""

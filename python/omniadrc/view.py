@@ -1,0 +1,453 @@
+"""A view of a run in Rerun (the optional extra ``omniadrc[viz]``, package ``rerun-sdk``).
+
+``omniadrc simulate ... --view`` and ``omniadrc stream ... --view`` spawn the Rerun viewer and
+stream the recording to it; ``--rrd FILE`` saves the same recording to FILE instead (both
+options together do both). Without the extra, either option is one error line naming the
+install command (:data:`INSTALL`), exit status 2.
+
+The recording (application id ``omniadrc``):
+
+* **Timelines.** ``time``: the run's time, seconds (``k·T_s``: simulation time, or the
+  board's step × T_s in a stream); ``step``: the step index k. Session events also carry
+  ``session_time`` (seconds since the host started the session).
+* **The plane** (``/plane``, metres, world frame): ``reference_path`` (the whole reference
+  curve, static), ``reference`` (ξ*(t)), ``robot`` (the true pose in simulation and in a
+  lockstep ``stream --source sim``; the measured pose the board was sent otherwise) with
+  ``robot/heading`` (an arrow along ψ, length the base radius), ``trail`` (the robot's
+  positions, shown from the start up to the time cursor), ``estimate`` (the observer's ξ̂, the
+  board's in a stream) and ``measured`` (the measured pose the controller saw; NaN when
+  occluded, not drawn).
+* **Time series** (``/series``): ``error/{x,y,psi}`` (tracking error ξ − ξ*, m and rad; in a
+  live stream the board's estimate minus the reference, the true pose being unknown),
+  ``command/{vx,vy,w}/{unsaturated,saturated,applied}`` (body frame, m/s and rad/s: the
+  controller's command before and after the limits, and the one the plant got after the
+  delay), ``disturbance/{x,y,psi}/predicted`` (F̂(t + τ)) and, in simulation,
+  ``disturbance/{x,y,psi}/true`` (F(t)), ``delay/estimate`` (s) and ``delay/confidence``
+  (0..1) when the run carries a delay estimate (``delay_estimate``/``delay_confidence`` in the
+  simulation result or the telemetry), and in a stream the link health ``link/rtt_ms`` (pose →
+  telemetry round trip), ``link/rejected`` (frames the board's decoder refused: CRC and
+  decode errors), ``link/duplicates_refused``, ``link/rejected_poses``, ``link/tx_dropped``
+  (board counters, counted from the session's first telemetry) and ``link/missing_replies``.
+* **Events** (``/events``, text log): the session's events (``armed``, ``blackout_start``,
+  ``safety_report``, ``board_disarmed``, ...), safety events at level ``WARN``.
+
+A stream logs as telemetry arrives, buffered and sent in columns about ten times a second, so
+the control link pays a few list appends per step. A logging error is reported once on
+stderr and turns the view off; the session goes on.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+#: The command that installs the extra.
+INSTALL = "pip install 'omniadrc[viz]'"
+APPLICATION_ID = "omniadrc"
+TIMELINE = "time"
+STEP_TIMELINE = "step"
+#: Seconds of wall time between two sends of a live recording's buffered rows.
+FLUSH_INTERVAL = 0.1
+
+AXES = ("x", "y", "psi")
+COMMAND_AXES = ("vx", "vy", "w")
+COMMAND_KINDS = (
+    ("unsaturated", "command_unsaturated"), ("saturated", "command"), ("applied", "applied"),
+)
+#: Keys of a per-step delay estimate (s) and its confidence (0..1), in a simulation result
+#: and in a telemetry message alike.
+DELAY_KEYS = (("estimate", "delay_estimate"), ("confidence", "delay_confidence"))
+#: Board counters shown as link health: entity name → counter keys summed.
+LINK_COUNTERS = (
+    ("rejected", ("crc_errors", "decode_errors")),
+    ("duplicates_refused", ("stale_poses",)),
+    ("rejected_poses", ("rejected_poses",)),
+    ("tx_dropped", ("tx_dropped",)),
+)
+#: Session events logged at level WARN.
+SAFETY_EVENTS = frozenset({
+    "safety_report", "board_disarmed", "blackout_start", "blackout_end", "missing_reply",
+    "diverged", "link_lost", "shutdown_failed", "shutdown_interrupted", "interrupted",
+    "stop_refused",
+})
+
+_COLORS = {
+    "robot": (31, 119, 180), "reference": (214, 39, 40), "estimate": (44, 160, 44),
+    "measured": (150, 150, 150), "trail": (120, 170, 220),
+    "unsaturated": (255, 127, 14), "saturated": (31, 119, 180), "applied": (44, 160, 44),
+    "predicted": (31, 119, 180), "true": (214, 39, 40),
+}
+
+
+class MissingExtra(ValueError):
+    """``--view``/``--rrd`` without the Rerun SDK installed (a ``ValueError``: the command
+    line reports it as one line, exit status 2)."""
+
+
+def import_rerun() -> Any:
+    """The ``rerun`` module, or :class:`MissingExtra` naming the install command."""
+    try:
+        import rerun
+        import rerun.blueprint  # noqa: F401
+    except ImportError:
+        raise MissingExtra(
+            f"--view and --rrd need the Rerun SDK (rerun-sdk), which is not installed: "
+            f"{INSTALL}"
+        ) from None
+    return rerun
+
+
+def add_arguments(parser: Any) -> None:
+    """``--view`` and ``--rrd FILE`` (for ``simulate`` and ``stream``)."""
+    parser.add_argument(
+        "--view", action="store_true",
+        help=f"show the run live in the Rerun viewer (needs the viz extra: {INSTALL})",
+    )
+    parser.add_argument(
+        "--rrd", metavar="FILE.rrd", default=None,
+        help="save the Rerun recording to FILE instead of spawning the viewer (with --view: "
+        "both)",
+    )
+
+
+def wanted(args: Any) -> bool:
+    """Whether ``--view`` or ``--rrd`` was given."""
+    return bool(getattr(args, "view", False) or getattr(args, "rrd", None))
+
+
+def blueprint(rrb: Any, *, stream: bool) -> Any:
+    """The layout: the plane on the left; errors, commands, disturbance, delay (and the link
+    and the events for a stream) on the right."""
+    trail = rrb.VisibleTimeRange(
+        TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
+    plane = rrb.Spatial2DView(
+        origin="/plane", name="plane (m)", overrides={"/plane/trail": trail},
+    )
+
+    def tabs(kind: str, axes: tuple[str, ...], unit: str, title: str) -> Any:
+        return rrb.Tabs(*[
+            rrb.TimeSeriesView(origin=f"/series/{kind}/{a}", name=f"{title} {a} ({u})")
+            for a, u in zip(axes, unit.split(","), strict=True)
+        ])
+
+    right = [
+        rrb.TimeSeriesView(origin="/series/error", name="tracking error (m, rad)"),
+        tabs("command", COMMAND_AXES, "m/s,m/s,rad/s", "command"),
+        tabs("disturbance", AXES, "m/s,m/s,rad/s", "disturbance"),
+        rrb.TimeSeriesView(origin="/series/delay", name="delay estimate (s) and confidence"),
+    ]
+    if stream:
+        right.append(rrb.Horizontal(
+            rrb.TimeSeriesView(origin="/series/link", name="link health"),
+            rrb.TextLogView(origin="/events", name="events"),
+        ))
+    return rrb.Blueprint(
+        rrb.Horizontal(plane, rrb.Vertical(*right), column_shares=[2, 3]),
+        collapse_panels=True,
+    )
+
+
+class Recording:
+    """A Rerun recording stream with this project's entities (see the module documentation).
+
+    ``view``: spawn the viewer and stream to it; ``rrd``: save to this file. ``name`` is the
+    recording's name in the viewer; ``base_radius`` the heading arrows' length, m."""
+
+    def __init__(
+        self, name: str, *, view: bool, rrd: str | None, stream: bool, base_radius: float = 0.15,
+    ) -> None:
+        rr = import_rerun()
+        self.rr = rr
+        self.base_radius = float(base_radius)
+        self.rec = rr.RecordingStream(APPLICATION_ID)
+        bp = blueprint(rr.blueprint, stream=stream)
+        if rrd:
+            Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+        if view and rrd:
+            self.rec.spawn(connect=False)
+            self.rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(rrd)), default_blueprint=bp)
+        elif view:
+            self.rec.spawn(default_blueprint=bp)
+        else:
+            self.rec.save(str(rrd), default_blueprint=bp)
+        self.rec.send_recording_name(name)
+        self._styles()
+
+    def _styles(self) -> None:
+        """Static colours, sizes and series names."""
+        rr, log = self.rr, self.rec.log
+        r = self.base_radius
+        log("plane/robot", rr.Points2D.from_fields(colors=[_COLORS["robot"]], radii=[r]),
+            static=True)
+        log("plane/robot/heading", rr.Arrows2D.from_fields(colors=[_COLORS["robot"]]),
+            static=True)
+        log("plane/trail", rr.Points2D.from_fields(colors=[_COLORS["trail"]], radii=[0.004]),
+            static=True)
+        for name, radius in (("reference", 0.03), ("estimate", 0.025), ("measured", 0.01)):
+            log(f"plane/{name}", rr.Points2D.from_fields(colors=[_COLORS[name]], radii=[radius]),
+                static=True)
+        for a in COMMAND_AXES:
+            for kind, _ in COMMAND_KINDS:
+                log(f"series/command/{a}/{kind}",
+                    rr.SeriesLines(names=kind, colors=[_COLORS[kind]]), static=True)
+        for a in AXES:
+            log(f"series/error/{a}", rr.SeriesLines(names=f"e_{a}"), static=True)
+            for kind, label in (("predicted", "F̂(t+τ)"), ("true", "F(t)")):
+                log(f"series/disturbance/{a}/{kind}",
+                    rr.SeriesLines(names=label, colors=[_COLORS[kind]]), static=True)
+
+    def reference_path(self, points: np.ndarray) -> None:
+        """The whole reference curve (``(n, 3)`` poses), static."""
+        xy = np.asarray(points, dtype=float)[:, :2]
+        self.rec.log(
+            "plane/reference_path",
+            self.rr.LineStrips2D([xy], colors=[_COLORS["reference"]], radii=[0.003]),
+            static=True,
+        )
+
+    def send(self, t: np.ndarray, step: np.ndarray, rows: Mapping[str, Any]) -> None:
+        """Sends columns: ``rows`` maps an entity path to its values, one per time in ``t``
+        (seconds) and ``step``: ``(n,)`` scalars for ``series/...``, ``(n, 3)`` poses for the
+        plane's points (``plane/robot`` also draws ``plane/robot/heading`` and
+        ``plane/trail``)."""
+        rr = self.rr
+        indexes = [
+            rr.TimeColumn(TIMELINE, duration=np.asarray(t, dtype=float)),
+            rr.TimeColumn(STEP_TIMELINE, sequence=np.asarray(step, dtype=np.int64)),
+        ]
+        for entity, values in rows.items():
+            v = np.asarray(values, dtype=float)
+            if entity.startswith("series/"):
+                self.rec.send_columns(entity, indexes, rr.Scalars.columns(scalars=v))
+                continue
+            xy = v[:, :2]
+            self.rec.send_columns(entity, indexes, rr.Points2D.columns(positions=xy))
+            if entity == "plane/robot":
+                self.rec.send_columns("plane/trail", indexes, rr.Points2D.columns(positions=xy))
+                heading = self.base_radius * np.column_stack((np.cos(v[:, 2]), np.sin(v[:, 2])))
+                self.rec.send_columns(
+                    "plane/robot/heading", indexes,
+                    rr.Arrows2D.columns(vectors=heading, origins=xy),
+                )
+
+    def event(self, t: float, session_t: float, kind: str, detail: str) -> None:
+        """One session event as a text log line."""
+        self.rec.set_time(TIMELINE, duration=t)
+        self.rec.set_time("session_time", duration=session_t)
+        level = "WARN" if kind in SAFETY_EVENTS else "INFO"
+        text = f"{kind}: {detail}" if detail else kind
+        self.rec.log("events", self.rr.TextLog(text, level=level))
+
+    def close(self) -> None:
+        """Flushes and closes the sinks (the file gets its footer)."""
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def _pose_rows(prefix: str, values: np.ndarray) -> dict[str, np.ndarray]:
+    return {f"{prefix}/{a}": values[:, i] for i, a in enumerate(AXES)}
+
+
+def simulation_rows(run: Mapping[str, Any]) -> dict[str, np.ndarray]:
+    """The entities of a ``_native.simulate`` result, one value per step."""
+    rows: dict[str, np.ndarray] = {
+        "plane/robot": np.asarray(run["pose"], dtype=float),
+        "plane/reference": np.asarray(run["reference"], dtype=float),
+        "plane/estimate": np.asarray(run["estimate"], dtype=float),
+        "plane/measured": np.asarray(run["measured"], dtype=float),
+    }
+    rows.update(_pose_rows("series/error", np.asarray(run["error"], dtype=float)))
+    for kind, key in COMMAND_KINDS:
+        u = np.asarray(run[key], dtype=float)
+        for i, a in enumerate(COMMAND_AXES):
+            rows[f"series/command/{a}/{kind}"] = u[:, i]
+    for kind, key in (("predicted", "predicted_disturbance"), ("true", "disturbance")):
+        d = np.asarray(run[key], dtype=float)
+        for i, a in enumerate(AXES):
+            rows[f"series/disturbance/{a}/{kind}"] = d[:, i]
+    for name, key in DELAY_KEYS:
+        if key in run:
+            rows[f"series/delay/{name}"] = np.asarray(run[key], dtype=float)
+    return rows
+
+
+def record_simulation(
+    run: Mapping[str, Any], scenario: Mapping[str, Any], *, view: bool, rrd: str | None,
+    name: str,
+) -> None:
+    """Logs a finished simulation (the result of ``_native.simulate``) in one go."""
+    rec = Recording(name, view=view, rrd=rrd, stream=False,
+                    base_radius=scenario["robot"]["base_radius"])
+    try:
+        t = np.asarray(run["t"], dtype=float)
+        rec.reference_path(np.asarray(run["reference"], dtype=float))
+        rec.send(t, np.arange(len(t)), simulation_rows(run))
+    finally:
+        rec.close()
+
+
+class LiveView:
+    """The view of a ``stream`` session, fed by :class:`~omniadrc.link.session.Session` as it
+    runs (its hooks: :meth:`pose`, :meth:`telemetry`, :meth:`step`, :meth:`event`).
+
+    ``truth``: the session has the true pose (lockstep with the simulated robot), which
+    :meth:`step` logs; otherwise the robot is the measured pose and the error the board's
+    estimate minus the reference. Rows are buffered and sent every :data:`FLUSH_INTERVAL`
+    s of wall time. No hook ever raises: the first error is reported once on stderr and the
+    view is off from then on."""
+
+    def __init__(
+        self, recording: Recording, scenario: Mapping[str, Any], *, truth: bool,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        from omniadrc import _native
+
+        self.recording = recording
+        self.ts = float(scenario["run"]["sample_time"])
+        self.truth = truth
+        self.clock = clock
+        self.failed: str | None = None
+        self.reference = _native.Reference.of_scenario(scenario)
+        self._wrap = _native.wrap_angle
+        duration = float(scenario["run"]["duration"])
+        n = max(2, min(20_000, round(duration / self.ts) + 1))
+        path, _ = self.reference.sample_many(np.linspace(0.0, duration, n))
+        recording.reference_path(np.asarray(path, dtype=float))
+        self._poses: dict[int, tuple[float, float, float]] = {}
+        self._base: dict[str, int] | None = None
+        self._rows: dict[str, tuple[list[float], list[int], list[Any]]] = {}
+        self._next_flush = clock() + FLUSH_INTERVAL
+
+    # -- hooks (never raise) -------------------------------------------------------------------
+
+    def pose(self, msg: Mapping[str, Any]) -> None:
+        """A pose sent to the board (its measured pose, shown when the telemetry for it comes)."""
+        if self.failed is None:
+            self._guard(self._pose, msg)
+
+    def telemetry(self, m: Mapping[str, Any], rtt_s: float | None, missing_replies: int) -> None:
+        """A telemetry message from the board (safety reports included: those only set the
+        counters' base); ``rtt_s``: its pose's round trip, s."""
+        if self.failed is None:
+            self._guard(self._telemetry, m, rtt_s, missing_replies)
+
+    def step(
+        self, k: int, pose: list[float], reference: list[float], error: list[float],
+    ) -> None:
+        """One lockstep step of the simulated robot: its true pose, the reference and the
+        tracking error at t = k·T_s."""
+        if self.failed is None:
+            self._guard(self._step, k, pose, reference, error)
+
+    def event(self, run_t: float, session_t: float, kind: str, detail: str) -> None:
+        """A session event (``run_t``: the run's time, 0 before the run starts)."""
+        if self.failed is None:
+            self._guard(self.recording.event, run_t, session_t, kind, detail)
+
+    def close(self) -> None:
+        """Sends what is buffered and closes the recording."""
+        if self.failed is None:
+            self._guard(self._flush)
+        try:
+            self.recording.close()
+        except Exception as exc:  # the session is over; still never a traceback for the view
+            self._report(exc)
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _guard(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            fn(*args)
+            if self.clock() >= self._next_flush:
+                self._flush()
+        except Exception as exc:
+            self._report(exc)
+
+    def _report(self, exc: BaseException) -> None:
+        if self.failed is None:
+            self.failed = f"{type(exc).__name__}: {exc}"
+            print(
+                f"omniadrc: view: logging failed ({' '.join(self.failed.split())}); the "
+                "session goes on without the view", file=sys.stderr,
+            )
+
+    def _add(self, k: int, entity: str, value: Any) -> None:
+        ts, steps, values = self._rows.setdefault(entity, ([], [], []))
+        ts.append(k * self.ts)
+        steps.append(k)
+        values.append(value)
+
+    def _flush(self) -> None:
+        self._next_flush = self.clock() + FLUSH_INTERVAL
+        rows, self._rows = self._rows, {}
+        for entity, (ts, steps, values) in rows.items():
+            self.recording.send(np.asarray(ts), np.asarray(steps), {entity: values})
+
+    def _pose(self, msg: Mapping[str, Any]) -> None:
+        if len(self._poses) > 4096:  # poses never answered (a lossy link): forget the oldest
+            for seq in sorted(self._poses)[:2048]:
+                del self._poses[seq]
+        self._poses[int(msg["seq"])] = (float(msg["x"]), float(msg["y"]), float(msg["psi"]))
+
+    def _telemetry(self, m: Mapping[str, Any], rtt_s: float | None, missing: int) -> None:
+        from omniadrc.link.session import FLAGS
+
+        counters = m["counters"]
+        if self._base is None:
+            self._base = dict(counters)
+        flags = m["state_flags"]
+        if flags & FLAGS["safety_report"] or not flags & FLAGS["running"]:
+            return
+        k = int(m["step"])
+        measured = self._poses.pop(int(m["pose_seq"]), None)
+        if flags & FLAGS["occluded"]:
+            measured = None
+        add = self._add
+        add(k, "plane/estimate", list(m["estimate"]))
+        add(k, "plane/measured", list(measured) if measured else [math.nan] * 3)
+        if not self.truth:
+            ref, _ = self.reference.sample(k * self.ts)
+            add(k, "plane/reference", list(ref))
+            if measured:
+                add(k, "plane/robot", list(measured))
+            est = m["estimate"]
+            e_psi = float(self._wrap(est[2] - ref[2]))
+            for a, e in zip(AXES, (est[0] - ref[0], est[1] - ref[1], e_psi), strict=True):
+                add(k, f"series/error/{a}", e)
+        for kind, key in COMMAND_KINDS:
+            for a, u in zip(COMMAND_AXES, m[key], strict=True):
+                add(k, f"series/command/{a}/{kind}", u)
+        for a, d in zip(AXES, m["predicted_disturbance"], strict=True):
+            add(k, f"series/disturbance/{a}/predicted", d)
+        for name, key in DELAY_KEYS:
+            if key in m:
+                add(k, f"series/delay/{name}", m[key])
+        add(k, "series/link/rtt_ms", math.nan if rtt_s is None else 1e3 * rtt_s)
+        base = self._base
+        for name, keys in LINK_COUNTERS:
+            add(k, f"series/link/{name}", sum(counters[c] - base[c] for c in keys))
+        add(k, "series/link/missing_replies", missing)
+
+    def _step(self, k: int, pose: list[float], reference: list[float], error: list[float]) -> None:
+        self._add(k, "plane/robot", pose)
+        self._add(k, "plane/reference", reference)
+        for a, e in zip(AXES, error, strict=True):
+            self._add(k, f"series/error/{a}", e)
+
+
+def open_live(args: Any, scenario: Mapping[str, Any], *, truth: bool, name: str) -> LiveView | None:
+    """The :class:`LiveView` that ``stream --view/--rrd`` asked for, or ``None``.
+    :class:`MissingExtra` without the extra."""
+    if not wanted(args):
+        return None
+    rec = Recording(name, view=bool(args.view), rrd=args.rrd, stream=True,
+                    base_radius=scenario["robot"]["base_radius"])
+    return LiveView(rec, scenario, truth=truth)
