@@ -39,6 +39,7 @@ stderr and turns the view off; the session goes on.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -101,6 +102,39 @@ def import_rerun() -> Any:
             f"{INSTALL}"
         ) from None
     return rerun
+
+
+def check(args: Any) -> None:
+    """Fails early (before the run) when ``--view``/``--rrd`` cannot work here:
+    :class:`MissingExtra` without the SDK; for ``--view`` on Linux without a display
+    (``DISPLAY``/``WAYLAND_DISPLAY`` unset), a ``ValueError`` pointing at ``--rrd``."""
+    if not wanted(args):
+        return
+    import_rerun()
+    if getattr(args, "view", False) and display_missing():
+        raise ValueError(
+            "--view: no display here (DISPLAY and WAYLAND_DISPLAY are unset), the viewer "
+            "cannot open; save the recording with --rrd FILE and open it with `rerun FILE` "
+            "where there is one"
+        )
+
+
+def display_missing() -> bool:
+    """Linux without an X11 or Wayland display (the viewer is a desktop window)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    return not any(os.environ.get(v) for v in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"))
+
+
+def viewer_executable() -> str | None:
+    """The ``rerun`` viewer installed with the SDK (package ``rerun_cli``), else ``None``
+    (the SDK then looks on ``PATH``)."""
+    try:
+        import rerun_cli
+    except ImportError:
+        return None
+    exe = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform == "win32" else "rerun")
+    return str(exe) if exe.is_file() else None
 
 
 def add_arguments(parser: Any) -> None:
@@ -171,15 +205,26 @@ class Recording:
         bp = blueprint(rr.blueprint, stream=stream)
         if rrd:
             Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+        if view:
+            self._spawn(bp, connect=not rrd)
         if view and rrd:
-            self.rec.spawn(connect=False)
             self.rec.set_sinks(rr.GrpcSink(), rr.FileSink(str(rrd)), default_blueprint=bp)
-        elif view:
-            self.rec.spawn(default_blueprint=bp)
-        else:
+        elif rrd:
             self.rec.save(str(rrd), default_blueprint=bp)
         self.rec.send_recording_name(name)
         self._styles()
+
+    def _spawn(self, bp: Any, connect: bool) -> None:
+        """Starts the viewer (the one that came with the SDK, found even when the venv's
+        ``bin`` is not on ``PATH``); ``OSError`` in one line when it cannot start."""
+        try:
+            self.rr.spawn(
+                connect=connect, executable_path=viewer_executable(), recording=self.rec,
+                default_blueprint=bp if connect else None,
+            )
+        except RuntimeError as exc:
+            first = next((line.strip() for line in str(exc).splitlines() if line.strip()), "")
+            raise OSError(f"--view: the Rerun viewer did not start: {first}") from None
 
     def _styles(self) -> None:
         """Static colours, sizes and series names."""
@@ -247,8 +292,16 @@ class Recording:
         self.rec.log("events", self.rr.TextLog(text, level=level))
 
     def close(self) -> None:
-        """Flushes and closes the sinks (the file gets its footer)."""
-        self.rec.flush()
+        """Flushes and closes the sinks (the file gets its footer). ``OSError`` in one line
+        when the viewer could not take the data (closed, or never started)."""
+        try:
+            self.rec.flush()
+        except RuntimeError as exc:
+            self.rec.disconnect()
+            first = next((line.strip() for line in str(exc).splitlines() if line.strip()), "")
+            raise OSError(
+                f"--view: the recording did not reach the Rerun viewer: {first}"
+            ) from None
         self.rec.disconnect()
 
 
@@ -323,7 +376,13 @@ class LiveView:
         recording.reference_path(np.asarray(path, dtype=float))
         self._poses: dict[int, tuple[float, float, float]] = {}
         self._base: dict[str, int] | None = None
-        self._rows: dict[str, tuple[list[float], list[int], list[Any]]] = {}
+        #: Rows buffered until the next flush: one list per telemetry (see :meth:`_telemetry`)
+        #: and per lockstep step (k, pose, reference, error).
+        self._board: list[list[float]] = []
+        self._truth: list[list[float]] = []
+        #: The telemetry carries a delay estimate (its series are sent once it does).
+        self._delay = False
+        self._flags = _native.STATE_FLAGS
         self._next_flush = clock() + FLUSH_INTERVAL
 
     # -- hooks (never raise) -------------------------------------------------------------------
@@ -379,17 +438,45 @@ class LiveView:
                 "session goes on without the view", file=sys.stderr,
             )
 
-    def _add(self, k: int, entity: str, value: Any) -> None:
-        ts, steps, values = self._rows.setdefault(entity, ([], [], []))
-        ts.append(k * self.ts)
-        steps.append(k)
-        values.append(value)
-
     def _flush(self) -> None:
         self._next_flush = self.clock() + FLUSH_INTERVAL
-        rows, self._rows = self._rows, {}
-        for entity, (ts, steps, values) in rows.items():
-            self.recording.send(np.asarray(ts), np.asarray(steps), {entity: values})
+        board, self._board = self._board, []
+        truth, self._truth = self._truth, []
+        if board:
+            a = np.asarray(board, dtype=float)
+            k = a[:, 0].astype(np.int64)
+            rows = {"plane/estimate": a[:, 1:4], "plane/measured": a[:, 4:7]}
+            col = 7
+            for kind, _ in COMMAND_KINDS:
+                for a_name in COMMAND_AXES:
+                    rows[f"series/command/{a_name}/{kind}"] = a[:, col]
+                    col += 1
+            for a_name in AXES:
+                rows[f"series/disturbance/{a_name}/predicted"] = a[:, col]
+                col += 1
+            for name, _ in DELAY_KEYS:
+                if self._delay:
+                    rows[f"series/delay/{name}"] = a[:, col]
+                col += 1
+            for name in _LINK_SERIES:
+                rows[f"series/link/{name}"] = a[:, col]
+                col += 1
+            if not self.truth:
+                rows.update(self._truth_rows(a[:, col:col + 3], a[:, col + 3:col + 6],
+                                             a[:, col + 6:col + 9]))
+            self.recording.send(k * self.ts, k, rows)
+        if truth:
+            a = np.asarray(truth, dtype=float)
+            k = a[:, 0].astype(np.int64)
+            self.recording.send(k * self.ts, k, self._truth_rows(a[:, 1:4], a[:, 4:7], a[:, 7:10]))
+
+    @staticmethod
+    def _truth_rows(
+        pose: np.ndarray, reference: np.ndarray, error: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        rows = {"plane/robot": pose, "plane/reference": reference}
+        rows.update(_pose_rows("series/error", error))
+        return rows
 
     def _pose(self, msg: Mapping[str, Any]) -> None:
         if len(self._poses) > 4096:  # poses never answered (a lossy link): forget the oldest
@@ -398,49 +485,42 @@ class LiveView:
         self._poses[int(msg["seq"])] = (float(msg["x"]), float(msg["y"]), float(msg["psi"]))
 
     def _telemetry(self, m: Mapping[str, Any], rtt_s: float | None, missing: int) -> None:
-        from omniadrc.link.session import FLAGS
-
         counters = m["counters"]
         if self._base is None:
             self._base = dict(counters)
         flags = m["state_flags"]
-        if flags & FLAGS["safety_report"] or not flags & FLAGS["running"]:
+        if flags & self._flags["safety_report"] or not flags & self._flags["running"]:
             return
         k = int(m["step"])
         measured = self._poses.pop(int(m["pose_seq"]), None)
-        if flags & FLAGS["occluded"]:
-            measured = None
-        add = self._add
-        add(k, "plane/estimate", list(m["estimate"]))
-        add(k, "plane/measured", list(measured) if measured else [math.nan] * 3)
-        if not self.truth:
-            ref, _ = self.reference.sample(k * self.ts)
-            add(k, "plane/reference", list(ref))
-            if measured:
-                add(k, "plane/robot", list(measured))
-            est = m["estimate"]
-            e_psi = float(self._wrap(est[2] - ref[2]))
-            for a, e in zip(AXES, (est[0] - ref[0], est[1] - ref[1], e_psi), strict=True):
-                add(k, f"series/error/{a}", e)
-        for kind, key in COMMAND_KINDS:
-            for a, u in zip(COMMAND_AXES, m[key], strict=True):
-                add(k, f"series/command/{a}/{kind}", u)
-        for a, d in zip(AXES, m["predicted_disturbance"], strict=True):
-            add(k, f"series/disturbance/{a}/predicted", d)
-        for name, key in DELAY_KEYS:
-            if key in m:
-                add(k, f"series/delay/{name}", m[key])
-        add(k, "series/link/rtt_ms", math.nan if rtt_s is None else 1e3 * rtt_s)
+        if measured is None or flags & self._flags["occluded"]:
+            measured = _NAN3
+        delay = [m.get(key, math.nan) for _, key in DELAY_KEYS]
+        if not self._delay and any(key in m for _, key in DELAY_KEYS):
+            self._delay = True
         base = self._base
-        for name, keys in LINK_COUNTERS:
-            add(k, f"series/link/{name}", sum(counters[c] - base[c] for c in keys))
-        add(k, "series/link/missing_replies", missing)
+        row = [
+            k, *m["estimate"], *measured, *m["command_unsaturated"], *m["command"],
+            *m["applied"], *m["predicted_disturbance"], *delay,
+            math.nan if rtt_s is None else 1e3 * rtt_s,
+            *(sum(counters[c] - base[c] for c in keys) for _, keys in LINK_COUNTERS),
+            missing,
+        ]
+        if not self.truth:
+            # a live source: the robot is the measured pose, the error the board's estimate
+            # minus the reference (the true pose is unknown)
+            ref, _ = self.reference.sample(k * self.ts)
+            est = m["estimate"]
+            error = (est[0] - ref[0], est[1] - ref[1], float(self._wrap(est[2] - ref[2])))
+            row += [*measured, *ref, *error]
+        self._board.append(row)
 
     def _step(self, k: int, pose: list[float], reference: list[float], error: list[float]) -> None:
-        self._add(k, "plane/robot", pose)
-        self._add(k, "plane/reference", reference)
-        for a, e in zip(AXES, error, strict=True):
-            self._add(k, f"series/error/{a}", e)
+        self._truth.append([k, *pose, *reference, *error])
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
+_LINK_SERIES = ("rtt_ms", *(name for name, _ in LINK_COUNTERS), "missing_replies")
 
 
 def open_live(args: Any, scenario: Mapping[str, Any], *, truth: bool, name: str) -> LiveView | None:

@@ -252,8 +252,7 @@ def format_table(scenario: Mapping[str, Any], metrics: Mapping[str, Any]) -> str
 def run(args: argparse.Namespace) -> int:
     """Run the scenario and print/write what was asked."""
     scenario = scenario_from_args(args)
-    if view.wanted(args):
-        view.import_rerun()  # a missing extra fails before the run, not after it
+    view.check(args)  # a missing extra fails before the run, not after it
     result = _native.simulate(scenario)
     metrics = result["metrics"]
     if args.log:

@@ -241,7 +241,8 @@ def run_stream(args: argparse.Namespace) -> int:
     from omniadrc.link.logfile import LogWriter
     from omniadrc.link.serial_link import SerialLink
     from omniadrc.link.session import Session, StreamOptions
-    from omniadrc.view import import_rerun, open_live, wanted
+    from omniadrc.view import check as check_view
+    from omniadrc.view import open_live
 
     if args.link_model is not None and args.port != "emulator":
         raise ValueError(
@@ -255,8 +256,7 @@ def run_stream(args: argparse.Namespace) -> int:
             f"--telemetry-divider {args.telemetry_divider}: a lockstep session needs the "
             "board's answer to every pose (the divider is 1 there)"
         )
-    if wanted(args):
-        import_rerun()  # a missing extra fails before the session, not after it
+    check_view(args)  # a missing extra fails before the session, not after it
     faults = parse_faults(args.faults)
     scenario = scenario_from_args(args)
     if args.source == "sim":
