@@ -178,3 +178,12 @@ def test_without_the_extra_one_line_names_the_install_command(
     assert lines[0].startswith(f"omniadrc {command[0]}: error: ")
     assert "pip install 'omniadrc[viz]'" in lines[0]
     assert r.stdout == "" and not (tmp_path / "out.rrd").exists()
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the display check is Linux's")
+def test_view_without_a_display_says_so_at_once_and_points_at_rrd(tmp_path, monkeypatch):
+    for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
+        monkeypatch.delenv(var, raising=False)
+    r = run_cli(["simulate", "--duration", "0.1", "--view"])
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.count("\n") == 1 and "no display" in r.stderr and "--rrd FILE" in r.stderr

@@ -8,7 +8,8 @@ values. With ``--json`` one JSON object is printed with the keys ``rmse``, ``iae
 controller can avoid under the scenario's random-walk disturbance of intensity σ over the delay
 τ; 0 without one), ``effort`` (``{"x", "y", "psi"}``: the RMS of the command's rate of change,
 body frame, m/s² and rad/s²), ``predictor`` (the prediction settings in use) and more; without
-it a readable table.
+it a readable table. ``--view`` shows the run in the Rerun viewer, ``--rrd FILE`` saves that
+recording (:mod:`omniadrc.view`, the ``viz`` extra).
 
 The JSON is strict (no ``NaN`` or ``Infinity`` tokens): a number that is not finite is written
 as ``null``. So is every steady metric (``rmse_steady``, ``iae_steady``, ``peak_steady``) of a

@@ -5,8 +5,9 @@ Registered on the main parser by :func:`add_subcommands` (called from ``omniadrc
 * ``omniadrc emulate [--port N] [--image PATH] [--icount]``: the firmware's emulator image in
   QEMU, link UART on ``socket://127.0.0.1:N``, until Ctrl-C.
 * ``omniadrc stream --port URL --source sim|vicon|mocap|replay [scenario options]
-  [--faults SPEC] [--log FILE] [--plot FILE] [--json]``: a session with the board (see
-  :mod:`omniadrc.link.session`). ``--port emulator`` starts the emulator for the session.
+  [--faults SPEC] [--log FILE] [--plot FILE] [--json] [--view] [--rrd FILE]``: a session with
+  the board (see :mod:`omniadrc.link.session`). ``--port emulator`` starts the emulator for the
+  session; ``--view``/``--rrd`` show or save it in Rerun as it runs (:mod:`omniadrc.view`).
 * ``omniadrc plot LOG [--out FILE.png]``: the trajectory and error figures of a session log.
 * ``omniadrc status --port URL [--json]``: how the board is (see :mod:`omniadrc.link.status`).
 * ``omniadrc firmware-path [--board discovery|emulator] [--bin] [--link-echo]``: the path of
