@@ -185,7 +185,9 @@ def blueprint(rrb: Any, *, stream: bool) -> Any:
         ))
     return rrb.Blueprint(
         rrb.Horizontal(plane, rrb.Vertical(*right), column_shares=[2, 3]),
-        collapse_panels=True,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(state="expanded"),
     )
 
 
