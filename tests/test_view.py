@@ -16,6 +16,7 @@ from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
 
 # CI (make test) installs rerun-sdk; only a venv without the extra skips these.
 rerun = pytest.importorskip("rerun", reason=f"rerun-sdk is not installed: {view.INSTALL}")
+import pyarrow as pa  # noqa: E402  (rerun-sdk's own dependency)
 from rerun.chunk import RrdReader  # noqa: E402
 
 TS = 0.005
@@ -43,7 +44,8 @@ def read_rrd(path) -> tuple[dict[str, dict[str, np.ndarray]], set[str]]:
         batch = chunk.to_record_batch()
         r = rows.setdefault(entity, {"time": [], "step": [], "values": []})
         if "time" in batch.schema.names:
-            r["time"] += [t.total_seconds() for t in batch.column("time").to_pylist()]
+            ns = batch.column("time").cast(pa.int64()).to_numpy()
+            r["time"] += list(ns * 1e-9)
         if "step" in batch.schema.names:
             r["step"] += batch.column("step").to_pylist()
         r["values"] += batch.column(batch.schema.names[-1]).to_pylist()

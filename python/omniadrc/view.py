@@ -491,10 +491,12 @@ class LiveView:
         if self._base is None:
             self._base = dict(counters)
         flags = m["state_flags"]
-        if flags & self._flags["safety_report"] or not flags & self._flags["running"]:
+        if flags & self._flags["safety_report"]:
+            return  # it answers no pose
+        measured = self._poses.pop(int(m["pose_seq"]), None)
+        if not flags & self._flags["running"]:
             return
         k = int(m["step"])
-        measured = self._poses.pop(int(m["pose_seq"]), None)
         if measured is None or flags & self._flags["occluded"]:
             measured = _NAN3
         delay = [m.get(key, math.nan) for _, key in DELAY_KEYS]
