@@ -14,10 +14,13 @@ from conftest import needs_emulator, run_cli
 from omniadrc import _native, view
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
 
-# CI (make test) installs rerun-sdk; only a venv without the extra skips these.
-rerun = pytest.importorskip("rerun", reason=f"rerun-sdk is not installed: {view.INSTALL}")
-import pyarrow as pa  # noqa: E402  (rerun-sdk's own dependency)
-from rerun.chunk import RrdReader  # noqa: E402
+try:  # CI (make test) installs rerun-sdk; only a venv without the viz extra skips
+    import pyarrow as pa  # rerun-sdk's own dependency
+    from rerun.chunk import RrdReader
+except ImportError:
+    RrdReader = None
+needs_rerun = pytest.mark.skipif(
+    RrdReader is None, reason=f"rerun-sdk is not installed: {view.INSTALL}")
 
 TS = 0.005
 PLANE = ("plane/robot", "plane/robot/heading", "plane/trail", "plane/reference",
@@ -60,6 +63,7 @@ def _scalars(values: np.ndarray) -> np.ndarray:
     return np.array([v[0] for v in values], dtype=float)
 
 
+@needs_rerun
 def test_simulate_rrd_holds_every_entity_once_per_step_with_the_runs_values(tmp_path):
     path = tmp_path / "sim.rrd"
     r = run_cli(["simulate", "--scenario", "paper-experiment-disturbed", "--duration", "1",
@@ -88,6 +92,7 @@ def test_simulate_rrd_holds_every_entity_once_per_step_with_the_runs_values(tmp_
     assert robot == pytest.approx(run["pose"][:, :2], abs=1e-6)  # stored as f32
 
 
+@needs_rerun
 def test_a_delay_estimate_in_the_result_becomes_two_series(tmp_path):
     scenario = validate_scenario(apply_overrides(
         load_scenario("paper-experiment"), duration=0.5))
@@ -104,6 +109,7 @@ def test_a_delay_estimate_in_the_result_becomes_two_series(tmp_path):
         assert _scalars(got["values"]) == pytest.approx(run[key])
 
 
+@needs_rerun
 @needs_emulator
 def test_lockstep_stream_rrd_logs_each_step_and_the_link(tmp_path):
     path = tmp_path / "stream.rrd"
@@ -128,6 +134,7 @@ def test_lockstep_stream_rrd_logs_each_step_and_the_link(tmp_path):
     assert any(e.startswith("started") for e in events)
 
 
+@needs_rerun
 @needs_emulator
 def test_live_stream_rrd_shows_the_measured_pose_and_the_boards_error(tmp_path):
     pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
@@ -147,6 +154,7 @@ def test_live_stream_rrd_shows_the_measured_pose_and_the_boards_error(tmp_path):
     assert np.sqrt(np.mean(err**2)) == pytest.approx(out["rmse"]["x"], rel=1e-5)
 
 
+@needs_rerun
 def test_a_logging_error_is_reported_once_and_the_session_goes_on(tmp_path, capsys):
     scenario = validate_scenario(load_scenario("paper-experiment"))
     rec = view.Recording("broken", view=False, rrd=str(tmp_path / "x.rrd"), stream=True)
@@ -182,6 +190,7 @@ def test_without_the_extra_one_line_names_the_install_command(
     assert r.stdout == "" and not (tmp_path / "out.rrd").exists()
 
 
+@needs_rerun
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="the display check is Linux's")
 def test_view_without_a_display_says_so_at_once_and_points_at_rrd(tmp_path, monkeypatch):
     for var in ("DISPLAY", "WAYLAND_DISPLAY", "WAYLAND_SOCKET"):
