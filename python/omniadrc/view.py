@@ -232,15 +232,18 @@ class Recording:
         """Static colours, sizes and series names."""
         rr, log = self.rr, self.rec.log
         r = self.base_radius
-        log("plane/robot", rr.Points2D.from_fields(colors=[_COLORS["robot"]], radii=[r]),
-            static=True)
-        log("plane/robot/heading", rr.Arrows2D.from_fields(colors=[_COLORS["robot"]]),
-            static=True)
-        log("plane/trail", rr.Points2D.from_fields(colors=[_COLORS["trail"]], radii=[0.004]),
-            static=True)
-        for name, radius in (("reference", 0.03), ("estimate", 0.025), ("measured", 0.01)):
-            log(f"plane/{name}", rr.Points2D.from_fields(colors=[_COLORS[name]], radii=[radius]),
-                static=True)
+        # the robot a translucent disc of its base radius under the points that follow it
+        log("plane/robot", rr.Points2D.from_fields(
+            colors=[(*_COLORS["robot"], 90)], radii=[r], draw_order=10.0), static=True)
+        log("plane/robot/heading", rr.Arrows2D.from_fields(
+            colors=[_COLORS["robot"]], draw_order=20.0), static=True)
+        log("plane/trail", rr.Points2D.from_fields(
+            colors=[_COLORS["trail"]], radii=[0.004], draw_order=5.0), static=True)
+        for name, radius, order in (
+            ("reference", 0.03, 30.0), ("measured", 0.01, 35.0), ("estimate", 0.025, 40.0),
+        ):
+            log(f"plane/{name}", rr.Points2D.from_fields(
+                colors=[_COLORS[name]], radii=[radius], draw_order=order), static=True)
         for a in COMMAND_AXES:
             for kind, _ in COMMAND_KINDS:
                 log(f"series/command/{a}/{kind}",
@@ -256,7 +259,8 @@ class Recording:
         xy = np.asarray(points, dtype=float)[:, :2]
         self.rec.log(
             "plane/reference_path",
-            self.rr.LineStrips2D([xy], colors=[_COLORS["reference"]], radii=[0.003]),
+            self.rr.LineStrips2D(
+                [xy], colors=[_COLORS["reference"]], radii=[0.003], draw_order=1.0),
             static=True,
         )
 
