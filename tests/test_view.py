@@ -89,7 +89,7 @@ def test_simulate_rrd_holds_every_entity_once_per_step_with_the_runs_values(tmp_
     assert _scalars(rows["series/command/w/unsaturated"]["values"]) == pytest.approx(
         run["command_unsaturated"][:, 2])
     robot = np.array([v[0] for v in rows["plane/robot"]["values"]], dtype=float)
-    assert robot == pytest.approx(run["pose"][:, :2], abs=1e-6)  # stored as f32
+    assert robot[:, :2] == pytest.approx(run["pose"][:, :2], abs=1e-6)  # stored as f32
 
 
 @needs_rerun
@@ -157,7 +157,8 @@ def test_live_stream_rrd_shows_the_measured_pose_and_the_boards_error(tmp_path):
 @needs_rerun
 def test_a_logging_error_is_reported_once_and_the_session_goes_on(tmp_path, capsys):
     scenario = validate_scenario(load_scenario("paper-experiment"))
-    rec = view.Recording("broken", view=False, rrd=str(tmp_path / "x.rrd"), stream=True)
+    rec = view.Recording("broken", view=False, rrd=str(tmp_path / "x.rrd"), stream=True,
+                         path=view.reference_path(scenario))
     live = view.LiveView(rec, scenario, truth=False)
     running = _native.STATE_FLAGS["running"]
     live.telemetry({"counters": {}, "state_flags": running}, None, 0)  # no "step": KeyError

@@ -10,13 +10,15 @@ The recording (application id ``omniadrc``):
 * **Timelines.** ``time``: the run's time, seconds (``k·T_s``: simulation time, or the
   board's step × T_s in a stream); ``step``: the step index k. Session events also carry
   ``session_time`` (seconds since the host started the session).
-* **The plane** (``/plane``, metres, world frame): ``reference_path`` (the whole reference
-  curve, static), ``reference`` (ξ*(t)), ``robot`` (the true pose in simulation and in a
-  lockstep ``stream --source sim``; the measured pose the board was sent otherwise) with
-  ``robot/heading`` (an arrow along ψ, length the base radius), ``trail`` (the robot's
-  positions, shown from the start up to the time cursor), ``estimate`` (the observer's ξ̂, the
-  board's in a stream) and ``measured`` (the measured pose the controller saw; NaN when
-  occluded, not drawn).
+* **The plane** (``/plane``, metres, world frame, z up; a 3D view looking down, since Rerun's
+  2D view draws y downwards): ``reference_path`` (the whole reference curve, static),
+  ``reference`` (ξ*(t)), ``robot`` (a flat disc of the base radius at the true pose in
+  simulation and in a lockstep ``stream --source sim``, at the measured pose the board was
+  sent otherwise) with ``robot/heading`` (an arrow along ψ, length the base radius),
+  ``trail`` (the robot's positions, shown from the start up to the time cursor), ``estimate``
+  (the observer's ξ̂, the board's in a stream) and ``measured`` (the measured pose the
+  controller saw; NaN while occluded). Their small heights over z = 0 only set the drawing
+  order.
 * **Time series** (``/series``): ``error/{x,y,psi}`` (tracking error ξ − ξ*, m and rad; in a
   live stream the board's estimate minus the reference, the true pose being unknown),
   ``command/{vx,vy,w}/{unsaturated,saturated,applied}`` (body frame, m/s and rad/s: the
@@ -155,15 +157,27 @@ def wanted(args: Any) -> bool:
     return bool(getattr(args, "view", False) or getattr(args, "rrd", None))
 
 
-def blueprint(rrb: Any, *, stream: bool) -> Any:
-    """The layout: the plane on the left; errors, commands, disturbance, delay (and the link
-    and the events for a stream) on the right."""
+def blueprint(rrb: Any, *, stream: bool, path: np.ndarray | None = None) -> Any:
+    """The layout: the plane on the left, seen from above (x right, y up: Rerun's 2D view
+    draws y down, so the plane is a 3D view with its camera over the reference ``path``);
+    errors, commands, disturbance, delay (and the link and the events for a stream) on the
+    right."""
     trail = rrb.VisibleTimeRange(
         TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
         end=rrb.TimeRangeBoundary.cursor_relative(),
     )
-    plane = rrb.Spatial2DView(
-        origin="/plane", name="plane (m)", overrides={"/plane/trail": trail},
+    eye = None
+    if path is not None and len(path) and np.all(np.isfinite(path[:, :2])):
+        lo, hi = path[:, :2].min(axis=0), path[:, :2].max(axis=0)
+        cx, cy = (lo + hi) / 2
+        height = 1.6 * max(float(np.max(hi - lo)), 0.5) + 0.5
+        eye = rrb.EyeControls3D(
+            kind=rrb.Eye3DKind.Orbital, position=[cx, cy, height], look_target=[cx, cy, 0.0],
+            eye_up=[0.0, 1.0, 0.0],
+        )
+    plane = rrb.Spatial3DView(
+        origin="/plane", name="plane (m, seen from above)", overrides={"/plane/trail": trail},
+        eye_controls=eye, line_grid=rrb.LineGrid3D(visible=True, spacing=0.1),
     )
 
     def tabs(kind: str, axes: tuple[str, ...], unit: str, title: str) -> Any:
@@ -172,6 +186,13 @@ def blueprint(rrb: Any, *, stream: bool) -> Any:
             for a, u in zip(axes, unit.split(","), strict=True)
         ])
 
+    link = rrb.Tabs(
+        rrb.TimeSeriesView(origin="/series/link/rtt_ms", name="round trip (ms)"),
+        rrb.TimeSeriesView(
+            origin="/series/link", name="link counters",
+            contents=["+ $origin/**", "- /series/link/rtt_ms"],
+        ),
+    )
     right = [
         rrb.TimeSeriesView(origin="/series/error", name="tracking error (m, rad)"),
         tabs("command", COMMAND_AXES, "m/s,m/s,rad/s", "command"),
@@ -179,10 +200,7 @@ def blueprint(rrb: Any, *, stream: bool) -> Any:
         rrb.TimeSeriesView(origin="/series/delay", name="delay estimate (s) and confidence"),
     ]
     if stream:
-        right.append(rrb.Horizontal(
-            rrb.TimeSeriesView(origin="/series/link", name="link health"),
-            rrb.TextLogView(origin="/events", name="events"),
-        ))
+        right.append(rrb.Horizontal(link, rrb.TextLogView(origin="/events", name="events")))
     return rrb.Blueprint(
         rrb.Horizontal(plane, rrb.Vertical(*right), column_shares=[2, 3]),
         rrb.BlueprintPanel(state="collapsed"),
@@ -195,16 +213,19 @@ class Recording:
     """A Rerun recording stream with this project's entities (see the module documentation).
 
     ``view``: spawn the viewer and stream to it; ``rrd``: save to this file. ``name`` is the
-    recording's name in the viewer; ``base_radius`` the heading arrows' length, m."""
+    recording's name in the viewer; ``path``: the whole reference curve (``(n, 3)`` poses,
+    drawn static, and where the camera looks); ``base_radius`` the robot's radius, m."""
 
     def __init__(
-        self, name: str, *, view: bool, rrd: str | None, stream: bool, base_radius: float = 0.15,
+        self, name: str, *, view: bool, rrd: str | None, stream: bool,
+        path: np.ndarray | None = None, base_radius: float = 0.15,
     ) -> None:
         rr = import_rerun()
         self.rr = rr
         self.base_radius = float(base_radius)
         self.rec = rr.RecordingStream(APPLICATION_ID)
-        bp = blueprint(rr.blueprint, stream=stream)
+        path = None if path is None else np.asarray(path, dtype=float)
+        bp = blueprint(rr.blueprint, stream=stream, path=path)
         if rrd:
             Path(rrd).parent.mkdir(parents=True, exist_ok=True)
         if view:
@@ -215,6 +236,8 @@ class Recording:
             self.rec.save(str(rrd), default_blueprint=bp)
         self.rec.send_recording_name(name)
         self._styles()
+        if path is not None:
+            self._reference_path(path)
 
     def _spawn(self, bp: Any, connect: bool) -> None:
         """Starts the viewer (the one that came with the SDK, found even when the venv's
@@ -232,18 +255,17 @@ class Recording:
         """Static colours, sizes and series names."""
         rr, log = self.rr, self.rec.log
         r = self.base_radius
-        # the robot a translucent disc of its base radius under the points that follow it
-        log("plane/robot", rr.Points2D.from_fields(
-            colors=[(*_COLORS["robot"], 90)], radii=[r], draw_order=10.0), static=True)
-        log("plane/robot/heading", rr.Arrows2D.from_fields(
-            colors=[_COLORS["robot"]], draw_order=20.0), static=True)
-        log("plane/trail", rr.Points2D.from_fields(
-            colors=[_COLORS["trail"]], radii=[0.004], draw_order=5.0), static=True)
-        for name, radius, order in (
-            ("reference", 0.03, 30.0), ("measured", 0.01, 35.0), ("estimate", 0.025, 40.0),
-        ):
-            log(f"plane/{name}", rr.Points2D.from_fields(
-                colors=[_COLORS[name]], radii=[radius], draw_order=order), static=True)
+        log("plane", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        # the robot a translucent disc of its base radius on the plane, the points above it
+        log("plane/robot", rr.Cylinders3D.from_fields(
+            lengths=[0.004], radii=[r], colors=[(*_COLORS["robot"], 110)]), static=True)
+        log("plane/robot/heading", rr.Arrows3D.from_fields(
+            colors=[_COLORS["robot"]], radii=[0.006]), static=True)
+        log("plane/trail", rr.Points3D.from_fields(
+            colors=[_COLORS["trail"]], radii=[0.003]), static=True)
+        for name, radius in (("reference", 0.025), ("measured", 0.008), ("estimate", 0.02)):
+            log(f"plane/{name}", rr.Points3D.from_fields(
+                colors=[_COLORS[name]], radii=[radius]), static=True)
         for a in COMMAND_AXES:
             for kind, _ in COMMAND_KINDS:
                 log(f"series/command/{a}/{kind}",
@@ -254,13 +276,13 @@ class Recording:
                 log(f"series/disturbance/{a}/{kind}",
                     rr.SeriesLines(names=label, colors=[_COLORS[kind]]), static=True)
 
-    def reference_path(self, points: np.ndarray) -> None:
-        """The whole reference curve (``(n, 3)`` poses), static."""
-        xy = np.asarray(points, dtype=float)[:, :2]
+    def _reference_path(self, points: np.ndarray) -> None:
+        """The whole reference curve, static, on the plane."""
         self.rec.log(
             "plane/reference_path",
-            self.rr.LineStrips2D(
-                [xy], colors=[_COLORS["reference"]], radii=[0.003], draw_order=1.0),
+            self.rr.LineStrips3D(
+                [_on_plane(points, "plane/reference_path")], colors=[_COLORS["reference"]],
+                radii=[0.003]),
             static=True,
         )
 
@@ -279,15 +301,20 @@ class Recording:
             if entity.startswith("series/"):
                 self.rec.send_columns(entity, indexes, rr.Scalars.columns(scalars=v))
                 continue
-            xy = v[:, :2]
-            self.rec.send_columns(entity, indexes, rr.Points2D.columns(positions=xy))
-            if entity == "plane/robot":
-                self.rec.send_columns("plane/trail", indexes, rr.Points2D.columns(positions=xy))
-                heading = self.base_radius * np.column_stack((np.cos(v[:, 2]), np.sin(v[:, 2])))
+            if entity != "plane/robot":
                 self.rec.send_columns(
-                    "plane/robot/heading", indexes,
-                    rr.Arrows2D.columns(vectors=heading, origins=xy),
-                )
+                    entity, indexes, rr.Points3D.columns(positions=_on_plane(v, entity)))
+                continue
+            self.rec.send_columns(
+                entity, indexes, rr.Cylinders3D.columns(centers=_on_plane(v, entity)))
+            self.rec.send_columns(
+                "plane/trail", indexes, rr.Points3D.columns(positions=_on_plane(v, "plane/trail")))
+            heading = self.base_radius * np.column_stack(
+                (np.cos(v[:, 2]), np.sin(v[:, 2]), np.zeros(len(v))))
+            self.rec.send_columns(
+                "plane/robot/heading", indexes,
+                rr.Arrows3D.columns(vectors=heading, origins=_on_plane(v, "plane/robot/heading")),
+            )
 
     def event(self, t: float, session_t: float, kind: str, detail: str) -> None:
         """One session event as a text log line."""
@@ -309,6 +336,21 @@ class Recording:
                 f"--view: the recording did not reach the Rerun viewer: {first}"
             ) from None
         self.rec.disconnect()
+
+
+#: Height of each of the plane's entities over z = 0, m: only so that they are drawn in this
+#: order (the reference curve lowest, the estimate on top).
+_PLANE_Z = {
+    "plane/reference_path": 0.0, "plane/robot": 0.0, "plane/trail": 0.003,
+    "plane/robot/heading": 0.008, "plane/reference": 0.03, "plane/measured": 0.031,
+    "plane/estimate": 0.032,
+}
+
+
+def _on_plane(poses: np.ndarray, entity: str) -> np.ndarray:
+    """``(n, 3)`` poses [x, y, ψ] → points [x, y, z] of the entity's layer."""
+    xy = np.asarray(poses, dtype=float)[:, :2]
+    return np.column_stack((xy, np.full(len(xy), _PLANE_Z[entity])))
 
 
 def _pose_rows(prefix: str, values: np.ndarray) -> dict[str, np.ndarray]:
@@ -343,11 +385,10 @@ def record_simulation(
     name: str,
 ) -> None:
     """Logs a finished simulation (the result of ``_native.simulate``) in one go."""
-    rec = Recording(name, view=view, rrd=rrd, stream=False,
+    rec = Recording(name, view=view, rrd=rrd, stream=False, path=np.asarray(run["reference"]),
                     base_radius=scenario["robot"]["base_radius"])
     try:
         t = np.asarray(run["t"], dtype=float)
-        rec.reference_path(np.asarray(run["reference"], dtype=float))
         rec.send(t, np.arange(len(t)), simulation_rows(run))
     finally:
         rec.close()
@@ -376,10 +417,6 @@ class LiveView:
         self.failed: str | None = None
         self.reference = _native.Reference.of_scenario(scenario)
         self._wrap = _native.wrap_angle
-        duration = float(scenario["run"]["duration"])
-        n = max(2, min(20_000, round(duration / self.ts) + 1))
-        path, _ = self.reference.sample_many(np.linspace(0.0, duration, n))
-        recording.reference_path(np.asarray(path, dtype=float))
         self._poses: dict[int, tuple[float, float, float]] = {}
         self._base: dict[str, int] | None = None
         #: Rows buffered until the next flush: one list per telemetry (see :meth:`_telemetry`)
@@ -537,5 +574,18 @@ def open_live(args: Any, scenario: Mapping[str, Any], *, truth: bool, name: str)
     if not wanted(args):
         return None
     rec = Recording(name, view=bool(args.view), rrd=args.rrd, stream=True,
+                    path=reference_path(scenario),
                     base_radius=scenario["robot"]["base_radius"])
     return LiveView(rec, scenario, truth=truth)
+
+
+def reference_path(scenario: Mapping[str, Any]) -> np.ndarray:
+    """The scenario's reference ξ*(t) over its duration (the core's reference, at most
+    20,000 samples), ``(n, 3)``."""
+    from omniadrc import _native
+
+    ts = float(scenario["run"]["sample_time"])
+    duration = float(scenario["run"]["duration"])
+    n = max(2, min(20_000, round(duration / ts) + 1))
+    path, _ = _native.Reference.of_scenario(scenario).sample_many(np.linspace(0.0, duration, n))
+    return np.asarray(path, dtype=float)
