@@ -157,11 +157,13 @@ def wanted(args: Any) -> bool:
     return bool(getattr(args, "view", False) or getattr(args, "rrd", None))
 
 
-def blueprint(rrb: Any, *, stream: bool, path: np.ndarray | None = None) -> Any:
+def blueprint(
+    rrb: Any, *, stream: bool, path: np.ndarray | None = None, delay: bool = True,
+) -> Any:
     """The layout: the plane on the left, seen from above (x right, y up: Rerun's 2D view
     draws y down, so the plane is a 3D view with its camera over the reference ``path``);
-    errors, commands, disturbance, delay (and the link and the events for a stream) on the
-    right."""
+    errors, commands, disturbance, delay (unless ``delay`` is false: a run known to carry no
+    delay estimate), and the link and the events for a stream, on the right."""
     trail = rrb.VisibleTimeRange(
         TIMELINE, start=rrb.TimeRangeBoundary.infinite(),
         end=rrb.TimeRangeBoundary.cursor_relative(),
@@ -197,8 +199,10 @@ def blueprint(rrb: Any, *, stream: bool, path: np.ndarray | None = None) -> Any:
         rrb.TimeSeriesView(origin="/series/error", name="tracking error (m, rad)"),
         tabs("command", COMMAND_AXES, "m/s,m/s,rad/s", "command"),
         tabs("disturbance", AXES, "m/s,m/s,rad/s", "disturbance"),
-        rrb.TimeSeriesView(origin="/series/delay", name="delay estimate (s) and confidence"),
     ]
+    if delay:
+        right.append(
+            rrb.TimeSeriesView(origin="/series/delay", name="delay estimate (s) and confidence"))
     if stream:
         right.append(rrb.Horizontal(link, rrb.TextLogView(origin="/events", name="events")))
     return rrb.Blueprint(
@@ -214,18 +218,19 @@ class Recording:
 
     ``view``: spawn the viewer and stream to it; ``rrd``: save to this file. ``name`` is the
     recording's name in the viewer; ``path``: the whole reference curve (``(n, 3)`` poses,
-    drawn static, and where the camera looks); ``base_radius`` the robot's radius, m."""
+    drawn static, and where the camera looks); ``base_radius`` the robot's radius, m;
+    ``delay``: the layout has the delay estimate's plot."""
 
     def __init__(
         self, name: str, *, view: bool, rrd: str | None, stream: bool,
-        path: np.ndarray | None = None, base_radius: float = 0.15,
+        path: np.ndarray | None = None, base_radius: float = 0.15, delay: bool = True,
     ) -> None:
         rr = import_rerun()
         self.rr = rr
         self.base_radius = float(base_radius)
         self.rec = rr.RecordingStream(APPLICATION_ID)
         path = None if path is None else np.asarray(path, dtype=float)
-        bp = blueprint(rr.blueprint, stream=stream, path=path)
+        bp = blueprint(rr.blueprint, stream=stream, path=path, delay=delay)
         if rrd:
             Path(rrd).parent.mkdir(parents=True, exist_ok=True)
         if view:
@@ -386,7 +391,8 @@ def record_simulation(
 ) -> None:
     """Logs a finished simulation (the result of ``_native.simulate``) in one go."""
     rec = Recording(name, view=view, rrd=rrd, stream=False, path=np.asarray(run["reference"]),
-                    base_radius=scenario["robot"]["base_radius"])
+                    base_radius=scenario["robot"]["base_radius"],
+                    delay=any(key in run for _, key in DELAY_KEYS))
     try:
         t = np.asarray(run["t"], dtype=float)
         rec.send(t, np.arange(len(t)), simulation_rows(run))
