@@ -85,6 +85,7 @@ _COLORS = {
     "measured": (150, 150, 150), "trail": (120, 170, 220),
     "unsaturated": (255, 127, 14), "saturated": (31, 119, 180), "applied": (44, 160, 44),
     "predicted": (31, 119, 180), "true": (214, 39, 40),
+    "x": (214, 39, 40), "y": (44, 160, 44), "psi": (31, 119, 180),
 }
 
 
@@ -276,7 +277,8 @@ class Recording:
                 log(f"series/command/{a}/{kind}",
                     rr.SeriesLines(names=kind, colors=[_COLORS[kind]]), static=True)
         for a in AXES:
-            log(f"series/error/{a}", rr.SeriesLines(names=f"e_{a}"), static=True)
+            log(f"series/error/{a}", rr.SeriesLines(names=f"e_{a}", colors=[_COLORS[a]]),
+                static=True)
             for kind, label in (("predicted", "F̂(t+τ)"), ("true", "F(t)")):
                 log(f"series/disturbance/{a}/{kind}",
                     rr.SeriesLines(names=label, colors=[_COLORS[kind]]), static=True)
