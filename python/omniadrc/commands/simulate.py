@@ -8,7 +8,8 @@ values. With ``--json`` one JSON object is printed with the keys ``rmse``, ``iae
 controller can avoid under the scenario's random-walk disturbance of intensity σ over the delay
 τ; 0 without one), ``effort`` (``{"x", "y", "psi"}``: the RMS of the command's rate of change,
 body frame, m/s² and rad/s²), ``predictor`` (the prediction settings in use) and more; without
-it a readable table.
+it a readable table. ``--view`` shows the run in the Rerun viewer, ``--rrd FILE`` saves that
+recording (:mod:`omniadrc.view`, the ``viz`` extra).
 
 The JSON is strict (no ``NaN`` or ``Infinity`` tokens): a number that is not finite is written
 as ``null``. So is every steady metric (``rmse_steady``, ``iae_steady``, ``peak_steady``) of a
@@ -29,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from omniadrc import _native
+from omniadrc import _native, view
 from omniadrc.scenario import apply_overrides, load_scenario, scenario_names, validate_scenario
 
 NAME = "simulate"
@@ -141,6 +142,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--log", metavar="FILE.csv", default=None, help="write the time series as CSV"
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    view.add_arguments(parser)
 
 
 def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -251,10 +253,18 @@ def format_table(scenario: Mapping[str, Any], metrics: Mapping[str, Any]) -> str
 def run(args: argparse.Namespace) -> int:
     """Run the scenario and print/write what was asked."""
     scenario = scenario_from_args(args)
+    view.check(args)  # a missing extra fails before the run, not after it
     result = _native.simulate(scenario)
     metrics = result["metrics"]
     if args.log:
         write_log(result, args.log)
+    if view.wanted(args):
+        c = scenario["controller"]
+        view.record_simulation(
+            result, scenario, view=args.view, rrd=args.rrd,
+            name=f"simulate {scenario.get('name') or args.scenario}: {c['kind']}, "
+            f"τ = {c['delay']:g} s",
+        )
     if args.plot:
         from omniadrc import plots
 
@@ -274,7 +284,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(json_safe(out), allow_nan=False))
     else:
         print(format_table(scenario, metrics))
-        for label, path in (("log", args.log), ("plot", args.plot)):
+        for label, path in (("log", args.log), ("plot", args.plot),
+                            ("rrd", getattr(args, "rrd", None))):
             if path:
                 print(f"{label}: {path}")
     return 0

@@ -5,8 +5,9 @@ Registered on the main parser by :func:`add_subcommands` (called from ``omniadrc
 * ``omniadrc emulate [--port N] [--image PATH] [--icount]``: the firmware's emulator image in
   QEMU, link UART on ``socket://127.0.0.1:N``, until Ctrl-C.
 * ``omniadrc stream --port URL --source sim|vicon|mocap|replay [scenario options]
-  [--faults SPEC] [--log FILE] [--plot FILE] [--json]``: a session with the board (see
-  :mod:`omniadrc.link.session`). ``--port emulator`` starts the emulator for the session.
+  [--faults SPEC] [--log FILE] [--plot FILE] [--json] [--view] [--rrd FILE]``: a session with
+  the board (see :mod:`omniadrc.link.session`). ``--port emulator`` starts the emulator for the
+  session; ``--view``/``--rrd`` show or save it in Rerun as it runs (:mod:`omniadrc.view`).
 * ``omniadrc plot LOG [--out FILE.png]``: the trajectory and error figures of a session log.
 * ``omniadrc status --port URL [--json]``: how the board is (see :mod:`omniadrc.link.status`).
 * ``omniadrc firmware-path [--board discovery|emulator] [--bin] [--link-echo]``: the path of
@@ -146,6 +147,9 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", default=None, metavar="FILE.png", help="figure of the run")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--no-status", action="store_true", help="no live status line")
+    from omniadrc import view
+
+    view.add_arguments(p)
     g = p.add_argument_group("motion capture")
     g.add_argument("--host", default=None, help="motion-capture server address")
     g.add_argument("--subject", default="robot", help="rigid body / subject name")
@@ -238,6 +242,8 @@ def run_stream(args: argparse.Namespace) -> int:
     from omniadrc.link.logfile import LogWriter
     from omniadrc.link.serial_link import SerialLink
     from omniadrc.link.session import Session, StreamOptions
+    from omniadrc.view import check as check_view
+    from omniadrc.view import open_live
 
     if args.link_model is not None and args.port != "emulator":
         raise ValueError(
@@ -251,6 +257,7 @@ def run_stream(args: argparse.Namespace) -> int:
             f"--telemetry-divider {args.telemetry_divider}: a lockstep session needs the "
             "board's answer to every pose (the divider is 1 there)"
         )
+    check_view(args)  # a missing extra fails before the session, not after it
     faults = parse_faults(args.faults)
     scenario = scenario_from_args(args)
     if args.source == "sim":
@@ -273,10 +280,15 @@ def run_stream(args: argparse.Namespace) -> int:
         emulator = Emulator(link_model=link_model_from_args(args)).start()
         url = emulator.url
     log = LogWriter(args.log) if args.log else None
+    live = None
     try:
+        live = open_live(
+            args, scenario, truth=args.source == "sim",
+            name=f"stream {args.source} via {args.port}",
+        )
         link = SerialLink(url, baudrate=args.baud).open()
         try:
-            session = Session(link, source, scenario, options, faults, log)
+            session = Session(link, source, scenario, options, faults, log, view=live)
             result = session.run()
         finally:
             link.close()
@@ -284,6 +296,8 @@ def run_stream(args: argparse.Namespace) -> int:
         source.close()
         if log is not None:
             log.close()
+        if live is not None:
+            live.close()
         if emulator is not None:
             emulator.close()
     if args.plot:
@@ -308,7 +322,7 @@ def run_stream(args: argparse.Namespace) -> int:
 
             counters = FaultCounters(**result.link["faults"])
             print(describe(counters, faults))
-        for label, path in (("log", args.log), ("plot", args.plot)):
+        for label, path in (("log", args.log), ("plot", args.plot), ("rrd", args.rrd)):
             if path:
                 print(f"{label}: {path}")
     if isinstance(session.interruption, Terminated):
