@@ -232,6 +232,9 @@ def test_stream_cli_json_log_plot_and_replay(tmp_path):
     assert replayed["link"]["sent"] == 600 and replayed["link"]["missing_replies"] == 0
     assert replayed["horizon_s"] == pytest.approx(3.0, abs=0.01)
     assert replayed["link"]["rejected"] == replayed["link"]["corrupted"] == 0
+    # a lockstep replay runs on the log's time: however slow the host, the board never
+    # disarmed
+    assert replayed["safety"] == {"blackouts": [], "board_disarmed_at_s": None}
 
 
 @needs_emulator

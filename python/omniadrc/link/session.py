@@ -53,8 +53,9 @@ last valid pose, µs. The ``safety.blackouts`` entries of the result take ``zero
 ``disarm_ms`` from these reports (see :meth:`BlackoutRecord.result`).
 
 Clocks: pose timestamps (``host_time_us``) are the host's monotonic clock for live sources; for
-the simulated robot they are its own time k·T_s (µs) plus the pre-roll, so a lockstep run does
-not depend on host timing (the emulator's safety clock follows these timestamps and the
+the simulated robot they are its own time k·T_s (µs) plus the pre-roll, and for a lockstep
+replay (``--replay-speed 0``) the log's own times, so a lockstep run does not depend on host
+timing (the emulator's safety clock follows these timestamps and the
 heartbeats' ``host_time_us``, on the same time base).
 """
 
@@ -254,8 +255,10 @@ class Session:
         self.clock = clock
         self.t0 = clock()
         self.lockstep = bool(getattr(source, "lockstep", False))
-        #: Lockstep with the simulated robot: the timestamps are its time, not real time.
-        self.virtual_time = self.lockstep and isinstance(source, SimSource)
+        #: Lockstep (the simulated robot, or a replay as fast as the board answers): the
+        #: timestamps are the robot's (or the log's) time, not real time, and the emulated
+        #: board's safety clock follows them.
+        self.virtual_time = self.lockstep
         self.ts = float(scenario["run"]["sample_time"])
         duration = self.options.duration
         if duration is None:
@@ -691,10 +694,15 @@ class Session:
     def _preroll_pose(self, phase: str = "preroll") -> None:
         # The pose's time first, then the pose: robot time advances by T_s per pose; a live
         # source's poses carry the host's monotonic clock.
-        if self.virtual_time:
-            assert isinstance(self.source, SimSource)
+        if self.virtual_time and isinstance(self.source, SimSource):
             self.pose_clock_us += round(self.ts * 1e6)
             msg = self._pose_message(None, list(self.source.world.pose))
+        elif self.virtual_time:
+            # A lockstep replay holds the log's first pose, one T_s of virtual time apart.
+            assert isinstance(self.source, RealtimeSource)
+            sample = self.source.preroll_sample()
+            self.pose_clock_us += round(self.ts * 1e6)
+            msg = self._pose_message(sample)
         else:
             assert isinstance(self.source, RealtimeSource)
             # One pose per hold interval: the samples in between are not sent.
@@ -920,7 +928,11 @@ class Session:
         self.running = True
         self.injector.enabled = True
         t_start = self.now()
-        self.run_start_us = round(self.clock() * 1e6)
+        if self.virtual_time:
+            # The log's times from one T_s after the pre-roll's last pose.
+            self.run_start_us = self.pose_clock_us + round(self.ts * 1e6)
+        else:
+            self.run_start_us = round(self.clock() * 1e6)
         k = 0
         reference = _reference_of(self.scenario)
         while True:
@@ -936,7 +948,13 @@ class Session:
             except StopIteration:
                 self.event("source_ended", f"after {k} samples")
                 break
-            self.pose_clock_us = round(sample.t * 1e6)
+            if self.virtual_time:
+                # never behind the last pose's time (a log's times only go forward)
+                self.pose_clock_us = max(
+                    self.pose_clock_us + 1, self.run_start_us + round(sample.t * 1e6)
+                )
+            else:
+                self.pose_clock_us = round(sample.t * 1e6)
             msg = self._pose_message(sample)
             self.send_pose(msg, "run")
             if getattr(self.source, "lockstep", False):

@@ -363,8 +363,10 @@ class ViconSource(RealtimeSource):
 class ReplaySource(RealtimeSource):
     """The poses of a session log (its ``run`` phase), replayed at their original pace
     (``speed`` × faster; ``speed = 0`` or ``lockstep=True`` sends each as soon as the board
-    answered the previous one). Original validity is kept; times are re-stamped with the host
-    clock."""
+    answered the previous one). Original validity is kept. At a pace, times are re-stamped
+    with the host clock; in lockstep a sample's time is the log's own, relative to its first
+    pose (seconds), and the session runs on that virtual time as it does with the simulated
+    robot, so a lockstep replay does not depend on how fast the host or the board runs."""
 
     name = "replay"
 
@@ -395,6 +397,10 @@ class ReplaySource(RealtimeSource):
         """Samples not yet delivered."""
         return len(self.poses) - self.index
 
+    def _log_time(self, p: dict[str, Any]) -> float:
+        """The pose's time in the log relative to its first pose, s."""
+        return (int(p["host_time_us"]) - self._first_us) * 1e-6
+
     def _sample(self, p: dict[str, Any], t: float) -> Sample:
         def f(v: Any) -> float:
             return math.nan if v is None else float(v)
@@ -406,7 +412,8 @@ class ReplaySource(RealtimeSource):
         if not self.lockstep and len(self.poses) > 1:
             dt = (int(self.poses[1]["host_time_us"]) - self._first_us) * 1e-6
             time.sleep(max(0.0, dt / self.speed))
-        return self._sample(self.poses[0], self.clock())
+            return self._sample(self.poses[0], self.clock())
+        return self._sample(self.poses[0], 0.0 if self.lockstep else self.clock())
 
     def next_sample(self) -> Sample:
         if self.index >= len(self.poses):
@@ -415,7 +422,7 @@ class ReplaySource(RealtimeSource):
             p = self.poses[self.index]
             self.index += 1
             self.samples += 1
-            return self._sample(p, self.clock())
+            return self._sample(p, self._log_time(p))
         now = self.clock()
         if self._t0 is None:
             self._t0 = now
