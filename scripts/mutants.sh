@@ -52,12 +52,16 @@ run_cargo() {
     for f in "$@"; do files+=(-f "crates/omniadrc-core/src/$f"); done
     local shard=()
     [[ -n "${MUTANTS_SHARD:-}" ]] && shard=(--shard "$MUTANTS_SHARD")
+    # MUTANTS_ITERATE=1: skip the mutants an earlier run in out/mutants/cargo caught (after
+    # tests were added for the survivors, only those and the untested run again).
+    [[ -n "${MUTANTS_ITERATE:-}" ]] && shard+=(--iterate)
     say "cargo-mutants: $* (the core's tests)"
     # One invocation (one copy of the tree, one baseline build). Profile `mutants`
     # (Cargo.toml): opt-level 1, no debug info. Properties on proptest's default count run 64
-    # cases (make test keeps the full count).
+    # cases (make test keeps the full count). `--lib`: the core's tests are its unit tests; the
+    # doc-test step would compile the crate a second time for each mutant.
     PROPTEST_CASES=64 cargo mutants -p omniadrc-core --profile mutants --copy-target=true \
-        --no-shuffle --jobs "$jobs" --timeout 20 --build-timeout 600 "${shard[@]}" "${files[@]}" \
+        --no-shuffle --jobs "$jobs" --timeout 20 --build-timeout 600 --cargo-test-arg=--lib "${shard[@]}" "${files[@]}" \
         -o "$OUT/cargo" >"$OUT/cargo.log" 2>&1
     local status=$?
     # 0: all caught; 2: some missed; 3: some timed out; other: the tool failed.

@@ -824,4 +824,39 @@ mod tests {
         assert_eq!(ControllerKind::from_name(""), None);
         assert_eq!(ControllerKind::from_wire_code(0xEE), None);
     }
+
+    #[test]
+    fn gain_errors_name_each_axis() {
+        for (axis, name) in [(0, "axis x "), (1, "axis y "), (2, "axis psi ")] {
+            let e = ConfigError::InvalidTrackingGain { axis, value: -1.0 };
+            assert!(e.to_string().contains(name), "{e}");
+            let e = ConfigError::InvalidStageGain { axis, value: -1.0 };
+            assert!(e.to_string().contains(name), "{e}");
+        }
+    }
+
+    #[test]
+    fn a_blended_start_begins_at_the_first_measured_pose() {
+        // With `reference_start = Blend` the reference of the first step is the robot's own
+        // pose (at rest), not the curve's start; with `Curve` it is the curve's start.
+        let r = Reference::paper_experiment();
+        let off = Pose::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
+        let mut cfg = config(ObserverDesign::paper_simulation(), 40);
+        cfg.reference_start = ReferenceStart::Blend(crate::reference::BlendLimits::DEFAULT);
+        let mut blended = PredictiveAdrc::<256>::new(&cfg, r).unwrap();
+        let out = blended.step(0.0, Some(&off));
+        assert!(
+            (out.reference.pose - off).norm() < 1e-6,
+            "{:?}",
+            out.reference.pose
+        );
+        assert!(out.reference.velocity.norm() < 1e-6);
+        // Later steps follow the blend, which leaves the robot smoothly.
+        let out = blended.step(TS, Some(&off));
+        assert!((out.reference.pose - off).norm() < 1e-3);
+        cfg.reference_start = ReferenceStart::Curve;
+        let mut curve = PredictiveAdrc::<256>::new(&cfg, r).unwrap();
+        let out = curve.step(0.0, Some(&off));
+        assert!((out.reference.pose - r.sample(0.0).pose).norm() < 1e-6);
+    }
 }

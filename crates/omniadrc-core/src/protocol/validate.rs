@@ -310,8 +310,14 @@ mod tests {
         // Two motion-capture frames can carry one timestamp (a host clock of coarse
         // resolution): the later seq is a new sample, not an older one.
         let mut g = PoseGate::new(PoseLimits::DEFAULT);
-        assert_eq!(g.check(&pose(5, 7000, 0.0, 0.0, 0.0, true)), Ok(PoseUse::Measured));
-        assert_eq!(g.check(&pose(6, 7000, 0.1, 0.0, 0.0, true)), Ok(PoseUse::Measured));
+        assert_eq!(
+            g.check(&pose(5, 7000, 0.0, 0.0, 0.0, true)),
+            Ok(PoseUse::Measured)
+        );
+        assert_eq!(
+            g.check(&pose(6, 7000, 0.1, 0.0, 0.0, true)),
+            Ok(PoseUse::Measured)
+        );
         assert_eq!(g.last(), Some((6, 7000)));
     }
 

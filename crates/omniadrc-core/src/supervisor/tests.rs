@@ -1063,3 +1063,50 @@ fn rule_the_controller_never_runs_ahead_of_the_board_clock() {
         "the controller keeps the board's pace: {last}"
     );
 }
+
+#[test]
+fn rule_a_verified_command_frame_with_a_bad_body_is_refused_by_its_cmd_seq() {
+    // A SetConfig whose CRC is right but whose body is one byte short: the board answers
+    // with a refusal naming the length (it never acts on it), and stays unconfigured.
+    let mut rig = Rig::<false>::new();
+    let mut payload = [0u8; MAX_PAYLOAD];
+    let n = crate::protocol::encode_host_payload(
+        &HostMessage::SetConfig {
+            cmd_seq: 77,
+            config: config(),
+        },
+        &mut payload,
+    )
+    .unwrap();
+    let short = n - crate::protocol::crc::CRC_LEN - 1;
+    let crc = crate::protocol::crc::crc32(&payload[..short]).to_le_bytes();
+    payload[short..short + 4].copy_from_slice(&crc);
+    let mut frame = [0u8; MAX_FRAME];
+    let len = crate::protocol::encode_frame(&payload[..short + 4], &mut frame).unwrap();
+    for &b in &frame[..len] {
+        rig.sup.receive(&mut rig.board, b);
+    }
+    rig.sup.update(&mut rig.board);
+    let out = rig.take();
+    assert_eq!(ack_of(&out, 77), AckReason::BadLength);
+    rig.pose(TS_US, true);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::NotConfigured
+    );
+}
+
+#[test]
+fn status_counts_the_steps_of_a_run() {
+    let mut rig = Rig::<false>::new();
+    assert_eq!(rig.sup.status().steps, 0);
+    rig.arm_and_run();
+    let after = rig.sup.status();
+    assert!(after.running && after.armed);
+    let steps = after.steps;
+    assert!(steps >= 10, "{steps}");
+    for _ in 0..5 {
+        rig.pose(TS_US, true);
+    }
+    assert_eq!(rig.sup.status().steps, steps + 5);
+}
