@@ -14,6 +14,7 @@ mod angle;
 mod controller;
 mod convert;
 mod delay_line;
+mod host_board;
 mod kinematics;
 mod metrics;
 mod observer;
@@ -35,6 +36,8 @@ mod _native {
     use super::controller::Controller;
     #[pymodule_export]
     use super::delay_line::{delay_samples, DelayLine};
+    #[pymodule_export]
+    use super::host_board::HostBoard;
     #[pymodule_export]
     use super::kinematics::{OmniKinematics, VelocityLimits};
     #[pymodule_export]

@@ -25,6 +25,10 @@ import serial
 from omniadrc import _native
 from omniadrc.link.errors import LinkError
 
+# ``hostboard://NAME``: the board's logic in this process (omniadrc.link.protocol_hostboard).
+if "omniadrc.link" not in serial.protocol_handler_packages:
+    serial.protocol_handler_packages.append("omniadrc.link")
+
 
 @dataclass
 class LinkEvent:
