@@ -53,7 +53,7 @@ const DISCRETIZATIONS: [(&str, u8); 2] = [
 ];
 
 /// State flag names and bits (the module's `STATE_FLAGS`).
-const STATE_FLAGS: [(&str, u16); 14] = [
+const STATE_FLAGS: [(&str, u16); 16] = [
     ("armed", state_flags::ARMED),
     ("running", state_flags::RUNNING),
     ("link_ok", state_flags::LINK_OK),
@@ -71,6 +71,8 @@ const STATE_FLAGS: [(&str, u16); 14] = [
         state_flags::STEP_COST_INSTRUCTIONS,
     ),
     ("safety_report", state_flags::SAFETY_REPORT),
+    ("keyed", state_flags::KEYED),
+    ("insecure", state_flags::INSECURE),
 ];
 
 /// Trajectory kind names (`"kind"` of a `trajectory` dict).
@@ -101,6 +103,8 @@ fn reason_name(reason: AckReason) -> &'static str {
         AckReason::NoSession => "no_session",
         AckReason::SessionBusy => "session_busy",
         AckReason::CmdSeqReused => "cmd_seq_reused",
+        AckReason::Unauthenticated => "unauthenticated",
+        AckReason::NoKey => "no_key",
     }
 }
 
@@ -116,6 +120,7 @@ fn error_kind(error: &ProtocolError) -> &'static str {
         ProtocolError::UnknownType { .. } => "type",
         ProtocolError::BadLength { .. } => "length",
         ProtocolError::BadField { .. } => "field",
+        ProtocolError::Unauthenticated(_) => "unauthenticated",
     }
 }
 
@@ -511,6 +516,7 @@ fn parse_counters(f: &mut Fields<'_>) -> PyResult<LinkCounters> {
         stale_poses: f.u32("stale_poses")?,
         dropped_bytes: f.u32("dropped_bytes")?,
         tx_dropped: f.u32("tx_dropped")?,
+        unauthenticated_frames: f.u32("unauthenticated_frames")?,
     })
 }
 
@@ -599,6 +605,8 @@ fn board_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<BoardMessage> {
                 accepted,
                 reason,
                 state_flags: f.u16("state_flags")?,
+                session: f.u32("session")?,
+                tag: f.u64("tag")?,
             }
         }
         "status" => {
@@ -829,6 +837,7 @@ fn counters_dict<'py>(py: Python<'py>, c: &LinkCounters) -> PyResult<Bound<'py, 
     d.set_item("stale_poses", c.stale_poses)?;
     d.set_item("dropped_bytes", c.dropped_bytes)?;
     d.set_item("tx_dropped", c.tx_dropped)?;
+    d.set_item("unauthenticated_frames", c.unauthenticated_frames)?;
     Ok(d)
 }
 
@@ -859,6 +868,8 @@ fn board_to_dict<'py>(py: Python<'py>, m: &BoardMessage) -> PyResult<Bound<'py, 
             accepted,
             reason,
             state_flags,
+            session,
+            tag,
         } => {
             d.set_item("type", "session")?;
             d.set_item("host_nonce", *host_nonce)?;
@@ -866,6 +877,8 @@ fn board_to_dict<'py>(py: Python<'py>, m: &BoardMessage) -> PyResult<Bound<'py, 
             d.set_item("accepted", *accepted)?;
             d.set_item("reason", reason_name(*reason))?;
             d.set_item("state_flags", *state_flags)?;
+            d.set_item("session", *session)?;
+            d.set_item("tag", *tag)?;
         }
         BoardMessage::StatusReport(st) => {
             d.set_item("type", "status")?;
@@ -930,7 +943,9 @@ fn frame_bytes<'py>(py: Python<'py>, buf: &[u8]) -> Bound<'py, PyBytes> {
     PyBytes::new(py, buf)
 }
 
-/// Encodes a host → board message dict as a whole frame (COBS, `0x00` delimiter included).
+/// Encodes a host → board message dict as a whole frame (COBS, `0x00` delimiter included),
+/// **unsigned** (counter and tag zero: a board refuses it as unauthenticated). What the host
+/// sends is signed by a `LinkAuth`.
 ///
 /// Float fields are rounded to f32 and may be NaN or infinite (the board rejects those; this
 /// is how a test sends them). `ValueError` for a missing, unknown or out-of-range field,
@@ -944,6 +959,114 @@ pub fn encode_host<'py>(
     let mut out = [0u8; proto::MAX_FRAME];
     let n = proto::encode_host(&m, &mut out).map_err(value_error)?;
     Ok(frame_bytes(py, &out[..n]))
+}
+
+/// The host's link authentication (the core's `HostAuth`, see `docs/security.md`): signs
+/// every frame it encodes (counter and SipHash tag), and takes the board's `SessionReply`.
+///
+/// `key`: the 32-byte pre-shared key, or None for a board without one (the public all-zero
+/// key: such a board refuses to arm unless started insecure).
+#[pyclass(name = "LinkAuth", module = "omniadrc._native")]
+pub struct PyLinkAuth {
+    auth: proto::HostAuth,
+    keyed: bool,
+}
+
+#[pymethods]
+impl PyLinkAuth {
+    #[new]
+    #[pyo3(signature = (key = None))]
+    fn new(key: Option<Cow<'_, [u8]>>) -> PyResult<Self> {
+        let (psk, keyed) = match key {
+            None => ([0u8; proto::auth::KEY_LEN], false),
+            Some(k) => {
+                let psk: [u8; proto::auth::KEY_LEN] = k.as_ref().try_into().map_err(|_| {
+                    PyValueError::new_err(format!(
+                        "a link key has {} bytes, got {}",
+                        proto::auth::KEY_LEN,
+                        k.len()
+                    ))
+                })?;
+                (psk, true)
+            }
+        };
+        Ok(Self {
+            auth: proto::HostAuth::new(&psk),
+            keyed,
+        })
+    }
+
+    /// Encodes a host → board message dict as a whole signed frame (the next counter; the
+    /// static key for `hello` and `status_request`, and for everything before a session).
+    fn encode<'py>(
+        &mut self,
+        py: Python<'py>,
+        message: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyBytes>> {
+        let m = host_from_dict(message)?;
+        let mut out = [0u8; proto::MAX_FRAME];
+        let n = proto::encode_host_signed(&m, &mut self.auth, &mut out).map_err(value_error)?;
+        Ok(frame_bytes(py, &out[..n]))
+    }
+
+    /// Checks a `session` reply dict's tag with this key: True when it verifies (an accepted
+    /// reply then gives the session key that signs every later frame), False when it does not
+    /// (the board holds another key, or none).
+    fn accept_reply(&mut self, reply: &Bound<'_, PyAny>) -> PyResult<bool> {
+        let m = board_from_dict(reply)?;
+        match self.auth.accept_reply(&m) {
+            Ok(()) => Ok(true),
+            Err(proto::auth::ReplyError::BadTag) => Ok(false),
+            Err(proto::auth::ReplyError::NotAReply) => Err(PyValueError::new_err(
+                "LinkAuth.accept_reply needs a session reply",
+            )),
+        }
+    }
+
+    /// True once a session key is in force.
+    #[getter]
+    fn has_session(&self) -> bool {
+        self.auth.has_session()
+    }
+
+    /// The counter of the last frame signed.
+    #[getter]
+    fn counter(&self) -> u32 {
+        self.auth.counter()
+    }
+
+    /// True when a key was given (False: the public all-zero key).
+    #[getter]
+    fn keyed(&self) -> bool {
+        self.keyed
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "LinkAuth(keyed={}, session={}, counter={})",
+            self.keyed,
+            self.auth.has_session(),
+            self.auth.counter()
+        )
+    }
+}
+
+/// What a board makes of 32 key-sector bytes: `"missing"` (erased, all 0xFF, or all zero),
+/// `"insecure"` (the insecure marker) or `"key"`. `ValueError` for another length.
+#[pyfunction]
+pub fn link_key_kind(sector: Cow<'_, [u8]>) -> PyResult<&'static str> {
+    let bytes: [u8; proto::auth::KEY_LEN] = sector.as_ref().try_into().map_err(|_| {
+        PyValueError::new_err(format!(
+            "a link key has {} bytes, got {}",
+            proto::auth::KEY_LEN,
+            sector.len()
+        ))
+    })?;
+    Ok(match proto::LinkKey::from_sector(&bytes) {
+        proto::LinkKey::Missing => "missing",
+        proto::LinkKey::Insecure => "insecure",
+        proto::LinkKey::Key(_) => "key",
+    })
 }
 
 /// Encodes a board → host message dict as a whole frame (what the board sends).
@@ -1069,6 +1192,7 @@ impl PyFrameDecoder {
         d.set_item("field_errors", c.field_errors)?;
         d.set_item("dropped_bytes", c.dropped_bytes)?;
         d.set_item("decode_errors", c.decode_errors())?;
+        d.set_item("unauthenticated", c.unauthenticated)?;
         Ok(d)
     }
 
@@ -1162,6 +1286,13 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(decode_host, m)?)?;
     m.add_function(wrap_pyfunction!(decode_board, m)?)?;
     m.add_function(wrap_pyfunction!(state_flag_names, m)?)?;
+    m.add_function(wrap_pyfunction!(link_key_kind, m)?)?;
+    m.add_class::<PyLinkAuth>()?;
+    m.add("LINK_KEY_LEN", proto::auth::KEY_LEN)?;
+    m.add(
+        "INSECURE_KEY_MARKER",
+        PyBytes::new(py, &proto::auth::INSECURE_MARKER),
+    )?;
     m.add_class::<PyFrameDecoder>()?;
     m.add_class::<PyPoseGate>()?;
     m.add("PROTOCOL_VERSION", proto::PROTOCOL_VERSION)?;

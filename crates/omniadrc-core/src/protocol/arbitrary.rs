@@ -86,6 +86,7 @@ pub trait RandomBits {
             stale_poses: self.next_u32(),
             dropped_bytes: self.next_u32(),
             tx_dropped: self.next_u32(),
+            unauthenticated_frames: self.next_u32(),
         }
     }
 
@@ -205,6 +206,8 @@ pub trait RandomBits {
                     accepted: reason == AckReason::Ok,
                     reason,
                     state_flags: self.next_u32() as u16,
+                    session: self.next_u32(),
+                    tag: self.next_u64(),
                 }
             }
             4 => BoardMessage::StatusReport(BoardStatus {

@@ -6,6 +6,7 @@
 //! the frame after it is decoded normally. Runs of `0x00` (idle fill, or a sender's leading
 //! delimiter after a reset) are empty frames and are skipped without counting.
 
+use super::auth::AuthError;
 use super::cobs::{CobsDecoder, CobsError};
 use super::frame::Frame;
 use super::message::{BoardMessage, HostMessage};
@@ -35,6 +36,9 @@ pub struct DecoderCounters {
     pub field_errors: u32,
     /// Received bytes (delimiters excluded) that did not belong to a verified frame.
     pub dropped_bytes: u32,
+    /// CRC-verified host frames the authentication refused:
+    /// [`push_host_verified`](FrameDecoder::push_host_verified).
+    pub unauthenticated: u32,
 }
 
 impl DecoderCounters {
@@ -62,6 +66,7 @@ impl DecoderCounters {
             ProtocolError::BadField { .. } | ProtocolError::BufferTooSmall { .. } => {
                 &mut self.field_errors
             }
+            ProtocolError::Unauthenticated(_) => &mut self.unauthenticated,
         };
         *c = c.wrapping_add(1);
     }
@@ -129,6 +134,7 @@ impl<const CAP: usize> FrameDecoder<CAP> {
                 length_errors: 0,
                 field_errors: 0,
                 dropped_bytes: 0,
+                unauthenticated: 0,
             },
         }
     }
@@ -232,13 +238,34 @@ impl<const CAP: usize> FrameDecoder<CAP> {
     }
 
     /// [`push`](Self::push), then decodes a host → board message from a verified frame;
-    /// message errors (type, length, field) are counted too.
+    /// message errors (type, length, field) are counted too. The authentication trailer is
+    /// not checked (the host's shadow of the board's decoder, tests): the board uses
+    /// [`push_host_verified`](Self::push_host_verified).
     pub fn push_host(&mut self, byte: u8) -> Option<Result<HostMessage, Rejection>> {
+        self.push_host_verified(byte, |_| Ok(()))
+    }
+
+    /// [`push_host`](Self::push_host) with `verify` (the board's
+    /// [`BoardAuth::verify`](super::auth::BoardAuth::verify)) run on each CRC-verified frame
+    /// before its message is decoded: a frame it refuses is
+    /// [`ProtocolError::Unauthenticated`], counted in `unauthenticated`, and never decoded
+    /// (nor answered: its `cmd_seq` cannot be trusted).
+    pub fn push_host_verified(
+        &mut self,
+        byte: u8,
+        verify: impl FnOnce(&Frame<'_>) -> Result<(), AuthError>,
+    ) -> Option<Result<HostMessage, Rejection>> {
         let outcome = match self.push(byte)? {
-            Ok(frame) => frame.decode_host().map_err(|error| Rejection {
-                error,
-                cmd_seq: frame.cmd_seq(),
-            }),
+            Ok(frame) => match verify(&frame) {
+                Err(e) => Err(Rejection {
+                    error: ProtocolError::Unauthenticated(e),
+                    cmd_seq: None,
+                }),
+                Ok(()) => frame.decode_host().map_err(|error| Rejection {
+                    error,
+                    cmd_seq: frame.cmd_seq(),
+                }),
+            },
             Err(error) => {
                 return Some(Err(Rejection {
                     error,

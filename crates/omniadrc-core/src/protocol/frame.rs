@@ -1,5 +1,6 @@
 //! The frame envelope: payload = `[version][type][body][CRC-32 LE]`, frame = COBS(payload) + `0x00`.
 
+use super::auth::{self, HostAuth, AUTH_LEN};
 use super::cobs;
 use super::crc::{crc32, CRC_LEN};
 use super::message::{
@@ -38,6 +39,10 @@ impl<'a> Frame<'a> {
                 version: payload[0],
             });
         }
+        if is_host_code(payload[1]) && payload.len() < MIN_PAYLOAD + AUTH_LEN {
+            // A host → board frame without room for its counter and tag.
+            return Err(ProtocolError::TooShort { len: payload.len() });
+        }
         Ok(Self { payload })
     }
 
@@ -51,9 +56,26 @@ impl<'a> Frame<'a> {
         self.payload[1]
     }
 
-    /// The body (between the type byte and the CRC).
+    /// The body: between the type byte and the CRC, without the authentication trailer
+    /// (counter and tag) of a host → board frame.
     pub fn body(&self) -> &'a [u8] {
-        &self.payload[HEADER_LEN..self.payload.len() - CRC_LEN]
+        let trailer = if is_host_code(self.type_code()) {
+            AUTH_LEN
+        } else {
+            0
+        };
+        &self.payload[HEADER_LEN..self.payload.len() - CRC_LEN - trailer]
+    }
+
+    /// The counter of a host → board frame's trailer (0 for board → host frames).
+    pub fn counter(&self) -> u32 {
+        if !is_host_code(self.type_code()) {
+            return 0;
+        }
+        let at = self.payload.len() - CRC_LEN - AUTH_LEN;
+        let mut c = [0u8; 4];
+        c.copy_from_slice(&self.payload[at..at + 4]);
+        u32::from_le_bytes(c)
     }
 
     /// `cmd_seq` of a command frame (known command type and at least two body bytes), read
@@ -78,22 +100,55 @@ impl<'a> Frame<'a> {
     }
 }
 
-/// Writes `[version][type][body][crc]` into `out` using `body`; returns the payload length.
+/// True for a host → board type code (below `0x80`): its payload carries the trailer.
+const fn is_host_code(code: u8) -> bool {
+    code < 0x80
+}
+
+/// How a host payload's trailer is written.
+enum Trailer<'k> {
+    /// Board → host: none.
+    None,
+    /// Counter and tag zero (an unsigned frame: only a test or an attacker sends one).
+    Unsigned,
+    /// Signed by the host's authentication (next counter, the type's key).
+    Signed(&'k mut HostAuth),
+}
+
+/// Writes `[version][type][body]([counter][tag])[crc]` into `out` using `body`; returns the
+/// payload length.
 fn write_payload(
     type_code: u8,
     out: &mut [u8],
+    trailer: Trailer<'_>,
     body: impl FnOnce(&mut Writer<'_>),
 ) -> Result<usize, ProtocolError> {
     let mut w = Writer::new(out);
     w.u8(PROTOCOL_VERSION);
     w.u8(type_code);
     body(&mut w);
+    if !matches!(trailer, Trailer::None) {
+        for _ in 0..AUTH_LEN {
+            w.u8(0);
+        }
+    }
     let Some(n) = w.finish() else {
         return Err(ProtocolError::BufferTooSmall {
             needed: MAX_PAYLOAD,
             available: out.len(),
         });
     };
+    let signed = match trailer {
+        Trailer::None => true,
+        Trailer::Unsigned => auth::write_trailer(&mut out[..n], 0, None),
+        Trailer::Signed(a) => a.sign(type_code, &mut out[..n]),
+    };
+    if !signed {
+        return Err(ProtocolError::BufferTooSmall {
+            needed: MAX_PAYLOAD,
+            available: out.len(),
+        });
+    }
     let crc = crc32(&out[..n]).to_le_bytes();
     let end = n + CRC_LEN;
     match out.get_mut(n..end) {
@@ -108,12 +163,29 @@ fn write_payload(
     }
 }
 
-/// Writes the payload (version, type, body, CRC; no COBS) of a host message into `out`
-/// (≥ [`MAX_PAYLOAD`] bytes always suffices); returns its length.
+/// Writes the payload (version, type, body, trailer, CRC; no COBS) of a host message into
+/// `out` (≥ [`MAX_PAYLOAD`] bytes always suffices), **unsigned** (counter and tag zero: a
+/// board refuses it, see [`auth`](super::auth)); returns its length. For the content of a
+/// message (its digest, tests); the host signs what it sends with
+/// [`encode_host_payload_signed`].
 pub fn encode_host_payload(message: &HostMessage, out: &mut [u8]) -> Result<usize, ProtocolError> {
-    write_payload(message.message_type().code(), out, |w| {
+    write_payload(message.message_type().code(), out, Trailer::Unsigned, |w| {
         write_host_body(message, w)
     })
+}
+
+/// [`encode_host_payload`], signed by `auth` (its next counter, the key the type needs).
+pub fn encode_host_payload_signed(
+    message: &HostMessage,
+    auth: &mut HostAuth,
+    out: &mut [u8],
+) -> Result<usize, ProtocolError> {
+    write_payload(
+        message.message_type().code(),
+        out,
+        Trailer::Signed(auth),
+        |w| write_host_body(message, w),
+    )
 }
 
 /// Writes the payload of a board message into `out`; returns its length.
@@ -121,7 +193,7 @@ pub fn encode_board_payload(
     message: &BoardMessage,
     out: &mut [u8],
 ) -> Result<usize, ProtocolError> {
-    write_payload(message.message_type().code(), out, |w| {
+    write_payload(message.message_type().code(), out, Trailer::None, |w| {
         write_board_body(message, w)
     })
 }
@@ -150,10 +222,22 @@ pub fn encode_frame(payload: &[u8], out: &mut [u8]) -> Result<usize, ProtocolErr
 }
 
 /// Encodes a host message as a complete frame (COBS + delimiter) into `out`
-/// (≥ [`MAX_FRAME`](super::MAX_FRAME) bytes always suffices); returns the frame length.
+/// (≥ [`MAX_FRAME`](super::MAX_FRAME) bytes always suffices), unsigned (see
+/// [`encode_host_payload`]; [`encode_host_signed`] signs); returns the frame length.
 pub fn encode_host(message: &HostMessage, out: &mut [u8]) -> Result<usize, ProtocolError> {
     let mut payload = [0u8; MAX_PAYLOAD];
     let n = encode_host_payload(message, &mut payload)?;
+    encode_frame(&payload[..n], out)
+}
+
+/// Encodes a host message as a complete frame signed by `auth`; returns the frame length.
+pub fn encode_host_signed(
+    message: &HostMessage,
+    auth: &mut HostAuth,
+    out: &mut [u8],
+) -> Result<usize, ProtocolError> {
+    let mut payload = [0u8; MAX_PAYLOAD];
+    let n = encode_host_payload_signed(message, auth, &mut payload)?;
     encode_frame(&payload[..n], out)
 }
 

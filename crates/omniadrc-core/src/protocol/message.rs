@@ -104,7 +104,7 @@ impl MessageType {
             Self::Telemetry => TELEMETRY_BODY_LEN,
             Self::HeartbeatEcho => 14,
             Self::Ack => 4,
-            Self::SessionReply => 20,
+            Self::SessionReply => SESSION_REPLY_BODY_LEN,
             Self::StatusReport => STATUS_REPORT_BODY_LEN,
         }
     }
@@ -131,9 +131,11 @@ pub const START_TRAJECTORY_BODY_LEN: usize = 61;
 /// Body length of [`MessageType::SetConfig`].
 pub const SET_CONFIG_BODY_LEN: usize = 77;
 /// Body length of [`MessageType::Telemetry`] (the largest message).
-pub const TELEMETRY_BODY_LEN: usize = 118;
+pub const TELEMETRY_BODY_LEN: usize = 122;
 /// Body length of [`MessageType::StatusReport`].
-pub const STATUS_REPORT_BODY_LEN: usize = 63;
+pub const STATUS_REPORT_BODY_LEN: usize = 67;
+/// Body length of [`MessageType::SessionReply`] (the last 8 bytes are its tag).
+pub const SESSION_REPLY_BODY_LEN: usize = 32;
 
 /// One motion-capture sample sent by the host (host → board, type `0x01`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -311,6 +313,13 @@ pub mod state_flags {
     /// pose, already answered); `step_cost` then carries the time since the last valid pose,
     /// µs (`u32::MAX`: no valid pose to measure from).
     pub const SAFETY_REPORT: u16 = 1 << 13;
+    /// The board holds a link key (its key sector is programmed): every host frame is checked
+    /// against it ([`auth`](super::super::auth)).
+    pub const KEYED: u16 = 1 << 14;
+    /// The board was started insecure on purpose (the key sector holds the insecure marker):
+    /// frames are checked against the public all-zero key and the board arms. Neither
+    /// `KEYED` nor `INSECURE`: no key, the board refuses to arm ([`AckReason::NoKey`](super::AckReason::NoKey)).
+    pub const INSECURE: u16 = 1 << 15;
 }
 
 /// Error counters reported in [`Telemetry`], all since board reset, wrapping at 2³².
@@ -331,6 +340,9 @@ pub struct LinkCounters {
     /// Board → host frames not sent because the transmit ring was full (the link is slower
     /// than what the board had to send).
     pub tx_dropped: u32,
+    /// Host frames refused by the link authentication (bad tag, replayed counter, no
+    /// session; [`AuthError`](super::AuthError)), none of them acted on.
+    pub unauthenticated_frames: u32,
 }
 
 /// The kind of the last safety event (the board zeroed its command or disarmed on its own).
@@ -443,11 +455,16 @@ pub enum AckReason {
     /// A different command reused the `cmd_seq` of the last one (16): refused, never
     /// answered with the old command's acknowledgement.
     CmdSeqReused = 16,
+    /// `Hello` refused: its tag does not verify under the board's key (a wrong key, or no
+    /// key given to a keyed board) (17).
+    Unauthenticated = 17,
+    /// `Arm` refused: the board has no link key and was not started insecure (18).
+    NoKey = 18,
 }
 
 impl AckReason {
     /// All reasons in code order.
-    pub const ALL: [AckReason; 17] = [
+    pub const ALL: [AckReason; 19] = [
         Self::Ok,
         Self::BadVersion,
         Self::UnknownType,
@@ -465,6 +482,8 @@ impl AckReason {
         Self::NoSession,
         Self::SessionBusy,
         Self::CmdSeqReused,
+        Self::Unauthenticated,
+        Self::NoKey,
     ];
 
     /// The reason of a wire code, if defined.
@@ -509,6 +528,8 @@ impl core::fmt::Display for AckReason {
             Self::NoSession => "no session (send Hello first)",
             Self::SessionBusy => "armed under another session",
             Self::CmdSeqReused => "cmd_seq reused by a different command",
+            Self::Unauthenticated => "frame not signed with the board's key",
+            Self::NoKey => "the board has no link key (flash one, or start it insecure)",
         })
     }
 }
@@ -601,6 +622,13 @@ pub enum BoardMessage {
         reason: AckReason,
         /// [`state_flags`] bits.
         state_flags: u16,
+        /// This boot's session index (sessions opened since reset, this one included): with
+        /// the two nonces it selects the session key ([`auth::session_key`](super::auth::session_key)).
+        session: u32,
+        /// SipHash-2-4 tag of the payload before it: under the session key when accepted,
+        /// under the static key when refused, 0 when refused as
+        /// [`AckReason::Unauthenticated`] (see [`auth`](super::auth)).
+        tag: u64,
     },
     /// Answer to `StatusRequest`.
     StatusReport(BoardStatus),
@@ -788,6 +816,7 @@ impl<'a> Writer<'a> {
             c.stale_poses,
             c.dropped_bytes,
             c.tx_dropped,
+            c.unauthenticated_frames,
         ] {
             self.u32(v);
         }
@@ -860,6 +889,7 @@ impl<'a> Reader<'a> {
             stale_poses: self.u32(),
             dropped_bytes: self.u32(),
             tx_dropped: self.u32(),
+            unauthenticated_frames: self.u32(),
         }
     }
     /// An `f32` slot that must hold all-zero bits (unused parameter).
@@ -1007,12 +1037,16 @@ pub(super) fn write_board_body(m: &BoardMessage, w: &mut Writer<'_>) {
             accepted,
             reason,
             state_flags,
+            session,
+            tag,
         } => {
             w.u64(*host_nonce);
             w.u64(*boot_nonce);
             w.bool(*accepted);
             w.u8(reason.code());
             w.u16(*state_flags);
+            w.u32(*session);
+            w.u64(*tag);
         }
         BoardMessage::StatusReport(st) => {
             w.u32(st.seq);
@@ -1247,6 +1281,8 @@ pub(super) fn parse_board_body(code: u8, body: &[u8]) -> Result<BoardMessage, Pr
                 accepted,
                 reason,
                 state_flags: r.u16(),
+                session: r.u32(),
+                tag: r.u64(),
             }
         }
         MessageType::StatusReport => {

@@ -158,6 +158,7 @@
 
 #[cfg(any(test, feature = "arbitrary"))]
 pub mod arbitrary;
+pub mod auth;
 pub mod cobs;
 pub mod crc;
 mod decoder;
@@ -165,25 +166,27 @@ mod frame;
 mod message;
 mod validate;
 
+pub use auth::{AuthError, BoardAuth, HostAuth, LinkKey};
 pub use decoder::{
     BoardMessages, DecoderCounters, FrameDecoder, HostMessages, PayloadDecoder, Rejection,
 };
 pub use frame::{
     decode_board, decode_board_frame, decode_host, decode_host_frame, encode_board,
-    encode_board_payload, encode_frame, encode_host, encode_host_payload, Frame,
+    encode_board_payload, encode_frame, encode_host, encode_host_payload,
+    encode_host_payload_signed, encode_host_signed, Frame,
 };
 pub use message::{
     controller_code, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
     BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams, MessageType, PoseSample,
-    SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind, POSE_BODY_LEN, SET_CONFIG_BODY_LEN,
-    START_TRAJECTORY_BODY_LEN, STATUS_REPORT_BODY_LEN, TELEMETRY_BODY_LEN,
+    SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind, POSE_BODY_LEN, SESSION_REPLY_BODY_LEN,
+    SET_CONFIG_BODY_LEN, START_TRAJECTORY_BODY_LEN, STATUS_REPORT_BODY_LEN, TELEMETRY_BODY_LEN,
 };
 pub use validate::{
     validate_pose, PoseGate, PoseLimits, PoseRejection, PoseUse, MAX_SEQ_STEP, MAX_TIME_STEP_US,
 };
 
 /// Protocol version, first byte of every payload.
-pub const PROTOCOL_VERSION: u8 = 3;
+pub const PROTOCOL_VERSION: u8 = 4;
 /// Header bytes before the body: version and type.
 pub const HEADER_LEN: usize = 2;
 /// Smallest possible payload: header and CRC, empty body (no message is that short).
@@ -251,6 +254,8 @@ pub enum ProtocolError {
         /// Offset of the field in the body.
         offset: usize,
     },
+    /// A CRC-verified host frame refused by the link authentication ([`auth`]).
+    Unauthenticated(AuthError),
 }
 
 impl core::fmt::Display for ProtocolError {
@@ -300,6 +305,7 @@ impl core::fmt::Display for ProtocolError {
                 f,
                 "message type {message_type:#04x}: undefined value at body offset {offset}"
             ),
+            Self::Unauthenticated(e) => write!(f, "unauthenticated frame: {e}"),
         }
     }
 }

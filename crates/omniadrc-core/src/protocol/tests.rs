@@ -80,7 +80,11 @@ fn sample_config() -> BoardConfig {
 #[test]
 fn golden_vectors() {
     let vectors: [(HostMessage, &str, &str); 3] = [
-        (arm(0x1234), "031034123d514467", "09031034123d51446700"),
+        (
+            arm(0x1234),
+            "04103412000000000000000000000000a340c91a",
+            "0504103412010101010101010101010105a340c91a00",
+        ),
         (
             HostMessage::Pose(PoseSample {
                 seq: 1,
@@ -90,16 +94,16 @@ fn golden_vectors() {
                 psi: 1.0,
                 valid: true,
             }),
-            "030101000000e8030000000000000000003f000080be0000803f01b7b87bcf",
-            "04030101010103e8030101010101010101023f010380be0108803f01b7b87bcf00",
+            "040101000000e8030000000000000000003f000080be0000803f010000000000000000000000002a6ff2c5",
+            "04040101010103e8030101010101010101023f010380be0104803f010101010101010101010101052a6ff2c500",
         ),
         (
             HostMessage::Heartbeat {
                 seq: 7,
                 host_time_us: 123_456_789,
             },
-            "03020700000015cd5b0700000000f8e5e6f4",
-            "0403020701010515cd5b0701010105f8e5e6f400",
+            "04020700000015cd5b0700000000000000000000000000000000e6c51346",
+            "0404020701010515cd5b0701010101010101010101010101010105e6c5134600",
         ),
     ];
     let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
@@ -113,8 +117,8 @@ fn golden_vectors() {
         accepted: false,
         reason: AckReason::DelayTooLong,
     };
-    assert_eq!(hex(&board_payload(&ack)), "03830700000952991b25");
-    assert_eq!(hex(&board_frame(&ack)), "0403830701060952991b2500");
+    assert_eq!(hex(&board_payload(&ack)), "048307000009eaa91e38");
+    assert_eq!(hex(&board_frame(&ack)), "04048307010609eaa91e3800");
 }
 
 #[test]
@@ -129,11 +133,11 @@ fn sizes_match_the_reference_table() {
         (MessageType::StartTrajectory, 61),
         (MessageType::Stop, 2),
         (MessageType::SetConfig, 77),
-        (MessageType::Telemetry, 118),
+        (MessageType::Telemetry, 122),
         (MessageType::HeartbeatEcho, 14),
         (MessageType::Ack, 4),
-        (MessageType::SessionReply, 20),
-        (MessageType::StatusReport, 63),
+        (MessageType::SessionReply, 32),
+        (MessageType::StatusReport, 67),
     ];
     assert_eq!(expected.len(), MessageType::ALL.len());
     for (t, len) in expected {
@@ -144,7 +148,8 @@ fn sizes_match_the_reference_table() {
     assert_eq!(MAX_PAYLOAD, 128);
     assert_eq!(MAX_FRAME, 130);
     assert_eq!(MIN_PAYLOAD, 6);
-    // Random messages of every kind: payload = body + 6, frame = payload + 2.
+    // Random messages of every kind: payload = body + 6 (+ 12 for the authentication trailer
+    // of a host frame), frame = payload + 2.
     let mut rng = seeded(3);
     let mut seen = std::collections::HashSet::new();
     for _ in 0..2000 {
@@ -152,8 +157,8 @@ fn sizes_match_the_reference_table() {
         let b = rng.board_message();
         seen.insert(h.message_type());
         seen.insert(b.message_type());
-        assert_eq!(host_payload(&h).len(), h.message_type().body_len() + 6);
-        assert_eq!(host_frame(&h).len(), h.message_type().body_len() + 8);
+        assert_eq!(host_payload(&h).len(), h.message_type().body_len() + 18);
+        assert_eq!(host_frame(&h).len(), h.message_type().body_len() + 20);
         assert_eq!(board_payload(&b).len(), b.message_type().body_len() + 6);
         assert_eq!(board_frame(&b).len(), b.message_type().body_len() + 8);
     }
@@ -185,6 +190,7 @@ fn documented_offsets() {
             stale_poses: 14,
             dropped_bytes: 15,
             tx_dropped: 16,
+            unauthenticated_frames: 17,
         },
         step_cost: 0xAABB_CCDD,
     };
@@ -194,17 +200,17 @@ fn documented_offsets() {
     assert_eq!(&body[16..20], &1.0f32.to_le_bytes());
     assert_eq!(&body[84..88], &(-1.5f32).to_le_bytes());
     assert_eq!(&body[88..90], &(0b101u16).to_le_bytes());
-    for (i, v) in [11u32, 12, 13, 14, 15, 16].iter().enumerate() {
+    for (i, v) in [11u32, 12, 13, 14, 15, 16, 17].iter().enumerate() {
         assert_eq!(&body[90 + 4 * i..94 + 4 * i], &v.to_le_bytes());
     }
-    assert_eq!(&body[114..118], &0xAABB_CCDDu32.to_le_bytes());
+    assert_eq!(&body[118..122], &0xAABB_CCDDu32.to_le_bytes());
 
     let c = sample_config();
     let p = host_payload(&HostMessage::SetConfig {
         cmd_seq: 9,
         config: c,
     });
-    let body = &p[2..p.len() - 4];
+    let body = &p[2..p.len() - 16];
     assert_eq!(&body[2..4], &40u16.to_le_bytes());
     assert_eq!(body[4], 5);
     assert_eq!(&body[8..12], &0.005f32.to_le_bytes());
@@ -494,8 +500,8 @@ fn buffers_too_small_are_errors() {
         encode_host_payload(&m, &mut small),
         Err(ProtocolError::BufferTooSmall { .. })
     ));
-    let mut exact = [0u8; SET_CONFIG_BODY_LEN + 8];
-    assert_eq!(encode_host(&m, &mut exact), Ok(SET_CONFIG_BODY_LEN + 8));
+    let mut exact = [0u8; SET_CONFIG_BODY_LEN + 20];
+    assert_eq!(encode_host(&m, &mut exact), Ok(SET_CONFIG_BODY_LEN + 20));
 }
 
 #[test]

@@ -131,4 +131,7 @@ pub trait BoardIo: Clock + Motors + LinkOut {
     /// A number drawn once per boot (hardware random generator on the chip), reported in
     /// `SessionReply` and `StatusReport` so that a host sees a reboot. Called once, at start.
     fn boot_nonce(&mut self) -> u64;
+    /// The link key (the last flash sector on the chip, 0x080E_0000; see
+    /// [`LinkKey::from_sector`](crate::protocol::LinkKey::from_sector)). Read once, at start.
+    fn link_key(&self) -> crate::protocol::LinkKey;
 }

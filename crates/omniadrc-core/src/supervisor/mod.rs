@@ -94,6 +94,7 @@ pub use io::{
 
 use crate::angle::Pose;
 use crate::controller::{ControlOutput, TrackingController, BOARD_DELAY_CAPACITY};
+use crate::protocol::auth::{BoardAuth, LinkKey};
 use crate::protocol::{
     crc, encode_board, encode_host_payload, state_flags, AckReason, BoardConfig, BoardMessage,
     BoardStatus, HostMessage, LinkCounters, PayloadDecoder, PoseGate, PoseLimits, PoseSample,
@@ -172,6 +173,9 @@ enum Run {
 /// The board's state and decision logic (one instance, in static RAM on the chip).
 pub struct Supervisor {
     decoder: PayloadDecoder,
+    /// The link authentication (the board's key, the session key, the last counter); set by
+    /// [`start`](Self::start), no key before.
+    auth: Option<BoardAuth>,
     gate: PoseGate,
     settings: Option<BoardSettings>,
     controller: Option<BoardController>,
@@ -244,6 +248,7 @@ impl Supervisor {
     pub const fn new() -> Self {
         Supervisor {
             decoder: PayloadDecoder::new(),
+            auth: None,
             gate: PoseGate::new(PoseLimits::DEFAULT),
             settings: None,
             controller: None,
@@ -280,6 +285,14 @@ impl Supervisor {
 
     /// Takes the board's start-up state (fault, reset cause) and disables the motors.
     pub fn start<B: BoardIo>(&mut self, board: &mut B) {
+        let key = board.link_key();
+        self.start_with_key(board, key);
+    }
+
+    /// [`start`](Self::start) with a link key given by the caller instead of the board's
+    /// (the on-chip benchmark, which has no key sector programmed).
+    pub fn start_with_key<B: BoardIo>(&mut self, board: &mut B, key: LinkKey) {
+        self.auth = Some(BoardAuth::new(key));
         self.fault = board.fault();
         self.watchdog_reset = board.reset_by_watchdog();
         self.boot_nonce = board.boot_nonce();
@@ -298,13 +311,62 @@ impl Supervisor {
     }
 
     /// Handles one received link byte.
+    ///
+    /// Every CRC-verified frame is authenticated ([`BoardAuth::verify`]) before it is decoded;
+    /// a refused one is counted (`unauthenticated_frames`) and not acted on. A refused `Hello`
+    /// is answered (`SessionReply`, [`AckReason::Unauthenticated`]) so that a host with the
+    /// wrong key learns it at once.
     pub fn receive<B: BoardIo>(&mut self, board: &mut B, byte: u8) {
-        if let Some(result) = self.decoder.push_host(byte) {
+        let auth = self
+            .auth
+            .get_or_insert_with(|| BoardAuth::new(LinkKey::Missing));
+        let mut refused_hello = None;
+        let result = self.decoder.push_host_verified(byte, |frame| {
+            let verdict = auth.verify(frame);
+            if verdict.is_err() {
+                if let Ok(HostMessage::Hello { host_nonce, .. }) = frame.decode_host() {
+                    refused_hello = Some(host_nonce);
+                }
+            }
+            verdict
+        });
+        if let Some(host_nonce) = refused_hello {
+            self.send_session_reply(board, host_nonce, AckReason::Unauthenticated);
+            return;
+        }
+        if let Some(result) = result {
             match result {
                 Ok(message) => self.on_message(board, message),
                 Err(rejection) => self.on_rejection(board, rejection),
             }
         }
+    }
+
+    /// The key state of the link authentication.
+    fn link_key(&self) -> LinkKey {
+        self.auth.as_ref().map_or(LinkKey::Missing, BoardAuth::key)
+    }
+
+    /// Sends a signed `SessionReply` to `host_nonce` with `reason`.
+    fn send_session_reply<B: BoardIo>(
+        &mut self,
+        board: &mut B,
+        host_nonce: u64,
+        reason: AckReason,
+    ) {
+        let mut reply = BoardMessage::SessionReply {
+            host_nonce,
+            boot_nonce: self.boot_nonce,
+            accepted: reason == AckReason::Ok,
+            reason,
+            state_flags: self.flags::<B>(),
+            session: self.sessions,
+            tag: 0,
+        };
+        if let Some(auth) = self.auth.as_ref() {
+            auth.sign_reply(&mut reply);
+        }
+        send(board, &reply);
     }
 
     /// A snapshot of the state (diagnostics and the step-cost benchmark).
@@ -401,6 +463,10 @@ impl Supervisor {
             self.stop(board);
             self.session = Some(host_nonce);
             self.sessions = self.sessions.saturating_add(1);
+            let (boot, sessions) = (self.boot_nonce, self.sessions);
+            self.auth
+                .get_or_insert_with(|| BoardAuth::new(LinkKey::Missing))
+                .open_session(host_nonce, boot, sessions);
             self.gate.reset();
             self.last_ack = None;
             self.settings = None;
@@ -416,14 +482,7 @@ impl Supervisor {
             }
             AckReason::Ok
         };
-        let reply = BoardMessage::SessionReply {
-            host_nonce,
-            boot_nonce: self.boot_nonce,
-            accepted: reason == AckReason::Ok,
-            reason,
-            state_flags: self.flags::<B>(),
-        };
-        send(board, &reply);
+        self.send_session_reply(board, host_nonce, reason);
     }
 
     fn on_rejection<B: BoardIo>(&mut self, board: &mut B, rejection: Rejection) {
@@ -439,6 +498,8 @@ impl Supervisor {
             HostMessage::Arm { .. } => {
                 if self.fault.is_some() {
                     AckReason::Fault
+                } else if !self.link_key().allows_arming() {
+                    AckReason::NoKey
                 } else if self.armed {
                     AckReason::AlreadyArmed
                 } else if self.settings.is_none() {
@@ -863,6 +924,9 @@ impl Supervisor {
         set(state_flags::EMULATOR, B::EMULATED);
         set(state_flags::WATCHDOG_RESET, self.watchdog_reset);
         set(state_flags::STEP_COST_INSTRUCTIONS, B::EMULATED);
+        let key = self.link_key();
+        set(state_flags::KEYED, matches!(key, LinkKey::Key(_)));
+        set(state_flags::INSECURE, key == LinkKey::Insecure);
         f
     }
 
@@ -881,6 +945,7 @@ impl Supervisor {
                 .wrapping_add(uart.rx_framing)
                 .wrapping_add(uart.rx_overruns),
             tx_dropped: uart.tx_dropped,
+            unauthenticated_frames: d.unauthenticated,
         }
     }
 

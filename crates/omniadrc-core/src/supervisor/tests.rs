@@ -4,10 +4,14 @@
 
 use super::*;
 use crate::protocol::{
-    controller_code, discretization_code, encode_host, FrameDecoder, PoseSample, MAX_PAYLOAD,
+    controller_code, discretization_code, encode_host, encode_host_signed, FrameDecoder, HostAuth,
+    PoseSample, MAX_PAYLOAD,
 };
 use proptest::prelude::*;
 use std::vec::Vec;
+
+/// The pre-shared key of the simulated board and its host.
+const TEST_KEY: [u8; 32] = [0x5A; 32];
 
 /// Sample time of the test configuration, s.
 const TS_US: u64 = 5_000;
@@ -49,6 +53,8 @@ struct SimBoard<const HOST_TIME: bool> {
     motors: SimMotors,
     sent: Vec<u8>,
     fault: Option<BoardFault>,
+    /// The key sector (None: [`TEST_KEY`]).
+    key: Option<LinkKey>,
 }
 
 impl<const HOST_TIME: bool> Clock for SimBoard<HOST_TIME> {
@@ -100,6 +106,9 @@ impl<const HOST_TIME: bool> BoardIo for SimBoard<HOST_TIME> {
     fn boot_nonce(&mut self) -> u64 {
         0x5EED_0000_0000_0001
     }
+    fn link_key(&self) -> LinkKey {
+        self.key.unwrap_or(LinkKey::Key(TEST_KEY))
+    }
 }
 
 fn config() -> BoardConfig {
@@ -133,6 +142,8 @@ struct Rig<const HOST_TIME: bool> {
     sup: Supervisor,
     board: SimBoard<HOST_TIME>,
     decoder: FrameDecoder<MAX_PAYLOAD>,
+    /// The host's signing state (its session key after a verified `SessionReply`).
+    host: HostAuth,
     seq: u32,
     cmd_seq: u16,
     hb_seq: u32,
@@ -142,17 +153,29 @@ struct Rig<const HOST_TIME: bool> {
 
 impl<const HOST_TIME: bool> Rig<HOST_TIME> {
     fn new() -> Self {
+        Self::with_key(None)
+    }
+
+    /// A rig whose board has the key sector `key` (None: [`TEST_KEY`]); the host signs with
+    /// [`TEST_KEY`].
+    fn with_key(key: Option<LinkKey>) -> Self {
         let mut rig = Rig {
             sup: Supervisor::new(),
-            board: SimBoard::default(),
+            board: SimBoard {
+                key,
+                ..SimBoard::default()
+            },
             decoder: FrameDecoder::new(),
+            host: HostAuth::new(&TEST_KEY),
             seq: 0,
             cmd_seq: 0,
             hb_seq: 0,
             host_us: 1_000_000,
         };
         rig.sup.start(&mut rig.board);
-        assert_eq!(rig.hello(0xABCD), (true, AckReason::Ok));
+        if key.is_none() {
+            assert_eq!(rig.hello(0xABCD), (true, AckReason::Ok));
+        }
         rig
     }
 
@@ -192,10 +215,30 @@ impl<const HOST_TIME: bool> Rig<HOST_TIME> {
     }
 
     /// Sends `message` and runs one main-loop pass; returns what the board sent.
+    /// Signed by the rig's host; a `SessionReply` that comes back is taken by it.
     fn send(&mut self, message: &HostMessage) -> Vec<BoardMessage> {
+        let frame = self.signed(message);
+        let out = self.send_raw(&frame);
+        for m in &out {
+            if matches!(m, BoardMessage::SessionReply { accepted: true, .. }) {
+                self.host
+                    .accept_reply(m)
+                    .expect("the board's reply verifies");
+            }
+        }
+        out
+    }
+
+    /// `message` as a frame signed by the rig's host (its next counter).
+    fn signed(&mut self, message: &HostMessage) -> Vec<u8> {
         let mut frame = [0u8; MAX_FRAME];
-        let n = encode_host(message, &mut frame).unwrap();
-        for &b in &frame[..n] {
+        let n = encode_host_signed(message, &mut self.host, &mut frame).unwrap();
+        frame[..n].to_vec()
+    }
+
+    /// Feeds raw frame bytes and runs one main-loop pass; returns what the board sent.
+    fn send_raw(&mut self, frame: &[u8]) -> Vec<BoardMessage> {
+        for &b in frame {
             self.sup.receive(&mut self.board, b);
         }
         self.sup.update(&mut self.board);
@@ -325,17 +368,20 @@ fn rule_commands_need_a_session_except_disarm() {
     let mut rig = Rig::<false>::new();
     rig.sup = Supervisor::new();
     rig.sup.start(&mut rig.board);
-    assert_eq!(
-        rig.command(|cmd_seq| HostMessage::SetConfig {
-            cmd_seq,
-            config: config()
-        }),
-        AckReason::NoSession
-    );
-    assert_eq!(
-        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
-        AckReason::NoSession
-    );
+    rig.host = HostAuth::new(&TEST_KEY);
+    // Without a session there is no session key: such frames are refused unanswered and
+    // counted; only Disarm is taken under the static key.
+    for m in [
+        HostMessage::SetConfig {
+            cmd_seq: 1,
+            config: config(),
+        },
+        HostMessage::Arm { cmd_seq: 2 },
+    ] {
+        assert_eq!(rig.send(&m), []);
+    }
+    assert_eq!(rig.status_report().counters.unauthenticated_frames, 2);
+    rig.cmd_seq = 2;
     assert_eq!(
         rig.command(|cmd_seq| HostMessage::Disarm { cmd_seq }),
         AckReason::Ok
@@ -516,6 +562,8 @@ fn rule_arm_needs_configuration_fresh_pose_and_no_fault() {
     let mut faulty = Rig::<false>::new();
     faulty.board.fault = Some(BoardFault::ClockSetup);
     faulty.sup.start(&mut faulty.board);
+    // A restart forgets the session key: a new session.
+    assert_eq!(faulty.hello(0xABCE), (true, AckReason::Ok));
     faulty.command(|cmd_seq| HostMessage::SetConfig {
         cmd_seq,
         config: config(),
@@ -1061,5 +1109,152 @@ fn rule_the_controller_never_runs_ahead_of_the_board_clock() {
     assert!(
         last - start_step >= 195,
         "the controller keeps the board's pace: {last}"
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// Link authentication (protocol::auth): what the board does with frames that do not verify.
+
+/// Configures the board and gives it a fresh pose, so that an `Arm` would be accepted.
+fn ready_to_arm<const H: bool>(rig: &mut Rig<H>) {
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::SetConfig {
+            cmd_seq,
+            config: config()
+        }),
+        AckReason::Ok
+    );
+    rig.pose(TS_US, true);
+}
+
+#[test]
+fn auth_unsigned_forged_replayed_and_wrong_key_frames_are_refused_and_counted() {
+    let mut rig = Rig::<false>::new();
+    ready_to_arm(&mut rig);
+    let arm = HostMessage::Arm { cmd_seq: 50 };
+    // Unsigned (counter and tag zero).
+    let mut unsigned = [0u8; MAX_FRAME];
+    let n = encode_host(&arm, &mut unsigned).unwrap();
+    assert_eq!(rig.send_raw(&unsigned[..n]), []);
+    // Forged: a signed Disarm turned into an Arm, CRC recomputed.
+    let disarm = rig.signed(&HostMessage::Disarm { cmd_seq: 51 });
+    let mut payload = [0u8; MAX_PAYLOAD];
+    let len = crate::protocol::cobs::decode(&disarm[..disarm.len() - 1], &mut payload).unwrap();
+    payload[1] = crate::protocol::MessageType::Arm.code();
+    let crc = crc::crc32(&payload[..len - 4]).to_le_bytes();
+    payload[len - 4..len].copy_from_slice(&crc);
+    let mut forged = [0u8; MAX_FRAME];
+    let m = crate::protocol::encode_frame(&payload[..len], &mut forged).unwrap();
+    assert_eq!(rig.send_raw(&forged[..m]), []);
+    // Signed with another key (another host that never got a session key).
+    let mut stranger = HostAuth::new(&[0x33; 32]);
+    let mut wrong = [0u8; MAX_FRAME];
+    let n = encode_host_signed(&arm, &mut stranger, &mut wrong).unwrap();
+    assert_eq!(rig.send_raw(&wrong[..n]), []);
+    // Replayed: a genuine SetConfig frame sent again (a changed cmd_seq would need a new tag).
+    let setconfig = rig.signed(&HostMessage::SetConfig {
+        cmd_seq: 60,
+        config: config(),
+    });
+    assert_eq!(ack_of(&rig.send_raw(&setconfig), 60), AckReason::Ok);
+    assert_eq!(rig.send_raw(&setconfig), [], "the replay is not even acked");
+    let st = rig.status_report();
+    assert_eq!(st.counters.unauthenticated_frames, 4);
+    assert_eq!(st.state_flags & ARMED, 0);
+    assert!(!rig.board.motors.enabled);
+    // The genuine host still arms.
+    rig.pose(TS_US, true);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::Ok
+    );
+}
+
+#[test]
+fn auth_frames_of_an_old_session_or_boot_are_refused() {
+    let mut rig = Rig::<false>::new();
+    ready_to_arm(&mut rig);
+    let recorded = rig.signed(&HostMessage::Arm { cmd_seq: 70 });
+    // A new session (the same host nonce replayed in a Hello): a new key.
+    rig.sup.session = None;
+    assert_eq!(rig.hello(0xABCD), (true, AckReason::Ok));
+    assert_eq!(rig.send_raw(&recorded), []);
+    // A reboot: a new supervisor, another boot nonce, the same Hello again.
+    let mut rebooted = Rig::<false>::with_key(None);
+    rebooted.board.now_us = 1;
+    rebooted.sup = Supervisor::new();
+    rebooted.sup.start(&mut rebooted.board);
+    rebooted.sup.boot_nonce ^= 0xFFFF;
+    assert_eq!(
+        rebooted
+            .send(&HostMessage::Hello {
+                host_nonce: 0xABCD,
+                virtual_time: false
+            })
+            .len(),
+        1
+    );
+    assert_eq!(rebooted.send_raw(&recorded), []);
+    assert_eq!(rebooted.status_report().counters.unauthenticated_frames, 1);
+}
+
+#[test]
+fn auth_a_hello_with_the_wrong_key_is_answered_unauthenticated() {
+    let mut rig = Rig::<false>::new();
+    rig.host = HostAuth::new(&[0x44; 32]);
+    let out = rig.send(&HostMessage::Hello {
+        host_nonce: 0x7777,
+        virtual_time: false,
+    });
+    match out.as_slice() {
+        [BoardMessage::SessionReply {
+            accepted: false,
+            reason: AckReason::Unauthenticated,
+            state_flags,
+            tag: 0,
+            ..
+        }] => assert_ne!(state_flags & state_flags::KEYED, 0),
+        other => panic!("one refusal expected, got {other:?}"),
+    }
+    rig.host = HostAuth::new(&TEST_KEY);
+    assert_eq!(
+        rig.status_report().session_nonce,
+        0xABCD,
+        "session unchanged"
+    );
+}
+
+#[test]
+fn auth_a_board_without_key_refuses_to_arm_unless_insecure() {
+    let mut rig = Rig::<false>::with_key(Some(LinkKey::Missing));
+    rig.host = HostAuth::new(&[0; 32]);
+    assert_eq!(rig.hello(0x10), (true, AckReason::Ok));
+    ready_to_arm(&mut rig);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::NoKey
+    );
+    let flags = rig.status_report().state_flags;
+    assert_eq!(flags & (state_flags::KEYED | state_flags::INSECURE), 0);
+
+    let mut rig = Rig::<false>::with_key(Some(LinkKey::Insecure));
+    rig.host = HostAuth::new(&[0; 32]);
+    assert_eq!(rig.hello(0x10), (true, AckReason::Ok));
+    ready_to_arm(&mut rig);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::Ok
+    );
+    let flags = rig.status_report().state_flags;
+    assert_eq!(
+        flags & (state_flags::KEYED | state_flags::INSECURE),
+        state_flags::INSECURE
+    );
+
+    let mut rig = Rig::<false>::new();
+    let flags = rig.status_report().state_flags;
+    assert_eq!(
+        flags & (state_flags::KEYED | state_flags::INSECURE),
+        state_flags::KEYED
     );
 }
