@@ -4,9 +4,18 @@
  * The 64 KiB CCM data RAM at 0x1000_0000 is not used. */
 MEMORY
 {
-  FLASH : ORIGIN = 0x08000000, LENGTH = 1024K
+  /* Sectors 0-10 (896 KiB). Sector 11 (128 KiB at 0x080E0000, the last one) holds the link
+   * key (its first 32 bytes; docs/security.md): never part of an image, so flashing an image
+   * (which erases only the sectors it covers) keeps the key, and the key is written alone
+   * through the debug probe. */
+  FLASH : ORIGIN = 0x08000000, LENGTH = 896K
   RAM   : ORIGIN = 0x20000000, LENGTH = 128K
 }
+
+/* The firmware reads the key here (src/board/stm32.rs, KEY_SECTOR_ADDRESS). */
+_link_key_sector = 0x080E0000;
+ASSERT(ORIGIN(FLASH) + LENGTH(FLASH) <= _link_key_sector,
+  "omniadrc firmware: the image must stay out of the link key sector (sector 11)");
 
 /* The stack grows down from the top of RAM (cortex-m-rt's default _stack_start).
  * Keep at least this much room between the end of the static data and the top of RAM. */

@@ -52,10 +52,10 @@ needs_emulator = pytest.mark.skipif(REASON is not None, reason=REASON or "")
 FLAGS = n.STATE_FLAGS
 
 
-def assert_disarmed_by_the_host(url: str) -> None:
+def assert_disarmed_by_the_host(url: str, key: bytes | None) -> None:
     """The board's own ``status`` report, asked on a fresh connection (no session): not armed,
     not running, and no safety event (the board did not disarm itself: the host's disarm came)."""
-    status = ask(url)
+    status = ask(url, key=key)
     names = n.state_flag_names(status["state_flags"])
     assert not status["state_flags"] & FLAGS["armed"], names
     assert not status["state_flags"] & FLAGS["running"], names
@@ -97,7 +97,7 @@ def test_a_signal_during_the_run_stops_and_disarms_the_board(tmp_path, signals, 
     log = tmp_path / "session.jsonl"
     with Emulator() as emu:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--source", "sim",
+            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--key", emu.key_path, "--source", "sim",
              "--duration", "60", "--log", str(log), "--no-status", "--json"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
@@ -115,7 +115,7 @@ def test_a_signal_during_the_run_stops_and_disarms_the_board(tmp_path, signals, 
         assert json.loads(out)["interrupted"] is True
         events = [r["event"] for r in iter_records(log) if r["kind"] == "event"]
         assert events.index("stopped") < events.index("disarmed"), events
-        assert_disarmed_by_the_host(emu.url)
+        assert_disarmed_by_the_host(emu.url, emu.key)
 
 
 class SecondCtrlC(Session):
@@ -139,7 +139,7 @@ class SecondCtrlC(Session):
 def test_a_second_ctrl_c_leaves_at_once_with_stop_and_disarm_sent():
     sc = scenario(30.0)
     with Emulator() as emu:
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         session = SecondCtrlC(link, SimSource(sc), sc, StreamOptions(status=False))
         try:
             with pytest.raises(KeyboardInterrupt):
@@ -151,7 +151,7 @@ def test_a_second_ctrl_c_leaves_at_once_with_stop_and_disarm_sent():
         events = [e["event"] for e in session.events]
         assert "interrupted" in events and "shutdown_interrupted" in events
         assert "disarmed" not in events  # no acknowledgement was waited for
-        assert_disarmed_by_the_host(emu.url)
+        assert_disarmed_by_the_host(emu.url, emu.key)
 
 
 class BrokenSource(RealtimeSource):
@@ -183,7 +183,7 @@ class BrokenSource(RealtimeSource):
 def test_an_exception_in_the_pose_source_stops_and_disarms_the_board():
     sc = scenario(30.0)
     with Emulator() as emu:
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         session = Session(link, BrokenSource(100), sc, StreamOptions(status=False))
         try:
             with pytest.raises(RuntimeError, match="the pose source broke"):
@@ -192,7 +192,7 @@ def test_an_exception_in_the_pose_source_stops_and_disarms_the_board():
             link.close()
         events = [e["event"] for e in session.events]
         assert events.index("started") < events.index("stopped") < events.index("disarmed")
-        assert_disarmed_by_the_host(emu.url)
+        assert_disarmed_by_the_host(emu.url, emu.key)
 
 
 class CtrlCWhileArming(Session):
@@ -212,7 +212,7 @@ class CtrlCWhileArming(Session):
 def test_ctrl_c_while_arming_disarms_the_board():
     sc = scenario(30.0)
     with Emulator() as emu:
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         session = CtrlCWhileArming(link, SimSource(sc), sc, StreamOptions(status=False))
         try:
             result = session.run()
@@ -222,7 +222,7 @@ def test_ctrl_c_while_arming_disarms_the_board():
         # the board did arm (its ack came during the shutdown), and was disarmed after
         assert session.acks[session.arm_seq]["accepted"]
         assert "disarmed" in [e["event"] for e in session.events]
-        assert_disarmed_by_the_host(emu.url)
+        assert_disarmed_by_the_host(emu.url, emu.key)
 
 
 def _closed_port() -> int:

@@ -26,18 +26,18 @@ MARK_EVERY = 40
 
 
 def board_flags(link: SerialLink, seq: int = 60_000, timeout: float = 3.0) -> int:
-    """The board's state flags from the echo of a raw heartbeat (no session involved), sent
-    again every 0.25 s until echoed (bytes written at once on a fresh connection to QEMU's
-    port may be lost, as a host retries after opening a port)."""
+    """The board's state flags from its answer to a signed status request (no session
+    involved), sent again every 0.25 s until answered (bytes written at once on a fresh
+    connection to QEMU's port may be lost, as a host retries after opening a port)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        link.write(n.encode_host({"type": "heartbeat", "seq": seq, "host_time_us": 0}))
+        link.send({"type": "status_request", "seq": seq})
         retry = min(deadline, time.monotonic() + 0.25)
         while time.monotonic() < retry:
             for r in link.poll(0.05):
-                if r.message["type"] == "heartbeat_echo" and r.message["seq"] == seq:
+                if r.message["type"] == "status" and r.message["seq"] == seq:
                     return int(r.message["state_flags"])
-    raise AssertionError("the board did not echo the heartbeat")
+    raise AssertionError("the board did not answer the status request")
 
 
 class MarkingSession(Session):
@@ -60,15 +60,16 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
     sc = validate_scenario(apply_overrides(load_scenario("paper-experiment"), tau=0.1,
                                            duration=1.5))
     with Emulator() as emu:
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         try:
             before = board_flags(link, seq=59_999)
-            # Before the session the board counts a CRC error and a rejected (NaN) pose.
+            # Before the session the board counts a CRC error and an unauthenticated (no
+            # session yet) NaN pose.
             frame = bytearray(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 0}))
             frame[3] ^= 0x10
             link.write(bytes(frame))
-            link.write(n.encode_host({"type": "pose", "seq": 3, "host_time_us": 1,
-                                      "x": math.nan, "y": 0.0, "psi": 0.0, "valid": True}))
+            link.send({"type": "pose", "seq": 3, "host_time_us": 1,
+                       "x": math.nan, "y": 0.0, "psi": 0.0, "valid": True})
             board_flags(link, seq=59_998)
             session = MarkingSession(
                 link, SimSource(sc), sc, StreamOptions(status=False), parse_faults(""), None
@@ -104,8 +105,8 @@ def test_after_a_session_the_board_is_disarmed_by_the_host_and_used_marked_poses
     # The link figures are the session's own: the board's counters since boot hold the errors
     # sent before it, the session's deltas do not.
     counters = session.last_telemetry["counters"]
-    assert counters["crc_errors"] >= 1 and counters["rejected_poses"] >= 1
-    assert result.link["rejected"] == 0 and result.link["rejected_poses"] == 0
+    assert counters["crc_errors"] >= 1 and counters["unauthenticated_frames"] >= 1
+    assert result.link["rejected"] == 0 and result.link["unauthenticated"] == 0
     # Round-trip times: one per answered pose, each shorter than the whole session.
     rtt = result.timing["rtt_ms"]
     assert rtt["n"] >= len(answered) and 0 < rtt["p50"] <= rtt["max"] < 1e3 * wall
@@ -119,7 +120,7 @@ def test_the_poses_the_host_expects_answered_or_refused_are_what_the_board_did()
     sc = validate_scenario(apply_overrides(load_scenario("paper-experiment"), tau=0.1,
                                            duration=1.5))
     with Emulator() as emu:
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         try:
             session = Session(
                 link, SimSource(sc), sc, StreamOptions(status=False),

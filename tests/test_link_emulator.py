@@ -35,7 +35,7 @@ def scenario(duration: float, tau: float = 0.2, name: str = "paper-experiment"):
 
 def stream(sc, faults: str = "", log=None):
     with Emulator() as emu:
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         try:
             session = Session(
                 link, SimSource(sc), sc, StreamOptions(status=False), parse_faults(faults), log

@@ -168,7 +168,7 @@ def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
     )
     model = LinkModel("bluetooth")
     with Emulator(link_model=model) as emu:
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         try:
             session = Session(link, SimSource(sc), sc, StreamOptions(status=False))
             result = session.run()
@@ -199,7 +199,7 @@ def test_a_live_source_over_the_bluetooth_model_at_115200_baud_drops_nothing():
     model = LinkModel("bluetooth", seed=1)
     source = MocapSource("mock", "robot", mock_pose=(0.5, 0.06, 1.57), mock_rate=200)
     with Emulator(link_model=model) as emu:
-        link = SerialLink(emu.url, baudrate=model.baud).open()
+        link = SerialLink(emu.url, baudrate=model.baud, key=emu.key).open()
         try:
             result = Session(link, source, sc, StreamOptions(status=False)).run()
         finally:

@@ -26,17 +26,17 @@ pytestmark = pytest.mark.skipif(REASON is not None, reason=REASON or "")
 F = n.STATE_FLAGS
 
 
-def _stream(url: str, *extra: str) -> dict:
-    r = run_cli(["stream", "--port", url, "--source", "sim", "--duration", "1.5", "--json",
-                 "--no-status", *extra])
+def _stream(emu: Emulator, *extra: str) -> dict:
+    r = run_cli(["stream", "--port", emu.url, "--key", emu.key_path, "--key", emu.key_path, "--source", "sim",
+                 "--duration", "1.5", "--json", "--no-status", *extra])
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
 
 
 def test_two_sessions_in_a_row_status_between_and_a_stranger_refused():
     with Emulator() as emu:
-        first = _stream(emu.url)
-        st = run_cli(["status", "--port", emu.url, "--json"])
+        first = _stream(emu)
+        st = run_cli(["status", "--port", emu.url, "--key", emu.key_path, "--json"])
         assert st.returncode == 0, st.stderr
         status = json.loads(st.stdout)
         assert status["session"] == {"host_nonce": first["link"]["session"]["host_nonce"]}
@@ -44,16 +44,16 @@ def test_two_sessions_in_a_row_status_between_and_a_stranger_refused():
         assert status["boot_nonce"] == first["link"]["session"]["boot_nonce"]
         assert status["counters"]["tx_dropped"] == 0
         # the second run on the same board (its first session's gate would refuse every pose)
-        second = _stream(emu.url)
+        second = _stream(emu)
         assert second["horizon_s"] == pytest.approx(1.5)
         assert second["link"]["missing_replies"] == 0
-        after = ask(emu.url)
+        after = ask(emu.url, key=emu.key)
         assert after["sessions"] == 2
         assert after["session_nonce"] == second["link"]["session"]["host_nonce"]
         assert after["session_nonce"] != first["link"]["session"]["host_nonce"]
 
         # A stranger, while a host holds the board armed, cannot open a session.
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         try:
             def answer(kind: str, timeout: float = 2.0) -> dict | None:
                 deadline = time.monotonic() + timeout
@@ -63,22 +63,23 @@ def test_two_sessions_in_a_row_status_between_and_a_stranger_refused():
                             return r.message
                 return None
 
-            link.write(n.encode_host({"type": "hello", "host_nonce": 11, "virtual_time": True}))
-            assert answer("session")["accepted"]
+            link.write(link.sign({"type": "hello", "host_nonce": 11, "virtual_time": True}))
+            reply = answer("session")
+            assert reply["accepted"] and link.auth.accept_reply(reply)
             for cmd_seq, msg in enumerate(
                 [{"type": "set_config", "config": _config()}, {"type": "arm"}], start=1
             ):
                 if msg["type"] == "arm":
-                    link.write(n.encode_host({"type": "pose", "seq": 1, "host_time_us": 5,
+                    link.write(link.sign({"type": "pose", "seq": 1, "host_time_us": 5,
                                               "x": 0.5, "y": 0.0, "psi": 0.0, "valid": True}))
                     assert answer("telemetry") is not None
-                link.write(n.encode_host({**msg, "cmd_seq": cmd_seq}))
+                link.write(link.sign({**msg, "cmd_seq": cmd_seq}))
                 ack = answer("ack")
                 assert ack and ack["accepted"], ack
-            link.write(n.encode_host({"type": "hello", "host_nonce": 12, "virtual_time": True}))
+            link.write(link.sign({"type": "hello", "host_nonce": 12, "virtual_time": True}))
             refused = answer("session")
             assert refused and not refused["accepted"] and refused["reason"] == "session_busy"
-            link.write(n.encode_host({"type": "disarm", "cmd_seq": 3}))
+            link.write(link.sign({"type": "disarm", "cmd_seq": 3}))
             assert answer("ack")["accepted"]
         finally:
             link.close()
@@ -101,7 +102,7 @@ def test_a_host_killed_mid_run_leaves_the_board_disarmed_and_the_next_session_ru
     log = tmp_path / "live.jsonl"
     with Emulator() as emu:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--source", "mocap",
+            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--key", emu.key_path, "--source", "mocap",
              "--system", "mock", "--subject", "robot", "--duration", "60", "--log", str(log),
              "--no-status"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
@@ -123,7 +124,7 @@ def test_a_host_killed_mid_run_leaves_the_board_disarmed_and_the_next_session_ru
                 proc.kill()
                 proc.wait()
         time.sleep(0.5)
-        status = ask(emu.url)
+        status = ask(emu.url, key=emu.key)
         assert not status["state_flags"] & (F["armed"] | F["running"])
         assert status["state_flags"] & F["link_lost_disarmed"]
         event = status["last_safety_event"]
@@ -131,9 +132,9 @@ def test_a_host_killed_mid_run_leaves_the_board_disarmed_and_the_next_session_ru
         # 150 ms rule acts as on the Discovery (2 ms early, checked every millisecond)
         assert event["kind"] == "disarm"
         assert 147_000 <= event["since_valid_us"] <= 150_000, event
-        nxt = _stream(emu.url)
+        nxt = _stream(emu)
         assert nxt["horizon_s"] == pytest.approx(1.5)
-        assert ask(emu.url)["sessions"] == 2
+        assert ask(emu.url, key=emu.key)["sessions"] == 2
 
 
 def test_status_of_a_port_without_a_board_is_one_clear_line(tmp_path):
@@ -154,14 +155,14 @@ def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
 
     config = {**_config(), "telemetry_divider": 8}  # what a 57600-baud UART can carry back
     with Emulator(link_model=LinkModel("uart", baud=baud)) as emu:
-        link = SerialLink(emu.url, baudrate=baud).open()
+        link = SerialLink(emu.url, baudrate=baud, key=emu.key).open()
         got: list[dict] = []
         seq = 0
 
         def pose_and_pump(until: float) -> None:
             nonlocal seq
             seq += 1
-            link.write(n.encode_host({
+            link.write(link.sign({
                 "type": "pose", "seq": seq, "host_time_us": round(time.monotonic() * 1e6),
                 "x": 0.5, "y": 0.0, "psi": 0.0, "valid": True}))
             while True:
@@ -181,18 +182,19 @@ def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
 
         try:
             for _ in range(20):  # QEMU drops what arrives before the firmware's UART is up
-                link.write(n.encode_host({"type": "hello", "host_nonce": 77,
+                link.write(link.sign({"type": "hello", "host_nonce": 77,
                                           "virtual_time": False}))
                 pose_and_pump(time.monotonic() + 0.1)
                 if any(m["type"] == "session" for m in got):
                     break
-            assert answer("session")["accepted"]
+            reply = answer("session")
+            assert reply["accepted"] and link.auth.accept_reply(reply)
             for cmd_seq, msg in enumerate([
                 {"type": "set_config", "config": config}, {"type": "arm"},
                 {"type": "start_trajectory", "start_time_us": 0,
                  "trajectory": {"kind": "paper_experiment"}, "initial_estimate": None},
             ], start=1):
-                link.write(n.encode_host({**msg, "cmd_seq": cmd_seq}))
+                link.write(link.sign({**msg, "cmd_seq": cmd_seq}))
                 ack = answer("ack")
                 assert ack["accepted"], (msg["type"], ack)
             got.clear()
@@ -201,7 +203,7 @@ def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
                 pose_and_pump(t0 + (k + 1) * 0.005)
         finally:
             link.close()
-        status = ask(emu.url, baud=baud)
+        status = ask(emu.url, baud=baud, key=emu.key)
     return [m for m in got if m["type"] == "telemetry"], status
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import secrets
 import socket
 import subprocess
 import sys
@@ -52,6 +53,7 @@ LINK_OK, ZERO_COMMAND = _F["link_ok"], _F["zero_command"]
 OCCLUDED, LINK_LOST_DISARMED = _F["occluded"], _F["link_lost_disarmed"]
 EMULATOR, STEP_COST_INSTRUCTIONS = _F["emulator"], _F["step_cost_instructions"]
 SAFETY_REPORT, CONFIGURED = _F["safety_report"], _F["configured"]
+KEYED = _F["keyed"]
 #: QEMU's instruction counting with idle time in real time (``sleep=on``): with ``sleep=off``
 #: virtual time jumps to the next timer deadline whenever the guest idles, so the board would
 #: see the host's thinking time as link silence of arbitrary length.
@@ -89,7 +91,9 @@ def paper_config(**changes: object) -> dict:
 class Link:
     """Frames over the emulator's TCP serial port."""
 
-    def __init__(self, port: int) -> None:
+    def __init__(self, port: int, key: bytes | None) -> None:
+        #: Signs every frame (the core's link authentication, with the board's key).
+        self.auth = native.LinkAuth(key)
         deadline = time.monotonic() + 10
         while True:
             try:
@@ -110,7 +114,7 @@ class Link:
         self.hb_seq = 0
 
     def send(self, message: dict) -> None:
-        self.sock.sendall(native.encode_host(message))
+        self.sock.sendall(self.auth.encode(message))
 
     def receive(self, timeout: float = 2.0) -> dict | None:
         deadline = time.monotonic() + timeout
@@ -146,9 +150,12 @@ class Link:
     def hello(self, host_nonce: int, virtual_time: bool) -> dict | None:
         """Opens a session; the board's ``session`` reply."""
         self.send({"type": "hello", "host_nonce": host_nonce, "virtual_time": virtual_time})
-        return self.receive_where(
+        reply = self.receive_where(
             lambda m: m["type"] == "session" and m["host_nonce"] == host_nonce
         )
+        if reply is not None and reply["accepted"] and not self.auth.accept_reply(reply):
+            return None
+        return reply
 
     def status(self) -> dict | None:
         """The board's ``status`` report."""
@@ -171,12 +178,16 @@ class Link:
             got.append(m)
         return got
 
-    def command(self, message: dict, cmd_seq: int | None = None) -> dict | None:
+    def command(
+        self, message: dict, cmd_seq: int | None = None, timeout: float = 2.0
+    ) -> dict | None:
         if cmd_seq is None:
             self.cmd_seq += 1
             cmd_seq = self.cmd_seq
         self.send({**message, "cmd_seq": cmd_seq})
-        return self.receive_where(lambda m: m["type"] == "ack" and m["cmd_seq"] == cmd_seq)
+        return self.receive_where(
+            lambda m: m["type"] == "ack" and m["cmd_seq"] == cmd_seq, timeout
+        )
 
     def pose(
         self,
@@ -245,32 +256,35 @@ def reference(t: float) -> tuple[float, float]:
 
 def run_checks(link: Link, steps: int, c: Checks) -> None:
     # QEMU drops bytes that reach USART1 before the firmware enabled it, so the first
-    # heartbeat may go unanswered: retry, as a host does after opening the port.
-    echo = None
+    # request may go unanswered: retry, as a host does after opening the port.
+    first = None
     for _ in range(20):
-        link.send({"type": "heartbeat", "seq": 77, "host_time_us": 0})
-        echo = link.receive(0.25)
-        if echo is not None:
+        link.send({"type": "status_request", "seq": 77})
+        first = link.receive(0.25)
+        if first is not None:
             link.quiet(0.1)  # a late answer to an earlier try
             break
     c.check(
-        "heartbeat_echo",
-        bool(echo)
-        and echo["type"] == "heartbeat_echo"
-        and echo["seq"] == 77
-        and echo["state_flags"] & EMULATOR,
-        echo,
+        "status_answer_keyed",
+        bool(first)
+        and first["type"] == "status"
+        and first["seq"] == 77
+        and first["state_flags"] & EMULATOR
+        and first["state_flags"] & KEYED,
+        first,
     )
 
-    # Sessions: every command but disarm needs one; the lockstep checks below are on the
-    # host's (virtual) time.
-    c.check("arm_refused_no_session", reason(link.command({"type": "arm"})) == "no_session")
+    # Sessions: every command but disarm needs one (without a session there is no session
+    # key: such a frame is refused unanswered and counted); the lockstep checks below are on
+    # the host's (virtual) time.
+    c.check("arm_without_session_unanswered", link.command({"type": "arm"}, timeout=0.5) is None)
     c.check("disarm_without_session_ok", reason(link.command({"type": "disarm"})) == "ok")
     status = link.status()
     c.check(
         "status_before_any_session",
         bool(status) and status["session_nonce"] == 0 and status["sessions"] == 0
-        and status["last_safety_event"] is None and not status["state_flags"] & ARMED,
+        and status["last_safety_event"] is None and not status["state_flags"] & ARMED
+        and status["counters"]["unauthenticated_frames"] == 1,
         status,
     )
     reply = link.hello(0x5E55_0001, virtual_time=True)
@@ -620,20 +634,27 @@ def check_image(image: Path, steps: int = 2000, icount: bool = True) -> Checks:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     log = tempfile.NamedTemporaryFile(prefix="omniadrc-qemu-", suffix=".log", delete=False)
+    # A fresh link key for this board, in its key sector and on the host's side.
+    key_dir = tempfile.TemporaryDirectory(prefix="omniadrc-key-")
+    key = secrets.token_bytes(native.LINK_KEY_LEN)
+    key_file = Path(key_dir.name) / "link.key"
+    key_file.write_bytes(key)
     # QEMU stops with this process, however it ends (see omniadrc.link.emulator).
+    command = qemu_command(str(image), port, ICOUNT if icount else None, key_file=str(key_file))
     qemu = subprocess.Popen(
-        [*die_with_parent(), *qemu_command(str(image), port, ICOUNT if icount else None)],
+        [*die_with_parent(), *command],
         stdin=subprocess.DEVNULL,
         stdout=log,
         stderr=subprocess.STDOUT,
     )
     c = Checks()
     try:
-        link = Link(port)
+        link = Link(port, key)
         run_checks(link, steps, c)
     finally:
         qemu.terminate()
         qemu.wait(timeout=10)
+        key_dir.cleanup()
         log.close()
         console = Path(log.name).read_text(errors="replace").strip()
         if console:

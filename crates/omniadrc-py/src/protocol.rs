@@ -1114,17 +1114,22 @@ pub fn state_flag_names(flags: u16) -> Vec<&'static str> {
 ///
 /// `direction` is the direction of the messages decoded: `"board"` (board → host, what the
 /// host receives; the default) or `"host"` (host → board, what a board receives).
+/// `replay_check` (host direction): refuse, as the board does, a session frame whose counter
+/// is not above the last one seen (error kind `unauthenticated`); the tag is not checked (the
+/// host's shadow of the board's decoder: its own frames, duplicated or reordered by a fault).
 #[pyclass(name = "FrameDecoder", module = "omniadrc._native")]
 pub struct PyFrameDecoder {
     decoder: PayloadDecoder,
     board: bool,
+    replay_check: bool,
+    last_counter: Option<u32>,
 }
 
 #[pymethods]
 impl PyFrameDecoder {
     #[new]
-    #[pyo3(signature = (direction = "board"))]
-    fn new(direction: &str) -> PyResult<Self> {
+    #[pyo3(signature = (direction = "board", replay_check = false))]
+    fn new(direction: &str, replay_check: bool) -> PyResult<Self> {
         let board = match direction {
             "board" => true,
             "host" => false,
@@ -1137,6 +1142,8 @@ impl PyFrameDecoder {
         Ok(Self {
             decoder: PayloadDecoder::new(),
             board,
+            replay_check,
+            last_counter: None,
         })
     }
 
@@ -1164,14 +1171,36 @@ impl PyFrameDecoder {
                 }
             }
         } else {
-            for r in self.decoder.host_messages(&data) {
+            let check = self.replay_check;
+            for &b in data.iter() {
+                let last = &mut self.last_counter;
+                let r = self.decoder.push_host_verified(b, |frame| {
+                    if !check || proto::auth::key_use(frame.type_code()) != proto::auth::KeyUse::Session
+                    {
+                        return Ok(());
+                    }
+                    let counter = frame.counter();
+                    match *last {
+                        Some(l) if counter <= l => Err(proto::AuthError::Replayed { counter, last: l }),
+                        _ => {
+                            *last = Some(counter);
+                            Ok(())
+                        }
+                    }
+                });
                 match r {
-                    Ok(m) => out.append(host_to_dict(py, &m)?)?,
-                    Err(rej) => out.append(error_record(py, &rej.error, rej.cmd_seq)?)?,
+                    None => {}
+                    Some(Ok(m)) => out.append(host_to_dict(py, &m)?)?,
+                    Some(Err(rej)) => out.append(error_record(py, &rej.error, rej.cmd_seq)?)?,
                 }
             }
         }
         Ok(out)
+    }
+
+    /// Forgets the last counter seen (`replay_check`): a new session's counters start at 1.
+    fn reset_replay(&mut self) {
+        self.last_counter = None;
     }
 
     /// The core's counters since construction or `reset_counters()`: frames, cobs_errors,

@@ -4,9 +4,12 @@
 //! control steps: instructions per step when QEMU runs with `-icount shift=0`
 //! (`scripts/firmware.sh bench`). The configuration is the paper's experiment (τ = 0.2 s,
 //! exact discretisation) with p = 3 and p = 5; the poses follow the reference, so the cost is
-//! that of a tracking robot. Prints `fw_instructions_per_step_p3: N`,
-//! `fw_instructions_per_step_p5: N`, `fw_instructions_per_step: N` (p = 5, the mean) and the
-//! largest step, then exits QEMU with 0.
+//! that of a tracking robot. Every frame is signed (the board holds a key, as it must to arm).
+//! Prints `fw_instructions_per_step_p3: N`, `fw_instructions_per_step_p5: N`,
+//! `fw_instructions_per_step: N` (p = 5, the mean) and the largest step, then
+//! `fw_verify_instructions_per_frame: N`: the mean cost of the link authentication of one
+//! signed pose frame on the board (`BoardAuth::verify`: SipHash-2-4 tag and counter check, the
+//! supervisor's call for every frame), and exits QEMU with 0.
 #![no_std]
 #![no_main]
 
@@ -14,12 +17,19 @@ use core::fmt::Write;
 
 use cortex_m_rt::entry;
 use omniadrc_core::protocol::{
-    controller_code, discretization_code, encode_host, BoardConfig, HostMessage, PoseSample,
-    TrajectoryKind, MAX_FRAME,
+    controller_code, discretization_code, encode_host_payload_signed, encode_host_signed,
+    BoardAuth, BoardConfig, Frame, HostAuth, HostMessage, LinkKey, PoseSample, TrajectoryKind,
+    MAX_FRAME, MAX_PAYLOAD,
 };
 use omniadrc_core::reference::Reference;
 use omniadrc_firmware::app::Supervisor as App;
+use omniadrc_core::supervisor::Clock;
 use omniadrc_firmware::board::{semihosting, ActiveBoard, Board, StaticSlot};
+
+/// The benchmark's link key (the emulator's key sector is not programmed here).
+const KEY: [u8; 32] = [0xB7; 32];
+/// Signed pose frames whose verification is measured.
+const VERIFY_FRAMES: u32 = 1_000;
 
 /// Control steps measured per configuration (after the warm-up).
 const STEPS: u32 = 2_000;
@@ -62,9 +72,9 @@ fn config(p: u8) -> BoardConfig {
     }
 }
 
-fn feed(app: &mut App, board: &mut ActiveBoard, message: &HostMessage) {
+fn feed(app: &mut App, board: &mut ActiveBoard, host: &mut HostAuth, message: &HostMessage) {
     let mut frame = [0u8; MAX_FRAME];
-    if let Ok(n) = encode_host(message, &mut frame) {
+    if let Ok(n) = encode_host_signed(message, host, &mut frame) {
         for &b in &frame[..n] {
             app.receive(board, b);
         }
@@ -89,28 +99,37 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8) -> (u32, u32) {
     };
     // A session on the host's (virtual) time: the poses below are stamped 5 ms apart and fed
     // as fast as the chip takes them.
+    let mut host = HostAuth::new(&KEY);
+    let host_nonce = u64::from(p) + 1;
     feed(
         app,
         board,
+        &mut host,
         &HostMessage::Hello {
-            host_nonce: u64::from(p) + 1,
+            host_nonce,
             virtual_time: true,
         },
     );
+    // The board's reply is not read here: the host takes the session key it names.
+    let st = app.status();
+    host.set_session(host_nonce, st.boot_nonce, st.sessions);
+    let host = &mut host;
     feed(
         app,
         board,
+        host,
         &HostMessage::SetConfig {
             cmd_seq: 1,
             config: config(p),
         },
     );
     let first = pose(&mut seq, 0);
-    feed(app, board, &first);
-    feed(app, board, &HostMessage::Arm { cmd_seq: 2 });
+    feed(app, board, host, &first);
+    feed(app, board, host, &HostMessage::Arm { cmd_seq: 2 });
     feed(
         app,
         board,
+        host,
         &HostMessage::StartTrajectory {
             cmd_seq: 3,
             kind: TrajectoryKind::PaperExperiment,
@@ -121,7 +140,7 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8) -> (u32, u32) {
     let (mut sum, mut max) = (0u64, 0u32);
     for k in 1..=WARM_UP + STEPS {
         let m = pose(&mut seq, k);
-        feed(app, board, &m);
+        feed(app, board, host, &m);
         let status = app.status();
         if !status.running {
             let _ = writeln!(
@@ -138,6 +157,40 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8) -> (u32, u32) {
     ((sum / u64::from(STEPS)) as u32, max)
 }
 
+/// Mean cost of `BoardAuth::verify` over signed pose frames (instructions under -icount).
+fn verify_cost(board: &ActiveBoard) -> u32 {
+    let mut verifier = BoardAuth::new(LinkKey::Key(KEY));
+    verifier.open_session(7, 8, 1);
+    let mut host = HostAuth::new(&KEY);
+    host.set_session(7, 8, 1);
+    let mut ticks = 0u64;
+    for seq in 1..=VERIFY_FRAMES {
+        let m = HostMessage::Pose(PoseSample {
+            seq,
+            host_time_us: u64::from(seq) * 5_000,
+            x: 0.5,
+            y: -0.25,
+            psi: 1.0,
+            valid: true,
+        });
+        let mut payload = [0u8; MAX_PAYLOAD];
+        let Ok(n) = encode_host_payload_signed(&m, &mut host, &mut payload) else {
+            ActiveBoard::exit(1)
+        };
+        let Ok(frame) = Frame::verify(&payload[..n]) else {
+            ActiveBoard::exit(1)
+        };
+        let before = board.ticks();
+        let verdict = verifier.verify(core::hint::black_box(&frame));
+        ticks += board.ticks().saturating_sub(before);
+        if verdict.is_err() {
+            let _ = writeln!(semihosting::Console, "step_bench: frame {seq} refused");
+            ActiveBoard::exit(1);
+        }
+    }
+    ActiveBoard::step_cost(ticks / u64::from(VERIFY_FRAMES))
+}
+
 #[entry]
 fn main() -> ! {
     let mut board = ActiveBoard::init();
@@ -148,15 +201,17 @@ fn main() -> ! {
         STEPS
     );
     let app3 = APP_P3.put(App::new());
-    app3.start(&mut board);
+    app3.start_with_key(&mut board, LinkKey::Key(KEY));
     let (mean3, max3) = run(app3, &mut board, 3);
     let app5 = APP_P5.put(App::new());
-    app5.start(&mut board);
+    app5.start_with_key(&mut board, LinkKey::Key(KEY));
     let (mean5, max5) = run(app5, &mut board, 5);
     let _ = writeln!(out, "fw_instructions_per_step_p3: {mean3}");
     let _ = writeln!(out, "fw_instructions_per_step_p3_max: {max3}");
     let _ = writeln!(out, "fw_instructions_per_step_p5: {mean5}");
     let _ = writeln!(out, "fw_instructions_per_step_p5_max: {max5}");
     let _ = writeln!(out, "fw_instructions_per_step: {mean5}");
+    let verify = verify_cost(&board);
+    let _ = writeln!(out, "fw_verify_instructions_per_frame: {verify}");
     ActiveBoard::exit(0)
 }

@@ -137,6 +137,9 @@ impl BoardIo for Discovery {
             (id[0] << 32 | id[1]) ^ id[2].rotate_left(17) ^ stm32::ticks()
         })
     }
+    fn link_key(&self) -> omniadrc_core::protocol::LinkKey {
+        omniadrc_core::protocol::LinkKey::from_sector(&super::stm32::key_sector())
+    }
 }
 
 /// 64 bits from the true random generator (RM0090 §24.3), or `None` when it reports a seed or

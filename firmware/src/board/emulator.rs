@@ -80,6 +80,9 @@ impl BoardIo for Emulator {
         let centis = u64::from(semihosting::clock_centiseconds());
         (seconds << 32) ^ (centis << 16) ^ super::stm32::ticks()
     }
+    fn link_key(&self) -> omniadrc_core::protocol::LinkKey {
+        omniadrc_core::protocol::LinkKey::from_sector(&super::stm32::key_sector())
+    }
 }
 
 impl Motors for Emulator {

@@ -10,6 +10,26 @@ use super::regs::{gpio, iwdg, scs, usart};
 use super::ring::ByteRing;
 use super::LinkErrors;
 
+// ---------------------------------------------------------------- link key
+
+/// Address of the link key: the first 32 bytes of flash sector 11, the last 128 KiB sector of
+/// the STM32F407VG (and of QEMU's STM32F405RG; RM0090 §3.3, Table 5), which `memory.x` keeps
+/// out of the image. Written through the debug probe (`firmware/README.md`, "The link key");
+/// on the emulator by QEMU's `-device loader` (`omniadrc emulate --key`).
+pub const KEY_SECTOR_ADDRESS: usize = 0x080E_0000;
+
+/// The 32 bytes at [`KEY_SECTOR_ADDRESS`] (all 0xFF when the sector is erased), read once at
+/// start-up and given to the supervisor as a `LinkKey`.
+pub fn key_sector() -> [u8; 32] {
+    let mut key = [0u8; 32];
+    for (i, b) in key.iter_mut().enumerate() {
+        // SAFETY: the flash is always mapped and readable at this address (inside the 1 MiB
+        // of both chips); a read of it has no side effect.
+        *b = unsafe { core::ptr::read_volatile((KEY_SECTOR_ADDRESS + i) as *const u8) };
+    }
+    key
+}
+
 // ---------------------------------------------------------------- GPIO
 
 /// Pin modes of GPIOx_MODER.

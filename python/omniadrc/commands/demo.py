@@ -114,18 +114,28 @@ def run_stream(
     from omniadrc.link.session import Session, StreamOptions
     from omniadrc.link.sources import SimSource
 
+    from omniadrc.link import keys
+
     log_path = out / "stream.jsonl"
     console = out / "emulator_console.log"
+    # The demo's own link key, made on the first run (as `omniadrc keygen --out` would): the
+    # emulated board gets it in its key sector, the host signs with it.
+    key_path = out / "demo.key"
+    made_key = not key_path.exists()
+    if made_key:
+        keys.generate(key_path)
+    key = keys.load(key_path)
     source = SimSource(scenario)
     started = time.perf_counter()
-    with Emulator(console_log=console, link_model=link_model) as emu:
+    with Emulator(console_log=console, link_model=link_model, key=key) as emu:
         _say(f"QEMU netduinoplus2 booted {emu.image} (link UART on {emu.url})")
         _say(f"link: {emu.describe_link()}")
+        _say(f"link key: {key_path}{' (new)' if made_key else ''}, signed frames (docs/security.md)")
         _say(
             f"streaming {scenario['run']['duration']:g} s of robot time in lockstep: pose k → "
             "board → command for pose k → the simulated robot advances one T_s …"
         )
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         log = LogWriter(log_path)
         try:
             options = StreamOptions(
@@ -141,7 +151,7 @@ def run_stream(
         raise KeyboardInterrupt
     _say()
     _say(format_result(result))
-    written = [log_path, console]
+    written = [log_path, console, key_path]
     if len(result.run.get("t", [])):
         from omniadrc import plots
 

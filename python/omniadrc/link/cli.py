@@ -8,7 +8,10 @@ Registered on the main parser by :func:`add_subcommands` (called from ``omniadrc
   [--faults SPEC] [--log FILE] [--plot FILE] [--json]``: a session with the board (see
   :mod:`omniadrc.link.session`). ``--port emulator`` starts the emulator for the session.
 * ``omniadrc plot LOG [--out FILE.png]``: the trajectory and error figures of a session log.
-* ``omniadrc status --port URL [--json]``: how the board is (see :mod:`omniadrc.link.status`).
+* ``omniadrc status --port URL [--key FILE] [--json]``: how the board is (see
+  :mod:`omniadrc.link.status`).
+* ``omniadrc keygen --out FILE [--insecure]``: a new link key file (mode 0600, never
+  overwritten; see :mod:`omniadrc.link.keys` and ``docs/security.md``).
 * ``omniadrc firmware-path [--board discovery|emulator] [--bin] [--link-echo]``: the path of
   a firmware image (from the installed wheel, or a checkout's ``firmware/out/``); by default
   the Discovery ELF, the image to flash.
@@ -39,6 +42,8 @@ def add_subcommands(subparsers: Any) -> None:
          "event); changes nothing", _status_args, run_status),
         ("firmware-path", "print the path of a firmware image (default: the one to flash)",
          _firmware_path_args, run_firmware_path),
+        ("keygen", "write a new link key file (32 random bytes, mode 0600, never overwritten)",
+         _keygen_args, run_keygen),
     ):
         p = subparsers.add_parser(name, help=help_text, description=help_text)
         add(p)
@@ -61,6 +66,35 @@ def run_status(args: argparse.Namespace) -> int:
     return run(args)
 
 
+# -- keygen --------------------------------------------------------------------------------------
+
+
+def _keygen_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, metavar="FILE", help="the key file to write")
+    p.add_argument(
+        "--insecure", action="store_true",
+        help="write the insecure marker instead of a key: a board given it arms without a "
+        "key (anyone on the link can then arm it; for a bench without radio only)",
+    )
+
+
+def run_keygen(args: argparse.Namespace) -> int:
+    """``omniadrc keygen``."""
+    from omniadrc.link.keys import KEY_SECTOR_HINT, generate
+
+    path = generate(args.out, insecure=args.insecure)
+    what = "insecure marker" if args.insecure else "link key"
+    print(f"{what} written to {path} (mode 0600); {KEY_SECTOR_HINT.format(path=path)}")
+    return 0
+
+
+def load_key_arg(args: argparse.Namespace) -> bytes | None:
+    """The host's key of ``--key FILE`` (None without it)."""
+    from omniadrc.link.keys import load
+
+    return load(args.key) if getattr(args, "key", None) else None
+
+
 # -- emulate -------------------------------------------------------------------------------------
 
 
@@ -73,6 +107,12 @@ def _emulate_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--baud", type=int, default=115200,
                    help="baud rate of the emulated link (default 115200, 8N1)")
+    k = p.add_mutually_exclusive_group()
+    k.add_argument("--key", default=None, metavar="FILE",
+                   help="link key file loaded into the board's key sector (omniadrc keygen); "
+                   "without it the board has no key and refuses to arm")
+    k.add_argument("--insecure", action="store_true",
+                   help="start the board insecure on purpose: it arms without a key")
     add_link_model_arguments(p, default="bluetooth")
 
 
@@ -102,10 +142,12 @@ def link_model_from_args(args: argparse.Namespace, default: str = "bluetooth") -
 def run_emulate(args: argparse.Namespace) -> int:
     """``omniadrc emulate``."""
     from omniadrc.link.emulator import ICOUNT_INSTRUCTIONS, Emulator, run_until_interrupted
+    from omniadrc.link.keys import INSECURE_MARKER, load_board_key
 
+    key = INSECURE_MARKER if args.insecure else load_board_key(args.key) if args.key else None
     emu = Emulator(
         port=args.port, image=args.image, icount=ICOUNT_INSTRUCTIONS if args.icount else None,
-        link_model=link_model_from_args(args),
+        link_model=link_model_from_args(args), key=key,
     )
     return run_until_interrupted(emu)
 
@@ -127,6 +169,9 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
         "socket://127.0.0.1:N), or 'emulator' to start the emulator for this session",
     )
     p.add_argument("--baud", type=int, default=115200, help="baud rate (default 115200)")
+    p.add_argument("--key", default=None, metavar="FILE",
+                   help="the board's link key file (omniadrc keygen; --port emulator makes "
+                   "its own)")
     add_link_model_arguments(p, default=None)
     p.add_argument("--source", choices=SOURCES, default="sim", help="where poses come from")
     add_scenario_arguments(p, default="paper-experiment")
@@ -251,6 +296,10 @@ def run_stream(args: argparse.Namespace) -> int:
             f"--telemetry-divider {args.telemetry_divider}: a lockstep session needs the "
             "board's answer to every pose (the divider is 1 there)"
         )
+    if args.key and args.port == "emulator":
+        raise ValueError("--key: --port emulator makes its own key (give the key to "
+                         "`omniadrc emulate --key FILE` and stream to its URL instead)")
+    key = load_key_arg(args)
     faults = parse_faults(args.faults)
     scenario = scenario_from_args(args)
     if args.source == "sim":
@@ -272,9 +321,10 @@ def run_stream(args: argparse.Namespace) -> int:
     if url == "emulator":
         emulator = Emulator(link_model=link_model_from_args(args)).start()
         url = emulator.url
+        key = emulator.key
     log = LogWriter(args.log) if args.log else None
     try:
-        link = SerialLink(url, baudrate=args.baud).open()
+        link = SerialLink(url, baudrate=args.baud, key=key).open()
         try:
             session = Session(link, source, scenario, options, faults, log)
             result = session.run()

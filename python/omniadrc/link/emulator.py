@@ -124,6 +124,12 @@ def firmware_image(board: str = "discovery", fmt: str = "elf", name: str = "omni
     raise EmulatorError(f"the firmware {what} was not found{where}; {hint}")
 
 
+def _native_key_kind(key: bytes) -> str:
+    from omniadrc import _native
+
+    return str(_native.link_key_kind(key))
+
+
 def find_qemu() -> str:
     """Path of ``qemu-system-arm``; :class:`EmulatorError` naming the package if missing."""
     path = shutil.which("qemu-system-arm")
@@ -205,6 +211,12 @@ class Emulator:
         file when ``None`` (its path is :attr:`console_log`).
     start_timeout:
         Seconds to wait for the TCP port to accept.
+    key:
+        The board's link key: ``"new"`` (the default) draws a fresh one for this emulator
+        (:attr:`key` holds it, to give the host: ``SerialLink(emu.url, key=emu.key)``);
+        ``bytes`` or a key file's path: that key (or the insecure marker); ``None``: no key,
+        the board refuses to arm (``omniadrc emulate`` without ``--key``). The key is loaded
+        into the emulated key sector (``qemu.qemu_command``).
     link_model:
         How slow the link is (:class:`omniadrc.link.linkmodel.LinkModel`): ``None`` or
         ``ideal`` connects the host to QEMU's port directly; ``uart`` and ``bluetooth`` put a
@@ -220,7 +232,21 @@ class Emulator:
         console_log: str | Path | None = None,
         start_timeout: float = 10.0,
         link_model: LinkModel | None = None,
+        key: bytes | str | Path | None = "new",
     ) -> None:
+        from omniadrc.link import keys
+
+        if isinstance(key, str) and key == "new":
+            key = keys._new_key()
+        elif isinstance(key, (str, Path)):
+            key = keys.load_board_key(key)
+        elif key is not None and _native_key_kind(key) == "missing":
+            raise ValueError("the emulator's key is not a link key (all 0xFF or all zero)")
+        #: The board's key-sector content (None: no key), what the host signs with unless it
+        #: is the insecure marker (then the host needs no key: :attr:`host_key`).
+        self.board_key: bytes | None = key
+        self._key_dir: tempfile.TemporaryDirectory[str] | None = None
+        self._key_file: str | None = None
         self.qemu = find_qemu()
         self.image = Path(image) if image is not None else default_image()
         if not self.image.is_file():
@@ -244,6 +270,32 @@ class Emulator:
         self.qemu_port = port
 
     @property
+    def key(self) -> bytes | None:
+        """The key the host needs for this board (None: a board without a key, or started
+        insecure: the host signs with the public all-zero key)."""
+        if self.board_key is None or _native_key_kind(self.board_key) != "key":
+            return None
+        return self.board_key
+
+    @property
+    def key_path(self) -> str | None:
+        """A key file (mode 0600, removed with the emulator) of :attr:`key` while the emulator
+        runs, for a host started as a command (``--key``); None when the host needs none."""
+        return self._key_file if self.key is not None else None
+
+    def _write_key_file(self) -> None:
+        if self.board_key is None or self._key_file is not None:
+            return
+        self._key_dir = tempfile.TemporaryDirectory(prefix="omniadrc-key-")
+        path = Path(self._key_dir.name) / "link.key"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+        try:
+            os.write(fd, self.board_key)
+        finally:
+            os.close(fd)
+        self._key_file = str(path)
+
+    @property
     def url(self) -> str:
         """The pyserial URL of the link (``socket://127.0.0.1:PORT``; the bridge's with a link
         model, else QEMU's UART)."""
@@ -252,7 +304,9 @@ class Emulator:
     @property
     def command(self) -> list[str]:
         """The QEMU command line (with the port in use)."""
-        return qemu_command(str(self.image), self.qemu_port, self.icount, self.qemu)
+        return qemu_command(
+            str(self.image), self.qemu_port, self.icount, self.qemu, self._key_file
+        )
 
     def bridge_summary(self) -> str:
         """What the bridge carried, for the console (empty without a bridge)."""
@@ -263,6 +317,14 @@ class Emulator:
             f" (link bridge: {st.connections} connection(s), {st.tx_frames} frames from the "
             f"board, {st.tx_dropped} dropped by its transmit ring)"
         )
+
+    def describe_key(self) -> str:
+        """The board's key state in one line."""
+        if self.board_key is None:
+            return "none: the board refuses to arm (give one: --key FILE, see omniadrc keygen)"
+        if self.key is None:
+            return "insecure on purpose: anyone on the link can arm the board"
+        return "loaded (the host needs the same file: --key FILE)"
 
     def describe_link(self) -> str:
         """The link model in one line."""
@@ -277,6 +339,7 @@ class Emulator:
         """Starts QEMU and waits until the link port accepts connections."""
         if self.process is not None:
             raise RuntimeError("emulator already started")
+        self._write_key_file()
         bridged = self.link_model is not None
         attempts = 3 if self.requested_port == 0 or bridged else 1
         last_error = ""
@@ -355,6 +418,10 @@ class Emulator:
         self.stop()
         if self._own_log:
             self.console_log.unlink(missing_ok=True)
+        if self._key_dir is not None:
+            self._key_dir.cleanup()
+            self._key_dir = None
+            self._key_file = None
 
     def __enter__(self) -> Emulator:
         return self.start()
@@ -384,6 +451,7 @@ def run_until_interrupted(emulator: Emulator) -> int:
                 flush=True,
             )
             print(f"link: {emulator.describe_link()}", flush=True)
+            print(f"link key: {emulator.describe_key()}", flush=True)
             print(f"firmware console: {emulator.console_log}", flush=True)
             print("press Ctrl-C to stop", flush=True)
             while emulator.running():

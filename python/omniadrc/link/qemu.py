@@ -16,6 +16,10 @@ prints the arguments one per line (``mapfile -t`` in bash).
 - ``-serial``: USART1, the firmware's link UART, on a loopback TCP server (``nodelay=on``:
   without it Nagle's algorithm holds each small frame for a delayed ACK) or ``null``.
 - ``-icount``: see :data:`ICOUNT`.
+- ``-device loader,file=KEY,addr=0x080E0000``: the link key file into the key sector (flash
+  sector 11, :data:`KEY_SECTOR_ADDRESS`), where the firmware reads it at boot, as on the
+  Discovery after ``st-flash write KEY 0x080E0000``. Without it the sector reads as zero: no
+  key (the board refuses to arm).
 """
 
 from __future__ import annotations
@@ -35,12 +39,21 @@ ICOUNT = {
 }
 
 
+#: Flash address of the link key (the first bytes of sector 11; firmware/memory.x).
+KEY_SECTOR_ADDRESS = 0x080E0000
+
+
 def qemu_command(
-    image: str, port: int | None = None, icount: str | None = None, qemu: str = "qemu-system-arm"
+    image: str,
+    port: int | None = None,
+    icount: str | None = None,
+    qemu: str = "qemu-system-arm",
+    key_file: str | None = None,
 ) -> list[str]:
     """The command that runs ``image``, its link UART on ``127.0.0.1:port`` (``None``: no
     serial port). ``icount`` is a ``-icount`` argument (a value of :data:`ICOUNT`) or ``None``
-    (virtual time follows the wall clock)."""
+    (virtual time follows the wall clock). ``key_file``: the link key loaded into the key
+    sector (``None``: no key)."""
     serial = "null" if port is None else f"tcp:127.0.0.1:{port},server=on,wait=off,nodelay=on"
     cmd = [
         qemu,
@@ -51,6 +64,8 @@ def qemu_command(
     ]
     if icount:
         cmd += ["-icount", icount]
+    if key_file:
+        cmd += ["-device", f"loader,file={key_file},addr={KEY_SECTOR_ADDRESS:#010x}"]
     return cmd + ["-serial", serial, "-kernel", str(image)]
 
 
@@ -61,11 +76,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--port", type=int, default=None, help="link UART's TCP port (default: none)")
     p.add_argument("--icount", choices=sorted(ICOUNT), default=None)
     p.add_argument("--qemu", default="qemu-system-arm")
+    p.add_argument("--key", default=None, help="link key file for the key sector")
     a = p.parse_args(argv)
     if a.port is not None and not 1 <= a.port <= 65535:
         p.error(f"--port must be a TCP port number, got {a.port}")
     icount = ICOUNT[a.icount] if a.icount else None
-    sys.stdout.write("\n".join(qemu_command(a.image, a.port, icount, a.qemu)) + "\n")
+    sys.stdout.write("\n".join(qemu_command(a.image, a.port, icount, a.qemu, a.key)) + "\n")
     return 0
 
 

@@ -82,6 +82,7 @@ class SerialLink:
         on_event: Callable[[LinkEvent], None] | None = None,
         reconnect_interval: float = 0.5,
         clock: Callable[[], float] = time.monotonic,
+        key: bytes | None = None,
     ) -> None:
         if baudrate <= 0:
             raise ValueError(f"baud rate must be > 0, got {baudrate}")
@@ -91,6 +92,9 @@ class SerialLink:
         self.reconnect_interval = reconnect_interval
         self.clock = clock
         self.decoder = _native.FrameDecoder("board")
+        #: Signs every frame sent (the core's link authentication; ``key`` None: the public
+        #: all-zero key of a board without one). Takes the board's ``SessionReply``.
+        self.auth = _native.LinkAuth(key)
         self.stats = LinkStats()
         self.events: list[LinkEvent] = []
         self._port: Any = None
@@ -226,9 +230,14 @@ class SerialLink:
             self.stats.writes_refused += frames
         return ok
 
+    def sign(self, message: dict[str, Any]) -> bytes:
+        """A host message as a frame signed by :attr:`auth` (its next counter): encode each
+        frame sent, a retry too, once (the board refuses a counter it has seen)."""
+        return bytes(self.auth.encode(message))
+
     def send(self, message: dict[str, Any]) -> bool:
-        """Encodes a host message with the native codec and writes its frame."""
-        return self.write(_native.encode_host(message))
+        """Encodes a host message with the native codec, signed, and writes its frame."""
+        return self.write(self.sign(message))
 
     # -- reading ---------------------------------------------------------------------------
 

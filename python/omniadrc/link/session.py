@@ -272,7 +272,7 @@ class Session:
         self.hold_interval = hold_pose_interval(link.baudrate, self.ts)
         link.on_event = self._on_link_event
         # the shadow of the board's decoder and pose gate (same Rust code as the firmware)
-        self.shadow = _native.FrameDecoder("host")
+        self.shadow = _native.FrameDecoder("host", replay_check=True)
         self.gate = _native.PoseGate()
         self.seq = 0
         self.cmd_seq = 0
@@ -405,7 +405,7 @@ class Session:
         mutated, tags = self.injector.mutate_pose(msg, self.run_t)
         if tags and any(not t.startswith("occluded") for t in tags):
             self.bad_pose_seqs.add(msg["seq"])
-        frame = _native.encode_host(mutated)
+        frame = self.link.sign(mutated)
         self.tx_time[msg["seq"]] = self.clock()
         self.pose_time_us[msg["seq"]] = msg["host_time_us"]
         tags = self._send_frame(frame, "pose", tags)
@@ -431,7 +431,7 @@ class Session:
             host_time_us = self._host_time_us()
         msg = {"type": "heartbeat", "seq": self.hb_seq, "host_time_us": int(host_time_us)}
         self.hb_time[self.hb_seq] = self.clock()
-        frame = _native.encode_host(msg)
+        frame = self.link.sign(msg)
         if time_only:
             self.frames_sent += 1
             self.link.write(frame)
@@ -469,8 +469,8 @@ class Session:
                 self.acks[m["cmd_seq"]] = m
                 self.acks_received[m["cmd_seq"]] = self.acks_received.get(m["cmd_seq"], 0) + 1
             elif kind == "session":
-                if m["host_nonce"] == self.host_nonce:
-                    self.session_reply = m
+                if m["host_nonce"] == self.host_nonce and self.session_reply is None:
+                    self._on_session_reply(m)
             elif kind == "heartbeat_echo":
                 self.hb_echoed = max(self.hb_echoed, m["seq"])
                 sent = self.hb_time.pop(m["seq"], None)
@@ -601,11 +601,11 @@ class Session:
         refuses it, ``LinkError`` when no ack comes."""
         self.cmd_seq = (self.cmd_seq + 1) % 65536
         msg = {"type": kind, "cmd_seq": self.cmd_seq, **(body or {})}
-        frame = _native.encode_host(msg)
         self._log("tx", msg=msg)
         o = self.options
         for _attempt in range(o.ack_retries):
-            self._send_frame(frame, kind)
+            # Signed anew for each try: the board refuses a counter it has seen.
+            self._send_frame(self.link.sign(msg), kind)
             deadline = self.clock() + o.ack_timeout
             next_pump = self.clock()
             while self.clock() < deadline:
@@ -697,7 +697,7 @@ class Session:
         """``hello`` until the board answers (see the module documentation)."""
         o = self.options
         msg = {"type": "hello", "host_nonce": self.host_nonce, "virtual_time": self.virtual_time}
-        frame = _native.encode_host(msg)
+        frame = self.link.sign(msg)
         self._log("tx", msg=msg)
         start = self.now()
         while self.session_reply is None:
@@ -713,6 +713,8 @@ class Session:
             while self.session_reply is None and self.clock() < deadline:
                 self.poll(max(0.0, deadline - self.clock()))
         reply = self.session_reply
+        if reply["reason"] == "unauthenticated" or not reply.get("verified", True):
+            raise LinkError(key_refusal(self.link.url, reply, self.link.auth.keyed))
         if not reply["accepted"]:
             text = _native.ACK_REASON_TEXT.get(reply["reason"], reply["reason"])
             raise LinkError(
@@ -724,6 +726,17 @@ class Session:
             "session",
             f"host {self.host_nonce:016x}, board boot {reply['boot_nonce']:016x}",
         )
+
+    def _on_session_reply(self, reply: dict[str, Any]) -> None:
+        """The board's answer to our ``hello``: its tag checked with our key (an accepted one
+        gives the session key that signs every later frame)."""
+        verified = reply["reason"] != "unauthenticated" and bool(
+            self.link.auth.accept_reply(reply)
+        )
+        if verified and reply["accepted"]:
+            # The session's counters start at 1: the shadow's replay check with them.
+            self.shadow.reset_replay()
+        self.session_reply = {**reply, "verified": verified}
 
     def wait_healthy(self) -> None:
         """Pre-roll until the link has been healthy for ``healthy_s`` s."""
@@ -1017,7 +1030,7 @@ class Session:
         for kind in ("stop", "disarm"):
             self.cmd_seq = (self.cmd_seq + 1) % 65536
             msg = {"type": kind, "cmd_seq": self.cmd_seq}
-            frame = _native.encode_host(msg)
+            frame = self.link.sign(msg)
             for m in self.shadow.feed(frame):
                 self._expect(m)
             self.frames_sent += 1
@@ -1102,9 +1115,14 @@ class Session:
             "sent": self.run_frames_sent,
             "corrupted": c.corrupted,
             "rejected": delta("crc_errors") + delta("decode_errors"),
-            "duplicates_refused": delta("stale_poses"),
+            # a duplicated or reordered frame is refused by the counter check of the link
+            # authentication (a replay); a pose older than the gate's last, as stale
+            "duplicates_refused": delta("stale_poses") + delta("unauthenticated_frames"),
             "rejected_poses": delta("rejected_poses"),
-            "expected_duplicates_refused": self.expected_refusals["stale"],
+            "expected_duplicates_refused": self.expected_refusals["stale"]
+            + shadow["unauthenticated"],
+            "unauthenticated": delta("unauthenticated_frames"),
+            "expected_unauthenticated": shadow["unauthenticated"],
             "expected_rejected_poses": self.expected_refusals["rejected"],
             "expected_rejected": shadow["crc_errors"] + shadow["decode_errors"],
             "bad_poses_sent": c.bad_poses,
@@ -1162,6 +1180,25 @@ class Session:
         if isinstance(self.source, SimSource):
             return dict(self.source.world.metrics())
         return realtime_metrics(self.replies, self.pose_time_us, self.scenario, self.ts)
+
+
+def key_refusal(url: str, reply: dict[str, Any], keyed: bool) -> str:
+    """The one-line error when the board and the host do not share a key."""
+    board_keyed = bool(reply["state_flags"] & FLAGS["keyed"])
+    if not keyed and board_keyed:
+        return (
+            f"the board on {url} has a link key and refused our frames: pass --key FILE "
+            "(the key file it was flashed with; docs/security.md)"
+        )
+    if keyed and not board_keyed:
+        return (
+            f"the board on {url} has no link key, and ours does not match it: flash the key "
+            "into the board (docs/security.md), or run without --key"
+        )
+    return (
+        f"the board on {url} refused our key (wrong key file: the board holds another key; "
+        "docs/security.md)"
+    )
 
 
 def _reference_of(scenario: dict[str, Any]) -> Any:

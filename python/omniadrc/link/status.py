@@ -6,9 +6,15 @@ running, the current session, the link counters since the board's reset, and the
 event (the board zeroing its command or disarming on its own). It never arms, configures or
 moves anything, and it opens no session, so it can be run beside a live session.
 
+Its frames are signed with ``--key FILE`` (the board's key; without it, the public key of a
+board without one). With each request goes a ``hello`` with ``host_nonce`` 0, which every
+board refuses without changing anything: its answer says whether the board takes our key,
+so a wrong or missing key is one clear error line, not a silent timeout.
+
 ``--json`` prints one object::
 
-    {"armed": bool, "running": bool, "configured": bool, "emulator": bool,
+    {"armed": bool, "running": bool, "keyed": bool, "insecure": bool,
+     "configured": bool, "emulator": bool,
      "session": null | {"host_nonce": int}, "boot_nonce": int, "sessions": int,
      "board_time_us": int, "state_flags": [names], "counters": {...},
      "last_safety_event": null | {"kind": "zero_command" | "disarm",
@@ -39,6 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=float, default=3.0, metavar="S",
                    help="how long to wait for the answer (default 3 s)")
     p.add_argument("--json", action="store_true", help="print the answer as one JSON object")
+    p.add_argument("--key", default=None, metavar="FILE",
+                   help="the board's link key file (omniadrc keygen; none for a board "
+                   "without a key)")
 
 
 def summary(report: dict[str, Any]) -> dict[str, Any]:
@@ -56,6 +65,8 @@ def summary(report: dict[str, Any]) -> dict[str, Any]:
     return {
         "armed": bool(flags & f["armed"]),
         "running": bool(flags & f["running"]),
+        "keyed": bool(flags & f["keyed"]),
+        "insecure": bool(flags & f["insecure"]),
         "configured": bool(flags & f["configured"]),
         "emulator": bool(flags & f["emulator"]),
         "session": None if nonce == 0 else {"host_nonce": nonce},
@@ -68,22 +79,32 @@ def summary(report: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def ask(url: str, baud: int = 115200, timeout: float = 3.0) -> dict[str, Any]:
-    """The board's ``status`` report on ``url`` (:class:`LinkError` when none comes)."""
+def ask(
+    url: str, baud: int = 115200, timeout: float = 3.0, key: bytes | None = None
+) -> dict[str, Any]:
+    """The board's ``status`` report on ``url``, asked with ``key`` (:class:`LinkError` when
+    none comes, or when the board refuses the key)."""
     from omniadrc.link.serial_link import SerialLink
+    from omniadrc.link.session import key_refusal
 
-    link = SerialLink(url, baudrate=baud).open()
+    link = SerialLink(url, baudrate=baud, key=key).open()
     try:
         seq = 1
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            link.write(_native.encode_host({"type": "status_request", "seq": seq}))
+            # The key probe: a hello the board refuses whatever its state (nonce 0).
+            link.send({"type": "hello", "host_nonce": 0, "virtual_time": False})
+            link.send({"type": "status_request", "seq": seq})
             retry = min(deadline, time.monotonic() + 0.25)
             while time.monotonic() < retry:
                 for r in link.poll(max(0.0, retry - time.monotonic())):
                     m = r.message
                     if m["type"] == "status" and 1 <= m["seq"] <= seq:
                         return m
+                    if m["type"] == "session" and m["host_nonce"] == 0 and (
+                        m["reason"] == "unauthenticated" or not link.auth.accept_reply(m)
+                    ):
+                        raise LinkError(key_refusal(url, m, link.auth.keyed))
             seq += 1
     finally:
         link.close()
@@ -96,7 +117,10 @@ def ask(url: str, baud: int = 115200, timeout: float = 3.0) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     """``omniadrc status``."""
-    st = summary(ask(args.port, args.baud, args.timeout))
+    from omniadrc.link.keys import load
+
+    key = load(args.key) if args.key else None
+    st = summary(ask(args.port, args.baud, args.timeout, key))
     if args.json:
         print(json.dumps(st))
         return 0
@@ -105,6 +129,8 @@ def run(args: argparse.Namespace) -> int:
           + (", running" if st["running"] else "")
           + (", configured" if st["configured"] else ", not configured")
           + (" (emulator)" if st["emulator"] else ""))
+    print("  link key: " + ("yes" if st["keyed"] else "insecure on purpose (anyone can arm it)"
+                            if st["insecure"] else "none (the board refuses to arm)"))
     print("  session: " + ("none since reset" if session is None
                            else f"host {session['host_nonce']:016x}")
           + f" ({st['sessions']} since reset), boot {st['boot_nonce']:016x}")

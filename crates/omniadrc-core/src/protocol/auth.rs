@@ -413,6 +413,13 @@ impl HostAuth {
         self.session.is_some()
     }
 
+    /// Takes the session key of `(host_nonce, boot_nonce, session)` without a reply to verify
+    /// (the on-chip benchmark, which cannot read the board's answer); counters from 1.
+    pub fn set_session(&mut self, host_nonce: u64, boot_nonce: u64, session: u32) {
+        self.session = Some(session_key(&self.psk, host_nonce, boot_nonce, session));
+        self.counter = 0;
+    }
+
     /// The counter of the last frame signed.
     pub const fn counter(&self) -> u32 {
         self.counter

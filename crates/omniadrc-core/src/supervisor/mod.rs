@@ -241,6 +241,10 @@ pub struct Status {
     pub steps: u32,
     /// Cost of the last control step (see [`Clock::step_cost`]).
     pub last_step_cost: u32,
+    /// This boot's nonce.
+    pub boot_nonce: u64,
+    /// Sessions opened since reset (the current one's index).
+    pub sessions: u32,
 }
 
 impl Supervisor {
@@ -379,6 +383,8 @@ impl Supervisor {
                 _ => 0,
             },
             last_step_cost: self.last_step_cost,
+            boot_nonce: self.boot_nonce,
+            sessions: self.sessions,
         }
     }
 
