@@ -575,6 +575,7 @@ fn protocol(c: &mut Checks) {
             stale_poses: 4,
             dropped_bytes: 5,
             tx_dropped: 6,
+            unauthenticated_frames: 7,
         },
         step_cost: 4321,
     });
@@ -601,6 +602,31 @@ fn protocol(c: &mut Checks) {
         n > 0 && decode_board_frame(&frame[..n]) == Ok(ack),
         format_args!("{n}-byte frame"),
     );
+
+    // Link authentication on the chip: a signed frame verifies once; its replay and an
+    // unsigned one are refused.
+    {
+        use omniadrc_core::protocol::{encode_host_payload, encode_host_payload_signed, Frame};
+        use omniadrc_core::protocol::{BoardAuth, HostAuth, LinkKey, MAX_PAYLOAD};
+        let key = [0x3C; 32];
+        let mut board = BoardAuth::new(LinkKey::Key(key));
+        board.open_session(5, 6, 1);
+        let mut host = HostAuth::new(&key);
+        host.set_session(5, 6, 1);
+        let mut p = [0u8; MAX_PAYLOAD];
+        let mut u = [0u8; MAX_PAYLOAD];
+        let n = encode_host_payload_signed(&pose, &mut host, &mut p).unwrap_or(0);
+        let k = encode_host_payload(&pose, &mut u).unwrap_or(0);
+        let mut verify = |b: &[u8]| Frame::verify(b).map(|f| board.verify(&f).is_ok());
+        let first = verify(&p[..n]);
+        let replay = verify(&p[..n]);
+        let unsigned = verify(&u[..k]);
+        c.check(
+            "auth_signed_once_replay_and_unsigned_refused",
+            first == Ok(true) && replay == Ok(false) && unsigned == Ok(false),
+            format_args!("{first:?} {replay:?} {unsigned:?}"),
+        );
+    }
 
     // Stream decoder: garbage, a corrupted frame, then a good one: exactly the good one
     // comes out, the corrupted one is counted.

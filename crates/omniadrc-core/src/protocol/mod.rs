@@ -6,16 +6,23 @@
 //! # Frame
 //!
 //! ```text
-//! payload = [version u8][type u8][body …][crc u32 LE]      (6 + body bytes, ≤ MAX_PAYLOAD)
+//! payload = [version u8][type u8][body …][crc u32 LE]      (board → host: 6 + body bytes)
+//! payload = [version u8][type u8][body …][counter u32 LE][tag u64 LE][crc u32 LE]
+//!                                                          (host → board: 18 + body bytes)
 //! frame   = COBS(payload) 0x00                             (payload + 2 bytes, ≤ MAX_FRAME)
 //! ```
 //!
+//! Host → board frames carry the link authentication's trailer ([`auth`]: a SipHash-2-4 tag
+//! under a key derived from the pre-shared key, and a counter that must increase within a
+//! session); the board acts on none that does not verify (`unauthenticated_frames`).
+//!
 //! | field | bytes | meaning |
 //! |---|---|---|
-//! | version | 1 | [`PROTOCOL_VERSION`] = 3 |
+//! | version | 1 | [`PROTOCOL_VERSION`] = 4 |
 //! | type | 1 | [`MessageType`] code; host → board `< 0x80`, board → host `≥ 0x80` |
 //! | body | fixed per type | little-endian fields, tables below |
-//! | crc | 4 | CRC-32/ISO-HDLC of version, type and body, little-endian |
+//! | counter, tag | 4 + 8 | host → board only: [`auth`] |
+//! | crc | 4 | CRC-32/ISO-HDLC of everything before it, little-endian |
 //!
 //! - **COBS** ([`cobs`]) removes every zero from the payload; `0x00` only ever delimits frames.
 //!   Payloads of at most 254 bytes cost exactly one byte of overhead. The decoder accepts only
@@ -38,20 +45,20 @@
 //!
 //! | type | code | direction | body | payload | frame | acked |
 //! |---|---|---|---|---|---|---|
-//! | Pose | `0x01` | host → board | 25 | 31 | 33 | no (telemetry answers) |
-//! | Heartbeat | `0x02` | host → board | 12 | 18 | 20 | HeartbeatEcho |
-//! | Hello | `0x03` | host → board | 9 | 15 | 17 | SessionReply |
-//! | StatusRequest | `0x04` | host → board | 4 | 10 | 12 | StatusReport |
-//! | Arm | `0x10` | host → board | 2 | 8 | 10 | Ack |
-//! | Disarm | `0x11` | host → board | 2 | 8 | 10 | Ack |
-//! | StartTrajectory | `0x12` | host → board | 61 | 67 | 69 | Ack |
-//! | Stop | `0x13` | host → board | 2 | 8 | 10 | Ack |
-//! | SetConfig | `0x14` | host → board | 77 | 83 | 85 | Ack |
-//! | Telemetry | `0x81` | board → host | 118 | 124 | 126 | — |
+//! | Pose | `0x01` | host → board | 25 | 43 | 45 | no (telemetry answers) |
+//! | Heartbeat | `0x02` | host → board | 12 | 30 | 32 | HeartbeatEcho |
+//! | Hello | `0x03` | host → board | 9 | 27 | 29 | SessionReply |
+//! | StatusRequest | `0x04` | host → board | 4 | 22 | 24 | StatusReport |
+//! | Arm | `0x10` | host → board | 2 | 20 | 22 | Ack |
+//! | Disarm | `0x11` | host → board | 2 | 20 | 22 | Ack |
+//! | StartTrajectory | `0x12` | host → board | 61 | 79 | 81 | Ack |
+//! | Stop | `0x13` | host → board | 2 | 20 | 22 | Ack |
+//! | SetConfig | `0x14` | host → board | 77 | 95 | 97 | Ack |
+//! | Telemetry | `0x81` | board → host | 122 | 128 | 130 | — |
 //! | HeartbeatEcho | `0x82` | board → host | 14 | 20 | 22 | — |
 //! | Ack | `0x83` | board → host | 4 | 10 | 12 | — |
-//! | SessionReply | `0x84` | board → host | 20 | 26 | 28 | — |
-//! | StatusReport | `0x85` | board → host | 63 | 69 | 71 | — |
+//! | SessionReply | `0x84` | board → host | 32 | 38 | 40 | — |
+//! | StatusReport | `0x85` | board → host | 67 | 73 | 75 | — |
 //!
 //! Body layouts (offsets in the body, i.e. payload offset − 2; all little-endian; `f32` is
 //! IEEE 754 binary32 bits; `bool` is one byte 0 or 1):
@@ -82,7 +89,8 @@
 //! 16 `estimate` · 28 `predicted_disturbance` · 40 `command_unsaturated` · 52 `command` ·
 //! 64 `applied` · 76 `wheel_speeds` (each 3 × f32) · 88 `state_flags` u16 ([`state_flags`]) ·
 //! 90 `counters` ([`LinkCounters`]: `crc_errors` · `decode_errors` · `rejected_poses` ·
-//! `stale_poses` · `dropped_bytes` · `tx_dropped`, each u32) · 114 `step_cost` u32. A board's safety report (a telemetry frame
+//! `stale_poses` · `dropped_bytes` · `tx_dropped` · `unauthenticated_frames`, each u32) ·
+//! 118 `step_cost` u32. A board's safety report (a telemetry frame
 //! it sends on its own when it zeroes the command or disarms) sets
 //! [`state_flags::SAFETY_REPORT`]; its `step_cost` is then the µs since the last valid pose.
 //!
@@ -93,12 +101,13 @@
 //! **Hello**: 0 `host_nonce` u64 · 8 `virtual_time` bool. **StatusRequest**: 0 `seq` u32.
 //!
 //! **SessionReply**: 0 `host_nonce` u64 · 8 `boot_nonce` u64 · 16 `accepted` bool · 17 `reason`
-//! u8 · 18 `state_flags` u16.
+//! u8 · 18 `state_flags` u16 · 20 `session` u32 (this boot's session index) · 24 `tag` u64
+//! ([`auth`]: SipHash-2-4 of the payload before it).
 //!
 //! **StatusReport** ([`BoardStatus`]): 0 `seq` u32 · 4 `board_time_us` u64 · 12 `state_flags`
 //! u16 · 14 `session_nonce` u64 (0 = none) · 22 `boot_nonce` u64 · 30 `sessions` u32 · 34
-//! `counters` (6 × u32, as in telemetry) · 58 `last_safety_kind` u8 (0 none, 1 zero command,
-//! 2 disarm) · 59 `since_valid_us` u32 (0 when none).
+//! `counters` (7 × u32, as in telemetry) · 62 `last_safety_kind` u8 (0 none, 1 zero command,
+//! 2 disarm) · 63 `since_valid_us` u32 (0 when none).
 //!
 //! # Sessions
 //!
@@ -110,7 +119,9 @@
 //! afresh. A new session is accepted only while the board is disarmed (a second host cannot
 //! take over a moving robot; if the old host is gone, the 150 ms rule disarms the board
 //! first); the current session's nonce is accepted again at any time. Every command but
-//! `Disarm` needs a session ([`AckReason::NoSession`]). `StatusRequest` changes nothing.
+//! `Disarm` needs a session (without one no frame but `Hello`, `StatusRequest` and `Disarm`
+//! passes the authentication, see [`auth`]). `StatusRequest` changes nothing. The session key
+//! of [`auth`] is bound to both nonces and the session index.
 //!
 //! # Decoding rules
 //!
