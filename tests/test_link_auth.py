@@ -140,7 +140,6 @@ def test_unsigned_forged_replayed_and_wrong_key_frames_leave_the_board_disarmed_
             c.pose(1)
             recorded_hello = link.sign({"type": "hello", "host_nonce": 0x51,
                                         "virtual_time": False})
-            arm = link.sign({"type": "arm", "cmd_seq": 2})
             base = c.unauthenticated()
 
             def refused(frame: bytes, seq: int, what: str) -> None:
@@ -159,6 +158,7 @@ def test_unsigned_forged_replayed_and_wrong_key_frames_leave_the_board_disarmed_
             refused(stranger.encode({"type": "arm", "cmd_seq": 42}), 4, "wrong key")
             # Replayed: the genuine arm is taken once (then disarmed), never again.
             c.pose(5)
+            arm = link.sign({"type": "arm", "cmd_seq": 2})
             link.write(arm)
             assert c.ack(2)["accepted"]
             link.send({"type": "disarm", "cmd_seq": 3})

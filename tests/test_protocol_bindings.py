@@ -55,7 +55,7 @@ TELEMETRY = {
     "applied": [0.25, 0.0, 0.0], "wheel_speeds": [1.0, 2.0, 3.0],
     "state_flags": n.STATE_FLAGS["armed"] | n.STATE_FLAGS["running"],
     "counters": {"crc_errors": 1, "decode_errors": 2, "rejected_poses": 3, "stale_poses": 4,
-                 "dropped_bytes": 5, "tx_dropped": 6},
+                 "dropped_bytes": 5, "tx_dropped": 6, "unauthenticated_frames": 7},
     "step_cost": 4321,
 }
 BOARD_MESSAGES = [
@@ -65,7 +65,7 @@ BOARD_MESSAGES = [
     {"type": "ack", "cmd_seq": 9, "accepted": False, "reason": "link_down"},
     {"type": "ack", "cmd_seq": 9, "accepted": False, "reason": "cmd_seq_reused"},
     {"type": "session", "host_nonce": 7, "boot_nonce": 2**64 - 1, "accepted": False,
-     "reason": "session_busy", "state_flags": 1},
+     "reason": "session_busy", "state_flags": 1, "session": 3, "tag": 2**64 - 2},
     {"type": "status", "seq": 3, "board_time_us": 2**50, "state_flags": 2, "session_nonce": 7,
      "boot_nonce": 9, "sessions": 1, "counters": TELEMETRY["counters"],
      "last_safety_event": None},
@@ -92,10 +92,11 @@ def test_board_messages_round_trip(message):
 
 
 def test_frame_sizes_match_the_documented_table():
-    assert len(n.encode_host(POSE)) == 33
-    assert len(n.encode_board(TELEMETRY)) == 126
-    assert len(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 2})) == 20
-    assert n.PROTOCOL_VERSION == 3 and n.MAX_FRAME == 130
+    # host frames carry the 12-byte authentication trailer (counter, tag)
+    assert len(n.encode_host(POSE)) == 45
+    assert len(n.encode_board(TELEMETRY)) == 130
+    assert len(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 2})) == 32
+    assert n.PROTOCOL_VERSION == 4 and n.MAX_FRAME == 130
 
 
 def test_nan_and_infinity_are_carried_for_the_board_to_reject():
@@ -188,7 +189,7 @@ def test_pose_gate_is_the_boards_rule():
 
 def test_state_flag_names():
     flags = n.STATE_FLAGS["armed"] | n.STATE_FLAGS["link_lost_disarmed"] | 0x8000
-    assert n.state_flag_names(flags) == ["armed", "link_lost_disarmed"]
+    assert n.state_flag_names(flags) == ["armed", "link_lost_disarmed", "insecure"]
     assert set(n.ACK_REASONS) == set(n.ACK_REASON_TEXT)
 
 

@@ -489,6 +489,10 @@ ACK_REASON_TEXT: dict[str, str]
 PROTOCOL_CONTROLLERS: dict[str, int]
 #: Message type name → body length (bytes).
 MESSAGE_BODY_LEN: dict[str, int]
+#: Bytes of a link key.
+LINK_KEY_LEN: int
+#: The key-sector content of a board started insecure on purpose.
+INSECURE_KEY_MARKER: bytes
 
 Message = dict[str, Any]
 
@@ -586,6 +590,7 @@ class TelemetryCounters(TypedDict):
     stale_poses: int
     dropped_bytes: int
     tx_dropped: int
+    unauthenticated_frames: int
 
 class Telemetry(TypedDict):
     """``"telemetry"``: the board's answer to pose ``pose_seq`` (vectors as 3-lists; body
@@ -630,6 +635,8 @@ class SessionReply(TypedDict):
     accepted: bool
     reason: str
     state_flags: int
+    session: int
+    tag: int
 
 class SafetyEvent(TypedDict):
     """The board zeroed its command or disarmed on its own, ``since_valid_us`` (µs) after the
@@ -660,7 +667,28 @@ class DecodeErrorRecord(TypedDict):
     cmd_seq: int | None
 
 def encode_host(message: Mapping[str, Any]) -> bytes:
-    """A host → board message dict as one whole frame (COBS + CRC, 0x00 delimiter included)."""
+    """A host → board message dict as one whole frame (COBS + CRC, 0x00 delimiter included),
+    unsigned (counter and tag zero: a board refuses it; :class:`LinkAuth` signs)."""
+
+class LinkAuth:
+    """The host's link authentication (``docs/security.md``): signs the frames it encodes,
+    takes the board's session reply. ``key`` None: the public all-zero key."""
+
+    def __init__(self, key: bytes | None = None) -> None: ...
+    def encode(self, message: Mapping[str, Any]) -> bytes:
+        """The message as a whole signed frame (the next counter)."""
+    def accept_reply(self, reply: Mapping[str, Any]) -> bool:
+        """True when the session reply's tag verifies under our key (an accepted one then
+        gives the session key)."""
+    @property
+    def has_session(self) -> bool: ...
+    @property
+    def counter(self) -> int: ...
+    @property
+    def keyed(self) -> bool: ...
+
+def link_key_kind(sector: bytes) -> Literal["missing", "insecure", "key"]:
+    """What a board makes of 32 key-sector bytes."""
 
 def encode_board(message: Mapping[str, Any]) -> bytes:
     """A board → host message dict as one whole frame."""
@@ -677,7 +705,9 @@ def state_flag_names(flags: int) -> list[str]:
 class FrameDecoder:
     """Streaming decoder: splits bytes into messages (resynchronises after corruption)."""
 
-    def __init__(self, direction: Literal["board", "host"] = "board") -> None: ...
+    def __init__(
+        self, direction: Literal["board", "host"] = "board", replay_check: bool = False
+    ) -> None: ...
     @property
     def direction(self) -> Literal["board", "host"]: ...
     def feed(self, data: bytes) -> list[Message]:
@@ -687,11 +717,12 @@ class FrameDecoder:
     def counters(self) -> dict[str, int]:
         """frames, cobs_errors, overflow_errors, too_short_errors, crc_errors,
         version_errors, type_errors, length_errors, field_errors, dropped_bytes,
-        decode_errors."""
+        decode_errors, unauthenticated."""
     @property
     def in_frame(self) -> bool: ...
     def reset(self) -> None: ...
     def reset_counters(self) -> None: ...
+    def reset_replay(self) -> None: ...
 
 class PoseGate:
     """The board's pose acceptance rule (increasing seq, non-decreasing time, finite, in range)."""

@@ -1205,7 +1205,8 @@ impl PyFrameDecoder {
 
     /// The core's counters since construction or `reset_counters()`: frames, cobs_errors,
     /// overflow_errors, too_short_errors, crc_errors, version_errors, type_errors,
-    /// length_errors, field_errors, dropped_bytes, and decode_errors (all but CRC).
+    /// length_errors, field_errors, dropped_bytes, decode_errors (all but CRC and
+    /// unauthenticated), and unauthenticated (`replay_check`).
     #[getter]
     fn counters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let c = self.decoder.counters();
