@@ -97,8 +97,8 @@ def test_a_signal_during_the_run_stops_and_disarms_the_board(tmp_path, signals, 
     log = tmp_path / "session.jsonl"
     with Emulator() as emu:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--key", emu.key_path, "--source", "sim",
-             "--duration", "60", "--log", str(log), "--no-status", "--json"],
+            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--key", emu.key_path,
+             "--source", "sim", "--duration", "60", "--log", str(log), "--no-status", "--json"],
             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         )
         try:

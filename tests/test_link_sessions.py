@@ -27,7 +27,7 @@ F = n.STATE_FLAGS
 
 
 def _stream(emu: Emulator, *extra: str) -> dict:
-    r = run_cli(["stream", "--port", emu.url, "--key", emu.key_path, "--key", emu.key_path, "--source", "sim",
+    r = run_cli(["stream", "--port", emu.url, "--key", emu.key_path, "--source", "sim",
                  "--duration", "1.5", "--json", "--no-status", *extra])
     assert r.returncode == 0, r.stderr
     return json.loads(r.stdout)
@@ -102,9 +102,9 @@ def test_a_host_killed_mid_run_leaves_the_board_disarmed_and_the_next_session_ru
     log = tmp_path / "live.jsonl"
     with Emulator() as emu:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--key", emu.key_path, "--source", "mocap",
-             "--system", "mock", "--subject", "robot", "--duration", "60", "--log", str(log),
-             "--no-status"],
+            [sys.executable, "-m", "omniadrc", "stream", "--port", emu.url, "--key", emu.key_path,
+             "--source", "mocap", "--system", "mock", "--subject", "robot", "--duration", "60",
+             "--log", str(log), "--no-status"],
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
         )
         try:

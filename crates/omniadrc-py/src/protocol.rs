@@ -1175,13 +1175,16 @@ impl PyFrameDecoder {
             for &b in data.iter() {
                 let last = &mut self.last_counter;
                 let r = self.decoder.push_host_verified(b, |frame| {
-                    if !check || proto::auth::key_use(frame.type_code()) != proto::auth::KeyUse::Session
+                    if !check
+                        || proto::auth::key_use(frame.type_code()) != proto::auth::KeyUse::Session
                     {
                         return Ok(());
                     }
                     let counter = frame.counter();
                     match *last {
-                        Some(l) if counter <= l => Err(proto::AuthError::Replayed { counter, last: l }),
+                        Some(l) if counter <= l => {
+                            Err(proto::AuthError::Replayed { counter, last: l })
+                        }
                         _ => {
                             *last = Some(counter);
                             Ok(())

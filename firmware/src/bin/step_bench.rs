@@ -22,8 +22,8 @@ use omniadrc_core::protocol::{
     MAX_FRAME, MAX_PAYLOAD,
 };
 use omniadrc_core::reference::Reference;
-use omniadrc_firmware::app::Supervisor as App;
 use omniadrc_core::supervisor::Clock;
+use omniadrc_firmware::app::Supervisor as App;
 use omniadrc_firmware::board::{semihosting, ActiveBoard, Board, StaticSlot};
 
 /// The benchmark's link key (the emulator's key sector is not programmed here).

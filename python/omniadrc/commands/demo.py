@@ -107,14 +107,13 @@ def run_stream(
     scenario: dict[str, Any], out: Path, progress: bool, link_model: Any = None
 ) -> tuple[Any, list[Path]]:
     """Part 1: the session against the emulated firmware; its result and the files written."""
+    from omniadrc.link import keys
     from omniadrc.link.cli import format_result
     from omniadrc.link.emulator import Emulator
     from omniadrc.link.logfile import LogWriter
     from omniadrc.link.serial_link import SerialLink
     from omniadrc.link.session import Session, StreamOptions
     from omniadrc.link.sources import SimSource
-
-    from omniadrc.link import keys
 
     log_path = out / "stream.jsonl"
     console = out / "emulator_console.log"
@@ -130,7 +129,8 @@ def run_stream(
     with Emulator(console_log=console, link_model=link_model, key=key) as emu:
         _say(f"QEMU netduinoplus2 booted {emu.image} (link UART on {emu.url})")
         _say(f"link: {emu.describe_link()}")
-        _say(f"link key: {key_path}{' (new)' if made_key else ''}, signed frames (docs/security.md)")
+        new = " (new)" if made_key else ""
+        _say(f"link key: {key_path}{new}, signed frames (docs/security.md)")
         _say(
             f"streaming {scenario['run']['duration']:g} s of robot time in lockstep: pose k → "
             "board → command for pose k → the simulated robot advances one T_s …"
