@@ -190,7 +190,7 @@ def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
 
 @needs_emulator
 def test_a_live_source_over_the_bluetooth_model_at_115200_baud_drops_nothing():
-    """The mock motion capture at 200 Hz, 115200 baud: the divider (4) keeps the board's
+    """The mock motion capture at 200 Hz, 115200 baud: the divider (5) keeps the board's
     traffic within the UART's rate, so its transmit ring drops nothing, and no ack is lost."""
     pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
     sc = validate_scenario(

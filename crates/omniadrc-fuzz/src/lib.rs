@@ -35,6 +35,7 @@
 //! fails the case. Such frames are counted (`fuzz_chance_frames`).
 
 use omniadrc_core::protocol::arbitrary::RandomBits;
+use omniadrc_core::protocol::auth::AUTH_LEN;
 use omniadrc_core::protocol::crc::crc32;
 use omniadrc_core::protocol::{
     decode_board, decode_board_frame, decode_host, decode_host_frame, encode_board,
@@ -280,6 +281,19 @@ struct Payload {
 impl Payload {
     fn as_slice(&self) -> &[u8] {
         &self.bytes[..self.len]
+    }
+
+    /// True when `other` is this canonical payload up to the authentication trailer of a host
+    /// frame (counter and tag, which the decoder does not interpret: the board's
+    /// `BoardAuth` checks them) and the CRC that follows it.
+    fn same_message(&self, other: &[u8]) -> bool {
+        let p = self.as_slice();
+        let host = p.get(1).is_some_and(|&t| t < 0x80);
+        if !host || p.len() != other.len() || p.len() < HEADER_LEN + AUTH_LEN + 4 {
+            return p == other;
+        }
+        let signed = p.len() - AUTH_LEN - 4;
+        p[..signed] == other[..signed]
     }
 }
 
@@ -613,8 +627,9 @@ fn random_payload(rng: &mut FuzzRng, buf: &mut [u8; MAX_PAYLOAD + 16]) -> usize 
     } else {
         MessageType::ALL[rng.below(MessageType::ALL.len())].code()
     };
+    // Host → board types carry the authentication trailer (counter and tag, random here).
     let body_len = match MessageType::from_code(code) {
-        Some(t) if !rng.one_in(4) => t.body_len(),
+        Some(t) if !rng.one_in(4) => t.body_len() + if t.is_host_to_board() { AUTH_LEN } else { 0 },
         _ => rng.below(MAX_PAYLOAD - 6 + 1),
     };
     buf[0] = if rng.one_in(16) {
@@ -659,7 +674,7 @@ fn check_payload(payload: &[u8]) -> bool {
     let h = h.map(Any::Host);
     let bd = bd.map(Any::Board);
     let canonical = |r: &Result<Any, ProtocolError>| match r {
-        Ok(m) => m.payload().as_slice() == payload,
+        Ok(m) => m.payload().same_message(payload),
         Err(_) => true,
     };
     // A payload is never both a host and a board message.
@@ -709,7 +724,9 @@ fn case_command(rng: &mut FuzzRng) -> bool {
     }
     let cmd_seq = u16::from_le_bytes([p.bytes[2], p.bytes[3]]);
     match result {
-        Some(Ok(got)) => Any::Host(got).payload() == p && got.cmd_seq() == Some(cmd_seq),
+        Some(Ok(got)) => {
+            Any::Host(got).payload().same_message(p.as_slice()) && got.cmd_seq() == Some(cmd_seq)
+        }
         Some(Err(r)) => {
             r.cmd_seq == Some(cmd_seq)
                 && AckReason::for_error(&r.error) == AckReason::BadField

@@ -156,10 +156,10 @@
 //!
 //! # Link budget (UART 8N1: 10 bits per byte)
 //!
-//! At 200 Hz the poses need 33 × 200 = 6.6 kB/s (57 % of 115200 baud). Telemetry after every
-//! step needs 126 × 200 = 25.2 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥ 460800
-//! baud for telemetry at every step, or a [`BoardConfig::telemetry_divider`] (the host picks
-//! 4 at 115200 baud, see `docs/link.md`). The emulator's serial port is not paced by the baud
+//! At 200 Hz the signed poses need 45 × 200 = 9.0 kB/s (78 % of 115200 baud). Telemetry after
+//! every step needs 130 × 200 = 26 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥
+//! 460800 baud for telemetry at every step, or a [`BoardConfig::telemetry_divider`] (the host
+//! picks 5 at 115200 baud, see `docs/link.md`). The emulator's serial port is not paced by the baud
 //! rate unless a link model paces it (`omniadrc emulate --link-model`).
 //!
 //! # Versioning
