@@ -100,8 +100,12 @@ def test_nan_infinite_out_of_range_duplicated_and_reordered_poses_are_never_used
     result, session = stream(sc, "nan=0.02,inf=0.02,range=0.02,dup=0.05,reorder=0.05,seed=4")
     link = result.link
     assert link["bad_poses_sent"] > 10 and link["duplicates_sent"] > 10 and link["reordered"] > 10
-    # each bad pose is rejected (a duplicated one twice), exactly as the board's gate must
-    assert link["rejected_poses"] == link["expected_rejected_poses"] >= link["bad_poses_sent"]
+    # each bad pose is rejected by the board's gate, exactly as the host's copy of it expects,
+    # unless its frame is refused before: a copy of it (duplicated), or the frame reordered
+    # behind a newer one, fails the counter check of the link authentication (a replay)
+    assert link["rejected_poses"] == link["expected_rejected_poses"]
+    assert link["unauthenticated"] == link["expected_unauthenticated"] > 0
+    assert link["rejected_poses"] + link["unauthenticated"] >= link["bad_poses_sent"]
     # The board refuses as stale exactly what its pose gate (the same Rust code, run on the
     # host over the frames sent) refuses: every duplicate, and every reordered frame that
     # arrives after a newer accepted one.
