@@ -356,8 +356,9 @@ impl BoardAuth {
     }
 
     /// Signs a `SessionReply` in place (its `tag` field): under the session key when
-    /// accepted, the static key when refused, 0 for [`AckReason::Unauthenticated`]
-    /// (super::AckReason::Unauthenticated). Other messages are left as they are.
+    /// accepted, the static key when refused, 0 for
+    /// [`AckReason::Unauthenticated`](super::AckReason::Unauthenticated). Other messages are
+    /// left as they are.
     pub fn sign_reply(&self, reply: &mut BoardMessage) {
         let key = match *reply {
             BoardMessage::SessionReply {

@@ -71,6 +71,17 @@
 //! host's time-only frame: its `host_time_us` moves the clock on, and the rules run (with any
 //! report they cause) before the echo goes out.
 //!
+//! # Authentication
+//!
+//! Every CRC-verified frame passes the link authentication ([`BoardAuth`], see
+//! [`protocol::auth`](crate::protocol::auth)) before it is decoded: a frame with a bad tag, a
+//! replayed counter, or a session frame before any session is counted
+//! (`unauthenticated_frames`) and dropped, never acted on nor answered; only a `Hello` that
+//! fails is answered, refused as [`AckReason::Unauthenticated`]. An accepted `Hello` opens
+//! the session key of its nonces. The key comes from [`BoardIo::link_key`] at
+//! [`Supervisor::start`]: a board without one refuses `Arm` ([`AckReason::NoKey`]) unless it
+//! was started insecure on purpose; the state flags say which (`KEYED`, `INSECURE`).
+//!
 //! # Main loop
 //!
 //! The firmware's main loop, per pass: hand each received byte to [`Supervisor::receive`]
