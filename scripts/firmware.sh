@@ -7,6 +7,7 @@
 #   scripts/firmware.sh link-check [--steps N]          the firmware image end to end over its UART
 #                                                      (needs the built Python module, make develop)
 #   scripts/firmware.sh emulate [--port N] [--icount] [--image NAME] [--debug] [--no-build]
+#                               [--key FILE]            the link key into the key sector
 #   scripts/firmware.sh core                            the core crate alone for the chip (no_std check)
 #   scripts/firmware.sh size ELF                        flash / static RAM of an image
 #   scripts/firmware.sh toolchain                       say which toolchain would be used
@@ -260,10 +261,11 @@ cmd_core() {
 }
 
 cmd_emulate() {
-    local port=4550 icount=0 image=omniadrc profile=release build=1
+    local port=4550 icount=0 image=omniadrc profile=release build=1 key=""
     while [[ $# -gt 0 ]]; do
         case "$1" in
         --port) port="${2:?--port needs a value}"; shift 2 ;;
+        --key) key="${2:?--key needs a file}"; shift 2 ;;
         --icount) icount=1; shift ;;
         --image) image="${2:?--image needs a value}"; shift 2 ;;
         --debug) profile=debug; shift ;;
@@ -284,6 +286,12 @@ cmd_emulate() {
     # idles, which looks like link silence; bench keeps sleep=off: step_bench never idles).
     local qemu=() extra=()
     [[ $icount -eq 1 ]] && extra=(--icount instructions)
+    if [[ -n "$key" ]]; then
+        [[ -f "$key" ]] || die "--key $key: no such key file (omniadrc keygen --out $key)"
+        extra+=(--key "$key")
+    else
+        say "no --key: the board has no link key and refuses to arm (docs/security.md)"
+    fi
     qemu_cmd qemu --image "$elf" --port "$port" "${extra[@]}"
     say "link UART (USART1) on tcp:127.0.0.1:$port (pyserial: socket://127.0.0.1:$port)"
     exec "${guard[@]}" "${qemu[@]}"
