@@ -128,7 +128,10 @@
 //! Checked in this order; the first failure is the error and the counter
 //! ([`DecoderCounters`]): COBS ([`ProtocolError::Cobs`]), capacity ([`ProtocolError::Overflow`]),
 //! minimum length ([`ProtocolError::TooShort`]), CRC ([`ProtocolError::Crc`]), version
-//! ([`ProtocolError::BadVersion`]), type of the expected direction
+//! ([`ProtocolError::BadVersion`]), room for the trailer of a host frame
+//! ([`ProtocolError::TooShort`]), on the board the authentication
+//! ([`ProtocolError::Unauthenticated`], [`FrameDecoder::push_host_verified`]), type of the
+//! expected direction
 //! ([`ProtocolError::UnknownType`]), exact body length ([`ProtocolError::BadLength`]),
 //! structural codes ([`ProtocolError::BadField`]). Numeric fields take any bit pattern (NaN
 //! too): range checks are separate, [`validate_pose`] / [`PoseGate`] for poses (the board
