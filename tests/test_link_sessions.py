@@ -153,7 +153,7 @@ def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
     telemetry during the run and its status after."""
     from omniadrc.link.linkmodel import LinkModel
 
-    config = {**_config(), "telemetry_divider": 8}  # what a 57600-baud UART can carry back
+    config = {**_config(), "telemetry_divider": 8}  # what a slow UART can carry back
     with Emulator(link_model=LinkModel("uart", baud=baud)) as emu:
         link = SerialLink(emu.url, baudrate=baud, key=emu.key).open()
         got: list[dict] = []
@@ -208,11 +208,12 @@ def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
 
 
 def test_a_backed_up_link_is_a_lost_link():
-    """200 Hz of 33-byte poses need 6,600 bytes/s: a 57600-baud UART carries 5,760, so the
+    """200 Hz of 46-byte signed poses need 9,200 bytes/s: an 80000-baud UART carries 8,000
+    (13 % less, as 57600 baud did for the unsigned 33-byte poses of protocol 3), so the
     poses queue up in order, ever later. The board bounds how much the latency may grow
     (50 ms beyond the session's own) and then acts as on a lost link: zero command, disarm,
     both reported, the late poses counted as stale."""
-    tel, status = _live_run(57600)
+    tel, status = _live_run(80000)
     reports = [m for m in tel if m["state_flags"] & F["safety_report"]]
     assert [bool(r["state_flags"] & F["armed"]) for r in reports] == [True, False], reports
     assert 47_000 <= reports[0]["step_cost"] <= 50_000
