@@ -168,7 +168,7 @@ def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
     )
     model = LinkModel("bluetooth")
     with Emulator(link_model=model) as emu:
-        link = SerialLink(emu.url).open()
+        link = SerialLink(emu.url, key=emu.key).open()
         try:
             session = Session(link, SimSource(sc), sc, StreamOptions(status=False))
             result = session.run()
@@ -190,7 +190,7 @@ def test_lockstep_over_the_bluetooth_model_loses_no_ack_and_matches_simulate():
 
 @needs_emulator
 def test_a_live_source_over_the_bluetooth_model_at_115200_baud_drops_nothing():
-    """The mock motion capture at 200 Hz, 115200 baud: the divider (4) keeps the board's
+    """The mock motion capture at 200 Hz, 115200 baud: the divider (5) keeps the board's
     traffic within the UART's rate, so its transmit ring drops nothing, and no ack is lost."""
     pytest.importorskip("motioncapture", reason="pip install 'omniadrc[mocap]'")
     sc = validate_scenario(
@@ -199,7 +199,7 @@ def test_a_live_source_over_the_bluetooth_model_at_115200_baud_drops_nothing():
     model = LinkModel("bluetooth", seed=1)
     source = MocapSource("mock", "robot", mock_pose=(0.5, 0.06, 1.57), mock_rate=200)
     with Emulator(link_model=model) as emu:
-        link = SerialLink(emu.url, baudrate=model.baud).open()
+        link = SerialLink(emu.url, baudrate=model.baud, key=emu.key).open()
         try:
             result = Session(link, source, sc, StreamOptions(status=False)).run()
         finally:

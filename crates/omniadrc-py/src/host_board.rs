@@ -9,6 +9,8 @@
 //! session the safety clock is the host's time carried by its frames; in a real-time session
 //! it is the clock the caller sets, as a board timer. Its state flags say `emulator`.
 
+use omniadrc_core::protocol::auth::KEY_LEN;
+use omniadrc_core::protocol::LinkKey;
 use omniadrc_core::supervisor::{
     clamp_duty, BoardFault, BoardIo, Clock, LinkErrors, LinkOut, MotorDriver, Motors, SafetyClock,
     Supervisor,
@@ -52,6 +54,7 @@ struct HostIo {
     motors: MemoryMotors,
     sent: Vec<u8>,
     boot_nonce: u64,
+    key: LinkKey,
 }
 
 /// Clock ticks per µs (the Discovery's SysTick, 168 MHz), so `step_cost` reads as on the chip.
@@ -102,14 +105,19 @@ impl BoardIo for HostIo {
     fn boot_nonce(&mut self) -> u64 {
         self.boot_nonce
     }
+    fn link_key(&self) -> LinkKey {
+        self.key
+    }
 }
 
-/// HostBoard(boot_nonce)
+/// HostBoard(boot_nonce, key=None)
 /// --
 ///
 /// The board's supervisor on the host (the firmware's decision logic, from the core), fed
 /// bytes and read back as a serial port would be. ``boot_nonce``: the nonce this "boot"
 /// reports in every session reply (a fresh random one per board, as the chip's RNG gives).
+/// ``key``: the 32 bytes of its key sector (a key file, or the insecure marker); ``None`` is
+/// an erased sector: the board has no key and refuses to arm.
 /// Time is the caller's: ``now_us`` (µs, any origin, never decreasing) in every call.
 #[pyclass(name = "HostBoard", module = "omniadrc._native", unsendable)]
 pub struct HostBoard {
@@ -133,7 +141,20 @@ impl HostBoard {
 #[pymethods]
 impl HostBoard {
     #[new]
-    fn new(boot_nonce: u64) -> Self {
+    #[pyo3(signature = (boot_nonce, key = None))]
+    fn new(boot_nonce: u64, key: Option<&[u8]>) -> PyResult<Self> {
+        let key = match key {
+            None => LinkKey::Missing,
+            Some(bytes) => {
+                let sector: &[u8; KEY_LEN] = bytes.try_into().map_err(|_| {
+                    PyValueError::new_err(format!(
+                        "a key sector holds {KEY_LEN} bytes, got {}",
+                        bytes.len()
+                    ))
+                })?;
+                LinkKey::from_sector(sector)
+            }
+        };
         let mut board = HostBoard {
             supervisor: Box::new(Supervisor::new()),
             io: HostIo {
@@ -141,10 +162,11 @@ impl HostBoard {
                 motors: MemoryMotors::default(),
                 sent: Vec::new(),
                 boot_nonce,
+                key,
             },
         };
         board.supervisor.start(&mut board.io);
-        board
+        Ok(board)
     }
 
     /// Hands received bytes to the board at ``now_us``: each byte to the supervisor, and one

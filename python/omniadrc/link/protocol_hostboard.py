@@ -13,6 +13,10 @@ not the chip's (use ``omniadrc emulate`` for those).
   (a second session, a reconnect) finds the same board, as a serial port finds the same chip.
   :func:`board` returns it (to look at its motors in a test); :func:`reboot` gives it a fresh
   state and a new boot nonce, as a power cycle would.
+- ``hostboard://NAME?key=FILE`` puts a key file (``omniadrc keygen``; an insecure marker too)
+  into the board's key sector, as flashing it into a Discovery does; the host then needs
+  ``--key FILE``. Without it the board has no key and refuses to arm, as an erased sector
+  does. A URL naming another key than the board has reboots it with that key.
 - Its clock is this process's monotonic clock (µs since the board was made): a host that stops
   talking is zeroed and disarmed at 50 / 150 ms in a real-time session, as by a board timer.
   In a virtual-time (lockstep) session the host's frames carry the time, as in the emulator.
@@ -35,38 +39,61 @@ _BOARDS: dict[str, _BoardState] = {}
 
 
 class _BoardState:
-    """One in-process board and its clock."""
+    """One in-process board, its key sector and its clock."""
 
-    def __init__(self) -> None:
+    def __init__(self, key: bytes | None = None) -> None:
         self.t0 = time.monotonic()
-        self.native = _native.HostBoard(int.from_bytes(os.urandom(8), "little"))
+        self.key = key
+        self.native = _native.HostBoard(int.from_bytes(os.urandom(8), "little"), key)
 
     def now_us(self) -> int:
         return max(self.native.now_us, round((time.monotonic() - self.t0) * 1e6))
 
 
-def _name_of(url: str) -> str:
+def _parse(url: str) -> tuple[str, bytes | None]:
+    """(board name, key-sector bytes or None) of ``hostboard://NAME[?key=FILE]``."""
     parts = urllib.parse.urlsplit(url)
     if parts.scheme != "hostboard":
-        raise SerialException(f"expected hostboard://NAME, got {url!r}")
-    if parts.query or parts.path not in ("", "/"):
-        raise SerialException(f"{url}: a hostboard URL is hostboard://NAME and nothing more")
-    return parts.netloc or "board"
+        raise SerialException(f"expected hostboard://NAME[?key=FILE], got {url!r}")
+    if parts.path not in ("", "/"):
+        raise SerialException(f"{url}: a hostboard URL is hostboard://NAME[?key=FILE]")
+    query = urllib.parse.parse_qs(parts.query, keep_blank_values=True)
+    unknown = sorted(set(query) - {"key"})
+    if unknown:
+        raise SerialException(f"{url}: unknown option {unknown[0]!r} (only key=FILE)")
+    key = None
+    if "key" in query:
+        from omniadrc.link.keys import KeyFileError, load_board_key
+
+        try:
+            key = load_board_key(query["key"][-1])
+        except KeyFileError as exc:
+            raise SerialException(str(exc)) from None
+    return parts.netloc or "board", key
+
+
+def _state(url_or_name: str) -> _BoardState:
+    if "://" in url_or_name:
+        name, key = _parse(url_or_name)
+    else:
+        name, key = url_or_name, None
+    state = _BOARDS.get(name)
+    if state is None or ("://" in url_or_name and key is not None and key != state.key):
+        state = _BOARDS[name] = _BoardState(key)
+    return state
 
 
 def board(url_or_name: str = "board") -> Any:
     """The :class:`omniadrc._native.HostBoard` behind ``hostboard://NAME`` (made on first use)."""
-    name = _name_of(url_or_name) if "://" in url_or_name else url_or_name
-    state = _BOARDS.get(name)
-    if state is None:
-        state = _BOARDS[name] = _BoardState()
-    return state.native
+    return _state(url_or_name).native
 
 
 def reboot(url_or_name: str = "board") -> None:
-    """Power-cycles the board: a fresh state (disarmed, no session) and a new boot nonce."""
-    name = _name_of(url_or_name) if "://" in url_or_name else url_or_name
-    _BOARDS[name] = _BoardState()
+    """Power-cycles the board: a fresh state (disarmed, no session), a new boot nonce, the
+    same key sector."""
+    state = _state(url_or_name)
+    name = _parse(url_or_name)[0] if "://" in url_or_name else url_or_name
+    _BOARDS[name] = _BoardState(state.key)
 
 
 class Serial(SerialBase):
@@ -82,9 +109,7 @@ class Serial(SerialBase):
             raise SerialException("Port is already open.")
         if self._port is None:
             raise SerialException("Port must be configured before it can be used.")
-        name = _name_of(self.port)
-        board(name)
-        self._state = _BOARDS[name]
+        self._state = _state(self.port)
         self._rx.clear()
         self.is_open = True
 
