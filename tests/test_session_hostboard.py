@@ -1,0 +1,292 @@
+"""The host session against the board's own logic in process (``hostboard://``), and the pure
+functions it reports with, checked against values computed here by hand.
+
+The board behind ``hostboard://NAME`` is the core's supervisor, the code the firmware runs: what
+it did (armed, motors, refusals) is read from it, not from the session's bookkeeping. These
+tests start in milliseconds, so they are also what mutation testing runs against the session
+(``make mutants``)."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import socket
+import threading
+
+import numpy as np
+import pytest
+
+from omniadrc import _native as n
+from omniadrc.link import keys, protocol_hostboard
+from omniadrc.link.errors import BoardRefused, LinkError
+from omniadrc.link.faults import parse_faults
+from omniadrc.link.logfile import LogWriter
+from omniadrc.link.serial_link import SerialLink
+from omniadrc.link.session import Session, StreamOptions, realtime_metrics
+from omniadrc.link.sources import SimSource
+from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario, with_mismatch
+
+FLAGS = n.STATE_FLAGS
+_names = itertools.count()
+
+
+def scenario(duration: float = 0.5, tau: float = 0.1) -> dict:
+    return validate_scenario(apply_overrides(load_scenario("paper-experiment"), tau=tau,
+                                             duration=duration))
+
+
+@pytest.fixture
+def keyed_board(tmp_path):
+    """(URL, key bytes, native board) of a fresh keyed in-process board."""
+    path = keys.generate(tmp_path / "link.key")
+    url = f"hostboard://t{next(_names)}?key={path}"
+    return url, keys.load(path), protocol_hostboard.board(url)
+
+
+def open_session(url, key, sc, log=None, **options):
+    link = SerialLink(url, key=key).open()
+    opts = StreamOptions(status=False, **options)
+    return link, Session(link, SimSource(sc), sc, opts, parse_faults(""), log)
+
+
+# -- a whole session ------------------------------------------------------------------------
+
+
+def test_a_lockstep_session_matches_simulate_and_leaves_the_board_disarmed(keyed_board, tmp_path):
+    url, key, board = keyed_board
+    sc = scenario(duration=1.0)
+    log_path = tmp_path / "run.jsonl"
+    log = LogWriter(str(log_path))
+    link, session = open_session(url, key, sc, log)
+    try:
+        result = session.run()
+    finally:
+        link.close()
+        log.close()
+    sim = n.simulate(sc)["metrics"]
+    for axis in ("x", "y", "psi"):
+        assert result.metrics["rmse"][axis] == pytest.approx(sim["rmse"][axis], rel=1e-3)
+    # The board itself is disarmed, its motors off, no trajectory running, and it ran the
+    # 200 steps of the run.
+    assert not board.armed and not board.motors_enabled and not board.running
+    assert board.motor_duties == [0.0, 0.0, 0.0]
+    names = [e["event"] for e in result.events]
+    assert names.index("stopped") < names.index("disarmed")
+    # Every command is logged as sent ("tx" with the message), numbered 1, 2, 3, ... and each
+    # acknowledged once: nothing owed at the end.
+    records = [json.loads(line) for line in log_path.read_text().splitlines()]
+    sent = [r["msg"] for r in records if r.get("kind") == "tx"]
+    assert sent[0]["type"] == "hello"
+    sent = [m for m in sent if "cmd_seq" in m]
+    assert [m["type"] for m in sent] == ["set_config", "arm", "start_trajectory", "stop",
+                                         "disarm"]
+    assert [m["cmd_seq"] for m in sent] == [1, 2, 3, 4, 5]
+    assert result.link["acks_lost"] == 0
+    assert session.acks_owed == {1: 1, 2: 1, 3: 1, 4: 1, 5: 1}
+    assert all(session.acks_received.get(k) == 1 for k in session.acks_owed)
+
+
+def test_two_sessions_in_a_row_on_one_board(keyed_board):
+    url, key, board = keyed_board
+    sc = scenario(duration=0.3)
+    for _ in range(2):
+        link, session = open_session(url, key, sc)
+        try:
+            result = session.run()
+        finally:
+            link.close()
+        assert result.metrics["horizon_s"] == pytest.approx(0.3)
+        assert not board.armed
+
+
+# -- commands and their acknowledgements ----------------------------------------------------
+
+
+def test_a_refused_command_raises_with_the_command_and_the_boards_reason(keyed_board):
+    url, key, board = keyed_board
+    link, session = open_session(url, key, scenario())
+    try:
+        session.open_session()
+        with pytest.raises(BoardRefused) as info:
+            session.command("arm")  # never configured
+    finally:
+        link.close()
+    assert info.value.command == "arm"
+    assert info.value.reason == "not configured"
+    assert str(info.value) == "the board refused arm: not configured"
+    assert not board.armed
+
+
+def test_cmd_seq_counts_up_by_one_and_wraps_at_16_bits(keyed_board):
+    url, key, _ = keyed_board
+    link, session = open_session(url, key, scenario())
+    try:
+        session.open_session()
+        session.cmd_seq = 65534
+        seqs = []
+        for _ in range(3):
+            with pytest.raises(BoardRefused):
+                session.command("stop")  # nothing runs: refused, but acknowledged
+            seqs.append(session.cmd_seq)
+    finally:
+        link.close()
+    assert seqs == [65535, 0, 1]
+    assert session.acks_owed == {65535: 1, 0: 1, 1: 1}
+
+
+class SilentPeer:
+    """A TCP port that accepts and reads but never answers (a board that hangs)."""
+
+    def __init__(self) -> None:
+        self.server = socket.socket()
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(1)
+        self.url = f"socket://127.0.0.1:{self.server.getsockname()[1]}"
+        self.received = bytearray()
+        threading.Thread(target=self._serve, daemon=True).start()
+
+    def _serve(self) -> None:
+        conn, _ = self.server.accept()
+        with conn:
+            while data := conn.recv(4096):
+                self.received += data
+
+    def close(self) -> None:
+        self.server.close()
+
+
+def test_no_acknowledgement_is_a_link_error_naming_the_tries():
+    peer = SilentPeer()
+    sc = scenario()
+    link = SerialLink(peer.url, key=bytes(range(32))).open()
+    opts = StreamOptions(status=False, ack_retries=3, ack_timeout=0.04)
+    session = Session(link, SimSource(sc), sc, opts, parse_faults(""), None)
+    try:
+        with pytest.raises(LinkError) as info:
+            session.command("disarm")
+        # The shutdown reports the same failure as an event, then raises it.
+        session.armed_by_host = True
+        with pytest.raises(LinkError):
+            session.shutdown()
+    finally:
+        link.close()
+        peer.close()
+    assert str(info.value) == (
+        f"no acknowledgement of disarm after 3 tries (40 ms each) on {peer.url}"
+    )
+    failed = [e for e in session.events if e["event"] == "shutdown_failed"]
+    assert len(failed) == 1
+    assert failed[0]["detail"].startswith("no acknowledgement of disarm after 3 tries")
+    assert session.acks_owed[1] == 3  # the three tries of the first command, each owed
+
+
+def test_stop_refused_is_an_event_with_the_boards_reason(keyed_board):
+    url, key, _ = keyed_board
+    link, session = open_session(url, key, scenario())
+    try:
+        session.open_session()
+        # The host believes the board runs (its last telemetry says so); the board does not.
+        session.last_telemetry = {"state_flags": FLAGS["running"]}
+        session._stop_if_running()
+        session.last_telemetry = {"state_flags": 0}
+        session._stop_if_running()  # not running: nothing sent
+    finally:
+        link.close()
+    refused = [e for e in session.events if e["event"] == "stop_refused"]
+    assert [e["detail"] for e in refused] == ["no trajectory running"]
+    assert list(session.acks_owed) == [1]
+
+
+# -- what the session computes from the board's answers -------------------------------------
+
+
+def test_live_metrics_are_the_board_estimate_against_the_reference_by_hand():
+    sc = scenario()
+    ts = 0.005
+    from omniadrc.link.session import _reference_of
+
+    reference = _reference_of(sc)
+    replies = {}
+    # 8 running steps, given out of order; first half off by (+0.01, -0.02, +0.03 rad), second
+    # half by (+0.04, 0, -0.01); the heading offset is given 2π away (wrapped back).
+    offsets = {k: (0.01, -0.02, 0.03) if k < 4 else (0.04, 0.0, -0.01) for k in range(8)}
+    for seq, k in enumerate([3, 0, 7, 1, 6, 2, 5, 4], start=10):
+        ref, _ = reference.sample(k * ts)
+        dx, dy, dpsi = offsets[k]
+        est = [ref[0] + dx, ref[1] + dy, ref[2] + dpsi + 2 * math.pi]
+        replies[seq] = {"verdict": "measured", "telemetry": {
+            "state_flags": FLAGS["running"], "step": k, "estimate": est}}
+    # not running, and unanswered: neither counts
+    replies[30] = {"verdict": "measured", "telemetry": {"state_flags": 0, "step": 9,
+                                                        "estimate": [9.0, 9.0, 9.0]}}
+    replies[31] = {"verdict": "measured"}
+    m = realtime_metrics(replies, {}, sc, ts)
+    assert m["steps"] == 8 and m["horizon_s"] == pytest.approx(8 * ts)
+    assert m["diverged"] is False and m["divergence_time"] is None
+    assert m["error_of"] == "board estimate"
+    rms = lambda a, b: math.sqrt((4 * a * a + 4 * b * b) / 8)  # noqa: E731
+    assert m["rmse"]["x"] == pytest.approx(rms(0.01, 0.04), abs=1e-6)
+    assert m["rmse"]["y"] == pytest.approx(rms(-0.02, 0.0), abs=1e-6)
+    assert m["rmse"]["psi"] == pytest.approx(rms(0.03, -0.01), abs=1e-6)
+    assert m["peak"]["x"] == pytest.approx(0.04, abs=1e-6)
+    # the steady window is the second half (steps 4..7)
+    assert m["rmse_steady"]["x"] == pytest.approx(0.04, abs=1e-6)
+    assert m["rmse_steady"]["y"] == pytest.approx(0.0, abs=1e-6)
+    assert m["peak_steady"]["psi"] == pytest.approx(0.01, abs=1e-6)
+    assert m["iae"]["x"] == pytest.approx((4 * 0.01 + 4 * 0.04) * ts, rel=1e-3)
+    assert m["iae_steady"]["y"] == pytest.approx(0.0, abs=1e-9)
+    # two steps: the steady window holds one
+    two = {}
+    for seq, (k, dx) in enumerate([(0, 0.02), (1, 0.05)], start=1):
+        ref = np.asarray(reference.sample(k * ts)[0], dtype=float)
+        two[seq] = {"verdict": "measured", "telemetry": {
+            "state_flags": FLAGS["running"], "step": k, "estimate": list(ref + [dx, 0, 0])}}
+    m2 = realtime_metrics(two, {}, sc, ts)
+    assert m2["steps"] == 2 and m2["rmse_steady"]["x"] == pytest.approx(0.05, abs=1e-6)
+
+
+def test_live_metrics_without_a_running_step_are_empty_not_zero():
+    m = realtime_metrics({1: {"verdict": "measured"}}, {}, scenario(), 0.005)
+    assert set(m) == {"rmse", "iae", "peak", "rmse_steady", "diverged", "divergence_time",
+                      "horizon_s", "steps"}
+    for key in ("rmse", "iae", "peak", "rmse_steady"):
+        assert set(m[key]) == {"x", "y", "psi"}
+        assert all(math.isnan(v) for v in m[key].values())
+    assert m["diverged"] is False and m["divergence_time"] is None
+    assert m["horizon_s"] == 0.0 and m["steps"] == 0
+
+
+# -- scenario helpers the session and the sweeps use ----------------------------------------
+
+
+def test_with_mismatch_sets_the_plant_delay_and_keeps_the_controllers():
+    base = load_scenario("paper-experiment")
+    base = apply_overrides(base, tau=0.2)
+    s = with_mismatch(base, 0.5)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": pytest.approx(0.3)}
+    assert s["controller"] == base["controller"]
+    assert "delay" not in base.get("plant", {}) or base["plant"]["delay"] != s["plant"]["delay"]
+    jitter = {"kind": "jitter", "nominal": 0.2, "spread": 0.01, "seed": 3}
+    base["plant"] = {**base.get("plant", {}), "delay": jitter}
+    s = with_mismatch(base, -0.25)
+    assert s["plant"]["delay"] == {**jitter, "nominal": pytest.approx(0.15)}
+    assert base["plant"]["delay"] == jitter  # the input is not changed
+    for bad in (-1.0, -2, "0.1", None):
+        with pytest.raises(ValueError, match="mismatch must be a number > -1"):
+            with_mismatch(base, bad)
+
+
+def test_predictor_and_start_overrides_land_in_their_tables():
+    base = load_scenario("paper-experiment")
+    s = apply_overrides(base, predictor="taylor")
+    assert s["predictor"]["mode"] == "taylor"
+    s = apply_overrides(base, predictor_terms=2, predictor_filter=30.0,
+                        predictor_outer_filter=8.0)
+    assert s["predictor"]["mode"] == "fixed"
+    assert (s["predictor"]["terms"], s["predictor"]["filter"],
+            s["predictor"]["outer_filter"]) == (2, 30.0, 8.0)
+    s = apply_overrides(base, start="blend")
+    assert s["start"]["reference"] == "blend"
+    assert "predictor" not in apply_overrides(base, start="curve") or \
+        apply_overrides(base, start="curve").get("predictor") == base.get("predictor")
