@@ -290,3 +290,26 @@ def test_predictor_and_start_overrides_land_in_their_tables():
     assert s["start"]["reference"] == "blend"
     assert "predictor" not in apply_overrides(base, start="curve") or \
         apply_overrides(base, start="curve").get("predictor") == base.get("predictor")
+
+
+def test_a_blackout_on_the_in_process_board_zeroes_at_48_and_disarms_at_148_ms(keyed_board):
+    """The board's safety reports, on the host's clock carried by time-only frames: the same
+    exact figures as on the emulated chip, and the board itself ends disarmed by its rule."""
+    url, key, board = keyed_board
+    sc = scenario(duration=2.0)
+    link = SerialLink(url, key=key).open()
+    session = Session(link, SimSource(sc), sc, StreamOptions(status=False),
+                      parse_faults("blackout=0.4@1"), None)
+    try:
+        result = session.run()
+    finally:
+        link.close()
+    (blackout,) = result.safety["blackouts"]
+    assert blackout["armed_at_start"] and blackout["measured_by"] == "safety_report"
+    assert blackout["zero_command_ms"] == 48.0 and blackout["disarm_ms"] == 148.0
+    assert blackout["stayed_disarmed"]
+    assert result.safety["board_disarmed_at_s"] is not None
+    reports = session.safety_reports
+    assert [bool(r["state_flags"] & FLAGS["armed"]) for r in reports] == [True, False]
+    assert all(r["applied"] == [0.0, 0.0, 0.0] for r in reports)
+    assert not board.armed and not board.motors_enabled
