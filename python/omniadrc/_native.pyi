@@ -724,6 +724,35 @@ class FrameDecoder:
     def reset_counters(self) -> None: ...
     def reset_replay(self) -> None: ...
 
+class HostBoard:
+    """The board's supervisor (the firmware's decision logic, from the core) on the host,
+    behind a byte stream: ``hostboard://NAME`` (:mod:`omniadrc.link.protocol_hostboard`).
+    Time is the caller's (``now_us``, µs, never decreasing; ``ValueError`` otherwise).
+    ``key``: the 32 bytes of its key sector (``None``: no key, arming refused)."""
+
+    def __init__(self, boot_nonce: int, key: bytes | None = None) -> None: ...
+    def receive(self, data: bytes, now_us: int) -> None:
+        """Received bytes, with one main-loop pass after each frame delimiter and at the end."""
+    def update(self, now_us: int) -> None:
+        """One main-loop pass without input (the board's timer rules)."""
+    def take_output(self) -> bytes:
+        """What the board sent since the last call (COBS frames, 0x00-delimited)."""
+    @property
+    def pending(self) -> int: ...
+    @property
+    def motors_enabled(self) -> bool: ...
+    @property
+    def motor_duties(self) -> list[float]:
+        """The three duties, each in [-1, 1]; zero while disabled."""
+    @property
+    def armed(self) -> bool: ...
+    @property
+    def running(self) -> bool: ...
+    @property
+    def steps(self) -> int: ...
+    @property
+    def now_us(self) -> int: ...
+
 class PoseGate:
     """The board's pose acceptance rule (increasing seq, non-decreasing time, finite, in range)."""
 
