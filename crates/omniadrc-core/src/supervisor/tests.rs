@@ -1273,3 +1273,119 @@ fn status_counts_the_steps_of_a_run() {
     }
     assert_eq!(rig.sup.status().steps, steps + 5);
 }
+
+/// A pose stamped `host_us` arriving at board time `board_us`.
+fn pose_at<const H: bool>(rig: &mut Rig<H>, host_us: u64, board_us: u64) -> Vec<BoardMessage> {
+    rig.host_us = host_us;
+    rig.board.now_us = board_us;
+    rig.seq += 1;
+    rig.send(&HostMessage::Pose(PoseSample {
+        seq: rig.seq,
+        host_time_us: host_us,
+        x: 0.5,
+        y: 0.0,
+        psi: 0.0,
+        valid: true,
+    }))
+}
+
+/// Whether the board answered pose `seq` (a telemetry that is not a safety report).
+fn answered(out: &[BoardMessage], seq: u32) -> bool {
+    telemetry(out)
+        .iter()
+        .any(|t| t.pose_seq == seq && t.state_flags & state_flags::SAFETY_REPORT == 0)
+}
+
+/// A board on the emulator's clock rule in a real-time session (a live host).
+fn real_time_host_clock_rig() -> Rig<true> {
+    let mut rig = Rig::<true>::new();
+    rig.sup.session = None;
+    let out = rig.send(&HostMessage::Hello {
+        host_nonce: 0xBEEF,
+        virtual_time: false,
+    });
+    assert!(matches!(
+        out.as_slice(),
+        [BoardMessage::SessionReply { accepted: true, .. }]
+    ));
+    rig
+}
+
+#[test]
+fn rule_latency_bound_is_exactly_50ms_over_the_best_latency_plus_200ppm() {
+    // Best latency at the last pose; the next arrives 100 ms of board time later, so the
+    // allowed growth is 50 ms + 100 ms · 200 ppm = 50.020 ms: at the bound it is used, one
+    // microsecond past it it is late (stale, unanswered). The same on the emulator's clock
+    // rule in a real-time session.
+    for growth_past_bound in [0u64, 1] {
+        let mut timer = Rig::<false>::new();
+        timer.arm_and_run();
+        let mut emulated = real_time_host_clock_rig();
+        emulated.arm_and_run();
+        for (out, stale_before, stale_after, seq) in [
+            {
+                let (h, b) = (timer.host_us, timer.board.now_us);
+                let before = timer.status_report().counters.stale_poses;
+                let out = pose_at(
+                    &mut timer,
+                    h + 100_000 - 50_020 - growth_past_bound,
+                    b + 100_000,
+                );
+                let seq = timer.seq;
+                (out, before, timer.status_report().counters.stale_poses, seq)
+            },
+            {
+                let (h, b) = (emulated.host_us, emulated.board.now_us);
+                let before = emulated.status_report().counters.stale_poses;
+                let out = pose_at(
+                    &mut emulated,
+                    h + 100_000 - 50_020 - growth_past_bound,
+                    b + 100_000,
+                );
+                let seq = emulated.seq;
+                (
+                    out,
+                    before,
+                    emulated.status_report().counters.stale_poses,
+                    seq,
+                )
+            },
+        ] {
+            let late = growth_past_bound > 0;
+            assert_eq!(
+                answered(&out, seq),
+                !late,
+                "growth past the bound {growth_past_bound}"
+            );
+            assert_eq!(stale_after - stale_before, u32::from(late));
+        }
+    }
+}
+
+#[test]
+fn rule_latency_bound_follows_an_improved_latency() {
+    // The latency drops by 30 ms (a queue drained): the bound is 50 ms over the new, lower
+    // latency, so a growth of 40 ms over the old one (70 ms over the new) is late.
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let (h, b) = (rig.host_us, rig.board.now_us);
+    let out = pose_at(&mut rig, h + 30_000 + 5_000, b + 5_000);
+    assert!(answered(&out, rig.seq), "a lower latency is used");
+    let (h, b) = (rig.host_us, rig.board.now_us);
+    let out = pose_at(&mut rig, h + 5_000 - 70_000 + 60_000, b + 5_000 + 60_000);
+    assert!(
+        !answered(&out, rig.seq),
+        "70 ms over the best latency is late"
+    );
+}
+
+#[test]
+fn rule_in_a_virtual_time_session_the_emulator_never_calls_a_pose_late() {
+    // Virtual time: the host's stamps are the clock; the board timer's view of latency means
+    // nothing (the host may have stalled for seconds).
+    let mut rig = Rig::<true>::new();
+    rig.arm_and_run();
+    let (h, b) = (rig.host_us, rig.board.now_us);
+    let out = pose_at(&mut rig, h + TS_US, b + 3_000_000);
+    assert!(answered(&out, rig.seq));
+}
