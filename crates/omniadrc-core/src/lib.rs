@@ -17,6 +17,7 @@
 
 pub mod angle;
 pub mod controller;
+pub mod delay_estimator;
 pub mod delay_line;
 pub mod fastmath;
 pub mod kinematics;

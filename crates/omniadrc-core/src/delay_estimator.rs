@@ -1,0 +1,575 @@
+//! Online estimation of the input delay τ (`docs/delay-estimation.md`).
+//!
+//! The plant is `ξ̇(t) = R(ψ) U(t − τ) + F(t)`. Over one sample the measured increment,
+//! turned into the body frame at the mid-sample heading, is
+//!
+//! ```text
+//! v_k = R(ψ̄_k)ᵀ (y_k − y_(k−1)) / T_s  ≈  U_(k−1−d) + R(ψ̄_k)ᵀ F  + noise,   d = τ / T_s
+//! ```
+//!
+//! so the command that explains `v_k` best tells the delay. [`DelayEstimator`] keeps a bank of
+//! `C` candidate delays `d_i = d_min + i s` on the sample grid (stride `s ≥ 1` so that the bank
+//! spans `[min, max]`) and, for each, the residual `r_i = v_k − U_(k−1−d_i)`:
+//!
+//! 1. **Band-pass.** `r_i` is first low-passed (time constant [`RESIDUAL_LOW_PASS_S`]: the
+//!    per-sample increment is dominated by the measurement noise, `√2 σ / T_s`) and then the
+//!    slow part is removed by subtracting a second, slower low-pass (time constant
+//!    [`RESIDUAL_HIGH_PASS_S`]). The disturbance `F` (drift, slow sinusoid, random walk) and the
+//!    slow part of a delay mismatch look alike, but `F` is slow: without this high-pass the
+//!    constant drift alone would make every candidate's residual biased by the same large
+//!    amount and the contrast between them vanish.
+//! 2. **Score.** `S_i` is the exponentially weighted mean (time constant
+//!    [`DelayEstimationSettings::window`]) of the squared band-passed residual (x and y, m²/s²;
+//!    the heading, noisier and in other units, is left out).
+//! 3. **Estimate.** The best candidate `i* = argmin S_i` is refined below one stride by the
+//!    parabola through `S_(i*−1), S_i*, S_(i*+1)`; the confidence is the contrast
+//!    `c = 1 − S_min / mean(S)` (0: every candidate explains the motion equally well, 1: one
+//!    explains it perfectly). The estimate moves toward the refined argmin only when
+//!    `c ≥ min_confidence`, by a first-order step of gain `c T_s / TRACKING_TIME_S`, rate-limited
+//!    to `max_rate` (s/s) and clamped to `[min, max]`. With too little excitation (standing
+//!    still, or a loop that already tracks well: the commands are smooth and every candidate
+//!    looks alike) the contrast falls and the estimate is **held**.
+//!
+//! A lost (or non-finite) measurement drops the two increments that need it; nothing else
+//! changes. Cost per step: one sine/cosine pair and about 20 flops per candidate; state:
+//! `7 C` floats. Everything is f32 and fixed-size (no heap).
+
+use crate::angle::{wrap_angle, BodyVelocity, Pose};
+use crate::delay_line::DelayLine;
+use crate::fastmath::sin_cos;
+use core::fmt;
+
+/// Candidates of the controllers' estimator bank ([`DelayEstimator`] with `C = 48`).
+pub const DELAY_CANDIDATES: usize = 48;
+
+/// Time constant of the residuals' low-pass, s (the noise filter of step 1).
+pub const RESIDUAL_LOW_PASS_S: f32 = 0.2;
+
+/// Time constant of the slow low-pass subtracted from the residuals, s (the high-pass of
+/// step 1, against the disturbance).
+pub const RESIDUAL_HIGH_PASS_S: f32 = 0.5;
+
+/// Time constant with which the estimate follows the refined argmin at full confidence, s.
+pub const TRACKING_TIME_S: f32 = 0.5;
+
+/// Settings of the delay estimator (`[controller.delay_estimation]` in scenario files).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DelayEstimationSettings {
+    /// The initial guess of τ, s, in `[min, max]`.
+    pub initial: f32,
+    /// Smallest delay the estimate can take, s, ≥ 0.
+    pub min: f32,
+    /// Largest delay the estimate can take, s, > `min`; at most `capacity − 1` samples of the
+    /// delay line.
+    pub max: f32,
+    /// Averaging time constant of the scores, s, > 0 (default 1.5 s).
+    pub window: f32,
+    /// Largest rate of change of the estimate (and so of the prediction horizon), s/s, > 0
+    /// (default 0.25).
+    pub max_rate: f32,
+    /// Contrast below which the estimate is held, in `[0, 1)` (default 0.5).
+    pub min_confidence: f32,
+}
+
+impl DelayEstimationSettings {
+    /// Settings with the given guess and bounds and the default window, rate and threshold.
+    pub fn new(initial: f32, min: f32, max: f32) -> Self {
+        Self {
+            initial,
+            min,
+            max,
+            window: 1.5,
+            max_rate: 0.25,
+            min_confidence: 0.5,
+        }
+    }
+
+    /// Checks the settings for a sample time `T_s` (s) and a delay line of `capacity` samples.
+    pub fn validate(&self, sample_time: f32, capacity: usize) -> Result<(), EstimationError> {
+        if !(self.min.is_finite() && self.min >= 0.0) {
+            return Err(EstimationError::InvalidMin(self.min));
+        }
+        if !(self.max.is_finite() && self.max > self.min) {
+            return Err(EstimationError::InvalidMax {
+                min: self.min,
+                max: self.max,
+            });
+        }
+        let longest = (capacity.saturating_sub(1)) as f32 * sample_time;
+        if self.max > longest * (1.0 + 1e-6) {
+            return Err(EstimationError::MaxBeyondCapacity {
+                max: self.max,
+                longest,
+            });
+        }
+        if !(self.initial.is_finite() && self.initial >= self.min && self.initial <= self.max) {
+            return Err(EstimationError::InitialOutOfRange {
+                initial: self.initial,
+                min: self.min,
+                max: self.max,
+            });
+        }
+        if !(self.window.is_finite() && self.window > 0.0) {
+            return Err(EstimationError::InvalidWindow(self.window));
+        }
+        if !(self.max_rate.is_finite() && self.max_rate > 0.0) {
+            return Err(EstimationError::InvalidMaxRate(self.max_rate));
+        }
+        if !(self.min_confidence >= 0.0 && self.min_confidence < 1.0) {
+            return Err(EstimationError::InvalidMinConfidence(self.min_confidence));
+        }
+        Ok(())
+    }
+}
+
+/// Delay-estimation settings that cannot run; each variant names the field.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum EstimationError {
+    /// `min` (s) is not finite and ≥ 0.
+    InvalidMin(f32),
+    /// `max` (s) is not finite and > `min`.
+    InvalidMax {
+        /// The lower bound, s.
+        min: f32,
+        /// The rejected upper bound, s.
+        max: f32,
+    },
+    /// `max` (s) is longer than the delay line can hold.
+    MaxBeyondCapacity {
+        /// The rejected upper bound, s.
+        max: f32,
+        /// The longest delay the line holds, s.
+        longest: f32,
+    },
+    /// `initial` (s) is outside `[min, max]`.
+    InitialOutOfRange {
+        /// The rejected guess, s.
+        initial: f32,
+        /// The lower bound, s.
+        min: f32,
+        /// The upper bound, s.
+        max: f32,
+    },
+    /// `window` (s) is not finite and > 0.
+    InvalidWindow(f32),
+    /// `max_rate` (s/s) is not finite and > 0.
+    InvalidMaxRate(f32),
+    /// `min_confidence` is not in `[0, 1)`.
+    InvalidMinConfidence(f32),
+}
+
+impl fmt::Display for EstimationError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::InvalidMin(v) => write!(f, "min must be finite and >= 0 s, got {v}"),
+            Self::InvalidMax { min, max } => {
+                write!(f, "max must be finite and > min ({min} s), got {max}")
+            }
+            Self::MaxBeyondCapacity { max, longest } => write!(
+                f,
+                "max of {max} s is longer than the delay line holds ({longest} s)"
+            ),
+            Self::InitialOutOfRange { initial, min, max } => {
+                write!(f, "initial must be in [{min}, {max}] s, got {initial}")
+            }
+            Self::InvalidWindow(v) => write!(f, "window must be finite and > 0 s, got {v}"),
+            Self::InvalidMaxRate(v) => write!(f, "max_rate must be finite and > 0 s/s, got {v}"),
+            Self::InvalidMinConfidence(v) => {
+                write!(f, "min_confidence must be in [0, 1), got {v}")
+            }
+        }
+    }
+}
+
+#[cfg(feature = "std")]
+impl std::error::Error for EstimationError {}
+
+/// The online delay estimator (see the module documentation). `C ≥ 3` candidates.
+#[derive(Debug, Clone)]
+pub struct DelayEstimator<const C: usize> {
+    sample_time: f32,
+    min: f32,
+    max: f32,
+    initial: f32,
+    /// First candidate, samples.
+    first: usize,
+    /// Spacing of the candidates, samples.
+    stride: usize,
+    /// Candidates in use (≤ C).
+    count: usize,
+    a_low: f32,
+    a_high: f32,
+    a_score: f32,
+    max_step: f32,
+    min_confidence: f32,
+    /// Increments needed before the scores are trusted.
+    warm_up: u32,
+    low: [[f32; 2]; C],
+    high: [[f32; 2]; C],
+    score: [f32; C],
+    previous: Option<Pose>,
+    updates: u32,
+    estimate: f32,
+    confidence: f32,
+}
+
+impl<const C: usize> DelayEstimator<C> {
+    const AT_LEAST_THREE: () = assert!(C >= 3, "a DelayEstimator needs C >= 3 candidates");
+
+    /// An estimator for sample time `T_s` (s) reading a delay line of `capacity` samples.
+    pub fn new(
+        settings: &DelayEstimationSettings,
+        sample_time: f32,
+        capacity: usize,
+    ) -> Result<Self, EstimationError> {
+        #[allow(clippy::let_unit_value)]
+        let () = Self::AT_LEAST_THREE;
+        settings.validate(sample_time, capacity)?;
+        let ts = f64::from(sample_time);
+        let first = libm::floor(f64::from(settings.min) / ts + 1e-6) as usize;
+        let last = (libm::ceil(f64::from(settings.max) / ts - 1e-6) as usize).min(capacity - 1);
+        let span = last.saturating_sub(first);
+        let stride = span.div_ceil(C - 1).max(1);
+        let count = (span.div_ceil(stride) + 1).clamp(3, C);
+        let a = |tc: f32| (sample_time / tc).min(1.0);
+        Ok(Self {
+            sample_time,
+            min: settings.min,
+            max: settings.max,
+            initial: settings.initial,
+            first,
+            stride,
+            count,
+            a_low: a(RESIDUAL_LOW_PASS_S),
+            a_high: a(RESIDUAL_HIGH_PASS_S),
+            a_score: a(settings.window),
+            max_step: settings.max_rate * sample_time,
+            min_confidence: settings.min_confidence,
+            warm_up: libm::ceilf(settings.window / sample_time) as u32,
+            low: [[0.0; 2]; C],
+            high: [[0.0; 2]; C],
+            score: [0.0; C],
+            previous: None,
+            updates: 0,
+            estimate: settings.initial,
+            confidence: 0.0,
+        })
+    }
+
+    /// The candidate delays `d_i` (samples): `first + i · stride` for `i < count`.
+    pub fn candidates(&self) -> (usize, usize, usize) {
+        (self.first, self.stride, self.count)
+    }
+
+    /// The current estimate τ̂, s, in `[min, max]`.
+    pub fn estimate(&self) -> f32 {
+        self.estimate
+    }
+
+    /// The contrast of the last scores, in `[0, 1]` (0 before the scores have settled).
+    pub fn confidence(&self) -> f32 {
+        self.confidence
+    }
+
+    /// The scores `S_i` (m²/s²) of the candidates in use.
+    pub fn scores(&self) -> &[f32] {
+        &self.score[..self.count]
+    }
+
+    /// Back to the initial guess, scores and filters cleared.
+    pub fn reset(&mut self) {
+        self.low = [[0.0; 2]; C];
+        self.high = [[0.0; 2]; C];
+        self.score = [0.0; C];
+        self.previous = None;
+        self.updates = 0;
+        self.estimate = self.initial;
+        self.confidence = 0.0;
+    }
+
+    /// One sample: `measured = y_k` (or `None`), `commands.get(j) = U_(k−1−j)` (the newest
+    /// entry is the command computed at the previous step). Returns the estimate τ̂ (s).
+    pub fn update<const N: usize>(
+        &mut self,
+        measured: Option<&Pose>,
+        commands: &DelayLine<BodyVelocity, N>,
+    ) -> f32 {
+        let y = measured
+            .filter(|y| y.iter().all(|v| v.is_finite()))
+            .copied();
+        let (Some(y), Some(prev)) = (y, self.previous) else {
+            self.previous = y;
+            return self.estimate;
+        };
+        self.previous = Some(y);
+        let dx = y.x - prev.x;
+        let dy = y.y - prev.y;
+        let (s, c) = sin_cos(prev.z + 0.5 * wrap_angle(y.z - prev.z));
+        let inv = 1.0 / self.sample_time;
+        let vx = (c * dx + s * dy) * inv;
+        let vy = (c * dy - s * dx) * inv;
+        let mut sum = 0.0f32;
+        let mut best = 0usize;
+        for i in 0..self.count {
+            let u = match commands.get(self.first + i * self.stride) {
+                Ok(u) => u,
+                Err(_) => BodyVelocity::zeros(),
+            };
+            let r = [vx - u.x, vy - u.y];
+            let mut e2 = 0.0f32;
+            for j in 0..2 {
+                self.low[i][j] += self.a_low * (r[j] - self.low[i][j]);
+                self.high[i][j] += self.a_high * (self.low[i][j] - self.high[i][j]);
+                let e = self.low[i][j] - self.high[i][j];
+                e2 += e * e;
+            }
+            self.score[i] += self.a_score * (e2 - self.score[i]);
+            sum += self.score[i];
+            if self.score[i] < self.score[best] {
+                best = i;
+            }
+        }
+        self.updates = self.updates.saturating_add(1);
+        if self.updates < self.warm_up {
+            return self.estimate;
+        }
+        let mean = sum / self.count as f32;
+        let smin = self.score[best];
+        self.confidence = if mean > 0.0 {
+            (1.0 - smin / mean).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        if self.confidence < self.min_confidence {
+            return self.estimate;
+        }
+        // Parabolic refinement through the neighbours (an end of the bank stays at the end).
+        let mut offset = 0.0f32;
+        if best > 0 && best + 1 < self.count {
+            let (l, m, r) = (self.score[best - 1], smin, self.score[best + 1]);
+            let curvature = l - 2.0 * m + r;
+            if curvature > 0.0 {
+                offset = (0.5 * (l - r) / curvature).clamp(-0.5, 0.5);
+            }
+        }
+        let target = ((self.first + best * self.stride) as f32 + offset * self.stride as f32)
+            * self.sample_time;
+        let gain = self.confidence * self.sample_time / TRACKING_TIME_S;
+        let step = (gain * (target - self.estimate)).clamp(-self.max_step, self.max_step);
+        self.estimate = (self.estimate + step).clamp(self.min, self.max);
+        self.estimate
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::angle::integrate_body_velocity;
+    use crate::fastmath;
+    use nalgebra::Vector3;
+    use proptest::prelude::*;
+
+    const TS: f32 = 0.005;
+
+    /// Open-loop plant: commands `u(t)`, delay `d` samples, disturbance, noise and dropouts
+    /// from a small LCG. Returns the estimator after `seconds`.
+    #[allow(clippy::too_many_arguments)]
+    fn drive(
+        settings: &DelayEstimationSettings,
+        d: impl Fn(f32) -> usize,
+        command: impl Fn(f32, u32) -> BodyVelocity,
+        disturbance: Vector3<f32>,
+        noise: f32,
+        dropout: f32,
+        seconds: f32,
+        mut probe: impl FnMut(f32, &DelayEstimator<DELAY_CANDIDATES>),
+    ) -> DelayEstimator<DELAY_CANDIDATES> {
+        let mut est = DelayEstimator::<DELAY_CANDIDATES>::new(settings, TS, 512).unwrap();
+        let mut line: DelayLine<BodyVelocity, 512> = DelayLine::new(BodyVelocity::zeros());
+        let mut x = Vector3::new(0.5f32, 0.0, 0.3);
+        let mut seed = 12345u32;
+        let mut rnd = move || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1u32 << 24) as f32
+        };
+        for k in 0..(seconds / TS) as usize {
+            let t = k as f32 * TS;
+            let n = Vector3::new(rnd() - 0.5, rnd() - 0.5, rnd() - 0.5) * (noise * 3.46);
+            let y = if rnd() < dropout { None } else { Some(x + n) };
+            est.update(y.as_ref(), &line);
+            probe(t, &est);
+            let u = command(t, (rnd() * 1000.0) as u32);
+            line.push(u);
+            let applied = line.get(d(t)).unwrap();
+            let (s, c) = fastmath::sin_cos(x.z);
+            let world = Vector3::new(
+                c * applied.x - s * applied.y,
+                s * applied.x + c * applied.y,
+                applied.z,
+            );
+            let _ = integrate_body_velocity; // the plant below is the exact one-sample Euler step
+            x += (world + disturbance) * TS;
+        }
+        est
+    }
+
+    /// A command with content well above the disturbance's band: a slow curve plus a small
+    /// telegraph signal that switches every 0.3 s on average.
+    fn excited(amplitude: f32) -> impl Fn(f32, u32) -> BodyVelocity {
+        move |t, _| {
+            let sq = if fastmath::sin(7.3 * t) + fastmath::sin(3.1 * t + 1.0) > 0.0 {
+                amplitude
+            } else {
+                -amplitude
+            };
+            Vector3::new(
+                0.1 * fastmath::sin(0.3 * t) + sq,
+                0.1 * fastmath::cos(0.3 * t) - sq,
+                0.2,
+            )
+        }
+    }
+
+    #[test]
+    fn finds_a_constant_delay_under_drift_noise_and_dropouts() {
+        for (truth, guess) in [(100usize, 0.25f32), (100, 1.0), (40, 0.6)] {
+            let s = DelayEstimationSettings::new(guess, 0.05, 1.2);
+            let est = drive(
+                &s,
+                |_| truth,
+                excited(0.03),
+                Vector3::new(0.02, -0.015, 0.02),
+                0.0002,
+                0.01,
+                20.0,
+                |_, _| {},
+            );
+            let err = (est.estimate() - truth as f32 * TS).abs();
+            std::println!(
+                "truth {truth} guess {guess}: {} conf {}",
+                est.estimate(),
+                est.confidence()
+            );
+            assert!(
+                err <= 2.0 * TS,
+                "truth {truth}: estimate {}",
+                est.estimate()
+            );
+            assert!(est.confidence() > 0.5);
+        }
+    }
+
+    #[test]
+    fn holds_while_standing_still() {
+        // Zero command: nothing to learn from; the estimate stays at the guess.
+        let s = DelayEstimationSettings::new(0.3, 0.05, 1.2);
+        let est = drive(
+            &s,
+            |_| 100,
+            |_, _| BodyVelocity::zeros(),
+            Vector3::new(0.02, -0.01, 0.0),
+            0.0002,
+            0.01,
+            20.0,
+            |_, e| assert_eq!(e.estimate(), 0.3),
+        );
+        assert!(est.confidence() < 0.5, "{}", est.confidence());
+    }
+
+    #[test]
+    fn follows_a_delay_step_at_the_rate_limit() {
+        let s = DelayEstimationSettings::new(0.2, 0.05, 1.2);
+        let mut last = 0.2f32;
+        let mut converged_after_step = None;
+        let est = drive(
+            &s,
+            |t| if t < 20.0 { 40 } else { 100 },
+            excited(0.03),
+            Vector3::new(0.02, -0.015, 0.02),
+            0.0002,
+            0.01,
+            40.0,
+            |t, e| {
+                assert!((e.estimate() - last).abs() <= 0.25 * TS * 1.0001 + 1e-7);
+                last = e.estimate();
+                if t > 20.0
+                    && converged_after_step.is_none()
+                    && (e.estimate() - 0.5).abs() < 2.0 * TS
+                {
+                    converged_after_step = Some(t - 20.0);
+                }
+            },
+        );
+        std::println!("step: re-converged after {converged_after_step:?} s");
+        assert!(
+            (est.estimate() - 0.5).abs() <= 2.0 * TS,
+            "{}",
+            est.estimate()
+        );
+        assert!(converged_after_step.unwrap() < 5.0);
+    }
+
+    #[test]
+    fn settings_errors_name_the_field() {
+        let ok = DelayEstimationSettings::new(0.3, 0.1, 1.0);
+        assert!(ok.validate(TS, 256).is_ok());
+        let cases: [(DelayEstimationSettings, &str); 7] = [
+            (DelayEstimationSettings { min: -0.1, ..ok }, "min"),
+            (DelayEstimationSettings { max: 0.1, ..ok }, "max"),
+            (DelayEstimationSettings { max: 2.0, ..ok }, "delay line"),
+            (DelayEstimationSettings { initial: 1.1, ..ok }, "initial"),
+            (DelayEstimationSettings { window: 0.0, ..ok }, "window"),
+            (
+                DelayEstimationSettings {
+                    max_rate: f32::NAN,
+                    ..ok
+                },
+                "max_rate",
+            ),
+            (
+                DelayEstimationSettings {
+                    min_confidence: 1.0,
+                    ..ok
+                },
+                "min_confidence",
+            ),
+        ];
+        for (s, word) in cases {
+            let e = s.validate(TS, 256).unwrap_err().to_string();
+            assert!(e.contains(word), "{e}");
+        }
+        let est = DelayEstimator::<16>::new(&ok, TS, 256).unwrap();
+        let (first, stride, count) = est.candidates();
+        assert_eq!(first, 20);
+        assert!(
+            first + (count - 1) * stride >= 200 && count <= 16,
+            "{first} {stride} {count}"
+        );
+    }
+
+    proptest! {
+        #[test]
+        fn estimate_stays_in_bounds_and_rate_limited(
+            min in 0.0f32..0.5, span in 0.05f32..0.7, frac in 0.0f32..1.0,
+            truth in 0usize..255, amp in 0.0f32..0.2, seed in 0u32..1000,
+        ) {
+            let max = min + span;
+            let s = DelayEstimationSettings::new(min + frac * span, min, max);
+            let mut est = DelayEstimator::<8>::new(&s, TS, 256).unwrap();
+            let mut line: DelayLine<BodyVelocity, 256> = DelayLine::new(BodyVelocity::zeros());
+            let mut x = Vector3::zeros();
+            let mut last = est.estimate();
+            for k in 0..1500u32 {
+                let y = if (k + seed) % 37 == 0 { None } else { Some(x) };
+                let tau = est.update(y.as_ref(), &line);
+                prop_assert!(tau >= min && tau <= max);
+                prop_assert!((tau - last).abs() <= s.max_rate * TS * 1.0001 + 1e-7);
+                prop_assert!((0.0..=1.0).contains(&est.confidence()));
+                last = tau;
+                let u = Vector3::new(amp * fastmath::sin((k * (seed + 1)) as f32 * 0.01), 0.0, 0.1);
+                line.push(u);
+                x += line.get(truth).unwrap() * TS;
+            }
+        }
+    }
+}
