@@ -49,6 +49,20 @@ pub const RESIDUAL_LOW_PASS_S: f32 = 0.2;
 /// step 1, against the disturbance).
 pub const RESIDUAL_HIGH_PASS_S: f32 = 0.5;
 
+/// The slow score bank averages over this many times [`DelayEstimationSettings::window`]
+/// (and the estimate follows its argmin with a time constant of `4 TRACKING_TIME_S`).
+pub const SLOW_WINDOW_FACTOR: u32 = 8;
+
+/// Contrast of the fast bank above which a far-away argmin is acquired directly.
+pub const ACQUISITION_CONFIDENCE: f32 = 0.95;
+
+/// How long (s) the fast bank must keep pointing at a far target before it is acquired.
+pub const ACQUISITION_PERSIST_S: f32 = 0.75;
+
+/// How far (s) the fast bank's argmin must be from the estimate to be acquired directly;
+/// closer, the slow bank refines.
+pub const ACQUISITION_DISTANCE_S: f32 = 0.02;
+
 /// Time constant with which the estimate follows the refined argmin at full confidence, s.
 pub const TRACKING_TIME_S: f32 = 0.5;
 
@@ -64,10 +78,10 @@ pub struct DelayEstimationSettings {
     pub max: f32,
     /// Averaging time constant of the scores, s, > 0 (default 1.5 s).
     pub window: f32,
-    /// Largest rate of change of the estimate (and so of the prediction horizon), s/s, > 0
-    /// (default 0.25).
+    /// Largest rate of change of the estimate (and so of the prediction horizon), s/s, in
+    /// `(0, 1]` (default 0.25): the delay in samples then moves by at most one per step.
     pub max_rate: f32,
-    /// Contrast below which the estimate is held, in `[0, 1)` (default 0.5).
+    /// Contrast below which the estimate is held, in `[0, 1)` (default 0.9).
     pub min_confidence: f32,
 }
 
@@ -80,7 +94,7 @@ impl DelayEstimationSettings {
             max,
             window: 1.5,
             max_rate: 0.25,
-            min_confidence: 0.5,
+            min_confidence: 0.9,
         }
     }
 
@@ -112,7 +126,7 @@ impl DelayEstimationSettings {
         if !(self.window.is_finite() && self.window > 0.0) {
             return Err(EstimationError::InvalidWindow(self.window));
         }
-        if !(self.max_rate.is_finite() && self.max_rate > 0.0) {
+        if !(self.max_rate.is_finite() && self.max_rate > 0.0 && self.max_rate <= 1.0) {
             return Err(EstimationError::InvalidMaxRate(self.max_rate));
         }
         if !(self.min_confidence >= 0.0 && self.min_confidence < 1.0) {
@@ -173,7 +187,7 @@ impl fmt::Display for EstimationError {
                 write!(f, "initial must be in [{min}, {max}] s, got {initial}")
             }
             Self::InvalidWindow(v) => write!(f, "window must be finite and > 0 s, got {v}"),
-            Self::InvalidMaxRate(v) => write!(f, "max_rate must be finite and > 0 s/s, got {v}"),
+            Self::InvalidMaxRate(v) => write!(f, "max_rate must be in (0, 1] s/s, got {v}"),
             Self::InvalidMinConfidence(v) => {
                 write!(f, "min_confidence must be in [0, 1), got {v}")
             }
@@ -200,6 +214,7 @@ pub struct DelayEstimator<const C: usize> {
     a_low: f32,
     a_high: f32,
     a_score: f32,
+    a_slow: f32,
     max_step: f32,
     min_confidence: f32,
     /// Increments needed before the scores are trusted.
@@ -207,8 +222,13 @@ pub struct DelayEstimator<const C: usize> {
     low: [[f32; 2]; C],
     high: [[f32; 2]; C],
     score: [f32; C],
+    slow: [f32; C],
     previous: Option<Pose>,
     updates: u32,
+    /// The far target being confirmed, s, and for how many steps it has held.
+    acquiring: f32,
+    persist: u32,
+    persist_needed: u32,
     estimate: f32,
     confidence: f32,
 }
@@ -243,14 +263,19 @@ impl<const C: usize> DelayEstimator<C> {
             a_low: a(RESIDUAL_LOW_PASS_S),
             a_high: a(RESIDUAL_HIGH_PASS_S),
             a_score: a(settings.window),
+            a_slow: a(settings.window * SLOW_WINDOW_FACTOR as f32),
             max_step: settings.max_rate * sample_time,
             min_confidence: settings.min_confidence,
             warm_up: libm::ceilf(settings.window / sample_time) as u32,
             low: [[0.0; 2]; C],
             high: [[0.0; 2]; C],
             score: [0.0; C],
+            slow: [0.0; C],
             previous: None,
             updates: 0,
+            acquiring: f32::NAN,
+            persist: 0,
+            persist_needed: libm::ceilf(ACQUISITION_PERSIST_S / sample_time) as u32,
             estimate: settings.initial,
             confidence: 0.0,
         })
@@ -264,6 +289,11 @@ impl<const C: usize> DelayEstimator<C> {
     /// The current estimate τ̂, s, in `[min, max]`.
     pub fn estimate(&self) -> f32 {
         self.estimate
+    }
+
+    /// `[min, max]`, s.
+    pub fn bounds(&self) -> (f32, f32) {
+        (self.min, self.max)
     }
 
     /// The contrast of the last scores, in `[0, 1]` (0 before the scores have settled).
@@ -281,8 +311,11 @@ impl<const C: usize> DelayEstimator<C> {
         self.low = [[0.0; 2]; C];
         self.high = [[0.0; 2]; C];
         self.score = [0.0; C];
+        self.slow = [0.0; C];
         self.previous = None;
         self.updates = 0;
+        self.acquiring = f32::NAN;
+        self.persist = 0;
         self.estimate = self.initial;
         self.confidence = 0.0;
     }
@@ -309,7 +342,9 @@ impl<const C: usize> DelayEstimator<C> {
         let vx = (c * dx + s * dy) * inv;
         let vy = (c * dy - s * dx) * inv;
         let mut sum = 0.0f32;
+        let mut sum_slow = 0.0f32;
         let mut best = 0usize;
+        let mut best_slow = 0usize;
         for i in 0..self.count {
             let u = match commands.get(self.first + i * self.stride) {
                 Ok(u) => u,
@@ -324,37 +359,85 @@ impl<const C: usize> DelayEstimator<C> {
                 e2 += e * e;
             }
             self.score[i] += self.a_score * (e2 - self.score[i]);
+            self.slow[i] += self.a_slow * (e2 - self.slow[i]);
             sum += self.score[i];
+            sum_slow += self.slow[i];
             if self.score[i] < self.score[best] {
                 best = i;
+            }
+            if self.slow[i] < self.slow[best_slow] {
+                best_slow = i;
             }
         }
         self.updates = self.updates.saturating_add(1);
         if self.updates < self.warm_up {
             return self.estimate;
         }
-        let mean = sum / self.count as f32;
-        let smin = self.score[best];
-        self.confidence = if mean > 0.0 {
-            (1.0 - smin / mean).clamp(0.0, 1.0)
-        } else {
-            0.0
+        let contrast = |min: f32, sum: f32, count: usize| {
+            let mean = sum / count as f32;
+            if mean > 0.0 {
+                (1.0 - min / mean).clamp(0.0, 1.0)
+            } else {
+                0.0
+            }
         };
-        if self.confidence < self.min_confidence {
+        let fast = contrast(self.score[best], sum, self.count);
+        let slow = contrast(self.slow[best_slow], sum_slow, self.count);
+        let slow_ready = self.updates >= SLOW_WINDOW_FACTOR * self.warm_up;
+        // Acquisition: the fast bank is sure and points far away (a start from a wrong guess,
+        // a step of the delay).
+        let fast_target = self.refined(&self.score, best);
+        if fast >= ACQUISITION_CONFIDENCE
+            && (fast_target - self.estimate).abs() > ACQUISITION_DISTANCE_S
+        {
+            // ... and keeps pointing there for ACQUISITION_PERSIST_S (a burst of correlated
+            // disturbance does not).
+            if (fast_target - self.acquiring).abs() <= ACQUISITION_DISTANCE_S {
+                self.persist = self.persist.saturating_add(1);
+            } else {
+                self.acquiring = fast_target;
+                self.persist = 1;
+            }
+            if self.persist >= self.persist_needed {
+                // The slow bank remembers the old delay: restart it from the fast one.
+                self.slow = self.score;
+                self.confidence = fast;
+                return self.approach(fast_target, fast, TRACKING_TIME_S);
+            }
+        } else {
+            self.persist = 0;
+        }
+        // Refinement: the slow bank, averaged over the bias bursts of the closed loop.
+        self.confidence = if slow_ready { slow } else { fast };
+        if !slow_ready || slow < self.min_confidence {
             return self.estimate;
         }
-        // Parabolic refinement through the neighbours (an end of the bank stays at the end).
+        let slow_target = self.refined(&self.slow, best_slow);
+        self.approach(
+            slow_target,
+            slow,
+            SLOW_WINDOW_FACTOR as f32 * TRACKING_TIME_S,
+        )
+    }
+
+    /// The delay (s) of candidate `best`, refined by the parabola through its neighbours'
+    /// scores (an end of the bank stays at the end).
+    fn refined(&self, scores: &[f32; C], best: usize) -> f32 {
         let mut offset = 0.0f32;
         if best > 0 && best + 1 < self.count {
-            let (l, m, r) = (self.score[best - 1], smin, self.score[best + 1]);
+            let (l, m, r) = (scores[best - 1], scores[best], scores[best + 1]);
             let curvature = l - 2.0 * m + r;
             if curvature > 0.0 {
                 offset = (0.5 * (l - r) / curvature).clamp(-0.5, 0.5);
             }
         }
-        let target = ((self.first + best * self.stride) as f32 + offset * self.stride as f32)
-            * self.sample_time;
-        let gain = self.confidence * self.sample_time / TRACKING_TIME_S;
+        ((self.first + best * self.stride) as f32 + offset * self.stride as f32) * self.sample_time
+    }
+
+    /// One first-order step toward `target` (gain `confidence · T_s / time`), rate-limited and
+    /// bounded.
+    fn approach(&mut self, target: f32, confidence: f32, time: f32) -> f32 {
+        let gain = confidence * self.sample_time / time;
         let step = (gain * (target - self.estimate)).clamp(-self.max_step, self.max_step);
         self.estimate = (self.estimate + step).clamp(self.min, self.max);
         self.estimate
@@ -506,7 +589,7 @@ mod tests {
             "{}",
             est.estimate()
         );
-        assert!(converged_after_step.unwrap() < 5.0);
+        assert!(converged_after_step.unwrap() < 12.0);
     }
 
     #[test]

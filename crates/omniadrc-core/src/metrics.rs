@@ -93,6 +93,77 @@ impl TrackingMetrics {
     }
 }
 
+/// How an online delay estimate followed the plant's delay (`docs/delay-estimation.md`):
+/// fed `(t, τ̂(t), τ(t))` once per step, it reports
+///
+/// * `final_s`: the last estimate τ̂, s;
+/// * `converged_at_s`: the first time `t_c` after which `|τ̂ − τ| ≤ tolerance` at every
+///   step up to the end (`None` if the last step is outside the tolerance);
+/// * `max_error_s`: `max |τ̂ − τ|` over the steps flagged `steady` (the run's steady window;
+///   NaN if none was, or if an estimate was not finite).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DelayTracking {
+    tolerance: f64,
+    last: f64,
+    /// First time of the current run of in-tolerance steps.
+    inside_since: Option<f64>,
+    max_error: f64,
+    steady_samples: u64,
+}
+
+impl DelayTracking {
+    /// A tracker with the tolerance (s, ≥ 0; the goal: two samples).
+    pub const fn new(tolerance: f64) -> Self {
+        Self {
+            tolerance,
+            last: f64::NAN,
+            inside_since: None,
+            max_error: 0.0,
+            steady_samples: 0,
+        }
+    }
+
+    /// One step at `t` (s) with the estimate and the true delay (s).
+    pub fn update(&mut self, t: f64, estimate: f64, truth: f64, steady: bool) {
+        let error = (estimate - truth).abs();
+        self.last = estimate;
+        if error <= self.tolerance {
+            if self.inside_since.is_none() {
+                self.inside_since = Some(t);
+            }
+        } else {
+            self.inside_since = None;
+        }
+        if steady {
+            self.steady_samples += 1;
+            self.max_error = if error.is_nan() || self.max_error.is_nan() {
+                f64::NAN
+            } else {
+                self.max_error.max(error)
+            };
+        }
+    }
+
+    /// The last estimate, s (NaN before the first step).
+    pub fn final_estimate(&self) -> f64 {
+        self.last
+    }
+
+    /// See the type's documentation.
+    pub fn converged_at(&self) -> Option<f64> {
+        self.inside_since
+    }
+
+    /// See the type's documentation.
+    pub fn max_error(&self) -> f64 {
+        if self.steady_samples == 0 {
+            f64::NAN
+        } else {
+            self.max_error
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -150,5 +221,23 @@ mod tests {
             prop_assert_eq!(m.samples(), errs.len() as u64);
             prop_assert!((m.duration() - n * f64::from(dt)).abs() < 1e-9);
         }
+    }
+
+    #[test]
+    fn delay_tracking_reports_the_last_entry_into_the_tolerance() {
+        let mut d = DelayTracking::new(0.01);
+        // 0.25 → 0.5 by 0.05 per step, then one excursion at t = 8, then inside.
+        let estimates = [
+            0.25, 0.3, 0.35, 0.4, 0.45, 0.495, 0.5, 0.5, 0.52, 0.505, 0.5,
+        ];
+        for (k, e) in estimates.iter().enumerate() {
+            d.update(k as f64, *e, 0.5, k >= 6);
+        }
+        assert_eq!(d.converged_at(), Some(9.0));
+        assert!((d.max_error() - 0.02).abs() < 1e-12);
+        assert_eq!(d.final_estimate(), 0.5);
+        d.update(11.0, 0.6, 0.5, false);
+        assert_eq!(d.converged_at(), None);
+        assert!(DelayTracking::new(0.01).max_error().is_nan());
     }
 }

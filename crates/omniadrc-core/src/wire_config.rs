@@ -159,6 +159,7 @@ impl TryFrom<&BoardConfig> for ControllerConfig {
             predictor: PredictorSettings::taylor(),
             reference_start: ReferenceStart::Curve,
             error_prediction: crate::controller::ErrorPrediction::Exponential,
+            delay_estimation: None,
         };
         controller.validate()?;
         Ok(controller)
@@ -349,6 +350,12 @@ impl<const N: usize> TrackingController for AnyController<N> {
             Self::NoPrediction(c) => c.reset(initial_estimate),
             Self::StatePredictor(c) => c.reset(initial_estimate),
             Self::SubPredictor(c) => c.reset(initial_estimate),
+        }
+    }
+    fn tell_delay(&mut self, tau: f32) -> bool {
+        match self {
+            Self::Predictive(c) => c.tell_delay(tau),
+            _ => false,
         }
     }
 }

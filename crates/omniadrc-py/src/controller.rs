@@ -120,6 +120,7 @@ impl Controller {
             predictor: omniadrc_core::predictor::PredictorSettings::taylor(),
             reference_start: omniadrc_core::reference::ReferenceStart::Curve,
             error_prediction: omniadrc_core::controller::ErrorPrediction::Exponential,
+            delay_estimation: None,
         };
         let reference = reference
             .map(|r| r.inner)

@@ -64,7 +64,8 @@ fn axis_dict<'py>(py: Python<'py>, v: &[f64; 3]) -> PyResult<Bound<'py, PyDict>>
 /// The metrics dict: `rmse`, `iae`, `peak`, `rmse_steady`, `iae_steady`, `peak_steady`
 /// (each `{"x", "y", "psi"}`), `diverged`, `divergence_time`, `horizon_s`, `steady_start_s`,
 /// `steps`, `effort`, `effort_steady` (RMS command rate of change) and `floor` (`σ √(τ³/3)`),
-/// each `{"x", "y", "psi"}`.
+/// each `{"x", "y", "psi"}`, and `delay_estimate` (`{"final_s", "converged_at_s",
+/// "max_error_s"}` with `[controller.delay_estimation]`, else `None`).
 pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     let put = |a: &AxisMetrics, suffix: &str| -> PyResult<()> {
@@ -83,6 +84,16 @@ pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bou
     d.set_item("effort", axis_dict(py, &m.effort)?)?;
     d.set_item("effort_steady", axis_dict(py, &m.effort_steady)?)?;
     d.set_item("floor", axis_dict(py, &m.floor)?)?;
+    match &m.delay_estimate {
+        Some(e) => {
+            let de = PyDict::new(py);
+            de.set_item("final_s", e.final_s)?;
+            de.set_item("converged_at_s", e.converged_at_s)?;
+            de.set_item("max_error_s", e.max_error_s)?;
+            d.set_item("delay_estimate", de)?;
+        }
+        None => d.set_item("delay_estimate", py.None())?,
+    }
     Ok(d)
 }
 
@@ -99,6 +110,14 @@ fn result_dict<'py>(py: Python<'py>, r: &RunResult) -> PyResult<Bound<'py, PyDic
     for (name, rows) in s.vector_series() {
         d.set_item(name, series_array(py, rows))?;
     }
+    d.set_item(
+        "delay_estimate",
+        PyArray1::from_slice(py, &s.delay_estimate),
+    )?;
+    d.set_item(
+        "delay_confidence",
+        PyArray1::from_slice(py, &s.delay_confidence),
+    )?;
     // The tracking error e = ξ − ξ* (ψ wrapped), as the metrics use it.
     let error: Vec<[f64; 3]> = s
         .pose
@@ -115,7 +134,8 @@ fn result_dict<'py>(py: Python<'py>, r: &RunResult) -> PyResult<Bound<'py, PyDic
 /// (every table and field optional). Returns the time series as numpy arrays (`t` (n,), and
 /// (n, 3) `pose`, `reference`, `reference_velocity`, `measured`, `estimate`, `disturbance`,
 /// `disturbance_estimate`, `predicted_disturbance`, `command_unsaturated`, `command`,
-/// `applied`, `wheel_speeds`, `error`) and `metrics` (dict). Releases the GIL while running.
+/// `applied`, `wheel_speeds`, `error`), (n,) `delay_estimate` (s) and `delay_confidence`
+/// (0..1), and `metrics` (dict). Releases the GIL while running.
 /// A run longer than `omniadrc_sim::scenario::MAX_STEPS` steps is refused by the scenario's
 /// validation (ValueError naming `run.duration`).
 #[pyfunction]

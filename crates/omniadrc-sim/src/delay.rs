@@ -113,6 +113,19 @@ impl DelayModel {
         }
     }
 
+    /// The model's delay for a command sent at `send_time` (s) without its random part: the
+    /// constant, the jitter's nominal (absent: 0; call it on a [`DelayModel::resolved`]
+    /// model), or the trace interpolated; clamped at zero. What a delay estimate is compared
+    /// with.
+    pub fn nominal_at(&self, send_time: f64) -> f64 {
+        match self {
+            Self::Constant { value } => *value,
+            Self::Jitter { nominal, .. } => nominal.unwrap_or(0.0),
+            Self::Trace { times, delays } => interpolate_scalar(times, delays, send_time),
+        }
+        .max(0.0)
+    }
+
     /// The largest delay this model can produce, s (an absent jitter nominal counts as 0:
     /// call it on a [`DelayModel::resolved`] model).
     pub fn max_delay(&self) -> f64 {

@@ -21,7 +21,7 @@ use omniadrc_core::controller::{
     HOST_DELAY_CAPACITY,
 };
 use omniadrc_core::kinematics::OmniKinematics;
-use omniadrc_core::metrics::TrackingMetrics;
+use omniadrc_core::metrics::{DelayTracking, TrackingMetrics};
 use omniadrc_core::wire_config::AnyController;
 use serde::{Deserialize, Serialize};
 
@@ -84,6 +84,22 @@ pub struct RunMetrics {
     pub effort_steady: [f64; 3],
     /// The scenario's physical floor `σ √(τ³/3)` per axis ([`Scenario::prediction_floor`]).
     pub floor: [f64; 3],
+    /// With `[controller.delay_estimation]`: how the estimate followed the plant's delay.
+    pub delay_estimate: Option<DelayEstimateMetrics>,
+}
+
+/// How the controller's delay estimate followed the plant's nominal delay
+/// (`DelayModel::nominal_at` of the send time), from the core's [`DelayTracking`] with a
+/// tolerance of two samples.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DelayEstimateMetrics {
+    /// The last estimate, s.
+    pub final_s: f64,
+    /// First time after which the estimate stays within two samples of the plant's delay up
+    /// to the end, s; `None` if it ends outside.
+    pub converged_at_s: Option<f64>,
+    /// Largest `|τ̂ − τ_plant|` over the steady window (from `steady_start_s`), s.
+    pub max_error_s: f64,
 }
 
 /// The time series of one run (see the module header for the layout). Frames: world for
@@ -117,6 +133,11 @@ pub struct TimeSeries {
     pub applied: Vec<[f64; 3]>,
     /// Wheel speeds of `applied`, rad/s.
     pub wheel_speeds: Vec<[f64; 3]>,
+    /// The delay the controller compensated at `t_k`, s (the estimate τ̂ with delay
+    /// estimation, else the fixed `controller.delay`).
+    pub delay_estimate: Vec<f64>,
+    /// The estimator's confidence, 0..1 (0 without estimation).
+    pub delay_confidence: Vec<f64>,
 }
 
 impl TimeSeries {
@@ -135,6 +156,8 @@ impl TimeSeries {
             command: Vec::with_capacity(n),
             applied: Vec::with_capacity(n),
             wheel_speeds: Vec::with_capacity(n),
+            delay_estimate: Vec::with_capacity(n),
+            delay_confidence: Vec::with_capacity(n),
         }
     }
 
@@ -226,6 +249,9 @@ impl Recorder for TimeSeries {
         let applied = Pose::new(a[0] as f32, a[1] as f32, a[2] as f32);
         self.wheel_speeds
             .push(s.kinematics.wheel_speeds(&applied).map(f64::from));
+        self.delay_estimate.push(f64::from(s.out.delay_estimate));
+        self.delay_confidence
+            .push(f64::from(s.out.delay_confidence));
     }
 }
 
@@ -239,6 +265,9 @@ fn config_error(e: ConfigError) -> SimError {
         ConfigError::Kinematics(_) => "robot",
         ConfigError::Reference(_) => "reference",
         ConfigError::Predictor(_) => "predictor",
+        ConfigError::Estimation(_) | ConfigError::EstimationUnsupported(_) => {
+            "controller.delay_estimation"
+        }
         ConfigError::InvalidSampleTime(_) => "run.sample_time",
         ConfigError::InvalidTrackingGain { .. } => "controller.tracking_gain",
         ConfigError::InvalidStageGain { .. } => "controller.stage_gain",
@@ -273,6 +302,10 @@ pub fn controller_config(scenario: &Scenario) -> Result<ControllerConfig, SimErr
         predictor: scenario.predictor_settings()?,
         reference_start: scenario.start.to_core(),
         error_prediction: scenario.controller.error_prediction.into(),
+        delay_estimation: scenario
+            .controller
+            .delay_estimation
+            .map(|e| e.to_core(scenario.controller.delay)),
     })
 }
 
@@ -628,6 +661,7 @@ impl SimWorld {
             effort: [0.0; 3],
             effort_steady: [0.0; 3],
             floor: self.floor,
+            delay_estimate: None,
         }
     }
 }
@@ -646,13 +680,24 @@ fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMet
     let mut previous: Option<[f64; 3]> = None;
     let (mut rate_all, mut rate_steady) = ([0.0f64; 3], [0.0f64; 3]);
     let (mut n_all, mut n_steady) = (0usize, 0usize);
+    let estimation = scenario.controller.delay_estimation;
+    let oracle = estimation.is_some_and(|e| e.oracle);
+    let mut tracking = DelayTracking::new(2.0 * ts);
 
     while !world.done() {
         let t = world.time();
         let pose = world.pose();
         let measured = world.measure();
         let measured_f32 = measured.map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
+        let truth = delay_model.nominal_at(t);
+        if oracle {
+            controller.tell_delay(truth as f32);
+        }
         let out = controller.step(t as f32, measured_f32.as_ref());
+        if estimation.is_some() {
+            let steady = world.k() >= steady_from;
+            tracking.update(t, f64::from(out.delay_estimate), truth, steady);
+        }
 
         // Send: the command reaches the wheels after its delay, through the motor clamp.
         let sent = world.motor_clamp(v3(&out.command));
@@ -698,6 +743,13 @@ fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMet
     let mut metrics = world.metrics();
     metrics.effort = rms(rate_all, n_all);
     metrics.effort_steady = rms(rate_steady, n_steady);
+    if estimation.is_some() {
+        metrics.delay_estimate = Some(DelayEstimateMetrics {
+            final_s: tracking.final_estimate(),
+            converged_at_s: tracking.converged_at(),
+            max_error_s: tracking.max_error(),
+        });
+    }
     Ok(metrics)
 }
 

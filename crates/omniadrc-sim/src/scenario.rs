@@ -35,6 +35,7 @@ use omniadrc_core::controller::{
     ErrorPrediction, SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN,
     HOST_DELAY_CAPACITY, MAX_SUB_PREDICTOR_STAGES,
 };
+use omniadrc_core::delay_estimator::DelayEstimationSettings;
 use omniadrc_core::kinematics::{OmniKinematics, VelocityLimits};
 use omniadrc_core::observer::{Discretization, ObserverDesign, MAX_EXTENDED_STATES};
 use omniadrc_core::predictor::PredictorSettings;
@@ -514,6 +515,61 @@ pub struct ControllerSettings {
     /// paper's `e^(−Kτ) ε(t)`, default) or `in-flight` (over the commands in flight, plus the
     /// predicted disturbance's drift; host option).
     pub error_prediction: ErrorPredictionConfig,
+    /// `[controller.delay_estimation]`: learn the delay online (proposed controller only).
+    /// Absent: the delay is `controller.delay`, fixed.
+    pub delay_estimation: Option<DelayEstimationConfig>,
+}
+
+/// `[controller.delay_estimation]` (`docs/delay-estimation.md`): the core's
+/// `DelayEstimationSettings`, in seconds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DelayEstimationConfig {
+    /// The initial guess, s, in `[min, max]`. Absent: `controller.delay`.
+    pub initial: Option<f64>,
+    /// Smallest estimate, s, ≥ 0 (default 0.05).
+    pub min: f64,
+    /// Largest estimate, s, > `min` (default 1.2; at most the delay line, 10.235 s at 200 Hz).
+    pub max: f64,
+    /// Averaging time constant of the candidates' scores, s (default 1.5).
+    pub window: f64,
+    /// Largest rate of change of the estimate, s/s, in (0, 1] (default 0.25).
+    pub max_rate: f64,
+    /// Contrast of the slow scores below which the estimate is held, in [0, 1) (default 0.9).
+    pub min_confidence: f64,
+    /// Instead of estimating, the controller is told the plant's (nominal) delay at every
+    /// step, through the same bounds and horizon code (default false): the reference the
+    /// estimator is measured against.
+    pub oracle: bool,
+}
+
+impl Default for DelayEstimationConfig {
+    fn default() -> Self {
+        let d = DelayEstimationSettings::new(0.0, 0.05, 1.2);
+        Self {
+            initial: None,
+            min: f64::from(d.min),
+            max: f64::from(d.max),
+            window: f64::from(d.window),
+            max_rate: f64::from(d.max_rate),
+            min_confidence: f64::from(d.min_confidence),
+            oracle: false,
+        }
+    }
+}
+
+impl DelayEstimationConfig {
+    /// The core's settings, the guess defaulting to `controller_delay` (s).
+    pub fn to_core(&self, controller_delay: f64) -> DelayEstimationSettings {
+        DelayEstimationSettings {
+            initial: self.initial.unwrap_or(controller_delay) as f32,
+            min: self.min as f32,
+            max: self.max as f32,
+            window: self.window as f32,
+            max_rate: self.max_rate as f32,
+            min_confidence: self.min_confidence as f32,
+        }
+    }
 }
 
 /// `[controller] error_prediction`.
@@ -1047,6 +1103,20 @@ impl Scenario {
                     HOST_DELAY_CAPACITY as f64 * self.run.sample_time
                 ),
             ));
+        }
+        if let Some(e) = &c.delay_estimation {
+            if c.kind != ControllerKind::Proposed {
+                return Err(SimError::invalid(
+                    "controller.delay_estimation",
+                    format!(
+                        "is available for the proposed controller only, not {}",
+                        c.kind.name()
+                    ),
+                ));
+            }
+            e.to_core(c.delay)
+                .validate(self.run.sample_time as f32, HOST_DELAY_CAPACITY)
+                .map_err(|err| SimError::invalid("controller.delay_estimation", err.to_string()))?;
         }
         if let Some(m) = c.stages {
             if !(1..=MAX_SUB_PREDICTOR_STAGES).contains(&m) || d % m != 0 {

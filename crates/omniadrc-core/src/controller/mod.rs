@@ -22,6 +22,11 @@
 //! Every controller runs the same shared code for everything but the prediction and the control
 //! law, in this order, at `t = t_k` with the measurement `y_k = ξ(t_k)` (or `None`):
 //!
+//! 0. **Delay estimate** (only with [`ControllerConfig::delay_estimation`], [`PredictiveAdrc`]):
+//!    the [`DelayEstimator`] takes `y_k` and the delay line (newest entry `U_(k−1)`) and
+//!    returns τ̂, rate-limited and bounded; from here on the step uses `τ = τ̂` and
+//!    `d = round(τ̂ / T_s)` (which so changes by at most one sample per step). Without
+//!    estimation this step does nothing and the controllers are exactly the fixed-delay ones.
 //! 1. **Applied command.** Read `applied = U(t − τ) = U_(k−d)` from the delay line (the command
 //!    the plant receives over the coming sample; for `d = 0` it is the command computed in
 //!    step 5, known only then).
@@ -71,6 +76,9 @@ pub use sub_predictors::{
 };
 
 use crate::angle::{pose_error, BodyVelocity, Pose};
+use crate::delay_estimator::{
+    DelayEstimationSettings, DelayEstimator, EstimationError, DELAY_CANDIDATES,
+};
 use crate::delay_line::{DelayError, DelayLine};
 use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
 use crate::observer::{
@@ -188,6 +196,12 @@ pub struct ControllerConfig {
     /// How [`PredictiveAdrc`] predicts the tracking error τ ahead (the paper's `e^(−Kτ)`, or
     /// over the commands in flight).
     pub error_prediction: ErrorPrediction,
+    /// Online estimation of the delay (`docs/delay-estimation.md`), [`PredictiveAdrc`] only.
+    /// `None`: the delay is `delay_samples` and fixed (the paper's assumption). `Some`: the
+    /// controller starts from the settings' `initial` guess (`delay_samples` is then unused)
+    /// and follows the [`DelayEstimator`]'s τ̂ in the observer's input (`U_(k−round(τ̂/T_s))`),
+    /// `e^(−Kτ̂)`, the Taylor horizon and the reference ahead, `ξ*(t + τ̂)`.
+    pub delay_estimation: Option<DelayEstimationSettings>,
 }
 
 /// How [`PredictiveAdrc`] predicts the tracking error `ε(t + τ)`.
@@ -226,6 +240,7 @@ impl ControllerConfig {
             predictor: PredictorSettings::taylor(),
             reference_start: ReferenceStart::Curve,
             error_prediction: ErrorPrediction::Exponential,
+            delay_estimation: None,
         }
     }
 
@@ -250,6 +265,10 @@ impl ControllerConfig {
         self.observer.validate()?;
         self.predictor.validate()?;
         self.reference_start.validate()?;
+        if let Some(e) = &self.delay_estimation {
+            // The capacity is checked by the controllers; here only the values.
+            e.validate(self.sample_time, usize::MAX)?;
+        }
         Ok(())
     }
 }
@@ -267,6 +286,10 @@ pub enum ConfigError {
     Reference(ReferenceError),
     /// Invalid predictor settings.
     Predictor(PredictorError),
+    /// Invalid delay-estimation settings.
+    Estimation(EstimationError),
+    /// Delay estimation was asked of a controller other than [`PredictiveAdrc`].
+    EstimationUnsupported(ControllerKind),
     /// `sample_time` (s) is not finite and > 0.
     InvalidSampleTime(f32),
     /// A tracking gain (1/s) is not finite and > 0.
@@ -305,6 +328,12 @@ impl fmt::Display for ConfigError {
             Self::Kinematics(e) => write!(f, "kinematics: {e}"),
             Self::Reference(e) => write!(f, "reference: {e}"),
             Self::Predictor(e) => write!(f, "{e}"),
+            Self::Estimation(e) => write!(f, "delay estimation: {e}"),
+            Self::EstimationUnsupported(kind) => write!(
+                f,
+                "delay estimation is available for the proposed controller only, not {}",
+                kind.name()
+            ),
             Self::InvalidSampleTime(ts) => {
                 write!(f, "sample time must be finite and > 0 s, got {ts}")
             }
@@ -370,6 +399,12 @@ impl From<PredictorError> for ConfigError {
     }
 }
 
+impl From<EstimationError> for ConfigError {
+    fn from(e: EstimationError) -> Self {
+        Self::Estimation(e)
+    }
+}
+
 impl From<ReferenceError> for ConfigError {
     fn from(e: ReferenceError) -> Self {
         Self::Reference(e)
@@ -395,6 +430,11 @@ pub struct ControlOutput {
     pub predicted_disturbance: Vector3<f32>,
     /// `ξ*(t)`, `ξ̇*(t)`.
     pub reference: ReferenceSample,
+    /// The delay τ the step compensated, s: the configured one, or the estimate τ̂ with
+    /// [`ControllerConfig::delay_estimation`].
+    pub delay_estimate: f32,
+    /// The estimator's confidence in `[0, 1]` (0 without estimation).
+    pub delay_confidence: f32,
 }
 
 /// A sampled trajectory-tracking controller for the delayed plant.
@@ -408,6 +448,14 @@ pub trait TrackingController {
     /// delay line to zero commands, and the next step runs as the first one (no observer update
     /// before its control law).
     fn reset(&mut self, initial_estimate: &Pose);
+
+    /// With delay estimation ([`ControllerConfig::delay_estimation`]): from the next step on,
+    /// use the delay `tau` (s, clamped to the estimator's `[min, max]`) instead of the
+    /// estimate: a controller that is *told* the true delay, the reference an estimator is
+    /// measured against. Returns `false` (and changes nothing) without estimation.
+    fn tell_delay(&mut self, _tau: f32) -> bool {
+        false
+    }
 }
 
 /// The part of a step computed by the shared code before the prediction (steps 1 and 2).
@@ -453,6 +501,10 @@ pub(crate) struct LoopCore<const N: usize> {
     pending: Option<Pose>,
     /// Whether a step has run since the observer was initialised.
     started: bool,
+    /// The online delay estimator, with [`ControllerConfig::delay_estimation`].
+    pub(crate) estimator: Option<DelayEstimator<DELAY_CANDIDATES>>,
+    /// A delay given by [`TrackingController::tell_delay`], used instead of the estimate.
+    told: Option<f32>,
 }
 
 impl<const N: usize> LoopCore<N> {
@@ -473,6 +525,17 @@ impl<const N: usize> LoopCore<N> {
             config.sample_time,
             config.discretization,
         )?;
+        let estimator = match &config.delay_estimation {
+            Some(settings) => Some(DelayEstimator::new(settings, config.sample_time, N)?),
+            None => None,
+        };
+        let (delay_samples, delay) = match &estimator {
+            Some(e) => (
+                Self::samples_of(e.estimate(), config.sample_time),
+                e.estimate(),
+            ),
+            None => (config.delay_samples, config.delay()),
+        };
         Ok(Self {
             observer,
             commands: DelayLine::new(BodyVelocity::zeros()),
@@ -482,17 +545,50 @@ impl<const N: usize> LoopCore<N> {
             limits: config.limits,
             gain: Vector3::from(config.tracking_gain),
             sample_time: config.sample_time,
-            delay_samples: config.delay_samples,
-            delay: config.delay(),
+            delay_samples,
+            delay,
             previous_applied: BodyVelocity::zeros(),
             pending: None,
             started: false,
+            estimator,
+            told: None,
         })
+    }
+
+    /// [`TrackingController::tell_delay`].
+    pub(crate) fn tell_delay(&mut self, tau: f32) -> bool {
+        match &self.estimator {
+            Some(e) if tau.is_finite() => {
+                let (min, max) = e.bounds();
+                self.told = Some(tau.clamp(min, max));
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// `round(τ / T_s)` for an estimate τ (s) already bounded by the delay line.
+    fn samples_of(tau: f32, sample_time: f32) -> usize {
+        libm::roundf(tau / sample_time) as usize
+    }
+
+    /// Step 0 with estimation: τ̂ from `y_k` and the commands up to `U_(k−1)`.
+    fn estimate_delay(&mut self, measured: Option<&Pose>) {
+        if let Some(e) = &mut self.estimator {
+            let tau = match self.told {
+                Some(tau) => tau,
+                None => e.update(measured, &self.commands),
+            };
+            self.delay = tau;
+            self.delay_samples = Self::samples_of(tau, self.sample_time).min(N);
+        }
     }
 
     /// Steps 1 and 2 of the module documentation.
     pub(crate) fn begin(&mut self, t: f32, measured: Option<&Pose>) -> StepStart {
         let measured = measured.filter(|y| is_finite_pose(y)).copied();
+        // (0) With estimation: τ̂ (and so d) from y_k and the commands up to U_(k−1).
+        self.estimate_delay(measured.as_ref());
         // (1) U(t − τ) = U_(k−d): d − 1 pushes before the newest (this step's is not pushed yet).
         let applied = match self.delay_samples {
             0 => None,
@@ -560,6 +656,8 @@ impl<const N: usize> LoopCore<N> {
             disturbance_estimate: self.observer.extended_state(0),
             predicted_disturbance,
             reference: start.reference_now,
+            delay_estimate: self.delay,
+            delay_confidence: self.estimator.as_ref().map_or(0.0, |e| e.confidence()),
         }
     }
 
@@ -570,6 +668,11 @@ impl<const N: usize> LoopCore<N> {
         self.pending = None;
         self.started = false;
         self.blend.reset();
+        if let Some(e) = &mut self.estimator {
+            e.reset();
+            self.delay = e.estimate();
+            self.delay_samples = Self::samples_of(self.delay, self.sample_time);
+        }
     }
 
     /// `velocity − K ∘ error − offset`, componentwise (written out per component: the same

@@ -24,6 +24,11 @@ pub struct AdrcNoPrediction<const N: usize> {
 impl<const N: usize> AdrcNoPrediction<N> {
     /// Builds the controller; errors as [`super::PredictiveAdrc::new`].
     pub fn new(config: &ControllerConfig, reference: Reference) -> Result<Self, ConfigError> {
+        if config.delay_estimation.is_some() {
+            return Err(ConfigError::EstimationUnsupported(
+                super::ControllerKind::NoPrediction,
+            ));
+        }
         Ok(Self {
             core: LoopCore::new(config, reference)?,
         })

@@ -37,6 +37,8 @@ pub struct PredictiveAdrc<const N: usize> {
     predictor: DisturbancePredictor,
     /// [`ControllerConfig::error_prediction`].
     error_prediction: ErrorPrediction,
+    /// The τ (s) `decay` was computed for (estimation: recomputed, in f32, when τ̂ moves).
+    decay_delay: f32,
 }
 
 impl<const N: usize> PredictiveAdrc<N> {
@@ -44,19 +46,40 @@ impl<const N: usize> PredictiveAdrc<N> {
     /// delay exceeds the capacity `N`.
     pub fn new(config: &ControllerConfig, reference: Reference) -> Result<Self, ConfigError> {
         let core = LoopCore::new(config, reference)?;
-        let tau = f64::from(config.sample_time) * config.delay_samples as f64;
+        let tau = match &core.estimator {
+            Some(e) => f64::from(e.estimate()),
+            None => f64::from(config.sample_time) * config.delay_samples as f64,
+        };
         let decay = Vector3::from(
             config
                 .tracking_gain
                 .map(|k| libm::exp(-f64::from(k) * tau) as f32),
         );
         let predictor = DisturbancePredictor::new(&config.predictor, config.sample_time)?;
-        Ok(Self {
+        let mut controller = Self {
             core,
             decay,
             predictor,
             error_prediction: config.error_prediction,
-        })
+            // NaN: with estimation, the f32 `e^(−K τ̂)` is computed now (as after a reset).
+            decay_delay: f32::NAN,
+        };
+        controller.follow_delay();
+        Ok(controller)
+    }
+
+    /// With estimation: `e^(−K τ̂)` for the τ̂ of this step (unchanged τ̂: nothing to do).
+    fn follow_delay(&mut self) {
+        let tau = self.core.delay;
+        if self.core.estimator.is_some() && tau != self.decay_delay {
+            let k = &self.core.gain;
+            self.decay = Vector3::new(
+                libm::expf(-k.x * tau),
+                libm::expf(-k.y * tau),
+                libm::expf(-k.z * tau),
+            );
+            self.decay_delay = tau;
+        }
     }
 
     /// The observer (read-only).
@@ -73,6 +96,7 @@ impl<const N: usize> PredictiveAdrc<N> {
 impl<const N: usize> TrackingController for PredictiveAdrc<N> {
     fn step(&mut self, t: f32, measured: Option<&Pose>) -> ControlOutput {
         let start = self.core.begin(t, measured);
+        self.follow_delay();
         // (3) Prediction: F̂(t + τ).
         let predicted = if start.estimated {
             self.predictor.predict(&self.core.observer, self.core.delay)
@@ -116,6 +140,11 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
     fn reset(&mut self, initial_estimate: &Pose) {
         self.core.reset(initial_estimate);
         self.predictor.reset();
+        self.follow_delay();
+    }
+
+    fn tell_delay(&mut self, tau: f32) -> bool {
+        self.core.tell_delay(tau)
     }
 }
 

@@ -47,6 +47,11 @@ pub struct StatePredictorController<const N: usize> {
 impl<const N: usize> StatePredictorController<N> {
     /// Builds the controller; errors as [`super::PredictiveAdrc::new`].
     pub fn new(config: &ControllerConfig, reference: Reference) -> Result<Self, ConfigError> {
+        if config.delay_estimation.is_some() {
+            return Err(ConfigError::EstimationUnsupported(
+                super::ControllerKind::StatePredictor,
+            ));
+        }
         Ok(Self {
             core: LoopCore::new(config, reference)?,
         })

@@ -137,6 +137,11 @@ impl<const N: usize> SubPredictorController<N> {
         design: &SubPredictorDesign,
         reference: Reference,
     ) -> Result<Self, ConfigError> {
+        if config.delay_estimation.is_some() {
+            return Err(ConfigError::EstimationUnsupported(
+                super::ControllerKind::SubPredictors,
+            ));
+        }
         let core = LoopCore::new(config, reference)?;
         design.validate(config.delay_samples)?;
         Ok(Self {
