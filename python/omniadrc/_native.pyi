@@ -52,6 +52,18 @@ class Metrics(TypedDict):
     """The same over the steady window."""
     floor: AxisValues
     """σ √(τ³/3) of the scenario's random walk (0 without one)."""
+    delay_estimate: DelayEstimateMetrics | None
+    """With ``[controller.delay_estimation]``: how the estimate followed the plant's delay."""
+
+class DelayEstimateMetrics(TypedDict):
+    """How the online delay estimate followed the plant's (nominal) delay."""
+
+    final_s: float
+    """The last estimate, s."""
+    converged_at_s: float | None
+    """First time after which the estimate stays within two samples of the plant's delay."""
+    max_error_s: float
+    """Largest |estimate − plant delay| over the steady window, s."""
 
 # --- angles -------------------------------------------------------------------------------
 
@@ -307,7 +319,8 @@ class Controller:
     def step(self, t: float, measured: ArrayLike | None = None) -> dict[str, Vec3]:
         """One control step; keys ``command_unsaturated``, ``command``, ``applied``,
         ``wheel_speeds``, ``pose_estimate``, ``disturbance_estimate``,
-        ``predicted_disturbance``, ``reference_pose``, ``reference_velocity``."""
+        ``predicted_disturbance``, ``reference_pose``, ``reference_velocity`` and the floats
+        ``delay_estimate`` (s, the delay compensated) and ``delay_confidence``."""
     def reset(self, initial_estimate: ArrayLike) -> None: ...
     @property
     def kind(self) -> ControllerKind: ...
@@ -349,8 +362,9 @@ def simulate(scenario: Mapping[str, Any]) -> dict[str, Any]:
     """One closed-loop run of a scenario dict (TOML structure). Keys: ``t`` (n,), the (n, 3)
     series ``pose``, ``reference``, ``reference_velocity``, ``measured``, ``estimate``,
     ``disturbance``, ``disturbance_estimate``, ``predicted_disturbance``,
-    ``command_unsaturated``, ``command``, ``applied``, ``wheel_speeds``, ``error``, and
-    ``metrics`` (:class:`Metrics`)."""
+    ``command_unsaturated``, ``command``, ``applied``, ``wheel_speeds``, ``error``, the (n,)
+    series ``delay_estimate`` (s, the delay the controller compensated) and
+    ``delay_confidence`` (0..1, 0 without estimation), and ``metrics`` (:class:`Metrics`)."""
 
 def simulate_batch(
     scenarios: Iterable[Mapping[str, Any]], metrics_only: bool = True

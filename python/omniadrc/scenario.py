@@ -11,6 +11,7 @@ and edits the dict; the simulator (Rust) validates it, and an unknown or ill-typ
 from __future__ import annotations
 
 import copy
+import math
 import os
 import tomllib
 from collections.abc import Mapping
@@ -46,6 +47,9 @@ OVERRIDE_FIELDS = {
     "start": "start.reference (curve, blend)",
     "error_prediction": "controller.error_prediction (exponential, in-flight)",
     "mismatch": "plant delay = tau (1 + m): plant.delay's nominal (or constant value)",
+    "estimate_delay": "controller.delay_estimation (present: the delay is learnt online; "
+    "--tau is then the plant's delay only)",
+    "tau_guess": "controller.delay_estimation.initial and controller.delay (the guess)",
 }
 
 
@@ -108,6 +112,8 @@ def apply_overrides(
     start: str | None = None,
     mismatch: float | None = None,
     error_prediction: str | None = None,
+    estimate_delay: bool | None = None,
+    tau_guess: float | None = None,
 ) -> dict[str, Any]:
     """A copy of ``scenario`` with the given values set (None leaves a value as it is).
 
@@ -119,6 +125,12 @@ def apply_overrides(
     switch the predictor to ``fixed`` (other fixed values from the file, else p terms and no
     filter). ``mismatch`` m makes the plant's delay ``τ (1 + m)`` while the controller keeps
     τ: a jitter model's nominal, otherwise a constant.
+
+    ``estimate_delay`` turns on the online delay estimation (``[controller.delay_estimation]``,
+    defaults for what the file does not give). Then ``tau`` sets the plant's delay only and the
+    controller starts from ``tau_guess`` (else the estimation's ``initial``, else the file's
+    ``controller.delay``); ``controller.delay`` becomes the guess on the sample grid.
+    ``tau_guess`` without ``estimate_delay`` (and without estimation in the file) is an error.
     """
     s = copy.deepcopy(dict(scenario))
     if controller is not None:
@@ -151,11 +163,47 @@ def apply_overrides(
         _table(s, "start")["reference"] = start
     if error_prediction is not None:
         _table(s, "controller")["error_prediction"] = error_prediction
-    if tau is not None:
+    controller_table = _table(s, "controller")
+    if estimate_delay:
+        estimation = controller_table.get("delay_estimation")
+        controller_table["delay_estimation"] = dict(estimation) if isinstance(
+            estimation, dict
+        ) else {}
+    estimating = isinstance(controller_table.get("delay_estimation"), dict)
+    if tau_guess is not None and not estimating:
+        raise ValueError("--tau-guess needs --estimate-delay (or [controller.delay_estimation])")
+    if estimating:
+        estimation = controller_table["delay_estimation"]
+        guess = tau_guess
+        if guess is None:
+            guess = estimation.get("initial", controller_table.get("delay", 0.0))
+        if not (isinstance(guess, int | float) and math.isfinite(guess) and guess >= 0.0):
+            raise ValueError(f"tau_guess must be a finite number of seconds >= 0, got {guess!r}")
+        if tau is not None:
+            s = _with_plant_delay(s, float(tau))
+        ts = float(_table(s, "run").get("sample_time", 0.005))
+        _table(s, "controller")["delay"] = round(float(guess) / ts) * ts
+        _table(s, "controller")["delay_estimation"]["initial"] = float(guess)
+    elif tau is not None:
         s = _native.scenario_with_delay(s, tau)
     if mismatch is not None:
         s = with_mismatch(s, mismatch)
     return s
+
+
+def _with_plant_delay(scenario: dict[str, Any], value: float) -> dict[str, Any]:
+    """``scenario`` with the plant's delay set to ``value`` s explicitly (a jitter model keeps
+    its spread around it, any other model becomes a constant), whatever the controller
+    assumes."""
+    if not (math.isfinite(value) and value >= 0.0):
+        raise ValueError(f"tau must be a finite number of seconds >= 0, got {value!r}")
+    plant = _table(scenario, "plant")
+    model = plant.get("delay")
+    if isinstance(model, dict) and model.get("kind") == "jitter":
+        plant["delay"] = {**model, "nominal": value}
+    else:
+        plant["delay"] = {"kind": "constant", "value": value}
+    return scenario
 
 
 def with_mismatch(scenario: Mapping[str, Any], mismatch: float) -> dict[str, Any]:

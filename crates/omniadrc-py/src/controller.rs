@@ -148,7 +148,8 @@ impl Controller {
     /// One control step at time `t` (s, `k·ts`) with the measured pose (or None: no
     /// measurement). Returns a dict of float64 (3,) arrays: `command_unsaturated`, `command`,
     /// `applied`, `wheel_speeds`, `pose_estimate`, `disturbance_estimate`,
-    /// `predicted_disturbance`, `reference_pose`, `reference_velocity`.
+    /// `predicted_disturbance`, `reference_pose`, `reference_velocity` and the floats
+    /// `delay_estimate` (s, the delay compensated) and `delay_confidence` (0 without estimation).
     #[pyo3(signature = (t, measured = None))]
     fn step<'py>(
         &mut self,
@@ -257,5 +258,7 @@ fn output_dict<'py>(py: Python<'py>, out: &ControlOutput) -> PyResult<Bound<'py,
     )?;
     d.set_item("reference_pose", array3(py, &out.reference.pose))?;
     d.set_item("reference_velocity", array3(py, &out.reference.velocity))?;
+    d.set_item("delay_estimate", out.delay_estimate)?;
+    d.set_item("delay_confidence", out.delay_confidence)?;
     Ok(d)
 }

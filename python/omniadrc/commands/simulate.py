@@ -4,7 +4,10 @@ The scenario is a shipped name (``paper-simulation``, ``paper-experiment``,
 ``paper-experiment-disturbed``, ``lab-disturbed``) or a TOML file; the options override its
 values. With ``--json`` one JSON object is printed with the keys ``rmse``, ``iae``, ``peak``,
 ``rmse_steady`` (each ``{"x", "y", "psi"}``, metres and radians), ``diverged``,
-``divergence_time``, ``horizon_s``, ``floor`` (``{"x", "y"}``: ``σ √(τ³/3)``, the error that no
+``divergence_time``, ``horizon_s``, ``delay_estimate`` (with ``--estimate-delay`` or
+``[controller.delay_estimation]``: ``{"final_s", "converged_at_s", "max_error_s"}``, the last
+estimate, the first time after which it stays within two samples of the plant's delay or
+``null``, the largest error over the steady window; else ``null``), ``floor`` (``{"x", "y"}``: ``σ √(τ³/3)``, the error that no
 controller can avoid under the scenario's random-walk disturbance of intensity σ over the delay
 τ; 0 without one), ``effort`` (``{"x", "y", "psi"}``: the RMS of the command's rate of change,
 body frame, m/s² and rad/s²), ``predictor`` (the prediction settings in use) and more; without
@@ -101,6 +104,15 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, default: str) -> Non
         "or over the commands in flight",
     )
     parser.add_argument(
+        "--estimate-delay", action="store_true", default=None,
+        help="learn the delay online (controller.delay_estimation); --tau then sets the "
+        "plant's true delay only",
+    )
+    parser.add_argument(
+        "--tau-guess", type=float, default=None, metavar="S",
+        help="the controller's initial delay guess, s (with --estimate-delay)",
+    )
+    parser.add_argument(
         "--start", choices=("curve", "blend"), default=None,
         help="reference start (start.reference): the curve as is, or a blend from the "
         "robot's first measured pose",
@@ -152,6 +164,7 @@ def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
             "controller", "tau", "order", "k", "discretization", "disturbance", "noise",
             "duration", "seed", "predictor", "predictor_terms", "predictor_filter",
             "predictor_outer_filter", "start", "mismatch", "error_prediction",
+            "estimate_delay", "tau_guess",
         )
     }
     return validate_scenario(apply_overrides(base, **overrides))
@@ -200,13 +213,18 @@ _AXES = {
 
 
 def write_log(run: Mapping[str, Any], path: str | os.PathLike[str]) -> None:
-    """The run's time series as CSV: ``t`` then three columns per series (SI units)."""
+    """The run's time series as CSV: ``t``, three columns per series (SI units), then
+    ``delay_estimate`` (s, the delay the controller compensated) and ``delay_confidence``
+    (0..1, 0 without estimation)."""
     header = ["t"]
     columns = [np.asarray(run["t"])[:, None]]
     for name in SERIES:
         axes = _AXES.get(name, ("x", "y", "psi"))
         header += [f"{name}_{a}" for a in axes]
         columns.append(np.asarray(run[name]))
+    for name in ("delay_estimate", "delay_confidence"):
+        header.append(name)
+        columns.append(np.asarray(run[name])[:, None])
     data = np.hstack(columns)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -271,6 +289,7 @@ def run(args: argparse.Namespace) -> int:
         out["tau"] = scenario["controller"]["delay"]
         out["floor"] = {"x": metrics["floor"]["x"], "y": metrics["floor"]["y"]}
         out["predictor"] = _native.predictor_settings(scenario)
+        out["delay_estimate"] = metrics.get("delay_estimate")
         print(json.dumps(json_safe(out), allow_nan=False))
     else:
         print(format_table(scenario, metrics))

@@ -10,7 +10,10 @@ and printed as a table.
 With ``--mismatch LIST`` every point is also run with the plant's delay ``τ (1 + m)`` for
 each m of the list while the controller assumes τ; the figure then shows the metric against
 ``τ_plant / τ_controller`` (one line per τ and the other parameters), and the CSV has the
-columns ``mismatch`` and ``plant_ratio``.
+columns ``mismatch`` and ``plant_ratio``. ``--delay fixed,estimating`` runs every point both
+with the fixed delay and with the online estimation started from τ (the column ``delay``):
+with ``--mismatch`` that is the figure of the fixed-delay controller against the estimating
+one.
 
 With ``--scheduler ADDRESS`` the grid runs on that Dask cluster (one task per point, the seed
 inside the scenario), otherwise on this machine's cores through the simulator's own thread
@@ -117,6 +120,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="resolution of the delay search, s (default 0.01)",
     )
     parser.add_argument(
+        "--delay", type=choice_list(("fixed", "estimating")), default=None, metavar="LIST",
+        help="fixed (the controller keeps tau) and/or estimating (it starts from tau and "
+        "learns the plant's delay online); default fixed",
+    )
+    parser.add_argument(
         "--mismatch", type=float_list, default=None, metavar="LIST",
         help="relative delay mismatches m: the plant's delay is tau (1 + m), the controller "
         "assumes tau (e.g. -0.3,-0.1,0,0.1,0.3); plots the metric against tau_plant/tau",
@@ -136,15 +144,22 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
     gains = args.k or [None]
     disturbances = args.disturbance or [None]
     mismatches = getattr(args, "mismatch", None) or [None]
+    delays = getattr(args, "delay", None) or (
+        ["estimating"] if getattr(args, "estimate_delay", None) else ["fixed"]
+    )
+    guess = getattr(args, "tau_guess", None)
     points = []
-    for c, tau, p, k, dist, mis in itertools.product(
-        args.controllers, args.tau, orders, gains, disturbances, mismatches
+    for c, tau, p, k, dist, mis, delay in itertools.product(
+        args.controllers, args.tau, orders, gains, disturbances, mismatches, delays
     ):
+        estimating = delay == "estimating"
         scenario = validate_scenario(
             apply_overrides(
                 base, controller=c, tau=tau, order=p, k=k, disturbance=dist,
                 discretization=args.discretization, noise=args.noise,
                 duration=args.duration, seed=args.seed, mismatch=mis,
+                estimate_delay=estimating or None,
+                tau_guess=(tau if guess is None else guess) if estimating else guess,
             )
         )
         params = {
@@ -153,6 +168,7 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
             "order": scenario["observer"]["order"],
             "k": scenario["controller"]["tracking_gain"],
             "disturbance": dist or "scenario",
+            "delay": delay,
         }
         if mis is not None:
             params["mismatch"] = mis
@@ -189,9 +205,9 @@ def run(args: argparse.Namespace) -> int:
         w = csv.DictWriter(fh, fieldnames=header)
         w.writeheader()
         w.writerows(rows)
-    candidates = ("controller", "order", "k", "disturbance")
+    candidates = ("controller", "order", "k", "disturbance", "delay")
     if args.mismatch:
-        candidates = ("controller", "tau", "order", "k", "disturbance")
+        candidates = ("controller", "tau", "order", "k", "disturbance", "delay")
     varying = [g for g in candidates if len({str(r[g]) for r in rows}) > 1] or ["controller"]
     if args.mismatch:
         plots.plot_sweep(
