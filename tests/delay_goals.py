@@ -33,6 +33,7 @@ def _oracle(scenario: dict[str, Any]) -> dict[str, Any]:
     """The scenario with the controller told the plant's delay at every step."""
     s = copy.deepcopy(scenario)
     s["controller"]["delay_estimation"]["oracle"] = True
+    s["controller"]["delay_estimation"]["probe_amplitude"] = 0.0
     return s
 
 

@@ -43,25 +43,25 @@ use core::fmt;
 pub const DELAY_CANDIDATES: usize = 48;
 
 /// Time constant of the residuals' low-pass, s (the noise filter of step 1).
-pub const RESIDUAL_LOW_PASS_S: f32 = 0.2;
+pub const RESIDUAL_LOW_PASS_S: f32 = 0.02;
 
 /// Time constant of the slow low-pass subtracted from the residuals, s (the high-pass of
 /// step 1, against the disturbance).
-pub const RESIDUAL_HIGH_PASS_S: f32 = 0.5;
+pub const RESIDUAL_HIGH_PASS_S: f32 = 0.25;
 
 /// The slow score bank averages over this many times [`DelayEstimationSettings::window`]
 /// (and the estimate follows its argmin with a time constant of `4 TRACKING_TIME_S`).
 pub const SLOW_WINDOW_FACTOR: u32 = 8;
 
-/// Contrast of the fast bank above which a far-away argmin is acquired directly.
-pub const ACQUISITION_CONFIDENCE: f32 = 0.95;
-
 /// How long (s) the fast bank must keep pointing at a far target before it is acquired.
-pub const ACQUISITION_PERSIST_S: f32 = 0.75;
+pub const ACQUISITION_PERSIST_S: f32 = 0.5;
 
 /// How far (s) the fast bank's argmin must be from the estimate to be acquired directly;
 /// closer, the slow bank refines.
-pub const ACQUISITION_DISTANCE_S: f32 = 0.02;
+pub const ACQUISITION_DISTANCE_S: f32 = 0.005;
+
+/// How close (s) the fast bank's successive far targets must stay to count as one.
+pub const ACQUISITION_AGREEMENT_S: f32 = 0.02;
 
 /// Time constant with which the estimate follows the refined argmin at full confidence, s.
 pub const TRACKING_TIME_S: f32 = 0.5;
@@ -76,13 +76,16 @@ pub struct DelayEstimationSettings {
     /// Largest delay the estimate can take, s, > `min`; at most `capacity − 1` samples of the
     /// delay line.
     pub max: f32,
-    /// Averaging time constant of the scores, s, > 0 (default 1.5 s).
+    /// Averaging time constant of the scores, s, > 0 (default 1 s).
     pub window: f32,
     /// Largest rate of change of the estimate (and so of the prediction horizon), s/s, in
-    /// `(0, 1]` (default 0.25): the delay in samples then moves by at most one per step.
+    /// `(0, 1]` (default 0.5): the delay in samples then moves by at most one per step.
     pub max_rate: f32,
-    /// Contrast below which the estimate is held, in `[0, 1)` (default 0.9).
+    /// Contrast below which the estimate is held, in `[0, 1)` (default 0.7).
     pub min_confidence: f32,
+    /// Amplitude of the probing signal added to the command, m/s, ≥ 0 (default 0.02; 0 = none;
+    /// see [`Probe`]).
+    pub probe_amplitude: f32,
 }
 
 impl DelayEstimationSettings {
@@ -92,9 +95,10 @@ impl DelayEstimationSettings {
             initial,
             min,
             max,
-            window: 1.5,
-            max_rate: 0.25,
-            min_confidence: 0.9,
+            window: 1.0,
+            max_rate: 0.5,
+            min_confidence: 0.7,
+            probe_amplitude: 0.02,
         }
     }
 
@@ -131,6 +135,9 @@ impl DelayEstimationSettings {
         }
         if !(self.min_confidence >= 0.0 && self.min_confidence < 1.0) {
             return Err(EstimationError::InvalidMinConfidence(self.min_confidence));
+        }
+        if !(self.probe_amplitude.is_finite() && self.probe_amplitude >= 0.0) {
+            return Err(EstimationError::InvalidProbeAmplitude(self.probe_amplitude));
         }
         Ok(())
     }
@@ -170,6 +177,8 @@ pub enum EstimationError {
     InvalidMaxRate(f32),
     /// `min_confidence` is not in `[0, 1)`.
     InvalidMinConfidence(f32),
+    /// `probe_amplitude` (m/s) is not finite and ≥ 0.
+    InvalidProbeAmplitude(f32),
 }
 
 impl fmt::Display for EstimationError {
@@ -191,12 +200,96 @@ impl fmt::Display for EstimationError {
             Self::InvalidMinConfidence(v) => {
                 write!(f, "min_confidence must be in [0, 1), got {v}")
             }
+            Self::InvalidProbeAmplitude(v) => {
+                write!(f, "probe_amplitude must be finite and >= 0 m/s, got {v}")
+            }
         }
     }
 }
 
 #[cfg(feature = "std")]
 impl std::error::Error for EstimationError {}
+
+/// Half-period of one probing doublet, s.
+pub const PROBE_HALF_PERIOD_S: f32 = 0.1;
+
+/// Reference speed (m/s) below which no probing doublet starts (standing still: no probing).
+pub const PROBE_MIN_SPEED: f32 = 0.01;
+
+/// A small probing signal for the estimator: a closed loop that tracks well sends smooth
+/// commands, in which a delay error looks like the slow disturbance and cannot be told from
+/// it. Each body axis x, y gets doublets `±a` for [`PROBE_HALF_PERIOD_S`], then `∓a` for as
+/// long, of random sign (a xorshift sequence, the same after every reset): zero mean, a
+/// position excursion of at most `a · PROBE_HALF_PERIOD_S` (2 mm at 0.02 m/s), a spectrum
+/// around 2.5 Hz, above the disturbance's, and aperiodic, so that no two candidate delays look
+/// alike. A doublet only starts while the reference moves faster than [`PROBE_MIN_SPEED`].
+/// It is added before the saturation, so the limits hold.
+#[derive(Debug, Clone)]
+pub struct Probe {
+    amplitude: f32,
+    half: u32,
+    phase: u32,
+    sign: [f32; 2],
+    state: u32,
+}
+
+impl Probe {
+    const SEED: u32 = 0x9E37_79B9;
+
+    /// A probe of `amplitude` (m/s, 0 = off) at sample time `T_s` (s).
+    pub fn new(amplitude: f32, sample_time: f32) -> Self {
+        Self {
+            amplitude,
+            half: (libm::roundf(PROBE_HALF_PERIOD_S / sample_time) as u32).max(1),
+            phase: 0,
+            sign: [0.0; 2],
+            state: Self::SEED,
+        }
+    }
+
+    /// Back to the start of the sequence.
+    pub fn reset(&mut self) {
+        self.phase = 0;
+        self.sign = [0.0; 2];
+        self.state = Self::SEED;
+    }
+
+    fn next_sign(&mut self) -> f32 {
+        let mut x = self.state;
+        x ^= x << 13;
+        x ^= x >> 17;
+        x ^= x << 5;
+        self.state = x;
+        if x & 0x100 != 0 {
+            1.0
+        } else {
+            -1.0
+        }
+    }
+
+    /// This step's probe `[vx, vy]` (m/s, body frame); `reference_speed` in m/s.
+    pub fn next(&mut self, reference_speed: f32) -> [f32; 2] {
+        if self.amplitude == 0.0 {
+            return [0.0; 2];
+        }
+        if self.phase == 0 {
+            self.sign = if reference_speed > PROBE_MIN_SPEED {
+                [self.next_sign(), self.next_sign()]
+            } else {
+                [0.0; 2]
+            };
+        }
+        let s = if self.phase < self.half { 1.0 } else { -1.0 };
+        self.phase += 1;
+        if self.phase == 2 * self.half {
+            self.phase = 0;
+        }
+        [
+            s * self.sign[0] * self.amplitude,
+            s * self.sign[1] * self.amplitude,
+        ]
+    }
+}
 
 /// The online delay estimator (see the module documentation). `C ≥ 3` candidates.
 #[derive(Debug, Clone)]
@@ -387,12 +480,12 @@ impl<const C: usize> DelayEstimator<C> {
         // Acquisition: the fast bank is sure and points far away (a start from a wrong guess,
         // a step of the delay).
         let fast_target = self.refined(&self.score, best);
-        if fast >= ACQUISITION_CONFIDENCE
+        if fast >= self.min_confidence
             && (fast_target - self.estimate).abs() > ACQUISITION_DISTANCE_S
         {
             // ... and keeps pointing there for ACQUISITION_PERSIST_S (a burst of correlated
             // disturbance does not).
-            if (fast_target - self.acquiring).abs() <= ACQUISITION_DISTANCE_S {
+            if (fast_target - self.acquiring).abs() <= ACQUISITION_AGREEMENT_S {
                 self.persist = self.persist.saturating_add(1);
             } else {
                 self.acquiring = fast_target;
@@ -573,7 +666,7 @@ mod tests {
             0.01,
             40.0,
             |t, e| {
-                assert!((e.estimate() - last).abs() <= 0.25 * TS * 1.0001 + 1e-7);
+                assert!((e.estimate() - last).abs() <= s.max_rate * TS * 1.0001 + 1e-7);
                 last = e.estimate();
                 if t > 20.0
                     && converged_after_step.is_none()
@@ -589,7 +682,7 @@ mod tests {
             "{}",
             est.estimate()
         );
-        assert!(converged_after_step.unwrap() < 12.0);
+        assert!(converged_after_step.unwrap() < 5.0);
     }
 
     #[test]
@@ -628,6 +721,37 @@ mod tests {
             first + (count - 1) * stride >= 200 && count <= 16,
             "{first} {stride} {count}"
         );
+    }
+
+    #[test]
+    fn probe_doublets_have_zero_mean_bounded_excursion_and_stop_when_still() {
+        let mut p = Probe::new(0.02, TS);
+        let (mut sum, mut worst) = ([0.0f32; 2], 0.0f32);
+        let mut nonzero = 0;
+        for k in 0..4000 {
+            let v = p.next(0.2);
+            for j in 0..2 {
+                sum[j] += v[j] * TS;
+                worst = worst.max(sum[j].abs());
+                assert!(v[j].abs() == 0.02 || v[j] == 0.0);
+            }
+            if v[0] != 0.0 {
+                nonzero += 1;
+            }
+            if (k + 1) % 40 == 0 {
+                assert!(sum[0].abs() < 1e-6 && sum[1].abs() < 1e-6, "{sum:?}");
+            }
+        }
+        assert!(worst <= 0.02 * PROBE_HALF_PERIOD_S * 1.001, "{worst}");
+        assert_eq!(nonzero, 4000);
+        // Standing still: no new doublet; the sequence restarts after a reset.
+        assert!((0..400).all(|_| p.next(0.0) == [0.0; 2]));
+        p.reset();
+        let a: std::vec::Vec<_> = (0..200).map(|_| p.next(0.2)).collect();
+        p.reset();
+        let b: std::vec::Vec<_> = (0..200).map(|_| p.next(0.2)).collect();
+        assert_eq!(a, b);
+        assert!(Probe::new(0.0, TS).next(1.0) == [0.0; 2]);
     }
 
     proptest! {

@@ -531,12 +531,15 @@ pub struct DelayEstimationConfig {
     pub min: f64,
     /// Largest estimate, s, > `min` (default 1.2; at most the delay line, 10.235 s at 200 Hz).
     pub max: f64,
-    /// Averaging time constant of the candidates' scores, s (default 1.5).
+    /// Averaging time constant of the candidates' scores, s (default 1).
     pub window: f64,
-    /// Largest rate of change of the estimate, s/s, in (0, 1] (default 0.25).
+    /// Largest rate of change of the estimate, s/s, in (0, 1] (default 0.5).
     pub max_rate: f64,
-    /// Contrast of the slow scores below which the estimate is held, in [0, 1) (default 0.9).
+    /// Contrast of the slow scores below which the estimate is held, in [0, 1) (default 0.7).
     pub min_confidence: f64,
+    /// Amplitude of the probing doublets added to the command, m/s, ≥ 0 (default 0.02; 0 =
+    /// none).
+    pub probe_amplitude: f64,
     /// Instead of estimating, the controller is told the plant's (nominal) delay at every
     /// step, through the same bounds and horizon code (default false): the reference the
     /// estimator is measured against.
@@ -553,6 +556,7 @@ impl Default for DelayEstimationConfig {
             window: f64::from(d.window),
             max_rate: f64::from(d.max_rate),
             min_confidence: f64::from(d.min_confidence),
+            probe_amplitude: f64::from(d.probe_amplitude),
             oracle: false,
         }
     }
@@ -568,6 +572,7 @@ impl DelayEstimationConfig {
             window: self.window as f32,
             max_rate: self.max_rate as f32,
             min_confidence: self.min_confidence as f32,
+            probe_amplitude: self.probe_amplitude as f32,
         }
     }
 }

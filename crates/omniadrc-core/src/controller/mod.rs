@@ -77,7 +77,7 @@ pub use sub_predictors::{
 
 use crate::angle::{pose_error, BodyVelocity, Pose};
 use crate::delay_estimator::{
-    DelayEstimationSettings, DelayEstimator, EstimationError, DELAY_CANDIDATES,
+    DelayEstimationSettings, DelayEstimator, EstimationError, Probe, DELAY_CANDIDATES,
 };
 use crate::delay_line::{DelayError, DelayLine};
 use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
@@ -505,6 +505,8 @@ pub(crate) struct LoopCore<const N: usize> {
     pub(crate) estimator: Option<DelayEstimator<DELAY_CANDIDATES>>,
     /// A delay given by [`TrackingController::tell_delay`], used instead of the estimate.
     told: Option<f32>,
+    /// The estimator's probing signal (off without estimation).
+    probe: Probe,
 }
 
 impl<const N: usize> LoopCore<N> {
@@ -550,6 +552,10 @@ impl<const N: usize> LoopCore<N> {
             previous_applied: BodyVelocity::zeros(),
             pending: None,
             started: false,
+            probe: Probe::new(
+                config.delay_estimation.map_or(0.0, |e| e.probe_amplitude),
+                config.sample_time,
+            ),
             estimator,
             told: None,
         })
@@ -640,6 +646,18 @@ impl<const N: usize> LoopCore<N> {
         command_unsaturated: BodyVelocity,
         predicted_disturbance: Vector3<f32>,
     ) -> ControlOutput {
+        // (4b) With estimation: the probing signal, before the saturation.
+        let command_unsaturated = if self.estimator.is_some() {
+            let v = &start.reference_ahead.velocity;
+            let p = self.probe.next(libm::sqrtf(v.x * v.x + v.y * v.y));
+            BodyVelocity::new(
+                command_unsaturated.x + p[0],
+                command_unsaturated.y + p[1],
+                command_unsaturated.z,
+            )
+        } else {
+            command_unsaturated
+        };
         // (5) Saturation (box, then wheel speeds; non-finite → zero).
         let command = self.limits.saturate(&command_unsaturated, &self.kinematics);
         // (6) Delay line; the applied command feeds the next observer update.
@@ -668,6 +686,7 @@ impl<const N: usize> LoopCore<N> {
         self.pending = None;
         self.started = false;
         self.blend.reset();
+        self.probe.reset();
         if let Some(e) = &mut self.estimator {
             e.reset();
             self.delay = e.estimate();
@@ -742,6 +761,31 @@ pub(crate) mod test_support {
         seconds: f32,
         tail: f32,
     ) -> Run {
+        run_checked(
+            controller,
+            reference,
+            x0,
+            delay,
+            disturbance,
+            seconds,
+            tail,
+            true,
+        )
+    }
+
+    /// [`run`], with the check of `applied` against the plant's queue optional (off when the
+    /// controller does not know the plant's delay).
+    #[allow(clippy::too_many_arguments)]
+    pub fn run_checked<C: TrackingController>(
+        controller: &mut C,
+        reference: &Reference,
+        x0: Pose,
+        delay: usize,
+        disturbance: impl Fn(f64) -> [f64; 3],
+        seconds: f32,
+        tail: f32,
+        check_applied: bool,
+    ) -> Run {
         let steps = (seconds / TS).round() as usize;
         let tail_start = ((seconds - tail) / TS).round() as usize;
         let mut queue: VecDeque<BodyVelocity> =
@@ -760,7 +804,9 @@ pub(crate) mod test_support {
             let out = controller.step(t, Some(&pose));
             queue.push_back(out.command);
             let applied = queue.pop_front().unwrap();
-            assert_eq!(applied, out.applied, "applied command at step {k}");
+            if check_applied {
+                assert_eq!(applied, out.applied, "applied command at step {k}");
+            }
             let r = reference.sample(t).pose;
             let e = Vector3::new(pose.x - r.x, pose.y - r.y, wrap_angle(pose.z - r.z));
             all.update(&e, TS);

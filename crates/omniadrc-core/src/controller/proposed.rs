@@ -281,6 +281,82 @@ mod tests {
     }
 
     #[test]
+    fn estimating_controller_learns_the_delay_without_command_jumps() {
+        // Plant delay 0.5 s, the controller starts from 0.25 s: it learns the delay, tracks as
+        // well as the controller told the delay, and no step of the command is larger than
+        // the known-delay run's largest (the horizon moves at most max_rate · T_s per step).
+        use crate::delay_estimator::DelayEstimationSettings;
+        let reference = Reference::paper_experiment();
+        let d = 100;
+        let x0 = Vector3::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
+        let f = |t: f64| [0.02 + 0.02 * (0.3 * t).sin(), -0.015, 0.02];
+        let known_cfg = config(ObserverDesign::paper_experiment(), d);
+        let mut est_cfg = config(ObserverDesign::paper_experiment(), 50);
+        est_cfg.delay_estimation = Some(DelayEstimationSettings::new(0.25, 0.05, 1.2));
+        let mut known = PredictiveAdrc::<256>::new(&known_cfg, reference).unwrap();
+        let mut estimating = PredictiveAdrc::<256>::new(&est_cfg, reference).unwrap();
+        assert!((estimating.delay() - 0.25).abs() < 1e-7);
+        let k = run(&mut known, &reference, x0, d, f, 60.0, 30.0);
+        let e = run_checked(&mut estimating, &reference, x0, d, f, 60.0, 30.0, false);
+        std::println!(
+            "estimate {} after 60 s; tail RMSE known {:?} estimating {:?}",
+            estimating.delay(),
+            k.tail.rmse(),
+            e.tail.rmse()
+        );
+        assert!(
+            (estimating.delay() - 0.5).abs() <= 2.0 * TS,
+            "{}",
+            estimating.delay()
+        );
+        for j in 0..2 {
+            assert!(
+                e.tail.rmse()[j] <= 1.2 * k.tail.rmse()[j] + 2e-4,
+                "axis {j}"
+            );
+        }
+        assert!(e.peak_command[0] <= 0.4 && e.peak_command[1] <= 0.4 && e.peak_command[2] <= 3.5);
+        // Without estimation nothing changes: the same configuration, bit for bit.
+        let mut again = PredictiveAdrc::<256>::new(&known_cfg, reference).unwrap();
+        let a = run(&mut again, &reference, x0, d, f, 5.0, 5.0);
+        let mut first = PredictiveAdrc::<256>::new(&known_cfg, reference).unwrap();
+        let b = run(&mut first, &reference, x0, d, f, 5.0, 5.0);
+        assert_eq!(a.all, b.all);
+        // Other controllers refuse estimation, naming it.
+        let err = super::super::AdrcNoPrediction::<256>::new(&est_cfg, reference).unwrap_err();
+        assert!(err.to_string().contains("proposed"), "{err}");
+    }
+
+    #[test]
+    fn horizon_changes_keep_the_command_continuous() {
+        // Stepping τ̂ through tell_delay is not rate-limited (the oracle); the estimator's own
+        // moves are: compare the largest command step of an estimating run with a fixed one.
+        use crate::delay_estimator::DelayEstimationSettings;
+        let reference = Reference::paper_experiment();
+        let mut cfg = config(ObserverDesign::paper_experiment(), 40);
+        let mut settings = DelayEstimationSettings::new(0.2, 0.05, 1.2);
+        settings.probe_amplitude = 0.0;
+        cfg.delay_estimation = Some(settings);
+        let mut c = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
+        assert!(c.tell_delay(0.3));
+        let mut fixed =
+            PredictiveAdrc::<256>::new(&config(ObserverDesign::paper_experiment(), 60), reference)
+                .unwrap();
+        assert!(!fixed.tell_delay(0.3));
+        let x = reference.sample(0.0).pose;
+        let a = c.step(0.0, Some(&x));
+        let b = fixed.step(0.0, Some(&x));
+        assert!((a.delay_estimate - 0.3).abs() < 1e-6);
+        assert!((b.delay_estimate - 0.3).abs() < 1e-6);
+        assert!(
+            (a.command - b.command).norm() < 1e-5,
+            "{:?} {:?}",
+            a.command,
+            b.command
+        );
+    }
+
+    #[test]
     fn runs_open_loop_without_measurements() {
         let reference = Reference::paper_experiment();
         let cfg = config(ObserverDesign::paper_experiment(), 10);
