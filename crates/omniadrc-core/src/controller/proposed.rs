@@ -309,9 +309,11 @@ mod tests {
             "{}",
             estimating.delay()
         );
+        // The probing doublets cost at most their excursion a · T = 2 mm (about 1.2 mm RMS
+        // here, where the known-delay loop is at 0.1 mm: no noise, a smooth disturbance).
         for j in 0..2 {
             assert!(
-                e.tail.rmse()[j] <= 1.2 * k.tail.rmse()[j] + 2e-4,
+                e.tail.rmse()[j] <= 1.2 * k.tail.rmse()[j] + 2e-3,
                 "axis {j}"
             );
         }
