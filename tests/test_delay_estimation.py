@@ -1,12 +1,17 @@
-"""The delay-estimation goals of the shipped scenarios, measured (shared by the test and the
-README table): see ``goals()``."""
+"""Online delay estimation on the shipped scenarios (docs/delay-estimation.md): the goals of
+the README's table, measured and asserted, plus the command line. ``python
+tests/test_delay_estimation.py`` prints the README table."""
 
 from __future__ import annotations
 
 import copy
+import json
+import subprocess
+import sys
 from typing import Any
 
 import numpy as np
+import pytest
 
 from omniadrc import simulate
 from omniadrc.scenario import load_scenario
@@ -78,6 +83,46 @@ def goals() -> list[dict[str, Any]]:
     rows.append(dict(scenario="delay-drift", measure="RMSE after 10 s / told the delay",
                      value=ratio, goal="≤ 1.3", met=ratio <= 1.3))
     return rows
+
+
+@pytest.fixture(scope="module")
+def measured() -> list[dict[str, Any]]:
+    return goals()
+
+
+@pytest.mark.parametrize("index", range(7))
+def test_goal_is_met(measured: list[dict[str, Any]], index: int) -> None:
+    row = measured[index]
+    assert row["met"], row
+
+
+def test_estimation_off_is_the_fixed_delay_controller() -> None:
+    # The same scenario without the table: no estimate metrics, the delay series constant.
+    s = _known(load_scenario("unknown-delay"), 0.5)
+    run = simulate(s)
+    assert run["metrics"]["delay_estimate"] is None
+    assert np.all(run["delay_estimate"] == np.float32(0.5))
+    assert np.all(run["delay_confidence"] == 0.0)
+
+
+def test_cli_estimates_and_logs(tmp_path) -> None:
+    log = tmp_path / "run.csv"
+    out = subprocess.run(
+        [sys.executable, "-m", "omniadrc", "simulate", "--scenario", "paper-experiment-disturbed",
+         "--predictor-terms", "2", "--predictor-outer-filter", "1", "--duration", "20",
+         "--estimate-delay", "--tau", "0.5", "--tau-guess", "0.25", "--json", "--log", str(log)],
+        capture_output=True, text=True, check=True,
+    )
+    d = json.loads(out.stdout)["delay_estimate"]
+    assert abs(d["final_s"] - 0.5) <= TOLERANCE_S
+    assert d["converged_at_s"] is not None and d["converged_at_s"] <= 10.0
+    header = log.read_text().splitlines()[0].split(",")
+    assert header[-2:] == ["delay_estimate", "delay_confidence"]
+    bad = subprocess.run(
+        [sys.executable, "-m", "omniadrc", "simulate", "--tau-guess", "0.3"],
+        capture_output=True, text=True,
+    )
+    assert bad.returncode == 2 and "--estimate-delay" in bad.stderr
 
 
 if __name__ == "__main__":
