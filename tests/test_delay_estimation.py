@@ -75,7 +75,8 @@ def goals() -> list[dict[str, Any]]:
     rows.append(dict(scenario="delay-step", measure="re-converged after the step, s",
                      value=settled, goal="≤ 5", met=settled is not None and settled <= 5.0))
     rows.append(dict(scenario="delay-step", measure="last-40 s RMSE / told the delay",
-                     value=ratio, goal="≤ 1.2", met=ratio <= 1.2 and not run["metrics"]["diverged"]))
+                     value=ratio, goal="≤ 1.2",
+                     met=ratio <= 1.2 and not run["metrics"]["diverged"]))
     s = load_scenario("delay-drift")
     run = simulate(s)
     oracle = simulate(_oracle(s))

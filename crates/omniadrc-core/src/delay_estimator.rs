@@ -445,10 +445,11 @@ impl<const C: usize> DelayEstimator<C> {
             };
             let r = [vx - u.x, vy - u.y];
             let mut e2 = 0.0f32;
-            for j in 0..2 {
-                self.low[i][j] += self.a_low * (r[j] - self.low[i][j]);
-                self.high[i][j] += self.a_high * (self.low[i][j] - self.high[i][j]);
-                let e = self.low[i][j] - self.high[i][j];
+            let (low, high) = (&mut self.low[i], &mut self.high[i]);
+            for ((l, h), r) in low.iter_mut().zip(high.iter_mut()).zip(r) {
+                *l += self.a_low * (r - *l);
+                *h += self.a_high * (*l - *h);
+                let e = *l - *h;
                 e2 += e * e;
             }
             self.score[i] += self.a_score * (e2 - self.score[i]);

@@ -7,11 +7,11 @@ values. With ``--json`` one JSON object is printed with the keys ``rmse``, ``iae
 ``divergence_time``, ``horizon_s``, ``delay_estimate`` (with ``--estimate-delay`` or
 ``[controller.delay_estimation]``: ``{"final_s", "converged_at_s", "max_error_s"}``, the last
 estimate, the first time after which it stays within two samples of the plant's delay or
-``null``, the largest error over the steady window; else ``null``), ``floor`` (``{"x", "y"}``: ``σ √(τ³/3)``, the error that no
-controller can avoid under the scenario's random-walk disturbance of intensity σ over the delay
-τ; 0 without one), ``effort`` (``{"x", "y", "psi"}``: the RMS of the command's rate of change,
-body frame, m/s² and rad/s²), ``predictor`` (the prediction settings in use) and more; without
-it a readable table.
+``null``, the largest error over the steady window; else ``null``), ``floor``
+(``{"x", "y"}``: ``σ √(τ³/3)``, the error that no controller can avoid under the scenario's
+random-walk disturbance of intensity σ over the delay τ; 0 without one), ``effort``
+(``{"x", "y", "psi"}``: the RMS of the command's rate of change, body frame, m/s² and
+rad/s²), ``predictor`` (the prediction settings in use) and more; without it a readable table.
 
 The JSON is strict (no ``NaN`` or ``Infinity`` tokens): a number that is not finite is written
 as ``null``. So is every steady metric (``rmse_steady``, ``iae_steady``, ``peak_steady``) of a
@@ -259,6 +259,14 @@ def format_table(scenario: Mapping[str, Any], metrics: Mapping[str, Any]) -> str
             lines.append(f"{label:<24}{'–':>14}{'–':>14}{'–':>14}  (diverged before the window)")
             continue
         lines.append(f"{label:<24}{m['x']:>14.6g}{m['y']:>14.6g}{m['psi']:>14.6g}")
+    estimate = metrics.get("delay_estimate")
+    if estimate:
+        conv = estimate["converged_at_s"]
+        lines.append(
+            f"delay estimate: final {estimate['final_s']:.4f} s, within two samples of the "
+            f"plant's from {'never' if conv is None else f'{conv:g} s'}, steady max error "
+            f"{estimate['max_error_s']:.4g} s"
+        )
     if metrics["diverged"]:
         lines.append(f"DIVERGED at t = {metrics['divergence_time']:g} s")
     else:

@@ -153,9 +153,15 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
         args.controllers, args.tau, orders, gains, disturbances, mismatches, delays
     ):
         estimating = delay == "estimating"
+        start = base
+        if not estimating and "delay_estimation" in base.get("controller", {}):
+            # "fixed": the file's estimation is switched off.
+            start = {**base, "controller": {
+                k: v for k, v in base["controller"].items() if k != "delay_estimation"
+            }}
         scenario = validate_scenario(
             apply_overrides(
-                base, controller=c, tau=tau, order=p, k=k, disturbance=dist,
+                start, controller=c, tau=tau, order=p, k=k, disturbance=dist,
                 discretization=args.discretization, noise=args.noise,
                 duration=args.duration, seed=args.seed, mismatch=mis,
                 estimate_delay=estimating or None,
