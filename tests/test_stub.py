@@ -246,6 +246,9 @@ def test_typed_dicts_have_the_keys_the_module_returns():
         "DelaySearchResult": n.largest_tracked_delay(
             sc, "proposed", {"kind": "grid", "delays": [0.0]}
         ),
+        "DelayEstimateMetrics": n.simulate(
+            apply_overrides(sc, estimate_delay=True, tau=0.2, tau_guess=0.1)
+        )["metrics"]["delay_estimate"],
         **_sample_messages(),
     }
     assert world.metrics().keys() == run["metrics"].keys()
