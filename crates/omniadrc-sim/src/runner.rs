@@ -904,6 +904,50 @@ mod tests {
     }
 
     #[test]
+    fn delay_estimation_is_configured_reported_and_refused_where_it_cannot_run() {
+        let s = Scenario::builtin("unknown-delay").unwrap();
+        let mut short = s.clone();
+        short.run.duration = 20.0;
+        let r = run(&short).unwrap();
+        let e = r.metrics.delay_estimate.unwrap();
+        assert!((e.final_s - 0.5).abs() <= 0.01, "{e:?}");
+        assert!(e.converged_at_s.is_some_and(|t| t <= 10.0), "{e:?}");
+        assert_eq!(r.series.delay_estimate.len(), r.series.len());
+        assert!((r.series.delay_estimate[0] - 0.25).abs() < 1e-6);
+        // The oracle is told the plant's delay from the first step on.
+        let mut oracle = short.clone();
+        oracle.controller.delay_estimation.as_mut().unwrap().oracle = true;
+        let o = run(&oracle).unwrap();
+        assert!((o.series.delay_estimate[0] - 0.5).abs() < 1e-6);
+        // Without the table: no estimate metrics, the fixed delay.
+        let mut fixed = short.clone();
+        fixed.controller.delay_estimation = None;
+        let f = run(&fixed).unwrap();
+        assert!(f.metrics.delay_estimate.is_none());
+        assert!(f.series.delay_estimate.iter().all(|&d| d == 0.25));
+        // Errors name the field.
+        let mut bad = short.clone();
+        bad.controller.kind = ControllerKind::NoPrediction;
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("controller.delay_estimation"));
+        let mut bad = short.clone();
+        bad.controller.delay_estimation.as_mut().unwrap().max = 20.0;
+        let msg = bad.validate().unwrap_err().to_string();
+        assert!(
+            msg.contains("controller.delay_estimation") && msg.contains("max"),
+            "{msg}"
+        );
+        let text = "[controller.delay_estimation]\nwindow = 1.0\nbogus = 1\n";
+        assert!(Scenario::from_toml_str(text)
+            .unwrap_err()
+            .to_string()
+            .contains("bogus"));
+    }
+
+    #[test]
     fn divergence_stops_the_run_and_is_reported() {
         // B0 ignores the delay: ė = −K e(t − τ) is unstable for K τ > π/2.
         let mut s = with(

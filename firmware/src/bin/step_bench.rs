@@ -6,18 +6,30 @@
 //! exact discretisation) with p = 3 and p = 5; the poses follow the reference, so the cost is
 //! that of a tracking robot. Prints `fw_instructions_per_step_p3: N`,
 //! `fw_instructions_per_step_p5: N`, `fw_instructions_per_step: N` (p = 5, the mean) and the
-//! largest step, then exits QEMU with 0.
+//! largest step. Then the online delay estimator (`docs/delay-estimation.md`), which the wire
+//! configuration does not carry yet, is measured directly on the core: the p = 5 controller
+//! with `delay_estimation` (bank of 48 candidates, probing on), stepped on the same poses,
+//! prints `fw_estimating_controller_instructions_per_step: N` (the controller's step alone,
+//! without the supervisor) and `fw_estimator_instructions_per_step: N` (the estimator's update
+//! alone, the difference it makes to the step). Then it exits QEMU with 0.
 #![no_std]
 #![no_main]
 
 use core::fmt::Write;
 
 use cortex_m_rt::entry;
+use omniadrc_core::angle::BodyVelocity;
+use omniadrc_core::controller::{
+    ControllerConfig, PredictiveAdrc, TrackingController, BOARD_DELAY_CAPACITY,
+};
+use omniadrc_core::delay_estimator::{DelayEstimationSettings, DelayEstimator, DELAY_CANDIDATES};
+use omniadrc_core::delay_line::DelayLine;
 use omniadrc_core::protocol::{
     controller_code, discretization_code, encode_host, BoardConfig, HostMessage, PoseSample,
     TrajectoryKind, MAX_FRAME,
 };
 use omniadrc_core::reference::Reference;
+use omniadrc_core::supervisor::Clock;
 use omniadrc_firmware::app::Supervisor as App;
 use omniadrc_firmware::board::{semihosting, ActiveBoard, Board, StaticSlot};
 
@@ -30,6 +42,53 @@ const TS: f32 = 0.005;
 
 static APP_P3: StaticSlot<App> = StaticSlot::new();
 static APP_P5: StaticSlot<App> = StaticSlot::new();
+static ESTIMATING: StaticSlot<PredictiveAdrc<BOARD_DELAY_CAPACITY>> = StaticSlot::new();
+static ESTIMATOR: StaticSlot<DelayEstimator<DELAY_CANDIDATES>> = StaticSlot::new();
+static LINE: StaticSlot<DelayLine<BodyVelocity, BOARD_DELAY_CAPACITY>> = StaticSlot::new();
+
+/// The p = 5 controller with online delay estimation, stepped on the reference poses
+/// directly: (mean cost of the controller's step, mean cost of the estimator's update alone).
+fn run_estimating(board: &mut ActiveBoard) -> (u32, u32) {
+    let reference = Reference::paper_experiment();
+    let mut config = match ControllerConfig::try_from(&self::config(5)) {
+        Ok(c) => c,
+        Err(_) => ActiveBoard::exit(2),
+    };
+    let settings = DelayEstimationSettings::new(0.2, 0.05, 1.2);
+    config.delay_estimation = Some(settings);
+    let controller = match PredictiveAdrc::<BOARD_DELAY_CAPACITY>::new(&config, reference) {
+        Ok(c) => ESTIMATING.put(c),
+        Err(_) => ActiveBoard::exit(3),
+    };
+    controller.reset(&reference.sample(0.0).pose);
+    let estimator =
+        match DelayEstimator::<DELAY_CANDIDATES>::new(&settings, TS, BOARD_DELAY_CAPACITY) {
+            Ok(e) => ESTIMATOR.put(e),
+            Err(_) => ActiveBoard::exit(4),
+        };
+    let line = LINE.put(DelayLine::new(BodyVelocity::zeros()));
+    let (mut step_sum, mut est_sum) = (0u64, 0u64);
+    for k in 0..WARM_UP + STEPS {
+        let t = k as f32 * TS;
+        let mut pose = reference.sample(t).pose;
+        pose.x += 0.002;
+        pose.y -= 0.001;
+        let t0 = board.ticks();
+        let out = controller.step(t, Some(&pose));
+        let t1 = board.ticks();
+        estimator.update(Some(&pose), line);
+        let t2 = board.ticks();
+        line.push(out.command);
+        if k >= WARM_UP {
+            step_sum += u64::from(ActiveBoard::step_cost(t1 - t0));
+            est_sum += u64::from(ActiveBoard::step_cost(t2 - t1));
+        }
+    }
+    (
+        (step_sum / u64::from(STEPS)) as u32,
+        (est_sum / u64::from(STEPS)) as u32,
+    )
+}
 
 fn config(p: u8) -> BoardConfig {
     let (damping, wn, pd) = if p == 3 {
@@ -158,5 +217,16 @@ fn main() -> ! {
     let _ = writeln!(out, "fw_instructions_per_step_p5: {mean5}");
     let _ = writeln!(out, "fw_instructions_per_step_p5_max: {max5}");
     let _ = writeln!(out, "fw_instructions_per_step: {mean5}");
+    let (controller_step, estimator) = run_estimating(&mut board);
+    let _ = writeln!(
+        out,
+        "fw_estimating_controller_instructions_per_step: {controller_step}"
+    );
+    let _ = writeln!(out, "fw_estimator_instructions_per_step: {estimator}");
+    let _ = writeln!(
+        out,
+        "fw_instructions_per_step_with_estimator: {}",
+        mean5 + estimator
+    );
     ActiveBoard::exit(0)
 }
