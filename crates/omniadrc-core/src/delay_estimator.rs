@@ -293,7 +293,7 @@ impl Probe {
 
 /// The online delay estimator (see the module documentation). `C ≥ 3` candidates.
 #[derive(Debug, Clone)]
-pub struct DelayEstimator<const C: usize> {
+pub struct DelayEstimator<const C: usize, const H: usize> {
     sample_time: f32,
     min: f32,
     max: f32,
@@ -312,8 +312,14 @@ pub struct DelayEstimator<const C: usize> {
     min_confidence: f32,
     /// Increments needed before the scores are trusted.
     warm_up: u32,
-    low: [[f32; 2]; C],
-    high: [[f32; 2]; C],
+    /// Band-pass state of the measured velocity and of the newest command (low, high; x, y).
+    v_filter: [[f32; 2]; 2],
+    u_filter: [[f32; 2]; 2],
+    /// The measured velocity of the last valid increment (held over a dropout), m/s.
+    v_last: [f32; 2],
+    /// Band-passed commands, newest at `head`: `history[head − j] = bp(U)_(k−1−j)`.
+    history: [[f32; 2]; H],
+    head: usize,
     score: [f32; C],
     slow: [f32; C],
     previous: Option<Pose>,
@@ -326,8 +332,11 @@ pub struct DelayEstimator<const C: usize> {
     confidence: f32,
 }
 
-impl<const C: usize> DelayEstimator<C> {
-    const AT_LEAST_THREE: () = assert!(C >= 3, "a DelayEstimator needs C >= 3 candidates");
+impl<const C: usize, const H: usize> DelayEstimator<C, H> {
+    const AT_LEAST_THREE: () = assert!(
+        C >= 3 && H >= 2,
+        "a DelayEstimator needs C >= 3 candidates and H >= 2 samples of history"
+    );
 
     /// An estimator for sample time `T_s` (s) reading a delay line of `capacity` samples.
     pub fn new(
@@ -337,6 +346,7 @@ impl<const C: usize> DelayEstimator<C> {
     ) -> Result<Self, EstimationError> {
         #[allow(clippy::let_unit_value)]
         let () = Self::AT_LEAST_THREE;
+        let capacity = capacity.min(H);
         settings.validate(sample_time, capacity)?;
         let ts = f64::from(sample_time);
         let first = libm::floor(f64::from(settings.min) / ts + 1e-6) as usize;
@@ -360,8 +370,11 @@ impl<const C: usize> DelayEstimator<C> {
             max_step: settings.max_rate * sample_time,
             min_confidence: settings.min_confidence,
             warm_up: libm::ceilf(settings.window / sample_time) as u32,
-            low: [[0.0; 2]; C],
-            high: [[0.0; 2]; C],
+            v_filter: [[0.0; 2]; 2],
+            u_filter: [[0.0; 2]; 2],
+            v_last: [0.0; 2],
+            history: [[0.0; 2]; H],
+            head: 0,
             score: [0.0; C],
             slow: [0.0; C],
             previous: None,
@@ -401,8 +414,11 @@ impl<const C: usize> DelayEstimator<C> {
 
     /// Back to the initial guess, scores and filters cleared.
     pub fn reset(&mut self) {
-        self.low = [[0.0; 2]; C];
-        self.high = [[0.0; 2]; C];
+        self.v_filter = [[0.0; 2]; 2];
+        self.u_filter = [[0.0; 2]; 2];
+        self.v_last = [0.0; 2];
+        self.history = [[0.0; 2]; H];
+        self.head = 0;
         self.score = [0.0; C];
         self.slow = [0.0; C];
         self.previous = None;
@@ -420,38 +436,41 @@ impl<const C: usize> DelayEstimator<C> {
         measured: Option<&Pose>,
         commands: &DelayLine<BodyVelocity, N>,
     ) -> f32 {
+        // The band-pass is linear and time-invariant, so bp(v − U_(k−1−d)) = bp(v) − bp(U)
+        // delayed by d: the newest command is filtered once and kept in `history`.
+        let u = commands.get(0).unwrap_or_else(|_| BodyVelocity::zeros());
+        let bu = Self::band_pass(&mut self.u_filter, [u.x, u.y], self.a_low, self.a_high);
+        self.head = if self.head + 1 == H { 0 } else { self.head + 1 };
+        self.history[self.head] = bu;
         let y = measured
             .filter(|y| y.iter().all(|v| v.is_finite()))
             .copied();
-        let (Some(y), Some(prev)) = (y, self.previous) else {
-            self.previous = y;
-            return self.estimate;
+        let valid = match (y, self.previous) {
+            (Some(y), Some(prev)) => {
+                let dx = y.x - prev.x;
+                let dy = y.y - prev.y;
+                let (s, c) = sin_cos(prev.z + 0.5 * wrap_angle(y.z - prev.z));
+                let inv = 1.0 / self.sample_time;
+                self.v_last = [(c * dx + s * dy) * inv, (c * dy - s * dx) * inv];
+                true
+            }
+            _ => false,
         };
-        self.previous = Some(y);
-        let dx = y.x - prev.x;
-        let dy = y.y - prev.y;
-        let (s, c) = sin_cos(prev.z + 0.5 * wrap_angle(y.z - prev.z));
-        let inv = 1.0 / self.sample_time;
-        let vx = (c * dx + s * dy) * inv;
-        let vy = (c * dy - s * dx) * inv;
+        self.previous = y;
+        // Over a dropout the filter is fed the last measured velocity, and nothing is scored.
+        let bv = Self::band_pass(&mut self.v_filter, self.v_last, self.a_low, self.a_high);
+        if !valid {
+            return self.estimate;
+        }
         let mut sum = 0.0f32;
         let mut sum_slow = 0.0f32;
         let mut best = 0usize;
         let mut best_slow = 0usize;
+        let mut index = self.head + H - self.first;
         for i in 0..self.count {
-            let u = match commands.get(self.first + i * self.stride) {
-                Ok(u) => u,
-                Err(_) => BodyVelocity::zeros(),
-            };
-            let r = [vx - u.x, vy - u.y];
-            let mut e2 = 0.0f32;
-            let (low, high) = (&mut self.low[i], &mut self.high[i]);
-            for ((l, h), r) in low.iter_mut().zip(high.iter_mut()).zip(r) {
-                *l += self.a_low * (r - *l);
-                *h += self.a_high * (*l - *h);
-                let e = *l - *h;
-                e2 += e * e;
-            }
+            let b = self.history[index % H];
+            let (ex, ey) = (bv[0] - b[0], bv[1] - b[1]);
+            let e2 = ex * ex + ey * ey;
             self.score[i] += self.a_score * (e2 - self.score[i]);
             self.slow[i] += self.a_slow * (e2 - self.slow[i]);
             sum += self.score[i];
@@ -462,6 +481,7 @@ impl<const C: usize> DelayEstimator<C> {
             if self.slow[i] < self.slow[best_slow] {
                 best_slow = i;
             }
+            index += H - self.stride;
         }
         self.updates = self.updates.saturating_add(1);
         if self.updates < self.warm_up {
@@ -514,6 +534,18 @@ impl<const C: usize> DelayEstimator<C> {
         )
     }
 
+    /// One step of the band-pass `low += a_l (x − low)`, `high += a_h (low − high)`, returning
+    /// `low − high`, per axis.
+    fn band_pass(state: &mut [[f32; 2]; 2], x: [f32; 2], a_low: f32, a_high: f32) -> [f32; 2] {
+        let mut out = [0.0; 2];
+        for (j, o) in out.iter_mut().enumerate() {
+            state[0][j] += a_low * (x[j] - state[0][j]);
+            state[1][j] += a_high * (state[0][j] - state[1][j]);
+            *o = state[0][j] - state[1][j];
+        }
+        out
+    }
+
     /// The delay (s) of candidate `best`, refined by the parabola through its neighbours'
     /// scores (an end of the bank stays at the end).
     fn refined(&self, scores: &[f32; C], best: usize) -> f32 {
@@ -559,9 +591,9 @@ mod tests {
         noise: f32,
         dropout: f32,
         seconds: f32,
-        mut probe: impl FnMut(f32, &DelayEstimator<DELAY_CANDIDATES>),
-    ) -> DelayEstimator<DELAY_CANDIDATES> {
-        let mut est = DelayEstimator::<DELAY_CANDIDATES>::new(settings, TS, 512).unwrap();
+        mut probe: impl FnMut(f32, &DelayEstimator<DELAY_CANDIDATES, 512>),
+    ) -> DelayEstimator<DELAY_CANDIDATES, 512> {
+        let mut est = DelayEstimator::<DELAY_CANDIDATES, 512>::new(settings, TS, 512).unwrap();
         let mut line: DelayLine<BodyVelocity, 512> = DelayLine::new(BodyVelocity::zeros());
         let mut x = Vector3::new(0.5f32, 0.0, 0.3);
         let mut seed = 12345u32;
@@ -715,7 +747,7 @@ mod tests {
             let e = s.validate(TS, 256).unwrap_err().to_string();
             assert!(e.contains(word), "{e}");
         }
-        let est = DelayEstimator::<16>::new(&ok, TS, 256).unwrap();
+        let est = DelayEstimator::<16, 256>::new(&ok, TS, 256).unwrap();
         let (first, stride, count) = est.candidates();
         assert_eq!(first, 20);
         assert!(
@@ -763,7 +795,7 @@ mod tests {
         ) {
             let max = min + span;
             let s = DelayEstimationSettings::new(min + frac * span, min, max);
-            let mut est = DelayEstimator::<8>::new(&s, TS, 256).unwrap();
+            let mut est = DelayEstimator::<8, 256>::new(&s, TS, 256).unwrap();
             let mut line: DelayLine<BodyVelocity, 256> = DelayLine::new(BodyVelocity::zeros());
             let mut x = Vector3::zeros();
             let mut last = est.estimate();

@@ -43,7 +43,8 @@ const TS: f32 = 0.005;
 static APP_P3: StaticSlot<App> = StaticSlot::new();
 static APP_P5: StaticSlot<App> = StaticSlot::new();
 static ESTIMATING: StaticSlot<PredictiveAdrc<BOARD_DELAY_CAPACITY>> = StaticSlot::new();
-static ESTIMATOR: StaticSlot<DelayEstimator<DELAY_CANDIDATES>> = StaticSlot::new();
+static ESTIMATOR: StaticSlot<DelayEstimator<DELAY_CANDIDATES, BOARD_DELAY_CAPACITY>> =
+    StaticSlot::new();
 static LINE: StaticSlot<DelayLine<BodyVelocity, BOARD_DELAY_CAPACITY>> = StaticSlot::new();
 
 /// The p = 5 controller with online delay estimation, stepped on the reference poses
@@ -61,11 +62,14 @@ fn run_estimating(board: &mut ActiveBoard) -> (u32, u32) {
         Err(_) => ActiveBoard::exit(3),
     };
     controller.reset(&reference.sample(0.0).pose);
-    let estimator =
-        match DelayEstimator::<DELAY_CANDIDATES>::new(&settings, TS, BOARD_DELAY_CAPACITY) {
-            Ok(e) => ESTIMATOR.put(e),
-            Err(_) => ActiveBoard::exit(4),
-        };
+    let estimator = match DelayEstimator::<DELAY_CANDIDATES, BOARD_DELAY_CAPACITY>::new(
+        &settings,
+        TS,
+        BOARD_DELAY_CAPACITY,
+    ) {
+        Ok(e) => ESTIMATOR.put(e),
+        Err(_) => ActiveBoard::exit(4),
+    };
     let line = LINE.put(DelayLine::new(BodyVelocity::zeros()));
     let (mut step_sum, mut est_sum) = (0u64, 0u64);
     for k in 0..WARM_UP + STEPS {

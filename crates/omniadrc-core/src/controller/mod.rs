@@ -502,7 +502,7 @@ pub(crate) struct LoopCore<const N: usize> {
     /// Whether a step has run since the observer was initialised.
     started: bool,
     /// The online delay estimator, with [`ControllerConfig::delay_estimation`].
-    pub(crate) estimator: Option<DelayEstimator<DELAY_CANDIDATES>>,
+    pub(crate) estimator: Option<DelayEstimator<DELAY_CANDIDATES, N>>,
     /// A delay given by [`TrackingController::tell_delay`], used instead of the estimate.
     told: Option<f32>,
     /// The estimator's probing signal (off without estimation).
