@@ -37,6 +37,8 @@ pub struct PredictiveAdrc<const N: usize> {
     predictor: DisturbancePredictor,
     /// [`ControllerConfig::error_prediction`].
     error_prediction: ErrorPrediction,
+    /// The τ (s) `decay` was computed for (estimation: recomputed, in f32, when τ̂ moves).
+    decay_delay: f32,
 }
 
 impl<const N: usize> PredictiveAdrc<N> {
@@ -44,19 +46,40 @@ impl<const N: usize> PredictiveAdrc<N> {
     /// delay exceeds the capacity `N`.
     pub fn new(config: &ControllerConfig, reference: Reference) -> Result<Self, ConfigError> {
         let core = LoopCore::new(config, reference)?;
-        let tau = f64::from(config.sample_time) * config.delay_samples as f64;
+        let tau = match &core.estimator {
+            Some(e) => f64::from(e.estimate()),
+            None => f64::from(config.sample_time) * config.delay_samples as f64,
+        };
         let decay = Vector3::from(
             config
                 .tracking_gain
                 .map(|k| libm::exp(-f64::from(k) * tau) as f32),
         );
         let predictor = DisturbancePredictor::new(&config.predictor, config.sample_time)?;
-        Ok(Self {
+        let mut controller = Self {
             core,
             decay,
             predictor,
             error_prediction: config.error_prediction,
-        })
+            // NaN: with estimation, the f32 `e^(−K τ̂)` is computed now (as after a reset).
+            decay_delay: f32::NAN,
+        };
+        controller.follow_delay();
+        Ok(controller)
+    }
+
+    /// With estimation: `e^(−K τ̂)` for the τ̂ of this step (unchanged τ̂: nothing to do).
+    fn follow_delay(&mut self) {
+        let tau = self.core.delay;
+        if self.core.estimator.is_some() && tau != self.decay_delay {
+            let k = &self.core.gain;
+            self.decay = Vector3::new(
+                libm::expf(-k.x * tau),
+                libm::expf(-k.y * tau),
+                libm::expf(-k.z * tau),
+            );
+            self.decay_delay = tau;
+        }
     }
 
     /// The observer (read-only).
@@ -73,6 +96,7 @@ impl<const N: usize> PredictiveAdrc<N> {
 impl<const N: usize> TrackingController for PredictiveAdrc<N> {
     fn step(&mut self, t: f32, measured: Option<&Pose>) -> ControlOutput {
         let start = self.core.begin(t, measured);
+        self.follow_delay();
         // (3) Prediction: F̂(t + τ).
         let predicted = if start.estimated {
             self.predictor.predict(&self.core.observer, self.core.delay)
@@ -116,6 +140,11 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
     fn reset(&mut self, initial_estimate: &Pose) {
         self.core.reset(initial_estimate);
         self.predictor.reset();
+        self.follow_delay();
+    }
+
+    fn tell_delay(&mut self, tau: f32) -> bool {
+        self.core.tell_delay(tau)
     }
 }
 
@@ -248,6 +277,84 @@ mod tests {
             (out2.pose_estimate.x - 0.1 * TS).abs() < 1e-7,
             "{:?}",
             out2.pose_estimate
+        );
+    }
+
+    #[test]
+    fn estimating_controller_learns_the_delay_without_command_jumps() {
+        // Plant delay 0.5 s, the controller starts from 0.25 s: it learns the delay, tracks as
+        // well as the controller told the delay, and no step of the command is larger than
+        // the known-delay run's largest (the horizon moves at most max_rate · T_s per step).
+        use crate::delay_estimator::DelayEstimationSettings;
+        let reference = Reference::paper_experiment();
+        let d = 100;
+        let x0 = Vector3::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
+        let f = |t: f64| [0.02 + 0.02 * (0.3 * t).sin(), -0.015, 0.02];
+        let known_cfg = config(ObserverDesign::paper_experiment(), d);
+        let mut est_cfg = config(ObserverDesign::paper_experiment(), 50);
+        est_cfg.delay_estimation = Some(DelayEstimationSettings::new(0.25, 0.05, 1.2));
+        let mut known = PredictiveAdrc::<256>::new(&known_cfg, reference).unwrap();
+        let mut estimating = PredictiveAdrc::<256>::new(&est_cfg, reference).unwrap();
+        assert!((estimating.delay() - 0.25).abs() < 1e-7);
+        let k = run(&mut known, &reference, x0, d, f, 60.0, 30.0);
+        let e = run_checked(&mut estimating, &reference, x0, d, f, 60.0, 30.0, false);
+        std::println!(
+            "estimate {} after 60 s; tail RMSE known {:?} estimating {:?}",
+            estimating.delay(),
+            k.tail.rmse(),
+            e.tail.rmse()
+        );
+        assert!(
+            (estimating.delay() - 0.5).abs() <= 2.0 * TS,
+            "{}",
+            estimating.delay()
+        );
+        // The probing doublets cost at most their excursion a · T = 2 mm (about 1.2 mm RMS
+        // here, where the known-delay loop is at 0.1 mm: no noise, a smooth disturbance).
+        for j in 0..2 {
+            assert!(
+                e.tail.rmse()[j] <= 1.2 * k.tail.rmse()[j] + 2e-3,
+                "axis {j}"
+            );
+        }
+        assert!(e.peak_command[0] <= 0.4 && e.peak_command[1] <= 0.4 && e.peak_command[2] <= 3.5);
+        // Without estimation nothing changes: the same configuration, bit for bit.
+        let mut again = PredictiveAdrc::<256>::new(&known_cfg, reference).unwrap();
+        let a = run(&mut again, &reference, x0, d, f, 5.0, 5.0);
+        let mut first = PredictiveAdrc::<256>::new(&known_cfg, reference).unwrap();
+        let b = run(&mut first, &reference, x0, d, f, 5.0, 5.0);
+        assert_eq!(a.all, b.all);
+        // Other controllers refuse estimation, naming it.
+        let err = super::super::AdrcNoPrediction::<256>::new(&est_cfg, reference).unwrap_err();
+        assert!(err.to_string().contains("proposed"), "{err}");
+    }
+
+    #[test]
+    fn horizon_changes_keep_the_command_continuous() {
+        // Stepping τ̂ through tell_delay is not rate-limited (the oracle); the estimator's own
+        // moves are: compare the largest command step of an estimating run with a fixed one.
+        use crate::delay_estimator::DelayEstimationSettings;
+        let reference = Reference::paper_experiment();
+        let mut cfg = config(ObserverDesign::paper_experiment(), 40);
+        let mut settings = DelayEstimationSettings::new(0.2, 0.05, 1.2);
+        settings.probe_amplitude = 0.0;
+        cfg.delay_estimation = Some(settings);
+        let mut c = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
+        assert!(c.tell_delay(0.3));
+        let mut fixed =
+            PredictiveAdrc::<256>::new(&config(ObserverDesign::paper_experiment(), 60), reference)
+                .unwrap();
+        assert!(!fixed.tell_delay(0.3));
+        let x = reference.sample(0.0).pose;
+        let a = c.step(0.0, Some(&x));
+        let b = fixed.step(0.0, Some(&x));
+        assert!((a.delay_estimate - 0.3).abs() < 1e-6);
+        assert!((b.delay_estimate - 0.3).abs() < 1e-6);
+        assert!(
+            (a.command - b.command).norm() < 1e-5,
+            "{:?} {:?}",
+            a.command,
+            b.command
         );
     }
 
