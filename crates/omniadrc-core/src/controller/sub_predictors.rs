@@ -377,4 +377,27 @@ mod tests {
         );
         assert!(max3(r.tail.peak()) < 3e-3, "{:?}", r.tail.peak());
     }
+
+    #[test]
+    fn a_stage_horizon_exactly_at_the_default_is_taken() {
+        // 4 samples of 0.05 s: m = 2 gives h = 0.1 s, exactly DEFAULT_STAGE_HORIZON (in f64 of
+        // the f32 values), so m = 2, not the next divisor 4.
+        assert_eq!(SubPredictorDesign::for_delay(4, 0.05).stages, 2);
+    }
+
+    #[test]
+    fn a_zero_or_negative_stage_gain_is_refused_by_axis() {
+        let cfg = config(ObserverDesign::paper_simulation(), 100);
+        for (axis, value) in [(0, 0.0), (2, -1.0)] {
+            let mut design = SubPredictorDesign::for_delay(100, TS);
+            design.stage_gain[axis] = value;
+            let e = SubPredictorController::<256>::with_design(
+                &cfg,
+                &design,
+                Reference::paper_simulation(),
+            )
+            .unwrap_err();
+            assert_eq!(e, ConfigError::InvalidStageGain { axis, value });
+        }
+    }
 }

@@ -770,3 +770,39 @@ fn cobs_agree(data: &[u8]) -> bool {
         _ => false,
     }
 }
+
+#[test]
+fn the_shortest_payload_is_header_and_crc_and_one_byte_less_is_too_short() {
+    // version, a board type, no body, CRC: exactly MIN_PAYLOAD bytes verify (the body's
+    // length is the decoder's business); one byte less is TooShort.
+    let mut p = [0u8; MIN_PAYLOAD];
+    p[0] = PROTOCOL_VERSION;
+    p[1] = MessageType::Ack.code();
+    let crc = crc::crc32(&p[..HEADER_LEN]).to_le_bytes();
+    p[HEADER_LEN..].copy_from_slice(&crc);
+    assert!(Frame::verify(&p).is_ok());
+    assert!(matches!(
+        Frame::verify(&p[..MIN_PAYLOAD - 1]),
+        Err(ProtocolError::TooShort { len }) if len == MIN_PAYLOAD - 1
+    ));
+}
+
+#[test]
+fn encode_frame_needs_room_for_cobs_and_the_delimiter_exactly() {
+    let payload = [0x11u8; 40];
+    let needed = cobs::max_encoded_len(payload.len()) + 1;
+    let mut out = [0u8; MAX_FRAME];
+    let n = encode_frame(&payload, &mut out[..needed]).unwrap();
+    assert_eq!(
+        n, needed,
+        "no zero byte in the payload: the worst case is met exactly"
+    );
+    assert_eq!(out[n - 1], 0);
+    assert_eq!(
+        encode_frame(&payload, &mut out[..needed - 1]),
+        Err(ProtocolError::BufferTooSmall {
+            needed,
+            available: needed - 1
+        })
+    );
+}

@@ -1389,3 +1389,37 @@ fn rule_in_a_virtual_time_session_the_emulator_never_calls_a_pose_late() {
     let out = pose_at(&mut rig, h + TS_US, b + 3_000_000);
     assert!(answered(&out, rig.seq));
 }
+
+/// The step the board ran for pose `seq` (None: not answered, or answered without a step).
+fn step_run_for(out: &[BoardMessage], seq: u32) -> Option<u32> {
+    telemetry(out)
+        .iter()
+        .find(|t| t.pose_seq == seq && t.state_flags & state_flags::SAFETY_REPORT == 0)
+        .filter(|t| t.state_flags & RUNNING != 0)
+        .map(|t| t.step)
+}
+
+#[test]
+fn rule_the_board_clock_bound_allows_one_step_ahead_and_not_two() {
+    // After `arm_and_run` the run's step 0 was at board time B0 and 9 steps have passed on
+    // both clocks. At B0 + 12 T_s the controller may run step 13 (12 + 1), not step 15: a
+    // pose stamped that far ahead is answered without a step. The same on the emulator's
+    // clock rule in a real-time session; in a virtual-time session the host's stamps are the
+    // clock and the board timer does not bound them.
+    fn check<const H: bool>(mut rig: Rig<H>, bounded: bool) {
+        rig.arm_and_run();
+        let (start_host, b0) = (rig.host_us - 9 * TS_US, rig.board.now_us - 9 * TS_US);
+        let out = pose_at(&mut rig, start_host + 13 * TS_US, b0 + 12 * TS_US);
+        assert_eq!(step_run_for(&out, rig.seq), Some(13));
+        let out = pose_at(&mut rig, start_host + 15 * TS_US, b0 + 12 * TS_US);
+        let ran = step_run_for(&out, rig.seq);
+        if bounded {
+            assert_ne!(ran, Some(15), "two steps ahead of the board clock");
+        } else {
+            assert_eq!(ran, Some(15));
+        }
+    }
+    check(Rig::<false>::new(), true);
+    check(real_time_host_clock_rig(), true);
+    check(Rig::<true>::new(), false);
+}
