@@ -313,3 +313,34 @@ def test_a_blackout_on_the_in_process_board_zeroes_at_48_and_disarms_at_148_ms(k
     assert [bool(r["state_flags"] & FLAGS["armed"]) for r in reports] == [True, False]
     assert all(r["applied"] == [0.0, 0.0, 0.0] for r in reports)
     assert not board.armed and not board.motors_enabled
+
+
+def test_estimate_delay_overrides_split_the_plants_delay_from_the_guess():
+    base = load_scenario("paper-experiment")
+    s = apply_overrides(base, estimate_delay=True, tau=0.5, tau_guess=0.25)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": 0.5}
+    assert s["controller"]["delay"] == pytest.approx(0.25)
+    assert s["controller"]["delay_estimation"]["initial"] == 0.25
+    # a guess off the sample grid: the controller's delay is the nearest whole sample
+    s = apply_overrides(base, estimate_delay=True, tau=0.5, tau_guess=0.2512)
+    assert s["controller"]["delay"] == pytest.approx(0.25)
+    assert s["controller"]["delay_estimation"]["initial"] == 0.2512
+    jitter = {"kind": "jitter", "nominal": 0.2, "spread": 0.01, "seed": 3}
+    s = apply_overrides({**base, "plant": {"delay": jitter}}, estimate_delay=True, tau=0.4)
+    assert s["plant"]["delay"] == {**jitter, "nominal": 0.4}
+    for bad in (-0.1, math.nan, math.inf):
+        with pytest.raises(ValueError, match="tau must be a finite number of seconds >= 0"):
+            apply_overrides(base, estimate_delay=True, tau=bad)
+    with pytest.raises(ValueError, match="--tau-guess needs --estimate-delay"):
+        apply_overrides(base, tau_guess=0.3)
+    with pytest.raises(ValueError, match="tau_guess must be a finite number of seconds"):
+        apply_overrides(base, estimate_delay=True, tau_guess=-1.0)
+    # without the option, --tau is the delay of both, as always
+    s = apply_overrides(base, tau=0.3)
+    assert s["controller"]["delay"] == pytest.approx(0.3)
+    assert s["controller"].get("delay_estimation") is None
+
+
+def test_with_mismatch_of_a_scenario_without_a_delay_is_zero():
+    s = with_mismatch({"controller": {}}, 0.5)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": 0.0}
