@@ -806,3 +806,37 @@ fn encode_frame_needs_room_for_cobs_and_the_delimiter_exactly() {
         })
     );
 }
+
+#[test]
+fn state_flags_are_the_documented_bits() {
+    use state_flags::*;
+    let table = [
+        (ARMED, 0),
+        (RUNNING, 1),
+        (LINK_OK, 2),
+        (ZERO_COMMAND, 3),
+        (FAULT, 4),
+        (CONFIGURED, 5),
+        (OCCLUDED, 6),
+        (SATURATED, 7),
+        (LINK_LOST_DISARMED, 8),
+        (OPEN_LOOP, 9),
+        (EMULATOR, 10),
+        (WATCHDOG_RESET, 11),
+        (STEP_COST_INSTRUCTIONS, 12),
+        (SAFETY_REPORT, 13),
+        (KEYED, 14),
+        (INSECURE, 15),
+    ];
+    for (flag, bit) in table {
+        assert_eq!(flag, 1u16 << bit, "bit {bit}");
+    }
+}
+
+#[test]
+fn message_direction_is_the_high_bit_of_the_type_code() {
+    for t in MessageType::ALL {
+        assert_eq!(t.is_host_to_board(), t.code() < 0x80, "{t:?}");
+    }
+    assert!(MessageType::Telemetry.code() == 0x81 && !MessageType::Telemetry.is_host_to_board());
+}

@@ -1423,3 +1423,176 @@ fn rule_the_board_clock_bound_allows_one_step_ahead_and_not_two() {
     check(real_time_host_clock_rig(), true);
     check(Rig::<true>::new(), false);
 }
+
+#[test]
+fn rule_link_ok_lasts_48ms_after_a_measured_pose() {
+    // LINK_OK (and with it `Arm`) holds while the last measured pose is less than
+    // 50 ms − 2 ms old.
+    let mut rig = Rig::<false>::new();
+    rig.pose(TS_US, true);
+    rig.wait(47_000);
+    assert_ne!(rig.status_report().state_flags & state_flags::LINK_OK, 0);
+    rig.wait(1_000);
+    assert_eq!(rig.status_report().state_flags & state_flags::LINK_OK, 0);
+}
+
+#[test]
+fn rule_an_occluded_pose_does_not_start_the_trajectory() {
+    let mut rig = Rig::<false>::new();
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::SetConfig {
+            cmd_seq,
+            config: config()
+        }),
+        AckReason::Ok
+    );
+    rig.pose(TS_US, true);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::Ok
+    );
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::StartTrajectory {
+            cmd_seq,
+            start_time_us: 0,
+            kind: TrajectoryKind::PaperExperiment,
+            initial_estimate: Some([0.5, 0.0, 0.0]),
+        }),
+        AckReason::Ok
+    );
+    let out = rig.pose(TS_US, false);
+    assert!(telemetry(&out).iter().all(|t| t.state_flags & RUNNING == 0));
+    let out = rig.pose(TS_US, true);
+    assert_eq!(
+        step_run_for(&out, rig.seq),
+        Some(0),
+        "the measured pose starts it"
+    );
+}
+
+#[test]
+fn rule_the_board_steps_the_controller_at_k_ts_with_its_measurements_and_lost_steps() {
+    // An independent replay of what the board must do: the core controller built from the
+    // same configuration, stepped at t = k T_s with the pose of step k (None for each step
+    // whose frame was lost), gives exactly the commands the board reports, step by step.
+    let mut rig = Rig::<false>::new();
+    rig.arm_and_run();
+    let settings = settings_from_wire(&config()).unwrap();
+    let mut oracle =
+        BoardController::new(&settings, reference_of(&TrajectoryKind::PaperExperiment)).unwrap();
+    oracle.reset(&Pose::new(0.5, 0.0, 0.0));
+    let ts = f64::from(settings.controller.sample_time);
+    let at = |k: u32| (f64::from(k) * ts) as f32;
+    let measured = Pose::new(0.5, 0.0, 0.0);
+    for k in 0..10 {
+        oracle.step(at(k), Some(&measured));
+    }
+    // From here the robot is measured off the estimate, so each measurement moves it.
+    let measured = Pose::new(0.52, -0.01, 0.02);
+    let mut k = 10;
+    let mut compared = 0;
+    for lost in [false, false, true, true, false, true, false, false] {
+        if lost {
+            // the frame of step k never arrives; both clocks move on
+            rig.host_us += TS_US;
+            rig.board.now_us += TS_US;
+            rig.seq += 1;
+            oracle.step(at(k), None);
+            k += 1;
+            continue;
+        }
+        let (h, b) = (rig.host_us + TS_US, rig.board.now_us + TS_US);
+        rig.host_us = h;
+        rig.board.now_us = b;
+        rig.seq += 1;
+        let out = rig.send(&HostMessage::Pose(PoseSample {
+            seq: rig.seq,
+            host_time_us: h,
+            x: measured.x,
+            y: measured.y,
+            psi: measured.z,
+            valid: true,
+        }));
+        let t = telemetry(&out);
+        let t = t.iter().find(|t| t.pose_seq == rig.seq).expect("answered");
+        assert_eq!(t.step, k);
+        let o = oracle.step(at(k), Some(&measured));
+        let command = [o.command.x, o.command.y, o.command.z];
+        assert_eq!(t.command, command, "step {k}");
+        assert_eq!(
+            t.estimate,
+            [o.pose_estimate.x, o.pose_estimate.y, o.pose_estimate.z]
+        );
+        compared += 1;
+        k += 1;
+    }
+    assert_eq!(compared, 5);
+}
+
+#[test]
+fn rule_open_loop_and_saturation_are_flagged() {
+    // No speed gains: the wheel loop is open (OPEN_LOOP). A command limit below what the
+    // controller asks: SATURATED; a generous one: not.
+    for (max_vx, saturated) in [(0.001, true), (10.0, false)] {
+        let mut rig = Rig::<false>::new();
+        let mut c = config();
+        c.max_vx = max_vx;
+        c.max_vy = max_vx;
+        c.max_w = if saturated { 0.001 } else { 100.0 };
+        assert_eq!(
+            rig.command(|cmd_seq| HostMessage::SetConfig { cmd_seq, config: c }),
+            AckReason::Ok
+        );
+        rig.pose(TS_US, true);
+        assert_eq!(
+            rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+            AckReason::Ok
+        );
+        assert_eq!(
+            rig.command(|cmd_seq| HostMessage::StartTrajectory {
+                cmd_seq,
+                start_time_us: 0,
+                kind: TrajectoryKind::PaperExperiment,
+                initial_estimate: Some([0.3, -0.2, 0.4]),
+            }),
+            AckReason::Ok
+        );
+        let mut flags = 0u16;
+        for _ in 0..20 {
+            for t in telemetry(&rig.pose(TS_US, true)) {
+                assert_ne!(t.state_flags & state_flags::OPEN_LOOP, 0);
+                if t.state_flags & RUNNING != 0 {
+                    assert_eq!(
+                        t.state_flags & state_flags::SATURATED != 0,
+                        t.command != t.command_unsaturated,
+                        "{t:?}"
+                    );
+                }
+                flags |= t.state_flags;
+            }
+        }
+        if saturated {
+            assert_ne!(flags & state_flags::SATURATED, 0, "max_vx {max_vx}");
+        }
+    }
+}
+
+#[test]
+fn rule_a_set_config_differing_only_in_its_last_field_is_another_command() {
+    // The digest that tells a retry from a reused cmd_seq covers the whole body.
+    let mut rig = Rig::<false>::new();
+    let seq = 9;
+    let c = config();
+    let out = rig.send(&HostMessage::SetConfig {
+        cmd_seq: seq,
+        config: c,
+    });
+    assert_eq!(ack_of(&out, seq), AckReason::Ok);
+    let mut other = c;
+    other.telemetry_divider = 2;
+    let out = rig.send(&HostMessage::SetConfig {
+        cmd_seq: seq,
+        config: other,
+    });
+    assert_eq!(ack_of(&out, seq), AckReason::CmdSeqReused);
+}
