@@ -381,4 +381,58 @@ mod tests {
         }
         assert!((c.delay() - 0.05).abs() < 1e-7);
     }
+
+    /// The paper's law at the first step, computed here in f64 from the reference alone:
+    /// `U = R(ψ*(t+τ))ᵀ [ξ̇*(t+τ) − K e^(−Kτ) (ξ̂(t) − ξ*(t))]` with `ξ̂ = y` and `F̂ = 0`.
+    #[test]
+    fn first_step_command_is_the_law_by_hand() {
+        let mut cfg = config(ObserverDesign::paper_simulation(), 40);
+        cfg.tracking_gain = [1.5, 0.8, 2.0];
+        cfg.limits = VelocityLimits::unlimited();
+        let r = Reference::paper_experiment();
+        let mut c = PredictiveAdrc::<256>::new(&cfg, r).unwrap();
+        let y = Pose::new(0.55, 0.04, 0.1);
+        let out = c.step(0.0, Some(&y));
+        let tau = 40.0 * f64::from(TS);
+        let now = r.sample(0.0);
+        let ahead = r.sample(tau as f32);
+        let e = pose_error(&y, &now.pose);
+        let mut world = [0.0f64; 3];
+        for i in 0..3 {
+            let k = f64::from(cfg.tracking_gain[i]);
+            world[i] = f64::from(ahead.velocity[i]) - k * (-k * tau).exp() * f64::from(e[i]);
+        }
+        let psi = f64::from(ahead.pose.z);
+        let expected = [
+            psi.cos() * world[0] + psi.sin() * world[1],
+            -psi.sin() * world[0] + psi.cos() * world[1],
+            world[2],
+        ];
+        for i in 0..3 {
+            assert!(
+                (f64::from(out.command_unsaturated[i]) - expected[i]).abs() < 1e-5,
+                "axis {i}: {} vs {}",
+                out.command_unsaturated[i],
+                expected[i]
+            );
+        }
+    }
+
+    /// In-flight error prediction: with no measurement yet there is nothing to predict (the
+    /// command is the reference's feed-forward); with one, the error term acts.
+    #[test]
+    fn in_flight_prediction_needs_an_estimate() {
+        let mut cfg = config(ObserverDesign::paper_simulation(), 40);
+        cfg.error_prediction = ErrorPrediction::InFlight;
+        cfg.limits = VelocityLimits::unlimited();
+        let r = Reference::paper_experiment();
+        let ahead = r.sample(40.0 * TS);
+        let feed_forward = crate::angle::world_to_body(ahead.pose.z, &ahead.velocity);
+        let mut c = PredictiveAdrc::<256>::new(&cfg, r).unwrap();
+        let out = c.step(0.0, None);
+        assert!((out.command_unsaturated - feed_forward).norm() < 1e-6);
+        let mut c = PredictiveAdrc::<256>::new(&cfg, r).unwrap();
+        let out = c.step(0.0, Some(&Pose::new(0.7, 0.2, 0.3)));
+        assert!((out.command_unsaturated - feed_forward).norm() > 1e-3);
+    }
 }
