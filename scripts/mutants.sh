@@ -121,7 +121,7 @@ PY_PATTERNS=(
 )
 # MUTANTS_PY_PATTERNS (space-separated) replaces the list, e.g. for one function.
 if [[ -n "${MUTANTS_PY_PATTERNS:-}" ]]; then read -r -a PY_PATTERNS <<<"$MUTANTS_PY_PATTERNS"; fi
-PY_TESTS=(conftest.py test_session_hostboard.py test_oracles.py test_cli.py test_link_board_state.py
+PY_TESTS=(conftest.py test_session_hostboard.py test_view.py test_oracles.py test_cli.py test_link_board_state.py
     test_link_faults.py test_link_sources.py test_link_replay_args.py)
 
 stage_python() {

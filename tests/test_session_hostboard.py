@@ -344,3 +344,91 @@ def test_estimate_delay_overrides_split_the_plants_delay_from_the_guess():
 def test_with_mismatch_of_a_scenario_without_a_delay_is_zero():
     s = with_mismatch({"controller": {}}, 0.5)
     assert s["plant"]["delay"] == {"kind": "constant", "value": 0.0}
+
+
+def test_an_answer_to_a_pose_the_session_never_sent_is_recorded_as_unexpected(keyed_board):
+    """Another writer on the port (or a board answering what it should not): its answer is
+    kept, marked ``unexpected``, and the session goes on."""
+    url, key, _ = keyed_board
+    link, session = open_session(url, key, scenario())
+    try:
+        session.open_session()
+        seq = 4242
+        link.send({"type": "pose", "seq": seq, "host_time_us": 10**9, "x": 0.5, "y": 0.0,
+                   "psi": 0.0, "valid": True})
+        for _ in range(20):
+            session.poll(0.01)
+            if seq in session.replies:
+                break
+    finally:
+        link.close()
+    rec = session.replies[seq]
+    assert rec["verdict"] == "unexpected"
+    assert rec["telemetry"]["pose_seq"] == seq
+    assert session.rtt == []  # no round trip for a pose this session never timed
+
+
+def test_a_blackout_past_the_end_still_ends_with_the_hosts_disarm(keyed_board):
+    """The faults act during the run only: the stop and the disarm after it go through."""
+    url, key, board = keyed_board
+    sc = scenario(duration=1.0)
+    link = SerialLink(url, key=key).open()
+    session = Session(link, SimSource(sc), sc, StreamOptions(status=False),
+                      parse_faults("blackout=5@0.5"), None)
+    try:
+        result = session.run()
+    finally:
+        link.close()
+    names = [e["event"] for e in result.events]
+    assert "disarmed" in names and "shutdown_failed" not in names
+    assert not board.armed
+
+
+class InterruptedShutdown(Session):
+    """A second Ctrl-C arrives while the shutdown waits for the disarm's acknowledgement
+    (the hold pose it sends meanwhile is where the wait runs)."""
+
+    def _keep_alive_pose(self) -> None:
+        if self.disarm_requested and any(
+            e["event"] == "stopped" for e in self.events
+        ):
+            raise KeyboardInterrupt
+        super()._keep_alive_pose()
+
+
+def test_a_second_ctrl_c_during_the_shutdown_still_disarms_the_board(keyed_board):
+    url, key, board = keyed_board
+    sc = scenario(duration=0.5)
+    link = SerialLink(url, key=key).open()
+    session = InterruptedShutdown(link, SimSource(sc), sc, StreamOptions(status=False),
+                                  parse_faults(""), None)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            session.run()
+    finally:
+        link.close()
+    (interrupted,) = [e for e in session.events if e["event"] == "shutdown_interrupted"]
+    assert interrupted["detail"] == "stop and disarm sent, not acknowledged"
+    assert "disarmed" not in [e["event"] for e in session.events]
+    # sent straight to the link, unacknowledged: the board took them all the same
+    assert not board.armed and not board.running and not board.motors_enabled
+
+
+def test_stream_to_the_in_process_board_records_the_view(tmp_path):
+    pytest.importorskip("rerun", reason="pip install 'omniadrc[viz]'")
+    from conftest import run_cli
+    from test_view import LINK, SERIES, _scalars, read_rrd
+
+    key = keys.generate(tmp_path / "k")
+    rrd = tmp_path / "s.rrd"
+    r = run_cli(["stream", "--port", f"hostboard://v{next(_names)}?key={key}", "--key", str(key),
+                 "--source", "sim", "--duration", "0.5", "--no-status", "--json",
+                 "--rrd", str(rrd)])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    rows, _ = read_rrd(rrd)
+    for entity in (*SERIES, *LINK):
+        assert len(rows[entity]["values"]) == out["steps"] == 100, entity
+    rtt = _scalars(rows["series/link/rtt_ms"]["values"])
+    assert np.all(rtt > 0) and np.all(rtt < 1e3)
+    assert _scalars(rows["series/link/missing_replies"]["values"]).max() == 0
