@@ -13,6 +13,7 @@ import json
 import math
 import socket
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -160,11 +161,15 @@ def test_no_acknowledgement_is_a_link_error_naming_the_tries():
     peer = SilentPeer()
     sc = scenario()
     link = SerialLink(peer.url, key=bytes(range(32))).open()
-    opts = StreamOptions(status=False, ack_retries=3, ack_timeout=0.04)
+    opts = StreamOptions(status=False, ack_retries=3, ack_timeout=0.0125)
     session = Session(link, SimSource(sc), sc, opts, parse_faults(""), None)
     try:
+        started = time.monotonic()
         with pytest.raises(LinkError) as info:
             session.command("disarm")
+        # three tries of 12.5 ms: the wait per try is the timeout, not more (generous bound
+        # for a loaded machine; a wait of a second per try would take 3 s)
+        assert time.monotonic() - started < 2.0
         # The shutdown reports the same failure as an event, then raises it.
         session.armed_by_host = True
         with pytest.raises(LinkError):
@@ -173,7 +178,7 @@ def test_no_acknowledgement_is_a_link_error_naming_the_tries():
         link.close()
         peer.close()
     assert str(info.value) == (
-        f"no acknowledgement of disarm after 3 tries (40 ms each) on {peer.url}"
+        f"no acknowledgement of disarm after 3 tries (12 ms each) on {peer.url}"
     )
     failed = [e for e in session.events if e["event"] == "shutdown_failed"]
     assert len(failed) == 1
@@ -279,8 +284,9 @@ def test_with_mismatch_sets_the_plant_delay_and_keeps_the_controllers():
 
 def test_predictor_and_start_overrides_land_in_their_tables():
     base = load_scenario("paper-experiment")
-    s = apply_overrides(base, predictor="taylor")
-    assert s["predictor"]["mode"] == "taylor"
+    assert base["predictor"]["mode"] == "taylor"
+    s = apply_overrides(base, predictor="auto")
+    assert s["predictor"] == {"mode": "auto"}
     s = apply_overrides(base, predictor_terms=2, predictor_filter=30.0,
                         predictor_outer_filter=8.0)
     assert s["predictor"]["mode"] == "fixed"
@@ -432,3 +438,24 @@ def test_stream_to_the_in_process_board_records_the_view(tmp_path):
     rtt = _scalars(rows["series/link/rtt_ms"]["values"])
     assert np.all(rtt > 0) and np.all(rtt < 1e3)
     assert _scalars(rows["series/link/missing_replies"]["values"]).max() == 0
+
+
+def test_bad_poses_and_duplicates_are_refused_as_the_host_expects(keyed_board):
+    """Faults on the way: the board refuses each bad pose in its gate and each duplicate or
+    reordered frame as a replay, exactly as the host's copy of the rules (the core's decoder
+    and gate over the frames sent) expects, and uses none of them."""
+    url, key, _ = keyed_board
+    sc = scenario(duration=2.0)
+    link = SerialLink(url, key=key).open()
+    session = Session(link, SimSource(sc), sc, StreamOptions(status=False),
+                      parse_faults("nan=0.03,range=0.03,dup=0.05,reorder=0.05,seed=4"), None)
+    try:
+        result = session.run()
+    finally:
+        link.close()
+    lk = result.link
+    assert lk["bad_poses_sent"] > 5 and lk["duplicates_sent"] > 5 and lk["reordered"] > 5
+    assert lk["rejected_poses"] == lk["expected_rejected_poses"] > 0
+    assert lk["unauthenticated"] == lk["expected_unauthenticated"] > 0
+    assert lk["duplicates_refused"] == lk["expected_duplicates_refused"]
+    assert lk["corrupted_used"] == []
