@@ -1596,3 +1596,22 @@ fn rule_a_set_config_differing_only_in_its_last_field_is_another_command() {
     });
     assert_eq!(ack_of(&out, seq), AckReason::CmdSeqReused);
 }
+
+#[test]
+fn rule_a_config_naming_an_undefined_controller_is_refused_and_changes_nothing() {
+    // A SetConfig, signed and intact, naming a controller code that does not exist: refused
+    // as an invalid configuration, and the board stays unconfigured.
+    let mut rig = Rig::<false>::new();
+    let mut c = config();
+    c.controller = 0xEE;
+    let out = rig.send(&HostMessage::SetConfig {
+        cmd_seq: 77,
+        config: c,
+    });
+    assert_eq!(ack_of(&out, 77), AckReason::InvalidConfig);
+    rig.pose(TS_US, true);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::NotConfigured
+    );
+}
