@@ -18,6 +18,7 @@
 //! | `wheel_radius`, `base_radius`, `wheel_angle` | [`OmniKinematics`] |
 //! | `controller` ([`controller_code`](crate::protocol::controller_code)), `predictor_stages` | [`ControllerKind`], stages ([`controller_from_codes`]) |
 //! | `speed_kp`, `speed_ki`, `speed_ff` | [`WheelSpeedGains`] |
+//! | `delay_estimation` (flag + 7 × f32) | [`ControllerConfig::delay_estimation`] (same settings; checked by [`ControllerConfig::validate`], the capacity and the controller kind by the controller: [`ConfigError::Estimation`], [`ConfigError::EstimationUnsupported`]) |
 
 use core::fmt;
 
@@ -159,7 +160,7 @@ impl TryFrom<&BoardConfig> for ControllerConfig {
             predictor: PredictorSettings::taylor(),
             reference_start: ReferenceStart::Curve,
             error_prediction: crate::controller::ErrorPrediction::Exponential,
-            delay_estimation: None,
+            delay_estimation: config.delay_estimation,
         };
         controller.validate()?;
         Ok(controller)
@@ -389,6 +390,7 @@ mod tests {
             speed_ki: 0.2,
             speed_ff: 0.05,
             telemetry_divider: 3,
+            delay_estimation: None,
         }
     }
 
@@ -574,6 +576,88 @@ mod tests {
             })
         );
         assert_eq!(e.ack_reason(), AckReason::InvalidConfig);
+    }
+
+    #[test]
+    fn delay_estimation_is_carried_and_refused_by_name() {
+        use crate::delay_estimator::{DelayEstimationSettings, EstimationError};
+        let settings = DelayEstimationSettings::new(0.25, 0.05, 1.2);
+        let mut w = wire();
+        w.delay_estimation = Some(settings);
+        let s = BoardSettings::from_wire::<BOARD_DELAY_CAPACITY>(&w).unwrap();
+        assert_eq!(s.controller.delay_estimation, Some(settings));
+        // The board's controller estimates: its output reports the guess, then the estimator's.
+        let mut c = AnyController::<BOARD_DELAY_CAPACITY>::new(&s, Reference::paper_experiment())
+            .unwrap();
+        let out = c.step(0.0, Some(&Pose::new(0.5, 0.0, 0.0)));
+        assert!((out.delay_estimate - 0.25).abs() < 1e-6, "{out:?}");
+        // Out of range: each named.
+        let cases = [
+            (
+                DelayEstimationSettings {
+                    initial: 2.0,
+                    ..settings
+                },
+                "initial",
+            ),
+            (
+                DelayEstimationSettings {
+                    window: f32::NAN,
+                    ..settings
+                },
+                "window",
+            ),
+            (
+                DelayEstimationSettings {
+                    min_confidence: 1.0,
+                    ..settings
+                },
+                "min_confidence",
+            ),
+            (
+                DelayEstimationSettings {
+                    max_rate: 0.0,
+                    ..settings
+                },
+                "max_rate",
+            ),
+        ];
+        for (bad, name) in cases {
+            let mut w = wire();
+            w.delay_estimation = Some(bad);
+            let e = BoardSettings::from_wire::<BOARD_DELAY_CAPACITY>(&w).unwrap_err();
+            assert!(
+                matches!(e, WireConfigError::Controller(ConfigError::Estimation(_))),
+                "{e:?}"
+            );
+            assert_eq!(e.ack_reason(), AckReason::InvalidConfig);
+            assert!(e.to_string().contains(name), "{e}");
+        }
+        // Longer than the board's delay line (256 samples = 1.275 s at 200 Hz).
+        let mut w = wire();
+        w.delay_estimation = Some(DelayEstimationSettings::new(0.25, 0.05, 2.0));
+        let e = BoardSettings::from_wire::<BOARD_DELAY_CAPACITY>(&w).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                WireConfigError::Controller(ConfigError::Estimation(
+                    EstimationError::MaxBeyondCapacity { .. }
+                ))
+            ),
+            "{e:?}"
+        );
+        // Only the proposed controller estimates.
+        let mut w = wire();
+        w.delay_estimation = Some(settings);
+        w.controller = crate::protocol::controller_code::ADRC_NO_PREDICTION;
+        let e = BoardSettings::from_wire::<BOARD_DELAY_CAPACITY>(&w).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                WireConfigError::Controller(ConfigError::EstimationUnsupported(_))
+            ),
+            "{e:?}"
+        );
     }
 
     #[test]

@@ -176,6 +176,19 @@ pub trait RandomBits {
                     speed_ki: self.f32(),
                     speed_ff: self.f32(),
                     telemetry_divider: self.small_u8(),
+                    delay_estimation: if self.one_in(2) {
+                        Some(crate::delay_estimator::DelayEstimationSettings {
+                            initial: self.f32(),
+                            min: self.f32(),
+                            max: self.f32(),
+                            window: self.f32(),
+                            max_rate: self.f32(),
+                            min_confidence: self.f32(),
+                            probe_amplitude: self.f32(),
+                        })
+                    } else {
+                        None
+                    },
                 },
             },
         }
@@ -197,6 +210,8 @@ pub trait RandomBits {
                 state_flags: self.next_u32() as u16,
                 counters: self.counters(),
                 step_cost: self.next_u32(),
+                delay_estimate: self.f32(),
+                delay_confidence: self.f32(),
             }),
             3 => {
                 let reason = AckReason::ALL[self.below(AckReason::ALL.len())];

@@ -18,7 +18,7 @@
 //!
 //! Error detection (Koopman, "32-bit cyclic redundancy codes for Internet applications", 2002):
 //! Hamming distance 6 for data words up to 268 bits and 5 up to 2974 bits. The data word of this
-//! protocol is at most [`MAX_PAYLOAD`](super::MAX_PAYLOAD) − 4 = 124 bytes (992 bits), so every
+//! protocol is at most [`MAX_PAYLOAD`](super::MAX_PAYLOAD) − 4 = 132 bytes (1056 bits), so every
 //! error of up to 4 bits and, as for any degree-32 CRC, every burst of up to 32 bits inside a
 //! payload is detected; any other error pattern passes with probability about 2⁻³².
 

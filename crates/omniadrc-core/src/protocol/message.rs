@@ -10,6 +10,7 @@
 //! [`ProtocolError::BadField`]. So every accepted body is the one encoding of its message.
 
 use super::ProtocolError;
+use crate::delay_estimator::DelayEstimationSettings;
 
 /// Message type codes (second payload byte). Host → board codes are below `0x80`, board → host
 /// codes at or above, so a frame sent the wrong way is [`ProtocolError::UnknownType`].
@@ -129,9 +130,9 @@ pub const POSE_BODY_LEN: usize = 25;
 /// Body length of [`MessageType::StartTrajectory`].
 pub const START_TRAJECTORY_BODY_LEN: usize = 61;
 /// Body length of [`MessageType::SetConfig`].
-pub const SET_CONFIG_BODY_LEN: usize = 77;
+pub const SET_CONFIG_BODY_LEN: usize = 106;
 /// Body length of [`MessageType::Telemetry`] (the largest message).
-pub const TELEMETRY_BODY_LEN: usize = 122;
+pub const TELEMETRY_BODY_LEN: usize = 130;
 /// Body length of [`MessageType::StatusReport`].
 pub const STATUS_REPORT_BODY_LEN: usize = 67;
 /// Body length of [`MessageType::SessionReply`] (the last 8 bytes are its tag).
@@ -277,6 +278,12 @@ pub struct BoardConfig {
     pub speed_ff: f32,
     /// Telemetry every n-th control step (≥ 1). See the bandwidth note in the module header.
     pub telemetry_divider: u8,
+    /// Online delay estimation (`ControllerConfig::delay_estimation`, the core's
+    /// [`DelayEstimationSettings`] in s, s/s, m/s; proposed controller only), `None`: the
+    /// delay is `delay_samples`, fixed. On the wire a flag and seven `f32`, all-zero bits when
+    /// absent. Its values are checked by the core (`ControllerConfig::validate`, the delay
+    /// line's capacity by the controller), which names the field.
+    pub delay_estimation: Option<DelayEstimationSettings>,
 }
 
 /// Bits of `state_flags` in [`Telemetry`] and `HeartbeatEcho`. Unknown bits are reserved
@@ -414,6 +421,12 @@ pub struct Telemetry {
     /// [`state_flags::STEP_COST_INSTRUCTIONS`] is set; 0 = not measured. On a safety report
     /// ([`state_flags::SAFETY_REPORT`]) instead: µs since the last valid pose.
     pub step_cost: u32,
+    /// The delay τ this step compensated, s: the estimate τ̂ with delay estimation, else the
+    /// configured `delay_samples · sample_time`; 0 on a safety report (no step ran).
+    pub delay_estimate: f32,
+    /// The delay estimator's confidence in `[0, 1]`; 0 without estimation and on a safety
+    /// report.
+    pub delay_confidence: f32,
 }
 
 /// Why a command was refused (or [`AckReason::Ok`]). Wire codes in parentheses.
@@ -1011,6 +1024,21 @@ pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
             w.f32(c.speed_ki);
             w.f32(c.speed_ff);
             w.u8(c.telemetry_divider);
+            w.bool(c.delay_estimation.is_some());
+            let e = c.delay_estimation.map_or([0.0; 7], |e| {
+                [
+                    e.initial,
+                    e.min,
+                    e.max,
+                    e.window,
+                    e.max_rate,
+                    e.min_confidence,
+                    e.probe_amplitude,
+                ]
+            });
+            for v in e {
+                w.f32(v);
+            }
         }
     }
 }
@@ -1030,6 +1058,8 @@ pub(super) fn write_board_body(m: &BoardMessage, w: &mut Writer<'_>) {
             w.u16(t.state_flags);
             w.counters(&t.counters);
             w.u32(t.step_cost);
+            w.f32(t.delay_estimate);
+            w.f32(t.delay_confidence);
         }
         BoardMessage::SessionReply {
             host_nonce,
@@ -1137,9 +1167,9 @@ pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, Prot
         MessageType::Disarm => HostMessage::Disarm { cmd_seq: r.u16() },
         MessageType::Stop => HostMessage::Stop { cmd_seq: r.u16() },
         MessageType::StartTrajectory => parse_start(&mut r)?,
-        MessageType::SetConfig => HostMessage::SetConfig {
-            cmd_seq: r.u16(),
-            config: BoardConfig {
+        MessageType::SetConfig => {
+            let cmd_seq = r.u16();
+            let mut config = BoardConfig {
                 delay_samples: r.u16(),
                 extended_states: r.u8(),
                 discretization: r.u8(),
@@ -1161,8 +1191,29 @@ pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, Prot
                 speed_ki: r.f32(),
                 speed_ff: r.f32(),
                 telemetry_divider: r.u8(),
-            },
-        },
+                delay_estimation: None,
+            };
+            if r.bool()? {
+                let mut v = [0.0f32; 7];
+                for x in &mut v {
+                    *x = r.f32();
+                }
+                config.delay_estimation = Some(DelayEstimationSettings {
+                    initial: v[0],
+                    min: v[1],
+                    max: v[2],
+                    window: v[3],
+                    max_rate: v[4],
+                    min_confidence: v[5],
+                    probe_amplitude: v[6],
+                });
+            } else {
+                for _ in 0..7 {
+                    r.zero_f32()?;
+                }
+            }
+            HostMessage::SetConfig { cmd_seq, config }
+        }
         MessageType::Telemetry
         | MessageType::HeartbeatEcho
         | MessageType::Ack
@@ -1268,6 +1319,8 @@ pub(super) fn parse_board_body(code: u8, body: &[u8]) -> Result<BoardMessage, Pr
             state_flags: r.u16(),
             counters: r.counters(),
             step_cost: r.u32(),
+            delay_estimate: r.f32(),
+            delay_confidence: r.f32(),
         }),
         MessageType::SessionReply => {
             let host_nonce = r.u64();

@@ -18,7 +18,7 @@
 //!
 //! | field | bytes | meaning |
 //! |---|---|---|
-//! | version | 1 | [`PROTOCOL_VERSION`] = 4 |
+//! | version | 1 | [`PROTOCOL_VERSION`] = 5 |
 //! | type | 1 | [`MessageType`] code; host → board `< 0x80`, board → host `≥ 0x80` |
 //! | body | fixed per type | little-endian fields, tables below |
 //! | counter, tag | 4 + 8 | host → board only: [`auth`] |
@@ -35,8 +35,8 @@
 //!   CRC-32 it is 2⁻³², on top of the exact length check. Errors inside the payload of up to
 //!   4 bits, and bursts of up to 32 bits, are always detected (Hamming distance 5 up to 2974
 //!   data bits).
-//! - **Sizes**: [`MAX_PAYLOAD`] = 128 bytes (largest message: telemetry, 120), [`MAX_FRAME`] =
-//!   130 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
+//! - **Sizes**: [`MAX_PAYLOAD`] = 136 bytes (largest message: telemetry, 136), [`MAX_FRAME`] =
+//!   138 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
 //! - **Delimiters**: the encoder writes only the trailing `0x00`. Extra zeros are idle fill and
 //!   are ignored, so a sender may also send a leading `0x00` after opening the port to close any
 //!   garbage the receiver holds.
@@ -53,8 +53,8 @@
 //! | Disarm | `0x11` | host → board | 2 | 20 | 22 | Ack |
 //! | StartTrajectory | `0x12` | host → board | 61 | 79 | 81 | Ack |
 //! | Stop | `0x13` | host → board | 2 | 20 | 22 | Ack |
-//! | SetConfig | `0x14` | host → board | 77 | 95 | 97 | Ack |
-//! | Telemetry | `0x81` | board → host | 122 | 128 | 130 | — |
+//! | SetConfig | `0x14` | host → board | 106 | 124 | 126 | Ack |
+//! | Telemetry | `0x81` | board → host | 130 | 136 | 138 | — |
 //! | HeartbeatEcho | `0x82` | board → host | 14 | 20 | 22 | — |
 //! | Ack | `0x83` | board → host | 4 | 10 | 12 | — |
 //! | SessionReply | `0x84` | board → host | 32 | 38 | 40 | — |
@@ -83,16 +83,22 @@
 //! 16 `natural_frequency` f32 rad/s · 20 `extra_pole` f32 rad/s · 24 `tracking_gain` 3 × f32 1/s
 //! · 36 `max_vx` f32 m/s · 40 `max_vy` f32 m/s · 44 `max_w` f32 rad/s · 48 `max_wheel_speed` f32
 //! rad/s (0 = none) · 52 `wheel_radius` f32 m · 56 `base_radius` f32 m · 60 `wheel_angle` f32 rad
-//! · 64 `speed_kp` f32 · 68 `speed_ki` f32 · 72 `speed_ff` f32 · 76 `telemetry_divider` u8.
+//! · 64 `speed_kp` f32 · 68 `speed_ki` f32 · 72 `speed_ff` f32 · 76 `telemetry_divider` u8 ·
+//! 77 `has_delay_estimation` bool · 78 `initial` f32 s · 82 `min` f32 s · 86 `max` f32 s · 90
+//! `window` f32 s · 94 `max_rate` f32 s/s · 98 `min_confidence` f32 · 102 `probe_amplitude` f32
+//! m/s (the seven `DelayEstimationSettings`, `docs/delay-estimation.md`; all-zero bits when
+//! `has_delay_estimation` is 0).
 //!
 //! **Telemetry** ([`Telemetry`]): 0 `pose_seq` u32 · 4 `step` u32 · 8 `board_time_us` u64 ·
 //! 16 `estimate` · 28 `predicted_disturbance` · 40 `command_unsaturated` · 52 `command` ·
 //! 64 `applied` · 76 `wheel_speeds` (each 3 × f32) · 88 `state_flags` u16 ([`state_flags`]) ·
 //! 90 `counters` ([`LinkCounters`]: `crc_errors` · `decode_errors` · `rejected_poses` ·
 //! `stale_poses` · `dropped_bytes` · `tx_dropped` · `unauthenticated_frames`, each u32) ·
-//! 118 `step_cost` u32. A board's safety report (a telemetry frame
+//! 118 `step_cost` u32 · 122 `delay_estimate` f32 s (τ̂, or the configured delay without
+//! estimation) · 126 `delay_confidence` f32 (in [0, 1], 0 without estimation). A board's safety report (a telemetry frame
 //! it sends on its own when it zeroes the command or disarms) sets
-//! [`state_flags::SAFETY_REPORT`]; its `step_cost` is then the µs since the last valid pose.
+//! [`state_flags::SAFETY_REPORT`]; its `step_cost` is then the µs since the last valid pose, and `delay_estimate`,
+//! `delay_confidence` are 0.
 //!
 //! **HeartbeatEcho**: 0 `seq` u32 · 4 `board_time_us` u64 · 12 `state_flags` u16.
 //!
@@ -160,7 +166,7 @@
 //! # Link budget (UART 8N1: 10 bits per byte)
 //!
 //! At 200 Hz the signed poses need 45 × 200 = 9.0 kB/s (78 % of 115200 baud). Telemetry after
-//! every step needs 130 × 200 = 26 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥
+//! every step needs 138 × 200 = 27.6 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥
 //! 460800 baud for telemetry at every step, or a [`BoardConfig::telemetry_divider`] (the host
 //! picks 5 at 115200 baud, see `docs/link.md`). The emulator's serial port is not paced by the baud
 //! rate unless a link model paces it (`omniadrc emulate --link-model`).
@@ -200,13 +206,13 @@ pub use validate::{
 };
 
 /// Protocol version, first byte of every payload.
-pub const PROTOCOL_VERSION: u8 = 4;
+pub const PROTOCOL_VERSION: u8 = 5;
 /// Header bytes before the body: version and type.
 pub const HEADER_LEN: usize = 2;
 /// Smallest possible payload: header and CRC, empty body (no message is that short).
 pub const MIN_PAYLOAD: usize = HEADER_LEN + crc::CRC_LEN;
-/// Largest payload in bytes (version … CRC). The largest message, telemetry, has 120.
-pub const MAX_PAYLOAD: usize = 128;
+/// Largest payload in bytes (version … CRC). The largest message, telemetry, has 136.
+pub const MAX_PAYLOAD: usize = 136;
 /// Largest frame in bytes: COBS of [`MAX_PAYLOAD`] bytes (one overhead byte) plus the `0x00`.
 pub const MAX_FRAME: usize = cobs::max_encoded_len(MAX_PAYLOAD) + 1;
 

@@ -71,6 +71,7 @@ fn sample_config() -> BoardConfig {
         speed_ki: 0.5,
         speed_ff: 0.01,
         telemetry_divider: 1,
+        delay_estimation: None,
     }
 }
 
@@ -82,8 +83,8 @@ fn golden_vectors() {
     let vectors: [(HostMessage, &str, &str); 3] = [
         (
             arm(0x1234),
-            "04103412000000000000000000000000a340c91a",
-            "0504103412010101010101010101010105a340c91a00",
+            "0510341200000000000000000000000032d1a1b4",
+            "050510341201010101010101010101010532d1a1b400",
         ),
         (
             HostMessage::Pose(PoseSample {
@@ -94,16 +95,16 @@ fn golden_vectors() {
                 psi: 1.0,
                 valid: true,
             }),
-            "040101000000e8030000000000000000003f000080be0000803f010000000000000000000000002a6ff2c5",
-            "04040101010103e8030101010101010101023f010380be0104803f010101010101010101010101052a6ff2c500",
+            "050101000000e8030000000000000000003f000080be0000803f0100000000000000000000000083647b8b",
+            "04050101010103e8030101010101010101023f010380be0104803f0101010101010101010101010583647b8b00",
         ),
         (
             HostMessage::Heartbeat {
                 seq: 7,
                 host_time_us: 123_456_789,
             },
-            "04020700000015cd5b0700000000000000000000000000000000e6c51346",
-            "0404020701010515cd5b0701010101010101010101010101010105e6c5134600",
+            "05020700000015cd5b070000000000000000000000000000000071630ea1",
+            "0405020701010515cd5b070101010101010101010101010101010571630ea100",
         ),
     ];
     let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
@@ -117,8 +118,8 @@ fn golden_vectors() {
         accepted: false,
         reason: AckReason::DelayTooLong,
     };
-    assert_eq!(hex(&board_payload(&ack)), "048307000009eaa91e38");
-    assert_eq!(hex(&board_frame(&ack)), "04048307010609eaa91e3800");
+    assert_eq!(hex(&board_payload(&ack)), "0583070000094f7a42f3");
+    assert_eq!(hex(&board_frame(&ack)), "040583070106094f7a42f300");
 }
 
 #[test]
@@ -132,8 +133,8 @@ fn sizes_match_the_reference_table() {
         (MessageType::Disarm, 2),
         (MessageType::StartTrajectory, 61),
         (MessageType::Stop, 2),
-        (MessageType::SetConfig, 77),
-        (MessageType::Telemetry, 122),
+        (MessageType::SetConfig, 106),
+        (MessageType::Telemetry, 130),
         (MessageType::HeartbeatEcho, 14),
         (MessageType::Ack, 4),
         (MessageType::SessionReply, 32),
@@ -145,8 +146,8 @@ fn sizes_match_the_reference_table() {
         assert_eq!(MessageType::from_code(t.code()), Some(t));
         assert!(HEADER_LEN + len + 4 <= MAX_PAYLOAD);
     }
-    assert_eq!(MAX_PAYLOAD, 128);
-    assert_eq!(MAX_FRAME, 130);
+    assert_eq!(MAX_PAYLOAD, 136);
+    assert_eq!(MAX_FRAME, 138);
     assert_eq!(MIN_PAYLOAD, 6);
     // Random messages of every kind: payload = body + 6 (+ 12 for the authentication trailer
     // of a host frame), frame = payload + 2.
@@ -193,6 +194,8 @@ fn documented_offsets() {
             unauthenticated_frames: 17,
         },
         step_cost: 0xAABB_CCDD,
+        delay_estimate: 0.25,
+        delay_confidence: 0.75,
     };
     let p = board_payload(&BoardMessage::Telemetry(t));
     let body = &p[2..p.len() - 4];
@@ -204,6 +207,8 @@ fn documented_offsets() {
         assert_eq!(&body[90 + 4 * i..94 + 4 * i], &v.to_le_bytes());
     }
     assert_eq!(&body[118..122], &0xAABB_CCDDu32.to_le_bytes());
+    assert_eq!(&body[122..126], &0.25f32.to_le_bytes());
+    assert_eq!(&body[126..130], &0.75f32.to_le_bytes());
 
     let c = sample_config();
     let p = host_payload(&HostMessage::SetConfig {
@@ -219,6 +224,49 @@ fn documented_offsets() {
     assert_eq!(&body[60..64], &core::f32::consts::FRAC_PI_6.to_le_bytes());
     assert_eq!(&body[72..76], &0.01f32.to_le_bytes());
     assert_eq!(body[76], 1);
+    assert!(body[77..].iter().all(|&b| b == 0), "no estimation: zero bits");
+    let mut e = crate::delay_estimator::DelayEstimationSettings::new(0.25, 0.05, 1.2);
+    e.probe_amplitude = 0.03;
+    let with = BoardConfig {
+        delay_estimation: Some(e),
+        ..c
+    };
+    let m = HostMessage::SetConfig {
+        cmd_seq: 9,
+        config: with,
+    };
+    let p = host_payload(&m);
+    let body = &p[2..p.len() - 16];
+    assert_eq!(body[77], 1);
+    for (at, v) in [
+        (78, 0.25f32),
+        (82, 0.05),
+        (86, 1.2),
+        (90, 1.0),
+        (94, 0.5),
+        (98, 0.7),
+        (102, 0.03),
+    ] {
+        assert_eq!(&body[at..at + 4], &v.to_le_bytes(), "offset {at}");
+    }
+    assert_eq!(decode_host(&p), Ok(m));
+    // Absent estimation with a non-zero slot, or a flag other than 0/1: refused by offset.
+    for (at, byte) in [(80usize, 0x3f), (77, 2)] {
+        let mut bad = host_payload(&HostMessage::SetConfig {
+            cmd_seq: 9,
+            config: c,
+        });
+        bad[2 + at] = byte;
+        let bad = with_crc(bad);
+        assert_eq!(
+            decode_host(&bad),
+            Err(ProtocolError::BadField {
+                message_type: 0x14,
+                offset: if at == 77 { 77 } else { 78 }
+            }),
+            "offset {at}"
+        );
+    }
 
     let s = HostMessage::StartTrajectory {
         cmd_seq: 3,
@@ -444,6 +492,8 @@ fn small_decoder_overflows_and_recovers() {
         state_flags: 0,
         counters: LinkCounters::default(),
         step_cost: 0,
+        delay_estimate: 0.0,
+        delay_confidence: 0.0,
     });
     let ack = BoardMessage::Ack {
         cmd_seq: 4,

@@ -991,6 +991,8 @@ impl Supervisor {
             state_flags: flags,
             counters: self.counters(board),
             step_cost: 0,
+            delay_estimate: 0.0,
+            delay_confidence: 0.0,
         };
         if let Report::Step {
             step,
@@ -1009,6 +1011,8 @@ impl Supervisor {
             t.applied = *applied;
             t.wheel_speeds = *targets;
             t.step_cost = *cost;
+            t.delay_estimate = output.delay_estimate;
+            t.delay_confidence = output.delay_confidence;
             if output.command != output.command_unsaturated {
                 t.state_flags |= state_flags::SATURATED;
             }

@@ -134,6 +134,7 @@ fn config() -> BoardConfig {
         speed_ki: 0.0,
         speed_ff: 0.05,
         telemetry_divider: 1,
+        delay_estimation: None,
     }
 }
 
