@@ -17,12 +17,14 @@
 //! | `robot.wheel_radius`, `base_radius`, `delta` | `wheel_radius`, `base_radius`, `wheel_angle` |
 //! | `reference` | paper curves by name, `constant`, every other kind as its Lissajous parameters |
 //! | `estimator.initial_estimate`, else `plant.initial_pose`, else none | `initial_estimate` |
+//! | `[controller.delay_estimation]` `initial` (absent: `controller.delay`), `min`, `max`, `window`, `max_rate`, `min_confidence`, `probe_amplitude` | `delay_estimation` (the simulator's `DelayEstimationConfig::to_core`) |
 //!
 //! The wheel-speed loop gains and the telemetry divider are the board's, not the scenario's:
 //! [`BoardLinkSettings`]. Settings the board cannot run (the protocol does not carry them; the
 //! board runs the paper's law) are refused, all named in one error ([`host_only_settings`]):
 //! `predictor.mode` other than `taylor` (proposed controller), `start.reference = blend`,
-//! `controller.error_prediction` other than `exponential`.
+//! `controller.error_prediction` other than `exponential`, `controller.delay_estimation.oracle`
+//! (the simulator tells its controller the plant's true delay; nobody tells the board).
 
 use omniadrc_core::controller::DEFAULT_STAGE_GAIN;
 use omniadrc_core::protocol::{controller_code, discretization_code, BoardConfig, TrajectoryKind};
@@ -60,6 +62,18 @@ pub fn host_only_settings(scenario: &Scenario) -> Vec<(&'static str, String)> {
         found.push((
             "controller.error_prediction",
             "controller.error_prediction = in-flight".to_string(),
+        ));
+    }
+    if scenario
+        .controller
+        .delay_estimation
+        .is_some_and(|e| e.oracle)
+    {
+        found.push((
+            "controller.delay_estimation.oracle",
+            "controller.delay_estimation.oracle = true (simulation only: the board is not told \
+             the plant's delay; drop it to estimate)"
+                .to_string(),
         ));
     }
     found
@@ -185,6 +199,7 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
         speed_ki: link.speed_ki,
         speed_ff: link.speed_ff,
         telemetry_divider: link.telemetry_divider,
+        delay_estimation: c.delay_estimation.map(|e| e.to_core(c.delay)),
     };
     let trajectory = match s.reference {
         ReferenceConfig::PaperExperiment => TrajectoryKind::PaperExperiment,
@@ -296,6 +311,28 @@ mod tests {
             }
         );
         assert_eq!(b.initial_estimate, None);
+    }
+
+    #[test]
+    fn delay_estimation_is_sent_and_the_oracle_refused() {
+        let text = "[predictor]\nmode = \"taylor\"\n[controller]\ndelay = 0.25\n\
+                    [controller.delay_estimation]\nmax = 1.0\nwindow = 2.0\n";
+        let s = scenario(text);
+        let b = board_setup(&s, &BoardLinkSettings::default()).unwrap();
+        let e = b.config.delay_estimation.unwrap();
+        assert_eq!((e.initial, e.min, e.max, e.window), (0.25, 0.05, 1.0, 2.0));
+        // The board's controller gets the simulator's settings.
+        let settings = BoardSettings::from_wire::<256>(&b.config).unwrap();
+        let sim = crate::runner::controller_config(&s).unwrap();
+        assert_eq!(settings.controller.delay_estimation, sim.delay_estimation);
+        let s = scenario(&format!("{text}oracle = true\n"));
+        let e = board_setup(&s, &BoardLinkSettings::default()).unwrap_err();
+        assert_eq!(e.field(), Some("controller.delay_estimation.oracle"));
+        assert!(e.to_string().contains("simulation only"), "{e}");
+        // Without the table: none on the wire.
+        let s = scenario("[predictor]\nmode = \"taylor\"\n");
+        let b = board_setup(&s, &BoardLinkSettings::default()).unwrap();
+        assert_eq!(b.config.delay_estimation, None);
     }
 
     #[test]
