@@ -19,6 +19,7 @@
 use std::borrow::Cow;
 
 use omniadrc_core::controller::ControllerKind;
+use omniadrc_core::delay_estimator::DelayEstimationSettings;
 use omniadrc_core::protocol::{
     self as proto, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
     BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams, PayloadDecoder, PoseGate,
@@ -449,7 +450,42 @@ fn parse_config(f: &mut Fields<'_>) -> PyResult<BoardConfig> {
         speed_ki: f.f32("speed_ki")?,
         speed_ff: f.f32("speed_ff")?,
         telemetry_divider: f.u8("telemetry_divider")?,
+        delay_estimation: parse_delay_estimation(f)?,
     })
+}
+
+/// The names of the delay-estimation settings, in wire order.
+const DELAY_ESTIMATION_KEYS: [&str; 7] = [
+    "initial",
+    "min",
+    "max",
+    "window",
+    "max_rate",
+    "min_confidence",
+    "probe_amplitude",
+];
+
+/// `delay_estimation`: `None`, or a dict of the seven [`DELAY_ESTIMATION_KEYS`] (s, s/s, m/s).
+fn parse_delay_estimation(f: &mut Fields<'_>) -> PyResult<Option<DelayEstimationSettings>> {
+    let v = f.item("delay_estimation")?;
+    if v.is_none() {
+        return Ok(None);
+    }
+    let mut e = Fields::new(&v, &format!("{}.delay_estimation", f.what))?;
+    let mut x = [0.0f32; 7];
+    for (slot, key) in x.iter_mut().zip(DELAY_ESTIMATION_KEYS) {
+        *slot = e.f32(key)?;
+    }
+    e.finish()?;
+    Ok(Some(DelayEstimationSettings {
+        initial: x[0],
+        min: x[1],
+        max: x[2],
+        window: x[3],
+        max_rate: x[4],
+        min_confidence: x[5],
+        probe_amplitude: x[6],
+    }))
 }
 
 /// A host → board message from its dict.
@@ -577,6 +613,8 @@ fn board_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<BoardMessage> {
                 state_flags,
                 counters,
                 step_cost: f.u32("step_cost")?,
+                delay_estimate: f.f32("delay_estimate")?,
+                delay_confidence: f.f32("delay_confidence")?,
             })
         }
         "heartbeat_echo" => BoardMessage::HeartbeatEcho {
@@ -753,6 +791,25 @@ pub(crate) fn config_to_dict<'py>(
         cd.set_item(k, num(v))?;
     }
     cd.set_item("telemetry_divider", c.telemetry_divider)?;
+    match &c.delay_estimation {
+        None => cd.set_item("delay_estimation", py.None())?,
+        Some(e) => {
+            let ed = PyDict::new(py);
+            let values = [
+                e.initial,
+                e.min,
+                e.max,
+                e.window,
+                e.max_rate,
+                e.min_confidence,
+                e.probe_amplitude,
+            ];
+            for (k, v) in DELAY_ESTIMATION_KEYS.iter().zip(values) {
+                ed.set_item(*k, num(v))?;
+            }
+            cd.set_item("delay_estimation", ed)?;
+        }
+    }
     Ok(cd)
 }
 
@@ -861,6 +918,8 @@ fn board_to_dict<'py>(py: Python<'py>, m: &BoardMessage) -> PyResult<Bound<'py, 
             d.set_item("state_flags", t.state_flags)?;
             d.set_item("counters", counters_dict(py, &t.counters)?)?;
             d.set_item("step_cost", t.step_cost)?;
+            d.set_item("delay_estimate", f64::from(t.delay_estimate))?;
+            d.set_item("delay_confidence", f64::from(t.delay_confidence))?;
         }
         BoardMessage::SessionReply {
             host_nonce,
