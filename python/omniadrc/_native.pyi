@@ -578,6 +578,20 @@ class BoardConfig(TypedDict):
     speed_ki: float
     speed_ff: float
     telemetry_divider: int
+    delay_estimation: WireDelayEstimation | None
+    """Online delay estimation (proposed controller only); ``None``: the delay is fixed."""
+
+class WireDelayEstimation(TypedDict):
+    """``BoardConfig.delay_estimation``: the core's ``DelayEstimationSettings``
+    (``[controller.delay_estimation]`` without ``oracle``; s, s/s, m/s)."""
+
+    initial: float
+    min: float
+    max: float
+    window: float
+    max_rate: float
+    min_confidence: float
+    probe_amplitude: float
 
 class SetConfigMessage(TypedDict):
     type: Literal["set_config"]
@@ -624,6 +638,11 @@ class Telemetry(TypedDict):
     state_flags: int
     counters: TelemetryCounters
     step_cost: int
+    delay_estimate: float
+    """The delay the step compensated, s: τ̂ with estimation, else the configured delay; 0 on
+    a safety report."""
+    delay_confidence: float
+    """The estimator's confidence in [0, 1]; 0 without estimation and on a safety report."""
 
 class HeartbeatEcho(TypedDict):
     type: Literal["heartbeat_echo"]

@@ -578,6 +578,8 @@ fn protocol(c: &mut Checks) {
             unauthenticated_frames: 7,
         },
         step_cost: 4321,
+        delay_estimate: 0.2,
+        delay_confidence: 0.9,
     });
     let n = encode_board(&telemetry, &mut frame).unwrap_or(0);
     // NaN ≠ NaN: compare the re-encoding byte for byte instead.

@@ -10,12 +10,12 @@
 //! `fw_verify_instructions_per_frame: N`: the mean cost of the link authentication of one
 //! signed pose frame on the board (`BoardAuth::verify`: SipHash-2-4 tag and counter check, the
 //! supervisor's call for every frame). Then the online delay estimator
-//! (`docs/delay-estimation.md`), which the wire configuration does not carry yet, is measured
-//! directly on the core: the p = 5 controller with `delay_estimation` (bank of 48 candidates,
-//! probing on), stepped on the same poses, prints
-//! `fw_estimating_controller_instructions_per_step: N` (the controller's step alone, without
-//! the supervisor) and `fw_estimator_instructions_per_step: N` (the estimator's update alone,
-//! the difference it makes to the step). Then it exits QEMU with 0.
+//! (`docs/delay-estimation.md`): the whole supervisor step again at p = 5 with
+//! `delay_estimation` in the `SetConfig` (bank of 48 candidates, probing on, guess 0.2 s),
+//! `fw_instructions_per_step_with_estimator: N` (mean) and `…_max: N`; and, measured directly
+//! on the core on the same poses, `fw_estimating_controller_instructions_per_step: N` (the
+//! controller's step alone, without the supervisor) and `fw_estimator_instructions_per_step: N`
+//! (the estimator's update alone). Then it exits QEMU with 0.
 #![no_std]
 #![no_main]
 
@@ -52,6 +52,7 @@ const TS: f32 = 0.005;
 
 static APP_P3: StaticSlot<App> = StaticSlot::new();
 static APP_P5: StaticSlot<App> = StaticSlot::new();
+static APP_EST: StaticSlot<App> = StaticSlot::new();
 static ESTIMATING: StaticSlot<PredictiveAdrc<BOARD_DELAY_CAPACITY>> = StaticSlot::new();
 static ESTIMATOR: StaticSlot<DelayEstimator<DELAY_CANDIDATES, BOARD_DELAY_CAPACITY>> =
     StaticSlot::new();
@@ -65,7 +66,7 @@ fn run_estimating(board: &mut ActiveBoard) -> (u32, u32) {
         Ok(c) => c,
         Err(_) => ActiveBoard::exit(2),
     };
-    let settings = DelayEstimationSettings::new(0.2, 0.05, 1.2);
+    let settings = estimation();
     config.delay_estimation = Some(settings);
     let controller = match PredictiveAdrc::<BOARD_DELAY_CAPACITY>::new(&config, reference) {
         Ok(c) => ESTIMATING.put(c),
@@ -104,6 +105,11 @@ fn run_estimating(board: &mut ActiveBoard) -> (u32, u32) {
     )
 }
 
+/// The wire configuration's delay estimation of the benchmark (guess = the true 0.2 s).
+fn estimation() -> DelayEstimationSettings {
+    DelayEstimationSettings::new(0.2, 0.05, 1.2)
+}
+
 fn config(p: u8) -> BoardConfig {
     let (damping, wn, pd) = if p == 3 {
         (1.5, 5.0, 130.0)
@@ -132,6 +138,7 @@ fn config(p: u8) -> BoardConfig {
         speed_ki: 0.0,
         speed_ff: 0.05,
         telemetry_divider: 1,
+        delay_estimation: None,
     }
 }
 
@@ -144,8 +151,9 @@ fn feed(app: &mut App, board: &mut ActiveBoard, host: &mut HostAuth, message: &H
     }
 }
 
-/// Runs one configuration; (mean, max) step cost over the measured steps.
-fn run(app: &mut App, board: &mut ActiveBoard, p: u8) -> (u32, u32) {
+/// Runs one configuration (`config(p)`, with `estimating` its delay estimation); (mean, max)
+/// step cost over the measured steps.
+fn run(app: &mut App, board: &mut ActiveBoard, p: u8, estimating: bool) -> (u32, u32) {
     let reference = Reference::paper_experiment();
     let mut seq = 0u32;
     let pose = |seq: &mut u32, k: u32| {
@@ -163,7 +171,7 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8) -> (u32, u32) {
     // A session on the host's (virtual) time: the poses below are stamped 5 ms apart and fed
     // as fast as the chip takes them.
     let mut host = HostAuth::new(&KEY);
-    let host_nonce = u64::from(p) + 1;
+    let host_nonce = u64::from(p) + 1 + u64::from(estimating) * 16;
     feed(
         app,
         board,
@@ -183,7 +191,10 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8) -> (u32, u32) {
         host,
         &HostMessage::SetConfig {
             cmd_seq: 1,
-            config: config(p),
+            config: BoardConfig {
+                delay_estimation: estimating.then(estimation),
+                ..config(p)
+            },
         },
     );
     let first = pose(&mut seq, 0);
@@ -265,10 +276,10 @@ fn main() -> ! {
     );
     let app3 = APP_P3.put(App::new());
     app3.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean3, max3) = run(app3, &mut board, 3);
+    let (mean3, max3) = run(app3, &mut board, 3, false);
     let app5 = APP_P5.put(App::new());
     app5.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean5, max5) = run(app5, &mut board, 5);
+    let (mean5, max5) = run(app5, &mut board, 5, false);
     let _ = writeln!(out, "fw_instructions_per_step_p3: {mean3}");
     let _ = writeln!(out, "fw_instructions_per_step_p3_max: {max3}");
     let _ = writeln!(out, "fw_instructions_per_step_p5: {mean5}");
@@ -276,16 +287,19 @@ fn main() -> ! {
     let _ = writeln!(out, "fw_instructions_per_step: {mean5}");
     let verify = verify_cost(&board);
     let _ = writeln!(out, "fw_verify_instructions_per_frame: {verify}");
+    let app_est = APP_EST.put(App::new());
+    app_est.start_with_key(&mut board, LinkKey::Key(KEY));
+    let (mean_est, max_est) = run(app_est, &mut board, 5, true);
     let (controller_step, estimator) = run_estimating(&mut board);
     let _ = writeln!(
         out,
         "fw_estimating_controller_instructions_per_step: {controller_step}"
     );
     let _ = writeln!(out, "fw_estimator_instructions_per_step: {estimator}");
+    let _ = writeln!(out, "fw_instructions_per_step_with_estimator: {mean_est}");
     let _ = writeln!(
         out,
-        "fw_instructions_per_step_with_estimator: {}",
-        mean5 + estimator
+        "fw_instructions_per_step_with_estimator_max: {max_est}"
     );
     ActiveBoard::exit(0)
 }

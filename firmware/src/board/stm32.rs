@@ -86,10 +86,14 @@ pub fn system_reset() -> ! {
 
 // ---------------------------------------------------------------- link USART
 
+/// Bytes of each link ring: room for several of the largest frames
+/// (`protocol::MAX_FRAME`, 138 bytes: a telemetry frame) in each direction.
+const LINK_RING: usize = 1024;
+const _: () = assert!(LINK_RING >= 4 * omniadrc_core::protocol::MAX_FRAME);
 /// Receive ring of the link (filled by the USART interrupt).
-static LINK_RX: ByteRing<1024> = ByteRing::new();
+static LINK_RX: ByteRing<LINK_RING> = ByteRing::new();
 /// Transmit ring of the link (drained by the USART interrupt).
-static LINK_TX: ByteRing<1024> = ByteRing::new();
+static LINK_TX: ByteRing<LINK_RING> = ByteRing::new();
 /// Base address of the link USART, set once by `link_init` before its interrupt is enabled.
 static LINK_BASE: AtomicU32 = AtomicU32::new(0);
 static RX_OVERRUNS: AtomicU32 = AtomicU32::new(0);

@@ -337,6 +337,10 @@ class Session:
         self.series: dict[str, list[Any]] = {
             "t": [], "pose": [], "reference": [], "error": [], "applied": [], "measured": [],
             "command": [], "command_unsaturated": [], "estimate": [], "predicted_disturbance": [],
+            # the board's delay estimate τ̂ (s) and its confidence (0..1), per step (NaN when
+            # no telemetry answered the step); the names of ``simulate``'s series and of
+            # ``view.DELAY_KEYS``
+            "delay_estimate": [], "delay_confidence": [],
         }
 
     # -- time and logging ------------------------------------------------------------------
@@ -928,6 +932,8 @@ class Session:
             ("estimate", "estimate"), ("predicted_disturbance", "predicted_disturbance"),
         ):
             s[key].append(list(telemetry[name]) if telemetry is not None else zero)
+        for key in ("delay_estimate", "delay_confidence"):
+            s[key].append(float(telemetry[key]) if telemetry is not None else math.nan)
         self._log(
             "sim", k=k, time=k * self.ts, pose=pose, reference=reference, error=error,
             applied=applied, measured=None if measured is None else list(measured),
