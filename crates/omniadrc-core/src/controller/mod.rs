@@ -418,7 +418,11 @@ pub struct ControlOutput {
     pub command_unsaturated: BodyVelocity,
     /// `U(t)` after saturation: what is sent and stored in the delay line.
     pub command: BodyVelocity,
-    /// `U(t − τ)` from the delay line: what the plant receives over the coming sample.
+    /// `U(t − d T_s)` from the delay line with the configured delay `d` =
+    /// [`ControllerConfig::delay_samples`]: what the plant (a board that imposes the delay)
+    /// receives over the coming sample. With [`ControllerConfig::delay_estimation`] the
+    /// imposed delay stays `d` (it is part of the plant the estimator learns), while the
+    /// observer is fed `U_(k−round(τ̂/T_s))`.
     pub applied: BodyVelocity,
     /// Wheel speeds of `command` (rad/s).
     pub wheel_speeds: [f32; 3],
@@ -461,8 +465,11 @@ pub trait TrackingController {
 /// The part of a step computed by the shared code before the prediction (steps 1 and 2).
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct StepStart {
-    /// `U(t − τ)`, `None` for `d = 0` (the command of this step).
+    /// `U(t − τ)` (the observer's, τ̂ with estimation), `None` for `d = 0` (the command of
+    /// this step).
     applied: Option<BodyVelocity>,
+    /// `U(t − d T_s)` with the imposed delay `d` (the plant's), `None` for `d = 0`.
+    imposed: Option<BodyVelocity>,
     /// The measurement of this step, if finite.
     measured: Option<Pose>,
     /// `ξ*(t)`.
@@ -495,6 +502,9 @@ pub(crate) struct LoopCore<const N: usize> {
     pub(crate) delay_samples: usize,
     /// `τ = d T_s` (s).
     pub(crate) delay: f32,
+    /// The configured (imposed) delay in samples, [`ControllerConfig::delay_samples`]: the
+    /// `applied` output's; equal to `delay_samples` without estimation.
+    imposed_samples: usize,
     /// The command applied over the last sample, fed to the next observer update.
     previous_applied: BodyVelocity,
     /// The measurement of the last step, used by the next observer update.
@@ -549,6 +559,7 @@ impl<const N: usize> LoopCore<N> {
             sample_time: config.sample_time,
             delay_samples,
             delay,
+            imposed_samples: config.delay_samples,
             previous_applied: BodyVelocity::zeros(),
             pending: None,
             started: false,
@@ -596,9 +607,16 @@ impl<const N: usize> LoopCore<N> {
         // (0) With estimation: τ̂ (and so d) from y_k and the commands up to U_(k−1).
         self.estimate_delay(measured.as_ref());
         // (1) U(t − τ) = U_(k−d): d − 1 pushes before the newest (this step's is not pushed yet).
-        let applied = match self.delay_samples {
+        let line = |d: usize| match d {
             0 => None,
             d => self.commands.get(d - 1).ok(),
+        };
+        let applied = line(self.delay_samples);
+        // What the plant gets: the imposed delay (the same sample without estimation).
+        let imposed = if self.estimator.is_some() {
+            line(self.imposed_samples)
+        } else {
+            applied
         };
         // (2) Observer: y_(k−1) and U_(k−1−d) advance ξ̂ from t_(k−1) to t_k.
         let before = self.observer.pose_estimate();
@@ -625,6 +643,7 @@ impl<const N: usize> LoopCore<N> {
         let estimated = self.observer.is_initialized();
         StepStart {
             applied,
+            imposed,
             measured,
             reference_now,
             reference_ahead,
@@ -661,9 +680,10 @@ impl<const N: usize> LoopCore<N> {
         // (5) Saturation (box, then wheel speeds; non-finite → zero).
         let command = self.limits.saturate(&command_unsaturated, &self.kinematics);
         // (6) Delay line; the applied command feeds the next observer update.
-        let applied = start.applied.unwrap_or(command);
+        let observed = start.applied.unwrap_or(command);
+        let applied = start.imposed.unwrap_or(command);
         self.commands.push(command);
-        self.previous_applied = applied;
+        self.previous_applied = observed;
         self.pending = start.measured;
         ControlOutput {
             command_unsaturated,
