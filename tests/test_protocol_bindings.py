@@ -21,8 +21,10 @@ CONFIG = {
     "natural_frequency": 2.0, "extra_pole": 20.0, "tracking_gain": [1.0, 1.5, 2.0],
     "max_vx": 0.375, "max_vy": 0.375, "max_w": 3.5, "max_wheel_speed": 0.0,
     "wheel_radius": 0.03125, "base_radius": 0.15625, "wheel_angle": 0.5, "speed_kp": 0.0,
-    "speed_ki": 0.0, "speed_ff": 0.125, "telemetry_divider": 1,
+    "speed_ki": 0.0, "speed_ff": 0.125, "telemetry_divider": 1, "delay_estimation": None,
 }
+ESTIMATION = {"initial": 0.25, "min": 0.0625, "max": 1.25, "window": 1.0, "max_rate": 0.5,
+              "min_confidence": 0.75, "probe_amplitude": 0.015625}
 HOST_MESSAGES = [
     POSE,
     {**POSE, "valid": False, "seq": 8},
@@ -34,6 +36,7 @@ HOST_MESSAGES = [
     {"type": "disarm", "cmd_seq": 65535},
     {"type": "stop", "cmd_seq": 3},
     {"type": "set_config", "cmd_seq": 9, "config": CONFIG},
+    {"type": "set_config", "cmd_seq": 9, "config": {**CONFIG, "delay_estimation": ESTIMATION}},
     {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 0,
      "trajectory": {"kind": "paper_experiment"}, "initial_estimate": None},
     {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 5,
@@ -56,7 +59,7 @@ TELEMETRY = {
     "state_flags": n.STATE_FLAGS["armed"] | n.STATE_FLAGS["running"],
     "counters": {"crc_errors": 1, "decode_errors": 2, "rejected_poses": 3, "stale_poses": 4,
                  "dropped_bytes": 5, "tx_dropped": 6, "unauthenticated_frames": 7},
-    "step_cost": 4321,
+    "step_cost": 4321, "delay_estimate": 0.375, "delay_confidence": 0.5,
 }
 BOARD_MESSAGES = [
     TELEMETRY,
@@ -94,9 +97,10 @@ def test_board_messages_round_trip(message):
 def test_frame_sizes_match_the_documented_table():
     # host frames carry the 12-byte authentication trailer (counter, tag)
     assert len(n.encode_host(POSE)) == 45
-    assert len(n.encode_board(TELEMETRY)) == 130
+    assert len(n.encode_board(TELEMETRY)) == 138
     assert len(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 2})) == 32
-    assert n.PROTOCOL_VERSION == 4 and n.MAX_FRAME == 130
+    assert len(n.encode_host({"type": "set_config", "cmd_seq": 1, "config": CONFIG})) == 126
+    assert n.PROTOCOL_VERSION == 5 and n.MAX_FRAME == 138
 
 
 def test_nan_and_infinity_are_carried_for_the_board_to_reject():
@@ -133,6 +137,12 @@ def test_a_flipped_bit_is_a_crc_or_framing_error():
          ValueError, "controller"),
         ({"type": "set_config", "cmd_seq": 1, "config": {**CONFIG, "tracking_gain": [1, 2]}},
          ValueError, "3 components"),
+        ({"type": "set_config", "cmd_seq": 1,
+          "config": {**CONFIG, "delay_estimation": {**ESTIMATION, "oracle": True}}},
+         ValueError, "config.delay_estimation: unknown field"),
+        ({"type": "set_config", "cmd_seq": 1,
+          "config": {**CONFIG, "delay_estimation": {"initial": 0.25}}},
+         ValueError, r"delay_estimation: missing field \"min\""),
     ],
 )
 def test_bad_message_dicts_name_the_problem(message, error, text):

@@ -95,11 +95,9 @@ def test_simulate_rrd_holds_every_entity_once_per_step_with_the_runs_values(tmp_
 @needs_rerun
 def test_a_delay_estimate_in_the_result_becomes_two_series(tmp_path):
     scenario = validate_scenario(apply_overrides(
-        load_scenario("paper-experiment"), duration=0.5))
+        load_scenario("paper-experiment"), duration=0.5, estimate_delay=True))
     run = dict(_native.simulate(scenario))
     n = len(run["t"])
-    run["delay_estimate"] = np.linspace(0.05, 0.1, n)
-    run["delay_confidence"] = np.linspace(0.0, 1.0, n)
     path = tmp_path / "delay.rrd"
     view.record_simulation(run, scenario, view=False, rrd=str(path), name="delay")
     rows, _ = read_rrd(path)

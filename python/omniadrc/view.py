@@ -364,7 +364,14 @@ def _pose_rows(prefix: str, values: np.ndarray) -> dict[str, np.ndarray]:
     return {f"{prefix}/{a}": values[:, i] for i, a in enumerate(AXES)}
 
 
-def simulation_rows(run: Mapping[str, Any]) -> dict[str, np.ndarray]:
+def estimates_delay(scenario: Mapping[str, Any]) -> bool:
+    """Whether the scenario's controller learns its delay (``[controller.delay_estimation]``):
+    only then are the delay series shown (every run and every telemetry frame carries a
+    delay, the configured one at confidence 0 without estimation)."""
+    return scenario.get("controller", {}).get("delay_estimation") is not None
+
+
+def simulation_rows(run: Mapping[str, Any], delay: bool = True) -> dict[str, np.ndarray]:
     """The entities of a ``_native.simulate`` result, one value per step."""
     rows: dict[str, np.ndarray] = {
         "plane/robot": np.asarray(run["pose"], dtype=float),
@@ -382,7 +389,7 @@ def simulation_rows(run: Mapping[str, Any]) -> dict[str, np.ndarray]:
         for i, a in enumerate(AXES):
             rows[f"series/disturbance/{a}/{kind}"] = d[:, i]
     for name, key in DELAY_KEYS:
-        if key in run:
+        if delay and key in run:
             rows[f"series/delay/{name}"] = np.asarray(run[key], dtype=float)
     return rows
 
@@ -394,10 +401,10 @@ def record_simulation(
     """Logs a finished simulation (the result of ``_native.simulate``) in one go."""
     rec = Recording(name, view=view, rrd=rrd, stream=False, path=np.asarray(run["reference"]),
                     base_radius=scenario["robot"]["base_radius"],
-                    delay=any(key in run for _, key in DELAY_KEYS))
+                    delay=estimates_delay(scenario))
     try:
         t = np.asarray(run["t"], dtype=float)
-        rec.send(t, np.arange(len(t)), simulation_rows(run))
+        rec.send(t, np.arange(len(t)), simulation_rows(run, estimates_delay(scenario)))
     finally:
         rec.close()
 
@@ -431,8 +438,8 @@ class LiveView:
         #: and per lockstep step (k, pose, reference, error).
         self._board: list[list[float]] = []
         self._truth: list[list[float]] = []
-        #: The telemetry carries a delay estimate (its series are sent once it does).
-        self._delay = False
+        #: The board estimates its delay (the telemetry's estimate is then shown).
+        self._delay = estimates_delay(scenario)
         self._flags = _native.STATE_FLAGS
         self._next_flush = clock() + FLUSH_INTERVAL
 
@@ -549,8 +556,6 @@ class LiveView:
         if measured is None or flags & self._flags["occluded"]:
             measured = _NAN3
         delay = [m.get(key, math.nan) for _, key in DELAY_KEYS]
-        if not self._delay and any(key in m for _, key in DELAY_KEYS):
-            self._delay = True
         base = self._base
         row = [
             k, *m["estimate"], *measured, *m["command_unsaturated"], *m["command"],
@@ -583,7 +588,7 @@ def open_live(args: Any, scenario: Mapping[str, Any], *, truth: bool, name: str)
         return None
     rec = Recording(name, view=bool(args.view), rrd=args.rrd, stream=True,
                     path=reference_path(scenario),
-                    base_radius=scenario["robot"]["base_radius"])
+                    base_radius=scenario["robot"]["base_radius"], delay=estimates_delay(scenario))
     return LiveView(rec, scenario, truth=truth)
 
 

@@ -167,7 +167,7 @@
 //!
 //! At 200 Hz the signed poses need 45 × 200 = 9.0 kB/s (78 % of 115200 baud). Telemetry after
 //! every step needs 138 × 200 = 27.6 kB/s, more than 115200 baud carries (11.5 kB/s): use ≥
-//! 460800 baud for telemetry at every step, or a [`BoardConfig::telemetry_divider`] (the host
+//! 460800 baud (≥ 921600 within the host's 60 % budget) for telemetry at every step, or a [`BoardConfig::telemetry_divider`] (the host
 //! picks 5 at 115200 baud, see `docs/link.md`). The emulator's serial port is not paced by the baud
 //! rate unless a link model paces it (`omniadrc emulate --link-model`).
 //!
