@@ -587,8 +587,8 @@ mod tests {
         let s = BoardSettings::from_wire::<BOARD_DELAY_CAPACITY>(&w).unwrap();
         assert_eq!(s.controller.delay_estimation, Some(settings));
         // The board's controller estimates: its output reports the guess, then the estimator's.
-        let mut c = AnyController::<BOARD_DELAY_CAPACITY>::new(&s, Reference::paper_experiment())
-            .unwrap();
+        let mut c =
+            AnyController::<BOARD_DELAY_CAPACITY>::new(&s, Reference::paper_experiment()).unwrap();
         let out = c.step(0.0, Some(&Pose::new(0.5, 0.0, 0.0)));
         assert!((out.delay_estimate - 0.25).abs() < 1e-6, "{out:?}");
         // Out of range: each named.

@@ -224,7 +224,10 @@ fn documented_offsets() {
     assert_eq!(&body[60..64], &core::f32::consts::FRAC_PI_6.to_le_bytes());
     assert_eq!(&body[72..76], &0.01f32.to_le_bytes());
     assert_eq!(body[76], 1);
-    assert!(body[77..].iter().all(|&b| b == 0), "no estimation: zero bits");
+    assert!(
+        body[77..].iter().all(|&b| b == 0),
+        "no estimation: zero bits"
+    );
     let mut e = crate::delay_estimator::DelayEstimationSettings::new(0.25, 0.05, 1.2);
     e.probe_amplitude = 0.03;
     let with = BoardConfig {
