@@ -79,14 +79,19 @@ def test_the_board_refuses_the_oracle():
 def test_the_emulated_board_reports_its_delay_estimate(tmp_path):
     log = tmp_path / "run.jsonl"
     p = run_cli(["stream", "--port", "emulator", "--link-model", "ideal", "--source", "sim",
-                 *ESTIMATING, "--duration", "0.5", "--json", "--no-status", "--log", str(log)])
+                 *ESTIMATING, "--duration", "1.5", "--json", "--no-status", "--log", str(log)])
     assert p.returncode == 0, p.stderr
     tel = running_telemetry(log)
-    assert len(tel) == 100
-    # The firmware runs the estimating controller: it starts from the guess, its confidence
-    # in [0, 1] (a configured, fixed delay would report 0.25 s at confidence 0 throughout).
-    estimates = [m["delay_estimate"] for m in tel]
-    assert estimates[0] == pytest.approx(0.25)
-    assert all(0.05 <= e <= 1.2 for e in estimates)
-    assert all(0.0 <= m["delay_confidence"] <= 1.0 for m in tel)
-    assert any(m["delay_confidence"] > 0.0 for m in tel)
+    assert len(tel) == 300
+    # The firmware runs the estimating controller: its estimate and confidence are
+    # simulate's step by step (the confidence rises after about one score window; a fixed
+    # delay would report confidence 0 throughout).
+    sc = validate_scenario(apply_overrides(
+        load_scenario("paper-experiment-disturbed"), tau=0.5, estimate_delay=True,
+        tau_guess=0.25, duration=1.5))
+    sim = n.simulate(sc)
+    confidence = np.array([m["delay_confidence"] for m in tel])
+    assert confidence.max() > 0.5
+    np.testing.assert_allclose(confidence, sim["delay_confidence"], atol=1e-4)
+    np.testing.assert_allclose([m["delay_estimate"] for m in tel], sim["delay_estimate"],
+                               atol=1e-5)
