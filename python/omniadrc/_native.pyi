@@ -640,9 +640,9 @@ class Telemetry(TypedDict):
     step_cost: int
     delay_estimate: float
     """The delay the step compensated, s: τ̂ with estimation, else the configured delay; 0 on
-    a safety report."""
+    a frame without a control step (before the trajectory runs, a safety report)."""
     delay_confidence: float
-    """The estimator's confidence in [0, 1]; 0 without estimation and on a safety report."""
+    """The estimator's confidence in [0, 1]; 0 without estimation and without a step."""
 
 class HeartbeatEcho(TypedDict):
     type: Literal["heartbeat_echo"]

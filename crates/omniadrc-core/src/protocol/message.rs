@@ -422,10 +422,11 @@ pub struct Telemetry {
     /// ([`state_flags::SAFETY_REPORT`]) instead: µs since the last valid pose.
     pub step_cost: u32,
     /// The delay τ this step compensated, s: the estimate τ̂ with delay estimation, else the
-    /// configured `delay_samples · sample_time`; 0 on a safety report (no step ran).
+    /// configured `delay_samples · sample_time`; 0 on a frame without a control step (before
+    /// the trajectory runs, a safety report).
     pub delay_estimate: f32,
-    /// The delay estimator's confidence in `[0, 1]`; 0 without estimation and on a safety
-    /// report.
+    /// The delay estimator's confidence in `[0, 1]`; 0 without estimation and on a frame
+    /// without a control step.
     pub delay_confidence: f32,
 }
 

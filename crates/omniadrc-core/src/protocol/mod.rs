@@ -97,8 +97,8 @@
 //! 118 `step_cost` u32 · 122 `delay_estimate` f32 s (τ̂, or the configured delay without
 //! estimation) · 126 `delay_confidence` f32 (in [0, 1], 0 without estimation). A board's safety report (a telemetry frame
 //! it sends on its own when it zeroes the command or disarms) sets
-//! [`state_flags::SAFETY_REPORT`]; its `step_cost` is then the µs since the last valid pose, and `delay_estimate`,
-//! `delay_confidence` are 0.
+//! [`state_flags::SAFETY_REPORT`]; its `step_cost` is then the µs since the last valid pose; it and every frame without a
+//! control step (before the trajectory runs) carry `delay_estimate = delay_confidence = 0`.
 //!
 //! **HeartbeatEcho**: 0 `seq` u32 · 4 `board_time_us` u64 · 12 `state_flags` u16.
 //!
