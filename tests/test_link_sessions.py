@@ -94,6 +94,7 @@ def _config() -> dict:
         "max_wheel_speed": 0.0, "wheel_radius": 0.05, "base_radius": 0.15,
         "wheel_angle": 0.5235988, "speed_kp": 0.0, "speed_ki": 0.0, "speed_ff": 0.05,
         "telemetry_divider": 1,
+        "delay_estimation": None,
     }
 
 

@@ -185,6 +185,7 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
         "max_wheel_speed": 0.0, "wheel_radius": 0.03, "base_radius": 0.15,
         "wheel_angle": 0.5, "speed_kp": 0.0, "speed_ki": 0.0, "speed_ff": 0.1,
         "telemetry_divider": 1,
+        "delay_estimation": None,
     }
     host = {
         "PoseMessage": {"type": "pose", "seq": 1, "host_time_us": 2, "x": 0.0, "y": 0.0,

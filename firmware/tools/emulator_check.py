@@ -83,6 +83,7 @@ def paper_config(**changes: object) -> dict:
         "speed_ki": 0.0,
         "speed_ff": 0.05,
         "telemetry_divider": 1,
+        "delay_estimation": None,
     }
     config.update(changes)
     return config
