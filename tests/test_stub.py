@@ -209,7 +209,7 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
             "counters": {"crc_errors": 0, "decode_errors": 0, "rejected_poses": 0,
                          "stale_poses": 0, "dropped_bytes": 0, "tx_dropped": 3,
                          "unauthenticated_frames": 2},
-            "step_cost": 0,
+            "step_cost": 0, "delay_estimate": 0.0, "delay_confidence": 0.0,
         },
         "SessionReply": {"type": "session", "host_nonce": 5, "boot_nonce": 2**63,
                          "accepted": False, "reason": "session_busy", "state_flags": 1,
@@ -229,6 +229,11 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
     out = {k: n.decode_host(n.encode_host(v)) for k, v in host.items()}
     out.update({k: n.decode_board(n.encode_board(v)) for k, v in board.items()})
     out["BoardConfig"] = out["SetConfigMessage"]["config"]
+    estimating = n.board_setup(apply_overrides(
+        load_scenario("paper-experiment"), estimate_delay=True, tau_guess=0.2))["config"]
+    estimating = n.decode_host(n.encode_host(
+        {"type": "set_config", "cmd_seq": 3, "config": estimating}))["config"]
+    out["WireDelayEstimation"] = estimating["delay_estimation"]
     out["TelemetryCounters"] = out["Telemetry"]["counters"]
     out["SafetyEvent"] = out["StatusReport"]["last_safety_event"]
     decoder = n.FrameDecoder("board")
