@@ -13,6 +13,7 @@ import json
 import math
 import socket
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -160,11 +161,15 @@ def test_no_acknowledgement_is_a_link_error_naming_the_tries():
     peer = SilentPeer()
     sc = scenario()
     link = SerialLink(peer.url, key=bytes(range(32))).open()
-    opts = StreamOptions(status=False, ack_retries=3, ack_timeout=0.04)
+    opts = StreamOptions(status=False, ack_retries=3, ack_timeout=0.0125)
     session = Session(link, SimSource(sc), sc, opts, parse_faults(""), None)
     try:
+        started = time.monotonic()
         with pytest.raises(LinkError) as info:
             session.command("disarm")
+        # three tries of 12.5 ms: the wait per try is the timeout, not more (generous bound
+        # for a loaded machine; a wait of a second per try would take 3 s)
+        assert time.monotonic() - started < 2.0
         # The shutdown reports the same failure as an event, then raises it.
         session.armed_by_host = True
         with pytest.raises(LinkError):
@@ -173,7 +178,7 @@ def test_no_acknowledgement_is_a_link_error_naming_the_tries():
         link.close()
         peer.close()
     assert str(info.value) == (
-        f"no acknowledgement of disarm after 3 tries (40 ms each) on {peer.url}"
+        f"no acknowledgement of disarm after 3 tries (12 ms each) on {peer.url}"
     )
     failed = [e for e in session.events if e["event"] == "shutdown_failed"]
     assert len(failed) == 1
@@ -279,8 +284,9 @@ def test_with_mismatch_sets_the_plant_delay_and_keeps_the_controllers():
 
 def test_predictor_and_start_overrides_land_in_their_tables():
     base = load_scenario("paper-experiment")
-    s = apply_overrides(base, predictor="taylor")
-    assert s["predictor"]["mode"] == "taylor"
+    assert base["predictor"]["mode"] == "taylor"
+    s = apply_overrides(base, predictor="auto")
+    assert s["predictor"] == {"mode": "auto"}
     s = apply_overrides(base, predictor_terms=2, predictor_filter=30.0,
                         predictor_outer_filter=8.0)
     assert s["predictor"]["mode"] == "fixed"
@@ -313,3 +319,143 @@ def test_a_blackout_on_the_in_process_board_zeroes_at_48_and_disarms_at_148_ms(k
     assert [bool(r["state_flags"] & FLAGS["armed"]) for r in reports] == [True, False]
     assert all(r["applied"] == [0.0, 0.0, 0.0] for r in reports)
     assert not board.armed and not board.motors_enabled
+
+
+def test_estimate_delay_overrides_split_the_plants_delay_from_the_guess():
+    base = load_scenario("paper-experiment")
+    s = apply_overrides(base, estimate_delay=True, tau=0.5, tau_guess=0.25)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": 0.5}
+    assert s["controller"]["delay"] == pytest.approx(0.25)
+    assert s["controller"]["delay_estimation"]["initial"] == 0.25
+    # a guess off the sample grid: the controller's delay is the nearest whole sample
+    s = apply_overrides(base, estimate_delay=True, tau=0.5, tau_guess=0.2512)
+    assert s["controller"]["delay"] == pytest.approx(0.25)
+    assert s["controller"]["delay_estimation"]["initial"] == 0.2512
+    jitter = {"kind": "jitter", "nominal": 0.2, "spread": 0.01, "seed": 3}
+    s = apply_overrides({**base, "plant": {"delay": jitter}}, estimate_delay=True, tau=0.4)
+    assert s["plant"]["delay"] == {**jitter, "nominal": 0.4}
+    for bad in (-0.1, math.nan, math.inf):
+        with pytest.raises(ValueError, match="tau must be a finite number of seconds >= 0"):
+            apply_overrides(base, estimate_delay=True, tau=bad)
+    with pytest.raises(ValueError, match="--tau-guess needs --estimate-delay"):
+        apply_overrides(base, tau_guess=0.3)
+    with pytest.raises(ValueError, match="tau_guess must be a finite number of seconds"):
+        apply_overrides(base, estimate_delay=True, tau_guess=-1.0)
+    # without the option, --tau is the delay of both, as always
+    s = apply_overrides(base, tau=0.3)
+    assert s["controller"]["delay"] == pytest.approx(0.3)
+    assert s["controller"].get("delay_estimation") is None
+
+
+def test_with_mismatch_of_a_scenario_without_a_delay_is_zero():
+    s = with_mismatch({"controller": {}}, 0.5)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": 0.0}
+
+
+def test_an_answer_to_a_pose_the_session_never_sent_is_recorded_as_unexpected(keyed_board):
+    """Another writer on the port (or a board answering what it should not): its answer is
+    kept, marked ``unexpected``, and the session goes on."""
+    url, key, _ = keyed_board
+    link, session = open_session(url, key, scenario())
+    try:
+        session.open_session()
+        seq = 4242
+        link.send({"type": "pose", "seq": seq, "host_time_us": 10**9, "x": 0.5, "y": 0.0,
+                   "psi": 0.0, "valid": True})
+        for _ in range(20):
+            session.poll(0.01)
+            if seq in session.replies:
+                break
+    finally:
+        link.close()
+    rec = session.replies[seq]
+    assert rec["verdict"] == "unexpected"
+    assert rec["telemetry"]["pose_seq"] == seq
+    assert session.rtt == []  # no round trip for a pose this session never timed
+
+
+def test_a_blackout_past_the_end_still_ends_with_the_hosts_disarm(keyed_board):
+    """The faults act during the run only: the stop and the disarm after it go through."""
+    url, key, board = keyed_board
+    sc = scenario(duration=1.0)
+    link = SerialLink(url, key=key).open()
+    session = Session(link, SimSource(sc), sc, StreamOptions(status=False),
+                      parse_faults("blackout=5@0.5"), None)
+    try:
+        result = session.run()
+    finally:
+        link.close()
+    names = [e["event"] for e in result.events]
+    assert "disarmed" in names and "shutdown_failed" not in names
+    assert not board.armed
+
+
+class InterruptedShutdown(Session):
+    """A second Ctrl-C arrives while the shutdown waits for the disarm's acknowledgement
+    (the hold pose it sends meanwhile is where the wait runs)."""
+
+    def _keep_alive_pose(self) -> None:
+        if self.disarm_requested and any(
+            e["event"] == "stopped" for e in self.events
+        ):
+            raise KeyboardInterrupt
+        super()._keep_alive_pose()
+
+
+def test_a_second_ctrl_c_during_the_shutdown_still_disarms_the_board(keyed_board):
+    url, key, board = keyed_board
+    sc = scenario(duration=0.5)
+    link = SerialLink(url, key=key).open()
+    session = InterruptedShutdown(link, SimSource(sc), sc, StreamOptions(status=False),
+                                  parse_faults(""), None)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            session.run()
+    finally:
+        link.close()
+    (interrupted,) = [e for e in session.events if e["event"] == "shutdown_interrupted"]
+    assert interrupted["detail"] == "stop and disarm sent, not acknowledged"
+    assert "disarmed" not in [e["event"] for e in session.events]
+    # sent straight to the link, unacknowledged: the board took them all the same
+    assert not board.armed and not board.running and not board.motors_enabled
+
+
+def test_stream_to_the_in_process_board_records_the_view(tmp_path):
+    pytest.importorskip("rerun", reason="pip install 'omniadrc[viz]'")
+    from conftest import run_cli
+    from test_view import LINK, SERIES, _scalars, read_rrd
+
+    key = keys.generate(tmp_path / "k")
+    rrd = tmp_path / "s.rrd"
+    r = run_cli(["stream", "--port", f"hostboard://v{next(_names)}?key={key}", "--key", str(key),
+                 "--source", "sim", "--duration", "0.5", "--no-status", "--json",
+                 "--rrd", str(rrd)])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    rows, _ = read_rrd(rrd)
+    for entity in (*SERIES, *LINK):
+        assert len(rows[entity]["values"]) == out["steps"] == 100, entity
+    rtt = _scalars(rows["series/link/rtt_ms"]["values"])
+    assert np.all(rtt > 0) and np.all(rtt < 1e3)
+    assert _scalars(rows["series/link/missing_replies"]["values"]).max() == 0
+
+
+def test_bad_poses_and_duplicates_are_refused_as_the_host_expects(keyed_board):
+    """Faults on the way: the board refuses each bad pose in its gate and each duplicate or
+    reordered frame as a replay, exactly as the host's copy of the rules (the core's decoder
+    and gate over the frames sent) expects, and uses none of them."""
+    url, key, _ = keyed_board
+    sc = scenario(duration=2.0)
+    link = SerialLink(url, key=key).open()
+    session = Session(link, SimSource(sc), sc, StreamOptions(status=False),
+                      parse_faults("nan=0.03,range=0.03,dup=0.05,reorder=0.05,seed=4"), None)
+    try:
+        result = session.run()
+    finally:
+        link.close()
+    lk = result.link
+    assert lk["bad_poses_sent"] > 5 and lk["duplicates_sent"] > 5 and lk["reordered"] > 5
+    assert lk["rejected_poses"] == lk["expected_rejected_poses"] > 0
+    assert lk["unauthenticated"] == lk["expected_unauthenticated"] > 0
+    assert lk["duplicates_refused"] == lk["expected_duplicates_refused"]
+    assert lk["corrupted_used"] == []
