@@ -408,12 +408,11 @@ mod tests {
             -psi.sin() * world[0] + psi.cos() * world[1],
             world[2],
         ];
-        for i in 0..3 {
+        for (i, want) in expected.iter().enumerate() {
             assert!(
-                (f64::from(out.command_unsaturated[i]) - expected[i]).abs() < 1e-5,
-                "axis {i}: {} vs {}",
+                (f64::from(out.command_unsaturated[i]) - want).abs() < 1e-5,
+                "axis {i}: {} vs {want}",
                 out.command_unsaturated[i],
-                expected[i]
             );
         }
     }
