@@ -271,7 +271,7 @@ def test_with_mismatch_sets_the_plant_delay_and_keeps_the_controllers():
     s = with_mismatch(base, 0.5)
     assert s["plant"]["delay"] == {"kind": "constant", "value": pytest.approx(0.3)}
     assert s["controller"] == base["controller"]
-    assert "delay" not in base.get("plant", {}) or base["plant"]["delay"] != s["plant"]["delay"]
+    assert base.get("plant", {}).get("delay") is None  # the input is not changed
     jitter = {"kind": "jitter", "nominal": 0.2, "spread": 0.01, "seed": 3}
     base["plant"] = {**base.get("plant", {}), "delay": jitter}
     s = with_mismatch(base, -0.25)
@@ -294,8 +294,8 @@ def test_predictor_and_start_overrides_land_in_their_tables():
             s["predictor"]["outer_filter"]) == (2, 30.0, 8.0)
     s = apply_overrides(base, start="blend")
     assert s["start"]["reference"] == "blend"
-    assert "predictor" not in apply_overrides(base, start="curve") or \
-        apply_overrides(base, start="curve").get("predictor") == base.get("predictor")
+    # an override of one table leaves the others as they were
+    assert apply_overrides(base, start="curve")["predictor"] == base["predictor"]
 
 
 def test_a_blackout_on_the_in_process_board_zeroes_at_48_and_disarms_at_148_ms(keyed_board):

@@ -12,41 +12,12 @@
 use omniadrc_core::protocol::auth::KEY_LEN;
 use omniadrc_core::protocol::LinkKey;
 use omniadrc_core::supervisor::{
-    clamp_duty, BoardFault, BoardIo, Clock, LinkErrors, LinkOut, MotorDriver, Motors, SafetyClock,
-    Supervisor,
+    BoardFault, BoardIo, Clock, LinkErrors, LinkOut, MemoryMotors, MotorDriver, Motors,
+    SafetyClock, Supervisor,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyBytes;
-
-/// Motor outputs in memory.
-#[derive(Debug, Default)]
-struct MemoryMotors {
-    enabled: bool,
-    duties: [f32; 3],
-}
-
-impl MotorDriver for MemoryMotors {
-    fn set_enabled(&mut self, enabled: bool) {
-        if !enabled {
-            self.duties = [0.0; 3];
-        }
-        self.enabled = enabled;
-    }
-    fn is_enabled(&self) -> bool {
-        self.enabled
-    }
-    fn set_duties(&mut self, duties: [f32; 3]) {
-        self.duties = if self.enabled {
-            duties.map(clamp_duty)
-        } else {
-            [0.0; 3]
-        };
-    }
-    fn duties(&self) -> [f32; 3] {
-        self.duties
-    }
-}
 
 /// The host's board support: clock, motors, link output.
 struct HostIo {
@@ -207,13 +178,13 @@ impl HostBoard {
     /// The motor driver is enabled (the board is armed).
     #[getter]
     fn motors_enabled(&self) -> bool {
-        self.io.motors.enabled
+        self.io.motors.is_enabled()
     }
 
     /// The three motor duties, each in [−1, 1]; zero while disabled.
     #[getter]
     fn motor_duties(&self) -> [f32; 3] {
-        self.io.motors.duties
+        self.io.motors.duties()
     }
 
     /// Armed.

@@ -75,6 +75,37 @@ pub trait MotorDriver {
     fn duties(&self) -> [f32; 3];
 }
 
+/// A motor driver that keeps its outputs in memory: the host's board (`HostBoard` of the
+/// Python bindings) and the supervisor's tests. Duties clamped with [`clamp_duty`], zero while
+/// disabled.
+#[derive(Debug, Default, Clone, Copy, PartialEq)]
+pub struct MemoryMotors {
+    enabled: bool,
+    duties: [f32; 3],
+}
+
+impl MotorDriver for MemoryMotors {
+    fn set_enabled(&mut self, enabled: bool) {
+        if !enabled {
+            self.duties = [0.0; 3];
+        }
+        self.enabled = enabled;
+    }
+    fn is_enabled(&self) -> bool {
+        self.enabled
+    }
+    fn set_duties(&mut self, duties: [f32; 3]) {
+        self.duties = if self.enabled {
+            duties.map(clamp_duty)
+        } else {
+            [0.0; 3]
+        };
+    }
+    fn duties(&self) -> [f32; 3] {
+        self.duties
+    }
+}
+
 /// Clamps a duty to [−1, 1]; NaN gives 0.
 pub fn clamp_duty(duty: f32) -> f32 {
     if duty.is_nan() {

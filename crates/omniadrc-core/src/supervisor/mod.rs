@@ -99,8 +99,8 @@ mod io;
 mod tests;
 
 pub use io::{
-    clamp_duty, BoardFault, BoardIo, Clock, Leds, LinkErrors, LinkOut, MotorDriver, Motors,
-    SafetyClock,
+    clamp_duty, BoardFault, BoardIo, Clock, Leds, LinkErrors, LinkOut, MemoryMotors, MotorDriver,
+    Motors, SafetyClock,
 };
 
 use crate::angle::Pose;

@@ -16,41 +16,12 @@ const TEST_KEY: [u8; 32] = [0x5A; 32];
 /// Sample time of the test configuration, s.
 const TS_US: u64 = 5_000;
 
-/// Motor outputs kept in memory.
-#[derive(Debug, Default)]
-struct SimMotors {
-    enabled: bool,
-    duties: [f32; 3],
-}
-
-impl MotorDriver for SimMotors {
-    fn set_enabled(&mut self, enabled: bool) {
-        if !enabled {
-            self.duties = [0.0; 3];
-        }
-        self.enabled = enabled;
-    }
-    fn is_enabled(&self) -> bool {
-        self.enabled
-    }
-    fn set_duties(&mut self, duties: [f32; 3]) {
-        self.duties = if self.enabled {
-            duties.map(clamp_duty)
-        } else {
-            [0.0; 3]
-        };
-    }
-    fn duties(&self) -> [f32; 3] {
-        self.duties
-    }
-}
-
 /// A board whose timer the test sets. `HOST_TIME`: the emulator's clock rule
 /// ([`SafetyClock::HostTime`]) instead of the board's own timer.
 #[derive(Default)]
 struct SimBoard<const HOST_TIME: bool> {
     now_us: u64,
-    motors: SimMotors,
+    motors: MemoryMotors,
     sent: Vec<u8>,
     fault: Option<BoardFault>,
     /// The key sector (None: [`TEST_KEY`]).
@@ -75,9 +46,9 @@ impl<const HOST_TIME: bool> Clock for SimBoard<HOST_TIME> {
 }
 
 impl<const HOST_TIME: bool> Motors for SimBoard<HOST_TIME> {
-    type Driver = SimMotors;
+    type Driver = MemoryMotors;
     const ENCODER_COUNTS_PER_REV: u32 = 1920;
-    fn motors(&mut self) -> &mut SimMotors {
+    fn motors(&mut self) -> &mut MemoryMotors {
         &mut self.motors
     }
     fn encoder_counts(&mut self) -> Option<[u16; 3]> {
@@ -462,7 +433,7 @@ fn rule_a_reused_cmd_seq_with_other_content_is_refused() {
     // Disarm with Arm's cmd_seq: refused, not answered with Arm's ok, and not executed.
     let out = rig.send(&HostMessage::Disarm { cmd_seq: seq });
     assert_eq!(ack_of(&out, seq), AckReason::CmdSeqReused);
-    assert!(rig.board.motors.enabled);
+    assert!(rig.board.motors.is_enabled());
     // Arm again with its own cmd_seq: the same ack (a retry), still armed.
     assert_eq!(
         ack_of(&rig.send(&HostMessage::Arm { cmd_seq: seq }), seq),
@@ -519,7 +490,7 @@ fn status_reports_the_last_safety_event_and_changes_nothing() {
 #[test]
 fn rule_nothing_moves_before_arm_and_start() {
     let mut rig = Rig::<false>::new();
-    assert!(!rig.board.motors.enabled);
+    assert!(!rig.board.motors.is_enabled());
     rig.command(|cmd_seq| HostMessage::SetConfig {
         cmd_seq,
         config: config(),
@@ -528,7 +499,7 @@ fn rule_nothing_moves_before_arm_and_start() {
     assert_eq!(t.len(), 1);
     assert_eq!(t[0].state_flags & (ARMED | RUNNING), 0);
     assert_eq!(t[0].applied, [0.0; 3]);
-    assert!(!rig.board.motors.enabled && rig.board.motors.duties == [0.0; 3]);
+    assert!(!rig.board.motors.is_enabled() && rig.board.motors.duties() == [0.0; 3]);
 }
 
 #[test]
@@ -558,7 +529,7 @@ fn rule_arm_needs_configuration_fresh_pose_and_no_fault() {
         rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
         AckReason::Ok
     );
-    assert!(rig.board.motors.enabled);
+    assert!(rig.board.motors.is_enabled());
 
     let mut faulty = Rig::<false>::new();
     faulty.board.fault = Some(BoardFault::ClockSetup);
@@ -590,8 +561,8 @@ fn rule_running_drives_the_motors_from_the_controller() {
     assert!(t[0].applied.iter().any(|a| *a != 0.0));
     // The open-loop wheel loop: duty = speed_ff · wheel speed of the applied command.
     let expected = t[0].wheel_speeds.map(|w| clamp_duty(0.05 * w));
-    assert_eq!(rig.board.motors.duties, expected);
-    assert!(rig.board.motors.duties.iter().any(|d| *d != 0.0));
+    assert_eq!(rig.board.motors.duties(), expected);
+    assert!(rig.board.motors.duties().iter().any(|d| *d != 0.0));
 }
 
 #[test]
@@ -605,14 +576,14 @@ fn rule_zero_command_after_50ms_of_link_silence_then_disarm_at_150ms() {
             if r.state_flags & ARMED != 0 && r.state_flags & ZERO != 0 {
                 assert!(zero_at.is_none(), "one zero-command report");
                 zero_at = Some((ms, r.step_cost));
-                assert_eq!(rig.board.motors.duties, [0.0; 3]);
-                assert!(rig.board.motors.enabled);
+                assert_eq!(rig.board.motors.duties(), [0.0; 3]);
+                assert!(rig.board.motors.is_enabled());
             }
             if r.state_flags & ARMED == 0 {
                 assert!(disarm_at.is_none(), "one disarm report");
                 disarm_at = Some((ms, r.step_cost));
                 assert!(r.state_flags & LOST != 0 && r.state_flags & RUNNING == 0);
-                assert!(!rig.board.motors.enabled);
+                assert!(!rig.board.motors.is_enabled());
             }
         }
     }
@@ -621,7 +592,7 @@ fn rule_zero_command_after_50ms_of_link_silence_then_disarm_at_150ms() {
     // Poses that come back are answered, disarmed, and never move the motors.
     let t = telemetry(&rig.pose(TS_US, true));
     assert_eq!(t[0].state_flags & (ARMED | RUNNING | LOST), LOST);
-    assert!(!rig.board.motors.enabled);
+    assert!(!rig.board.motors.is_enabled());
 }
 
 #[test]
@@ -662,7 +633,7 @@ fn rule_pose_after_a_150ms_gap_finds_the_board_disarmed_and_is_not_used() {
     assert_eq!(t.len(), 1);
     assert_eq!(t[0].state_flags & (ARMED | RUNNING | LOST), LOST);
     assert_eq!(t[0].applied, [0.0; 3]);
-    assert!(!rig.board.motors.enabled);
+    assert!(!rig.board.motors.is_enabled());
 }
 
 #[test]
@@ -706,8 +677,8 @@ fn rule_set_config_refused_while_running_and_stop_needs_a_run() {
         rig.command(|cmd_seq| HostMessage::Stop { cmd_seq }),
         AckReason::Ok
     );
-    assert_eq!(rig.board.motors.duties, [0.0; 3]);
-    assert!(rig.board.motors.enabled, "stop keeps the board armed");
+    assert_eq!(rig.board.motors.duties(), [0.0; 3]);
+    assert!(rig.board.motors.is_enabled(), "stop keeps the board armed");
     assert_eq!(
         rig.command(|cmd_seq| HostMessage::Stop { cmd_seq }),
         AckReason::NotRunning
@@ -716,7 +687,7 @@ fn rule_set_config_refused_while_running_and_stop_needs_a_run() {
         rig.command(|cmd_seq| HostMessage::Disarm { cmd_seq }),
         AckReason::Ok
     );
-    assert!(!rig.board.motors.enabled);
+    assert!(!rig.board.motors.is_enabled());
 }
 
 #[test]
@@ -830,7 +801,7 @@ fn rule_host_clock_backstop_disarms_a_silent_virtual_time_host() {
     assert_eq!(r.len(), 1);
     assert_eq!(r[0].state_flags & (ARMED | LOST), LOST);
     assert!(u64::from(r[0].step_cost) >= HOST_SILENCE_BACKSTOP_US);
-    assert!(!rig.board.motors.enabled);
+    assert!(!rig.board.motors.is_enabled());
 }
 
 #[test]
@@ -983,11 +954,11 @@ fn check_invariants<const H: bool>(
         };
         let status = rig.sup.status();
         // Motors enabled exactly while armed; never armed without an accepted Arm.
-        prop_assert_eq!(rig.board.motors.enabled, status.armed);
+        prop_assert_eq!(rig.board.motors.is_enabled(), status.armed);
         prop_assert!(!status.armed || armed_by_ack);
         // Nothing turns unless a trajectory runs.
         if !status.running {
-            prop_assert_eq!(rig.board.motors.duties, [0.0; 3]);
+            prop_assert_eq!(rig.board.motors.duties(), [0.0; 3]);
         }
         for t in telemetry(&out) {
             if t.state_flags & ZERO != 0 {
@@ -1162,7 +1133,7 @@ fn auth_unsigned_forged_replayed_and_wrong_key_frames_are_refused_and_counted() 
     let st = rig.status_report();
     assert_eq!(st.counters.unauthenticated_frames, 4);
     assert_eq!(st.state_flags & ARMED, 0);
-    assert!(!rig.board.motors.enabled);
+    assert!(!rig.board.motors.is_enabled());
     // The genuine host still arms.
     rig.pose(TS_US, true);
     assert_eq!(
