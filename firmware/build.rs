@@ -1,4 +1,4 @@
-//! Build script of the firmware: puts `memory.x` and `device.x` on the linker search path for
+//! Build script of the firmware: puts `memory.x` on the linker search path for
 //! cortex-m-rt's `link.x`, and turns the build-time settings into constants.
 //!
 //! Build-time settings (environment variables, read when the firmware is compiled):
@@ -22,13 +22,18 @@ fn main() {
     let out = PathBuf::from(env::var_os("OUT_DIR").expect("cargo sets OUT_DIR"));
 
     fs::copy("memory.x", out.join("memory.x")).expect("copy memory.x to OUT_DIR");
-    // The interrupt vector table is written by hand in src/board/vectors.rs (cortex-m-rt's
-    // `device` feature); nothing needs a weak alias, so device.x stays empty.
-    fs::write(
-        out.join("device.x"),
-        "/* vector table: src/board/vectors.rs */\n",
-    )
-    .expect("write device.x");
+    // The device interrupt vector table and its `device.x` (weak aliases of every interrupt to
+    // `DefaultHandler`) come from the stm32f4 PAC's `rt` feature, whose build script puts
+    // `device.x` on the linker search path. An older build of this project wrote an empty
+    // one into OUT_DIR, which is searched first and would hide the PAC's: remove it.
+    match fs::remove_file(out.join("device.x")) {
+        Ok(()) => {}
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => fail(&format!(
+            "remove the stale {}: {e}",
+            out.join("device.x").display()
+        )),
+    }
     println!("cargo:rustc-link-search={}", out.display());
     // cortex-m-rt's linker script (it INCLUDEs memory.x and device.x). Given here rather than
     // in .cargo/config.toml rustflags, which a RUSTFLAGS variable would silently replace.

@@ -56,6 +56,9 @@ fn fpu(c: &mut Checks) {
         format_args!("sqrtf(2) = {:#x}", r.to_bits()),
     );
     let nan = core::hint::black_box(f32::NAN);
+    // The point is the FPU's compare instructions on NaN: the negated and self comparisons
+    // are what is tested.
+    #[allow(clippy::neg_cmp_op_on_partial_ord, clippy::eq_op)]
     c.check(
         "fpu_nan_compares_false",
         !(nan < 1.0) && !(nan >= 1.0) && nan != nan,

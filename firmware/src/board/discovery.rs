@@ -16,9 +16,12 @@
 //! | wheel 3 encoder A / B | PC6 / PC7 (PC7 also reaches the audio DAC's MCLK input pin) | TIM8 CH1/CH2, AF3 |
 //! | LEDs | PD12 green, PD13 orange, PD14 red, PD15 blue | GPIO |
 
+use stm32f4::stm32f407 as pac;
+use stm32f4::stm32f407::Interrupt;
+
 use super::build_config::{LINK_BAUD, LINK_PINS};
-use super::regs::{flash, gpio, rcc, tim, usart};
-use super::stm32::{self, configure_pin, write_pin, PinMode};
+use super::stm32::periph::{flash, gpiod, gpioe, rcc, rng, tim1, tim2, tim3, tim8};
+use super::stm32::{self, configure_pin, write_pin, PinMode, Port};
 use super::{
     clamp_duty, Board, BoardFault, BoardIo, Fatal, Leds, LinkPins, MotorDriver, Motors, SafetyClock,
 };
@@ -33,12 +36,10 @@ const PWM_PERIOD: u32 = 8_400;
 /// at 16 MHz).
 const CLOCK_READY_POLLS: u32 = 500_000;
 
-/// Encoder timers per wheel.
-const ENCODER_TIMERS: [usize; 3] = [tim::TIM2, tim::TIM3, tim::TIM8];
-/// Direction pins (port E) per wheel.
-const DIR_PINS: [u32; 3] = [10, 12, 14];
+/// Direction pins (port E) per wheel (its encoder timers: TIM2, TIM3, TIM8).
+const DIR_PINS: [u8; 3] = [10, 12, 14];
 /// Driver enable pin (port E).
-const ENABLE_PIN: u32 = 15;
+const ENABLE_PIN: u8 = 15;
 
 /// The real board.
 pub struct Discovery {
@@ -48,10 +49,10 @@ pub struct Discovery {
 }
 
 impl Discovery {
-    /// NVIC position of the link USART (USART2 = 38, USART3 = 39; RM0090 Table 61).
-    pub(super) const LINK_IRQ: u32 = match LINK_PINS {
-        LinkPins::Usart2Pa2Pa3 => 38,
-        LinkPins::Usart3Pd8Pd9 => 39,
+    /// Interrupt of the link USART (USART2 = 38, USART3 = 39; RM0090 Table 61).
+    pub(super) const LINK_IRQ: Interrupt = match LINK_PINS {
+        LinkPins::Usart2Pa2Pa3 => Interrupt::USART2,
+        LinkPins::Usart3Pd8Pd9 => Interrupt::USART3,
     };
 
     /// Motors off, red LED, and a reset by the watchdog.
@@ -74,39 +75,53 @@ impl Discovery {
 /// states with prefetch and caches (§3.5.1). Voltage scale 1 is the reset value of PWR_CR.VOS
 /// on the STM32F407.
 fn setup_clocks() -> Result<(), BoardFault> {
-    let wait = |reg: super::regs::Reg, mask: u32, value: u32| {
+    let wait = |ready: &dyn Fn() -> bool| {
         for _ in 0..CLOCK_READY_POLLS {
-            if reg.read() & mask == value {
+            if ready() {
                 return Ok(());
             }
         }
         Err(BoardFault::ClockSetup)
     };
-    flash::ACR.write(flash::ACR_LATENCY_5WS | flash::ACR_PRFTEN_ICEN_DCEN);
-    wait(flash::ACR, 0b111, flash::ACR_LATENCY_5WS)?;
-    rcc::CR.set_bits(rcc::CR_HSEON);
-    wait(rcc::CR, rcc::CR_HSERDY, rcc::CR_HSERDY)?;
-    rcc::PLLCFGR.modify(|v| {
-        // Keep the reserved bits; PLLM [5:0], PLLN [14:6], PLLP [17:16], PLLSRC 22, PLLQ [27:24].
-        let fields = 0x3F | (0x1FF << 6) | (0b11 << 16) | (1 << 22) | (0xF << 24);
-        (v & !fields) | 8 | (336 << 6) | rcc::PLLCFGR_PLLSRC_HSE | (7 << 24)
+    let (flash, rcc) = (flash(), rcc());
+    // FLASH_ACR = LATENCY 5 (150 < HCLK <= 168 MHz at 2.7-3.6 V, RM0090 Table 10) | PRFTEN |
+    // ICEN | DCEN.
+    flash.acr().write(|w| {
+        w.latency()
+            .ws5()
+            .prften()
+            .enabled()
+            .icen()
+            .enabled()
+            .dcen()
+            .enabled()
     });
-    rcc::CFGR.modify(|v| {
-        (v & !((0xF << 4) | (0b111 << 10) | (0b111 << 13)))
-            | rcc::CFGR_PPRE1_DIV4
-            | rcc::CFGR_PPRE2_DIV2
+    wait(&|| flash.acr().read().latency().is_ws5())?;
+    rcc.cr().modify(|_, w| w.hseon().on());
+    wait(&|| rcc.cr().read().hserdy().is_ready())?;
+    // The reserved bits of RCC_PLLCFGR keep their value.
+    rcc.pllcfgr().modify(|_, w| {
+        // SAFETY: M = 8 (2 <= M <= 63), N = 336 (50 <= N <= 432), Q = 7 (2 <= Q <= 15).
+        unsafe { w.pllm().bits(8).plln().bits(336).pllq().bits(7) }
+            .pllp()
+            .div2()
+            .pllsrc()
+            .hse()
     });
-    rcc::CR.set_bits(rcc::CR_PLLON);
-    wait(rcc::CR, rcc::CR_PLLRDY, rcc::CR_PLLRDY)?;
-    rcc::CFGR.modify(|v| (v & !0b11) | rcc::CFGR_SW_PLL);
-    wait(rcc::CFGR, rcc::CFGR_SWS_MASK, rcc::CFGR_SWS_PLL)
+    rcc.cfgr()
+        .modify(|_, w| w.hpre().div1().ppre1().div4().ppre2().div2());
+    rcc.cr().modify(|_, w| w.pllon().on());
+    wait(&|| rcc.cr().read().pllrdy().is_ready())?;
+    rcc.cfgr().modify(|_, w| w.sw().pll());
+    wait(&|| rcc.cfgr().read().sws().is_pll())
 }
 
 fn write_leds(leds: Leds) {
-    write_pin(gpio::D, 12, leds.link_ok);
-    write_pin(gpio::D, 13, leds.armed);
-    write_pin(gpio::D, 14, leds.fault);
-    write_pin(gpio::D, 15, leds.heartbeat);
+    let port = gpiod();
+    write_pin(port, 12, leds.link_ok);
+    write_pin(port, 13, leds.armed);
+    write_pin(port, 14, leds.fault);
+    write_pin(port, 15, leds.heartbeat);
 }
 
 super::stm32_clock_link_and_watchdog!(Discovery, SafetyClock::BoardTimer);
@@ -133,7 +148,7 @@ impl BoardIo for Discovery {
         hardware_random_u64().unwrap_or_else(|| {
             // No RNG clock (the clock set-up failed): the device ID and the time since reset
             // still tell this boot from the last one most of the time.
-            let id = super::regs::uid::WORDS.map(|w| u64::from(w.read()));
+            let id = unique_device_id().map(u64::from);
             (id[0] << 32 | id[1]) ^ id[2].rotate_left(17) ^ stm32::ticks()
         })
     }
@@ -145,18 +160,18 @@ impl BoardIo for Discovery {
 /// 64 bits from the true random generator (RM0090 §24.3), or `None` when it reports a seed or
 /// clock error or gives nothing within a bounded wait.
 fn hardware_random_u64() -> Option<u64> {
-    use super::regs::{rcc, rng};
-    rcc::AHB2ENR.set_bits(1 << 6);
+    rcc().ahb2enr().modify(|_, w| w.rngen().enabled());
     cortex_m::asm::dsb();
-    rng::CR.set_bits(1 << 2);
+    let rng = rng();
+    rng.cr().modify(|_, w| w.rngen().set_bit());
     let word = || {
         for _ in 0..100_000 {
-            let sr = rng::SR.read();
-            if sr & 0b110 != 0 {
+            let sr = rng.sr().read();
+            if sr.cecs().bit_is_set() || sr.secs().bit_is_set() {
                 return None;
             }
-            if sr & 1 != 0 {
-                return Some(rng::DR.read());
+            if sr.drdy().bit_is_set() {
+                return Some(rng.dr().read().bits());
             }
         }
         None
@@ -175,7 +190,11 @@ impl Motors for Discovery {
     }
 
     fn encoder_counts(&mut self) -> Option<[u16; 3]> {
-        Some(ENCODER_TIMERS.map(|t| tim::cnt(t).read() as u16))
+        Some([
+            tim2().cnt().read().bits() as u16,
+            tim3().cnt().read().bits() as u16,
+            tim8().cnt().read().bits() as u16,
+        ])
     }
 }
 
@@ -187,36 +206,50 @@ impl Board for Discovery {
         // Motors off before anything else (the clock set-up below may wait for the crystal):
         // GPIOE clocked, the drivers' enable and the PWM pins driven low. Until here the
         // external pull-downs hold them (see the wiring notes in firmware/README.md).
-        rcc::AHB1ENR.set_bits(1 << 4);
+        let rcc = rcc();
+        rcc.ahb1enr().modify(|_, w| w.gpioeen().enabled());
         cortex_m::asm::dsb();
         for pin in [ENABLE_PIN, 9, 11, 13] {
-            write_pin(gpio::E, pin, false);
-            configure_pin(gpio::E, pin, PinMode::Output, false);
+            write_pin(gpioe(), pin, false);
+            configure_pin(Port::E, pin, PinMode::Output, false);
         }
         stm32::stack_guard_init();
-        // RCC_CSR.IWDGRSTF (bit 29), then RMVF (bit 24) clears the reset flags (RM0090 §7.3.21).
-        let watchdog_reset = rcc::CSR.read() & (1 << 29) != 0;
-        rcc::CSR.set_bits(1 << 24);
+        // RCC_CSR.IWDGRSTF (bit 29; `wdgrstf` in the PAC), then RMVF (bit 24) clears the reset
+        // flags (RM0090 §7.3.21).
+        let watchdog_reset = rcc.csr().read().wdgrstf().bit_is_set();
+        rcc.csr().modify(|_, w| w.rmvf().set_bit());
         let fault = setup_clocks().err();
         let usart_clock = if fault.is_some() { HSI_HZ } else { APB1_HZ };
 
         // GPIOA..GPIOE clocks; TIM2, TIM3, USART2, USART3; TIM1, TIM8.
-        rcc::AHB1ENR.set_bits(0b1_1111);
-        rcc::APB1ENR.set_bits((1 << 0) | (1 << 1) | (1 << 17) | (1 << 18));
-        rcc::APB2ENR.set_bits((1 << 0) | (1 << 1));
+        rcc.ahb1enr().modify(|_, w| {
+            w.gpioaen().enabled();
+            w.gpioben().enabled();
+            w.gpiocen().enabled();
+            w.gpioden().enabled();
+            w.gpioeen().enabled()
+        });
+        rcc.apb1enr().modify(|_, w| {
+            w.tim2en().enabled();
+            w.tim3en().enabled();
+            w.usart2en().enabled();
+            w.usart3en().enabled()
+        });
+        rcc.apb2enr()
+            .modify(|_, w| w.tim1en().enabled().tim8en().enabled());
         cortex_m::asm::dsb();
 
         for pin in 12..=15 {
-            configure_pin(gpio::D, pin, PinMode::Output, false);
+            configure_pin(Port::D, pin, PinMode::Output, false);
         }
         write_leds(Leds {
             fault: fault.is_some(),
             ..Leds::default()
         });
 
-        let (base, tx, rx) = match LINK_PINS {
-            LinkPins::Usart2Pa2Pa3 => (usart::USART2, (gpio::A, 2), (gpio::A, 3)),
-            LinkPins::Usart3Pd8Pd9 => (usart::USART3, (gpio::D, 8), (gpio::D, 9)),
+        let (usart, tx, rx) = match LINK_PINS {
+            LinkPins::Usart2Pa2Pa3 => (pac::USART2::PTR, (Port::A, 2), (Port::A, 3)),
+            LinkPins::Usart3Pd8Pd9 => (pac::USART3::PTR, (Port::D, 8), (Port::D, 9)),
         };
         configure_pin(tx.0, tx.1, PinMode::Alternate(7), false);
         configure_pin(rx.0, rx.1, PinMode::Alternate(7), true);
@@ -226,7 +259,7 @@ impl Board for Discovery {
 
         stm32::systick_init();
         stm32::link_init(
-            base,
+            usart,
             stm32::usart_brr(usart_clock, LINK_BAUD),
             Self::LINK_IRQ,
         );
@@ -259,27 +292,40 @@ impl Board for Discovery {
 /// TIM3 and TIM8, 16-bit wrap, input filter fCK_INT/1 N = 8.
 fn init_encoders() {
     let pins = [
-        (gpio::A, 15, 1),
-        (gpio::B, 3, 1),
-        (gpio::B, 4, 2),
-        (gpio::B, 5, 2),
-        (gpio::C, 6, 3),
-        (gpio::C, 7, 3),
+        (Port::A, 15, 1),
+        (Port::B, 3, 1),
+        (Port::B, 4, 2),
+        (Port::B, 5, 2),
+        (Port::C, 6, 3),
+        (Port::C, 7, 3),
     ];
     for (port, pin, af) in pins {
         configure_pin(port, pin, PinMode::Alternate(af), true);
     }
-    for t in ENCODER_TIMERS {
-        tim::cr1(t).write(0);
-        // CC1S = 01 (IC1 on TI1), IC1F = 0011; CC2S = 01 (IC2 on TI2), IC2F = 0011.
-        tim::ccmr1(t).write(0b01 | (0b0011 << 4) | (0b01 << 8) | (0b0011 << 12));
-        tim::ccer(t).write(0);
-        tim::smcr(t).write(0b011);
-        tim::psc(t).write(0);
-        tim::arr(t).write(0xFFFF);
-        tim::egr(t).write(tim::EGR_UG);
-        tim::cr1(t).write(tim::CR1_CEN);
+    // The same sequence on each timer (three register-block types in the PAC: TIM2 is 32-bit,
+    // TIM3 16-bit, TIM8 advanced-control).
+    macro_rules! encoder_mode_3 {
+        ($t:expr) => {{
+            let t = $t;
+            t.cr1().reset();
+            // CC1S = 01 (IC1 on TI1), IC1F = 0011; CC2S = 01 (IC2 on TI2), IC2F = 0011.
+            t.ccmr1_input().write(|w| {
+                w.cc1s().ti1();
+                w.ic1f().fck_int_n8();
+                w.cc2s().ti2();
+                w.ic2f().fck_int_n8()
+            });
+            t.ccer().reset();
+            t.smcr().write(|w| w.sms().encoder_mode_3());
+            t.psc().write(|w| w.psc().set(0));
+            t.arr().write(|w| w.arr().set(0xFFFF));
+            t.egr().write(|w| w.ug().set_bit());
+            t.cr1().write(|w| w.cen().enabled());
+        }};
     }
+    encoder_mode_3!(tim2());
+    encoder_mode_3!(tim3());
+    encoder_mode_3!(tim8());
 }
 
 /// Three PWM + direction H-bridge channels on TIM1 (edge-aligned PWM mode 1 at 20 kHz) and a
@@ -292,26 +338,33 @@ pub struct PwmMotors {
 impl PwmMotors {
     fn init() -> Self {
         for pin in DIR_PINS.into_iter().chain([ENABLE_PIN]) {
-            write_pin(gpio::E, pin, false);
-            configure_pin(gpio::E, pin, PinMode::Output, false);
+            write_pin(gpioe(), pin, false);
+            configure_pin(Port::E, pin, PinMode::Output, false);
         }
         for pin in [9, 11, 13] {
-            configure_pin(gpio::E, pin, PinMode::Alternate(1), false);
+            configure_pin(Port::E, pin, PinMode::Alternate(1), false);
         }
-        let t = tim::TIM1;
-        tim::cr1(t).write(0);
-        tim::psc(t).write(0);
-        tim::arr(t).write(PWM_PERIOD - 1);
-        for ch in 1..=3 {
-            tim::ccr(t, ch).write(0);
+        let t = tim1();
+        t.cr1().reset();
+        t.psc().write(|w| w.psc().set(0));
+        t.arr().write(|w| w.arr().set((PWM_PERIOD - 1) as u16));
+        for ch in 0..3 {
+            t.ccr(ch).write(|w| w.ccr().set(0));
         }
         // OCxM = 110 (PWM mode 1) with preload (OCxPE) on channels 1, 2 (CCMR1) and 3 (CCMR2).
-        tim::ccmr1(t).write((0b110 << 4) | (1 << 3) | (0b110 << 12) | (1 << 11));
-        tim::ccmr2(t).write((0b110 << 4) | (1 << 3));
-        tim::ccer(t).write((1 << 0) | (1 << 4) | (1 << 8));
-        tim::egr(t).write(tim::EGR_UG);
-        tim::bdtr(t).write(tim::BDTR_MOE);
-        tim::cr1(t).write(tim::CR1_ARPE | tim::CR1_CEN);
+        t.ccmr1_output().write(|w| {
+            w.oc1m().pwm_mode1();
+            w.oc1pe().enabled();
+            w.oc2m().pwm_mode1();
+            w.oc2pe().enabled()
+        });
+        t.ccmr2_output()
+            .write(|w| w.oc3m().pwm_mode1().oc3pe().enabled());
+        t.ccer()
+            .write(|w| w.cc1e().set_bit().cc2e().set_bit().cc3e().set_bit());
+        t.egr().write(|w| w.ug().set_bit());
+        t.bdtr().write(|w| w.moe().set_bit());
+        t.cr1().write(|w| w.arpe().enabled().cen().enabled());
         PwmMotors {
             enabled: false,
             duties: [0.0; 3],
@@ -320,17 +373,19 @@ impl PwmMotors {
 
     /// Zero duty and drivers disabled, from any context (fault handlers).
     fn emergency_stop() {
-        write_pin(gpio::E, ENABLE_PIN, false);
-        for ch in 1..=3 {
-            tim::ccr(tim::TIM1, ch).write(0);
+        write_pin(gpioe(), ENABLE_PIN, false);
+        for ch in 0..3 {
+            tim1().ccr(ch).write(|w| w.ccr().set(0));
         }
     }
 
     fn apply(&mut self) {
         for (wheel, &duty) in self.duties.iter().enumerate() {
-            write_pin(gpio::E, DIR_PINS[wheel], duty < 0.0);
+            write_pin(gpioe(), DIR_PINS[wheel], duty < 0.0);
             let compare = libm::roundf(libm::fabsf(duty) * PWM_PERIOD as f32) as u32;
-            tim::ccr(tim::TIM1, wheel + 1).write(compare.min(PWM_PERIOD));
+            tim1()
+                .ccr(wheel)
+                .write(|w| w.ccr().set(compare.min(PWM_PERIOD) as u16));
         }
     }
 }
@@ -342,7 +397,7 @@ impl MotorDriver for PwmMotors {
             self.apply();
         }
         self.enabled = enabled;
-        write_pin(gpio::E, ENABLE_PIN, enabled);
+        write_pin(gpioe(), ENABLE_PIN, enabled);
     }
 
     fn is_enabled(&self) -> bool {
@@ -361,4 +416,12 @@ impl MotorDriver for PwmMotors {
     fn duties(&self) -> [f32; 3] {
         self.duties
     }
+}
+
+/// The 96-bit unique device ID (RM0090 §39.1, at 0x1FFF_7A10; not a peripheral of the PAC).
+fn unique_device_id() -> [u32; 3] {
+    const UID: usize = 0x1FFF_7A10;
+    // SAFETY: the system memory holding the ID is always mapped and read-only; reading it has
+    // no side effect.
+    [0, 4, 8].map(|offset| unsafe { core::ptr::read_volatile((UID + offset) as *const u32) })
 }

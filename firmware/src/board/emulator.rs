@@ -6,7 +6,8 @@
 //! duties in memory, has no encoders (the wheel-speed loop runs open loop) and uses the host's
 //! clock (pose and heartbeat timestamps) as its safety clock (see [`SafetyClock::HostTime`]).
 
-use super::regs::usart;
+use stm32f4::stm32f407 as pac;
+
 use super::semihosting;
 use super::stm32;
 use super::{
@@ -20,8 +21,8 @@ pub struct Emulator {
 }
 
 impl Emulator {
-    /// NVIC position of USART1 (RM0090 Table 61).
-    pub(super) const LINK_IRQ: u32 = 37;
+    /// Interrupt of the link USART, USART1 (37, RM0090 Table 61).
+    pub(super) const LINK_IRQ: pac::Interrupt = pac::Interrupt::USART1;
 
     /// Prints what happened and ends QEMU: exit status 101 (panic), 102 (hard fault),
     /// 103 (unexpected interrupt).
@@ -108,7 +109,7 @@ impl Board for Emulator {
         stm32::systick_init();
         // QEMU ignores the baud rate; the value is the real one for an 84 MHz APB2.
         stm32::link_init(
-            usart::USART1,
+            pac::USART1::PTR,
             stm32::usart_brr(84_000_000, 115_200),
             Self::LINK_IRQ,
         );

@@ -15,11 +15,13 @@
 //! | safety clock | the board's SysTick | the host's clock (pose and heartbeat timestamps), 1 s silence backstop on QEMU's time |
 //! | console, exit | none; reset | semihosting |
 //!
-//! All register access of the firmware is in this module (volatile reads and writes at the
-//! addresses of RM0090, listed in `regs`), which is why it alone allows `unsafe_code`.
+//! All register access of the firmware is in this module, which is why it alone allows
+//! `unsafe_code`: the peripherals through the `stm32f4` PAC (feature `stm32f407`; QEMU's
+//! STM32F405 has the same addresses for what is used), the core's SysTick, NVIC, SCB and MPU
+//! through `cortex-m`, the vector table and reset through `cortex-m-rt` (with the PAC's device
+//! interrupt table), semihosting through `cortex-m-semihosting`.
 #![allow(unsafe_code)]
 
-mod regs;
 mod ring;
 pub mod semihosting;
 mod stm32;
@@ -61,13 +63,13 @@ pub fn probe_stack_guard() -> u32 {
 }
 
 /// Independent watchdog prescaler code: LSI / 8 (RM0090 §21.4.2).
-pub const WATCHDOG_PRESCALER: u32 = 1;
+pub const WATCHDOG_PRESCALER: u8 = 1;
 /// Independent watchdog reload: 250 periods of LSI / 8, 62.5 ms at the nominal 32 kHz, 43 to
 /// 118 ms over the LSI's 17–47 kHz. It must fire before the 150 ms disarm rule would: a main
 /// loop that hangs (it feeds the watchdog only after the safety rules ran, at least once per
 /// millisecond) resets the chip, motors off, before the link rules could have acted. 43 ms
 /// leaves a wide margin over the longest pass (a 1,024-byte burst and one control step).
-pub const WATCHDOG_RELOAD: u32 = 250;
+pub const WATCHDOG_RELOAD: u16 = 250;
 
 /// USART and pins of the link on the real board (build-time setting `OMNIADRC_LINK_PINS`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -197,6 +199,9 @@ impl<T> StaticSlot<T> {
 
     /// Moves `value` into the slot and returns the only reference to it. Panics when called a
     /// second time.
+    // The `&'static mut` out of `&'static self` is sound: `taken` lets it out once (the
+    // pattern of `cortex_m::singleton!`).
+    #[allow(clippy::mut_from_ref)]
     pub fn put(&'static self, value: T) -> &'static mut T {
         use core::sync::atomic::Ordering;
         assert!(

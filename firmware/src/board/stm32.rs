@@ -6,7 +6,9 @@
 
 use core::sync::atomic::{AtomicU32, Ordering};
 
-use super::regs::{gpio, iwdg, scs, usart};
+use stm32f4::stm32f407::usart1::RegisterBlock as Usart;
+use stm32f4::stm32f407::Interrupt;
+
 use super::ring::ByteRing;
 use super::LinkErrors;
 
@@ -30,7 +32,71 @@ pub fn key_sector() -> [u8; 32] {
     key
 }
 
+// ---------------------------------------------------------------- peripherals
+
+/// The peripheral register blocks of the STM32F407 (the `stm32f4` PAC), as `'static`
+/// references. Each access is a volatile read or write of one device register; the board code
+/// is the only user and shares no register with another context except as noted at the use.
+pub mod periph {
+    use stm32f4::stm32f407 as pac;
+
+    macro_rules! blocks {
+        ($($(#[$doc:meta])* $name:ident: $ty:ty = $periph:ident;)*) => {$(
+            $(#[$doc])*
+            #[inline(always)]
+            pub fn $name() -> &'static $ty {
+                // SAFETY: the PAC's address of the register block of a peripheral of the
+                // STM32F405/407, always mapped; register accesses through it are volatile.
+                unsafe { &*pac::$periph::PTR }
+            }
+        )*};
+    }
+    blocks! {
+        /// Reset and clock control (RM0090 §7.3).
+        rcc: pac::rcc::RegisterBlock = RCC;
+        /// Embedded flash interface (RM0090 §3.9).
+        flash: pac::flash::RegisterBlock = FLASH;
+        /// GPIO port A.
+        gpioa: pac::gpioa::RegisterBlock = GPIOA;
+        /// GPIO port B.
+        gpiob: pac::gpiob::RegisterBlock = GPIOB;
+        /// GPIO port C.
+        gpioc: pac::gpioi::RegisterBlock = GPIOC;
+        /// GPIO port D.
+        gpiod: pac::gpioi::RegisterBlock = GPIOD;
+        /// GPIO port E.
+        gpioe: pac::gpioi::RegisterBlock = GPIOE;
+        /// TIM1 (advanced-control, APB2, timer clock 168 MHz). Not modelled by QEMU.
+        tim1: pac::tim1::RegisterBlock = TIM1;
+        /// TIM8 (advanced-control, APB2, timer clock 168 MHz). Not modelled by QEMU.
+        tim8: pac::tim1::RegisterBlock = TIM8;
+        /// TIM2 (32-bit, APB1, timer clock 84 MHz).
+        tim2: pac::tim2::RegisterBlock = TIM2;
+        /// TIM3 (16-bit, APB1, timer clock 84 MHz).
+        tim3: pac::tim3::RegisterBlock = TIM3;
+        /// Independent watchdog (RM0090 §21.4), clocked by the ~32 kHz LSI.
+        iwdg: pac::iwdg::RegisterBlock = IWDG;
+        /// True random number generator (RM0090 §24; clocked by PLL48CLK).
+        rng: pac::rng::RegisterBlock = RNG;
+    }
+}
+
 // ---------------------------------------------------------------- GPIO
+
+/// A GPIO port of the STM32F4 (ports C, D and E share one register-block type in the PAC).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Port {
+    /// GPIOA.
+    A,
+    /// GPIOB.
+    B,
+    /// GPIOC.
+    C,
+    /// GPIOD.
+    D,
+    /// GPIOE.
+    E,
+}
 
 /// Pin modes of GPIOx_MODER.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -38,50 +104,94 @@ pub enum PinMode {
     /// Push-pull output.
     Output,
     /// Alternate function `n` (0–15, GPIOx_AFRL/AFRH).
-    Alternate(u32),
+    Alternate(u8),
 }
 
-/// Configures pin `pin` (0–15) of `port`: mode, very high speed for alternate functions,
-/// optional pull-up (for UART RX and encoder inputs).
-pub fn configure_pin(port: usize, pin: u32, mode: PinMode, pull_up: bool) {
-    let shift = 2 * pin;
-    let (moder, speed) = match mode {
-        PinMode::Output => (0b01, 0b01),
-        PinMode::Alternate(af) => {
-            let shift_af = 4 * (pin % 8);
-            gpio::afr(port, pin).modify(|v| (v & !(0xF << shift_af)) | ((af & 0xF) << shift_af));
-            (0b10, 0b11)
+/// The body of `configure_pin` for one port's register block (the PAC gives ports A, B and
+/// C–K distinct types with the same register names): AFR, then OSPEEDR, PUPDR, MODER, each a
+/// read-modify-write of the pin's field.
+macro_rules! configure_port_pin {
+    ($gpio:expr, $pin:expr, $mode:expr, $pull_up:expr) => {{
+        let gpio = $gpio;
+        let (pin, alternate) = ($pin, matches!($mode, PinMode::Alternate(_)));
+        if let PinMode::Alternate(af) = $mode {
+            if pin < 8 {
+                gpio.afrl().modify(|_, w| w.afr(pin).set(af & 0xF));
+            } else {
+                gpio.afrh().modify(|_, w| w.afr(pin - 8).set(af & 0xF));
+            }
         }
-    };
-    gpio::ospeedr(port).modify(|v| (v & !(0b11 << shift)) | (speed << shift));
-    gpio::pupdr(port).modify(|v| (v & !(0b11 << shift)) | (u32::from(pull_up) << shift));
-    gpio::moder(port).modify(|v| (v & !(0b11 << shift)) | (moder << shift));
+        gpio.ospeedr().modify(|_, w| {
+            if alternate {
+                w.ospeedr(pin).very_high_speed()
+            } else {
+                w.ospeedr(pin).medium_speed()
+            }
+        });
+        gpio.pupdr().modify(|_, w| {
+            if $pull_up {
+                w.pupdr(pin).pull_up()
+            } else {
+                w.pupdr(pin).floating()
+            }
+        });
+        gpio.moder().modify(|_, w| {
+            if alternate {
+                w.moder(pin).alternate()
+            } else {
+                w.moder(pin).output()
+            }
+        });
+    }};
 }
 
-/// Drives output pin `pin` of `port` high or low (GPIOx_BSRR, atomic).
+/// Configures pin `pin` (0–15) of `port`: mode, very high speed for alternate functions
+/// (medium for outputs), optional pull-up (for UART RX and encoder inputs).
+pub fn configure_pin(port: Port, pin: u8, mode: PinMode, pull_up: bool) {
+    match port {
+        Port::A => configure_port_pin!(periph::gpioa(), pin, mode, pull_up),
+        Port::B => configure_port_pin!(periph::gpiob(), pin, mode, pull_up),
+        Port::C => configure_port_pin!(periph::gpioc(), pin, mode, pull_up),
+        Port::D | Port::E => {
+            let gpio = if port == Port::D {
+                periph::gpiod()
+            } else {
+                periph::gpioe()
+            };
+            configure_port_pin!(gpio, pin, mode, pull_up)
+        }
+    }
+}
+
+/// Drives output pin `pin` (0–15) of port `gpio` (C–E) high or low (GPIOx_BSRR, atomic).
 #[inline]
-pub fn write_pin(port: usize, pin: u32, high: bool) {
-    gpio::bsrr(port).write(if high { 1 << pin } else { 1 << (pin + 16) });
+pub fn write_pin(gpio: &stm32f4::stm32f407::gpioi::RegisterBlock, pin: u8, high: bool) {
+    gpio.bsrr().write(|w| {
+        if high {
+            w.bs(pin).set_bit()
+        } else {
+            w.br(pin).set_bit()
+        }
+    });
 }
 
 // ---------------------------------------------------------------- NVIC and reset
 
-/// Enables interrupt `irq` in the NVIC with priority `priority` (0 = highest, 0–15).
-pub fn nvic_enable(irq: u32, priority: u8) {
-    let shift = 8 * (irq % 4);
-    scs::nvic_ipr_word(irq)
-        .modify(|v| (v & !(0xFF << shift)) | (u32::from(priority & 0xF) << (shift + 4)));
-    scs::nvic_iser(irq).write(1 << (irq % 32));
+/// Enables interrupt `irq` in the NVIC with priority `priority` (0 = highest, 0–15: the
+/// STM32F4 implements the upper 4 bits of each priority byte).
+pub fn nvic_enable(irq: stm32f4::stm32f407::Interrupt, priority: u8) {
+    // SAFETY: the board code is the only user of the NVIC, at start-up, before `irq` is
+    // unmasked; changing a priority then breaks no priority-based critical section.
+    unsafe {
+        let mut core = cortex_m::Peripherals::steal();
+        core.NVIC.set_priority(irq, (priority & 0xF) << 4);
+        cortex_m::peripheral::NVIC::unmask(irq);
+    }
 }
 
-/// Requests a system reset (AIRCR.SYSRESETREQ).
+/// Requests a system reset (AIRCR.SYSRESETREQ, cortex-m's `SCB::sys_reset`).
 pub fn system_reset() -> ! {
-    cortex_m::asm::dsb();
-    scs::AIRCR.write((0x05FA << 16) | (1 << 2));
-    cortex_m::asm::dsb();
-    loop {
-        cortex_m::asm::nop();
-    }
+    cortex_m::peripheral::SCB::sys_reset()
 }
 
 // ---------------------------------------------------------------- link USART
@@ -94,21 +204,50 @@ const _: () = assert!(LINK_RING >= 4 * omniadrc_core::protocol::MAX_FRAME);
 static LINK_RX: ByteRing<LINK_RING> = ByteRing::new();
 /// Transmit ring of the link (drained by the USART interrupt).
 static LINK_TX: ByteRing<LINK_RING> = ByteRing::new();
-/// Base address of the link USART, set once by `link_init` before its interrupt is enabled.
+/// Address of the link USART's register block, set once by `link_init` before its interrupt
+/// is enabled (0 before).
 static LINK_BASE: AtomicU32 = AtomicU32::new(0);
 static RX_OVERRUNS: AtomicU32 = AtomicU32::new(0);
 static RX_FRAMING: AtomicU32 = AtomicU32::new(0);
 static RX_DROPPED: AtomicU32 = AtomicU32::new(0);
 static TX_DROPPED: AtomicU32 = AtomicU32::new(0);
 
-/// Sets up USART `base` for the link: 8N1, `brr` (USART_BRR value for the baud rate at the
-/// USART's bus clock), receiver interrupt into the ring, and enables `irq` in the NVIC.
-/// The USART's bus clock and its pins must already be enabled and configured.
-pub fn link_init(base: usize, brr: u32, irq: u32) {
-    LINK_BASE.store(base as u32, Ordering::Release);
-    usart::cr1(base).write(0);
-    usart::brr(base).write(brr);
-    usart::cr1(base).write(usart::CR1_UE | usart::CR1_TE | usart::CR1_RE | usart::CR1_RXNEIE);
+/// The link USART, once `link_init` has run.
+#[inline(always)]
+fn link_usart() -> Option<&'static Usart> {
+    let base = LINK_BASE.load(Ordering::Acquire) as usize;
+    // SAFETY: a non-zero `LINK_BASE` is the address of a USART register block of the PAC
+    // (stored by `link_init`), always mapped; register accesses through it are volatile.
+    (base != 0).then(|| unsafe { &*(base as *const Usart) })
+}
+
+/// Sets up the USART at `usart` (a PAC register block pointer, e.g.
+/// `stm32f407::USART2::PTR`) for the link: 8N1, `brr` (USART_BRR value for the baud rate at
+/// the USART's bus clock: mantissa [15:4], fraction [3:0]), receiver interrupt into the ring,
+/// and enables `irq` in the NVIC. The USART's bus clock and its pins must already be enabled
+/// and configured.
+pub fn link_init(usart: *const Usart, brr: u32, irq: Interrupt) {
+    LINK_BASE.store(usart as u32, Ordering::Release);
+    let Some(usart) = link_usart() else {
+        return;
+    };
+    usart.cr1().reset();
+    usart.brr().write(|w| {
+        w.div_mantissa()
+            .set(((brr >> 4) & 0xFFF) as u16)
+            .div_fraction()
+            .set((brr & 0xF) as u8)
+    });
+    usart.cr1().write(|w| {
+        w.ue()
+            .enabled()
+            .te()
+            .enabled()
+            .re()
+            .enabled()
+            .rxneie()
+            .enabled()
+    });
     // Priority 1: above SysTick's default (lowest); nothing else is time-critical.
     nvic_enable(irq, 1);
 }
@@ -116,29 +255,31 @@ pub fn link_init(base: usize, brr: u32, irq: u32) {
 /// The USART interrupt of the link: moves received bytes into the receive ring, counts
 /// errors, and feeds the transmitter from the transmit ring while TXEIE is set.
 pub fn link_irq() {
-    let base = LINK_BASE.load(Ordering::Acquire) as usize;
-    if base == 0 {
+    let Some(usart) = link_usart() else {
         return;
-    }
-    let sr = usart::sr(base).read();
-    if sr & (usart::SR_RXNE | usart::SR_ORE) != 0 {
+    };
+    let sr = usart.sr().read();
+    if sr.rxne().bit_is_set() || sr.ore().bit_is_set() {
         // Reading SR then DR clears RXNE, ORE, FE and NF (RM0090 §30.6.1).
-        let byte = usart::dr(base).read() as u8;
-        if sr & usart::SR_ORE != 0 {
+        let byte = usart.dr().read().bits() as u8;
+        if sr.ore().bit_is_set() {
             RX_OVERRUNS.fetch_add(1, Ordering::Relaxed);
         }
-        if sr & (usart::SR_FE | usart::SR_NF) != 0 {
+        if sr.fe().bit_is_set() || sr.nf().bit_is_set() {
             // The byte is unreliable: drop it; the frame's CRC would reject it anyway.
             RX_FRAMING.fetch_add(1, Ordering::Relaxed);
         } else if !LINK_RX.push(byte) {
             RX_DROPPED.fetch_add(1, Ordering::Relaxed);
         }
     }
-    let cr1 = usart::cr1(base);
-    if sr & usart::SR_TXE != 0 && cr1.read() & usart::CR1_TXEIE != 0 {
+    if sr.txe().bit_is_set() && usart.cr1().read().txeie().bit_is_set() {
         match LINK_TX.pop() {
-            Some(byte) => usart::dr(base).write(u32::from(byte)),
-            None => cr1.clear_bits(usart::CR1_TXEIE),
+            Some(byte) => {
+                usart.dr().write(|w| w.dr().set(u16::from(byte)));
+            }
+            None => {
+                usart.cr1().modify(|_, w| w.txeie().disabled());
+            }
         }
     }
 }
@@ -151,11 +292,13 @@ pub fn link_read() -> Option<u8> {
 /// Queues `bytes` for transmission; returns how many were queued (all or none: a frame is
 /// never cut in half; a frame that does not fit is dropped and counted).
 pub fn link_write(bytes: &[u8]) -> usize {
-    let base = LINK_BASE.load(Ordering::Acquire) as usize;
-    if base == 0 || bytes.len() > LINK_TX.free() {
-        TX_DROPPED.fetch_add(1, Ordering::Relaxed);
-        return 0;
-    }
+    let usart = match link_usart() {
+        Some(usart) if bytes.len() <= LINK_TX.free() => usart,
+        _ => {
+            TX_DROPPED.fetch_add(1, Ordering::Relaxed);
+            return 0;
+        }
+    };
     for &b in bytes {
         // Cannot fail: the main loop is the only producer and checked the free space.
         let _ = LINK_TX.push(b);
@@ -165,15 +308,17 @@ pub fn link_write(bytes: &[u8]) -> usize {
     // the loop stops after one or two bytes (TXE clears while DR is full); QEMU 7.2 sends
     // synchronously, keeps TXE set and raises no TXE interrupt, so there it drains the ring.
     cortex_m::interrupt::free(|_| {
-        while usart::sr(base).read() & usart::SR_TXE != 0 {
+        while usart.sr().read().txe().bit_is_set() {
             match LINK_TX.pop() {
-                Some(byte) => usart::dr(base).write(u32::from(byte)),
+                Some(byte) => {
+                    usart.dr().write(|w| w.dr().set(u16::from(byte)));
+                }
                 None => break,
             }
         }
         // The interrupt handler clears TXEIE only when it finds the ring empty.
         if LINK_TX.pending() > 0 {
-            usart::cr1(base).set_bits(usart::CR1_TXEIE);
+            usart.cr1().modify(|_, w| w.txeie().enabled());
         }
     });
     bytes.len()
@@ -213,10 +358,16 @@ static MILLIS: AtomicU32 = AtomicU32::new(0);
 /// Starts SysTick on the processor clock with a 1 kHz interrupt (SYST_CSR = ENABLE | TICKINT |
 /// CLKSOURCE).
 pub fn systick_init() {
-    scs::SYST_CSR.write(0);
-    scs::SYST_RVR.write(SYSTICK_RELOAD);
-    scs::SYST_CVR.write(0);
-    scs::SYST_CSR.write(0b111);
+    use cortex_m::peripheral::syst::SystClkSource;
+    // SAFETY: the board code is SysTick's only user; this runs once, at start-up.
+    let mut syst = unsafe { cortex_m::Peripherals::steal() }.SYST;
+    syst.disable_counter();
+    syst.disable_interrupt();
+    syst.set_clock_source(SystClkSource::Core);
+    syst.set_reload(SYSTICK_RELOAD);
+    syst.clear_current();
+    syst.enable_interrupt();
+    syst.enable_counter();
 }
 
 /// The SysTick exception body.
@@ -229,7 +380,7 @@ pub fn systick_tick() {
 pub fn ticks() -> u64 {
     loop {
         let before = MILLIS.load(Ordering::Acquire);
-        let value = scs::SYST_CVR.read();
+        let value = cortex_m::peripheral::SYST::get_current();
         let after = MILLIS.load(Ordering::Acquire);
         if before == after {
             // A wrap between the CVR read and the interrupt (interrupts masked) shows as a
@@ -254,12 +405,13 @@ pub fn millis() -> u32 {
 
 /// Starts the independent watchdog with a timeout of `reload` × `4 · 2^prescaler` LSI periods
 /// (LSI ≈ 32 kHz, 17–47 kHz over temperature and parts, RM0090 §21.3 and the datasheet).
-pub fn iwdg_start(prescaler: u32, reload: u32) {
-    iwdg::KR.write(iwdg::KEY_START);
-    iwdg::KR.write(iwdg::KEY_UNLOCK);
-    iwdg::PR.write(prescaler & 0b111);
-    iwdg::RLR.write(reload & 0xFFF);
-    iwdg::KR.write(iwdg::KEY_REFRESH);
+pub fn iwdg_start(prescaler: u8, reload: u16) {
+    let iwdg = periph::iwdg();
+    iwdg.kr().write(|w| w.key().start());
+    iwdg.kr().write(|w| w.key().unlock());
+    iwdg.pr().write(|w| w.pr().set(prescaler & 0b111));
+    iwdg.rlr().write(|w| w.rl().set(reload & 0xFFF));
+    iwdg.kr().write(|w| w.key().feed());
 }
 
 /// Size of the stack guard region, bytes (the MPU's smallest region).
@@ -282,12 +434,18 @@ pub fn stack_guard_base() -> usize {
 /// chip (pins floating, held off by the wiring's pull-downs). Returns the guard's address.
 pub fn stack_guard_init() -> usize {
     let base = stack_guard_base();
-    // SIZE = log2(32) - 1 = 4; AP = 000 (no access); XN.
-    scs::MPU_RNR.write(0);
-    scs::MPU_RBAR.write(base as u32);
-    scs::MPU_RASR.write((1 << 28) | (4 << 1) | 1);
-    // PRIVDEFENA: the default map elsewhere; ENABLE.
-    scs::MPU_CTRL.write((1 << 2) | 1);
+    // SAFETY: the board code is the MPU's only user; this runs once, at start-up, and makes
+    // inaccessible only the 32 bytes below the stack that no Rust object occupies.
+    unsafe {
+        let mpu = cortex_m::Peripherals::steal().MPU;
+        // Region 0 (MPU_RNR); MPU_RBAR: the base; MPU_RASR: XN (bit 28), AP = 000 (no
+        // access), SIZE = log2(32) - 1 = 4 (bits 5:1), ENABLE.
+        mpu.rnr.write(0);
+        mpu.rbar.write(base as u32);
+        mpu.rasr.write((1 << 28) | (4 << 1) | 1);
+        // MPU_CTRL: PRIVDEFENA (the default map elsewhere), ENABLE (ARMv7-M ARM §B3.5).
+        mpu.ctrl.write((1 << 2) | 1);
+    }
     cortex_m::asm::dsb();
     cortex_m::asm::isb();
     base
@@ -296,7 +454,7 @@ pub fn stack_guard_init() -> usize {
 /// Reloads the independent watchdog counter.
 #[inline]
 pub fn iwdg_refresh() {
-    iwdg::KR.write(iwdg::KEY_REFRESH);
+    periph::iwdg().kr().write(|w| w.key().feed());
 }
 
 /// Sleeps until the next interrupt (UART byte, SysTick), unless a received byte already
