@@ -1,6 +1,7 @@
 //! Peripheral drivers shared by both boards (the same silicon family: STM32F407 on the
 //! Discovery, STM32F405 in QEMU's netduinoplus2): GPIO pin set-up, the interrupt-driven link
-//! USART, the SysTick time base, the independent watchdog and the NVIC. Each board uses part of
+//! USART, the SysTick time base, the independent watchdog, the NVIC and the MPU stack guard, on
+//! the `stm32f4` PAC (peripherals) and `cortex-m` (core peripherals). Each board uses part of
 //! it (the emulator has no GPIO, for instance).
 #![allow(dead_code)]
 
@@ -151,12 +152,11 @@ pub fn configure_pin(port: Port, pin: u8, mode: PinMode, pull_up: bool) {
     match port {
         Port::A => configure_port_pin!(periph::gpioa(), pin, mode, pull_up),
         Port::B => configure_port_pin!(periph::gpiob(), pin, mode, pull_up),
-        Port::C => configure_port_pin!(periph::gpioc(), pin, mode, pull_up),
-        Port::D | Port::E => {
-            let gpio = if port == Port::D {
-                periph::gpiod()
-            } else {
-                periph::gpioe()
+        Port::C | Port::D | Port::E => {
+            let gpio = match port {
+                Port::C => periph::gpioc(),
+                Port::D => periph::gpiod(),
+                _ => periph::gpioe(),
             };
             configure_port_pin!(gpio, pin, mode, pull_up)
         }
