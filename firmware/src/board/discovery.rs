@@ -101,7 +101,8 @@ fn setup_clocks() -> Result<(), BoardFault> {
     wait(&|| rcc.cr().read().hserdy().is_ready())?;
     // The reserved bits of RCC_PLLCFGR keep their value.
     rcc.pllcfgr().modify(|_, w| {
-        // SAFETY: M = 8 (2 <= M <= 63), N = 336 (50 <= N <= 432), Q = 7 (2 <= Q <= 15).
+        // SAFETY: codes inside the fields' valid ranges (RM0090 §7.3.2): VCO input 8 MHz / 8
+        // = 1 MHz, VCO 336 MHz, SYSCLK 336 / 2 = 168 MHz, the 48 MHz clock 336 / 7.
         unsafe { w.pllm().bits(8).plln().bits(336).pllq().bits(7) }
             .pllp()
             .div2()
