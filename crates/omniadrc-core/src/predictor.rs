@@ -29,19 +29,24 @@ pub fn predict_disturbance(observer: &ExtendedStateObserver, horizon: f32) -> Ve
 }
 
 /// How the disturbance prediction is formed from the observer's extended states: how many
-/// Taylor terms, and the low-pass filter on the higher-derivative part (per axis x, y, ψ).
+/// Taylor terms, and the low-pass filters on the higher-derivative part and on the whole
+/// prediction (per axis x, y, ψ).
 ///
 /// ```text
-/// h         = τ + 2/ω_0   (τ when ω_0 = 0)             (horizon, + the lag of the outer filter)
-/// T_q(t)    = Σ_(i=1)^(q−1) ρ̂i(t) h^i / i!             (the derivative terms, q ≤ p)
+/// T_q(t)    = Σ_(i=1)^(q−1) c_i ρ̂i(t)                  (the derivative terms, q ≤ p)
 /// G(t)      = ρ̂0(t) + [ω_f² / (s + ω_f)²] T_q(t)        (low-pass on the derivative terms)
 /// F̂(t + τ)  = [ω_0² / (s + ω_0)²] G(t)                  (outer low-pass, or G when ω_0 = 0)
+/// c_i       = [s^i] ( (e^(sτ) (1 + s/ω_0)² − 1) (1 + s/ω_f)² )      (lead_coefficients)
 /// ```
 ///
-/// Each low-pass is two cascaded first-order stages (unit DC gain). The outer one slows the
-/// whole disturbance path, which is what makes the loop tolerate a delay mismatch (see
-/// [`crate::predictor_design`]); its low-frequency lag `2/ω_0` is compensated by predicting
-/// that much further ahead (exact for a disturbance polynomial of degree < q).
+/// (a factor `(1 + s/ω)²` is 1 when that filter is off). Each low-pass is two cascaded
+/// first-order stages (unit DC gain). The outer one slows the whole disturbance path, which
+/// is what makes the loop tolerate a delay mismatch (see [`crate::predictor_design`]); the
+/// derivative one removes the noise of the derivative estimates. The coefficients `c_i`
+/// predict both filters' low-frequency lag away: with `ρ̂i = f^(i)` the whole operator is
+/// `e^(sτ) + O(s^q)`, so in steady state `F̂(t + τ) = f(t + τ)` exactly for a disturbance
+/// polynomial of degree `< q`. Without filters `c_i = τ^i / i!` (the paper's series); with
+/// the outer filter only and q = 2, `c_1 = τ + 2/ω_0` (predicting `2/ω_0` further ahead).
 ///
 /// `terms` = q ∈ `1..=MAX_EXTENDED_STATES` (clamped to the observer's p when used: q = 1 is
 /// `F̂ = ρ̂0`, q = p the paper's full series); `filter_bandwidth` = ω_f and
@@ -144,8 +149,10 @@ pub struct DisturbancePredictor {
     alpha: [f32; 3],
     /// `α` of the outer filter per axis (0 = none).
     outer_alpha: [f32; 3],
-    /// The horizon's extension `2/ω_0` per axis (s, 0 without the outer filter).
-    lead: [f32; 3],
+    /// `1/ω_0` per axis (s, 0 without the outer filter).
+    outer_lag: [f32; 3],
+    /// `1/ω_f` per axis (s, 0 without the derivative filter).
+    filter_lag: [f32; 3],
     stage1: [f32; 3],
     stage2: [f32; 3],
     outer1: [f32; 3],
@@ -157,6 +164,13 @@ impl DisturbancePredictor {
     /// The predictor for `settings` at `sample_time` (s, > 0); `α` is computed in f64.
     pub fn new(settings: &PredictorSettings, sample_time: f32) -> Result<Self, PredictorError> {
         settings.validate()?;
+        let inverse = |w: f32| {
+            if w > 0.0 {
+                (1.0 / f64::from(w)) as f32
+            } else {
+                0.0
+            }
+        };
         let alpha_of = |w: f32| {
             if w > 0.0 {
                 (1.0 - libm::exp(-f64::from(w) * f64::from(sample_time))) as f32
@@ -168,13 +182,8 @@ impl DisturbancePredictor {
             settings: *settings,
             alpha: settings.filter_bandwidth.map(alpha_of),
             outer_alpha: settings.outer_bandwidth.map(alpha_of),
-            lead: settings.outer_bandwidth.map(|w| {
-                if w > 0.0 {
-                    (2.0 / f64::from(w)) as f32
-                } else {
-                    0.0
-                }
-            }),
+            outer_lag: settings.outer_bandwidth.map(inverse),
+            filter_lag: settings.filter_bandwidth.map(inverse),
             stage1: [0.0; 3],
             stage2: [0.0; 3],
             outer1: [0.0; 3],
@@ -234,13 +243,11 @@ impl DisturbancePredictor {
                 out[axis] = sum;
                 continue;
             }
-            let h = horizon + self.lead[axis];
-            // Horner on ρ̂1 … ρ̂(q−1): T = h (ρ̂1 + h/2 (ρ̂2 + h/3 (…))).
-            let mut sum = 0.0f32;
-            for i in (1..q).rev() {
-                sum = row[i] + sum * (h / (i + 1) as f32);
+            let c = lead_coefficients(horizon, self.outer_lag[axis], self.filter_lag[axis]);
+            let mut higher = 0.0f32;
+            for (&ci, &r) in c.iter().zip(row).take(q).skip(1) {
+                higher += ci * r;
             }
-            let mut higher = sum * h;
             if a > 0.0 {
                 if !self.primed {
                     self.stage1[axis] = higher;
@@ -265,6 +272,40 @@ impl DisturbancePredictor {
         self.primed = true;
         Vector3::from(out)
     }
+}
+
+/// The coefficients `c_i` of [`PredictorSettings`]' derivative terms, `i < MAX_EXTENDED_STATES`
+/// (`c_0 = 0`): `c_i = [s^i] ((e^(sτ) (1 + a s)² − 1) (1 + b s)²)` with `τ = horizon` (s, ≥ 0),
+/// `a = 1/ω_0` and `b = 1/ω_f` (s, ≥ 0; 0 = that filter off). The two-stage low-pass
+/// `(1 + a s)^(−2)` lags by `2a` at low frequency; multiplying the series by `(1 + a s)²`
+/// predicts that lag away to every order used.
+pub fn lead_coefficients(
+    horizon: f32,
+    outer_lag: f32,
+    filter_lag: f32,
+) -> [f32; MAX_EXTENDED_STATES] {
+    // e^(sτ) truncated, then the two factors (1 + a s)², (1 + b s)² as polynomial products.
+    let mut c = [0.0f32; MAX_EXTENDED_STATES];
+    let mut term = 1.0f32;
+    for (i, ci) in c.iter_mut().enumerate() {
+        if i > 0 {
+            term *= horizon / i as f32;
+        }
+        *ci = term;
+    }
+    let times_square = |c: &mut [f32; MAX_EXTENDED_STATES], a: f32| {
+        if a > 0.0 {
+            for i in (0..MAX_EXTENDED_STATES).rev() {
+                let one = if i >= 1 { c[i - 1] } else { 0.0 };
+                let two = if i >= 2 { c[i - 2] } else { 0.0 };
+                c[i] += 2.0 * a * one + a * a * two;
+            }
+        }
+    };
+    times_square(&mut c, outer_lag);
+    c[0] -= 1.0;
+    times_square(&mut c, filter_lag);
+    c
 }
 
 /// The same Taylor extrapolation on raw values: `Σ_i derivatives[i] · τ^i / i!`, where
@@ -444,6 +485,32 @@ mod tests {
             last = p.predict(&obs, tau).x - (a + b * (t + tau));
         }
         assert!(last.abs() < 2e-4, "ramp error {last}");
+        // A parabola (ρ̂0 = f = a + c (t − 20)², ρ̂1 = f', ρ̂2 = 2c) through both filters, q = 3:
+        // the lead coefficients predict both lags away, F̂ = f(t + τ) in steady state. (The
+        // discrete stages lag T_s/2 less than 1/ω each, a first-order error that vanishes at
+        // the vertex, t = 20 s, where it is checked. The former lead, 2/ω_0 further ahead and
+        // the derivative filter uncompensated, is off there by 2c (1/ω_0² + 2 (τ + 2/ω_0)/ω_f)
+        // = 5e-3.)
+        let both = PredictorSettings {
+            terms: [3; 3],
+            filter_bandwidth: [3.0; 3],
+            outer_bandwidth: [5.0; 3],
+        };
+        let mut p = DisturbancePredictor::new(&both, 0.005).unwrap();
+        let mut obs = observer(3);
+        let c = -0.004f32;
+        let f = |t: f32| a + c * (t - 20.0) * (t - 20.0);
+        for k in 0..=4000 {
+            let t = k as f32 * 0.005;
+            obs.set_extended_state(0, &Vector3::new(f(t), 0.0, 0.0));
+            obs.set_extended_state(1, &Vector3::new(2.0 * c * (t - 20.0), 0.0, 0.0));
+            obs.set_extended_state(2, &Vector3::new(2.0 * c, 0.0, 0.0));
+            last = p.predict(&obs, tau).x - f(t + tau);
+        }
+        assert!(last.abs() < 2e-4, "parabola error {last}");
+        let lead = lead_coefficients(tau, 0.2, 0.0);
+        assert!((lead[1] - (tau + 0.4)).abs() < 1e-6);
+        assert!((lead[2] - (tau * tau / 2.0 + 2.0 * tau * 0.2 + 0.04)).abs() < 1e-6);
         // Invalid settings are refused with the axis named.
         let bad = PredictorSettings {
             terms: [1, 0, 1],

@@ -18,8 +18,11 @@
 //! so the prediction is `F̂(t+τ) = H(s) (f + s n)` with the predictor's transfer function
 //!
 //! ```text
-//! H(s) = T_0(s) + LP(s) Σ_(i=1)^(q−1) τ^i/i! T_i(s),    LP(s) = (ω_f / (s + ω_f))²  (or 1)
+//! H(s) = LP_0(s) (T_0(s) + LP_f(s) Σ_(i=1)^(q−1) c_i T_i(s)),   LP_w(s) = (ω / (s + ω))²  (or 1)
 //! ```
+//!
+//! with the predictor's lead coefficients `c_i` ([`lead_coefficients`]: `H = e^(sτ) + O(s^q)`
+//! at low frequency, both filters' lags predicted away)
 //!
 //! (the ideal predictor would be `e^(sτ)`). The command subtracts `F̂` and the plant integrates
 //! it, so in the closed tracking loop (effective gain `k' = k e^(−kτ)`, sensitivity
@@ -72,9 +75,9 @@
 //! one pole, at `s = 0`, and the loop is stable when the phase of `1 + L(jω)` rises by exactly
 //! π/2 from ω → 0 (where `L ≈ k'/(jω)`) to the Nyquist frequency ([`is_stable`]).
 //!
-//! For each axis, the candidates are `q ∈ 1..=p` with either a low-pass on the derivative
-//! terms `ω_f ∈ {none} ∪ {0.25 · 2^(k/2)}` rad/s (k = 0 … 14, 0.25 … 32 rad/s) or an outer
-//! low-pass `ω_0` on the same grid (its low-frequency lag `2/ω_0` predicted away, see
+//! For each axis, the candidates are `q ∈ 1..=p` with a low-pass on the derivative terms
+//! `ω_f` and an outer low-pass `ω_0`, each on the grid `{none} ∪ {0.25 · 2^(k/2)}` rad/s
+//! (k = 0 … 14, 0.25 … 32 rad/s), the two together included (both lags predicted away, see
 //! [`PredictorSettings`]). Each is scored by the predicted position variance
 //! `J = noise + sinusoid + random walk` above, and checked for stability with the mismatch
 //! path scaled by the gain margin [`PredictorDesignInputs::margin`] at the plant delays
@@ -87,15 +90,24 @@
 //! Why these knobs: the truncation alone cannot keep the derivative terms that predict a slow
 //! disturbance while removing their noise; the derivative filter alone cannot keep the loop
 //! stable under a large mismatch, which needs the whole disturbance path slow against
-//! `1/(mτ)`: that is the outer filter, whose lag the longer horizon compensates. `q = 1`
-//! without filter (the plain ESO estimate) is always a candidate. The price of robustness to a
-//! large mismatch is matched accuracy: with `mismatch = 0` the rule keeps more of the series.
+//! `1/(mτ)`: that is the outer filter. The two are needed together when the observer's
+//! estimates are fast: with `ω_n = 2`, `p_d = 20`, p = 5 has four poles at 20 rad/s, its
+//! `|T_1|` peaks at 25 near 20 rad/s (3.6 for p = 3) and `|T_0|` at 1.7 (1.2). One outer
+//! filter slow enough for both peaks (2 rad/s at τ = 0.2 s) lags the slow disturbance by
+//! 1 s; a derivative filter on the `T_1` peak plus a faster outer filter on the `T_0` peak,
+//! both lags predicted away, keeps a third term instead. That is what keeps p = 5 within
+//! 1.2 × p = 3 on `lab-disturbed` (docs/method.md §4). `q = 1` without filter (the plain ESO
+//! estimate) is always a candidate. The price of robustness to a large mismatch is matched
+//! accuracy: with `mismatch = 0` the rule keeps more of the series.
 
 use crate::observer::{ObserverDesign, ObserverError, MAX_EXTENDED_STATES};
-use crate::predictor::PredictorSettings;
+use crate::predictor::{lead_coefficients, PredictorSettings};
 
 /// Number of frequencies of the design grid.
 pub const GRID_POINTS: usize = 240;
+
+/// Candidates per axis: q ∈ 1..=p, each filter (derivative and outer) on [`FILTERS`].
+const CANDIDATES: usize = MAX_EXTENDED_STATES * FILTERS.len() * FILTERS.len();
 
 /// The filter bandwidths tried (rad/s; 0 = no filter first).
 const FILTERS: [f64; 16] = [
@@ -268,7 +280,8 @@ fn score(
     let delta = (inputs.mismatch * tau).max(ts);
     let dlog =
         (libm::log(points[GRID_POINTS - 1].w) - libm::log(points[0].w)) / (GRID_POINTS - 1) as f64;
-    let h_of = |pt: &Point, _w: f64| -> C { predictor_response(pt, tau, cand) };
+    let coef = coefficients(tau, cand);
+    let h_of = |pt: &Point, _w: f64| -> C { predictor_response(pt, &coef, cand) };
     let sens = |w: f64| -> C {
         let s = C::new(0.0, w);
         s.div(s.add(C::delay(w, tau).scale(kp)))
@@ -330,6 +343,7 @@ fn stable(
     if plant < 0.0 {
         return false;
     }
+    let coef = coefficients(tau, cand);
     let mut previous: Option<f64> = None;
     let mut total = 0.0;
     // Refine each grid interval so that no term's phase moves more than ~0.3 rad a step.
@@ -349,7 +363,7 @@ fn stable(
             for i in 0..MAX_EXTENDED_STATES {
                 pt.t[i] = a.t[i].scale(1.0 - f).add(b.t[i].scale(f));
             }
-            let h = predictor_response(&pt, tau, cand);
+            let h = predictor_response(&pt, &coef, cand);
             let nominal = C::delay(w, plant).scale(kp).div(C::new(0.0, w));
             let mism = h
                 .sub(pt.e.scale(kp))
@@ -378,22 +392,16 @@ fn stable(
     libm::fabs(total) < 1.0
 }
 
-/// `H(jω)` of the candidate at a grid point.
-fn predictor_response(pt: &Point, tau: f64, cand: Candidate) -> C {
+/// `H(jω)` of the candidate at a grid point: `LP_0 (T_0 + LP_f Σ_(1≤i<q) c_i T_i)` with the
+/// predictor's own lead coefficients ([`lead_coefficients`], in f32 as in the loop).
+fn predictor_response(pt: &Point, c: &[f32; MAX_EXTENDED_STATES], cand: Candidate) -> C {
     let lp2 = |w: f64| {
         let lp = C::new(w, 0.0).div(C::new(w, pt.w));
         lp.mul(lp)
     };
-    let h = if cand.outer > 0.0 {
-        tau + 2.0 / cand.outer
-    } else {
-        tau
-    };
     let mut higher = C::ZERO;
-    let mut c = 1.0;
-    for i in 1..cand.terms {
-        c *= h / i as f64;
-        higher = higher.add(pt.t[i].scale(c));
+    for (t, &ci) in pt.t.iter().zip(c).take(cand.terms).skip(1) {
+        higher = higher.add(t.scale(f64::from(ci)));
     }
     if cand.filter > 0.0 {
         higher = higher.mul(lp2(cand.filter));
@@ -404,6 +412,12 @@ fn predictor_response(pt: &Point, tau: f64, cand: Candidate) -> C {
     } else {
         g
     }
+}
+
+/// The lead coefficients of a candidate at delay `tau` (see [`lead_coefficients`]).
+fn coefficients(tau: f64, cand: Candidate) -> [f32; MAX_EXTENDED_STATES] {
+    let inv = |w: f64| if w > 0.0 { (1.0 / w) as f32 } else { 0.0 };
+    lead_coefficients(tau as f32, inv(cand.outer), inv(cand.filter))
 }
 
 /// One candidate setting of one axis.
@@ -495,51 +509,67 @@ pub fn automatic_settings(
     // In increasing size: a candidate counts the cases it survives before the first failure.
     let deltas = [ts, -ts, 0.5 * m, -0.5 * m, m, -m];
     for axis in 0..3 {
-        // (stable mismatch cases, J, candidate): most cases first, then least J.
-        let mut best: Option<(usize, f64, Candidate)> = None;
+        // An axis with the same gain, noise and random walk as an earlier one gets its choice.
+        let same = (0..axis).find(|&j| {
+            inputs.tracking_gain[j] == inputs.tracking_gain[axis]
+                && inputs.noise[j] == inputs.noise[axis]
+                && inputs.random_walk[j] == inputs.random_walk[axis]
+        });
+        if let Some(j) = same {
+            settings.terms[axis] = settings.terms[j];
+            settings.filter_bandwidth[axis] = settings.filter_bandwidth[j];
+            settings.outer_bandwidth[axis] = settings.outer_bandwidth[j];
+            continue;
+        }
+        // Every candidate scored, then tried for stability in increasing J: the first that
+        // survives all the mismatch cases ends the search; before it, the one that survives
+        // the most (then the least J) is kept.
+        let mut cands = [(
+            f64::INFINITY,
+            0usize,
+            Candidate {
+                terms: 1,
+                filter: 0.0,
+                outer: 0.0,
+            },
+        ); CANDIDATES];
+        let mut n = 0;
         for q in 1..=p {
-            for (k, &w) in FILTERS.iter().enumerate() {
-                for outer in [false, true] {
-                    let cand = match (outer, q) {
-                        (false, 1) if k > 0 => continue, // nothing to filter
-                        (false, _) => Candidate {
-                            terms: q,
-                            filter: w,
-                            outer: 0.0,
-                        },
-                        (true, _) if k == 0 => continue,
-                        (true, _) => Candidate {
-                            terms: q,
-                            filter: 0.0,
-                            outer: w,
-                        },
+            for &filter in FILTERS.iter() {
+                for &outer in FILTERS.iter() {
+                    if q == 1 && filter > 0.0 {
+                        continue; // nothing to filter
+                    }
+                    let cand = Candidate {
+                        terms: q,
+                        filter,
+                        outer,
                     };
                     let sc = score(&points, inputs, axis, cand);
-                    if !sc.variance.is_finite() {
-                        continue;
-                    }
-                    if let Some((bn, bj, _)) = best {
-                        if bn == deltas.len() && sc.variance >= bj {
-                            continue;
-                        }
-                    }
-                    let n_stable = deltas
-                        .iter()
-                        .take_while(|&&d| {
-                            d == 0.0 || stable(&points, inputs, axis, cand, d, inputs.margin)
-                        })
-                        .count();
-                    let better = match best {
-                        None => true,
-                        Some((bn, bj, _)) => n_stable > bn || (n_stable == bn && sc.variance < bj),
-                    };
-                    if better {
-                        best = Some((n_stable, sc.variance, cand));
+                    if sc.variance.is_finite() {
+                        cands[n] = (sc.variance, n, cand);
+                        n += 1;
                     }
                 }
             }
         }
-        if let Some((_, _, c)) = best {
+        let cands = &mut cands[..n];
+        cands.sort_unstable_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        // (stable mismatch cases, candidate): most cases first, then least J.
+        let mut best: Option<(usize, Candidate)> = None;
+        for &(_, _, cand) in cands.iter() {
+            let n_stable = deltas
+                .iter()
+                .take_while(|&&d| d == 0.0 || stable(&points, inputs, axis, cand, d, inputs.margin))
+                .count();
+            if best.is_none_or(|(bn, _)| n_stable > bn) {
+                best = Some((n_stable, cand));
+            }
+            if n_stable == deltas.len() {
+                break;
+            }
+        }
+        if let Some((_, c)) = best {
             settings.terms[axis] = c.terms;
             settings.filter_bandwidth[axis] = c.filter as f32;
             settings.outer_bandwidth[axis] = c.outer as f32;
