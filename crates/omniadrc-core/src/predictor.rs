@@ -158,6 +158,9 @@ pub struct DisturbancePredictor {
     outer1: [f32; 3],
     outer2: [f32; 3],
     primed: bool,
+    /// The same two filters' states for the drift ([`integral`](Self::integral)).
+    drift_stage: [[f32; 3]; 4],
+    drift_primed: bool,
 }
 
 impl DisturbancePredictor {
@@ -189,6 +192,8 @@ impl DisturbancePredictor {
             outer1: [0.0; 3],
             outer2: [0.0; 3],
             primed: false,
+            drift_stage: [[0.0; 3]; 4],
+            drift_primed: false,
         })
     }
 
@@ -204,23 +209,55 @@ impl DisturbancePredictor {
         self.stage2 = [0.0; 3];
         self.outer1 = [0.0; 3];
         self.outer2 = [0.0; 3];
+        self.drift_stage = [[0.0; 3]; 4];
+        self.drift_primed = false;
     }
 
-    /// `∫_0^τ F̂(t + s) ds ≈ Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!` (world frame, unfiltered terms, q of the
-    /// settings): the drift the predicted disturbance adds over the delay. Does not touch the
-    /// filter.
-    pub fn integral(&self, observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
+    /// `∫_0^τ F̂(t + s) ds` (world frame): the drift the predicted disturbance adds over the
+    /// delay, through the same filters as [`predict`](Self::predict) with their own states,
+    /// advanced by one sample (call once per control step):
+    ///
+    /// ```text
+    /// D(t) = [ω_0²/(s + ω_0)²] ( τ ρ̂0 + [ω_f²/(s + ω_f)²] Σ_(1≤i<q) d_i ρ̂i )
+    /// d_i  = [s^i] ( (E(s) (1 + s/ω_0)² − τ) (1 + s/ω_f)² ),   E(s) = (e^(sτ) − 1)/s
+    /// ```
+    ///
+    /// (drift_coefficients): at low frequency the operator is `E(s) + O(s^q)`, the integral
+    /// of the prediction `e^(sτ)`. Without filters `D = Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!` (the same
+    /// operations as before the filters existed). `horizon` is τ (s, ≥ 0).
+    pub fn integral(&mut self, observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
         let rows = observer.extended_rows();
         let mut out = [0.0f32; 3];
         for axis in 0..3 {
             let row = rows[axis];
             let q = self.settings.terms[axis].min(row.len());
-            let mut sum = 0.0f32;
-            for i in (0..q).rev() {
-                sum = row[i] + sum * (horizon / (i + 2) as f32);
+            let a = self.alpha[axis];
+            let outer = self.outer_alpha[axis];
+            if a == 0.0 && outer == 0.0 {
+                let mut sum = 0.0f32;
+                for i in (0..q).rev() {
+                    sum = row[i] + sum * (horizon / (i + 2) as f32);
+                }
+                out[axis] = sum * horizon;
+                continue;
             }
-            out[axis] = sum * horizon;
+            let d = drift_coefficients(horizon, self.outer_lag[axis], self.filter_lag[axis]);
+            let mut higher = 0.0f32;
+            for (&di, &r) in d.iter().zip(row).take(q).skip(1) {
+                higher += di * r;
+            }
+            let primed = self.drift_primed;
+            let [s1, s2, o1, o2] = &mut self.drift_stage;
+            if a > 0.0 {
+                higher = two_stages(&mut s1[axis], &mut s2[axis], a, higher, primed);
+            }
+            let mut value = horizon * row.first().copied().unwrap_or(0.0) + higher;
+            if outer > 0.0 {
+                value = two_stages(&mut o1[axis], &mut o2[axis], outer, value, primed);
+            }
+            out[axis] = value;
         }
+        self.drift_primed = true;
         Vector3::from(out)
     }
 
@@ -284,7 +321,7 @@ pub fn lead_coefficients(
     outer_lag: f32,
     filter_lag: f32,
 ) -> [f32; MAX_EXTENDED_STATES] {
-    // e^(sτ) truncated, then the two factors (1 + a s)², (1 + b s)² as polynomial products.
+    // e^(sτ) = Σ τ^i/i! s^i, truncated.
     let mut c = [0.0f32; MAX_EXTENDED_STATES];
     let mut term = 1.0f32;
     for (i, ci) in c.iter_mut().enumerate() {
@@ -293,6 +330,34 @@ pub fn lead_coefficients(
         }
         *ci = term;
     }
+    compensate(c, outer_lag, filter_lag)
+}
+
+/// The coefficients `d_i` of the drift [`DisturbancePredictor::integral`], `i <
+/// MAX_EXTENDED_STATES` (`d_0 = 0`): `d_i = [s^i] ((E(s) (1 + a s)² − τ) (1 + b s)²)`,
+/// `E(s) = (e^(sτ) − 1)/s = Σ τ^(i+1)/(i+1)! s^i`; arguments as [`lead_coefficients`].
+pub fn drift_coefficients(
+    horizon: f32,
+    outer_lag: f32,
+    filter_lag: f32,
+) -> [f32; MAX_EXTENDED_STATES] {
+    let mut c = [0.0f32; MAX_EXTENDED_STATES];
+    let mut term = horizon;
+    for (i, ci) in c.iter_mut().enumerate() {
+        if i > 0 {
+            term *= horizon / (i + 1) as f32;
+        }
+        *ci = term;
+    }
+    compensate(c, outer_lag, filter_lag)
+}
+
+/// `((series · (1 + a s)²) − series_0) · (1 + b s)²`, truncated (a, b ≥ 0; 0 = factor 1).
+fn compensate(
+    mut c: [f32; MAX_EXTENDED_STATES],
+    outer_lag: f32,
+    filter_lag: f32,
+) -> [f32; MAX_EXTENDED_STATES] {
     let times_square = |c: &mut [f32; MAX_EXTENDED_STATES], a: f32| {
         if a > 0.0 {
             for i in (0..MAX_EXTENDED_STATES).rev() {
@@ -302,10 +367,22 @@ pub fn lead_coefficients(
             }
         }
     };
+    let c0 = c[0];
     times_square(&mut c, outer_lag);
-    c[0] -= 1.0;
+    c[0] -= c0;
     times_square(&mut c, filter_lag);
     c
+}
+
+/// One two-stage low-pass step, `y ← y + α (x − y)` twice; started at `x` when not `primed`.
+fn two_stages(s1: &mut f32, s2: &mut f32, alpha: f32, x: f32, primed: bool) -> f32 {
+    if !primed {
+        *s1 = x;
+        *s2 = x;
+    }
+    *s1 += alpha * (x - *s1);
+    *s2 += alpha * (*s1 - *s2);
+    *s2
 }
 
 /// The same Taylor extrapolation on raw values: `Σ_i derivatives[i] · τ^i / i!`, where
@@ -508,6 +585,18 @@ mod tests {
             last = p.predict(&obs, tau).x - f(t + tau);
         }
         assert!(last.abs() < 2e-4, "parabola error {last}");
+        // The drift through the same filters: ∫_0^τ f(t + s) ds, exact at the vertex too.
+        let mut p = DisturbancePredictor::new(&both, 0.005).unwrap();
+        let integral_f =
+            |t: f32| a * tau + c * ((t + tau - 20.0).powi(3) - (t - 20.0).powi(3)) / 3.0;
+        for k in 0..=4000 {
+            let t = k as f32 * 0.005;
+            obs.set_extended_state(0, &Vector3::new(f(t), 0.0, 0.0));
+            obs.set_extended_state(1, &Vector3::new(2.0 * c * (t - 20.0), 0.0, 0.0));
+            obs.set_extended_state(2, &Vector3::new(2.0 * c, 0.0, 0.0));
+            last = p.integral(&obs, tau).x - integral_f(t);
+        }
+        assert!(last.abs() < 1e-4, "drift error {last}");
         let lead = lead_coefficients(tau, 0.2, 0.0);
         assert!((lead[1] - (tau + 0.4)).abs() < 1e-6);
         assert!((lead[2] - (tau * tau / 2.0 + 2.0 * tau * 0.2 + 0.04)).abs() < 1e-6);

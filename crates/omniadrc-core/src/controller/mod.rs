@@ -213,7 +213,9 @@ pub enum ErrorPrediction {
     Exponential,
     /// `ε(t + τ) = ξ̂(t + τ) − ξ*(t + τ)` with `ξ̂(t + τ)` integrated from `ξ̂(t)` over the `d`
     /// commands in flight (the nominal model, as baseline B1) plus the predicted disturbance's
-    /// integral `Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!`. The ideal loop is `ė = −K e` without delay, so K is
+    /// integral ([`DisturbancePredictor::integral`](crate::predictor::DisturbancePredictor::integral):
+    /// `Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!` without filters, through the predictor's filters with their
+    /// lags predicted away otherwise). The ideal loop is `ė = −K e` without delay, so K is
     /// not limited by `1/τ`; cost: `d` sine/cosine pairs per step (a host option: the board's
     /// step budget is sized for the exponential law).
     InFlight,
