@@ -29,19 +29,24 @@ pub fn predict_disturbance(observer: &ExtendedStateObserver, horizon: f32) -> Ve
 }
 
 /// How the disturbance prediction is formed from the observer's extended states: how many
-/// Taylor terms, and the low-pass filter on the higher-derivative part (per axis x, y, ψ).
+/// Taylor terms, and the low-pass filters on the higher-derivative part and on the whole
+/// prediction (per axis x, y, ψ).
 ///
 /// ```text
-/// h         = τ + 2/ω_0   (τ when ω_0 = 0)             (horizon, + the lag of the outer filter)
-/// T_q(t)    = Σ_(i=1)^(q−1) ρ̂i(t) h^i / i!             (the derivative terms, q ≤ p)
+/// T_q(t)    = Σ_(i=1)^(q−1) c_i ρ̂i(t)                  (the derivative terms, q ≤ p)
 /// G(t)      = ρ̂0(t) + [ω_f² / (s + ω_f)²] T_q(t)        (low-pass on the derivative terms)
 /// F̂(t + τ)  = [ω_0² / (s + ω_0)²] G(t)                  (outer low-pass, or G when ω_0 = 0)
+/// c_i       = [s^i] ( (e^(sτ) (1 + s/ω_0)² − 1) (1 + s/ω_f)² )      (lead_coefficients)
 /// ```
 ///
-/// Each low-pass is two cascaded first-order stages (unit DC gain). The outer one slows the
-/// whole disturbance path, which is what makes the loop tolerate a delay mismatch (see
-/// [`crate::predictor_design`]); its low-frequency lag `2/ω_0` is compensated by predicting
-/// that much further ahead (exact for a disturbance polynomial of degree < q).
+/// (a factor `(1 + s/ω)²` is 1 when that filter is off). Each low-pass is two cascaded
+/// first-order stages (unit DC gain). The outer one slows the whole disturbance path, which
+/// is what makes the loop tolerate a delay mismatch (see [`crate::predictor_design`]); the
+/// derivative one removes the noise of the derivative estimates. The coefficients `c_i`
+/// predict both filters' low-frequency lag away: with `ρ̂i = f^(i)` the whole operator is
+/// `e^(sτ) + O(s^q)`, so in steady state `F̂(t + τ) = f(t + τ)` exactly for a disturbance
+/// polynomial of degree `< q`. Without filters `c_i = τ^i / i!` (the paper's series); with
+/// the outer filter only and q = 2, `c_1 = τ + 2/ω_0` (predicting `2/ω_0` further ahead).
 ///
 /// `terms` = q ∈ `1..=MAX_EXTENDED_STATES` (clamped to the observer's p when used: q = 1 is
 /// `F̂ = ρ̂0`, q = p the paper's full series); `filter_bandwidth` = ω_f and
@@ -144,19 +149,31 @@ pub struct DisturbancePredictor {
     alpha: [f32; 3],
     /// `α` of the outer filter per axis (0 = none).
     outer_alpha: [f32; 3],
-    /// The horizon's extension `2/ω_0` per axis (s, 0 without the outer filter).
-    lead: [f32; 3],
+    /// `1/ω_0` per axis (s, 0 without the outer filter).
+    outer_lag: [f32; 3],
+    /// `1/ω_f` per axis (s, 0 without the derivative filter).
+    filter_lag: [f32; 3],
     stage1: [f32; 3],
     stage2: [f32; 3],
     outer1: [f32; 3],
     outer2: [f32; 3],
     primed: bool,
+    /// The same two filters' states for the drift ([`integral`](Self::integral)).
+    drift_stage: [[f32; 3]; 4],
+    drift_primed: bool,
 }
 
 impl DisturbancePredictor {
     /// The predictor for `settings` at `sample_time` (s, > 0); `α` is computed in f64.
     pub fn new(settings: &PredictorSettings, sample_time: f32) -> Result<Self, PredictorError> {
         settings.validate()?;
+        let inverse = |w: f32| {
+            if w > 0.0 {
+                (1.0 / f64::from(w)) as f32
+            } else {
+                0.0
+            }
+        };
         let alpha_of = |w: f32| {
             if w > 0.0 {
                 (1.0 - libm::exp(-f64::from(w) * f64::from(sample_time))) as f32
@@ -168,18 +185,15 @@ impl DisturbancePredictor {
             settings: *settings,
             alpha: settings.filter_bandwidth.map(alpha_of),
             outer_alpha: settings.outer_bandwidth.map(alpha_of),
-            lead: settings.outer_bandwidth.map(|w| {
-                if w > 0.0 {
-                    (2.0 / f64::from(w)) as f32
-                } else {
-                    0.0
-                }
-            }),
+            outer_lag: settings.outer_bandwidth.map(inverse),
+            filter_lag: settings.filter_bandwidth.map(inverse),
             stage1: [0.0; 3],
             stage2: [0.0; 3],
             outer1: [0.0; 3],
             outer2: [0.0; 3],
             primed: false,
+            drift_stage: [[0.0; 3]; 4],
+            drift_primed: false,
         })
     }
 
@@ -195,23 +209,55 @@ impl DisturbancePredictor {
         self.stage2 = [0.0; 3];
         self.outer1 = [0.0; 3];
         self.outer2 = [0.0; 3];
+        self.drift_stage = [[0.0; 3]; 4];
+        self.drift_primed = false;
     }
 
-    /// `∫_0^τ F̂(t + s) ds ≈ Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!` (world frame, unfiltered terms, q of the
-    /// settings): the drift the predicted disturbance adds over the delay. Does not touch the
-    /// filter.
-    pub fn integral(&self, observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
+    /// `∫_0^τ F̂(t + s) ds` (world frame): the drift the predicted disturbance adds over the
+    /// delay, through the same filters as [`predict`](Self::predict) with their own states,
+    /// advanced by one sample (call once per control step):
+    ///
+    /// ```text
+    /// D(t) = [ω_0²/(s + ω_0)²] ( τ ρ̂0 + [ω_f²/(s + ω_f)²] Σ_(1≤i<q) d_i ρ̂i )
+    /// d_i  = [s^i] ( (E(s) (1 + s/ω_0)² − τ) (1 + s/ω_f)² ),   E(s) = (e^(sτ) − 1)/s
+    /// ```
+    ///
+    /// (drift_coefficients): at low frequency the operator is `E(s) + O(s^q)`, the integral
+    /// of the prediction `e^(sτ)`. Without filters `D = Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!` (the same
+    /// operations as before the filters existed). `horizon` is τ (s, ≥ 0).
+    pub fn integral(&mut self, observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
         let rows = observer.extended_rows();
         let mut out = [0.0f32; 3];
         for axis in 0..3 {
             let row = rows[axis];
             let q = self.settings.terms[axis].min(row.len());
-            let mut sum = 0.0f32;
-            for i in (0..q).rev() {
-                sum = row[i] + sum * (horizon / (i + 2) as f32);
+            let a = self.alpha[axis];
+            let outer = self.outer_alpha[axis];
+            if a == 0.0 && outer == 0.0 {
+                let mut sum = 0.0f32;
+                for i in (0..q).rev() {
+                    sum = row[i] + sum * (horizon / (i + 2) as f32);
+                }
+                out[axis] = sum * horizon;
+                continue;
             }
-            out[axis] = sum * horizon;
+            let d = drift_coefficients(horizon, self.outer_lag[axis], self.filter_lag[axis]);
+            let mut higher = 0.0f32;
+            for (&di, &r) in d.iter().zip(row).take(q).skip(1) {
+                higher += di * r;
+            }
+            let primed = self.drift_primed;
+            let [s1, s2, o1, o2] = &mut self.drift_stage;
+            if a > 0.0 {
+                higher = two_stages(&mut s1[axis], &mut s2[axis], a, higher, primed);
+            }
+            let mut value = horizon * row.first().copied().unwrap_or(0.0) + higher;
+            if outer > 0.0 {
+                value = two_stages(&mut o1[axis], &mut o2[axis], outer, value, primed);
+            }
+            out[axis] = value;
         }
+        self.drift_primed = true;
         Vector3::from(out)
     }
 
@@ -234,13 +280,11 @@ impl DisturbancePredictor {
                 out[axis] = sum;
                 continue;
             }
-            let h = horizon + self.lead[axis];
-            // Horner on ρ̂1 … ρ̂(q−1): T = h (ρ̂1 + h/2 (ρ̂2 + h/3 (…))).
-            let mut sum = 0.0f32;
-            for i in (1..q).rev() {
-                sum = row[i] + sum * (h / (i + 1) as f32);
+            let c = lead_coefficients(horizon, self.outer_lag[axis], self.filter_lag[axis]);
+            let mut higher = 0.0f32;
+            for (&ci, &r) in c.iter().zip(row).take(q).skip(1) {
+                higher += ci * r;
             }
-            let mut higher = sum * h;
             if a > 0.0 {
                 if !self.primed {
                     self.stage1[axis] = higher;
@@ -265,6 +309,80 @@ impl DisturbancePredictor {
         self.primed = true;
         Vector3::from(out)
     }
+}
+
+/// The coefficients `c_i` of [`PredictorSettings`]' derivative terms, `i < MAX_EXTENDED_STATES`
+/// (`c_0 = 0`): `c_i = [s^i] ((e^(sτ) (1 + a s)² − 1) (1 + b s)²)` with `τ = horizon` (s, ≥ 0),
+/// `a = 1/ω_0` and `b = 1/ω_f` (s, ≥ 0; 0 = that filter off). The two-stage low-pass
+/// `(1 + a s)^(−2)` lags by `2a` at low frequency; multiplying the series by `(1 + a s)²`
+/// predicts that lag away to every order used.
+pub fn lead_coefficients(
+    horizon: f32,
+    outer_lag: f32,
+    filter_lag: f32,
+) -> [f32; MAX_EXTENDED_STATES] {
+    // e^(sτ) = Σ τ^i/i! s^i, truncated.
+    let mut c = [0.0f32; MAX_EXTENDED_STATES];
+    let mut term = 1.0f32;
+    for (i, ci) in c.iter_mut().enumerate() {
+        if i > 0 {
+            term *= horizon / i as f32;
+        }
+        *ci = term;
+    }
+    compensate(c, outer_lag, filter_lag)
+}
+
+/// The coefficients `d_i` of the drift [`DisturbancePredictor::integral`], `i <
+/// MAX_EXTENDED_STATES` (`d_0 = 0`): `d_i = [s^i] ((E(s) (1 + a s)² − τ) (1 + b s)²)`,
+/// `E(s) = (e^(sτ) − 1)/s = Σ τ^(i+1)/(i+1)! s^i`; arguments as [`lead_coefficients`].
+pub fn drift_coefficients(
+    horizon: f32,
+    outer_lag: f32,
+    filter_lag: f32,
+) -> [f32; MAX_EXTENDED_STATES] {
+    let mut c = [0.0f32; MAX_EXTENDED_STATES];
+    let mut term = horizon;
+    for (i, ci) in c.iter_mut().enumerate() {
+        if i > 0 {
+            term *= horizon / (i + 1) as f32;
+        }
+        *ci = term;
+    }
+    compensate(c, outer_lag, filter_lag)
+}
+
+/// `((series · (1 + a s)²) − series_0) · (1 + b s)²`, truncated (a, b ≥ 0; 0 = factor 1).
+fn compensate(
+    mut c: [f32; MAX_EXTENDED_STATES],
+    outer_lag: f32,
+    filter_lag: f32,
+) -> [f32; MAX_EXTENDED_STATES] {
+    let times_square = |c: &mut [f32; MAX_EXTENDED_STATES], a: f32| {
+        if a > 0.0 {
+            for i in (0..MAX_EXTENDED_STATES).rev() {
+                let one = if i >= 1 { c[i - 1] } else { 0.0 };
+                let two = if i >= 2 { c[i - 2] } else { 0.0 };
+                c[i] += 2.0 * a * one + a * a * two;
+            }
+        }
+    };
+    let c0 = c[0];
+    times_square(&mut c, outer_lag);
+    c[0] -= c0;
+    times_square(&mut c, filter_lag);
+    c
+}
+
+/// One two-stage low-pass step, `y ← y + α (x − y)` twice; started at `x` when not `primed`.
+fn two_stages(s1: &mut f32, s2: &mut f32, alpha: f32, x: f32, primed: bool) -> f32 {
+    if !primed {
+        *s1 = x;
+        *s2 = x;
+    }
+    *s1 += alpha * (x - *s1);
+    *s2 += alpha * (*s1 - *s2);
+    *s2
 }
 
 /// The same Taylor extrapolation on raw values: `Σ_i derivatives[i] · τ^i / i!`, where
@@ -444,6 +562,44 @@ mod tests {
             last = p.predict(&obs, tau).x - (a + b * (t + tau));
         }
         assert!(last.abs() < 2e-4, "ramp error {last}");
+        // A parabola (ρ̂0 = f = a + c (t − 20)², ρ̂1 = f', ρ̂2 = 2c) through both filters, q = 3:
+        // the lead coefficients predict both lags away, F̂ = f(t + τ) in steady state. (The
+        // discrete stages lag T_s/2 less than 1/ω each, a first-order error that vanishes at
+        // the vertex, t = 20 s, where it is checked. The former lead, 2/ω_0 further ahead and
+        // the derivative filter uncompensated, is off there by 2c (1/ω_0² + 2 (τ + 2/ω_0)/ω_f)
+        // = 5e-3.)
+        let both = PredictorSettings {
+            terms: [3; 3],
+            filter_bandwidth: [3.0; 3],
+            outer_bandwidth: [5.0; 3],
+        };
+        let mut p = DisturbancePredictor::new(&both, 0.005).unwrap();
+        let mut obs = observer(3);
+        let c = -0.004f32;
+        let f = |t: f32| a + c * (t - 20.0) * (t - 20.0);
+        for k in 0..=4000 {
+            let t = k as f32 * 0.005;
+            obs.set_extended_state(0, &Vector3::new(f(t), 0.0, 0.0));
+            obs.set_extended_state(1, &Vector3::new(2.0 * c * (t - 20.0), 0.0, 0.0));
+            obs.set_extended_state(2, &Vector3::new(2.0 * c, 0.0, 0.0));
+            last = p.predict(&obs, tau).x - f(t + tau);
+        }
+        assert!(last.abs() < 2e-4, "parabola error {last}");
+        // The drift through the same filters: ∫_0^τ f(t + s) ds, exact at the vertex too.
+        let mut p = DisturbancePredictor::new(&both, 0.005).unwrap();
+        let integral_f =
+            |t: f32| a * tau + c * ((t + tau - 20.0).powi(3) - (t - 20.0).powi(3)) / 3.0;
+        for k in 0..=4000 {
+            let t = k as f32 * 0.005;
+            obs.set_extended_state(0, &Vector3::new(f(t), 0.0, 0.0));
+            obs.set_extended_state(1, &Vector3::new(2.0 * c * (t - 20.0), 0.0, 0.0));
+            obs.set_extended_state(2, &Vector3::new(2.0 * c, 0.0, 0.0));
+            last = p.integral(&obs, tau).x - integral_f(t);
+        }
+        assert!(last.abs() < 1e-4, "drift error {last}");
+        let lead = lead_coefficients(tau, 0.2, 0.0);
+        assert!((lead[1] - (tau + 0.4)).abs() < 1e-6);
+        assert!((lead[2] - (tau * tau / 2.0 + 2.0 * tau * 0.2 + 0.04)).abs() < 1e-6);
         // Invalid settings are refused with the axis named.
         let bad = PredictorSettings {
             terms: [1, 0, 1],
