@@ -877,6 +877,87 @@ mod tests {
     use super::*;
 
     #[test]
+    fn only_an_estimating_controller_can_be_told_a_delay() {
+        // The baselines keep the trait's answer: nothing to tell.
+        let cfg = config(ObserverDesign::paper_experiment(), 40);
+        let r = Reference::paper_experiment();
+        assert!(!AdrcNoPrediction::<256>::new(&cfg, r)
+            .unwrap()
+            .tell_delay(0.3));
+        assert!(!StatePredictorController::<256>::new(&cfg, r)
+            .unwrap()
+            .tell_delay(0.3));
+        assert!(!SubPredictorController::<256>::new(&cfg, r)
+            .unwrap()
+            .tell_delay(0.3));
+        // An estimating one takes a finite delay only; a non-finite one changes nothing.
+        let mut est = cfg;
+        est.delay_estimation = Some(crate::delay_estimator::DelayEstimationSettings::new(
+            0.2, 0.05, 1.2,
+        ));
+        let mut c = PredictiveAdrc::<256>::new(&est, r).unwrap();
+        for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+            assert!(!c.tell_delay(bad), "{bad}");
+        }
+        let x = r.sample(0.0).pose;
+        let out = c.step(0.0, Some(&x));
+        assert!(
+            (out.delay_estimate - 0.2).abs() < 1e-6,
+            "{}",
+            out.delay_estimate
+        );
+    }
+
+    #[test]
+    fn the_probe_is_added_to_the_unsaturated_command_while_the_reference_moves() {
+        // Two estimating controllers, one probing: on their first step (same measurement, no
+        // command yet in the observer) their unsaturated commands differ by exactly this
+        // step's doublet, drawn by an independent `Probe`. The reference moves along y only,
+        // at 0.1 m/s (a doublet starts) or at 5 mm/s (below PROBE_MIN_SPEED: none).
+        use crate::delay_estimator::{DelayEstimationSettings, Probe, PROBE_MIN_SPEED};
+        let cfg = config(ObserverDesign::paper_experiment(), 40);
+        for (speed, probing) in [(0.1f32, true), (0.005, false)] {
+            let r = Reference::Lissajous {
+                center_x: 0.0,
+                center_y: 0.0,
+                amplitude_x: 1e-6,
+                amplitude_y: speed / 2.0,
+                frequency_x: 2.0,
+                frequency_y: 2.0,
+                phase_x: 0.0,
+                phase_y: -2.0 * 0.2,
+                heading: crate::reference::Heading::Fixed(0.0),
+            };
+            // At t + τ = 0.2 s the phase is 0: ẏ* = a·ω = speed, ẋ* ≈ 0.
+            let v = r.sample(0.2).velocity;
+            assert!((v.y - speed).abs() < 1e-6 && v.x.abs() < 1e-5, "{v:?}");
+            assert_eq!(speed > PROBE_MIN_SPEED, probing);
+            let mut settings = DelayEstimationSettings::new(0.2, 0.05, 1.2);
+            settings.probe_amplitude = 0.02;
+            let mut with = cfg;
+            with.delay_estimation = Some(settings);
+            settings.probe_amplitude = 0.0;
+            let mut without = cfg;
+            without.delay_estimation = Some(settings);
+            let x = Pose::new(0.01, -0.02, 0.0);
+            let a = PredictiveAdrc::<256>::new(&with, r)
+                .unwrap()
+                .step(0.0, Some(&x));
+            let b = PredictiveAdrc::<256>::new(&without, r)
+                .unwrap()
+                .step(0.0, Some(&x));
+            let p = Probe::new(0.02, TS).next(speed);
+            let d = a.command_unsaturated - b.command_unsaturated;
+            assert!(
+                (d.x - p[0]).abs() < 1e-6 && (d.y - p[1]).abs() < 1e-6,
+                "{d:?} {p:?}"
+            );
+            assert_eq!(d.z, 0.0);
+            assert_eq!(p != [0.0; 2], probing, "{p:?}");
+        }
+    }
+
+    #[test]
     fn config_errors_name_the_problem() {
         let ok = config(ObserverDesign::paper_simulation(), 40);
         assert!(ok.validate().is_ok());

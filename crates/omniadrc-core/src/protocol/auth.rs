@@ -462,7 +462,7 @@ impl HostAuth {
 
     /// Signs a host payload in place (see [`write_trailer`]): the key its type needs (the
     /// static key for every type before a session), the next counter.
-    pub(super) fn sign(&mut self, type_code: u8, payload: &mut [u8]) -> bool {
+    pub(crate) fn sign(&mut self, type_code: u8, payload: &mut [u8]) -> bool {
         let key = match (key_use(type_code), self.session.as_ref()) {
             (KeyUse::Session, Some(k)) => *k,
             _ => self.static_key,

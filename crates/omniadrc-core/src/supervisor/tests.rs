@@ -1100,6 +1100,42 @@ fn ready_to_arm<const H: bool>(rig: &mut Rig<H>) {
 }
 
 #[test]
+fn a_signed_command_with_an_undefined_code_is_acked_bad_field_and_not_run() {
+    // A genuine host's SetConfig whose `has_delay_estimation` byte (body offset 77) is 2:
+    // signed and CRC-checked, so the board trusts its cmd_seq and answers it, but the body
+    // does not parse: `bad_field`, and the configuration is not taken.
+    let mut rig = Rig::<false>::new();
+    ready_to_arm(&mut rig);
+    let mut other = config();
+    other.delay_samples = 7;
+    let m = HostMessage::SetConfig {
+        cmd_seq: 70,
+        config: other,
+    };
+    let mut payload = [0u8; MAX_PAYLOAD];
+    let len = crate::protocol::encode_host_payload(&m, &mut payload).unwrap();
+    payload[2 + 77] = 2;
+    assert!(rig.host.sign(
+        crate::protocol::MessageType::SetConfig.code(),
+        &mut payload[..len - 4]
+    ));
+    let crc = crc::crc32(&payload[..len - 4]).to_le_bytes();
+    payload[len - 4..len].copy_from_slice(&crc);
+    let mut frame = [0u8; MAX_FRAME];
+    let n = crate::protocol::encode_frame(&payload[..len], &mut frame).unwrap();
+    let out = rig.send_raw(&frame[..n]);
+    assert_eq!(ack_of(&out, 70), AckReason::BadField);
+    let st = rig.status_report();
+    assert_eq!(st.counters.unauthenticated_frames, 0, "it verified");
+    assert_eq!(st.counters.decode_errors, 1);
+    assert_eq!(
+        rig.sup.settings.map(|s| s.controller.delay_samples),
+        Some(usize::from(config().delay_samples)),
+        "the earlier configuration stands"
+    );
+}
+
+#[test]
 fn auth_unsigned_forged_replayed_and_wrong_key_frames_are_refused_and_counted() {
     let mut rig = Rig::<false>::new();
     ready_to_arm(&mut rig);
