@@ -330,6 +330,41 @@ mod tests {
     }
 
     #[test]
+    fn a_told_delay_sets_the_error_decay_of_that_delay() {
+        // With a tracking error on every axis, the predicted error e^(−K τ̂) ε(t) shows the
+        // decay in use: told 0.3 s, the estimating controller's command is the one of a
+        // controller configured for 0.3 s (decay e^(−K·0.3), per axis), not of its 0.2 s guess.
+        use crate::delay_estimator::DelayEstimationSettings;
+        let reference = Reference::paper_experiment();
+        let mut cfg = config(ObserverDesign::paper_experiment(), 40);
+        cfg.tracking_gain = [1.0, 2.0, 3.0];
+        let mut settings = DelayEstimationSettings::new(0.2, 0.05, 1.2);
+        settings.probe_amplitude = 0.0;
+        let mut est_cfg = cfg;
+        est_cfg.delay_estimation = Some(settings);
+        let mut fixed_cfg = cfg;
+        fixed_cfg.delay_samples = 60;
+        let x = reference.sample(0.0).pose + Vector3::new(0.03, -0.02, 0.1);
+        let mut told = PredictiveAdrc::<256>::new(&est_cfg, reference).unwrap();
+        let guess = told.clone().step(0.0, Some(&x));
+        assert!(told.tell_delay(0.3));
+        let a = told.step(0.0, Some(&x));
+        let b = PredictiveAdrc::<256>::new(&fixed_cfg, reference)
+            .unwrap()
+            .step(0.0, Some(&x));
+        assert!(
+            (a.command_unsaturated - b.command_unsaturated).norm() < 1e-5,
+            "{:?} {:?}",
+            a.command_unsaturated,
+            b.command_unsaturated
+        );
+        assert!(
+            (a.command_unsaturated - guess.command_unsaturated).norm() > 1e-3,
+            "the decay changed with the delay"
+        );
+    }
+
+    #[test]
     fn horizon_changes_keep_the_command_continuous() {
         // Stepping τ̂ through tell_delay is not rate-limited (the oracle); the estimator's own
         // moves are: compare the largest command step of an estimating run with a fixed one.
