@@ -26,6 +26,8 @@ struct SimBoard<const HOST_TIME: bool> {
     fault: Option<BoardFault>,
     /// The key sector (None: [`TEST_KEY`]).
     key: Option<LinkKey>,
+    /// The wheel encoders' counters (None: a board without encoders).
+    encoders: Option<[u16; 3]>,
 }
 
 impl<const HOST_TIME: bool> Clock for SimBoard<HOST_TIME> {
@@ -52,7 +54,7 @@ impl<const HOST_TIME: bool> Motors for SimBoard<HOST_TIME> {
         &mut self.motors
     }
     fn encoder_counts(&mut self) -> Option<[u16; 3]> {
-        None
+        self.encoders
     }
 }
 
@@ -563,6 +565,58 @@ fn rule_running_drives_the_motors_from_the_controller() {
     let expected = t[0].wheel_speeds.map(|w| clamp_duty(0.05 * w));
     assert_eq!(rig.board.motors.duties(), expected);
     assert!(rig.board.motors.duties().iter().any(|d| *d != 0.0));
+}
+
+#[test]
+fn rule_the_wheel_loop_measures_speed_over_the_boards_own_step() {
+    // Encoders that turn 10 counts per 5 ms step: 10 / 1920 rev in 5 ms = 6.545 rad/s on
+    // every wheel. With a proportional wheel loop the duty is ff·ω* + kp·(ω* − 6.545), ω* the
+    // set-point of the applied command (the telemetry's wheel speeds).
+    let mut rig = Rig::<false>::new();
+    rig.board.encoders = Some([0; 3]);
+    let mut c = config();
+    c.speed_kp = 0.01;
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::SetConfig { cmd_seq, config: c }),
+        AckReason::Ok
+    );
+    let turn = |rig: &mut Rig<false>| {
+        let e = rig.board.encoders.as_mut().unwrap();
+        *e = e.map(|n| n.wrapping_add(10));
+    };
+    turn(&mut rig);
+    rig.pose(TS_US, true);
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+        AckReason::Ok
+    );
+    assert_eq!(
+        rig.command(|cmd_seq| HostMessage::StartTrajectory {
+            cmd_seq,
+            start_time_us: 0,
+            kind: TrajectoryKind::PaperExperiment,
+            initial_estimate: Some([0.5, 0.0, 0.0]),
+        }),
+        AckReason::Ok
+    );
+    let measured = 10.0 / 1920.0 * core::f32::consts::TAU / 0.005;
+    let mut checked = 0;
+    for _ in 0..60 {
+        turn(&mut rig);
+        let t = telemetry(&rig.pose(TS_US, true));
+        if t[0].applied.iter().all(|a| *a == 0.0) {
+            continue;
+        }
+        let expected = t[0]
+            .wheel_speeds
+            .map(|w| clamp_duty(0.05 * w + 0.01 * (w - measured)));
+        let duties = rig.board.motors.duties();
+        for (d, e) in duties.iter().zip(expected) {
+            assert!((d - e).abs() < 1e-5, "{duties:?} {expected:?}");
+        }
+        checked += 1;
+    }
+    assert!(checked > 10, "{checked}");
 }
 
 #[test]
