@@ -124,12 +124,12 @@ fn write_payload(
     body: impl FnOnce(&mut Writer<'_>),
 ) -> Result<usize, ProtocolError> {
     let mut w = Writer::new(out);
-    w.u8(PROTOCOL_VERSION);
-    w.u8(type_code);
+    w.put_u8(PROTOCOL_VERSION);
+    w.put_u8(type_code);
     body(&mut w);
     if !matches!(trailer, Trailer::None) {
         for _ in 0..AUTH_LEN {
-            w.u8(0);
+            w.put_u8(0);
         }
     }
     let Some(n) = w.finish() else {

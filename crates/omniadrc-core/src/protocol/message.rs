@@ -9,7 +9,9 @@
 //! reason) must hold a defined code, and unused parameter slots must be all-zero bits, else
 //! [`ProtocolError::BadField`]. So every accepted body is the one encoding of its message.
 
+use super::schema::{width_of, Code, FieldLayout, Layout, Schema, Visitor, Zeroed};
 use super::ProtocolError;
+use crate::controller::ControllerKind;
 use crate::delay_estimator::DelayEstimationSettings;
 
 /// Message type codes (second payload byte). Host → board codes are below `0x80`, board → host
@@ -90,6 +92,26 @@ impl MessageType {
     /// The wire code.
     pub const fn code(self) -> u8 {
         self as u8
+    }
+
+    /// The snake_case name (the `"type"` of a message dict in Python).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Pose => "pose",
+            Self::Heartbeat => "heartbeat",
+            Self::Hello => "hello",
+            Self::StatusRequest => "status_request",
+            Self::Arm => "arm",
+            Self::Disarm => "disarm",
+            Self::StartTrajectory => "start_trajectory",
+            Self::Stop => "stop",
+            Self::SetConfig => "set_config",
+            Self::Telemetry => "telemetry",
+            Self::HeartbeatEcho => "heartbeat_echo",
+            Self::Ack => "ack",
+            Self::SessionReply => "session",
+            Self::StatusReport => "status",
+        }
     }
 
     /// Exact body length in bytes (the payload is this + 2 header bytes + 4 CRC bytes).
@@ -210,6 +232,118 @@ pub enum TrajectoryKind {
     },
 }
 
+/// Parameter slots of `StartTrajectory` (`params`, 9 × f32).
+pub const TRAJECTORY_SLOTS: usize = 9;
+const HEADING_FIXED: u8 = 0;
+const HEADING_TANGENT: u8 = 1;
+
+/// How a [`TrajectoryKind`] fills the `StartTrajectory` body: its wire `code` (the `kind`
+/// byte), its `name` (Python's `"kind"`), the names of its parameters in slot order and whether
+/// a heading follows them (`heading` byte 0 = fixed, its ψ in the next slot; 1 = tangent, slot
+/// unused). Every slot past those is all-zero bits.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct TrajectoryShape {
+    /// Wire code of the `kind` byte.
+    pub code: u8,
+    /// snake_case name.
+    pub name: &'static str,
+    /// Parameter names, in slot order (m, rad/s, rad as in [`LissajousParams`]).
+    pub params: &'static [&'static str],
+    /// A heading follows (only Lissajous: fixed ψ or tangent); without, `heading` must be 0.
+    pub heading: bool,
+}
+
+/// The trajectory kinds on the wire, in code order.
+pub const TRAJECTORY_SHAPES: [TrajectoryShape; 4] = [
+    TrajectoryShape {
+        code: 0,
+        name: "paper_experiment",
+        params: &[],
+        heading: false,
+    },
+    TrajectoryShape {
+        code: 1,
+        name: "paper_simulation",
+        params: &[],
+        heading: false,
+    },
+    TrajectoryShape {
+        code: 2,
+        name: "lissajous",
+        params: &["cx", "cy", "ax", "ay", "wx", "wy", "phx", "phy"],
+        heading: true,
+    },
+    TrajectoryShape {
+        code: 3,
+        name: "constant",
+        params: &["x", "y", "psi"],
+        heading: false,
+    },
+];
+
+impl TrajectoryShape {
+    /// The shape of a wire code.
+    pub fn of_code(code: u8) -> Option<&'static Self> {
+        TRAJECTORY_SHAPES.get(usize::from(code))
+    }
+}
+
+impl TrajectoryKind {
+    /// The wire `kind` code, `heading` code and parameter slots (unused ones 0.0), as laid
+    /// out by [`TRAJECTORY_SHAPES`].
+    pub fn wire_slots(&self) -> (u8, u8, [f32; TRAJECTORY_SLOTS]) {
+        let mut p = [0.0f32; TRAJECTORY_SLOTS];
+        match *self {
+            Self::PaperExperiment => (0, HEADING_FIXED, p),
+            Self::PaperSimulation => (1, HEADING_FIXED, p),
+            Self::Lissajous(l) => {
+                p[..8].copy_from_slice(&[l.cx, l.cy, l.ax, l.ay, l.wx, l.wy, l.phx, l.phy]);
+                match l.heading {
+                    HeadingSpec::Fixed(psi) => {
+                        p[8] = psi;
+                        (2, HEADING_FIXED, p)
+                    }
+                    HeadingSpec::Tangent => (2, HEADING_TANGENT, p),
+                }
+            }
+            Self::Constant { x, y, psi } => {
+                p[..3].copy_from_slice(&[x, y, psi]);
+                (3, HEADING_FIXED, p)
+            }
+        }
+    }
+
+    /// The trajectory of wire codes and slots ([`wire_slots`](Self::wire_slots)'s inverse);
+    /// an undefined `kind` code gives `PaperExperiment` (the reader refuses it before), a
+    /// `heading` code other than 1 is fixed.
+    pub fn from_wire_slots(kind: u8, heading: u8, p: &[f32; TRAJECTORY_SLOTS]) -> Self {
+        match kind {
+            1 => Self::PaperSimulation,
+            2 => Self::Lissajous(LissajousParams {
+                cx: p[0],
+                cy: p[1],
+                ax: p[2],
+                ay: p[3],
+                wx: p[4],
+                wy: p[5],
+                phx: p[6],
+                phy: p[7],
+                heading: if heading == HEADING_TANGENT {
+                    HeadingSpec::Tangent
+                } else {
+                    HeadingSpec::Fixed(p[8])
+                },
+            }),
+            3 => Self::Constant {
+                x: p[0],
+                y: p[1],
+                psi: p[2],
+            },
+            _ => Self::PaperExperiment,
+        }
+    }
+}
+
 /// Controller selection codes of [`BoardConfig::controller`].
 pub mod controller_code {
     /// The proposed predictive ADRC (`PredictiveAdrc`).
@@ -229,6 +363,23 @@ pub mod discretization_code {
     /// `Discretization::Euler` (forward Euler with the continuous gains).
     pub const EULER: u8 = 1;
 }
+
+/// Names of the [`controller_code`]s (the core's one controller table, [`ControllerKind`]).
+pub const CONTROLLER_NAMES: [(&str, u8); 4] = {
+    let k = ControllerKind::ALL;
+    [
+        (k[0].name(), k[0].wire_code()),
+        (k[1].name(), k[1].wire_code()),
+        (k[2].name(), k[2].wire_code()),
+        (k[3].name(), k[3].wire_code()),
+    ]
+};
+
+/// Names of the [`discretization_code`]s.
+pub const DISCRETIZATION_NAMES: [(&str, u8); 2] = [
+    ("exact", discretization_code::EXACT),
+    ("euler", discretization_code::EULER),
+];
 
 /// The board's configuration, sent with `SetConfig` (host → board, type `0x14`). Field meanings
 /// are those of `controller::ControllerConfig`, `observer::ObserverDesign`,
@@ -510,6 +661,31 @@ impl AckReason {
         self as u8
     }
 
+    /// The snake_case name (the `"reason"` of an `ack` dict in Python).
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Ok => "ok",
+            Self::BadVersion => "bad_version",
+            Self::UnknownType => "unknown_type",
+            Self::BadLength => "bad_length",
+            Self::BadField => "bad_field",
+            Self::NotArmed => "not_armed",
+            Self::AlreadyArmed => "already_armed",
+            Self::NotConfigured => "not_configured",
+            Self::InvalidConfig => "invalid_config",
+            Self::DelayTooLong => "delay_too_long",
+            Self::Busy => "busy",
+            Self::NotRunning => "not_running",
+            Self::Fault => "fault",
+            Self::LinkDown => "link_down",
+            Self::NoSession => "no_session",
+            Self::SessionBusy => "session_busy",
+            Self::CmdSeqReused => "cmd_seq_reused",
+            Self::Unauthenticated => "unauthenticated",
+            Self::NoKey => "no_key",
+        }
+    }
+
     /// The reason to acknowledge a command frame with when decoding it failed after its CRC
     /// was verified (see `Rejection::cmd_seq`).
     pub const fn for_error(error: &ProtocolError) -> Self {
@@ -518,6 +694,48 @@ impl AckReason {
             ProtocolError::UnknownType { .. } => Self::UnknownType,
             ProtocolError::BadLength { .. } | ProtocolError::TooShort { .. } => Self::BadLength,
             _ => Self::BadField,
+        }
+    }
+}
+
+impl Zeroed for AckReason {
+    fn zeroed() -> Self {
+        Self::Ok
+    }
+}
+
+impl Code for AckReason {
+    const ALL: &'static [Self] = &Self::ALL;
+    fn code(self) -> u8 {
+        self as u8
+    }
+    fn name(self) -> &'static str {
+        AckReason::name(self)
+    }
+    fn from_code(code: u8) -> Option<Self> {
+        AckReason::from_code(code)
+    }
+}
+
+impl Zeroed for SafetyEventKind {
+    fn zeroed() -> Self {
+        Self::ZeroCommand
+    }
+}
+
+/// Wire codes 1 and 2 (`last_safety_kind`; 0 is "no event", see [`BoardStatus`]).
+impl Code for SafetyEventKind {
+    const ALL: &'static [Self] = &[Self::ZeroCommand, Self::Disarm];
+    fn code(self) -> u8 {
+        match self {
+            Self::ZeroCommand => 1,
+            Self::Disarm => 2,
+        }
+    }
+    fn name(self) -> &'static str {
+        match self {
+            Self::ZeroCommand => "zero_command",
+            Self::Disarm => "disarm",
         }
     }
 }
@@ -771,6 +989,204 @@ impl BoardConfig {
 }
 
 // ---------------------------------------------------------------------------------------------
+// The body declarations: every body's fields, once, in wire order (see [`schema`](super::schema)).
+
+/// The name of a field: its identifier, or the string given with `as`.
+macro_rules! field_name {
+    ($field:ident) => {
+        stringify!($field)
+    };
+    ($field:ident $key:literal) => {
+        $key
+    };
+}
+
+/// Declares the wire layout of a struct: `Type { field: kind, field as "key": kind(arg), … }`
+/// in wire order, `kind` a [`Visitor`] method. Implements [`Schema`] and [`Zeroed`]; both
+/// destructure the struct exhaustively, so a declaration that misses a field does not compile.
+macro_rules! schema {
+    ($ty:ty { $($field:ident $(as $key:literal)? : $kind:ident $(($($arg:expr),*))?),* $(,)? }) => {
+        impl Schema for $ty {
+            #[inline]
+            fn visit<V: Visitor>(&mut self, v: &mut V) -> Result<(), V::Error> {
+                let Self { $($field),* } = self;
+                $( v.$kind(field_name!($field $($key)?), $field $(, $($arg),*)?)?; )*
+                Ok(())
+            }
+        }
+        impl Zeroed for $ty {
+            #[inline]
+            fn zeroed() -> Self {
+                Self { $($field: Zeroed::zeroed()),* }
+            }
+        }
+    };
+}
+
+/// Declares the bodies of a message enum whose variant names are the [`MessageType`] names:
+/// `Variant(inner)` for a variant that wraps a [`Schema`] struct, `Variant { field: kind, … }`
+/// for one with inline fields (as in [`schema!`]). Generates `visit_body` and `zeroed`.
+macro_rules! message_schema {
+    ($enum:ident { $($variant:ident $body:tt),* $(,)? }) => {
+        impl $enum {
+            /// Visits the fields of the message's body, in wire order.
+            #[inline]
+            pub fn visit_body<V: Visitor>(&mut self, v: &mut V) -> Result<(), V::Error> {
+                match self {
+                    $( message_schema!(@pattern $enum $variant $body) => {
+                        message_schema!(@visit v $body);
+                    } )*
+                }
+                Ok(())
+            }
+
+            /// The message of type `message_type` with all-zero fields (what a reader fills),
+            /// `None` for a type of the other direction.
+            #[inline]
+            pub fn zeroed(message_type: MessageType) -> Option<Self> {
+                match message_type {
+                    $( MessageType::$variant => Some(message_schema!(@zero $enum $variant $body)), )*
+                    #[allow(unreachable_patterns)]
+                    _ => None,
+                }
+            }
+        }
+    };
+    (@pattern $enum:ident $variant:ident ($inner:ident)) => { $enum::$variant($inner) };
+    (@pattern $enum:ident $variant:ident { $($field:ident $(as $key:literal)? : $kind:ident $(($($arg:expr),*))?),* $(,)? }) => {
+        $enum::$variant { $($field),* }
+    };
+    (@visit $v:ident ($inner:ident)) => { $inner.visit($v)? };
+    (@visit $v:ident { $($field:ident $(as $key:literal)? : $kind:ident $(($($arg:expr),*))?),* $(,)? }) => {
+        $( $v.$kind(field_name!($field $($key)?), $field $(, $($arg),*)?)?; )*
+    };
+    (@zero $enum:ident $variant:ident ($inner:ident)) => { $enum::$variant(Zeroed::zeroed()) };
+    (@zero $enum:ident $variant:ident { $($field:ident $(as $key:literal)? : $kind:ident $(($($arg:expr),*))?),* $(,)? }) => {
+        $enum::$variant { $($field: Zeroed::zeroed()),* }
+    };
+}
+
+message_schema!(HostMessage {
+    Pose(pose),
+    Heartbeat { seq: u32, host_time_us: u64 },
+    Hello { host_nonce: u64, virtual_time: bool },
+    StatusRequest { seq: u32 },
+    Arm { cmd_seq: u16 },
+    Disarm { cmd_seq: u16 },
+    StartTrajectory {
+        cmd_seq: u16,
+        start_time_us: u64,
+        kind as "trajectory": trajectory,
+        initial_estimate: option_f32x3("has_initial_estimate"),
+    },
+    Stop { cmd_seq: u16 },
+    SetConfig { cmd_seq: u16, config: nested },
+});
+
+message_schema!(BoardMessage {
+    Telemetry(telemetry),
+    HeartbeatEcho { seq: u32, board_time_us: u64, state_flags: u16 },
+    Ack { cmd_seq: u16, accepted: bool, reason: code },
+    SessionReply {
+        host_nonce: u64,
+        boot_nonce: u64,
+        accepted: bool,
+        reason: code,
+        state_flags: u16,
+        session: u32,
+        tag: u64,
+    },
+    StatusReport(status),
+});
+
+schema!(PoseSample {
+    seq: u32,
+    host_time_us: u64,
+    x: f32,
+    y: f32,
+    psi: f32,
+    valid: bool,
+});
+
+schema!(BoardConfig {
+    delay_samples: u16,
+    extended_states: u8,
+    discretization: named_u8(&DISCRETIZATION_NAMES),
+    controller: named_u8(&CONTROLLER_NAMES),
+    predictor_stages: u8,
+    sample_time: f32,
+    damping: f32,
+    natural_frequency: f32,
+    extra_pole: f32,
+    tracking_gain: f32x3,
+    max_vx: f32,
+    max_vy: f32,
+    max_w: f32,
+    max_wheel_speed: f32,
+    wheel_radius: f32,
+    base_radius: f32,
+    wheel_angle: f32,
+    speed_kp: f32,
+    speed_ki: f32,
+    speed_ff: f32,
+    telemetry_divider: u8,
+    delay_estimation: option("has_delay_estimation"),
+});
+
+schema!(DelayEstimationSettings {
+    initial: f32,
+    min: f32,
+    max: f32,
+    window: f32,
+    max_rate: f32,
+    min_confidence: f32,
+    probe_amplitude: f32,
+});
+
+schema!(Telemetry {
+    pose_seq: u32,
+    step: u32,
+    board_time_us: u64,
+    estimate: f32x3,
+    predicted_disturbance: f32x3,
+    command_unsaturated: f32x3,
+    command: f32x3,
+    applied: f32x3,
+    wheel_speeds: f32x3,
+    state_flags: u16,
+    counters: nested,
+    step_cost: u32,
+    delay_estimate: f32,
+    delay_confidence: f32,
+});
+
+schema!(LinkCounters {
+    crc_errors: u32,
+    decode_errors: u32,
+    rejected_poses: u32,
+    stale_poses: u32,
+    dropped_bytes: u32,
+    tx_dropped: u32,
+    unauthenticated_frames: u32,
+});
+
+schema!(BoardStatus {
+    seq: u32,
+    board_time_us: u64,
+    state_flags: u16,
+    session_nonce: u64,
+    boot_nonce: u64,
+    sessions: u32,
+    counters: nested,
+    last_safety_event: tagged_option,
+});
+
+schema!(SafetyEvent {
+    kind: code,
+    since_valid_us: u32,
+});
+
+// ---------------------------------------------------------------------------------------------
 // Little-endian body writer and reader.
 
 /// Writes little-endian fields into a fixed slice; never panics (sets `overflow` instead).
@@ -789,6 +1205,7 @@ impl<'a> Writer<'a> {
         }
     }
 
+    #[inline]
     fn bytes(&mut self, b: &[u8]) {
         match self.buf.get_mut(self.pos..self.pos.saturating_add(b.len())) {
             Some(dst) => {
@@ -799,46 +1216,132 @@ impl<'a> Writer<'a> {
         }
     }
 
-    pub(super) fn u8(&mut self, v: u8) {
+    #[inline]
+    pub(super) fn put_u8(&mut self, v: u8) {
         self.bytes(&[v]);
     }
-    fn u16(&mut self, v: u16) {
-        self.bytes(&v.to_le_bytes());
+
+    #[inline]
+    fn put_f32(&mut self, v: f32) {
+        self.bytes(&v.to_bits().to_le_bytes());
     }
-    fn u32(&mut self, v: u32) {
-        self.bytes(&v.to_le_bytes());
-    }
-    fn u64(&mut self, v: u64) {
-        self.bytes(&v.to_le_bytes());
-    }
-    fn f32(&mut self, v: f32) {
-        self.u32(v.to_bits());
-    }
-    fn f32x3(&mut self, v: &[f32; 3]) {
-        for &x in v {
-            self.f32(x);
-        }
-    }
-    fn bool(&mut self, v: bool) {
-        self.u8(u8::from(v));
-    }
-    fn counters(&mut self, c: &LinkCounters) {
-        for v in [
-            c.crc_errors,
-            c.decode_errors,
-            c.rejected_poses,
-            c.stale_poses,
-            c.dropped_bytes,
-            c.tx_dropped,
-            c.unauthenticated_frames,
-        ] {
-            self.u32(v);
+
+    /// `n` zero bytes (an absent option's fields).
+    fn zeros(&mut self, n: usize) {
+        for _ in 0..n {
+            self.put_u8(0);
         }
     }
 
     /// Bytes written, or None if the buffer was too small.
     pub(super) fn finish(&self) -> Option<usize> {
         (!self.overflow).then_some(self.pos)
+    }
+}
+
+impl Visitor for Writer<'_> {
+    type Error = core::convert::Infallible;
+    #[inline]
+    fn u8(&mut self, _: &'static str, v: &mut u8) -> Result<(), Self::Error> {
+        self.put_u8(*v);
+        Ok(())
+    }
+    #[inline]
+    fn u16(&mut self, _: &'static str, v: &mut u16) -> Result<(), Self::Error> {
+        self.bytes(&v.to_le_bytes());
+        Ok(())
+    }
+    #[inline]
+    fn u32(&mut self, _: &'static str, v: &mut u32) -> Result<(), Self::Error> {
+        self.bytes(&v.to_le_bytes());
+        Ok(())
+    }
+    #[inline]
+    fn u64(&mut self, _: &'static str, v: &mut u64) -> Result<(), Self::Error> {
+        self.bytes(&v.to_le_bytes());
+        Ok(())
+    }
+    #[inline]
+    fn f32(&mut self, _: &'static str, v: &mut f32) -> Result<(), Self::Error> {
+        self.put_f32(*v);
+        Ok(())
+    }
+    #[inline]
+    fn f32x3(&mut self, _: &'static str, v: &mut [f32; 3]) -> Result<(), Self::Error> {
+        for &x in v.iter() {
+            self.put_f32(x);
+        }
+        Ok(())
+    }
+    #[inline]
+    fn bool(&mut self, _: &'static str, v: &mut bool) -> Result<(), Self::Error> {
+        self.put_u8(u8::from(*v));
+        Ok(())
+    }
+    #[inline]
+    fn named_u8(
+        &mut self,
+        _: &'static str,
+        v: &mut u8,
+        _: &'static [(&'static str, u8)],
+    ) -> Result<(), Self::Error> {
+        self.put_u8(*v);
+        Ok(())
+    }
+    #[inline]
+    fn code<C: Code>(&mut self, _: &'static str, v: &mut C) -> Result<(), Self::Error> {
+        self.put_u8(v.code());
+        Ok(())
+    }
+    #[inline]
+    fn nested<T: Schema>(&mut self, _: &'static str, v: &mut T) -> Result<(), Self::Error> {
+        v.visit(self)
+    }
+    fn option<T: Schema>(
+        &mut self,
+        _: &'static str,
+        v: &mut Option<T>,
+        _: &'static str,
+    ) -> Result<(), Self::Error> {
+        self.put_u8(u8::from(v.is_some()));
+        match v {
+            Some(t) => t.visit(self),
+            None => {
+                self.zeros(width_of::<T>());
+                Ok(())
+            }
+        }
+    }
+    fn option_f32x3(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<[f32; 3]>,
+        _: &'static str,
+    ) -> Result<(), Self::Error> {
+        self.put_u8(u8::from(v.is_some()));
+        self.f32x3(name, &mut v.unwrap_or([0.0; 3]))
+    }
+    fn tagged_option<T: Schema>(
+        &mut self,
+        _: &'static str,
+        v: &mut Option<T>,
+    ) -> Result<(), Self::Error> {
+        match v {
+            Some(t) => t.visit(self),
+            None => {
+                self.zeros(width_of::<T>());
+                Ok(())
+            }
+        }
+    }
+    fn trajectory(&mut self, _: &'static str, v: &mut TrajectoryKind) -> Result<(), Self::Error> {
+        let (code, heading, params) = v.wire_slots();
+        self.put_u8(code);
+        self.put_u8(heading);
+        for p in params {
+            self.put_f32(p);
+        }
+        Ok(())
     }
 }
 
@@ -850,6 +1353,7 @@ struct Reader<'a> {
 }
 
 impl<'a> Reader<'a> {
+    #[inline]
     fn array<const N: usize>(&mut self) -> [u8; N] {
         let mut a = [0u8; N];
         if let Some(src) = self.buf.get(self.pos..self.pos.saturating_add(N)) {
@@ -858,23 +1362,13 @@ impl<'a> Reader<'a> {
         self.pos = self.pos.saturating_add(N);
         a
     }
-    fn u8(&mut self) -> u8 {
+    #[inline]
+    fn get_u8(&mut self) -> u8 {
         self.array::<1>()[0]
     }
-    fn u16(&mut self) -> u16 {
-        u16::from_le_bytes(self.array())
-    }
-    fn u32(&mut self) -> u32 {
-        u32::from_le_bytes(self.array())
-    }
-    fn u64(&mut self) -> u64 {
-        u64::from_le_bytes(self.array())
-    }
-    fn f32(&mut self) -> f32 {
-        f32::from_bits(self.u32())
-    }
-    fn f32x3(&mut self) -> [f32; 3] {
-        [self.f32(), self.f32(), self.f32()]
+    #[inline]
+    fn get_f32(&mut self) -> f32 {
+        f32::from_bits(u32::from_le_bytes(self.array()))
     }
     fn bad_field(&self, offset: usize) -> ProtocolError {
         ProtocolError::BadField {
@@ -883,36 +1377,52 @@ impl<'a> Reader<'a> {
         }
     }
     /// A byte that must be < `limit`.
-    fn code(&mut self, limit: u8) -> Result<u8, ProtocolError> {
+    #[inline]
+    fn limited(&mut self, limit: u8) -> Result<u8, ProtocolError> {
         let at = self.pos;
-        let v = self.u8();
+        let v = self.get_u8();
         if v < limit {
             Ok(v)
         } else {
             Err(self.bad_field(at))
         }
     }
-    fn bool(&mut self) -> Result<bool, ProtocolError> {
-        Ok(self.code(2)? == 1)
-    }
-    fn counters(&mut self) -> LinkCounters {
-        LinkCounters {
-            crc_errors: self.u32(),
-            decode_errors: self.u32(),
-            rejected_poses: self.u32(),
-            stale_poses: self.u32(),
-            dropped_bytes: self.u32(),
-            tx_dropped: self.u32(),
-            unauthenticated_frames: self.u32(),
-        }
-    }
     /// An `f32` slot that must hold all-zero bits (unused parameter).
     fn zero_f32(&mut self) -> Result<(), ProtocolError> {
         let at = self.pos;
-        if self.u32() == 0 {
+        if u32::from_le_bytes(self.array()) == 0 {
             Ok(())
         } else {
             Err(self.bad_field(at))
+        }
+    }
+    /// The fields of an absent `T`: all-zero bits, else a `BadField` at the first field (the
+    /// first element of an array) that is not.
+    fn zero_fields<T: Schema>(&mut self) -> Result<(), ProtocolError> {
+        let start = self.pos;
+        let buf = self.buf;
+        let mut bad = None;
+        let mut layout = Layout::new(|f: FieldLayout| {
+            if f.group || bad.is_some() {
+                return;
+            }
+            let mut at = start + f.offset;
+            while at < start + f.offset + f.width {
+                let nonzero = buf
+                    .get(at..at + f.element)
+                    .is_none_or(|b| b.iter().any(|&x| x != 0));
+                if nonzero {
+                    bad = Some(at);
+                    return;
+                }
+                at += f.element;
+            }
+        });
+        let _ = T::zeroed().visit(&mut layout);
+        self.pos = start + layout.len();
+        match bad {
+            Some(at) => Err(self.bad_field(at)),
+            None => Ok(()),
         }
     }
     fn done(&self) -> Result<(), ProtocolError> {
@@ -928,197 +1438,151 @@ impl<'a> Reader<'a> {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Bodies.
-
-const TRAJ_PAPER_EXPERIMENT: u8 = 0;
-const TRAJ_PAPER_SIMULATION: u8 = 1;
-const TRAJ_LISSAJOUS: u8 = 2;
-const TRAJ_CONSTANT: u8 = 3;
-const HEADING_FIXED: u8 = 0;
-const HEADING_TANGENT: u8 = 1;
-const SAFETY_NONE: u8 = 0;
-const SAFETY_ZERO_COMMAND: u8 = 1;
-const SAFETY_DISARM: u8 = 2;
-
-pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
-    match m {
-        HostMessage::Pose(p) => {
-            w.u32(p.seq);
-            w.u64(p.host_time_us);
-            w.f32(p.x);
-            w.f32(p.y);
-            w.f32(p.psi);
-            w.bool(p.valid);
+impl Visitor for Reader<'_> {
+    type Error = ProtocolError;
+    #[inline]
+    fn u8(&mut self, _: &'static str, v: &mut u8) -> Result<(), Self::Error> {
+        *v = self.get_u8();
+        Ok(())
+    }
+    #[inline]
+    fn u16(&mut self, _: &'static str, v: &mut u16) -> Result<(), Self::Error> {
+        *v = u16::from_le_bytes(self.array());
+        Ok(())
+    }
+    #[inline]
+    fn u32(&mut self, _: &'static str, v: &mut u32) -> Result<(), Self::Error> {
+        *v = u32::from_le_bytes(self.array());
+        Ok(())
+    }
+    #[inline]
+    fn u64(&mut self, _: &'static str, v: &mut u64) -> Result<(), Self::Error> {
+        *v = u64::from_le_bytes(self.array());
+        Ok(())
+    }
+    #[inline]
+    fn f32(&mut self, _: &'static str, v: &mut f32) -> Result<(), Self::Error> {
+        *v = self.get_f32();
+        Ok(())
+    }
+    #[inline]
+    fn f32x3(&mut self, _: &'static str, v: &mut [f32; 3]) -> Result<(), Self::Error> {
+        for x in v.iter_mut() {
+            *x = self.get_f32();
         }
-        HostMessage::Heartbeat { seq, host_time_us } => {
-            w.u32(*seq);
-            w.u64(*host_time_us);
-        }
-        HostMessage::Hello {
-            host_nonce,
-            virtual_time,
-        } => {
-            w.u64(*host_nonce);
-            w.bool(*virtual_time);
-        }
-        HostMessage::StatusRequest { seq } => w.u32(*seq),
-        HostMessage::Arm { cmd_seq }
-        | HostMessage::Disarm { cmd_seq }
-        | HostMessage::Stop { cmd_seq } => w.u16(*cmd_seq),
-        HostMessage::StartTrajectory {
-            cmd_seq,
-            kind,
-            start_time_us,
-            initial_estimate,
-        } => {
-            w.u16(*cmd_seq);
-            w.u64(*start_time_us);
-            let mut params = [0.0f32; 9];
-            let (code, heading) = match kind {
-                TrajectoryKind::PaperExperiment => (TRAJ_PAPER_EXPERIMENT, HEADING_FIXED),
-                TrajectoryKind::PaperSimulation => (TRAJ_PAPER_SIMULATION, HEADING_FIXED),
-                TrajectoryKind::Lissajous(l) => {
-                    params[..8]
-                        .copy_from_slice(&[l.cx, l.cy, l.ax, l.ay, l.wx, l.wy, l.phx, l.phy]);
-                    match l.heading {
-                        HeadingSpec::Fixed(psi) => {
-                            params[8] = psi;
-                            (TRAJ_LISSAJOUS, HEADING_FIXED)
-                        }
-                        HeadingSpec::Tangent => (TRAJ_LISSAJOUS, HEADING_TANGENT),
-                    }
-                }
-                TrajectoryKind::Constant { x, y, psi } => {
-                    params[..3].copy_from_slice(&[*x, *y, *psi]);
-                    (TRAJ_CONSTANT, HEADING_FIXED)
-                }
-            };
-            w.u8(code);
-            w.u8(heading);
-            for p in params {
-                w.f32(p);
+        Ok(())
+    }
+    #[inline]
+    fn bool(&mut self, _: &'static str, v: &mut bool) -> Result<(), Self::Error> {
+        *v = self.limited(2)? == 1;
+        Ok(())
+    }
+    #[inline]
+    fn named_u8(
+        &mut self,
+        _: &'static str,
+        v: &mut u8,
+        _: &'static [(&'static str, u8)],
+    ) -> Result<(), Self::Error> {
+        *v = self.get_u8();
+        Ok(())
+    }
+    #[inline]
+    fn code<C: Code>(&mut self, _: &'static str, v: &mut C) -> Result<(), Self::Error> {
+        let at = self.pos;
+        *v = C::from_code(self.get_u8()).ok_or(self.bad_field(at))?;
+        Ok(())
+    }
+    #[inline]
+    fn nested<T: Schema>(&mut self, _: &'static str, v: &mut T) -> Result<(), Self::Error> {
+        v.visit(self)
+    }
+    fn option<T: Schema>(
+        &mut self,
+        _: &'static str,
+        v: &mut Option<T>,
+        _: &'static str,
+    ) -> Result<(), Self::Error> {
+        *v = if self.limited(2)? == 1 {
+            let mut t = T::zeroed();
+            t.visit(self)?;
+            Some(t)
+        } else {
+            self.zero_fields::<T>()?;
+            None
+        };
+        Ok(())
+    }
+    fn option_f32x3(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<[f32; 3]>,
+        _: &'static str,
+    ) -> Result<(), Self::Error> {
+        *v = if self.limited(2)? == 1 {
+            let mut x = [0.0; 3];
+            self.f32x3(name, &mut x)?;
+            Some(x)
+        } else {
+            for _ in 0..3 {
+                self.zero_f32()?;
             }
-            w.bool(initial_estimate.is_some());
-            w.f32x3(&initial_estimate.unwrap_or([0.0; 3]));
+            None
+        };
+        Ok(())
+    }
+    fn tagged_option<T: Schema>(
+        &mut self,
+        _: &'static str,
+        v: &mut Option<T>,
+    ) -> Result<(), Self::Error> {
+        *v = if self.buf.get(self.pos) == Some(&0) {
+            self.zero_fields::<T>()?;
+            None
+        } else {
+            let mut t = T::zeroed();
+            t.visit(self)?;
+            Some(t)
+        };
+        Ok(())
+    }
+    fn trajectory(&mut self, _: &'static str, v: &mut TrajectoryKind) -> Result<(), Self::Error> {
+        let kind_at = self.pos;
+        let code = self.limited(TRAJECTORY_SHAPES.len() as u8)?;
+        let heading_at = self.pos;
+        let heading = self.limited(HEADING_TANGENT + 1)?;
+        let Some(shape) = TrajectoryShape::of_code(code) else {
+            return Err(self.bad_field(kind_at));
+        };
+        if heading == HEADING_TANGENT && !shape.heading {
+            return Err(self.bad_field(heading_at));
         }
-        HostMessage::SetConfig { cmd_seq, config: c } => {
-            w.u16(*cmd_seq);
-            w.u16(c.delay_samples);
-            w.u8(c.extended_states);
-            w.u8(c.discretization);
-            w.u8(c.controller);
-            w.u8(c.predictor_stages);
-            w.f32(c.sample_time);
-            w.f32(c.damping);
-            w.f32(c.natural_frequency);
-            w.f32(c.extra_pole);
-            w.f32x3(&c.tracking_gain);
-            w.f32(c.max_vx);
-            w.f32(c.max_vy);
-            w.f32(c.max_w);
-            w.f32(c.max_wheel_speed);
-            w.f32(c.wheel_radius);
-            w.f32(c.base_radius);
-            w.f32(c.wheel_angle);
-            w.f32(c.speed_kp);
-            w.f32(c.speed_ki);
-            w.f32(c.speed_ff);
-            w.u8(c.telemetry_divider);
-            w.bool(c.delay_estimation.is_some());
-            let e = c.delay_estimation.map_or([0.0; 7], |e| {
-                [
-                    e.initial,
-                    e.min,
-                    e.max,
-                    e.window,
-                    e.max_rate,
-                    e.min_confidence,
-                    e.probe_amplitude,
-                ]
-            });
-            for v in e {
-                w.f32(v);
+        // Slots in use: the parameters, then the fixed heading; the rest must be zero bits.
+        let used = shape.params.len() + usize::from(shape.heading && heading == HEADING_FIXED);
+        let mut params = [0.0f32; TRAJECTORY_SLOTS];
+        for (i, p) in params.iter_mut().enumerate() {
+            if i < used {
+                *p = self.get_f32();
+            } else {
+                self.zero_f32()?;
             }
         }
+        *v = TrajectoryKind::from_wire_slots(code, heading, &params);
+        Ok(())
     }
 }
 
+// ---------------------------------------------------------------------------------------------
+// Bodies.
+
+pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
+    let mut m = *m;
+    let Ok(()) = m.visit_body(w);
+}
+
 pub(super) fn write_board_body(m: &BoardMessage, w: &mut Writer<'_>) {
-    match m {
-        BoardMessage::Telemetry(t) => {
-            w.u32(t.pose_seq);
-            w.u32(t.step);
-            w.u64(t.board_time_us);
-            w.f32x3(&t.estimate);
-            w.f32x3(&t.predicted_disturbance);
-            w.f32x3(&t.command_unsaturated);
-            w.f32x3(&t.command);
-            w.f32x3(&t.applied);
-            w.f32x3(&t.wheel_speeds);
-            w.u16(t.state_flags);
-            w.counters(&t.counters);
-            w.u32(t.step_cost);
-            w.f32(t.delay_estimate);
-            w.f32(t.delay_confidence);
-        }
-        BoardMessage::SessionReply {
-            host_nonce,
-            boot_nonce,
-            accepted,
-            reason,
-            state_flags,
-            session,
-            tag,
-        } => {
-            w.u64(*host_nonce);
-            w.u64(*boot_nonce);
-            w.bool(*accepted);
-            w.u8(reason.code());
-            w.u16(*state_flags);
-            w.u32(*session);
-            w.u64(*tag);
-        }
-        BoardMessage::StatusReport(st) => {
-            w.u32(st.seq);
-            w.u64(st.board_time_us);
-            w.u16(st.state_flags);
-            w.u64(st.session_nonce);
-            w.u64(st.boot_nonce);
-            w.u32(st.sessions);
-            w.counters(&st.counters);
-            let (kind, since) = match st.last_safety_event {
-                None => (SAFETY_NONE, 0),
-                Some(e) => (
-                    match e.kind {
-                        SafetyEventKind::ZeroCommand => SAFETY_ZERO_COMMAND,
-                        SafetyEventKind::Disarm => SAFETY_DISARM,
-                    },
-                    e.since_valid_us,
-                ),
-            };
-            w.u8(kind);
-            w.u32(since);
-        }
-        BoardMessage::HeartbeatEcho {
-            seq,
-            board_time_us,
-            state_flags,
-        } => {
-            w.u32(*seq);
-            w.u64(*board_time_us);
-            w.u16(*state_flags);
-        }
-        BoardMessage::Ack {
-            cmd_seq,
-            accepted,
-            reason,
-        } => {
-            w.u16(*cmd_seq);
-            w.bool(*accepted);
-            w.u8(reason.code());
-        }
-    }
+    let mut m = *m;
+    let Ok(()) = m.visit_body(w);
 }
 
 /// Checks that `body` has the exact length of `message_type`.
@@ -1136,261 +1600,32 @@ fn check_len(message_type: MessageType, body: &[u8]) -> Result<(), ProtocolError
 
 /// Parses a host → board body of type code `code`.
 pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, ProtocolError> {
-    let message_type = match MessageType::from_code(code) {
-        Some(t) if t.is_host_to_board() => t,
-        _ => return Err(ProtocolError::UnknownType { message_type: code }),
-    };
+    let unknown = ProtocolError::UnknownType { message_type: code };
+    let message_type = MessageType::from_code(code).ok_or(unknown)?;
+    let mut m = HostMessage::zeroed(message_type).ok_or(unknown)?;
     check_len(message_type, body)?;
     let mut r = Reader {
         buf: body,
         pos: 0,
         message_type: code,
     };
-    let m = match message_type {
-        MessageType::Pose => HostMessage::Pose(PoseSample {
-            seq: r.u32(),
-            host_time_us: r.u64(),
-            x: r.f32(),
-            y: r.f32(),
-            psi: r.f32(),
-            valid: r.bool()?,
-        }),
-        MessageType::Heartbeat => HostMessage::Heartbeat {
-            seq: r.u32(),
-            host_time_us: r.u64(),
-        },
-        MessageType::Hello => HostMessage::Hello {
-            host_nonce: r.u64(),
-            virtual_time: r.bool()?,
-        },
-        MessageType::StatusRequest => HostMessage::StatusRequest { seq: r.u32() },
-        MessageType::Arm => HostMessage::Arm { cmd_seq: r.u16() },
-        MessageType::Disarm => HostMessage::Disarm { cmd_seq: r.u16() },
-        MessageType::Stop => HostMessage::Stop { cmd_seq: r.u16() },
-        MessageType::StartTrajectory => parse_start(&mut r)?,
-        MessageType::SetConfig => {
-            let cmd_seq = r.u16();
-            let mut config = BoardConfig {
-                delay_samples: r.u16(),
-                extended_states: r.u8(),
-                discretization: r.u8(),
-                controller: r.u8(),
-                predictor_stages: r.u8(),
-                sample_time: r.f32(),
-                damping: r.f32(),
-                natural_frequency: r.f32(),
-                extra_pole: r.f32(),
-                tracking_gain: r.f32x3(),
-                max_vx: r.f32(),
-                max_vy: r.f32(),
-                max_w: r.f32(),
-                max_wheel_speed: r.f32(),
-                wheel_radius: r.f32(),
-                base_radius: r.f32(),
-                wheel_angle: r.f32(),
-                speed_kp: r.f32(),
-                speed_ki: r.f32(),
-                speed_ff: r.f32(),
-                telemetry_divider: r.u8(),
-                delay_estimation: None,
-            };
-            if r.bool()? {
-                let mut v = [0.0f32; 7];
-                for x in &mut v {
-                    *x = r.f32();
-                }
-                config.delay_estimation = Some(DelayEstimationSettings {
-                    initial: v[0],
-                    min: v[1],
-                    max: v[2],
-                    window: v[3],
-                    max_rate: v[4],
-                    min_confidence: v[5],
-                    probe_amplitude: v[6],
-                });
-            } else {
-                for _ in 0..7 {
-                    r.zero_f32()?;
-                }
-            }
-            HostMessage::SetConfig { cmd_seq, config }
-        }
-        MessageType::Telemetry
-        | MessageType::HeartbeatEcho
-        | MessageType::Ack
-        | MessageType::SessionReply
-        | MessageType::StatusReport => {
-            return Err(ProtocolError::UnknownType { message_type: code })
-        }
-    };
+    m.visit_body(&mut r)?;
     r.done()?;
     Ok(m)
 }
 
-fn parse_start(r: &mut Reader<'_>) -> Result<HostMessage, ProtocolError> {
-    let cmd_seq = r.u16();
-    let start_time_us = r.u64();
-    let kind_at = r.pos;
-    let code = r.code(TRAJ_CONSTANT + 1)?;
-    let heading_at = r.pos;
-    let heading = r.code(HEADING_TANGENT + 1)?;
-    if heading == HEADING_TANGENT && code != TRAJ_LISSAJOUS {
-        return Err(r.bad_field(heading_at));
-    }
-    // Number of parameter slots in use; the rest must be zero bits.
-    let used = match code {
-        TRAJ_LISSAJOUS if heading == HEADING_FIXED => 9,
-        TRAJ_LISSAJOUS => 8,
-        TRAJ_CONSTANT => 3,
-        _ => 0,
-    };
-    let mut params = [0.0f32; 9];
-    for (i, p) in params.iter_mut().enumerate() {
-        if i < used {
-            *p = r.f32();
-        } else {
-            r.zero_f32()?;
-        }
-    }
-    let kind = match code {
-        TRAJ_PAPER_EXPERIMENT => TrajectoryKind::PaperExperiment,
-        TRAJ_PAPER_SIMULATION => TrajectoryKind::PaperSimulation,
-        TRAJ_LISSAJOUS => TrajectoryKind::Lissajous(LissajousParams {
-            cx: params[0],
-            cy: params[1],
-            ax: params[2],
-            ay: params[3],
-            wx: params[4],
-            wy: params[5],
-            phx: params[6],
-            phy: params[7],
-            heading: if heading == HEADING_TANGENT {
-                HeadingSpec::Tangent
-            } else {
-                HeadingSpec::Fixed(params[8])
-            },
-        }),
-        TRAJ_CONSTANT => TrajectoryKind::Constant {
-            x: params[0],
-            y: params[1],
-            psi: params[2],
-        },
-        _ => return Err(r.bad_field(kind_at)),
-    };
-    let has_estimate = r.bool()?;
-    let initial_estimate = if has_estimate {
-        Some(r.f32x3())
-    } else {
-        for _ in 0..3 {
-            r.zero_f32()?;
-        }
-        None
-    };
-    Ok(HostMessage::StartTrajectory {
-        cmd_seq,
-        kind,
-        start_time_us,
-        initial_estimate,
-    })
-}
-
 /// Parses a board → host body of type code `code`.
 pub(super) fn parse_board_body(code: u8, body: &[u8]) -> Result<BoardMessage, ProtocolError> {
-    let message_type = match MessageType::from_code(code) {
-        Some(t) if !t.is_host_to_board() => t,
-        _ => return Err(ProtocolError::UnknownType { message_type: code }),
-    };
+    let unknown = ProtocolError::UnknownType { message_type: code };
+    let message_type = MessageType::from_code(code).ok_or(unknown)?;
+    let mut m = BoardMessage::zeroed(message_type).ok_or(unknown)?;
     check_len(message_type, body)?;
     let mut r = Reader {
         buf: body,
         pos: 0,
         message_type: code,
     };
-    let m = match message_type {
-        MessageType::Telemetry => BoardMessage::Telemetry(Telemetry {
-            pose_seq: r.u32(),
-            step: r.u32(),
-            board_time_us: r.u64(),
-            estimate: r.f32x3(),
-            predicted_disturbance: r.f32x3(),
-            command_unsaturated: r.f32x3(),
-            command: r.f32x3(),
-            applied: r.f32x3(),
-            wheel_speeds: r.f32x3(),
-            state_flags: r.u16(),
-            counters: r.counters(),
-            step_cost: r.u32(),
-            delay_estimate: r.f32(),
-            delay_confidence: r.f32(),
-        }),
-        MessageType::SessionReply => {
-            let host_nonce = r.u64();
-            let boot_nonce = r.u64();
-            let accepted = r.bool()?;
-            let at = r.pos;
-            let reason = AckReason::from_code(r.u8()).ok_or(r.bad_field(at))?;
-            BoardMessage::SessionReply {
-                host_nonce,
-                boot_nonce,
-                accepted,
-                reason,
-                state_flags: r.u16(),
-                session: r.u32(),
-                tag: r.u64(),
-            }
-        }
-        MessageType::StatusReport => {
-            let seq = r.u32();
-            let board_time_us = r.u64();
-            let state_flags = r.u16();
-            let session_nonce = r.u64();
-            let boot_nonce = r.u64();
-            let sessions = r.u32();
-            let counters = r.counters();
-            let at = r.pos;
-            let kind = r.code(SAFETY_DISARM + 1)?;
-            let since_valid_us = r.u32();
-            let last_safety_event = match kind {
-                SAFETY_NONE if since_valid_us == 0 => None,
-                SAFETY_NONE => return Err(r.bad_field(at + 1)),
-                SAFETY_ZERO_COMMAND => Some(SafetyEvent {
-                    kind: SafetyEventKind::ZeroCommand,
-                    since_valid_us,
-                }),
-                _ => Some(SafetyEvent {
-                    kind: SafetyEventKind::Disarm,
-                    since_valid_us,
-                }),
-            };
-            BoardMessage::StatusReport(BoardStatus {
-                seq,
-                board_time_us,
-                state_flags,
-                session_nonce,
-                boot_nonce,
-                sessions,
-                counters,
-                last_safety_event,
-            })
-        }
-        MessageType::HeartbeatEcho => BoardMessage::HeartbeatEcho {
-            seq: r.u32(),
-            board_time_us: r.u64(),
-            state_flags: r.u16(),
-        },
-        MessageType::Ack => {
-            let cmd_seq = r.u16();
-            let accepted = r.bool()?;
-            let at = r.pos;
-            let reason = AckReason::from_code(r.u8()).ok_or(r.bad_field(at))?;
-            BoardMessage::Ack {
-                cmd_seq,
-                accepted,
-                reason,
-            }
-        }
-        _ => return Err(ProtocolError::UnknownType { message_type: code }),
-    };
+    m.visit_body(&mut r)?;
     r.done()?;
     Ok(m)
 }

@@ -184,6 +184,7 @@ pub mod crc;
 mod decoder;
 mod frame;
 mod message;
+pub mod schema;
 mod validate;
 
 pub use auth::{AuthError, BoardAuth, HostAuth, LinkKey};
@@ -198,9 +199,12 @@ pub use frame::{
 pub use message::{
     controller_code, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
     BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams, MessageType, PoseSample,
-    SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind, POSE_BODY_LEN, SESSION_REPLY_BODY_LEN,
-    SET_CONFIG_BODY_LEN, START_TRAJECTORY_BODY_LEN, STATUS_REPORT_BODY_LEN, TELEMETRY_BODY_LEN,
+    SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind, TrajectoryShape, CONTROLLER_NAMES,
+    DISCRETIZATION_NAMES, POSE_BODY_LEN, SESSION_REPLY_BODY_LEN, SET_CONFIG_BODY_LEN,
+    START_TRAJECTORY_BODY_LEN, STATUS_REPORT_BODY_LEN, TELEMETRY_BODY_LEN, TRAJECTORY_SHAPES,
+    TRAJECTORY_SLOTS,
 };
+pub use schema::{Code, FieldLayout, Layout, Schema, Visitor, Zeroed};
 pub use validate::{
     validate_pose, PoseGate, PoseLimits, PoseRejection, PoseUse, MAX_SEQ_STEP, MAX_TIME_STEP_US,
 };

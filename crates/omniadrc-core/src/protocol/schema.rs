@@ -1,0 +1,311 @@
+//! The one declaration of every message body: each body lists its fields once, in wire order,
+//! with their wire kind ([`Schema::visit`]), and every reader of the layout walks that list
+//! with a [`Visitor`]:
+//!
+//! - the little-endian body writer (encode) and reader (parse, with the [`BadField`] rules of
+//!   the module header) of [`message`](super::message);
+//! - [`Layout`], which yields each field's name, offset and width: the unit tests check the
+//!   module header's tables and the body lengths ([`MessageType::body_len`]) against it;
+//! - in the Python bindings, a dict writer and a dict reader (the dicts' keys are the names
+//!   given here).
+//!
+//! The visitors are generic and monomorphised: on the board the writer and the reader compile
+//! to the same straight sequence of loads and stores as a hand-written codec. Nothing here
+//! allocates.
+//!
+//! The declarations are in [`message`](super::message) (`schema!` for a struct,
+//! `message_schema!` for the variants of [`HostMessage`](super::HostMessage) and
+//! [`BoardMessage`](super::BoardMessage)). A new wire field is one line in its declaration
+//! (plus the field in its Rust type; the destructuring in the generated code makes the compiler
+//! refuse a declaration that misses a field), e.g. a `u16` after `telemetry_divider`:
+//!
+//! ```text
+//!     telemetry_divider: u8,
+//!     new_field: u16,            // ← the one new line of the schema
+//! ```
+//!
+//! and then the new body length in [`MessageType::body_len`] and the header's tables, which
+//! the tests check against the declaration (and [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION)
+//! + 1).
+//!
+//! [`BadField`]: super::ProtocolError::BadField
+//! [`MessageType::body_len`]: super::MessageType::body_len
+
+use super::message::TrajectoryKind;
+
+/// The wire kinds a field can have. Each method takes the field's name (the key of the Python
+/// dict) and the field; a writer reads it, a reader sets it.
+pub trait Visitor {
+    /// What a visit can fail with (the reader: [`ProtocolError`](super::ProtocolError)).
+    type Error;
+    /// One byte.
+    fn u8(&mut self, name: &'static str, v: &mut u8) -> Result<(), Self::Error>;
+    /// Little-endian `u16`.
+    fn u16(&mut self, name: &'static str, v: &mut u16) -> Result<(), Self::Error>;
+    /// Little-endian `u32`.
+    fn u32(&mut self, name: &'static str, v: &mut u32) -> Result<(), Self::Error>;
+    /// Little-endian `u64`.
+    fn u64(&mut self, name: &'static str, v: &mut u64) -> Result<(), Self::Error>;
+    /// IEEE 754 binary32 bits, little-endian; any bit pattern (NaN too).
+    fn f32(&mut self, name: &'static str, v: &mut f32) -> Result<(), Self::Error>;
+    /// Three `f32` (x, y, ψ or a body-frame vector).
+    fn f32x3(&mut self, name: &'static str, v: &mut [f32; 3]) -> Result<(), Self::Error>;
+    /// One byte, 0 or 1 (any other value is a `BadField`).
+    fn bool(&mut self, name: &'static str, v: &mut bool) -> Result<(), Self::Error>;
+    /// A configuration code the board interprets: one byte taken as it is on the wire (range
+    /// checks are the receiver's); `names` names the defined codes (Python shows the name,
+    /// or the integer for a code outside the table).
+    fn named_u8(
+        &mut self,
+        name: &'static str,
+        v: &mut u8,
+        names: &'static [(&'static str, u8)],
+    ) -> Result<(), Self::Error>;
+    /// A structural code ([`Code`]): one byte, an undefined value is a `BadField`.
+    fn code<C: Code>(&mut self, name: &'static str, v: &mut C) -> Result<(), Self::Error>;
+    /// A nested struct, its fields inline on the wire (a nested dict in Python).
+    fn nested<T: Schema>(&mut self, name: &'static str, v: &mut T) -> Result<(), Self::Error>;
+    /// An optional struct: a `bool` named `flag`, then the struct's fields, all-zero bits when
+    /// absent (a `BadField` at the first field that is not). `None` in Python when absent.
+    fn option<T: Schema>(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<T>,
+        flag: &'static str,
+    ) -> Result<(), Self::Error>;
+    /// An optional `[f32; 3]`: a `bool` named `flag`, then three `f32`, all-zero bits when
+    /// absent (a `BadField` at the first component that is not).
+    fn option_f32x3(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<[f32; 3]>,
+        flag: &'static str,
+    ) -> Result<(), Self::Error>;
+    /// An optional struct without a flag: its first field is a [`Code`] whose wire value 0
+    /// means absent, and then all its bytes are zero (a `BadField` at the first field that is
+    /// not). Present, the code is one of the struct's defined codes (none of them 0).
+    fn tagged_option<T: Schema>(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<T>,
+    ) -> Result<(), Self::Error>;
+    /// The reference trajectory of `StartTrajectory`: `kind` u8 · `heading` u8 · `params`
+    /// 9 × f32, laid out by [`TRAJECTORY_SHAPES`](super::TRAJECTORY_SHAPES) (unused slots
+    /// all-zero bits).
+    fn trajectory(&mut self, name: &'static str, v: &mut TrajectoryKind)
+        -> Result<(), Self::Error>;
+}
+
+/// A type with a blank value: all-zero fields (the value a reader starts from).
+pub trait Zeroed {
+    /// All fields zero (`false`, `None`, the first code).
+    fn zeroed() -> Self;
+}
+
+/// A struct whose wire layout is declared: its fields in wire order with their kinds.
+pub trait Schema: Zeroed {
+    /// Visits every field, in wire order.
+    fn visit<V: Visitor>(&mut self, v: &mut V) -> Result<(), V::Error>;
+}
+
+/// A one-byte enumeration on the wire, with a name per value (the Python spelling).
+pub trait Code: Copy + Zeroed + 'static {
+    /// Every value, in code order.
+    const ALL: &'static [Self];
+    /// The wire code.
+    fn code(self) -> u8;
+    /// The snake_case name (Python).
+    fn name(self) -> &'static str;
+    /// The value of a wire code, if defined.
+    fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.iter().copied().find(|c| c.code() == code)
+    }
+}
+
+macro_rules! zeroed_as {
+    ($($t:ty = $v:expr),* $(,)?) => {
+        $(impl Zeroed for $t {
+            #[inline]
+            fn zeroed() -> Self {
+                $v
+            }
+        })*
+    };
+}
+
+zeroed_as! {
+    u8 = 0, u16 = 0, u32 = 0, u64 = 0, f32 = 0.0, bool = false, [f32; 3] = [0.0; 3],
+    TrajectoryKind = TrajectoryKind::PaperExperiment,
+}
+
+impl<T> Zeroed for Option<T> {
+    #[inline]
+    fn zeroed() -> Self {
+        None
+    }
+}
+
+/// One field of a body layout, as [`Layout`] yields it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FieldLayout {
+    /// The field's name (for an option's flag, the flag's name).
+    pub name: &'static str,
+    /// Offset in the body, bytes.
+    pub offset: usize,
+    /// Width, bytes (a nested struct: all its fields).
+    pub width: usize,
+    /// Width of one element (`f32x3` and the trajectory's parameters: 4; else `width`).
+    pub element: usize,
+    /// Nesting depth: 0 for the body's own fields, +1 inside a nested struct or option.
+    pub depth: usize,
+    /// True for a nested struct or an option's struct (its fields follow, one deeper).
+    pub group: bool,
+}
+
+/// A visitor that yields the layout of a body (each field's offset and width, groups before
+/// their fields) to a callback; it reads no value.
+pub struct Layout<F: FnMut(FieldLayout)> {
+    offset: usize,
+    depth: usize,
+    out: F,
+}
+
+impl<F: FnMut(FieldLayout)> Layout<F> {
+    /// A layout from offset 0 that calls `out` per field.
+    pub fn new(out: F) -> Self {
+        Self {
+            offset: 0,
+            depth: 0,
+            out,
+        }
+    }
+
+    /// Bytes laid out so far (after a whole visit: the body length).
+    pub fn len(&self) -> usize {
+        self.offset
+    }
+
+    /// True when nothing was laid out yet.
+    pub fn is_empty(&self) -> bool {
+        self.offset == 0
+    }
+
+    fn leaf(&mut self, name: &'static str, width: usize, element: usize) {
+        (self.out)(FieldLayout {
+            name,
+            offset: self.offset,
+            width,
+            element,
+            depth: self.depth,
+            group: false,
+        });
+        self.offset += width;
+    }
+
+    fn group<T: Schema>(&mut self, name: &'static str) {
+        let start = self.offset;
+        // The group's own entry needs its width first: count it with a silent layout.
+        let width = width_of::<T>();
+        (self.out)(FieldLayout {
+            name,
+            offset: start,
+            width,
+            element: width,
+            depth: self.depth,
+            group: true,
+        });
+        self.depth += 1;
+        let _ = T::zeroed().visit(self);
+        self.depth -= 1;
+    }
+}
+
+/// The wire width of a struct's fields, bytes.
+pub fn width_of<T: Schema>() -> usize {
+    let mut l = Layout::new(|_| {});
+    let _ = T::zeroed().visit(&mut l);
+    l.len()
+}
+
+impl<F: FnMut(FieldLayout)> Visitor for Layout<F> {
+    type Error = core::convert::Infallible;
+    fn u8(&mut self, name: &'static str, _: &mut u8) -> Result<(), Self::Error> {
+        self.leaf(name, 1, 1);
+        Ok(())
+    }
+    fn u16(&mut self, name: &'static str, _: &mut u16) -> Result<(), Self::Error> {
+        self.leaf(name, 2, 2);
+        Ok(())
+    }
+    fn u32(&mut self, name: &'static str, _: &mut u32) -> Result<(), Self::Error> {
+        self.leaf(name, 4, 4);
+        Ok(())
+    }
+    fn u64(&mut self, name: &'static str, _: &mut u64) -> Result<(), Self::Error> {
+        self.leaf(name, 8, 8);
+        Ok(())
+    }
+    fn f32(&mut self, name: &'static str, _: &mut f32) -> Result<(), Self::Error> {
+        self.leaf(name, 4, 4);
+        Ok(())
+    }
+    fn f32x3(&mut self, name: &'static str, _: &mut [f32; 3]) -> Result<(), Self::Error> {
+        self.leaf(name, 12, 4);
+        Ok(())
+    }
+    fn bool(&mut self, name: &'static str, _: &mut bool) -> Result<(), Self::Error> {
+        self.leaf(name, 1, 1);
+        Ok(())
+    }
+    fn named_u8(
+        &mut self,
+        name: &'static str,
+        _: &mut u8,
+        _: &'static [(&'static str, u8)],
+    ) -> Result<(), Self::Error> {
+        self.leaf(name, 1, 1);
+        Ok(())
+    }
+    fn code<C: Code>(&mut self, name: &'static str, _: &mut C) -> Result<(), Self::Error> {
+        self.leaf(name, 1, 1);
+        Ok(())
+    }
+    fn nested<T: Schema>(&mut self, name: &'static str, _: &mut T) -> Result<(), Self::Error> {
+        self.group::<T>(name);
+        Ok(())
+    }
+    fn option<T: Schema>(
+        &mut self,
+        name: &'static str,
+        _: &mut Option<T>,
+        flag: &'static str,
+    ) -> Result<(), Self::Error> {
+        self.leaf(flag, 1, 1);
+        self.group::<T>(name);
+        Ok(())
+    }
+    fn option_f32x3(
+        &mut self,
+        name: &'static str,
+        _: &mut Option<[f32; 3]>,
+        flag: &'static str,
+    ) -> Result<(), Self::Error> {
+        self.leaf(flag, 1, 1);
+        self.leaf(name, 12, 4);
+        Ok(())
+    }
+    fn tagged_option<T: Schema>(
+        &mut self,
+        name: &'static str,
+        _: &mut Option<T>,
+    ) -> Result<(), Self::Error> {
+        self.group::<T>(name);
+        Ok(())
+    }
+    fn trajectory(&mut self, _: &'static str, _: &mut TrajectoryKind) -> Result<(), Self::Error> {
+        self.leaf("kind", 1, 1);
+        self.leaf("heading", 1, 1);
+        self.leaf("params", 4 * super::message::TRAJECTORY_SLOTS, 4);
+        Ok(())
+    }
+}
