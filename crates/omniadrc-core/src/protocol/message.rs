@@ -132,6 +132,19 @@ impl MessageType {
         }
     }
 
+    /// Walks the declared layout of the body ([`schema`](super::schema)): calls `out` per
+    /// field, in wire order, and returns the body length it adds up to (the tests check it
+    /// against [`body_len`](Self::body_len) and the module header's tables).
+    pub fn layout(self, out: impl FnMut(FieldLayout)) -> usize {
+        let mut l = Layout::new(out);
+        if let Some(mut m) = HostMessage::zeroed(self) {
+            let Ok(()) = m.visit_body(&mut l);
+        } else if let Some(mut m) = BoardMessage::zeroed(self) {
+            let Ok(()) = m.visit_body(&mut l);
+        }
+        l.len()
+    }
+
     /// True for host → board messages.
     pub const fn is_host_to_board(self) -> bool {
         (self as u8) < 0x80

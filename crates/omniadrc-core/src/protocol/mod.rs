@@ -61,7 +61,10 @@
 //! | StatusReport | `0x85` | board → host | 67 | 73 | 75 | — |
 //!
 //! Body layouts (offsets in the body, i.e. payload offset − 2; all little-endian; `f32` is
-//! IEEE 754 binary32 bits; `bool` is one byte 0 or 1):
+//! IEEE 754 binary32 bits; `bool` is one byte 0 or 1). Each body is declared once, in
+//! [`schema`] terms (its fields in wire order with their kinds, in `message.rs`); the encoder,
+//! the decoder and the Python dicts all walk that declaration, and the unit tests of
+//! [`schema`] check every offset and name below, and the table above, against it:
 //!
 //! **Pose** ([`PoseSample`]): 0 `seq` u32 · 4 `host_time_us` u64 · 12 `x` f32 m · 16 `y` f32 m ·
 //! 20 `psi` f32 rad · 24 `valid` bool.
@@ -112,8 +115,8 @@
 //!
 //! **StatusReport** ([`BoardStatus`]): 0 `seq` u32 · 4 `board_time_us` u64 · 12 `state_flags`
 //! u16 · 14 `session_nonce` u64 (0 = none) · 22 `boot_nonce` u64 · 30 `sessions` u32 · 34
-//! `counters` (7 × u32, as in telemetry) · 62 `last_safety_kind` u8 (0 none, 1 zero command,
-//! 2 disarm) · 63 `since_valid_us` u32 (0 when none).
+//! `counters` (7 × u32, as in telemetry) · 62 `last_safety_event` ([`SafetyEvent`], all-zero
+//! bits when none): 62 `kind` u8 (1 zero command, 2 disarm; 0 none) · 63 `since_valid_us` u32.
 //!
 //! # Sessions
 //!

@@ -309,3 +309,156 @@ impl<F: FnMut(FieldLayout)> Visitor for Layout<F> {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::super::{MessageType, HEADER_LEN, MAX_PAYLOAD};
+    use super::FieldLayout;
+    use std::vec::Vec;
+
+    /// The protocol reference: the module header of `protocol/mod.rs`.
+    const HEADER: &str = include_str!("mod.rs");
+
+    fn layout(t: MessageType) -> (Vec<FieldLayout>, usize) {
+        let mut fields = Vec::new();
+        let len = t.layout(|f| fields.push(f));
+        (fields, len)
+    }
+
+    fn by_name(name: &str) -> MessageType {
+        MessageType::ALL
+            .into_iter()
+            .find(|t| format!("{t:?}") == name)
+            .unwrap_or_else(|| panic!("the header names an unknown message type {name:?}"))
+    }
+
+    /// `(offset, name)` of every "`<offset> `name``" in a piece of the header's text.
+    fn documented_fields(text: &str) -> Vec<(usize, String)> {
+        let mut out = Vec::new();
+        let parts: Vec<&str> = text.split('`').collect();
+        // Odd parts are the backtick-quoted words; the part before each one ends with its
+        // offset when it is a field of the layout ("… · 12 `x` f32").
+        for i in (1..parts.len()).step_by(2) {
+            let before = parts[i - 1].trim_end();
+            let digits: String = before
+                .chars()
+                .rev()
+                .take_while(char::is_ascii_digit)
+                .collect();
+            let ends_with_space = parts[i - 1].ends_with(char::is_whitespace);
+            if digits.is_empty() || !ends_with_space {
+                continue;
+            }
+            let offset: usize = digits.chars().rev().collect::<String>().parse().unwrap();
+            out.push((offset, parts[i].to_owned()));
+        }
+        out
+    }
+
+    /// The header's body layouts, per message type: the text after each `**Type**` (or
+    /// `**A / B / C**`) up to the next one.
+    fn documented_bodies() -> Vec<(MessageType, Vec<(usize, String)>)> {
+        let doc: String = HEADER
+            .lines()
+            .filter_map(|l| l.strip_prefix("//!"))
+            .map(|l| l.strip_prefix(' ').unwrap_or(l))
+            .collect::<Vec<_>>()
+            .join("\n");
+        let start = doc
+            .find("Body layouts")
+            .expect("the header has the body layouts");
+        let end = doc
+            .find("# Sessions")
+            .expect("the header has a Sessions section");
+        let parts: Vec<&str> = doc[start..end].split("**").collect();
+        let mut out = Vec::new();
+        for i in (1..parts.len()).step_by(2) {
+            let fields = documented_fields(parts[i + 1]);
+            for name in parts[i].split(" / ") {
+                out.push((by_name(name.trim()), fields.clone()));
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_body_length_is_the_sum_of_its_declared_fields() {
+        for t in MessageType::ALL {
+            let (fields, len) = layout(t);
+            assert_eq!(len, t.body_len(), "{t:?}: declared layout vs body_len");
+            // The fields tile the body: each starts where the previous one (at its depth) ends.
+            let mut next = 0;
+            for f in fields.iter().filter(|f| !f.group) {
+                assert_eq!(f.offset, next, "{t:?}: field {} leaves a gap", f.name);
+                assert_eq!(f.width % f.element, 0, "{t:?}: {}", f.name);
+                next += f.width;
+            }
+            assert_eq!(next, len, "{t:?}");
+            assert!(HEADER_LEN + len + 4 <= MAX_PAYLOAD, "{t:?} does not fit");
+        }
+    }
+
+    #[test]
+    fn the_header_documents_every_body_as_declared() {
+        let bodies = documented_bodies();
+        for t in MessageType::ALL {
+            let documented = bodies
+                .iter()
+                .find(|(d, _)| *d == t)
+                .map(|(_, f)| f)
+                .unwrap_or_else(|| panic!("the header has no body layout for {t:?}"));
+            let (fields, _) = layout(t);
+            // Every documented `offset name` is a declared field at that offset.
+            for (offset, name) in documented {
+                assert!(
+                    fields.iter().any(|f| f.offset == *offset && f.name == name),
+                    "{t:?}: the header says {offset} `{name}`, the declaration does not"
+                );
+            }
+            // Every declared field is documented, itself or through its group (a nested
+            // struct named in the header, such as `counters`).
+            let mut groups: Vec<(usize, bool)> = Vec::new(); // (depth, documented)
+            for f in &fields {
+                groups.retain(|(depth, _)| *depth < f.depth);
+                let named = documented
+                    .iter()
+                    .any(|(o, n)| *o == f.offset && n == f.name);
+                let covered = named || groups.iter().any(|(_, d)| *d);
+                if f.group {
+                    groups.push((f.depth, covered));
+                } else {
+                    assert!(
+                        covered,
+                        "{t:?}: field `{}` at {} is declared but not in the header",
+                        f.name, f.offset
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_header_message_table_has_the_declared_lengths() {
+        let mut rows = 0;
+        for line in HEADER.lines().filter_map(|l| l.strip_prefix("//! | ")) {
+            let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+            let Some(t) = MessageType::ALL
+                .into_iter()
+                .find(|t| format!("{t:?}") == cells[0])
+            else {
+                continue;
+            };
+            rows += 1;
+            assert_eq!(cells[1], format!("`{:#04x}`", t.code()), "{t:?}: code");
+            let (_, len) = layout(t);
+            let trailer = if t.is_host_to_board() { 18 } else { 6 };
+            let numbers: Vec<usize> = cells[3..6].iter().map(|c| c.parse().unwrap()).collect();
+            assert_eq!(numbers, [len, len + trailer, len + trailer + 2], "{t:?}");
+        }
+        assert_eq!(
+            rows,
+            MessageType::ALL.len(),
+            "one table row per message type"
+        );
+    }
+}
