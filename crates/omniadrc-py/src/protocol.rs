@@ -18,13 +18,10 @@
 
 use std::borrow::Cow;
 
-use omniadrc_core::controller::ControllerKind;
-use omniadrc_core::delay_estimator::DelayEstimationSettings;
 use omniadrc_core::protocol::{
-    self as proto, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
-    BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams, PayloadDecoder, PoseGate,
-    PoseLimits, PoseRejection, PoseSample, PoseUse, ProtocolError, SafetyEvent, SafetyEventKind,
-    Telemetry, TrajectoryKind,
+    self as proto, heading_code, state_flags, AckReason, BoardConfig, BoardMessage, Code,
+    HostMessage, PayloadDecoder, PoseGate, PoseLimits, PoseRejection, PoseUse, ProtocolError,
+    Schema, TrajectoryKind, TrajectoryShape, Visitor, TRAJECTORY_SHAPES, TRAJECTORY_SLOTS,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -34,24 +31,6 @@ use crate::convert::value_error;
 
 // ---------------------------------------------------------------------------------------------
 // Names of codes.
-
-/// Controller names (as in `omniadrc simulate --controller`) and their wire codes: the core's
-/// one table (`ControllerKind`).
-const CONTROLLERS: [(&str, u8); 4] = {
-    let k = ControllerKind::ALL;
-    [
-        (k[0].name(), k[0].wire_code()),
-        (k[1].name(), k[1].wire_code()),
-        (k[2].name(), k[2].wire_code()),
-        (k[3].name(), k[3].wire_code()),
-    ]
-};
-
-/// Discretisation names and their wire codes.
-const DISCRETIZATIONS: [(&str, u8); 2] = [
-    ("exact", discretization_code::EXACT),
-    ("euler", discretization_code::EULER),
-];
 
 /// State flag names and bits (the module's `STATE_FLAGS`).
 const STATE_FLAGS: [(&str, u16); 16] = [
@@ -75,39 +54,6 @@ const STATE_FLAGS: [(&str, u16); 16] = [
     ("keyed", state_flags::KEYED),
     ("insecure", state_flags::INSECURE),
 ];
-
-/// Trajectory kind names (`"kind"` of a `trajectory` dict).
-const TRAJECTORY_KINDS: [(&str, u8); 4] = [
-    ("paper_experiment", 0),
-    ("paper_simulation", 1),
-    ("lissajous", 2),
-    ("constant", 3),
-];
-
-/// The snake_case name of an ack reason (the `"reason"` of an `ack` dict).
-fn reason_name(reason: AckReason) -> &'static str {
-    match reason {
-        AckReason::Ok => "ok",
-        AckReason::BadVersion => "bad_version",
-        AckReason::UnknownType => "unknown_type",
-        AckReason::BadLength => "bad_length",
-        AckReason::BadField => "bad_field",
-        AckReason::NotArmed => "not_armed",
-        AckReason::AlreadyArmed => "already_armed",
-        AckReason::NotConfigured => "not_configured",
-        AckReason::InvalidConfig => "invalid_config",
-        AckReason::DelayTooLong => "delay_too_long",
-        AckReason::Busy => "busy",
-        AckReason::NotRunning => "not_running",
-        AckReason::Fault => "fault",
-        AckReason::LinkDown => "link_down",
-        AckReason::NoSession => "no_session",
-        AckReason::SessionBusy => "session_busy",
-        AckReason::CmdSeqReused => "cmd_seq_reused",
-        AckReason::Unauthenticated => "unauthenticated",
-        AckReason::NoKey => "no_key",
-    }
-}
 
 /// The short name of a decoding error (the `"error"` of an error record).
 fn error_kind(error: &ProtocolError) -> &'static str {
@@ -340,12 +286,6 @@ impl<'py> Fields<'py> {
         Err(self.type_error(key, "a str", &v))
     }
 
-    fn nested(&mut self, key: &str) -> PyResult<Fields<'py>> {
-        let v = self.item(key)?;
-        let what = format!("{}.{key}", self.what);
-        Fields::new(&v, &what)
-    }
-
     /// Every key must have been read.
     fn finish(self) -> PyResult<()> {
         if self.read == self.dict.len() {
@@ -360,59 +300,153 @@ impl<'py> Fields<'py> {
     }
 }
 
-fn message_type(fields: &mut Fields<'_>) -> PyResult<String> {
-    fields.string("type")
+impl<'py> Fields<'py> {
+    /// The sub-reader of the nested dict at `key` (`what` becomes `what.key`).
+    fn nested_fields(&mut self, key: &str) -> PyResult<Fields<'py>> {
+        let v = self.item(key)?;
+        let what = format!("{}.{key}", self.what);
+        Fields::new(&v, &what)
+    }
+
+    /// `None`, or the struct of the nested dict at `key` (read whole).
+    fn optional<T: Schema>(&mut self, key: &str) -> PyResult<Option<T>> {
+        let v = self.item(key)?;
+        if v.is_none() {
+            return Ok(None);
+        }
+        let mut f = Fields::new(&v, &format!("{}.{key}", self.what))?;
+        let mut t = T::zeroed();
+        t.visit(&mut f)?;
+        f.finish()?;
+        Ok(Some(t))
+    }
 }
 
-fn parse_pose(f: &mut Fields<'_>) -> PyResult<PoseSample> {
-    Ok(PoseSample {
-        seq: f.u32("seq")?,
-        host_time_us: f.u64("host_time_us")?,
-        x: f.f32("x")?,
-        y: f.f32("y")?,
-        psi: f.f32("psi")?,
-        valid: f.bool("valid")?,
-    })
+/// The dict reader: fills a message from its dict, field by field of the core's declaration
+/// ([`Schema`]), with the dict keys the declaration names.
+impl Visitor for Fields<'_> {
+    type Error = PyErr;
+    fn u8(&mut self, name: &'static str, v: &mut u8) -> PyResult<()> {
+        *v = Fields::u8(self, name)?;
+        Ok(())
+    }
+    fn u16(&mut self, name: &'static str, v: &mut u16) -> PyResult<()> {
+        *v = Fields::u16(self, name)?;
+        Ok(())
+    }
+    fn u32(&mut self, name: &'static str, v: &mut u32) -> PyResult<()> {
+        *v = Fields::u32(self, name)?;
+        Ok(())
+    }
+    fn u64(&mut self, name: &'static str, v: &mut u64) -> PyResult<()> {
+        *v = Fields::u64(self, name)?;
+        Ok(())
+    }
+    fn f32(&mut self, name: &'static str, v: &mut f32) -> PyResult<()> {
+        *v = Fields::f32(self, name)?;
+        Ok(())
+    }
+    fn f32x3(&mut self, name: &'static str, v: &mut [f32; 3]) -> PyResult<()> {
+        *v = Fields::f32x3(self, name)?;
+        Ok(())
+    }
+    fn bool(&mut self, name: &'static str, v: &mut bool) -> PyResult<()> {
+        *v = Fields::bool(self, name)?;
+        Ok(())
+    }
+    fn named_u8(
+        &mut self,
+        name: &'static str,
+        v: &mut u8,
+        names: &'static [(&'static str, u8)],
+    ) -> PyResult<()> {
+        *v = self.code(name, names)?;
+        Ok(())
+    }
+    /// By name only (`"must be one of …"`, or `"must be a or b"` for two names).
+    fn code<C: Code>(&mut self, name: &'static str, v: &mut C) -> PyResult<()> {
+        let given = self.string(name)?;
+        *v = C::ALL
+            .iter()
+            .copied()
+            .find(|c| c.name() == given)
+            .ok_or_else(|| {
+                let names: Vec<_> = C::ALL.iter().map(|c| c.name()).collect();
+                let choice = match names.as_slice() {
+                    [a, b] => format!("{a} or {b}"),
+                    _ => format!("one of {}", names.join(", ")),
+                };
+                PyValueError::new_err(format!(
+                    "{}: \"{name}\" must be {choice}, got {given:?}",
+                    self.what
+                ))
+            })?;
+        Ok(())
+    }
+    fn nested<T: Schema>(&mut self, name: &'static str, v: &mut T) -> PyResult<()> {
+        let mut f = self.nested_fields(name)?;
+        v.visit(&mut f)?;
+        f.finish()
+    }
+    fn option<T: Schema>(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<T>,
+        _flag: &'static str,
+    ) -> PyResult<()> {
+        *v = self.optional(name)?;
+        Ok(())
+    }
+    fn option_f32x3(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<[f32; 3]>,
+        _flag: &'static str,
+    ) -> PyResult<()> {
+        *v = self.optional_f32x3(name)?;
+        Ok(())
+    }
+    fn tagged_option<T: Schema>(&mut self, name: &'static str, v: &mut Option<T>) -> PyResult<()> {
+        *v = self.optional(name)?;
+        Ok(())
+    }
+    fn trajectory(&mut self, name: &'static str, v: &mut TrajectoryKind) -> PyResult<()> {
+        let mut t = self.nested_fields(name)?;
+        *v = parse_trajectory(&mut t)?;
+        t.finish()
+    }
 }
 
+/// A wire trajectory from a `trajectory` dict: `kind` and the parameters that
+/// [`TRAJECTORY_SHAPES`] names for it (`heading`: `"tangent"` or a fixed heading, rad).
 fn parse_trajectory(f: &mut Fields<'_>) -> PyResult<TrajectoryKind> {
     let kind = f.string("kind")?;
-    let code = code_of(&TRAJECTORY_KINDS, &kind, &format!("{}: \"kind\"", f.what))?;
-    Ok(match code {
-        0 => TrajectoryKind::PaperExperiment,
-        1 => TrajectoryKind::PaperSimulation,
-        2 => {
-            let mut l = LissajousParams {
-                cx: f.f32("cx")?,
-                cy: f.f32("cy")?,
-                ax: f.f32("ax")?,
-                ay: f.f32("ay")?,
-                wx: f.f32("wx")?,
-                wy: f.f32("wy")?,
-                phx: f.f32("phx")?,
-                phy: f.f32("phy")?,
-                heading: HeadingSpec::Tangent,
-            };
-            let heading = f.item("heading")?;
-            if let Ok(s) = heading.cast::<PyString>() {
-                if s.to_str()? != "tangent" {
-                    return Err(PyValueError::new_err(format!(
-                        "{}: \"heading\" must be \"tangent\" or a fixed heading in rad, got {}",
-                        f.what,
-                        repr(&heading)
-                    )));
-                }
-            } else {
-                l.heading = HeadingSpec::Fixed(f.float_of("heading", &heading)?);
+    let kinds: Vec<(&str, u8)> = TRAJECTORY_SHAPES.iter().map(|s| (s.name, s.code)).collect();
+    let code = code_of(&kinds, &kind, &format!("{}: \"kind\"", f.what))?;
+    let Some(shape) = TrajectoryShape::of_code(code) else {
+        return Err(PyValueError::new_err(format!("{}: no kind {code}", f.what)));
+    };
+    let mut slots = [0.0f32; TRAJECTORY_SLOTS];
+    for (slot, key) in slots.iter_mut().zip(shape.params) {
+        *slot = f.f32(key)?;
+    }
+    let mut heading = heading_code::FIXED;
+    if shape.heading {
+        let h = f.item("heading")?;
+        if let Ok(s) = h.cast::<PyString>() {
+            if s.to_str()? != "tangent" {
+                return Err(PyValueError::new_err(format!(
+                    "{}: \"heading\" must be \"tangent\" or a fixed heading in rad, got {}",
+                    f.what,
+                    repr(&h)
+                )));
             }
-            TrajectoryKind::Lissajous(l)
+            heading = heading_code::TANGENT;
+        } else {
+            slots[shape.params.len()] = f.float_of("heading", &h)?;
         }
-        _ => TrajectoryKind::Constant {
-            x: f.f32("x")?,
-            y: f.f32("y")?,
-            psi: f.f32("psi")?,
-        },
-    })
+    }
+    Ok(TrajectoryKind::from_wire_slots(code, heading, &slots))
 }
 
 /// A wire trajectory from its dict (the `trajectory` of a `start_trajectory` message).
@@ -423,280 +457,47 @@ pub(crate) fn trajectory_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<Trajector
     Ok(kind)
 }
 
-fn parse_config(f: &mut Fields<'_>) -> PyResult<BoardConfig> {
-    let delay_samples = f.u16("delay_samples")?;
-    let extended_states = f.u8("extended_states")?;
-    let discretization = f.code("discretization", &DISCRETIZATIONS)?;
-    let controller = f.code("controller", &CONTROLLERS)?;
-    Ok(BoardConfig {
-        delay_samples,
-        extended_states,
-        discretization,
-        controller,
-        predictor_stages: f.u8("predictor_stages")?,
-        sample_time: f.f32("sample_time")?,
-        damping: f.f32("damping")?,
-        natural_frequency: f.f32("natural_frequency")?,
-        extra_pole: f.f32("extra_pole")?,
-        tracking_gain: f.f32x3("tracking_gain")?,
-        max_vx: f.f32("max_vx")?,
-        max_vy: f.f32("max_vy")?,
-        max_w: f.f32("max_w")?,
-        max_wheel_speed: f.f32("max_wheel_speed")?,
-        wheel_radius: f.f32("wheel_radius")?,
-        base_radius: f.f32("base_radius")?,
-        wheel_angle: f.f32("wheel_angle")?,
-        speed_kp: f.f32("speed_kp")?,
-        speed_ki: f.f32("speed_ki")?,
-        speed_ff: f.f32("speed_ff")?,
-        telemetry_divider: f.u8("telemetry_divider")?,
-        delay_estimation: parse_delay_estimation(f)?,
-    })
-}
-
-/// The names of the delay-estimation settings, in wire order.
-const DELAY_ESTIMATION_KEYS: [&str; 7] = [
-    "initial",
-    "min",
-    "max",
-    "window",
-    "max_rate",
-    "min_confidence",
-    "probe_amplitude",
-];
-
-/// `delay_estimation`: `None`, or a dict of the seven [`DELAY_ESTIMATION_KEYS`] (s, s/s, m/s).
-fn parse_delay_estimation(f: &mut Fields<'_>) -> PyResult<Option<DelayEstimationSettings>> {
-    let v = f.item("delay_estimation")?;
-    if v.is_none() {
-        return Ok(None);
-    }
-    let mut e = Fields::new(&v, &format!("{}.delay_estimation", f.what))?;
-    let mut x = [0.0f32; 7];
-    for (slot, key) in x.iter_mut().zip(DELAY_ESTIMATION_KEYS) {
-        *slot = e.f32(key)?;
-    }
-    e.finish()?;
-    Ok(Some(DelayEstimationSettings {
-        initial: x[0],
-        min: x[1],
-        max: x[2],
-        window: x[3],
-        max_rate: x[4],
-        min_confidence: x[5],
-        probe_amplitude: x[6],
-    }))
+/// A message of the direction `host` from its dict: the `"type"` names the message
+/// ([`MessageType::name`](proto::MessageType::name)), the other keys are its declared fields.
+fn message_from_dict<'py>(
+    obj: &Bound<'py, PyAny>,
+    host: bool,
+) -> PyResult<(Fields<'py>, proto::MessageType)> {
+    let direction = if host { "host" } else { "board" };
+    let mut f = Fields::new(obj, &format!("{direction} message"))?;
+    let kind = f.string("type")?;
+    let Some(t) = proto::MessageType::ALL
+        .into_iter()
+        .find(|t| t.is_host_to_board() == host && t.name() == kind)
+    else {
+        let known = if host {
+            "pose, heartbeat, hello, status_request, arm, disarm, stop, start_trajectory, \
+             set_config"
+        } else {
+            "telemetry, heartbeat_echo, ack, session, status"
+        };
+        return Err(PyValueError::new_err(format!(
+            "unknown {direction} message type {kind:?} ({known})"
+        )));
+    };
+    f.what = kind;
+    Ok((f, t))
 }
 
 /// A host → board message from its dict.
 fn host_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<HostMessage> {
-    let mut f = Fields::new(obj, "host message")?;
-    let kind = message_type(&mut f)?;
-    f.what = kind.clone();
-    let m = match kind.as_str() {
-        "pose" => HostMessage::Pose(parse_pose(&mut f)?),
-        "heartbeat" => HostMessage::Heartbeat {
-            seq: f.u32("seq")?,
-            host_time_us: f.u64("host_time_us")?,
-        },
-        "hello" => HostMessage::Hello {
-            host_nonce: f.u64("host_nonce")?,
-            virtual_time: f.bool("virtual_time")?,
-        },
-        "status_request" => HostMessage::StatusRequest { seq: f.u32("seq")? },
-        "arm" => HostMessage::Arm {
-            cmd_seq: f.u16("cmd_seq")?,
-        },
-        "disarm" => HostMessage::Disarm {
-            cmd_seq: f.u16("cmd_seq")?,
-        },
-        "stop" => HostMessage::Stop {
-            cmd_seq: f.u16("cmd_seq")?,
-        },
-        "start_trajectory" => {
-            let cmd_seq = f.u16("cmd_seq")?;
-            let start_time_us = f.u64("start_time_us")?;
-            let mut t = f.nested("trajectory")?;
-            let kind = parse_trajectory(&mut t)?;
-            t.finish()?;
-            HostMessage::StartTrajectory {
-                cmd_seq,
-                kind,
-                start_time_us,
-                initial_estimate: f.optional_f32x3("initial_estimate")?,
-            }
-        }
-        "set_config" => {
-            let cmd_seq = f.u16("cmd_seq")?;
-            let mut c = f.nested("config")?;
-            let config = parse_config(&mut c)?;
-            c.finish()?;
-            HostMessage::SetConfig { cmd_seq, config }
-        }
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown host message type {other:?} (pose, heartbeat, hello, status_request, \
-                 arm, disarm, stop, start_trajectory, set_config)"
-            )))
-        }
-    };
+    let (mut f, t) = message_from_dict(obj, true)?;
+    let mut m = HostMessage::zeroed(t).ok_or_else(|| PyValueError::new_err("not a host type"))?;
+    m.visit_body(&mut f)?;
     f.finish()?;
     Ok(m)
 }
 
-fn parse_counters(f: &mut Fields<'_>) -> PyResult<LinkCounters> {
-    Ok(LinkCounters {
-        crc_errors: f.u32("crc_errors")?,
-        decode_errors: f.u32("decode_errors")?,
-        rejected_poses: f.u32("rejected_poses")?,
-        stale_poses: f.u32("stale_poses")?,
-        dropped_bytes: f.u32("dropped_bytes")?,
-        tx_dropped: f.u32("tx_dropped")?,
-        unauthenticated_frames: f.u32("unauthenticated_frames")?,
-    })
-}
-
-fn ack_reason_of(f: &mut Fields<'_>, key: &str) -> PyResult<AckReason> {
-    let name = f.string(key)?;
-    AckReason::ALL
-        .iter()
-        .copied()
-        .find(|r| reason_name(*r) == name)
-        .ok_or_else(|| {
-            let names: Vec<_> = AckReason::ALL.iter().map(|r| reason_name(*r)).collect();
-            PyValueError::new_err(format!(
-                "{}: \"{key}\" must be one of {}, got {name:?}",
-                f.what,
-                names.join(", ")
-            ))
-        })
-}
-
-/// The name of a safety event kind (`"zero_command"`, `"disarm"`).
-fn safety_kind_name(kind: SafetyEventKind) -> &'static str {
-    match kind {
-        SafetyEventKind::ZeroCommand => "zero_command",
-        SafetyEventKind::Disarm => "disarm",
-    }
-}
-
 /// A board → host message from its dict.
 fn board_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<BoardMessage> {
-    let mut f = Fields::new(obj, "board message")?;
-    let kind = message_type(&mut f)?;
-    f.what = kind.clone();
-    let m = match kind.as_str() {
-        "telemetry" => {
-            let pose_seq = f.u32("pose_seq")?;
-            let step = f.u32("step")?;
-            let board_time_us = f.u64("board_time_us")?;
-            let estimate = f.f32x3("estimate")?;
-            let predicted_disturbance = f.f32x3("predicted_disturbance")?;
-            let command_unsaturated = f.f32x3("command_unsaturated")?;
-            let command = f.f32x3("command")?;
-            let applied = f.f32x3("applied")?;
-            let wheel_speeds = f.f32x3("wheel_speeds")?;
-            let state_flags = f.u16("state_flags")?;
-            let mut c = f.nested("counters")?;
-            let counters = parse_counters(&mut c)?;
-            c.finish()?;
-            BoardMessage::Telemetry(Telemetry {
-                pose_seq,
-                step,
-                board_time_us,
-                estimate,
-                predicted_disturbance,
-                command_unsaturated,
-                command,
-                applied,
-                wheel_speeds,
-                state_flags,
-                counters,
-                step_cost: f.u32("step_cost")?,
-                delay_estimate: f.f32("delay_estimate")?,
-                delay_confidence: f.f32("delay_confidence")?,
-            })
-        }
-        "heartbeat_echo" => BoardMessage::HeartbeatEcho {
-            seq: f.u32("seq")?,
-            board_time_us: f.u64("board_time_us")?,
-            state_flags: f.u16("state_flags")?,
-        },
-        "ack" => {
-            let cmd_seq = f.u16("cmd_seq")?;
-            let accepted = f.bool("accepted")?;
-            let reason = ack_reason_of(&mut f, "reason")?;
-            BoardMessage::Ack {
-                cmd_seq,
-                accepted,
-                reason,
-            }
-        }
-        "session" => {
-            let host_nonce = f.u64("host_nonce")?;
-            let boot_nonce = f.u64("boot_nonce")?;
-            let accepted = f.bool("accepted")?;
-            let reason = ack_reason_of(&mut f, "reason")?;
-            BoardMessage::SessionReply {
-                host_nonce,
-                boot_nonce,
-                accepted,
-                reason,
-                state_flags: f.u16("state_flags")?,
-                session: f.u32("session")?,
-                tag: f.u64("tag")?,
-            }
-        }
-        "status" => {
-            let seq = f.u32("seq")?;
-            let board_time_us = f.u64("board_time_us")?;
-            let state_flags = f.u16("state_flags")?;
-            let session_nonce = f.u64("session_nonce")?;
-            let boot_nonce = f.u64("boot_nonce")?;
-            let sessions = f.u32("sessions")?;
-            let mut c = f.nested("counters")?;
-            let counters = parse_counters(&mut c)?;
-            c.finish()?;
-            let event = f.item("last_safety_event")?;
-            let last_safety_event = if event.is_none() {
-                None
-            } else {
-                let mut e = Fields::new(&event, "status.last_safety_event")?;
-                let kind = match e.string("kind")?.as_str() {
-                    "zero_command" => SafetyEventKind::ZeroCommand,
-                    "disarm" => SafetyEventKind::Disarm,
-                    other => {
-                        return Err(PyValueError::new_err(format!(
-                            "status.last_safety_event: \"kind\" must be zero_command or \
-                             disarm, got {other:?}"
-                        )))
-                    }
-                };
-                let since_valid_us = e.u32("since_valid_us")?;
-                e.finish()?;
-                Some(SafetyEvent {
-                    kind,
-                    since_valid_us,
-                })
-            };
-            BoardMessage::StatusReport(BoardStatus {
-                seq,
-                board_time_us,
-                state_flags,
-                session_nonce,
-                boot_nonce,
-                sessions,
-                counters,
-                last_safety_event,
-            })
-        }
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "unknown board message type {other:?} (telemetry, heartbeat_echo, ack, session, \
-                 status)"
-            )))
-        }
-    };
+    let (mut f, t) = message_from_dict(obj, false)?;
+    let mut m = BoardMessage::zeroed(t).ok_or_else(|| PyValueError::new_err("not a board type"))?;
+    m.visit_body(&mut f)?;
     f.finish()?;
     Ok(m)
 }
@@ -704,8 +505,106 @@ fn board_from_dict(obj: &Bound<'_, PyAny>) -> PyResult<BoardMessage> {
 // ---------------------------------------------------------------------------------------------
 // Writing a message dict.
 
-fn list3<'py>(py: Python<'py>, v: &[f32; 3]) -> PyResult<Bound<'py, PyList>> {
-    PyList::new(py, v.iter().map(|&x| f64::from(x)))
+/// The dict writer: one item per declared field ([`Schema`]); floats through `num`, triples
+/// as lists, absent options as `None`, codes by name (a configuration code outside its table
+/// as its integer: it can be decoded, the board then refuses it).
+struct ToDict<'py> {
+    dict: Bound<'py, PyDict>,
+    num: fn(f32) -> f64,
+}
+
+impl<'py> ToDict<'py> {
+    fn new(py: Python<'py>, num: fn(f32) -> f64) -> Self {
+        Self {
+            dict: PyDict::new(py),
+            num,
+        }
+    }
+
+    fn list3(&self, v: &[f32; 3]) -> PyResult<Bound<'py, PyList>> {
+        PyList::new(self.dict.py(), v.map(self.num))
+    }
+
+    fn dict_of<T: Schema>(&self, v: &mut T) -> PyResult<Bound<'py, PyDict>> {
+        let mut d = ToDict::new(self.dict.py(), self.num);
+        v.visit(&mut d)?;
+        Ok(d.dict)
+    }
+}
+
+impl Visitor for ToDict<'_> {
+    type Error = PyErr;
+    fn u8(&mut self, name: &'static str, v: &mut u8) -> PyResult<()> {
+        self.dict.set_item(name, *v)
+    }
+    fn u16(&mut self, name: &'static str, v: &mut u16) -> PyResult<()> {
+        self.dict.set_item(name, *v)
+    }
+    fn u32(&mut self, name: &'static str, v: &mut u32) -> PyResult<()> {
+        self.dict.set_item(name, *v)
+    }
+    fn u64(&mut self, name: &'static str, v: &mut u64) -> PyResult<()> {
+        self.dict.set_item(name, *v)
+    }
+    fn f32(&mut self, name: &'static str, v: &mut f32) -> PyResult<()> {
+        self.dict.set_item(name, (self.num)(*v))
+    }
+    fn f32x3(&mut self, name: &'static str, v: &mut [f32; 3]) -> PyResult<()> {
+        self.dict.set_item(name, self.list3(v)?)
+    }
+    fn bool(&mut self, name: &'static str, v: &mut bool) -> PyResult<()> {
+        self.dict.set_item(name, *v)
+    }
+    fn named_u8(
+        &mut self,
+        name: &'static str,
+        v: &mut u8,
+        names: &'static [(&'static str, u8)],
+    ) -> PyResult<()> {
+        match name_of(names, *v) {
+            Some(n) => self.dict.set_item(name, n),
+            None => self.dict.set_item(name, *v),
+        }
+    }
+    fn code<C: Code>(&mut self, name: &'static str, v: &mut C) -> PyResult<()> {
+        self.dict.set_item(name, v.name())
+    }
+    fn nested<T: Schema>(&mut self, name: &'static str, v: &mut T) -> PyResult<()> {
+        let d = self.dict_of(v)?;
+        self.dict.set_item(name, d)
+    }
+    fn option<T: Schema>(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<T>,
+        _flag: &'static str,
+    ) -> PyResult<()> {
+        self.tagged_option(name, v)
+    }
+    fn option_f32x3(
+        &mut self,
+        name: &'static str,
+        v: &mut Option<[f32; 3]>,
+        _flag: &'static str,
+    ) -> PyResult<()> {
+        match v {
+            Some(x) => self.dict.set_item(name, self.list3(x)?),
+            None => self.dict.set_item(name, self.dict.py().None()),
+        }
+    }
+    fn tagged_option<T: Schema>(&mut self, name: &'static str, v: &mut Option<T>) -> PyResult<()> {
+        match v {
+            Some(t) => {
+                let d = self.dict_of(t)?;
+                self.dict.set_item(name, d)
+            }
+            None => self.dict.set_item(name, self.dict.py().None()),
+        }
+    }
+    fn trajectory(&mut self, name: &'static str, v: &mut TrajectoryKind) -> PyResult<()> {
+        let t = trajectory_to_dict(self.dict.py(), v, self.num)?;
+        self.dict.set_item(name, t)
+    }
 }
 
 /// The dict of a wire trajectory (`decode_host`'s `trajectory`); floats through `num`.
@@ -715,33 +614,18 @@ pub(crate) fn trajectory_to_dict<'py>(
     num: fn(f32) -> f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     let t = PyDict::new(py);
-    match *kind {
-        TrajectoryKind::PaperExperiment => t.set_item("kind", "paper_experiment")?,
-        TrajectoryKind::PaperSimulation => t.set_item("kind", "paper_simulation")?,
-        TrajectoryKind::Lissajous(l) => {
-            t.set_item("kind", "lissajous")?;
-            for (k, v) in [
-                ("cx", l.cx),
-                ("cy", l.cy),
-                ("ax", l.ax),
-                ("ay", l.ay),
-                ("wx", l.wx),
-                ("wy", l.wy),
-                ("phx", l.phx),
-                ("phy", l.phy),
-            ] {
-                t.set_item(k, num(v))?;
-            }
-            match l.heading {
-                HeadingSpec::Tangent => t.set_item("heading", "tangent")?,
-                HeadingSpec::Fixed(psi) => t.set_item("heading", num(psi))?,
-            }
-        }
-        TrajectoryKind::Constant { x, y, psi } => {
-            t.set_item("kind", "constant")?;
-            t.set_item("x", num(x))?;
-            t.set_item("y", num(y))?;
-            t.set_item("psi", num(psi))?;
+    let (code, heading, slots) = kind.wire_slots();
+    let shape = TrajectoryShape::of_code(code)
+        .ok_or_else(|| PyValueError::new_err(format!("no trajectory kind {code}")))?;
+    t.set_item("kind", shape.name)?;
+    for (key, v) in shape.params.iter().zip(slots) {
+        t.set_item(*key, num(v))?;
+    }
+    if shape.heading {
+        if heading == heading_code::TANGENT {
+            t.set_item("heading", "tangent")?;
+        } else {
+            t.set_item("heading", num(slots[shape.params.len()]))?;
         }
     }
     Ok(t)
@@ -753,64 +637,8 @@ pub(crate) fn config_to_dict<'py>(
     c: &BoardConfig,
     num: fn(f32) -> f64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let cd = PyDict::new(py);
-    cd.set_item("delay_samples", c.delay_samples)?;
-    cd.set_item("extended_states", c.extended_states)?;
-    // Codes outside the tables can be decoded (the board then refuses them); they are
-    // given as their integer code.
-    match name_of(&DISCRETIZATIONS, c.discretization) {
-        Some(n) => cd.set_item("discretization", n)?,
-        None => cd.set_item("discretization", c.discretization)?,
-    }
-    match name_of(&CONTROLLERS, c.controller) {
-        Some(n) => cd.set_item("controller", n)?,
-        None => cd.set_item("controller", c.controller)?,
-    }
-    cd.set_item("predictor_stages", c.predictor_stages)?;
-    for (k, v) in [
-        ("sample_time", c.sample_time),
-        ("damping", c.damping),
-        ("natural_frequency", c.natural_frequency),
-        ("extra_pole", c.extra_pole),
-    ] {
-        cd.set_item(k, num(v))?;
-    }
-    cd.set_item("tracking_gain", PyList::new(py, c.tracking_gain.map(num))?)?;
-    for (k, v) in [
-        ("max_vx", c.max_vx),
-        ("max_vy", c.max_vy),
-        ("max_w", c.max_w),
-        ("max_wheel_speed", c.max_wheel_speed),
-        ("wheel_radius", c.wheel_radius),
-        ("base_radius", c.base_radius),
-        ("wheel_angle", c.wheel_angle),
-        ("speed_kp", c.speed_kp),
-        ("speed_ki", c.speed_ki),
-        ("speed_ff", c.speed_ff),
-    ] {
-        cd.set_item(k, num(v))?;
-    }
-    cd.set_item("telemetry_divider", c.telemetry_divider)?;
-    match &c.delay_estimation {
-        None => cd.set_item("delay_estimation", py.None())?,
-        Some(e) => {
-            let ed = PyDict::new(py);
-            let values = [
-                e.initial,
-                e.min,
-                e.max,
-                e.window,
-                e.max_rate,
-                e.min_confidence,
-                e.probe_amplitude,
-            ];
-            for (k, v) in DELAY_ESTIMATION_KEYS.iter().zip(values) {
-                ed.set_item(*k, num(v))?;
-            }
-            cd.set_item("delay_estimation", ed)?;
-        }
-    }
-    Ok(cd)
+    let mut c = *c;
+    ToDict::new(py, num).dict_of(&mut c)
 }
 
 /// `v` as the shortest decimal that reads back as the same f32 (0.005f32 → 0.005), for dicts
@@ -820,166 +648,19 @@ pub(crate) fn tidy(v: f32) -> f64 {
 }
 
 fn host_to_dict<'py>(py: Python<'py>, m: &HostMessage) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    match m {
-        HostMessage::Pose(p) => {
-            d.set_item("type", "pose")?;
-            d.set_item("seq", p.seq)?;
-            d.set_item("host_time_us", p.host_time_us)?;
-            d.set_item("x", f64::from(p.x))?;
-            d.set_item("y", f64::from(p.y))?;
-            d.set_item("psi", f64::from(p.psi))?;
-            d.set_item("valid", p.valid)?;
-        }
-        HostMessage::Heartbeat { seq, host_time_us } => {
-            d.set_item("type", "heartbeat")?;
-            d.set_item("seq", *seq)?;
-            d.set_item("host_time_us", *host_time_us)?;
-        }
-        HostMessage::Hello {
-            host_nonce,
-            virtual_time,
-        } => {
-            d.set_item("type", "hello")?;
-            d.set_item("host_nonce", *host_nonce)?;
-            d.set_item("virtual_time", *virtual_time)?;
-        }
-        HostMessage::StatusRequest { seq } => {
-            d.set_item("type", "status_request")?;
-            d.set_item("seq", *seq)?;
-        }
-        HostMessage::Arm { cmd_seq } => {
-            d.set_item("type", "arm")?;
-            d.set_item("cmd_seq", *cmd_seq)?;
-        }
-        HostMessage::Disarm { cmd_seq } => {
-            d.set_item("type", "disarm")?;
-            d.set_item("cmd_seq", *cmd_seq)?;
-        }
-        HostMessage::Stop { cmd_seq } => {
-            d.set_item("type", "stop")?;
-            d.set_item("cmd_seq", *cmd_seq)?;
-        }
-        HostMessage::StartTrajectory {
-            cmd_seq,
-            kind,
-            start_time_us,
-            initial_estimate,
-        } => {
-            d.set_item("type", "start_trajectory")?;
-            d.set_item("cmd_seq", *cmd_seq)?;
-            d.set_item("start_time_us", *start_time_us)?;
-            let t = trajectory_to_dict(py, kind, f64::from)?;
-            d.set_item("trajectory", t)?;
-            match initial_estimate {
-                Some(e) => d.set_item("initial_estimate", list3(py, e)?)?,
-                None => d.set_item("initial_estimate", py.None())?,
-            }
-        }
-        HostMessage::SetConfig { cmd_seq, config: c } => {
-            d.set_item("type", "set_config")?;
-            d.set_item("cmd_seq", *cmd_seq)?;
-            let cd = config_to_dict(py, c, f64::from)?;
-            d.set_item("config", cd)?;
-        }
-    }
-    Ok(d)
-}
-
-fn counters_dict<'py>(py: Python<'py>, c: &LinkCounters) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    d.set_item("crc_errors", c.crc_errors)?;
-    d.set_item("decode_errors", c.decode_errors)?;
-    d.set_item("rejected_poses", c.rejected_poses)?;
-    d.set_item("stale_poses", c.stale_poses)?;
-    d.set_item("dropped_bytes", c.dropped_bytes)?;
-    d.set_item("tx_dropped", c.tx_dropped)?;
-    d.set_item("unauthenticated_frames", c.unauthenticated_frames)?;
-    Ok(d)
+    let mut d = ToDict::new(py, f64::from);
+    d.dict.set_item("type", m.message_type().name())?;
+    let mut m = *m;
+    m.visit_body(&mut d)?;
+    Ok(d.dict)
 }
 
 fn board_to_dict<'py>(py: Python<'py>, m: &BoardMessage) -> PyResult<Bound<'py, PyDict>> {
-    let d = PyDict::new(py);
-    match m {
-        BoardMessage::Telemetry(t) => {
-            d.set_item("type", "telemetry")?;
-            d.set_item("pose_seq", t.pose_seq)?;
-            d.set_item("step", t.step)?;
-            d.set_item("board_time_us", t.board_time_us)?;
-            d.set_item("estimate", list3(py, &t.estimate)?)?;
-            d.set_item(
-                "predicted_disturbance",
-                list3(py, &t.predicted_disturbance)?,
-            )?;
-            d.set_item("command_unsaturated", list3(py, &t.command_unsaturated)?)?;
-            d.set_item("command", list3(py, &t.command)?)?;
-            d.set_item("applied", list3(py, &t.applied)?)?;
-            d.set_item("wheel_speeds", list3(py, &t.wheel_speeds)?)?;
-            d.set_item("state_flags", t.state_flags)?;
-            d.set_item("counters", counters_dict(py, &t.counters)?)?;
-            d.set_item("step_cost", t.step_cost)?;
-            d.set_item("delay_estimate", f64::from(t.delay_estimate))?;
-            d.set_item("delay_confidence", f64::from(t.delay_confidence))?;
-        }
-        BoardMessage::SessionReply {
-            host_nonce,
-            boot_nonce,
-            accepted,
-            reason,
-            state_flags,
-            session,
-            tag,
-        } => {
-            d.set_item("type", "session")?;
-            d.set_item("host_nonce", *host_nonce)?;
-            d.set_item("boot_nonce", *boot_nonce)?;
-            d.set_item("accepted", *accepted)?;
-            d.set_item("reason", reason_name(*reason))?;
-            d.set_item("state_flags", *state_flags)?;
-            d.set_item("session", *session)?;
-            d.set_item("tag", *tag)?;
-        }
-        BoardMessage::StatusReport(st) => {
-            d.set_item("type", "status")?;
-            d.set_item("seq", st.seq)?;
-            d.set_item("board_time_us", st.board_time_us)?;
-            d.set_item("state_flags", st.state_flags)?;
-            d.set_item("session_nonce", st.session_nonce)?;
-            d.set_item("boot_nonce", st.boot_nonce)?;
-            d.set_item("sessions", st.sessions)?;
-            d.set_item("counters", counters_dict(py, &st.counters)?)?;
-            match st.last_safety_event {
-                None => d.set_item("last_safety_event", py.None())?,
-                Some(e) => {
-                    let ev = PyDict::new(py);
-                    ev.set_item("kind", safety_kind_name(e.kind))?;
-                    ev.set_item("since_valid_us", e.since_valid_us)?;
-                    d.set_item("last_safety_event", ev)?;
-                }
-            }
-        }
-        BoardMessage::HeartbeatEcho {
-            seq,
-            board_time_us,
-            state_flags,
-        } => {
-            d.set_item("type", "heartbeat_echo")?;
-            d.set_item("seq", *seq)?;
-            d.set_item("board_time_us", *board_time_us)?;
-            d.set_item("state_flags", *state_flags)?;
-        }
-        BoardMessage::Ack {
-            cmd_seq,
-            accepted,
-            reason,
-        } => {
-            d.set_item("type", "ack")?;
-            d.set_item("cmd_seq", *cmd_seq)?;
-            d.set_item("accepted", *accepted)?;
-            d.set_item("reason", reason_name(*reason))?;
-        }
-    }
-    Ok(d)
+    let mut d = ToDict::new(py, f64::from);
+    d.dict.set_item("type", m.message_type().name())?;
+    let mut m = *m;
+    m.visit_body(&mut d)?;
+    Ok(d.dict)
 }
 
 fn error_record<'py>(
@@ -1398,35 +1079,19 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let reasons = PyDict::new(py);
     let texts = PyDict::new(py);
     for r in AckReason::ALL {
-        reasons.set_item(reason_name(r), r.code())?;
-        texts.set_item(reason_name(r), r.to_string())?;
+        reasons.set_item(r.name(), r.code())?;
+        texts.set_item(r.name(), r.to_string())?;
     }
     m.add("ACK_REASONS", reasons)?;
     m.add("ACK_REASON_TEXT", texts)?;
     let controllers = PyDict::new(py);
-    for (name, code) in CONTROLLERS {
+    for (name, code) in proto::CONTROLLER_NAMES {
         controllers.set_item(name, code)?;
     }
     m.add("PROTOCOL_CONTROLLERS", controllers)?;
     let sizes = PyDict::new(py);
     for t in proto::MessageType::ALL {
-        let name = match t {
-            proto::MessageType::Pose => "pose",
-            proto::MessageType::Heartbeat => "heartbeat",
-            proto::MessageType::Hello => "hello",
-            proto::MessageType::StatusRequest => "status_request",
-            proto::MessageType::Arm => "arm",
-            proto::MessageType::Disarm => "disarm",
-            proto::MessageType::StartTrajectory => "start_trajectory",
-            proto::MessageType::Stop => "stop",
-            proto::MessageType::SetConfig => "set_config",
-            proto::MessageType::Telemetry => "telemetry",
-            proto::MessageType::HeartbeatEcho => "heartbeat_echo",
-            proto::MessageType::Ack => "ack",
-            proto::MessageType::SessionReply => "session",
-            proto::MessageType::StatusReport => "status",
-        };
-        sizes.set_item(name, t.body_len())?;
+        sizes.set_item(t.name(), t.body_len())?;
     }
     m.add("MESSAGE_BODY_LEN", sizes)?;
     Ok(())

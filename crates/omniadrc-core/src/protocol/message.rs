@@ -247,8 +247,14 @@ pub enum TrajectoryKind {
 
 /// Parameter slots of `StartTrajectory` (`params`, 9 × f32).
 pub const TRAJECTORY_SLOTS: usize = 9;
-const HEADING_FIXED: u8 = 0;
-const HEADING_TANGENT: u8 = 1;
+/// Codes of the `heading` byte of `StartTrajectory` ([`HeadingSpec`]).
+pub mod heading_code {
+    /// [`HeadingSpec::Fixed`](super::HeadingSpec::Fixed): ψ* in the slot after the parameters.
+    pub const FIXED: u8 = 0;
+    /// [`HeadingSpec::Tangent`](super::HeadingSpec::Tangent) (the slot stays zero).
+    pub const TANGENT: u8 = 1;
+}
+use heading_code::{FIXED as HEADING_FIXED, TANGENT as HEADING_TANGENT};
 
 /// How a [`TrajectoryKind`] fills the `StartTrajectory` body: its wire `code` (the `kind`
 /// byte), its `name` (Python's `"kind"`), the names of its parameters in slot order and whether

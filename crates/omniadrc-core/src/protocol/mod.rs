@@ -200,12 +200,12 @@ pub use frame::{
     encode_host_payload_signed, encode_host_signed, Frame,
 };
 pub use message::{
-    controller_code, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
-    BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams, MessageType, PoseSample,
-    SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind, TrajectoryShape, CONTROLLER_NAMES,
-    DISCRETIZATION_NAMES, POSE_BODY_LEN, SESSION_REPLY_BODY_LEN, SET_CONFIG_BODY_LEN,
-    START_TRAJECTORY_BODY_LEN, STATUS_REPORT_BODY_LEN, TELEMETRY_BODY_LEN, TRAJECTORY_SHAPES,
-    TRAJECTORY_SLOTS,
+    controller_code, discretization_code, heading_code, state_flags, AckReason, BoardConfig,
+    BoardMessage, BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams,
+    MessageType, PoseSample, SafetyEvent, SafetyEventKind, Telemetry, TrajectoryKind,
+    TrajectoryShape, CONTROLLER_NAMES, DISCRETIZATION_NAMES, POSE_BODY_LEN, SESSION_REPLY_BODY_LEN,
+    SET_CONFIG_BODY_LEN, START_TRAJECTORY_BODY_LEN, STATUS_REPORT_BODY_LEN, TELEMETRY_BODY_LEN,
+    TRAJECTORY_SHAPES, TRAJECTORY_SLOTS,
 };
 pub use schema::{Code, FieldLayout, Layout, Schema, Visitor, Zeroed};
 pub use validate::{
