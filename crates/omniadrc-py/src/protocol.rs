@@ -322,38 +322,21 @@ impl<'py> Fields<'py> {
     }
 }
 
+/// The kinds a [`Fields`] reads with its own method of the same name.
+macro_rules! fields_kinds {
+    ($($kind:ident: $t:ty),*) => {
+        $(fn $kind(&mut self, name: &'static str, v: &mut $t) -> PyResult<()> {
+            *v = Fields::$kind(self, name)?;
+            Ok(())
+        })*
+    };
+}
+
 /// The dict reader: fills a message from its dict, field by field of the core's declaration
 /// ([`Schema`]), with the dict keys the declaration names.
 impl Visitor for Fields<'_> {
     type Error = PyErr;
-    fn u8(&mut self, name: &'static str, v: &mut u8) -> PyResult<()> {
-        *v = Fields::u8(self, name)?;
-        Ok(())
-    }
-    fn u16(&mut self, name: &'static str, v: &mut u16) -> PyResult<()> {
-        *v = Fields::u16(self, name)?;
-        Ok(())
-    }
-    fn u32(&mut self, name: &'static str, v: &mut u32) -> PyResult<()> {
-        *v = Fields::u32(self, name)?;
-        Ok(())
-    }
-    fn u64(&mut self, name: &'static str, v: &mut u64) -> PyResult<()> {
-        *v = Fields::u64(self, name)?;
-        Ok(())
-    }
-    fn f32(&mut self, name: &'static str, v: &mut f32) -> PyResult<()> {
-        *v = Fields::f32(self, name)?;
-        Ok(())
-    }
-    fn f32x3(&mut self, name: &'static str, v: &mut [f32; 3]) -> PyResult<()> {
-        *v = Fields::f32x3(self, name)?;
-        Ok(())
-    }
-    fn bool(&mut self, name: &'static str, v: &mut bool) -> PyResult<()> {
-        *v = Fields::bool(self, name)?;
-        Ok(())
-    }
+    fields_kinds!(u8: u8, u16: u16, u32: u32, u64: u64, f32: f32, f32x3: [f32; 3], bool: bool);
     fn named_u8(
         &mut self,
         name: &'static str,
@@ -532,28 +515,23 @@ impl<'py> ToDict<'py> {
     }
 }
 
+/// The kinds a [`ToDict`] sets as they are (Python ints and bools).
+macro_rules! as_is_kinds {
+    ($($t:ident),*) => {
+        $(fn $t(&mut self, name: &'static str, v: &mut $t) -> PyResult<()> {
+            self.dict.set_item(name, *v)
+        })*
+    };
+}
+
 impl Visitor for ToDict<'_> {
     type Error = PyErr;
-    fn u8(&mut self, name: &'static str, v: &mut u8) -> PyResult<()> {
-        self.dict.set_item(name, *v)
-    }
-    fn u16(&mut self, name: &'static str, v: &mut u16) -> PyResult<()> {
-        self.dict.set_item(name, *v)
-    }
-    fn u32(&mut self, name: &'static str, v: &mut u32) -> PyResult<()> {
-        self.dict.set_item(name, *v)
-    }
-    fn u64(&mut self, name: &'static str, v: &mut u64) -> PyResult<()> {
-        self.dict.set_item(name, *v)
-    }
+    as_is_kinds!(u8, u16, u32, u64, bool);
     fn f32(&mut self, name: &'static str, v: &mut f32) -> PyResult<()> {
         self.dict.set_item(name, (self.num)(*v))
     }
     fn f32x3(&mut self, name: &'static str, v: &mut [f32; 3]) -> PyResult<()> {
         self.dict.set_item(name, self.list3(v)?)
-    }
-    fn bool(&mut self, name: &'static str, v: &mut bool) -> PyResult<()> {
-        self.dict.set_item(name, *v)
     }
     fn named_u8(
         &mut self,

@@ -1258,33 +1258,23 @@ impl<'a> Writer<'a> {
     }
 }
 
+/// The fixed-width little-endian kinds of a visitor: `$body` with `$v: &mut $t`.
+macro_rules! fixed_width_kinds {
+    ($($t:ident),* => |$s:ident, $v:ident| $body:expr) => {
+        $(
+            #[inline]
+            fn $t(&mut self, _: &'static str, $v: &mut $t) -> Result<(), Self::Error> {
+                let $s = self;
+                $body;
+                Ok(())
+            }
+        )*
+    };
+}
+
 impl Visitor for Writer<'_> {
     type Error = core::convert::Infallible;
-    #[inline]
-    fn u8(&mut self, _: &'static str, v: &mut u8) -> Result<(), Self::Error> {
-        self.put_u8(*v);
-        Ok(())
-    }
-    #[inline]
-    fn u16(&mut self, _: &'static str, v: &mut u16) -> Result<(), Self::Error> {
-        self.bytes(&v.to_le_bytes());
-        Ok(())
-    }
-    #[inline]
-    fn u32(&mut self, _: &'static str, v: &mut u32) -> Result<(), Self::Error> {
-        self.bytes(&v.to_le_bytes());
-        Ok(())
-    }
-    #[inline]
-    fn u64(&mut self, _: &'static str, v: &mut u64) -> Result<(), Self::Error> {
-        self.bytes(&v.to_le_bytes());
-        Ok(())
-    }
-    #[inline]
-    fn f32(&mut self, _: &'static str, v: &mut f32) -> Result<(), Self::Error> {
-        self.put_f32(*v);
-        Ok(())
-    }
+    fixed_width_kinds!(u8, u16, u32, u64, f32 => |w, v| w.bytes(&v.to_le_bytes()));
     #[inline]
     fn f32x3(&mut self, _: &'static str, v: &mut [f32; 3]) -> Result<(), Self::Error> {
         for &x in v.iter() {
@@ -1298,23 +1288,9 @@ impl Visitor for Writer<'_> {
         Ok(())
     }
     #[inline]
-    fn named_u8(
-        &mut self,
-        _: &'static str,
-        v: &mut u8,
-        _: &'static [(&'static str, u8)],
-    ) -> Result<(), Self::Error> {
-        self.put_u8(*v);
-        Ok(())
-    }
-    #[inline]
     fn code<C: Code>(&mut self, _: &'static str, v: &mut C) -> Result<(), Self::Error> {
         self.put_u8(v.code());
         Ok(())
-    }
-    #[inline]
-    fn nested<T: Schema>(&mut self, _: &'static str, v: &mut T) -> Result<(), Self::Error> {
-        v.visit(self)
     }
     fn option<T: Schema>(
         &mut self,
@@ -1363,6 +1339,23 @@ impl Visitor for Writer<'_> {
         Ok(())
     }
 }
+
+/// `from_le_bytes` of the fixed-width kinds, for the reader's one generic body.
+trait FromLe<const N: usize> {
+    fn from_le(b: [u8; N]) -> Self;
+}
+
+macro_rules! from_le {
+    ($($t:ident),*) => {
+        $(impl FromLe<{ core::mem::size_of::<$t>() }> for $t {
+            #[inline]
+            fn from_le(b: [u8; core::mem::size_of::<$t>()]) -> Self {
+                $t::from_le_bytes(b)
+            }
+        })*
+    };
+}
+from_le!(u8, u16, u32, u64, f32);
 
 /// Reads little-endian fields from a body whose exact length was checked beforehand.
 struct Reader<'a> {
@@ -1459,31 +1452,7 @@ impl<'a> Reader<'a> {
 
 impl Visitor for Reader<'_> {
     type Error = ProtocolError;
-    #[inline]
-    fn u8(&mut self, _: &'static str, v: &mut u8) -> Result<(), Self::Error> {
-        *v = self.get_u8();
-        Ok(())
-    }
-    #[inline]
-    fn u16(&mut self, _: &'static str, v: &mut u16) -> Result<(), Self::Error> {
-        *v = u16::from_le_bytes(self.array());
-        Ok(())
-    }
-    #[inline]
-    fn u32(&mut self, _: &'static str, v: &mut u32) -> Result<(), Self::Error> {
-        *v = u32::from_le_bytes(self.array());
-        Ok(())
-    }
-    #[inline]
-    fn u64(&mut self, _: &'static str, v: &mut u64) -> Result<(), Self::Error> {
-        *v = u64::from_le_bytes(self.array());
-        Ok(())
-    }
-    #[inline]
-    fn f32(&mut self, _: &'static str, v: &mut f32) -> Result<(), Self::Error> {
-        *v = self.get_f32();
-        Ok(())
-    }
+    fixed_width_kinds!(u8, u16, u32, u64, f32 => |r, v| *v = FromLe::from_le(r.array()));
     #[inline]
     fn f32x3(&mut self, _: &'static str, v: &mut [f32; 3]) -> Result<(), Self::Error> {
         for x in v.iter_mut() {
@@ -1497,24 +1466,10 @@ impl Visitor for Reader<'_> {
         Ok(())
     }
     #[inline]
-    fn named_u8(
-        &mut self,
-        _: &'static str,
-        v: &mut u8,
-        _: &'static [(&'static str, u8)],
-    ) -> Result<(), Self::Error> {
-        *v = self.get_u8();
-        Ok(())
-    }
-    #[inline]
     fn code<C: Code>(&mut self, _: &'static str, v: &mut C) -> Result<(), Self::Error> {
         let at = self.pos;
         *v = C::from_code(self.get_u8()).ok_or(self.bad_field(at))?;
         Ok(())
-    }
-    #[inline]
-    fn nested<T: Schema>(&mut self, _: &'static str, v: &mut T) -> Result<(), Self::Error> {
-        v.visit(self)
     }
     fn option<T: Schema>(
         &mut self,

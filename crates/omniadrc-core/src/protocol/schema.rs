@@ -35,7 +35,7 @@ use super::message::TrajectoryKind;
 
 /// The wire kinds a field can have. Each method takes the field's name (the key of the Python
 /// dict) and the field; a writer reads it, a reader sets it.
-pub trait Visitor {
+pub trait Visitor: Sized {
     /// What a visit can fail with (the reader: [`ProtocolError`](super::ProtocolError)).
     type Error;
     /// One byte.
@@ -60,11 +60,17 @@ pub trait Visitor {
         name: &'static str,
         v: &mut u8,
         names: &'static [(&'static str, u8)],
-    ) -> Result<(), Self::Error>;
+    ) -> Result<(), Self::Error> {
+        let _ = names;
+        self.u8(name, v)
+    }
     /// A structural code ([`Code`]): one byte, an undefined value is a `BadField`.
     fn code<C: Code>(&mut self, name: &'static str, v: &mut C) -> Result<(), Self::Error>;
     /// A nested struct, its fields inline on the wire (a nested dict in Python).
-    fn nested<T: Schema>(&mut self, name: &'static str, v: &mut T) -> Result<(), Self::Error>;
+    fn nested<T: Schema>(&mut self, name: &'static str, v: &mut T) -> Result<(), Self::Error> {
+        let _ = name;
+        v.visit(self)
+    }
     /// An optional struct: a `bool` named `flag`, then the struct's fields, all-zero bits when
     /// absent (a `BadField` at the first field that is not). `None` in Python when absent.
     fn option<T: Schema>(
@@ -227,43 +233,21 @@ pub fn width_of<T: Schema>() -> usize {
     l.len()
 }
 
+/// The kinds of one fixed width (that of their Rust type) in [`Layout`].
+macro_rules! fixed_width_leaves {
+    ($($t:ident),*) => {
+        $(fn $t(&mut self, name: &'static str, _: &mut $t) -> Result<(), Self::Error> {
+            self.leaf(name, core::mem::size_of::<$t>(), core::mem::size_of::<$t>());
+            Ok(())
+        })*
+    };
+}
+
 impl<F: FnMut(FieldLayout)> Visitor for Layout<F> {
     type Error = core::convert::Infallible;
-    fn u8(&mut self, name: &'static str, _: &mut u8) -> Result<(), Self::Error> {
-        self.leaf(name, 1, 1);
-        Ok(())
-    }
-    fn u16(&mut self, name: &'static str, _: &mut u16) -> Result<(), Self::Error> {
-        self.leaf(name, 2, 2);
-        Ok(())
-    }
-    fn u32(&mut self, name: &'static str, _: &mut u32) -> Result<(), Self::Error> {
-        self.leaf(name, 4, 4);
-        Ok(())
-    }
-    fn u64(&mut self, name: &'static str, _: &mut u64) -> Result<(), Self::Error> {
-        self.leaf(name, 8, 8);
-        Ok(())
-    }
-    fn f32(&mut self, name: &'static str, _: &mut f32) -> Result<(), Self::Error> {
-        self.leaf(name, 4, 4);
-        Ok(())
-    }
+    fixed_width_leaves!(u8, u16, u32, u64, f32, bool);
     fn f32x3(&mut self, name: &'static str, _: &mut [f32; 3]) -> Result<(), Self::Error> {
         self.leaf(name, 12, 4);
-        Ok(())
-    }
-    fn bool(&mut self, name: &'static str, _: &mut bool) -> Result<(), Self::Error> {
-        self.leaf(name, 1, 1);
-        Ok(())
-    }
-    fn named_u8(
-        &mut self,
-        name: &'static str,
-        _: &mut u8,
-        _: &'static [(&'static str, u8)],
-    ) -> Result<(), Self::Error> {
-        self.leaf(name, 1, 1);
         Ok(())
     }
     fn code<C: Code>(&mut self, name: &'static str, _: &mut C) -> Result<(), Self::Error> {
