@@ -2,6 +2,12 @@
 //! of [`protocol`](super)). Encoding and parsing of the bodies only; the envelope (version, type,
 //! CRC, COBS) is in [`frame`](super::frame).
 //!
+//! Each body is declared once, below the types ("The body declarations"): `message_schema!`
+//! lists the variants of [`HostMessage`] and [`BoardMessage`], `schema!` the structs, each with
+//! its fields in wire order and their kind (a [`Visitor`] method). The little-endian `Writer`
+//! and `Reader` here, the [`Layout`] of the tests and the Python bindings' dict writer and
+//! reader all walk these declarations; none lists a field of its own.
+//!
 //! Parsing rule: numeric fields (integers, `f32` with any bit pattern, NaN included, and the
 //! configuration codes that the board interprets) are taken as they are; range checks are the
 //! receiver's job ([`validate_pose`](super::validate_pose), [`BoardConfig::check`]). Bytes that

@@ -3,7 +3,7 @@
 //! with a [`Visitor`]:
 //!
 //! - the little-endian body writer (encode) and reader (parse, with the [`BadField`] rules of
-//!   the module header) of [`message`](super::message);
+//!   the module header) of `protocol/message.rs`;
 //! - [`Layout`], which yields each field's name, offset and width: the unit tests check the
 //!   module header's tables and the body lengths ([`MessageType::body_len`]) against it;
 //! - in the Python bindings, a dict writer and a dict reader (the dicts' keys are the names
@@ -13,7 +13,7 @@
 //! to the same straight sequence of loads and stores as a hand-written codec. Nothing here
 //! allocates.
 //!
-//! The declarations are in [`message`](super::message) (`schema!` for a struct,
+//! The declarations are in `protocol/message.rs` (`schema!` for a struct,
 //! `message_schema!` for the variants of [`HostMessage`](super::HostMessage) and
 //! [`BoardMessage`](super::BoardMessage)). A new wire field is one line in its declaration
 //! (plus the field in its Rust type; the destructuring in the generated code makes the compiler
