@@ -1065,6 +1065,21 @@ macro_rules! message_schema {
                 Ok(())
             }
 
+            /// The message of type `message_type` built field by field by a reading visitor
+            /// (in wire order); `other` is the error for a type of the other direction.
+            #[inline]
+            pub fn read_body<V: Visitor>(
+                message_type: MessageType,
+                v: &mut V,
+                other: V::Error,
+            ) -> Result<Self, V::Error> {
+                Ok(match message_type {
+                    $( MessageType::$variant => message_schema!(@read v $enum $variant $body), )*
+                    #[allow(unreachable_patterns)]
+                    _ => return Err(other),
+                })
+            }
+
             /// The message of type `message_type` with all-zero fields (what a reader fills),
             /// `None` for a type of the other direction.
             #[inline]
@@ -1085,6 +1100,16 @@ macro_rules! message_schema {
     (@visit $v:ident { $($field:ident $(as $key:literal)? : $kind:ident $(($($arg:expr),*))?),* $(,)? }) => {
         $( $v.$kind(field_name!($field $($key)?), $field $(, $($arg),*)?)?; )*
     };
+    (@read $v:ident $enum:ident $variant:ident ($inner:ident)) => {{
+        let mut $inner = Zeroed::zeroed();
+        Schema::visit(&mut $inner, $v)?;
+        $enum::$variant($inner)
+    }};
+    (@read $v:ident $enum:ident $variant:ident { $($field:ident $(as $key:literal)? : $kind:ident $(($($arg:expr),*))?),* $(,)? }) => {{
+        $( let mut $field = Zeroed::zeroed(); )*
+        $( $v.$kind(field_name!($field $($key)?), &mut $field $(, $($arg),*)?)?; )*
+        $enum::$variant { $($field),* }
+    }};
     (@zero $enum:ident $variant:ident ($inner:ident)) => { $enum::$variant(Zeroed::zeroed()) };
     (@zero $enum:ident $variant:ident { $($field:ident $(as $key:literal)? : $kind:ident $(($($arg:expr),*))?),* $(,)? }) => {
         $enum::$variant { $($field: Zeroed::zeroed()),* }
@@ -1388,6 +1413,8 @@ impl<'a> Reader<'a> {
     fn get_f32(&mut self) -> f32 {
         f32::from_bits(u32::from_le_bytes(self.array()))
     }
+    #[cold]
+    #[inline(never)]
     fn bad_field(&self, offset: usize) -> ProtocolError {
         ProtocolError::BadField {
             message_type: self.message_type,
@@ -1582,14 +1609,16 @@ fn check_len(message_type: MessageType, body: &[u8]) -> Result<(), ProtocolError
 pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, ProtocolError> {
     let unknown = ProtocolError::UnknownType { message_type: code };
     let message_type = MessageType::from_code(code).ok_or(unknown)?;
-    let mut m = HostMessage::zeroed(message_type).ok_or(unknown)?;
+    if !message_type.is_host_to_board() {
+        return Err(unknown);
+    }
     check_len(message_type, body)?;
     let mut r = Reader {
         buf: body,
         pos: 0,
         message_type: code,
     };
-    m.visit_body(&mut r)?;
+    let m = HostMessage::read_body(message_type, &mut r, unknown)?;
     r.done()?;
     Ok(m)
 }
@@ -1598,14 +1627,16 @@ pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, Prot
 pub(super) fn parse_board_body(code: u8, body: &[u8]) -> Result<BoardMessage, ProtocolError> {
     let unknown = ProtocolError::UnknownType { message_type: code };
     let message_type = MessageType::from_code(code).ok_or(unknown)?;
-    let mut m = BoardMessage::zeroed(message_type).ok_or(unknown)?;
+    if message_type.is_host_to_board() {
+        return Err(unknown);
+    }
     check_len(message_type, body)?;
     let mut r = Reader {
         buf: body,
         pos: 0,
         message_type: code,
     };
-    m.visit_body(&mut r)?;
+    let m = BoardMessage::read_body(message_type, &mut r, unknown)?;
     r.done()?;
     Ok(m)
 }
