@@ -9,9 +9,10 @@
 //! - in the Python bindings, a dict writer and a dict reader (the dicts' keys are the names
 //!   given here).
 //!
-//! The visitors are generic and monomorphised: on the board the writer and the reader compile
-//! to the same straight sequence of loads and stores as a hand-written codec. Nothing here
-//! allocates.
+//! The visitors are generic and monomorphised (no dynamic dispatch, nothing allocates). On the
+//! chip they cost about what the hand-written codec they replaced did: QEMU instruction counts
+//! when they came in, for a whole frame (CRC and trailer included), were 672 against 625 to
+//! decode a pose, 1583 against 1976 to encode a telemetry frame.
 //!
 //! The declarations are in `protocol/message.rs` (`schema!` for a struct,
 //! `message_schema!` for the variants of [`HostMessage`](super::HostMessage) and
