@@ -1050,7 +1050,8 @@ macro_rules! schema {
 
 /// Declares the bodies of a message enum whose variant names are the [`MessageType`] names:
 /// `Variant(inner)` for a variant that wraps a [`Schema`] struct, `Variant { field: kind, … }`
-/// for one with inline fields (as in [`schema!`]). Generates `visit_body` and `zeroed`.
+/// for one with inline fields (as in [`schema!`]). Generates `visit_body` (encode, dicts),
+/// `read_body` (the reader builds the message field by field) and `zeroed`.
 macro_rules! message_schema {
     ($enum:ident { $($variant:ident $body:tt),* $(,)? }) => {
         impl $enum {
