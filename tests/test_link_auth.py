@@ -33,6 +33,9 @@ CONFIG = {
     "wheel_angle": 0.5235988, "speed_kp": 0.0, "speed_ki": 0.0, "speed_ff": 0.05,
     "telemetry_divider": 1,
     "delay_estimation": None,
+    "stage_gain": [3.0, 3.0, 3.0], "error_prediction": "exponential", "blend_start": None,
+    "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
+                  "outer_bandwidth": [0.0, 0.0, 0.0]},
 }
 
 

@@ -22,7 +22,17 @@ CONFIG = {
     "max_vx": 0.375, "max_vy": 0.375, "max_w": 3.5, "max_wheel_speed": 0.0,
     "wheel_radius": 0.03125, "base_radius": 0.15625, "wheel_angle": 0.5, "speed_kp": 0.0,
     "speed_ki": 0.0, "speed_ff": 0.125, "telemetry_divider": 1, "delay_estimation": None,
+    "stage_gain": [3.0, 3.0, 3.0], "error_prediction": "exponential", "blend_start": None,
+    "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
+                  "outer_bandwidth": [0.0, 0.0, 0.0]},
 }
+#: The v6 settings with values everywhere: stage gain, a filtered predictor, the in-flight
+#: error prediction and a blended start (all exactly representable in f32).
+V6 = {"stage_gain": [2.0, 2.5, 4.0], "error_prediction": "in-flight",
+      "predictor": {"terms": [2, 3, 1], "filter_bandwidth": [5.0, 6.0, 7.0],
+                    "outer_bandwidth": [0.5, 0.0, 0.25]},
+      "blend_start": {"duration": 4.0, "max_speed": 0.375, "max_acceleration": 0.25,
+                      "max_turn_rate": 1.25, "max_angular_acceleration": 2.5}}
 ESTIMATION = {"initial": 0.25, "min": 0.0625, "max": 1.25, "window": 1.0, "max_rate": 0.5,
               "min_confidence": 0.75, "probe_amplitude": 0.015625}
 HOST_MESSAGES = [
@@ -37,6 +47,7 @@ HOST_MESSAGES = [
     {"type": "stop", "cmd_seq": 3},
     {"type": "set_config", "cmd_seq": 9, "config": CONFIG},
     {"type": "set_config", "cmd_seq": 9, "config": {**CONFIG, "delay_estimation": ESTIMATION}},
+    {"type": "set_config", "cmd_seq": 9, "config": {**CONFIG, **V6}},
     {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 0,
      "trajectory": {"kind": "paper_experiment"}, "initial_estimate": None},
     {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 5,
@@ -143,6 +154,17 @@ def test_a_flipped_bit_is_a_crc_or_framing_error():
         ({"type": "set_config", "cmd_seq": 1,
           "config": {**CONFIG, "delay_estimation": {"initial": 0.25}}},
          ValueError, r"delay_estimation: missing field \"min\""),
+        ({"type": "set_config", "cmd_seq": 1, "config": {**CONFIG, "error_prediction": "pid"}},
+         ValueError, "error_prediction"),
+        ({"type": "set_config", "cmd_seq": 1,
+          "config": {**CONFIG, "predictor": {**V6["predictor"], "terms": [1, 2]}}},
+         ValueError, r"predictor: \"terms\" must have 3 entries"),
+        ({"type": "set_config", "cmd_seq": 1,
+          "config": {**CONFIG, "predictor": {**V6["predictor"], "terms": [1, 2, 300]}}},
+         ValueError, r"predictor: \"terms\" must hold ints in 0..=255"),
+        ({"type": "set_config", "cmd_seq": 1,
+          "config": {**CONFIG, "blend_start": {"duration": 4.0}}},
+         ValueError, r"blend_start: missing field \"max_speed\""),
     ],
 )
 def test_bad_message_dicts_name_the_problem(message, error, text):

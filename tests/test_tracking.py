@@ -1,5 +1,5 @@
 """Issue 10: the clean start, the automatic predictor, the floor and effort, mismatch sweeps,
-``omniadrc tune`` on Dask, and the board's refusal of host-only settings."""
+``omniadrc tune`` on Dask, and the same settings on the board."""
 
 from __future__ import annotations
 
@@ -62,12 +62,51 @@ def test_mismatch_moves_only_the_plant_and_sweep_plots_against_the_ratio(cli, tm
     assert (tmp_path / "sweep.png").stat().st_size > 0
 
 
-def test_board_refuses_host_only_settings():
+def test_the_board_gets_the_automatic_predictor_and_the_blended_start():
     lab = validate_scenario(load_scenario("lab-disturbed"))
-    with pytest.raises(ValueError, match="predictor.mode.*start.reference"):
-        board_config(lab, StreamOptions())
+    config = board_config(lab, StreamOptions())
+    # `auto` is resolved on the host by the core's rule and sent as what the simulator runs.
+    auto = _native.predictor_settings(lab)
+    p = config["extended_states"]
+    assert [min(q, p) for q in config["predictor"]["terms"]] == auto["terms"]
+    assert config["predictor"]["filter_bandwidth"] == pytest.approx(auto["filter"])
+    assert config["predictor"]["outer_bandwidth"] == pytest.approx(auto["outer_filter"])
+    assert any(w > 0 for w in auto["filter"]), "lab-disturbed's rule filters"
+    assert config["blend_start"] == pytest.approx(
+        {k: float(v) for k, v in lab["start"].items() if k != "reference"} | {})
     paper = validate_scenario(load_scenario("paper-experiment-disturbed"))
-    assert board_config(paper, StreamOptions())["extended_states"] == 5
+    config = board_config(paper, StreamOptions())
+    assert config["extended_states"] == 5 and config["blend_start"] is None
+    assert config["predictor"]["filter_bandwidth"] == [0.0, 0.0, 0.0]
+    # The one setting only a simulation can have is refused by name.
+    lab["controller"]["delay_estimation"] = {"oracle": True}
+    with pytest.raises(ValueError, match=r"controller\.delay_estimation\.oracle"):
+        board_config(validate_scenario(lab), StreamOptions())
+
+
+@pytest.mark.parametrize("extra", [(), ("--error-prediction", "in-flight")])
+def test_lab_disturbed_streamed_to_the_board_matches_simulate(cli, tmp_path, extra):
+    """The shipped default scenario (automatic predictor, blended start) on the board's own
+    code (``hostboard://``, the firmware's supervisor in process), in lockstep: the same
+    run as ``simulate``, metric for metric."""
+    args = ["--scenario", "lab-disturbed", "--tau", "0.3", "--duration", "6", *extra]
+    sim = cli(["simulate", *args, "--json"])
+    assert sim.returncode == 0, sim.stderr
+    ref = json.loads(sim.stdout)
+    key = tmp_path / "link.key"
+    assert cli(["keygen", "--out", str(key)]).returncode == 0
+    p = cli(["stream", "--port", f"hostboard://lab?key={key}", "--key", str(key),
+             "--source", "sim", *args, "--json", "--no-status"])
+    assert p.returncode == 0, p.stderr
+    ours = json.loads(p.stdout)
+    assert ours["horizon_s"] == ref["horizon_s"] == 6.0 and not ours["diverged"]
+    for metric in ("rmse", "peak", "rmse_steady"):
+        for axis in ("x", "y", "psi"):
+            assert ours[metric][axis] == pytest.approx(ref[metric][axis], rel=1e-3, abs=1e-7), (
+                metric, axis)
+    # The blended start is what keeps the whole-run error at millimetres (the curve starts
+    # 5 cm and π/2 rad from the robot).
+    assert ours["rmse"]["x"] < 0.01
 
 
 def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):

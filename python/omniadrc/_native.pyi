@@ -227,6 +227,17 @@ class ExtendedStateObserver:
 
 Heading = Literal["tangent"] | float
 
+def scenario_reference_samples(
+    scenario: Mapping[str, Any],
+    ts: ArrayLike,
+    start_pose: ArrayLike | None = None,
+    start_time: float = 0.0,
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """The reference a controller of ``scenario`` tracks at the times ``ts`` (s): (poses
+    (n, 3), velocities (n, 3)), heading continuous. With ``[start] reference = "blend"`` and
+    ``start_pose`` (the first measured pose, m and rad, taken at ``start_time`` s), the core's
+    blend from it; else the curve."""
+
 class Reference:
     """A reference trajectory ξ*(t) with its exact derivative (world frame)."""
 
@@ -408,7 +419,9 @@ def board_setup(
 ) -> dict[str, Any]:
     """``{"config", "trajectory", "initial_estimate"}``: the scenario as the board receives it
     (the ``set_config`` body and the ``start_trajectory`` fields, protocol dicts); the one
-    mapping from scenario to board. ``ValueError`` naming what the board cannot run."""
+    mapping from scenario to board (``predictor.mode = auto`` resolved by the core's rule).
+    ``ValueError`` naming the field for the one simulation-only setting,
+    ``controller.delay_estimation.oracle``."""
 
 def scenario_delay_samples(scenario: Mapping[str, Any]) -> int:
     """``round(controller.delay / run.sample_time)``, the one delay rounding."""
@@ -580,6 +593,38 @@ class BoardConfig(TypedDict):
     telemetry_divider: int
     delay_estimation: WireDelayEstimation | None
     """Online delay estimation (proposed controller only); ``None``: the delay is fixed."""
+    stage_gain: list[float]
+    """Sub-predictor stage gain per axis, 1/s (the sub-predictor controller only)."""
+    predictor: WirePredictor
+    """The disturbance predictor (``predictor.mode = auto`` resolved by the host)."""
+    error_prediction: Literal["exponential", "in-flight"]
+    """``controller.error_prediction``."""
+    blend_start: WireBlendStart | None
+    """``[start] reference = "blend"`` and its limits; ``None``: the curve from t = 0."""
+
+class WirePredictor(TypedDict):
+    """``BoardConfig.predictor``: the core's ``PredictorSettings`` per axis (x, y, ψ)."""
+
+    terms: list[int]
+    """Taylor terms q (1 .. MAX_EXTENDED_STATES, clamped to p)."""
+    filter_bandwidth: list[float]
+    """Filter bandwidth ω_f, rad/s (0 = none)."""
+    outer_bandwidth: list[float]
+    """Outer filter bandwidth ω_0, rad/s (0 = none)."""
+
+class WireBlendStart(TypedDict):
+    """``BoardConfig.blend_start``: the core's ``BlendLimits``."""
+
+    duration: float
+    """Shortest join time, s."""
+    max_speed: float
+    """m/s."""
+    max_acceleration: float
+    """m/s²."""
+    max_turn_rate: float
+    """rad/s."""
+    max_angular_acceleration: float
+    """rad/s²."""
 
 class WireDelayEstimation(TypedDict):
     """``BoardConfig.delay_estimation``: the core's ``DelayEstimationSettings``

@@ -389,6 +389,21 @@ impl ReferenceStart {
             Self::Blend(l) => l.validate(),
         }
     }
+
+    /// The blend's limits, `None` for [`ReferenceStart::Curve`] (the wire's `blend_start`).
+    pub const fn blend_limits(&self) -> Option<BlendLimits> {
+        match self {
+            Self::Curve => None,
+            Self::Blend(l) => Some(*l),
+        }
+    }
+}
+
+impl From<Option<BlendLimits>> for ReferenceStart {
+    /// `Some`: [`ReferenceStart::Blend`]; `None`: [`ReferenceStart::Curve`].
+    fn from(limits: Option<BlendLimits>) -> Self {
+        limits.map_or(Self::Curve, Self::Blend)
+    }
 }
 
 /// Candidate join times: `T · 1.25^k`, k < this (T … 87 T).

@@ -18,6 +18,8 @@
 //! | `wheel_radius`, `base_radius`, `wheel_angle` | [`OmniKinematics`] |
 //! | `controller` ([`controller_code`](crate::protocol::controller_code)), `predictor_stages` | [`ControllerKind`], stages ([`controller_from_codes`]) |
 //! | `speed_kp`, `speed_ki`, `speed_ff` | [`WheelSpeedGains`] |
+//! | `stage_gain` | [`SubPredictorDesign::stage_gain`] ([`BoardSettings::stage_gain`]) |
+//! | `predictor` (3 × u8 + 6 × f32), `error_prediction` (code), `blend_start` (flag + 5 × f32) | [`ControllerConfig::predictor`], [`ControllerConfig::error_prediction`], [`ControllerConfig::reference_start`] (checked by [`ControllerConfig::validate`]) |
 //! | `delay_estimation` (flag + 7 × f32) | [`ControllerConfig::delay_estimation`] (same settings; checked by [`ControllerConfig::validate`], the capacity and the controller kind by the controller: [`ConfigError::Estimation`], [`ConfigError::EstimationUnsupported`]) |
 
 use core::fmt;
@@ -26,15 +28,14 @@ use crate::angle::Pose;
 use crate::controller::{
     AdrcNoPrediction, ConfigError, ControlOutput, ControllerConfig, ControllerKind, PredictiveAdrc,
     StatePredictorController, SubPredictorController, SubPredictorDesign, TrackingController,
-    DEFAULT_STAGE_GAIN,
 };
 use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
 use crate::observer::{Discretization, ObserverDesign, ObserverError, MAX_EXTENDED_STATES};
-use crate::predictor::PredictorSettings;
+
 use crate::protocol::{
     discretization_code, AckReason, BoardConfig, HeadingSpec, LissajousParams, TrajectoryKind,
 };
-use crate::reference::{Heading, Reference, ReferenceStart};
+use crate::reference::{Heading, Reference};
 use crate::wheel_speed::WheelSpeedGains;
 
 /// Why a wire configuration cannot be used. Each variant names the problem.
@@ -157,9 +158,9 @@ impl TryFrom<&BoardConfig> for ControllerConfig {
                 max_wheel_speed: (config.max_wheel_speed != 0.0).then_some(config.max_wheel_speed),
             },
             kinematics,
-            predictor: PredictorSettings::taylor(),
-            reference_start: ReferenceStart::Curve,
-            error_prediction: crate::controller::ErrorPrediction::Exponential,
+            predictor: config.predictor,
+            reference_start: config.blend_start.into(),
+            error_prediction: config.error_prediction,
             delay_estimation: config.delay_estimation,
         };
         controller.validate()?;
@@ -174,9 +175,10 @@ pub struct BoardSettings {
     pub controller: ControllerConfig,
     /// Which controller.
     pub kind: ControllerKind,
-    /// Sub-predictor stages (the stage gain on the board is [`DEFAULT_STAGE_GAIN`]); 0 for the
-    /// other controllers.
+    /// Sub-predictor stages; 0 for the other controllers.
     pub stages: usize,
+    /// Sub-predictor stage gain per axis, 1/s (used by the sub-predictor controller only).
+    pub stage_gain: [f32; 3],
     /// Wheel-speed loop gains.
     pub wheel: WheelSpeedGains,
     /// Telemetry every n-th step (≥ 1).
@@ -202,6 +204,7 @@ impl BoardSettings {
             controller: ControllerConfig::try_from(config)?,
             kind,
             stages,
+            stage_gain: config.stage_gain,
             wheel,
             telemetry_divider: config.telemetry_divider,
         };
@@ -291,12 +294,12 @@ pub enum AnyController<const N: usize> {
 }
 
 impl<const N: usize> AnyController<N> {
-    /// Builds the configured controller for `reference` (sub-predictors with the board's
-    /// stage count and [`DEFAULT_STAGE_GAIN`]).
+    /// Builds the configured controller for `reference` (sub-predictors with the
+    /// configuration's stage count and stage gain).
     pub fn new(settings: &BoardSettings, reference: Reference) -> Result<Self, ConfigError> {
         let design = SubPredictorDesign {
             stages: settings.stages,
-            stage_gain: DEFAULT_STAGE_GAIN,
+            stage_gain: settings.stage_gain,
         };
         Self::build(settings.kind, &settings.controller, &design, reference)
     }
@@ -391,6 +394,10 @@ mod tests {
             speed_ff: 0.05,
             telemetry_divider: 3,
             delay_estimation: None,
+            stage_gain: crate::controller::DEFAULT_STAGE_GAIN,
+            predictor: crate::predictor::PredictorSettings::taylor(),
+            error_prediction: crate::controller::ErrorPrediction::Exponential,
+            blend_start: None,
         }
     }
 
@@ -511,7 +518,7 @@ mod tests {
                     &s.controller,
                     &SubPredictorDesign {
                         stages: s.stages,
-                        stage_gain: DEFAULT_STAGE_GAIN,
+                        stage_gain: s.stage_gain,
                     },
                     reference,
                 )

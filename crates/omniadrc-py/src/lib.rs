@@ -45,7 +45,7 @@ mod _native {
     #[pymodule_export]
     use super::observer::{design_observer_gains, ExtendedStateObserver};
     #[pymodule_export]
-    use super::reference::Reference;
+    use super::reference::{scenario_reference_samples, Reference};
     #[pymodule_export]
     use super::sim::{
         board_setup, builtin_scenario_names, builtin_scenario_text, disturbance_preset,

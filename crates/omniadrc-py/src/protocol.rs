@@ -18,14 +18,16 @@
 
 use std::borrow::Cow;
 
-use omniadrc_core::controller::ControllerKind;
+use omniadrc_core::controller::{ControllerKind, ErrorPrediction};
 use omniadrc_core::delay_estimator::DelayEstimationSettings;
+use omniadrc_core::predictor::PredictorSettings;
 use omniadrc_core::protocol::{
     self as proto, discretization_code, state_flags, AckReason, BoardConfig, BoardMessage,
     BoardStatus, HeadingSpec, HostMessage, LinkCounters, LissajousParams, PayloadDecoder, PoseGate,
     PoseLimits, PoseRejection, PoseSample, PoseUse, ProtocolError, SafetyEvent, SafetyEventKind,
     Telemetry, TrajectoryKind,
 };
+use omniadrc_core::reference::BlendLimits;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyBytes, PyDict, PyInt, PyList, PyString};
@@ -451,7 +453,80 @@ fn parse_config(f: &mut Fields<'_>) -> PyResult<BoardConfig> {
         speed_ff: f.f32("speed_ff")?,
         telemetry_divider: f.u8("telemetry_divider")?,
         delay_estimation: parse_delay_estimation(f)?,
+        stage_gain: f.f32x3("stage_gain")?,
+        predictor: parse_predictor(f)?,
+        error_prediction: match f.code("error_prediction", &ERROR_PREDICTIONS)? {
+            0 => ErrorPrediction::Exponential,
+            _ => ErrorPrediction::InFlight,
+        },
+        blend_start: parse_blend_start(f)?,
     })
+}
+
+/// Error-prediction names (as in the scenario's `controller.error_prediction`) and their wire
+/// codes.
+const ERROR_PREDICTIONS: [(&str, u8); 2] = [("exponential", 0), ("in-flight", 1)];
+
+/// The names of the blend-start limits, in wire order (s, m/s, m/s², rad/s, rad/s²).
+const BLEND_KEYS: [&str; 5] = [
+    "duration",
+    "max_speed",
+    "max_acceleration",
+    "max_turn_rate",
+    "max_angular_acceleration",
+];
+
+/// `predictor`: a dict of `terms` (three ints), `filter_bandwidth` and `outer_bandwidth`
+/// (three floats each, rad/s).
+fn parse_predictor(f: &mut Fields<'_>) -> PyResult<PredictorSettings> {
+    let mut p = f.nested("predictor")?;
+    let terms = p.item("terms")?;
+    let what = format!("{}.predictor: \"terms\"", f.what);
+    let terms: Vec<Bound<'_, PyAny>> = terms
+        .try_iter()
+        .map_err(|_| PyTypeError::new_err(format!("{what} must be a list of 3 ints")))?
+        .collect::<PyResult<_>>()?;
+    if terms.len() != 3 {
+        return Err(PyValueError::new_err(format!(
+            "{what} must have 3 entries, got {}",
+            terms.len()
+        )));
+    }
+    let mut q = [0usize; 3];
+    for (slot, t) in q.iter_mut().zip(&terms) {
+        let v: u8 = t.extract().map_err(|_| {
+            PyValueError::new_err(format!("{what} must hold ints in 0..=255, got {}", repr(t)))
+        })?;
+        *slot = usize::from(v);
+    }
+    let settings = PredictorSettings {
+        terms: q,
+        filter_bandwidth: p.f32x3("filter_bandwidth")?,
+        outer_bandwidth: p.f32x3("outer_bandwidth")?,
+    };
+    p.finish()?;
+    Ok(settings)
+}
+
+/// `blend_start`: `None` (the curve from t = 0), or a dict of the five [`BLEND_KEYS`].
+fn parse_blend_start(f: &mut Fields<'_>) -> PyResult<Option<BlendLimits>> {
+    let v = f.item("blend_start")?;
+    if v.is_none() {
+        return Ok(None);
+    }
+    let mut e = Fields::new(&v, &format!("{}.blend_start", f.what))?;
+    let mut x = [0.0f32; 5];
+    for (slot, key) in x.iter_mut().zip(BLEND_KEYS) {
+        *slot = e.f32(key)?;
+    }
+    e.finish()?;
+    Ok(Some(BlendLimits {
+        duration: x[0],
+        max_speed: x[1],
+        max_acceleration: x[2],
+        max_turn_rate: x[3],
+        max_angular_acceleration: x[4],
+    }))
 }
 
 /// The names of the delay-estimation settings, in wire order.
@@ -808,6 +883,40 @@ pub(crate) fn config_to_dict<'py>(
                 ed.set_item(*k, num(v))?;
             }
             cd.set_item("delay_estimation", ed)?;
+        }
+    }
+    cd.set_item("stage_gain", PyList::new(py, c.stage_gain.map(num))?)?;
+    let pd = PyDict::new(py);
+    pd.set_item("terms", PyList::new(py, c.predictor.terms)?)?;
+    pd.set_item(
+        "filter_bandwidth",
+        PyList::new(py, c.predictor.filter_bandwidth.map(num))?,
+    )?;
+    pd.set_item(
+        "outer_bandwidth",
+        PyList::new(py, c.predictor.outer_bandwidth.map(num))?,
+    )?;
+    cd.set_item("predictor", pd)?;
+    let code = match c.error_prediction {
+        ErrorPrediction::Exponential => 0,
+        ErrorPrediction::InFlight => 1,
+    };
+    cd.set_item("error_prediction", name_of(&ERROR_PREDICTIONS, code))?;
+    match &c.blend_start {
+        None => cd.set_item("blend_start", py.None())?,
+        Some(b) => {
+            let bd = PyDict::new(py);
+            let values = [
+                b.duration,
+                b.max_speed,
+                b.max_acceleration,
+                b.max_turn_rate,
+                b.max_angular_acceleration,
+            ];
+            for (k, v) in BLEND_KEYS.iter().zip(values) {
+                bd.set_item(*k, num(v))?;
+            }
+            cd.set_item("blend_start", bd)?;
         }
     }
     Ok(cd)

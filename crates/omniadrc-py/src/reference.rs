@@ -2,7 +2,7 @@
 
 use numpy::ndarray::Array2;
 use numpy::{AllowTypeChange, PyArray1, PyArray2, PyArrayLike1};
-use omniadrc_core::reference::{Heading, Reference as CoreReference, ReferenceSampler};
+use omniadrc_core::reference::{Heading, Reference as CoreReference, ReferenceSampler, StartBlend};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyString;
@@ -239,4 +239,53 @@ impl Reference {
     fn __repr__(&self) -> String {
         format!("Reference({:?})", self.inner)
     }
+}
+
+/// The reference a controller of `scenario` tracks, sampled at the times `ts` (s): (poses
+/// (n, 3), velocities (n, 3)), heading continuous along the series. That is the scenario's
+/// curve, and with `[start] reference = "blend"` the blend from `start_pose` (x m, y m, ψ rad:
+/// the first measured pose the controller used) taken at `start_time` (s), the core's
+/// `StartBlend` as the board and the simulator run it. Without `start_pose`, the curve.
+/// `ValueError` naming the field for an invalid scenario or pose.
+#[pyfunction]
+#[pyo3(signature = (scenario, ts, start_pose = None, start_time = 0.0))]
+pub fn scenario_reference_samples<'py>(
+    py: Python<'py>,
+    scenario: &Bound<'py, PyAny>,
+    ts: PyArrayLike1<'py, f64, AllowTypeChange>,
+    start_pose: Option<ArrayLike1<'py>>,
+    start_time: f64,
+) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let s = crate::sim::scenario(scenario)?;
+    let reference = s.reference.to_reference();
+    let mut blend = StartBlend::new(s.start.to_core());
+    if let Some(p) = start_pose {
+        let pose = vec3(&p, "start_pose")?;
+        if !pose.iter().all(|v| v.is_finite()) || !start_time.is_finite() {
+            return Err(PyValueError::new_err(
+                "start_pose and start_time must be finite",
+            ));
+        }
+        blend.begin(start_time as f32, &pose, &reference);
+    }
+    let ts = ts.as_array();
+    let n = ts.len();
+    let mut pose = Array2::<f64>::zeros((n, 3));
+    let mut vel = Array2::<f64>::zeros((n, 3));
+    let mut previous: Option<f32> = None;
+    for (k, &t) in ts.iter().enumerate() {
+        let mut sample = blend.apply(t as f32, reference.sample(t as f32));
+        if let Some(prev) = previous {
+            sample.pose.z = omniadrc_core::angle::unwrap_near(sample.pose.z, prev);
+        }
+        previous = Some(sample.pose.z);
+        for j in 0..3 {
+            pose[(k, j)] = f64::from(sample.pose[j]);
+            vel[(k, j)] = f64::from(sample.velocity[j]);
+        }
+    }
+    Ok((
+        PyArray2::from_owned_array(py, pose),
+        PyArray2::from_owned_array(py, vel),
+    ))
 }

@@ -9,7 +9,7 @@
 //! | `controller.delay` / `run.sample_time` | `delay_samples` = [`Scenario::delay_samples`] (the simulator's rounding; validation demands a whole number) |
 //! | `controller.kind` | `controller` ([`controller_code`]) |
 //! | `controller.stages` (absent: [`Scenario::sub_predictor_stages`], the simulator's choice) | `predictor_stages` (sub-predictors; else 0) |
-//! | `controller.stage_gain` | none: the board uses `DEFAULT_STAGE_GAIN`; another value is an error |
+//! | `controller.stage_gain` (absent: the core's `DEFAULT_STAGE_GAIN`) | `stage_gain` (per axis) |
 //! | `controller.tracking_gain` | `tracking_gain` (per axis) |
 //! | `observer.*` | `extended_states`, `discretization`, `damping`, `natural_frequency`, `extra_pole` |
 //! | `limits.max_vx`, `max_vy`, `max_w` (absent: [`UNLIMITED_ON_WIRE`]) | same names |
@@ -17,53 +17,26 @@
 //! | `robot.wheel_radius`, `base_radius`, `delta` | `wheel_radius`, `base_radius`, `wheel_angle` |
 //! | `reference` | paper curves by name, `constant`, every other kind as its Lissajous parameters |
 //! | `estimator.initial_estimate`, else `plant.initial_pose`, else none | `initial_estimate` |
+//! | `[predictor]` (`mode = auto` resolved by the core's rule, [`Scenario::predictor_settings`]) | `predictor` (terms and filter bandwidths per axis) |
+//! | `controller.error_prediction` | `error_prediction` |
+//! | `[start]` (`reference = blend` and its limits) | `blend_start` |
 //! | `[controller.delay_estimation]` `initial` (absent: `controller.delay`), `min`, `max`, `window`, `max_rate`, `min_confidence`, `probe_amplitude` | `delay_estimation` (the simulator's `DelayEstimationConfig::to_core`) |
 //!
 //! The wheel-speed loop gains and the telemetry divider are the board's, not the scenario's:
-//! [`BoardLinkSettings`]. Settings the board cannot run (the protocol does not carry them; the
-//! board runs the paper's law) are refused, all named in one error ([`host_only_settings`]):
-//! `predictor.mode` other than `taylor` (proposed controller), `start.reference = blend`,
-//! `controller.error_prediction` other than `exponential`, `controller.delay_estimation.oracle`
-//! (the simulator tells its controller the plant's true delay; nobody tells the board).
+//! [`BoardLinkSettings`]. One setting is the simulator's alone and refused, naming the field
+//! ([`host_only_settings`]): `controller.delay_estimation.oracle` (the simulator tells its
+//! controller the plant's true delay; nobody tells the board).
 
-use omniadrc_core::controller::DEFAULT_STAGE_GAIN;
 use omniadrc_core::protocol::{controller_code, discretization_code, BoardConfig, TrajectoryKind};
 
 use crate::error::SimError;
-use crate::scenario::{
-    ControllerKind, DiscretizationConfig, ErrorPredictionConfig, PredictorMode, ReferenceConfig,
-    Scenario, StartKind,
-};
+use crate::scenario::{ControllerKind, DiscretizationConfig, ReferenceConfig, Scenario};
 
 /// The settings of a scenario that the board cannot run, as `(field, "field = value (hint)")`;
-/// empty if none.
+/// empty if none. Only the delay-estimation oracle is left: the simulator tells its controller
+/// the plant's true delay, and nobody can tell the board.
 pub fn host_only_settings(scenario: &Scenario) -> Vec<(&'static str, String)> {
     let mut found = Vec::new();
-    if scenario.controller.kind == ControllerKind::Proposed {
-        let mode = match scenario.predictor.mode {
-            PredictorMode::Taylor => None,
-            PredictorMode::Auto => Some("auto"),
-            PredictorMode::Fixed => Some("fixed"),
-        };
-        if let Some(mode) = mode {
-            found.push((
-                "predictor.mode",
-                format!("predictor.mode = {mode} (use --predictor taylor)"),
-            ));
-        }
-    }
-    if scenario.start.reference == StartKind::Blend {
-        found.push((
-            "start.reference",
-            "start.reference = blend (use --start curve)".to_string(),
-        ));
-    }
-    if scenario.controller.error_prediction == ErrorPredictionConfig::InFlight {
-        found.push((
-            "controller.error_prediction",
-            "controller.error_prediction = in-flight".to_string(),
-        ));
-    }
     if scenario
         .controller
         .delay_estimation
@@ -129,10 +102,7 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
         let texts: Vec<&str> = host_only.iter().map(|(_, t)| t.as_str()).collect();
         return Err(SimError::invalid(
             *field,
-            format!(
-                "the board runs the paper's predictor and reference; host-only settings: {}",
-                texts.join("; ")
-            ),
+            format!("simulation-only settings: {}", texts.join("; ")),
         ));
     }
     let s = scenario;
@@ -151,17 +121,6 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
         ControllerKind::NoPrediction => (controller_code::ADRC_NO_PREDICTION, 0),
         ControllerKind::StatePredictor => (controller_code::STATE_PREDICTOR, 0),
         ControllerKind::SubPredictors => {
-            let gain = c.stage_gain();
-            if gain != DEFAULT_STAGE_GAIN.map(f64::from) {
-                return Err(SimError::invalid(
-                    "controller.stage_gain",
-                    format!(
-                        "the board's sub-predictors use the default stage gain {:?} 1/s \
-                         (SetConfig carries none), got {gain:?}",
-                        DEFAULT_STAGE_GAIN
-                    ),
-                ));
-            }
             let stages = s.sub_predictor_stages();
             let stages = u8::try_from(stages).map_err(|_| {
                 SimError::invalid(
@@ -200,6 +159,11 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
         speed_ff: link.speed_ff,
         telemetry_divider: link.telemetry_divider,
         delay_estimation: c.delay_estimation.map(|e| e.to_core(c.delay)),
+        stage_gain: c.stage_gain().map(|k| k as f32),
+        // `auto` resolved here by the core's rule, as the simulator does.
+        predictor: s.predictor_settings()?,
+        error_prediction: c.error_prediction.into(),
+        blend_start: s.start.to_core().blend_limits(),
     };
     let trajectory = match s.reference {
         ReferenceConfig::PaperExperiment => TrajectoryKind::PaperExperiment,
@@ -274,13 +238,15 @@ mod tests {
             s.sub_predictor_stages()
         );
         assert_eq!(b.config.predictor_stages, 5);
-        let s =
-            scenario("[controller]\nkind = \"sub-predictors\"\ndelay = 0.5\nstage_gain = 2.0\n");
-        let e = board_setup(&s, &BoardLinkSettings::default()).unwrap_err();
-        assert_eq!(e.field(), Some("controller.stage_gain"));
-        let s =
-            scenario("[controller]\nkind = \"sub-predictors\"\ndelay = 0.5\nstage_gain = 3.0\n");
-        assert!(board_setup(&s, &BoardLinkSettings::default()).is_ok());
+        assert_eq!(b.config.stage_gain, [3.0; 3], "the core's default");
+        let s = scenario(
+            "[controller]\nkind = \"sub-predictors\"\ndelay = 0.5\nstage_gain = [2.0, 2.5, 4.0]\n",
+        );
+        let b = board_setup(&s, &BoardLinkSettings::default()).unwrap();
+        assert_eq!(b.config.stage_gain, [2.0, 2.5, 4.0]);
+        // The board builds its sub-predictors with that gain.
+        let settings = BoardSettings::from_wire::<256>(&b.config).unwrap();
+        assert_eq!(settings.stage_gain, [2.0, 2.5, 4.0]);
     }
 
     #[test]
@@ -336,14 +302,29 @@ mod tests {
     }
 
     #[test]
-    fn host_only_settings_are_refused_together() {
+    fn the_predictor_the_start_and_the_error_prediction_are_the_simulators() {
+        // lab-disturbed: automatic predictor, blended start.
         let s = Scenario::builtin("lab-disturbed").unwrap();
-        let e = board_setup(&s, &BoardLinkSettings::default())
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("predictor.mode") && e.contains("start.reference"),
-            "{e}"
+        let b = board_setup(&s, &BoardLinkSettings::default()).unwrap();
+        let sim = crate::runner::controller_config(&s).unwrap();
+        assert_eq!(b.config.predictor, sim.predictor);
+        assert_eq!(b.config.blend_start, sim.reference_start.blend_limits());
+        assert!(b.config.blend_start.is_some());
+        assert_ne!(
+            b.config.predictor,
+            omniadrc_core::predictor::PredictorSettings::taylor(),
+            "auto is resolved, not dropped"
+        );
+        // The board's controller configuration is the simulator's, field for field.
+        let settings = BoardSettings::from_wire::<256>(&b.config).unwrap();
+        assert_eq!(settings.controller.predictor, sim.predictor);
+        assert_eq!(settings.controller.reference_start, sim.reference_start);
+        assert_eq!(settings.controller.error_prediction, sim.error_prediction);
+        let s = scenario("[controller]\ndelay = 0.2\nerror_prediction = \"in-flight\"\n");
+        let b = board_setup(&s, &BoardLinkSettings::default()).unwrap();
+        assert_eq!(
+            b.config.error_prediction,
+            omniadrc_core::controller::ErrorPrediction::InFlight
         );
     }
 }

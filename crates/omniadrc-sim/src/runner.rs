@@ -388,6 +388,10 @@ pub struct SimWorld {
     sensor: PoseSensor,
     field: DisturbanceField,
     reference: omniadrc_core::reference::Reference,
+    /// The scenario's `[start]`: the reference [`SimWorld::advance`] measures the error
+    /// against begins at the first pose [`SimWorld::measure`] hands out, as the controller's
+    /// does (the core's [`StartBlend`](omniadrc_core::reference::StartBlend)).
+    blend: omniadrc_core::reference::StartBlend,
     kinematics: OmniKinematics,
     motor_limit: Option<f32>,
     sample_time: f64,
@@ -433,6 +437,7 @@ impl SimWorld {
             sensor: PoseSensor::new(&scenario.measurement, seed),
             field: DisturbanceField::new(&scenario.disturbance, scenario.run.duration, ts, seed),
             reference: scenario.reference.to_reference(),
+            blend: omniadrc_core::reference::StartBlend::new(scenario.start.to_core()),
             kinematics: kinematics(scenario)?,
             motor_limit: scenario.plant.max_wheel_speed.map(|m| m as f32),
             sample_time: ts,
@@ -549,7 +554,13 @@ impl SimWorld {
     /// The sensor's sample of `ξ(t_k)`: `None` if lost, else noisy with ψ wrapped. Call it
     /// once per step: each call draws the next noise sample.
     pub fn measure(&mut self) -> Option<[f64; 3]> {
-        self.sensor.measure(&self.plant.pose())
+        let m = self.sensor.measure(&self.plant.pose());
+        if let Some(y) = m {
+            // What a controller given this sample receives (f32 on the board's wire too).
+            let y = Pose::new(y[0] as f32, y[1] as f32, y[2] as f32);
+            self.blend.begin(self.time() as f32, &y, &self.reference);
+        }
+        m
     }
 
     /// The body command the wheels really produce for `u`: each wheel clamped to the plant's
@@ -620,7 +631,8 @@ impl SimWorld {
         if self.done() {
             return false;
         }
-        let r = self.reference.sample(self.time() as f32).pose;
+        let t = self.time() as f32;
+        let r = self.blend.apply(t, self.reference.sample(t)).pose;
         if !self.record(&r, applied.iter().all(|v| v.is_finite())) {
             return false;
         }
@@ -1021,6 +1033,33 @@ mod tests {
             "a finished world does not advance"
         );
         assert_eq!(world.metrics(), expected);
+        // With a blended start (lab-disturbed), the world measures against the reference the
+        // controller tracks: the blend from the first pose it handed out.
+        let mut lab = scenario("lab-disturbed");
+        lab.run.duration = 8.0;
+        assert!(matches!(
+            lab.start.to_core(),
+            omniadrc_core::reference::ReferenceStart::Blend(_)
+        ));
+        let mut world = SimWorld::new(&lab).unwrap();
+        let mut controller = build_controller(&lab).unwrap();
+        while !world.done() {
+            let m = world
+                .measure()
+                .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
+            let out = controller.step(world.time() as f32, m.as_ref());
+            assert!(world.advance(v3(&out.applied)));
+            let r = world.reference();
+            assert_eq!(
+                [r[0] as f32, r[1] as f32],
+                [out.reference.pose.x, out.reference.pose.y]
+            );
+            let heading = omniadrc_core::angle::wrap_angle(r[2] as f32 - out.reference.pose.z);
+            assert!(heading.abs() < 1e-6, "{heading}");
+        }
+        let first = world.metrics();
+        // Against the bare curve instead, the start (5 cm and π/2 rad away) would dominate.
+        assert!(first.overall.rmse[0] < 0.01, "{:?}", first.overall);
         // Divergence: a command that drives away stops the world.
         let mut w = SimWorld::new(&s).unwrap();
         while w.advance([0.4, 0.0, 0.0]) {}

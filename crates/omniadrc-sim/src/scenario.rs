@@ -513,7 +513,7 @@ pub struct ControllerSettings {
     pub stage_gain: Option<AxisGain>,
     /// How the proposed controller predicts the tracking error τ ahead: `exponential` (the
     /// paper's `e^(−Kτ) ε(t)`, default) or `in-flight` (over the commands in flight, plus the
-    /// predicted disturbance's drift; host option).
+    /// predicted disturbance's drift; the board runs it too).
     pub error_prediction: ErrorPredictionConfig,
     /// `[controller.delay_estimation]`: learn the delay online (proposed controller only).
     /// Absent: the delay is `controller.delay`, fixed.

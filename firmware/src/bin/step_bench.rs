@@ -139,6 +139,10 @@ fn config(p: u8) -> BoardConfig {
         speed_ff: 0.05,
         telemetry_divider: 1,
         delay_estimation: None,
+        stage_gain: omniadrc_core::controller::DEFAULT_STAGE_GAIN,
+        predictor: omniadrc_core::predictor::PredictorSettings::taylor(),
+        error_prediction: omniadrc_core::controller::ErrorPrediction::Exponential,
+        blend_start: None,
     }
 }
 

@@ -122,13 +122,15 @@ class StreamOptions:
 #
 # The mapping itself is the simulator's (``omniadrc_sim::board``, through
 # ``_native.board_setup``): the same delay rounding, sub-predictor stages and reference as a
-# simulation of the scenario, and one error naming every setting the board cannot run.
+# simulation of the scenario (the automatic predictor resolved, the blended start and the
+# error prediction carried), and an error naming the one simulation-only setting.
 
 
 def board_setup(scenario: dict[str, Any], options: StreamOptions | None = None) -> dict[str, Any]:
     """``{"config", "trajectory", "initial_estimate"}`` of a scenario for the board: the
     ``set_config`` body and the ``start_trajectory`` fields (``_native.board_setup``).
-    ``ValueError`` naming the field for what the board cannot run."""
+    ``ValueError`` naming the field for what the board cannot run (the delay-estimation
+    oracle)."""
     o = options or StreamOptions()
     return _native.board_setup(
         scenario, speed_kp=o.speed_kp, speed_ki=o.speed_ki, speed_ff=o.speed_ff,
@@ -294,6 +296,9 @@ class Session:
         self.hb_time: dict[int, float] = {}
         self.replies: dict[int, dict[str, Any]] = {}
         self.pose_time_us: dict[int, int] = {}
+        #: The valid poses sent, by ``seq`` (x m, y m, ψ rad): where a blended reference
+        #: started (:func:`realtime_metrics`).
+        self.sent_poses: dict[int, list[float]] = {}
         self.rtt: list[float] = []
         self.hb_rtt: list[float] = []
         self.arrivals: list[float] = []
@@ -421,6 +426,8 @@ class Session:
         frame = self.link.sign(mutated)
         self.tx_time[msg["seq"]] = self.clock()
         self.pose_time_us[msg["seq"]] = msg["host_time_us"]
+        if mutated["valid"]:
+            self.sent_poses[msg["seq"]] = [mutated["x"], mutated["y"], mutated["psi"]]
         tags = self._send_frame(frame, "pose", tags)
         if any(t.startswith(("flipped", "truncated", "garbage")) for t in tags):
             self.corrupted_seqs.add(msg["seq"])
@@ -1217,7 +1224,22 @@ class Session:
     def _metrics(self) -> dict[str, Any]:
         if isinstance(self.source, SimSource):
             return dict(self.source.world.metrics())
-        return realtime_metrics(self.replies, self.pose_time_us, self.scenario, self.ts)
+        return realtime_metrics(
+            self.replies, self.pose_time_us, self.scenario, self.ts, start=self._blend_start()
+        )
+
+    def _blend_start(self) -> tuple[list[float], float] | None:
+        """The pose the board's reference started from and its time (s): the pose of the
+        first running step that had a measurement (the core's ``StartBlend`` begins there)."""
+        steps = sorted(
+            (r["telemetry"]["step"], r["telemetry"]["pose_seq"]) for r in self.replies.values()
+            if "telemetry" in r and r["telemetry"]["state_flags"] & FLAGS["running"]
+            and not r["telemetry"]["state_flags"] & FLAGS["occluded"]
+        )
+        for step, seq in steps:
+            if seq in self.sent_poses and seq not in self.bad_pose_seqs:
+                return self.sent_poses[seq], step * self.ts
+        return None
 
 
 def key_refusal(url: str, reply: dict[str, Any], keyed: bool) -> str:
@@ -1246,10 +1268,12 @@ def _reference_of(scenario: dict[str, Any]) -> Any:
 
 def realtime_metrics(
     replies: dict[int, dict[str, Any]], pose_time_us: dict[int, int], scenario: dict[str, Any],
-    ts: float,
+    ts: float, start: tuple[list[float], float] | None = None,
 ) -> dict[str, Any]:
     """Metrics of a live run: the board's estimate ξ̂ against the reference ξ*(k·T_s) of each
-    running step (the true pose is unknown on the host). Same keys as ``simulate``."""
+    running step (the true pose is unknown on the host). Same keys as ``simulate``. With a
+    blended start (``[start] reference = "blend"``), ``start`` = (the first measured pose the
+    board used, its time in s) places the blend as the board's controller did."""
     rows = [
         r["telemetry"] for r in replies.values()
         if "telemetry" in r and r["telemetry"]["state_flags"] & FLAGS["running"]
@@ -1263,8 +1287,10 @@ def realtime_metrics(
         }
     t = np.array([m["step"] * ts for m in rows])
     est = np.array([m["estimate"] for m in rows], dtype=float)
-    reference = _reference_of(scenario)
-    ref, _ = reference.sample_many(t)
+    if start is None:
+        ref, _ = _native.scenario_reference_samples(scenario, t)
+    else:
+        ref, _ = _native.scenario_reference_samples(scenario, t, start[0], start[1])
     err = est - np.asarray(ref)
     err[:, 2] = np.asarray(_native.wrap_angle(err[:, 2]), dtype=float)
     half = len(t) // 2

@@ -214,8 +214,8 @@ pub enum ErrorPrediction {
     /// `ε(t + τ) = ξ̂(t + τ) − ξ*(t + τ)` with `ξ̂(t + τ)` integrated from `ξ̂(t)` over the `d`
     /// commands in flight (the nominal model, as baseline B1) plus the predicted disturbance's
     /// integral `Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!`. The ideal loop is `ė = −K e` without delay, so K is
-    /// not limited by `1/τ`; cost: `d` sine/cosine pairs per step (a host option: the board's
-    /// step budget is sized for the exponential law).
+    /// not limited by `1/τ`; cost: `d` sine/cosine pairs per step (on the board a few hundred
+    /// instructions per delay sample, against a 5 ms step).
     InFlight,
 }
 

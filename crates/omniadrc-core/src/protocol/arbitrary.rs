@@ -189,6 +189,28 @@ pub trait RandomBits {
                     } else {
                         None
                     },
+                    stage_gain: self.f32x3(),
+                    predictor: crate::predictor::PredictorSettings {
+                        terms: [0; 3].map(|_: u8| usize::from(self.small_u8())),
+                        filter_bandwidth: self.f32x3(),
+                        outer_bandwidth: self.f32x3(),
+                    },
+                    error_prediction: if self.one_in(2) {
+                        crate::controller::ErrorPrediction::InFlight
+                    } else {
+                        crate::controller::ErrorPrediction::Exponential
+                    },
+                    blend_start: if self.one_in(2) {
+                        Some(crate::reference::BlendLimits {
+                            duration: self.f32(),
+                            max_speed: self.f32(),
+                            max_acceleration: self.f32(),
+                            max_turn_rate: self.f32(),
+                            max_angular_acceleration: self.f32(),
+                        })
+                    } else {
+                        None
+                    },
                 },
             },
         }

@@ -10,7 +10,10 @@
 //! [`ProtocolError::BadField`]. So every accepted body is the one encoding of its message.
 
 use super::ProtocolError;
+use crate::controller::ErrorPrediction;
 use crate::delay_estimator::DelayEstimationSettings;
+use crate::predictor::PredictorSettings;
+use crate::reference::BlendLimits;
 
 /// Message type codes (second payload byte). Host → board codes are below `0x80`, board → host
 /// codes at or above, so a frame sent the wrong way is [`ProtocolError::UnknownType`].
@@ -130,7 +133,7 @@ pub const POSE_BODY_LEN: usize = 25;
 /// Body length of [`MessageType::StartTrajectory`].
 pub const START_TRAJECTORY_BODY_LEN: usize = 61;
 /// Body length of [`MessageType::SetConfig`].
-pub const SET_CONFIG_BODY_LEN: usize = 106;
+pub const SET_CONFIG_BODY_LEN: usize = 167;
 /// Body length of [`MessageType::Telemetry`] (the largest message).
 pub const TELEMETRY_BODY_LEN: usize = 130;
 /// Body length of [`MessageType::StatusReport`].
@@ -284,6 +287,24 @@ pub struct BoardConfig {
     /// absent. Its values are checked by the core (`ControllerConfig::validate`, the delay
     /// line's capacity by the controller), which names the field.
     pub delay_estimation: Option<DelayEstimationSettings>,
+    /// Sub-predictor stage gain per axis, 1/s (`SubPredictorDesign::stage_gain`; used by
+    /// [`controller_code::SUB_PREDICTOR`] only, where the core demands finite and > 0; the
+    /// other controllers ignore it). Three `f32`.
+    pub stage_gain: [f32; 3],
+    /// The disturbance predictor's settings (`ControllerConfig::predictor`): Taylor terms q
+    /// per axis (three `u8`, 1 ..= `MAX_EXTENDED_STATES`, clamped to p), then the filter and
+    /// outer-filter bandwidths, rad/s (3 + 3 `f32`, ≥ 0, 0 = none). The host resolves
+    /// `predictor.mode = auto` with the core's rule (`predictor_design::automatic_settings`)
+    /// and sends the result, so board and simulator run the same predictor.
+    pub predictor: PredictorSettings,
+    /// How the tracking error is predicted over the delay (`ControllerConfig::error_prediction`);
+    /// on the wire a code byte: 0 exponential, 1 in-flight.
+    pub error_prediction: ErrorPrediction,
+    /// Where the reference starts (`ControllerConfig::reference_start`): `Some` = blend from
+    /// the first measured pose with these limits, `None` = the curve from t = 0. On the wire a
+    /// flag and the five [`BlendLimits`] `f32` (s, m/s, m/s², rad/s, rad/s²), all-zero bits
+    /// for the curve.
+    pub blend_start: Option<BlendLimits>,
 }
 
 /// Bits of `state_flags` in [`Telemetry`] and `HeartbeatEcho`. Unknown bits are reserved
@@ -436,7 +457,7 @@ pub struct Telemetry {
 pub enum AckReason {
     /// Accepted (0).
     Ok = 0,
-    /// The frame's protocol version is not [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION) (3).
+    /// The frame's protocol version is not [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION) (1).
     BadVersion = 1,
     /// Unknown message type (2).
     UnknownType = 2,
@@ -940,6 +961,8 @@ const HEADING_TANGENT: u8 = 1;
 const SAFETY_NONE: u8 = 0;
 const SAFETY_ZERO_COMMAND: u8 = 1;
 const SAFETY_DISARM: u8 = 2;
+const ERROR_PREDICTION_EXPONENTIAL: u8 = 0;
+const ERROR_PREDICTION_IN_FLIGHT: u8 = 1;
 
 pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
     match m {
@@ -1038,6 +1061,30 @@ pub(super) fn write_host_body(m: &HostMessage, w: &mut Writer<'_>) {
                 ]
             });
             for v in e {
+                w.f32(v);
+            }
+            w.f32x3(&c.stage_gain);
+            for q in c.predictor.terms {
+                w.u8(u8::try_from(q).unwrap_or(u8::MAX));
+            }
+            w.f32x3(&c.predictor.filter_bandwidth);
+            w.f32x3(&c.predictor.outer_bandwidth);
+            w.u8(match c.error_prediction {
+                ErrorPrediction::Exponential => ERROR_PREDICTION_EXPONENTIAL,
+                ErrorPrediction::InFlight => ERROR_PREDICTION_IN_FLIGHT,
+            });
+            let blend = c.blend_start;
+            w.bool(blend.is_some());
+            let b = blend.map_or([0.0; 5], |b| {
+                [
+                    b.duration,
+                    b.max_speed,
+                    b.max_acceleration,
+                    b.max_turn_rate,
+                    b.max_angular_acceleration,
+                ]
+            });
+            for v in b {
                 w.f32(v);
             }
         }
@@ -1193,6 +1240,10 @@ pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, Prot
                 speed_ff: r.f32(),
                 telemetry_divider: r.u8(),
                 delay_estimation: None,
+                stage_gain: [0.0; 3],
+                predictor: PredictorSettings::taylor(),
+                error_prediction: ErrorPrediction::Exponential,
+                blend_start: None,
             };
             if r.bool()? {
                 let mut v = [0.0f32; 7];
@@ -1210,6 +1261,33 @@ pub(super) fn parse_host_body(code: u8, body: &[u8]) -> Result<HostMessage, Prot
                 });
             } else {
                 for _ in 0..7 {
+                    r.zero_f32()?;
+                }
+            }
+            config.stage_gain = r.f32x3();
+            config.predictor.terms = [r.u8(), r.u8(), r.u8()].map(usize::from);
+            config.predictor.filter_bandwidth = r.f32x3();
+            config.predictor.outer_bandwidth = r.f32x3();
+            config.error_prediction =
+                if r.code(ERROR_PREDICTION_IN_FLIGHT + 1)? == ERROR_PREDICTION_IN_FLIGHT {
+                    ErrorPrediction::InFlight
+                } else {
+                    ErrorPrediction::Exponential
+                };
+            if r.bool()? {
+                let mut v = [0.0f32; 5];
+                for x in &mut v {
+                    *x = r.f32();
+                }
+                config.blend_start = Some(BlendLimits {
+                    duration: v[0],
+                    max_speed: v[1],
+                    max_acceleration: v[2],
+                    max_turn_rate: v[3],
+                    max_angular_acceleration: v[4],
+                });
+            } else {
+                for _ in 0..5 {
                     r.zero_f32()?;
                 }
             }

@@ -18,7 +18,7 @@
 //!
 //! | field | bytes | meaning |
 //! |---|---|---|
-//! | version | 1 | [`PROTOCOL_VERSION`] = 5 |
+//! | version | 1 | [`PROTOCOL_VERSION`] = 6 |
 //! | type | 1 | [`MessageType`] code; host → board `< 0x80`, board → host `≥ 0x80` |
 //! | body | fixed per type | little-endian fields, tables below |
 //! | counter, tag | 4 + 8 | host → board only: [`auth`] |
@@ -35,8 +35,8 @@
 //!   CRC-32 it is 2⁻³², on top of the exact length check. Errors inside the payload of up to
 //!   4 bits, and bursts of up to 32 bits, are always detected (Hamming distance 5 up to 2974
 //!   data bits).
-//! - **Sizes**: [`MAX_PAYLOAD`] = 136 bytes (largest message: telemetry, 136), [`MAX_FRAME`] =
-//!   138 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
+//! - **Sizes**: [`MAX_PAYLOAD`] = 185 bytes (largest message: a signed SetConfig, 185;
+//!   telemetry 136), [`MAX_FRAME`] = 187 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
 //! - **Delimiters**: the encoder writes only the trailing `0x00`. Extra zeros are idle fill and
 //!   are ignored, so a sender may also send a leading `0x00` after opening the port to close any
 //!   garbage the receiver holds.
@@ -53,7 +53,7 @@
 //! | Disarm | `0x11` | host → board | 2 | 20 | 22 | Ack |
 //! | StartTrajectory | `0x12` | host → board | 61 | 79 | 81 | Ack |
 //! | Stop | `0x13` | host → board | 2 | 20 | 22 | Ack |
-//! | SetConfig | `0x14` | host → board | 106 | 124 | 126 | Ack |
+//! | SetConfig | `0x14` | host → board | 167 | 185 | 187 | Ack |
 //! | Telemetry | `0x81` | board → host | 130 | 136 | 138 | — |
 //! | HeartbeatEcho | `0x82` | board → host | 14 | 20 | 22 | — |
 //! | Ack | `0x83` | board → host | 4 | 10 | 12 | — |
@@ -87,7 +87,13 @@
 //! 77 `has_delay_estimation` bool · 78 `initial` f32 s · 82 `min` f32 s · 86 `max` f32 s · 90
 //! `window` f32 s · 94 `max_rate` f32 s/s · 98 `min_confidence` f32 · 102 `probe_amplitude` f32
 //! m/s (the seven `DelayEstimationSettings`, `docs/delay-estimation.md`; all-zero bits when
-//! `has_delay_estimation` is 0).
+//! `has_delay_estimation` is 0) · 106 `stage_gain` 3 × f32 1/s (sub-predictors) · 118
+//! `predictor_terms` 3 × u8 · 121 `predictor_filter_bandwidth` 3 × f32 rad/s · 133
+//! `predictor_outer_bandwidth` 3 × f32 rad/s (`PredictorSettings`, 0 = no filter) · 145
+//! `error_prediction` u8 (0 exponential, 1 in-flight) · 146 `has_blend_start` bool · 147
+//! `blend_duration` f32 s · 151 `blend_max_speed` f32 m/s · 155 `blend_max_acceleration` f32
+//! m/s² · 159 `blend_max_turn_rate` f32 rad/s · 163 `blend_max_angular_acceleration` f32 rad/s²
+//! (`ReferenceStart::Blend`; all-zero bits when `has_blend_start` is 0).
 //!
 //! **Telemetry** ([`Telemetry`]): 0 `pose_seq` u32 · 4 `step` u32 · 8 `board_time_us` u64 ·
 //! 16 `estimate` · 28 `predicted_disturbance` · 40 `command_unsaturated` · 52 `command` ·
@@ -206,17 +212,20 @@ pub use validate::{
 };
 
 /// Protocol version, first byte of every payload.
-pub const PROTOCOL_VERSION: u8 = 5;
+pub const PROTOCOL_VERSION: u8 = 6;
 /// Header bytes before the body: version and type.
 pub const HEADER_LEN: usize = 2;
 /// Smallest possible payload: header and CRC, empty body (no message is that short).
 pub const MIN_PAYLOAD: usize = HEADER_LEN + crc::CRC_LEN;
-/// Largest payload in bytes (version … CRC). The largest message, telemetry, has 136.
-pub const MAX_PAYLOAD: usize = 136;
+/// Largest payload in bytes (version … CRC). The largest message, a signed `SetConfig`, has
+/// 185 (telemetry, the largest board → host message, 136).
+pub const MAX_PAYLOAD: usize = 185;
 /// Largest frame in bytes: COBS of [`MAX_PAYLOAD`] bytes (one overhead byte) plus the `0x00`.
 pub const MAX_FRAME: usize = cobs::max_encoded_len(MAX_PAYLOAD) + 1;
 
 const _: () = assert!(HEADER_LEN + TELEMETRY_BODY_LEN + crc::CRC_LEN <= MAX_PAYLOAD);
+const _: () =
+    assert!(HEADER_LEN + SET_CONFIG_BODY_LEN + auth::AUTH_LEN + crc::CRC_LEN == MAX_PAYLOAD);
 const _: () = assert!(MAX_FRAME == MAX_PAYLOAD + 2);
 
 /// Everything that can go wrong encoding or decoding.

@@ -72,6 +72,10 @@ fn sample_config() -> BoardConfig {
         speed_ff: 0.01,
         telemetry_divider: 1,
         delay_estimation: None,
+        stage_gain: crate::controller::DEFAULT_STAGE_GAIN,
+        predictor: crate::predictor::PredictorSettings::taylor(),
+        error_prediction: crate::controller::ErrorPrediction::Exponential,
+        blend_start: None,
     }
 }
 
@@ -83,8 +87,8 @@ fn golden_vectors() {
     let vectors: [(HostMessage, &str, &str); 3] = [
         (
             arm(0x1234),
-            "0510341200000000000000000000000032d1a1b4",
-            "050510341201010101010101010101010532d1a1b400",
+            "06103412000000000000000000000000c065699d",
+            "0506103412010101010101010101010105c065699d00",
         ),
         (
             HostMessage::Pose(PoseSample {
@@ -95,16 +99,16 @@ fn golden_vectors() {
                 psi: 1.0,
                 valid: true,
             }),
-            "050101000000e8030000000000000000003f000080be0000803f0100000000000000000000000083647b8b",
-            "04050101010103e8030101010101010101023f010380be0104803f0101010101010101010101010583647b8b00",
+            "060101000000e8030000000000000000003f000080be0000803f010000000000000000000000007878e058",
+            "04060101010103e8030101010101010101023f010380be0104803f010101010101010101010101057878e05800",
         ),
         (
             HostMessage::Heartbeat {
                 seq: 7,
                 host_time_us: 123_456_789,
             },
-            "05020700000015cd5b070000000000000000000000000000000071630ea1",
-            "0405020701010515cd5b070101010101010101010101010101010571630ea100",
+            "06020700000015cd5b0700000000000000000000000000000000898e5953",
+            "0406020701010515cd5b0701010101010101010101010101010105898e595300",
         ),
     ];
     let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
@@ -118,8 +122,8 @@ fn golden_vectors() {
         accepted: false,
         reason: AckReason::DelayTooLong,
     };
-    assert_eq!(hex(&board_payload(&ack)), "0583070000094f7a42f3");
-    assert_eq!(hex(&board_frame(&ack)), "040583070106094f7a42f300");
+    assert_eq!(hex(&board_payload(&ack)), "068307000009e108d675");
+    assert_eq!(hex(&board_frame(&ack)), "04068307010609e108d67500");
 }
 
 #[test]
@@ -133,7 +137,7 @@ fn sizes_match_the_reference_table() {
         (MessageType::Disarm, 2),
         (MessageType::StartTrajectory, 61),
         (MessageType::Stop, 2),
-        (MessageType::SetConfig, 106),
+        (MessageType::SetConfig, 167),
         (MessageType::Telemetry, 130),
         (MessageType::HeartbeatEcho, 14),
         (MessageType::Ack, 4),
@@ -146,8 +150,10 @@ fn sizes_match_the_reference_table() {
         assert_eq!(MessageType::from_code(t.code()), Some(t));
         assert!(HEADER_LEN + len + 4 <= MAX_PAYLOAD);
     }
-    assert_eq!(MAX_PAYLOAD, 136);
-    assert_eq!(MAX_FRAME, 138);
+    assert_eq!(MAX_PAYLOAD, 185);
+    assert_eq!(MAX_FRAME, 187);
+    // The largest payload is a signed SetConfig: 2 header + 167 body + 12 trailer + 4 CRC.
+    assert_eq!(HEADER_LEN + 167 + 12 + 4, MAX_PAYLOAD);
     assert_eq!(MIN_PAYLOAD, 6);
     // Random messages of every kind: payload = body + 6 (+ 12 for the authentication trailer
     // of a host frame), frame = payload + 2.
@@ -225,9 +231,85 @@ fn documented_offsets() {
     assert_eq!(&body[72..76], &0.01f32.to_le_bytes());
     assert_eq!(body[76], 1);
     assert!(
-        body[77..].iter().all(|&b| b == 0),
+        body[77..106].iter().all(|&b| b == 0),
         "no estimation: zero bits"
     );
+    // The stage gain (default 3 1/s per axis), the paper's predictor (every term, no
+    // filters), the exponential error prediction, the curve start: zero bits from 145 on.
+    for i in 0..3 {
+        assert_eq!(&body[106 + 4 * i..110 + 4 * i], &3.0f32.to_le_bytes());
+    }
+    assert_eq!(
+        &body[118..121],
+        &[crate::observer::MAX_EXTENDED_STATES as u8; 3]
+    );
+    assert!(
+        body[121..].iter().all(|&b| b == 0),
+        "no filter, curve start"
+    );
+    assert_eq!(body.len(), 167);
+    let blended = BoardConfig {
+        stage_gain: [1.0, 2.0, 4.0],
+        predictor: crate::predictor::PredictorSettings {
+            terms: [2, 3, 1],
+            filter_bandwidth: [5.0, 6.0, 7.0],
+            outer_bandwidth: [0.5, 0.0, 0.25],
+        },
+        error_prediction: crate::controller::ErrorPrediction::InFlight,
+        blend_start: Some(crate::reference::BlendLimits {
+            duration: 4.0,
+            max_speed: 0.3,
+            max_acceleration: 0.2,
+            max_turn_rate: 1.25,
+            max_angular_acceleration: 2.5,
+        }),
+        ..c
+    };
+    let m = HostMessage::SetConfig {
+        cmd_seq: 9,
+        config: blended,
+    };
+    let p = host_payload(&m);
+    let body = &p[2..p.len() - 16];
+    for (at, v) in [
+        (106, 1.0f32),
+        (110, 2.0),
+        (114, 4.0),
+        (121, 5.0),
+        (125, 6.0),
+        (129, 7.0),
+        (133, 0.5),
+        (137, 0.0),
+        (141, 0.25),
+        (147, 4.0),
+        (151, 0.3),
+        (155, 0.2),
+        (159, 1.25),
+        (163, 2.5),
+    ] {
+        assert_eq!(&body[at..at + 4], &v.to_le_bytes(), "offset {at}");
+    }
+    assert_eq!(&body[118..121], &[2, 3, 1]);
+    assert_eq!((body[145], body[146]), (1, 1));
+    assert_eq!(decode_host(&p), Ok(m));
+    // An error-prediction code other than 0/1, a blend flag other than 0/1, or a blend slot
+    // that is not zero bits without the flag: refused by offset.
+    for (at, byte, offset) in [(145usize, 2u8, 145usize), (146, 2, 146), (150, 0x3f, 147)] {
+        let mut bad = host_payload(&HostMessage::SetConfig {
+            cmd_seq: 9,
+            config: c,
+        });
+        bad[2 + at] = byte;
+        let bad = with_crc(bad);
+        assert_eq!(
+            decode_host(&bad),
+            Err(ProtocolError::BadField {
+                message_type: 0x14,
+                offset
+            }),
+            "offset {at}"
+        );
+    }
     let mut e = crate::delay_estimator::DelayEstimationSettings::new(0.25, 0.05, 1.2);
     e.probe_amplitude = 0.03;
     let with = BoardConfig {

@@ -106,6 +106,10 @@ fn config() -> BoardConfig {
         speed_ff: 0.05,
         telemetry_divider: 1,
         delay_estimation: None,
+        stage_gain: crate::controller::DEFAULT_STAGE_GAIN,
+        predictor: crate::predictor::PredictorSettings::taylor(),
+        error_prediction: crate::controller::ErrorPrediction::Exponential,
+        blend_start: None,
     }
 }
 
