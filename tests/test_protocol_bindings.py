@@ -110,8 +110,8 @@ def test_frame_sizes_match_the_documented_table():
     assert len(n.encode_host(POSE)) == 45
     assert len(n.encode_board(TELEMETRY)) == 138
     assert len(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 2})) == 32
-    assert len(n.encode_host({"type": "set_config", "cmd_seq": 1, "config": CONFIG})) == 126
-    assert n.PROTOCOL_VERSION == 5 and n.MAX_FRAME == 138
+    assert len(n.encode_host({"type": "set_config", "cmd_seq": 1, "config": CONFIG})) == 187
+    assert n.PROTOCOL_VERSION == 6 and n.MAX_FRAME == 187
 
 
 def test_nan_and_infinity_are_carried_for_the_board_to_reject():

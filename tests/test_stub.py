@@ -186,6 +186,9 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
         "wheel_angle": 0.5, "speed_kp": 0.0, "speed_ki": 0.0, "speed_ff": 0.1,
         "telemetry_divider": 1,
         "delay_estimation": None,
+        "stage_gain": [3.0, 3.0, 3.0], "error_prediction": "exponential", "blend_start": None,
+        "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
+                      "outer_bandwidth": [0.0, 0.0, 0.0]},
     }
     host = {
         "PoseMessage": {"type": "pose", "seq": 1, "host_time_us": 2, "x": 0.0, "y": 0.0,
@@ -234,6 +237,10 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
     estimating = n.decode_host(n.encode_host(
         {"type": "set_config", "cmd_seq": 3, "config": estimating}))["config"]
     out["WireDelayEstimation"] = estimating["delay_estimation"]
+    lab = n.board_setup(load_scenario("lab-disturbed"))["config"]
+    lab = n.decode_host(n.encode_host({"type": "set_config", "cmd_seq": 4, "config": lab}))
+    out["WirePredictor"] = lab["config"]["predictor"]
+    out["WireBlendStart"] = lab["config"]["blend_start"]
     out["TelemetryCounters"] = out["Telemetry"]["counters"]
     out["SafetyEvent"] = out["StatusReport"]["last_safety_event"]
     decoder = n.FrameDecoder("board")

@@ -71,7 +71,8 @@ def test_the_board_gets_the_automatic_predictor_and_the_blended_start():
     assert [min(q, p) for q in config["predictor"]["terms"]] == auto["terms"]
     assert config["predictor"]["filter_bandwidth"] == pytest.approx(auto["filter"])
     assert config["predictor"]["outer_bandwidth"] == pytest.approx(auto["outer_filter"])
-    assert any(w > 0 for w in auto["filter"]), "lab-disturbed's rule filters"
+    taylor = ([p] * 3, [0.0] * 3, [0.0] * 3)
+    assert (auto["terms"], auto["filter"], auto["outer_filter"]) != taylor, "not the paper's"
     assert config["blend_start"] == pytest.approx(
         {k: float(v) for k, v in lab["start"].items() if k != "reference"} | {})
     paper = validate_scenario(load_scenario("paper-experiment-disturbed"))
@@ -89,7 +90,13 @@ def test_lab_disturbed_streamed_to_the_board_matches_simulate(cli, tmp_path, ext
     """The shipped default scenario (automatic predictor, blended start) on the board's own
     code (``hostboard://``, the firmware's supervisor in process), in lockstep: the same
     run as ``simulate``, metric for metric."""
-    args = ["--scenario", "lab-disturbed", "--tau", "0.3", "--duration", "6", *extra]
+    # In lockstep the plant can only add delay to the board's: lab-disturbed without its
+    # link jitter (which can be shorter than τ), everything else as shipped.
+    lab = load_scenario("lab-disturbed")
+    del lab["plant"]["delay"]
+    path = tmp_path / "lab-steady-link.toml"
+    path.write_text(_native.scenario_to_toml(validate_scenario(lab)))
+    args = ["--scenario", str(path), "--tau", "0.3", "--duration", "6", *extra]
     sim = cli(["simulate", *args, "--json"])
     assert sim.returncode == 0, sim.stderr
     ref = json.loads(sim.stdout)

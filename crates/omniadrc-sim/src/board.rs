@@ -16,7 +16,7 @@
 //! | `limits.max_wheel_speed` (absent: 0 = none) | `max_wheel_speed` |
 //! | `robot.wheel_radius`, `base_radius`, `delta` | `wheel_radius`, `base_radius`, `wheel_angle` |
 //! | `reference` | paper curves by name, `constant`, every other kind as its Lissajous parameters |
-//! | `estimator.initial_estimate`, else `plant.initial_pose`, else none | `initial_estimate` |
+//! | `estimator.initial_estimate` (absent: none, the observer starts at the first valid measurement, as in the simulator) | `initial_estimate` |
 //! | `[predictor]` (`mode = auto` resolved by the core's rule, [`Scenario::predictor_settings`]) | `predictor` (terms and filter bandwidths per axis) |
 //! | `controller.error_prediction` | `error_prediction` |
 //! | `[start]` (`reference = blend` and its limits) | `blend_start` |
@@ -170,11 +170,9 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
         ReferenceConfig::PaperSimulation => TrajectoryKind::PaperSimulation,
         _ => TrajectoryKind::from(&s.reference.to_reference()),
     };
-    let initial_estimate = s
-        .estimator
-        .initial_estimate
-        .or(s.plant.initial_pose)
-        .map(|e| e.map(|v| v as f32));
+    // The simulator's rule (`Scenario::initial_estimate`): the scenario's estimate, else the
+    // first valid measurement (not the plant's true initial pose, which no sensor gives).
+    let initial_estimate = s.initial_estimate().map(|e| e.map(|v| v as f32));
     Ok(BoardSetup {
         config,
         trajectory,
@@ -310,6 +308,10 @@ mod tests {
         assert_eq!(b.config.predictor, sim.predictor);
         assert_eq!(b.config.blend_start, sim.reference_start.blend_limits());
         assert!(b.config.blend_start.is_some());
+        // The observer starts at the first measurement, as the simulator's does: the plant's
+        // true initial pose (which lab-disturbed gives) is not an estimate.
+        assert!(s.plant.initial_pose.is_some());
+        assert_eq!(b.initial_estimate, None);
         assert_ne!(
             b.config.predictor,
             omniadrc_core::predictor::PredictorSettings::taylor(),
