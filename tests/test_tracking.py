@@ -9,6 +9,7 @@ import math
 
 import pytest
 
+from conftest import needs_emulator
 from omniadrc import _native
 from omniadrc.link.session import StreamOptions, board_config
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario, with_mismatch
@@ -113,6 +114,26 @@ def test_lab_disturbed_streamed_to_the_board_matches_simulate(cli, tmp_path, ext
                 metric, axis)
     # The blended start is what keeps the whole-run error at millimetres (the curve starts
     # 5 cm and π/2 rad from the robot).
+    assert ours["rmse"]["x"] < 0.01
+
+
+@needs_emulator
+def test_the_emulated_firmware_runs_lab_disturbed_as_simulate_does(cli, tmp_path):
+    """The same on the firmware image in QEMU (a short lockstep run): the automatic
+    predictor's settings and the blended start reach the chip through ``SetConfig``."""
+    lab = load_scenario("lab-disturbed")
+    del lab["plant"]["delay"]
+    path = tmp_path / "lab-steady-link.toml"
+    path.write_text(_native.scenario_to_toml(validate_scenario(lab)))
+    args = ["--scenario", str(path), "--tau", "0.3", "--duration", "2"]
+    ref = json.loads(cli(["simulate", *args, "--json"]).stdout)
+    p = cli(["stream", "--port", "emulator", "--link-model", "ideal", "--source", "sim", *args,
+             "--json", "--no-status"])
+    assert p.returncode == 0, p.stderr
+    ours = json.loads(p.stdout)
+    assert ours["horizon_s"] == ref["horizon_s"] == 2.0
+    for axis in ("x", "y", "psi"):
+        assert ours["rmse"][axis] == pytest.approx(ref["rmse"][axis], rel=1e-3), axis
     assert ours["rmse"]["x"] < 0.01
 
 

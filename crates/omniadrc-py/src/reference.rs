@@ -241,6 +241,9 @@ impl Reference {
     }
 }
 
+/// Poses (n, 3) and velocities (n, 3) of a sampled reference.
+type PoseVelocitySeries<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
+
 /// The reference a controller of `scenario` tracks, sampled at the times `ts` (s): (poses
 /// (n, 3), velocities (n, 3)), heading continuous along the series. That is the scenario's
 /// curve, and with `[start] reference = "blend"` the blend from `start_pose` (x m, y m, ψ rad:
@@ -255,7 +258,7 @@ pub fn scenario_reference_samples<'py>(
     ts: PyArrayLike1<'py, f64, AllowTypeChange>,
     start_pose: Option<ArrayLike1<'py>>,
     start_time: f64,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+) -> PyResult<PoseVelocitySeries<'py>> {
     let s = crate::sim::scenario(scenario)?;
     let reference = s.reference.to_reference();
     let mut blend = StartBlend::new(s.start.to_core());

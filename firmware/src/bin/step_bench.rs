@@ -24,7 +24,7 @@ use core::fmt::Write;
 use cortex_m_rt::entry;
 use omniadrc_core::angle::BodyVelocity;
 use omniadrc_core::controller::{
-    ControllerConfig, PredictiveAdrc, TrackingController, BOARD_DELAY_CAPACITY,
+    ControllerConfig, ErrorPrediction, PredictiveAdrc, TrackingController, BOARD_DELAY_CAPACITY,
 };
 use omniadrc_core::delay_estimator::{DelayEstimationSettings, DelayEstimator, DELAY_CANDIDATES};
 use omniadrc_core::delay_line::DelayLine;
@@ -53,6 +53,7 @@ const TS: f32 = 0.005;
 static APP_P3: StaticSlot<App> = StaticSlot::new();
 static APP_P5: StaticSlot<App> = StaticSlot::new();
 static APP_EST: StaticSlot<App> = StaticSlot::new();
+static APP_IN_FLIGHT: StaticSlot<App> = StaticSlot::new();
 static ESTIMATING: StaticSlot<PredictiveAdrc<BOARD_DELAY_CAPACITY>> = StaticSlot::new();
 static ESTIMATOR: StaticSlot<DelayEstimator<DELAY_CANDIDATES, BOARD_DELAY_CAPACITY>> =
     StaticSlot::new();
@@ -155,9 +156,25 @@ fn feed(app: &mut App, board: &mut ActiveBoard, host: &mut HostAuth, message: &H
     }
 }
 
-/// Runs one configuration (`config(p)`, with `estimating` its delay estimation); (mean, max)
-/// step cost over the measured steps.
-fn run(app: &mut App, board: &mut ActiveBoard, p: u8, estimating: bool) -> (u32, u32) {
+/// The error prediction of a benchmarked configuration.
+#[derive(Clone, Copy)]
+enum Prediction {
+    /// `e^(−Kτ) ε(t)`, the paper's (the default).
+    Exponential,
+    /// Over the commands in flight (`ErrorPrediction::InFlight`: one sine/cosine pair per
+    /// delay sample).
+    InFlight,
+}
+
+/// Runs one configuration (`config(p)`, with `estimating` its delay estimation, and
+/// `prediction` its error prediction); (mean, max) step cost over the measured steps.
+fn run(
+    app: &mut App,
+    board: &mut ActiveBoard,
+    p: u8,
+    estimating: bool,
+    prediction: Prediction,
+) -> (u32, u32) {
     let reference = Reference::paper_experiment();
     let mut seq = 0u32;
     let pose = |seq: &mut u32, k: u32| {
@@ -175,7 +192,10 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8, estimating: bool) -> (u32,
     // A session on the host's (virtual) time: the poses below are stamped 5 ms apart and fed
     // as fast as the chip takes them.
     let mut host = HostAuth::new(&KEY);
-    let host_nonce = u64::from(p) + 1 + u64::from(estimating) * 16;
+    let host_nonce = u64::from(p)
+        + 1
+        + u64::from(estimating) * 16
+        + u64::from(matches!(prediction, Prediction::InFlight)) * 32;
     feed(
         app,
         board,
@@ -197,6 +217,10 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8, estimating: bool) -> (u32,
             cmd_seq: 1,
             config: BoardConfig {
                 delay_estimation: estimating.then(estimation),
+                error_prediction: match prediction {
+                    Prediction::Exponential => ErrorPrediction::Exponential,
+                    Prediction::InFlight => ErrorPrediction::InFlight,
+                },
                 ..config(p)
             },
         },
@@ -280,10 +304,10 @@ fn main() -> ! {
     );
     let app3 = APP_P3.put(App::new());
     app3.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean3, max3) = run(app3, &mut board, 3, false);
+    let (mean3, max3) = run(app3, &mut board, 3, false, Prediction::Exponential);
     let app5 = APP_P5.put(App::new());
     app5.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean5, max5) = run(app5, &mut board, 5, false);
+    let (mean5, max5) = run(app5, &mut board, 5, false, Prediction::Exponential);
     let _ = writeln!(out, "fw_instructions_per_step_p3: {mean3}");
     let _ = writeln!(out, "fw_instructions_per_step_p3_max: {max3}");
     let _ = writeln!(out, "fw_instructions_per_step_p5: {mean5}");
@@ -293,7 +317,7 @@ fn main() -> ! {
     let _ = writeln!(out, "fw_verify_instructions_per_frame: {verify}");
     let app_est = APP_EST.put(App::new());
     app_est.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean_est, max_est) = run(app_est, &mut board, 5, true);
+    let (mean_est, max_est) = run(app_est, &mut board, 5, true, Prediction::Exponential);
     let (controller_step, estimator) = run_estimating(&mut board);
     let _ = writeln!(
         out,
@@ -304,6 +328,18 @@ fn main() -> ! {
     let _ = writeln!(
         out,
         "fw_instructions_per_step_with_estimator_max: {max_est}"
+    );
+    let app_in_flight = APP_IN_FLIGHT.put(App::new());
+    app_in_flight.start_with_key(&mut board, LinkKey::Key(KEY));
+    let (mean_in_flight, max_in_flight) =
+        run(app_in_flight, &mut board, 5, false, Prediction::InFlight);
+    let _ = writeln!(
+        out,
+        "fw_instructions_per_step_in_flight: {mean_in_flight}"
+    );
+    let _ = writeln!(
+        out,
+        "fw_instructions_per_step_in_flight_max: {max_in_flight}"
     );
     ActiveBoard::exit(0)
 }
