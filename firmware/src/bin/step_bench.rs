@@ -53,7 +53,6 @@ const TS: f32 = 0.005;
 static APP_P3: StaticSlot<App> = StaticSlot::new();
 static APP_P5: StaticSlot<App> = StaticSlot::new();
 static APP_EST: StaticSlot<App> = StaticSlot::new();
-static APP_IN_FLIGHT: StaticSlot<App> = StaticSlot::new();
 static ESTIMATING: StaticSlot<PredictiveAdrc<BOARD_DELAY_CAPACITY>> = StaticSlot::new();
 static ESTIMATOR: StaticSlot<DelayEstimator<DELAY_CANDIDATES, BOARD_DELAY_CAPACITY>> =
     StaticSlot::new();
@@ -256,6 +255,12 @@ fn run(
             max = max.max(status.last_step_cost);
         }
     }
+    // Leave the board disarmed (trajectory stopped), so that it can take another session.
+    feed(app, board, host, &HostMessage::Disarm { cmd_seq: 4 });
+    if app.status().running {
+        let _ = writeln!(semihosting::Console, "step_bench: p = {p} did not disarm");
+        ActiveBoard::exit(1);
+    }
     ((sum / u64::from(STEPS)) as u32, max)
 }
 
@@ -329,10 +334,10 @@ fn main() -> ! {
         out,
         "fw_instructions_per_step_with_estimator_max: {max_est}"
     );
-    let app_in_flight = APP_IN_FLIGHT.put(App::new());
-    app_in_flight.start_with_key(&mut board, LinkKey::Key(KEY));
+    // The p = 3 board again (disarmed after its run; a new session), so the image keeps three
+    // boards' RAM.
     let (mean_in_flight, max_in_flight) =
-        run(app_in_flight, &mut board, 5, false, Prediction::InFlight);
+        run(app3, &mut board, 5, false, Prediction::InFlight);
     let _ = writeln!(
         out,
         "fw_instructions_per_step_in_flight: {mean_in_flight}"
