@@ -84,6 +84,13 @@ def paper_config(**changes: object) -> dict:
         "speed_ff": 0.05,
         "telemetry_divider": 1,
         "delay_estimation": None,
+        # The paper's law: sub-predictor gain 3 1/s, every Taylor term, no filters, the
+        # exponential error prediction, the curve from t = 0.
+        "stage_gain": [3.0, 3.0, 3.0],
+        "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
+                      "outer_bandwidth": [0.0, 0.0, 0.0]},
+        "error_prediction": "exponential",
+        "blend_start": None,
     }
     config.update(changes)
     return config
