@@ -202,6 +202,43 @@ impl<'py> Fields<'py> {
             .map_err(|_| self.type_error(key, "a float", v))
     }
 
+    /// Exactly three ints in 0..=255 (list, tuple or array).
+    fn u8x3(&mut self, key: &str) -> PyResult<[u8; 3]> {
+        let v = self.item(key)?;
+        if v.is_instance_of::<PyString>() || v.is_instance_of::<PyBytes>() {
+            return Err(self.type_error(key, "a sequence of 3 ints", &v));
+        }
+        let Ok(iter) = v.try_iter() else {
+            return Err(self.type_error(key, "a sequence of 3 ints", &v));
+        };
+        let items: Vec<Bound<'py, PyAny>> = iter.take(4).collect::<PyResult<_>>()?;
+        if items.len() != 3 {
+            return Err(PyValueError::new_err(format!(
+                "{}: field {key:?} must have 3 components, got {}",
+                self.what,
+                if items.len() > 3 {
+                    "more".to_owned()
+                } else {
+                    items.len().to_string()
+                }
+            )));
+        }
+        let mut out = [0u8; 3];
+        for (slot, item) in out.iter_mut().zip(&items) {
+            if item.is_instance_of::<PyBool>() || !item.is_instance_of::<PyInt>() {
+                return Err(self.type_error(key, "a sequence of 3 ints", item));
+            }
+            *slot = item.extract::<u8>().map_err(|_| {
+                PyValueError::new_err(format!(
+                    "{}: field {key:?} must hold ints in 0..=255, got {}",
+                    self.what,
+                    repr(item)
+                ))
+            })?;
+        }
+        Ok(out)
+    }
+
     /// Exactly three numbers (list, tuple or array).
     fn f32x3(&mut self, key: &str) -> PyResult<[f32; 3]> {
         let v = self.item(key)?;
@@ -337,6 +374,10 @@ macro_rules! fields_kinds {
 impl Visitor for Fields<'_> {
     type Error = PyErr;
     fields_kinds!(u8: u8, u16: u16, u32: u32, u64: u64, f32: f32, f32x3: [f32; 3], bool: bool);
+    fn u8x3(&mut self, name: &'static str, v: &mut [u8; 3]) -> PyResult<()> {
+        *v = Fields::u8x3(self, name)?;
+        Ok(())
+    }
     fn named_u8(
         &mut self,
         name: &'static str,
@@ -532,6 +573,10 @@ impl Visitor for ToDict<'_> {
     }
     fn f32x3(&mut self, name: &'static str, v: &mut [f32; 3]) -> PyResult<()> {
         self.dict.set_item(name, self.list3(v)?)
+    }
+    fn u8x3(&mut self, name: &'static str, v: &mut [u8; 3]) -> PyResult<()> {
+        self.dict
+            .set_item(name, PyList::new(self.dict.py(), v.iter())?)
     }
     fn named_u8(
         &mut self,

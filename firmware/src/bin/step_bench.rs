@@ -24,7 +24,7 @@ use core::fmt::Write;
 use cortex_m_rt::entry;
 use omniadrc_core::angle::BodyVelocity;
 use omniadrc_core::controller::{
-    ControllerConfig, PredictiveAdrc, TrackingController, BOARD_DELAY_CAPACITY,
+    ControllerConfig, ErrorPrediction, PredictiveAdrc, TrackingController, BOARD_DELAY_CAPACITY,
 };
 use omniadrc_core::delay_estimator::{DelayEstimationSettings, DelayEstimator, DELAY_CANDIDATES};
 use omniadrc_core::delay_line::DelayLine;
@@ -139,6 +139,10 @@ fn config(p: u8) -> BoardConfig {
         speed_ff: 0.05,
         telemetry_divider: 1,
         delay_estimation: None,
+        stage_gain: omniadrc_core::controller::DEFAULT_STAGE_GAIN,
+        predictor: omniadrc_core::predictor::PredictorSettings::taylor(),
+        error_prediction: omniadrc_core::controller::ErrorPrediction::Exponential,
+        blend_start: None,
     }
 }
 
@@ -151,9 +155,25 @@ fn feed(app: &mut App, board: &mut ActiveBoard, host: &mut HostAuth, message: &H
     }
 }
 
-/// Runs one configuration (`config(p)`, with `estimating` its delay estimation); (mean, max)
-/// step cost over the measured steps.
-fn run(app: &mut App, board: &mut ActiveBoard, p: u8, estimating: bool) -> (u32, u32) {
+/// The error prediction of a benchmarked configuration.
+#[derive(Clone, Copy)]
+enum Prediction {
+    /// `e^(−Kτ) ε(t)`, the paper's (the default).
+    Exponential,
+    /// Over the commands in flight (`ErrorPrediction::InFlight`: one sine/cosine pair per
+    /// delay sample).
+    InFlight,
+}
+
+/// Runs one configuration (`config(p)`, with `estimating` its delay estimation, and
+/// `prediction` its error prediction); (mean, max) step cost over the measured steps.
+fn run(
+    app: &mut App,
+    board: &mut ActiveBoard,
+    p: u8,
+    estimating: bool,
+    prediction: Prediction,
+) -> (u32, u32) {
     let reference = Reference::paper_experiment();
     let mut seq = 0u32;
     let pose = |seq: &mut u32, k: u32| {
@@ -171,7 +191,10 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8, estimating: bool) -> (u32,
     // A session on the host's (virtual) time: the poses below are stamped 5 ms apart and fed
     // as fast as the chip takes them.
     let mut host = HostAuth::new(&KEY);
-    let host_nonce = u64::from(p) + 1 + u64::from(estimating) * 16;
+    let host_nonce = u64::from(p)
+        + 1
+        + u64::from(estimating) * 16
+        + u64::from(matches!(prediction, Prediction::InFlight)) * 32;
     feed(
         app,
         board,
@@ -193,6 +216,10 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8, estimating: bool) -> (u32,
             cmd_seq: 1,
             config: BoardConfig {
                 delay_estimation: estimating.then(estimation),
+                error_prediction: match prediction {
+                    Prediction::Exponential => ErrorPrediction::Exponential,
+                    Prediction::InFlight => ErrorPrediction::InFlight,
+                },
                 ..config(p)
             },
         },
@@ -227,6 +254,12 @@ fn run(app: &mut App, board: &mut ActiveBoard, p: u8, estimating: bool) -> (u32,
             sum += u64::from(status.last_step_cost);
             max = max.max(status.last_step_cost);
         }
+    }
+    // Leave the board disarmed (trajectory stopped), so that it can take another session.
+    feed(app, board, host, &HostMessage::Disarm { cmd_seq: 4 });
+    if app.status().running {
+        let _ = writeln!(semihosting::Console, "step_bench: p = {p} did not disarm");
+        ActiveBoard::exit(1);
     }
     ((sum / u64::from(STEPS)) as u32, max)
 }
@@ -276,10 +309,10 @@ fn main() -> ! {
     );
     let app3 = APP_P3.put(App::new());
     app3.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean3, max3) = run(app3, &mut board, 3, false);
+    let (mean3, max3) = run(app3, &mut board, 3, false, Prediction::Exponential);
     let app5 = APP_P5.put(App::new());
     app5.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean5, max5) = run(app5, &mut board, 5, false);
+    let (mean5, max5) = run(app5, &mut board, 5, false, Prediction::Exponential);
     let _ = writeln!(out, "fw_instructions_per_step_p3: {mean3}");
     let _ = writeln!(out, "fw_instructions_per_step_p3_max: {max3}");
     let _ = writeln!(out, "fw_instructions_per_step_p5: {mean5}");
@@ -289,7 +322,7 @@ fn main() -> ! {
     let _ = writeln!(out, "fw_verify_instructions_per_frame: {verify}");
     let app_est = APP_EST.put(App::new());
     app_est.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean_est, max_est) = run(app_est, &mut board, 5, true);
+    let (mean_est, max_est) = run(app_est, &mut board, 5, true, Prediction::Exponential);
     let (controller_step, estimator) = run_estimating(&mut board);
     let _ = writeln!(
         out,
@@ -300,6 +333,18 @@ fn main() -> ! {
     let _ = writeln!(
         out,
         "fw_instructions_per_step_with_estimator_max: {max_est}"
+    );
+    // The p = 3 board again (disarmed after its run; a new session), so the image keeps three
+    // boards' RAM.
+    let (mean_in_flight, max_in_flight) =
+        run(app3, &mut board, 5, false, Prediction::InFlight);
+    let _ = writeln!(
+        out,
+        "fw_instructions_per_step_in_flight: {mean_in_flight}"
+    );
+    let _ = writeln!(
+        out,
+        "fw_instructions_per_step_in_flight_max: {max_in_flight}"
     );
     ActiveBoard::exit(0)
 }

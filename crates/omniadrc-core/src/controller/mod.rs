@@ -216,8 +216,8 @@ pub enum ErrorPrediction {
     /// integral ([`DisturbancePredictor::integral`](crate::predictor::DisturbancePredictor::integral):
     /// `Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!` without filters, through the predictor's filters with their
     /// lags predicted away otherwise). The ideal loop is `ė = −K e` without delay, so K is
-    /// not limited by `1/τ`; cost: `d` sine/cosine pairs per step (a host option: the board's
-    /// step budget is sized for the exponential law).
+    /// not limited by `1/τ`; cost: `d` sine/cosine pairs per step (on the board a few hundred
+    /// instructions per delay sample, against a 5 ms step).
     InFlight,
 }
 

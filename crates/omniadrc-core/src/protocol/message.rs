@@ -17,8 +17,10 @@
 
 use super::schema::{width_of, Code, FieldLayout, Layout, Schema, Visitor, Zeroed};
 use super::ProtocolError;
-use crate::controller::ControllerKind;
+use crate::controller::{ControllerKind, ErrorPrediction};
 use crate::delay_estimator::DelayEstimationSettings;
+use crate::predictor::PredictorSettings;
+use crate::reference::BlendLimits;
 
 /// Message type codes (second payload byte). Host → board codes are below `0x80`, board → host
 /// codes at or above, so a frame sent the wrong way is [`ProtocolError::UnknownType`].
@@ -171,7 +173,7 @@ pub const POSE_BODY_LEN: usize = 25;
 /// Body length of [`MessageType::StartTrajectory`].
 pub const START_TRAJECTORY_BODY_LEN: usize = 61;
 /// Body length of [`MessageType::SetConfig`].
-pub const SET_CONFIG_BODY_LEN: usize = 106;
+pub const SET_CONFIG_BODY_LEN: usize = 167;
 /// Body length of [`MessageType::Telemetry`] (the largest message).
 pub const TELEMETRY_BODY_LEN: usize = 130;
 /// Body length of [`MessageType::StatusReport`].
@@ -460,6 +462,25 @@ pub struct BoardConfig {
     /// absent. Its values are checked by the core (`ControllerConfig::validate`, the delay
     /// line's capacity by the controller), which names the field.
     pub delay_estimation: Option<DelayEstimationSettings>,
+    /// Sub-predictor stage gain per axis, 1/s (`SubPredictorDesign::stage_gain`; used by
+    /// [`controller_code::SUB_PREDICTOR`] only, where the core demands finite and > 0; the
+    /// other controllers ignore it). Three `f32`.
+    pub stage_gain: [f32; 3],
+    /// The disturbance predictor's settings (`ControllerConfig::predictor`): Taylor terms q
+    /// per axis (three `u8`, 1 ..= `MAX_EXTENDED_STATES`, clamped to p; a count above 255 is
+    /// sent as 255), then the filter and outer-filter bandwidths, rad/s (3 + 3 `f32`, ≥ 0,
+    /// 0 = none). The host resolves `predictor.mode = auto` with the core's rule
+    /// (`predictor_design::automatic_settings`) and sends the result, so board and simulator
+    /// run the same predictor.
+    pub predictor: PredictorSettings,
+    /// How the tracking error is predicted over the delay (`ControllerConfig::error_prediction`);
+    /// on the wire a code byte: 0 exponential, 1 in-flight.
+    pub error_prediction: ErrorPrediction,
+    /// Where the reference starts (`ControllerConfig::reference_start`): `Some` = blend from
+    /// the first measured pose with these limits, `None` = the curve from t = 0. On the wire a
+    /// flag and the five [`BlendLimits`] `f32` (s, m/s, m/s², rad/s, rad/s²), all-zero bits
+    /// for the curve.
+    pub blend_start: Option<BlendLimits>,
 }
 
 /// Bits of `state_flags` in [`Telemetry`] and `HeartbeatEcho`. Unknown bits are reserved
@@ -612,7 +633,7 @@ pub struct Telemetry {
 pub enum AckReason {
     /// Accepted (0).
     Ok = 0,
-    /// The frame's protocol version is not [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION) (3).
+    /// The frame's protocol version is not [`PROTOCOL_VERSION`](super::PROTOCOL_VERSION) (1).
     BadVersion = 1,
     /// Unknown message type (2).
     UnknownType = 2,
@@ -1182,7 +1203,65 @@ schema!(BoardConfig {
     speed_ff: f32,
     telemetry_divider: u8,
     delay_estimation: option("has_delay_estimation"),
+    stage_gain: f32x3,
+    predictor: nested,
+    error_prediction: code,
+    blend_start: option("has_blend_start"),
 });
+
+schema!(BlendLimits {
+    duration: f32,
+    max_speed: f32,
+    max_acceleration: f32,
+    max_turn_rate: f32,
+    max_angular_acceleration: f32,
+});
+
+impl Zeroed for PredictorSettings {
+    fn zeroed() -> Self {
+        Self {
+            terms: [0; 3],
+            filter_bandwidth: [0.0; 3],
+            outer_bandwidth: [0.0; 3],
+        }
+    }
+}
+
+impl Schema for PredictorSettings {
+    /// `terms` (three `u8`; a count above 255, which validation refuses anyway, as 255),
+    /// `filter_bandwidth`, `outer_bandwidth` (three `f32` each).
+    #[inline]
+    fn visit<V: Visitor>(&mut self, v: &mut V) -> Result<(), V::Error> {
+        let mut terms = self.terms.map(|q| u8::try_from(q).unwrap_or(u8::MAX));
+        v.u8x3("terms", &mut terms)?;
+        self.terms = terms.map(usize::from);
+        v.f32x3("filter_bandwidth", &mut self.filter_bandwidth)?;
+        v.f32x3("outer_bandwidth", &mut self.outer_bandwidth)
+    }
+}
+
+impl Zeroed for ErrorPrediction {
+    fn zeroed() -> Self {
+        Self::Exponential
+    }
+}
+
+impl Code for ErrorPrediction {
+    const ALL: &'static [Self] = &[Self::Exponential, Self::InFlight];
+    fn code(self) -> u8 {
+        match self {
+            Self::Exponential => 0,
+            Self::InFlight => 1,
+        }
+    }
+    /// The scenario's spelling (`controller.error_prediction`).
+    fn name(self) -> &'static str {
+        match self {
+            Self::Exponential => "exponential",
+            Self::InFlight => "in-flight",
+        }
+    }
+}
 
 schema!(DelayEstimationSettings {
     initial: f32,

@@ -51,6 +51,13 @@ pub trait Visitor: Sized {
     fn f32(&mut self, name: &'static str, v: &mut f32) -> Result<(), Self::Error>;
     /// Three `f32` (x, y, ψ or a body-frame vector).
     fn f32x3(&mut self, name: &'static str, v: &mut [f32; 3]) -> Result<(), Self::Error>;
+    /// Three bytes (a count per axis x, y, ψ); a list of three ints in Python.
+    fn u8x3(&mut self, name: &'static str, v: &mut [u8; 3]) -> Result<(), Self::Error> {
+        for x in v.iter_mut() {
+            self.u8(name, x)?;
+        }
+        Ok(())
+    }
     /// One byte, 0 or 1 (any other value is a `BadField`).
     fn bool(&mut self, name: &'static str, v: &mut bool) -> Result<(), Self::Error>;
     /// A configuration code the board interprets: one byte taken as it is on the wire (range
@@ -249,6 +256,10 @@ impl<F: FnMut(FieldLayout)> Visitor for Layout<F> {
     fixed_width_leaves!(u8, u16, u32, u64, f32, bool);
     fn f32x3(&mut self, name: &'static str, _: &mut [f32; 3]) -> Result<(), Self::Error> {
         self.leaf(name, 12, 4);
+        Ok(())
+    }
+    fn u8x3(&mut self, name: &'static str, _: &mut [u8; 3]) -> Result<(), Self::Error> {
+        self.leaf(name, 3, 1);
         Ok(())
     }
     fn code<C: Code>(&mut self, name: &'static str, _: &mut C) -> Result<(), Self::Error> {
