@@ -62,6 +62,13 @@ pub struct PredictorSettings {
     pub filter_bandwidth: [f32; 3],
     /// ω_0 per axis, rad/s, finite and ≥ 0 (0 = no outer filter).
     pub outer_bandwidth: [f32; 3],
+    /// ω of an oscillator mode in the disturbance model (rad/s; 0 = none, the default).
+    /// When > 0, [`PredictiveAdrc`](crate::controller::PredictiveAdrc) runs an
+    /// [`OscillatorObserver`](crate::observer::OscillatorObserver) (a constant plus a
+    /// rotation at ω, with the observer design's poles) beside the ESO and takes `F̂(t + τ)`,
+    /// the drift over the delay and the in-flight law's pose from it (exact over τ for that
+    /// model); `terms` and the filters are then unused. Finite, ≥ 0 and below `π / T_s`.
+    pub oscillator: f32,
 }
 
 impl PredictorSettings {
@@ -71,11 +78,17 @@ impl PredictorSettings {
             terms: [MAX_EXTENDED_STATES; 3],
             filter_bandwidth: [0.0; 3],
             outer_bandwidth: [0.0; 3],
+            oscillator: 0.0,
         }
     }
 
     /// Checks the ranges (see the fields).
     pub fn validate(&self) -> Result<(), PredictorError> {
+        if !(self.oscillator.is_finite() && self.oscillator >= 0.0) {
+            return Err(PredictorError::InvalidOscillator {
+                value: self.oscillator,
+            });
+        }
         for axis in 0..3 {
             let q = self.terms[axis];
             if !(1..=MAX_EXTENDED_STATES).contains(&q) {
@@ -115,6 +128,11 @@ pub enum PredictorError {
         /// The rejected value.
         value: f32,
     },
+    /// `oscillator` must be finite and ≥ 0 rad/s.
+    InvalidOscillator {
+        /// The rejected value.
+        value: f32,
+    },
 }
 
 impl core::fmt::Display for PredictorError {
@@ -130,6 +148,10 @@ impl core::fmt::Display for PredictorError {
                 f,
                 "predictor filter on axis {} must be finite and >= 0 rad/s, got {value}",
                 name(*axis)
+            ),
+            Self::InvalidOscillator { value } => write!(
+                f,
+                "predictor oscillator frequency must be finite and >= 0 rad/s, got {value}"
             ),
         }
     }
@@ -550,6 +572,7 @@ mod tests {
             terms: [2; 3],
             filter_bandwidth: [0.0; 3],
             outer_bandwidth: [4.0; 3],
+            oscillator: 0.0,
         };
         let mut p = DisturbancePredictor::new(&outer, 0.005).unwrap();
         let mut obs = observer(2);
@@ -572,6 +595,7 @@ mod tests {
             terms: [3; 3],
             filter_bandwidth: [3.0; 3],
             outer_bandwidth: [5.0; 3],
+            oscillator: 0.0,
         };
         let mut p = DisturbancePredictor::new(&both, 0.005).unwrap();
         let mut obs = observer(3);

@@ -502,6 +502,7 @@ pub fn automatic_settings(
         terms: [1; 3],
         filter_bandwidth: [0.0; 3],
         outer_bandwidth: [0.0; 3],
+        oscillator: 0.0,
     };
     let tau = inputs.delay;
     let ts = inputs.sample_time;

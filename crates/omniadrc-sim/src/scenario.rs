@@ -789,6 +789,16 @@ pub struct PredictorConfig {
     pub disturbance_amplitude: f64,
     /// Its angular frequency (`auto`), rad/s, > 0 (default 0.3).
     pub disturbance_frequency: f64,
+    /// ω of an oscillator mode in the disturbance model (every mode), rad/s, ≥ 0 and below
+    /// `π / sample_time` (default 0 = none). When > 0 the proposed controller predicts from a
+    /// constant-plus-oscillator observer, exactly over τ for that model
+    /// (`omniadrc_core::observer::OscillatorObserver`); `terms` and the filters are unused.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub oscillator: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for PredictorConfig {
@@ -803,6 +813,7 @@ impl Default for PredictorConfig {
             margin: 1.5,
             disturbance_amplitude: 0.03,
             disturbance_frequency: 0.3,
+            oscillator: 0.0,
         }
     }
 }
@@ -959,7 +970,7 @@ impl Scenario {
     pub fn predictor_settings(&self) -> Result<PredictorSettings, SimError> {
         let p = &self.predictor;
         let order = self.observer.order;
-        Ok(match p.mode {
+        let mut settings = match p.mode {
             PredictorMode::Taylor => PredictorSettings::taylor(),
             PredictorMode::Fixed => PredictorSettings {
                 terms: p
@@ -974,6 +985,7 @@ impl Scenario {
                     .outer_filter
                     .map_or([0.0; 3], AxisGain::per_axis)
                     .map(|w| w as f32),
+                oscillator: 0.0,
             },
             PredictorMode::Auto => {
                 let mut inputs = PredictorDesignInputs::new(
@@ -991,7 +1003,9 @@ impl Scenario {
                 automatic_settings(&inputs)
                     .map_err(|e| SimError::invalid("observer", e.to_string()))?
             }
-        })
+        };
+        settings.oscillator = p.oscillator as f32;
+        Ok(settings)
     }
 
     /// The same scenario with controller delay τ, and the plant's delay moved with it: a
@@ -1266,6 +1280,16 @@ impl Scenario {
             ));
         }
         check_positive("predictor.disturbance_frequency", pr.disturbance_frequency)?;
+        let nyquist = core::f64::consts::PI / self.run.sample_time;
+        if !(pr.oscillator.is_finite() && pr.oscillator >= 0.0 && pr.oscillator < nyquist) {
+            return Err(SimError::invalid(
+                "predictor.oscillator",
+                format!(
+                    "must be finite, >= 0 and below pi / sample_time = {nyquist} rad/s, got {}",
+                    pr.oscillator
+                ),
+            ));
+        }
 
         // [disturbance], [measurement]
         self.disturbance.validate()?;

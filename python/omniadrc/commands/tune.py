@@ -2,11 +2,12 @@
 
 The search (seeded random sampling, then local refinement around the best candidates) varies
 the observer's ω_n and p_d (and its order p with ``--orders``), the tracking gain K, the
-predictor (Taylor terms q, the low-pass on the derivative terms, the outer low-pass) and the
-tracking-error prediction (the paper's ``exponential`` or ``in-flight``). Every
-candidate is simulated on the training seeds at the delays τ(1 − m), τ and τ(1 + m) of the
-plant (``--mismatch m``; the controller always assumes τ), on Dask: a ``LocalCluster`` on this
-machine's cores, or the cluster at ``--scheduler``. The best design is then evaluated on the
+predictor (Taylor terms q, the low-pass on the derivative terms, the outer low-pass, or a
+constant-plus-oscillator disturbance model whose frequency is searched within a factor 3 of
+``predictor.disturbance_frequency``) and the tracking-error prediction (the paper's
+``exponential`` or ``in-flight``). Every candidate is simulated on the training seeds at the
+delays τ(1 − m), τ and τ(1 + m) of the plant (``--mismatch m``; the controller always assumes
+τ), on Dask: a ``LocalCluster`` on this machine's cores, or the cluster at ``--scheduler``. The best design is then evaluated on the
 held-out seeds, which the search never saw, and written as a complete scenario file
 ``DIR/tuned.toml`` that ``omniadrc simulate --scenario DIR/tuned.toml`` runs.
 """
@@ -107,22 +108,33 @@ def _log_uniform(rng: random.Random, lo: float, hi: float) -> float:
     return math.exp(rng.uniform(math.log(lo), math.log(hi)))
 
 
-def _sample(rng: random.Random, orders: list[int]) -> dict[str, Any]:
+def _sample(rng: random.Random, orders: list[int], prior: float) -> dict[str, Any]:
+    """A random design. Half the candidates model the disturbance as a constant plus an
+    oscillator (``predictor.oscillator``), its frequency log-uniform within a factor 3 of
+    ``prior`` (the scenario's ``predictor.disturbance_frequency``); those use the in-flight
+    law, whose gain is not capped by 1/(e tau), and may use slower observers with a wider
+    spread of poles (p_d / omega_n up to 100)."""
     p = rng.choice(orders)
-    wn = _log_uniform(rng, 0.3, 6.0)
+    oscillator = rng.random() < 0.5
+    wn = _log_uniform(rng, 0.1 if oscillator else 0.3, 6.0)
+    ratio = _log_uniform(rng, 1.5, 100.0 if oscillator else 20.0)
     return {
         "order": p,
         "natural_frequency": wn,
-        "extra_pole": wn * _log_uniform(rng, 1.5, 20.0),
-        "tracking_gain": _log_uniform(rng, 0.2, 3.0),
+        "extra_pole": wn * ratio,
+        "tracking_gain": _log_uniform(rng, 0.5, 10.0) if oscillator
+        else _log_uniform(rng, 0.2, 3.0),
         "terms": rng.randint(1, p),
         "filter": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.5, 30.0),
         "outer_filter": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.2, 20.0),
-        "error_prediction": rng.choice(ERROR_PREDICTIONS),
+        "error_prediction": "in-flight" if oscillator else rng.choice(ERROR_PREDICTIONS),
+        "oscillator": _log_uniform(rng, prior / 3.0, prior * 3.0) if oscillator else 0.0,
     }
 
 
-def _mutate(rng: random.Random, c: dict[str, Any], orders: list[int]) -> dict[str, Any]:
+def _mutate(
+    rng: random.Random, c: dict[str, Any], orders: list[int], prior: float
+) -> dict[str, Any]:
     out = dict(c)
     for key in ("natural_frequency", "tracking_gain"):
         out[key] = c[key] * math.exp(rng.gauss(0.0, 0.25))
@@ -140,6 +152,11 @@ def _mutate(rng: random.Random, c: dict[str, Any], orders: list[int]) -> dict[st
             out[key] = 0.0 if c[key] > 0 else 2.0
         elif c[key] > 0:
             out[key] = c[key] * math.exp(rng.gauss(0.0, 0.3))
+    osc = c.get("oscillator", 0.0)
+    if rng.random() < 0.1:
+        out["oscillator"] = 0.0 if osc > 0 else prior
+    elif osc > 0:
+        out["oscillator"] = osc * math.exp(rng.gauss(0.0, 0.1))
     return out
 
 
@@ -157,6 +174,7 @@ def _baseline(scenario: dict[str, Any]) -> dict[str, Any]:
         "filter": float(ps["filter"][0]),
         "outer_filter": float(ps["outer_filter"][0]),
         "error_prediction": scenario["controller"].get("error_prediction", "exponential"),
+        "oscillator": float(scenario.get("predictor", {}).get("oscillator", 0.0)),
     }
 
 
@@ -172,7 +190,7 @@ def apply_params(scenario: dict[str, Any], params: dict[str, Any]) -> dict[str, 
     s["controller"]["error_prediction"] = params["error_prediction"]
     s.setdefault("predictor", {}).update(
         mode="fixed", terms=params["terms"], filter=params["filter"],
-        outer_filter=params["outer_filter"],
+        outer_filter=params["outer_filter"], oscillator=params.get("oscillator", 0.0),
     )
     return validate_scenario(s)
 
@@ -237,6 +255,7 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--orders must be in 1..6, got {orders}")
     mismatches = [0.0] if args.mismatch == 0 else [-args.mismatch, 0.0, args.mismatch]
     rng = random.Random(args.seed)
+    prior = float(scenario.get("predictor", {}).get("disturbance_frequency", 0.3))
     weight = args.effort_weight
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -249,7 +268,7 @@ def run(args: argparse.Namespace) -> int:
     if scenario["observer"]["order"] in orders:
         candidates.append(_baseline(scenario))
     while len(candidates) < first:
-        candidates.append(_sample(rng, orders))
+        candidates.append(_sample(rng, orders, prior))
     scored: list[tuple[float, dict[str, Any]]] = []
     # On stderr; tqdm turns itself off when stderr is not a terminal.
     bar = tqdm(total=args.budget, desc="tune", unit="design", disable=None, leave=False)
@@ -267,7 +286,7 @@ def run(args: argparse.Namespace) -> int:
             scored.sort(key=lambda t: t[0])
             top = [c for _, c in scored[:4]]
             n = min(len(top) * 4, args.budget - len(scored))
-            evaluate([_mutate(rng, top[i % len(top)], orders) for i in range(n)])
+            evaluate([_mutate(rng, top[i % len(top)], orders, prior) for i in range(n)])
         bar.close()
         scored.sort(key=lambda t: t[0])
         best_cost, best = scored[0]
@@ -332,7 +351,8 @@ def _report(r: dict[str, Any]) -> str:
         f"  observer p = {p['order']}, omega_n = {p['natural_frequency']:.4g} rad/s, "
         f"p_d = {p['extra_pole']:.4g} rad/s; K = {p['tracking_gain']:.4g} 1/s; predictor "
         f"q = {p['terms']}, filter {p['filter']:.4g} rad/s, outer {p['outer_filter']:.4g} rad/s; "
-        f"error prediction {p['error_prediction']}",
+        f"error prediction {p['error_prediction']}; oscillator "
+        f"{p.get('oscillator', 0.0):.4g} rad/s",
         f"  objective (train) {r['objective']:.6g}",
     ]
     for label, s in (("train", r["train"]), ("holdout", r["holdout"])):

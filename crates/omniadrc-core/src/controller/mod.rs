@@ -69,7 +69,7 @@ mod sub_predictors;
 
 pub use no_prediction::AdrcNoPrediction;
 pub use proposed::PredictiveAdrc;
-pub use state_predictor::{predict_pose, StatePredictorController};
+pub use state_predictor::{predict_pose, predict_pose_turning, StatePredictorController};
 pub use sub_predictors::{
     SubPredictorController, SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_STAGE_HORIZON,
     MAX_SUB_PREDICTOR_STAGES,
@@ -83,6 +83,7 @@ use crate::delay_line::{DelayError, DelayLine};
 use crate::kinematics::{KinematicsError, OmniKinematics, VelocityLimits};
 use crate::observer::{
     is_finite_pose, Discretization, ExtendedStateObserver, ObserverDesign, ObserverError,
+    OscillatorObserver,
 };
 use crate::predictor::{PredictorError, PredictorSettings};
 use crate::reference::{Reference, ReferenceError, ReferenceSample, ReferenceStart, StartBlend};
@@ -493,6 +494,10 @@ pub(crate) struct StepStart {
 #[derive(Debug, Clone)]
 pub(crate) struct LoopCore<const N: usize> {
     pub(crate) observer: ExtendedStateObserver,
+    /// The constant-plus-oscillator observer, with [`PredictorSettings::oscillator`] > 0
+    /// (`crate::predictor::PredictorSettings`): advanced with the same measurement and
+    /// command as `observer`; [`PredictiveAdrc`] predicts from it.
+    pub(crate) oscillator: Option<OscillatorObserver>,
     pub(crate) commands: DelayLine<BodyVelocity, N>,
     pub(crate) reference: Reference,
     /// The start blend of the reference (inactive for [`ReferenceStart::Curve`]).
@@ -539,6 +544,15 @@ impl<const N: usize> LoopCore<N> {
             config.sample_time,
             config.discretization,
         )?;
+        let oscillator = if config.predictor.oscillator > 0.0 {
+            Some(OscillatorObserver::new(
+                &config.observer,
+                config.predictor.oscillator,
+                config.sample_time,
+            )?)
+        } else {
+            None
+        };
         let estimator = match &config.delay_estimation {
             Some(settings) => Some(DelayEstimator::new(settings, config.sample_time, N)?),
             None => None,
@@ -552,6 +566,7 @@ impl<const N: usize> LoopCore<N> {
         };
         Ok(Self {
             observer,
+            oscillator,
             commands: DelayLine::new(BodyVelocity::zeros()),
             reference,
             blend: StartBlend::new(config.reference_start),
@@ -628,10 +643,16 @@ impl<const N: usize> LoopCore<N> {
             if self.started {
                 self.observer
                     .update(self.pending.as_ref(), &self.previous_applied);
+                if let Some(o) = &mut self.oscillator {
+                    o.update(self.pending.as_ref(), &self.previous_applied);
+                }
                 observer_updated = true;
             }
         } else if let Some(y) = measured {
             self.observer.initialize(&y);
+            if let Some(o) = &mut self.oscillator {
+                o.initialize(&y);
+            }
         }
         self.started = self.observer.is_initialized();
         if !self.blend.is_started() {
@@ -703,6 +724,9 @@ impl<const N: usize> LoopCore<N> {
 
     pub(crate) fn reset(&mut self, initial_estimate: &Pose) {
         self.observer.initialize(initial_estimate);
+        if let Some(o) = &mut self.oscillator {
+            o.initialize(initial_estimate);
+        }
         self.commands.fill(BodyVelocity::zeros());
         self.previous_applied = BodyVelocity::zeros();
         self.pending = None;

@@ -2,8 +2,8 @@
 //! (`docs/method.md` §4, §5).
 
 use super::{
-    predict_pose, ConfigError, ControlOutput, ControllerConfig, ErrorPrediction, LoopCore,
-    TrackingController,
+    predict_pose, predict_pose_turning, ConfigError, ControlOutput, ControllerConfig,
+    ErrorPrediction, LoopCore, TrackingController,
 };
 use crate::angle::{pose_error, world_to_body, Pose};
 use crate::observer::ExtendedStateObserver;
@@ -98,12 +98,14 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
         let start = self.core.begin(t, measured);
         self.follow_delay();
         // (3) Prediction: F̂(t + τ).
-        let predicted = if start.estimated {
-            self.predictor.predict(&self.core.observer, self.core.delay)
-        } else {
+        let tau = self.core.delay;
+        let predicted = if !start.estimated {
             Vector3::zeros()
+        } else if let Some(o) = &self.core.oscillator {
+            o.predict(tau)
+        } else {
+            self.predictor.predict(&self.core.observer, tau)
         };
-        // (4) Control law.
         let ahead = &start.reference_ahead;
         let predicted_error = match self.error_prediction {
             ErrorPrediction::Exponential => {
@@ -116,14 +118,31 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
             }
             ErrorPrediction::InFlight if start.estimated => {
                 // ξ̂(t + τ): the nominal model over U_(k−d) … U_(k−1), plus ∫ F̂ over the delay.
-                let pose = match self.core.commands.recent(self.core.delay_samples) {
-                    Ok(commands) => predict_pose(&start.estimate, commands, self.core.sample_time),
-                    Err(_) => start.estimate,
+                let recent = self.core.commands.recent(self.core.delay_samples);
+                let ts = self.core.sample_time;
+                let pose = match &self.core.oscillator {
+                    // The heading's drift turns the commands in flight (average rate over τ);
+                    // the position drift is added in the world frame.
+                    Some(o) => {
+                        let drift = o.integral(tau);
+                        let rate = if tau > 0.0 { drift.z / tau } else { 0.0 };
+                        let estimate = o.pose_estimate();
+                        let moved = match recent {
+                            Ok(commands) => predict_pose_turning(&estimate, commands, ts, rate),
+                            Err(_) => estimate + Vector3::new(0.0, 0.0, drift.z),
+                        };
+                        moved + Vector3::new(drift.x, drift.y, 0.0)
+                    }
+                    None => {
+                        let drift = self.predictor.integral(&self.core.observer, tau);
+                        let moved = match recent {
+                            Ok(commands) => predict_pose(&start.estimate, commands, ts),
+                            Err(_) => start.estimate,
+                        };
+                        moved + drift
+                    }
                 };
-                let drift = self
-                    .predictor
-                    .integral(&self.core.observer, self.core.delay);
-                pose_error(&(pose + drift), &ahead.pose)
+                pose_error(&pose, &ahead.pose)
             }
             ErrorPrediction::InFlight => Vector3::zeros(),
         };
@@ -231,6 +250,54 @@ mod tests {
                 "axis {j}: B0 {br:?} vs proposed {pr:?}"
             );
         }
+    }
+
+    #[test]
+    fn an_oscillator_model_predicts_a_slow_sinusoid_that_q1_cannot() {
+        // τ = 1 s, in-flight law, K = 4: a constant plus a slow sinusoid (0.3 rad/s) on every
+        // axis, heading included. F̂ = ρ̂0 (q = 1) misses the sinusoid's change over τ; the
+        // constant-plus-oscillator model predicts it exactly.
+        use crate::predictor::PredictorSettings;
+        let reference = Reference::paper_experiment();
+        let d = 200;
+        let x0 = Vector3::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
+        let w = 0.3f64;
+        let f = move |t: f64| {
+            let s = (w * t).sin();
+            [
+                0.02 + 0.03 * s,
+                -0.015 + 0.03 * (w * t).cos(),
+                0.02 + 0.03 * s,
+            ]
+        };
+        let mut cfg = config(ObserverDesign::new(5, 1.0, 0.3, 24.0).unwrap(), d);
+        cfg.tracking_gain = [4.0; 3];
+        cfg.error_prediction = ErrorPrediction::InFlight;
+        cfg.predictor = PredictorSettings {
+            terms: [1; 3],
+            ..PredictorSettings::taylor()
+        };
+        let mut q1 = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
+        let a = run(&mut q1, &reference, x0, d, f, 100.0, 50.0);
+        cfg.predictor.oscillator = w as f32;
+        let mut osc = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
+        let b = run(&mut osc, &reference, x0, d, f, 100.0, 50.0);
+        let (qa, ob) = (a.tail.rmse(), b.tail.rmse());
+        std::println!("tail RMSE q = 1 {qa:?}, oscillator {ob:?}");
+        for j in 0..2 {
+            assert!(ob[j] < 5e-4, "axis {j}: oscillator {ob:?}");
+            assert!(
+                qa[j] > 5.0 * ob[j],
+                "axis {j}: q = 1 {qa:?} vs oscillator {ob:?}"
+            );
+        }
+        // A bad frequency is a configuration error naming it.
+        cfg.predictor.oscillator = -1.0;
+        let err = PredictiveAdrc::<256>::new(&cfg, reference).unwrap_err();
+        assert!(err.to_string().contains("oscillator"), "{err}");
+        cfg.predictor.oscillator = 1000.0;
+        let err = PredictiveAdrc::<256>::new(&cfg, reference).unwrap_err();
+        assert!(err.to_string().contains("oscillator"), "{err}");
     }
 
     #[test]

@@ -25,6 +25,24 @@ pub fn predict_pose(
     })
 }
 
+/// [`predict_pose`] with a heading that also drifts at `heading_rate` (rad/s): each held
+/// sample integrates `ξ̇ = R(ψ) [Vx, Vy]`, `ψ̇ = W + heading_rate` exactly
+/// ([`integrate_body_velocity`] with the turn rate `W + heading_rate`), so a heading
+/// disturbance turns the commands in flight as it will when they act (`heading_rate = 0`:
+/// [`predict_pose`]). The position part of the disturbance is not included (world frame,
+/// added by the caller).
+pub fn predict_pose_turning(
+    start: &Pose,
+    commands: impl IntoIterator<Item = BodyVelocity>,
+    sample_time: f32,
+    heading_rate: f32,
+) -> Pose {
+    commands.into_iter().fold(*start, |pose, u| {
+        let turning = BodyVelocity::new(u.x, u.y, u.z + heading_rate);
+        integrate_body_velocity(&pose, &turning, sample_time)
+    })
+}
+
 /// The state-predictor controller (baseline B1).
 ///
 /// Step 3 predicts the pose at `t + τ` from the ESO estimate `ξ̂(t)` over the `d` commands

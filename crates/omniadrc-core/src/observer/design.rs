@@ -66,6 +66,12 @@ pub enum ObserverError {
     /// The gain computation produced a non-finite number, or a gain does not fit in f32
     /// (the design is numerically unreasonable for this sample time).
     NonFiniteGains,
+    /// The oscillator frequency of [`super::OscillatorObserver`] (ω, rad/s) is not finite, > 0
+    /// and below the Nyquist frequency `π / T_s`.
+    InvalidOscillatorFrequency {
+        /// The rejected value.
+        value: f64,
+    },
 }
 
 impl core::fmt::Display for ObserverError {
@@ -92,6 +98,11 @@ impl core::fmt::Display for ObserverError {
             Self::NonFiniteGains => write!(
                 f,
                 "observer gains are not finite (or overflow f32) for this design and sample time"
+            ),
+            Self::InvalidOscillatorFrequency { value } => write!(
+                f,
+                "predictor oscillator frequency must be finite, > 0 and below pi / sample_time \
+                 rad/s, got {value}"
             ),
         }
     }

@@ -27,11 +27,13 @@
 
 pub mod design;
 pub mod eso;
+pub mod resonant;
 
 pub use design::{
     Discretization, ObserverDesign, ObserverError, ObserverGains, MAX_EXTENDED_STATES,
 };
 pub use eso::ExtendedStateObserver;
+pub use resonant::OscillatorObserver;
 
 pub(crate) use eso::is_finite_pose;
 
