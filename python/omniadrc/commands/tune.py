@@ -7,9 +7,10 @@ constant-plus-oscillator disturbance model whose frequency is searched within a 
 ``predictor.disturbance_frequency``) and the tracking-error prediction (the paper's
 ``exponential`` or ``in-flight``). Every candidate is simulated on the training seeds at the
 delays τ(1 − m), τ and τ(1 + m) of the plant (``--mismatch m``; the controller always assumes
-τ), on Dask: a ``LocalCluster`` on this machine's cores, or the cluster at ``--scheduler``. The best design is then evaluated on the
-held-out seeds, which the search never saw, and written as a complete scenario file
-``DIR/tuned.toml`` that ``omniadrc simulate --scenario DIR/tuned.toml`` runs.
+τ), on Dask: a ``LocalCluster`` on this machine's cores, or the cluster at ``--scheduler``.
+The best design is then evaluated on the held-out seeds, which the search never saw, and
+written as a complete scenario file ``DIR/tuned.toml`` that
+``omniadrc simulate --scenario DIR/tuned.toml`` runs.
 """
 
 from __future__ import annotations
