@@ -383,7 +383,7 @@ def scenario_to_toml(scenario: Mapping[str, Any]) -> str:
 def predictor_settings(scenario: Mapping[str, Any]) -> dict[str, Any]:
     """The proposed controller's predictor settings for the scenario (the automatic rule
     resolved): ``mode``, ``terms``, ``filter``, ``outer_filter`` (per axis x, y, psi; rad/s,
-    0 = none)."""
+    0 = none), ``oscillator`` (rad/s, 0 = none)."""
 
 def scenario_with_delay(scenario: Mapping[str, Any], tau: float) -> dict[str, Any]:
     """The scenario with controller delay τ, the plant's delay moved with it."""

@@ -44,6 +44,8 @@ OVERRIDE_FIELDS = {
     "predictor_terms": "predictor.terms (sets predictor.mode = fixed)",
     "predictor_filter": "predictor.filter, rad/s (sets predictor.mode = fixed)",
     "predictor_outer_filter": "predictor.outer_filter, rad/s (sets predictor.mode = fixed)",
+    "predictor_oscillator": "predictor.oscillator, rad/s (0 = none): a constant-plus-oscillator "
+    "disturbance model, predicted exactly over tau",
     "start": "start.reference (curve, blend)",
     "error_prediction": "controller.error_prediction (exponential, in-flight)",
     "mismatch": "plant delay = tau (1 + m): plant.delay's nominal (or constant value)",
@@ -109,6 +111,7 @@ def apply_overrides(
     predictor_terms: int | None = None,
     predictor_filter: float | None = None,
     predictor_outer_filter: float | None = None,
+    predictor_oscillator: float | None = None,
     start: str | None = None,
     mismatch: float | None = None,
     error_prediction: str | None = None,
@@ -123,8 +126,9 @@ def apply_overrides(
     preset of that name (``none``, ``constant``, ``sinusoid``, ``step``, ``slope``,
     ``random-walk``). ``predictor_terms`` / ``predictor_filter`` / ``predictor_outer_filter``
     switch the predictor to ``fixed`` (other fixed values from the file, else p terms and no
-    filter). ``mismatch`` m makes the plant's delay ``τ (1 + m)`` while the controller keeps
-    τ: a jitter model's nominal, otherwise a constant.
+    filter); ``predictor_oscillator`` sets ``predictor.oscillator`` in any mode. ``mismatch`` m
+    makes the plant's delay ``τ (1 + m)`` while the controller keeps τ: a jitter model's
+    nominal, otherwise a constant.
 
     ``estimate_delay`` turns on the online delay estimation (``[controller.delay_estimation]``,
     defaults for what the file does not give). Then ``tau`` sets the plant's delay only and the
@@ -159,6 +163,8 @@ def apply_overrides(
             table = _table(s, "predictor")
             table["mode"] = "fixed"
             table[key] = value
+    if predictor_oscillator is not None:
+        _table(s, "predictor")["oscillator"] = predictor_oscillator
     if start is not None:
         _table(s, "start")["reference"] = start
     if error_prediction is not None:

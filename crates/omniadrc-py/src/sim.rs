@@ -197,7 +197,7 @@ pub fn normalize_scenario<'py>(
 
 /// The predictor settings the proposed controller of `scenario` uses (the automatic rule
 /// resolved): `{"terms": [x, y, psi], "filter": [...], "outer_filter": [...]}` (rad/s, 0 =
-/// none), plus `"mode"`.
+/// none), `"oscillator"` (rad/s, 0 = none), plus `"mode"`.
 #[pyfunction]
 pub fn predictor_settings<'py>(
     py: Python<'py>,
@@ -211,6 +211,7 @@ pub fn predictor_settings<'py>(
     d.set_item("terms", p.terms.map(|q| q.min(order)).to_vec())?;
     d.set_item("filter", p.filter_bandwidth.map(f64::from).to_vec())?;
     d.set_item("outer_filter", p.outer_bandwidth.map(f64::from).to_vec())?;
+    d.set_item("oscillator", f64::from(p.oscillator))?;
     Ok(d)
 }
 

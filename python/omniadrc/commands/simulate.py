@@ -101,6 +101,11 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, default: str) -> Non
         "(predictor.outer_filter; fixed)",
     )
     parser.add_argument(
+        "--predictor-oscillator", type=float, default=None, metavar="RAD_S",
+        help="model the disturbance as a constant plus an oscillator at this frequency, "
+        "predicted exactly over tau, rad/s, 0 = none (predictor.oscillator; any mode)",
+    )
+    parser.add_argument(
         "--error-prediction", choices=("exponential", "in-flight"), default=None,
         help="tracking error tau ahead (controller.error_prediction): the paper's e^(-K tau), "
         "or over the commands in flight",
@@ -166,7 +171,8 @@ def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
         for key in (
             "controller", "tau", "order", "k", "discretization", "disturbance", "noise",
             "duration", "seed", "predictor", "predictor_terms", "predictor_filter",
-            "predictor_outer_filter", "start", "mismatch", "error_prediction",
+            "predictor_outer_filter", "predictor_oscillator",
+            "start", "mismatch", "error_prediction",
             "estimate_delay", "tau_guess",
         )
     }

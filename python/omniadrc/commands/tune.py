@@ -133,6 +133,26 @@ def _sample(rng: random.Random, orders: list[int], prior: float) -> dict[str, An
     }
 
 
+def _oscillator_start(order: int, prior: float, tau: float) -> dict[str, Any]:
+    """The oscillator family's starting design (a heuristic the search refines): the model's
+    frequency at ``prior``, the observer's slow pair there too (ω_n = prior: slower leaves the
+    oscillator unseparated from the constant, faster passes more noise into the walk's
+    estimate), p_d = 60 ω_n, and K = 4/τ with the in-flight law (whose gain is not capped by
+    1/(e τ)). On lab-disturbed the best designs found by hand at τ = 0.5–2 s lie near it
+    (docs/method.md §7)."""
+    return {
+        "order": order,
+        "natural_frequency": prior,
+        "extra_pole": 60.0 * prior,
+        "tracking_gain": 4.0 / tau if tau > 0 else 1.0,
+        "terms": 1,
+        "filter": 0.0,
+        "outer_filter": 0.0,
+        "error_prediction": "in-flight",
+        "oscillator": prior,
+    }
+
+
 def _mutate(
     rng: random.Random, c: dict[str, Any], orders: list[int], prior: float
 ) -> dict[str, Any]:
@@ -268,6 +288,7 @@ def run(args: argparse.Namespace) -> int:
     candidates: list[dict[str, Any]] = []
     if scenario["observer"]["order"] in orders:
         candidates.append(_baseline(scenario))
+    candidates.append(_oscillator_start(orders[0], prior, tau))
     while len(candidates) < first:
         candidates.append(_sample(rng, orders, prior))
     scored: list[tuple[float, dict[str, Any]]] = []
