@@ -137,9 +137,9 @@ def _oscillator_start(order: int, prior: float, tau: float) -> dict[str, Any]:
     """The oscillator family's starting design (a heuristic the search refines): the model's
     frequency at ``prior``, the observer's slow pair there too (ω_n = prior: a faster pair
     splits the random walk's steps between the constant and the oscillator, whose predicted
-    rotation then differentiates the walk; docs/method.md §7), p_d = 60 ω_n, and K = 4/τ with the in-flight law (whose gain is not capped by
-    1/(e τ)). On lab-disturbed the best designs found by hand at τ = 0.5–2 s lie near it
-    (docs/method.md §7)."""
+    rotation then differentiates the walk), p_d = 60 ω_n, and K = 4/τ with the in-flight law
+    (whose gain is not capped by 1/(e τ)). On lab-disturbed the best designs found by hand at
+    τ = 0.5–2 s lie near it (docs/method.md §7)."""
     return {
         "order": order,
         "natural_frequency": prior,
