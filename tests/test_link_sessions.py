@@ -97,7 +97,7 @@ def _config() -> dict:
         "delay_estimation": None,
         "stage_gain": [3.0, 3.0, 3.0], "error_prediction": "exponential", "blend_start": None,
         "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
-                      "outer_bandwidth": [0.0, 0.0, 0.0]},
+                      "outer_bandwidth": [0.0, 0.0, 0.0], "oscillator": 0.0},
     }
 
 

@@ -24,13 +24,13 @@ CONFIG = {
     "speed_ki": 0.0, "speed_ff": 0.125, "telemetry_divider": 1, "delay_estimation": None,
     "stage_gain": [3.0, 3.0, 3.0], "error_prediction": "exponential", "blend_start": None,
     "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
-                  "outer_bandwidth": [0.0, 0.0, 0.0]},
+                  "outer_bandwidth": [0.0, 0.0, 0.0], "oscillator": 0.0},
 }
 #: The v6 settings with values everywhere: stage gain, a filtered predictor, the in-flight
 #: error prediction and a blended start (all exactly representable in f32).
 V6 = {"stage_gain": [2.0, 2.5, 4.0], "error_prediction": "in-flight",
       "predictor": {"terms": [2, 3, 1], "filter_bandwidth": [5.0, 6.0, 7.0],
-                    "outer_bandwidth": [0.5, 0.0, 0.25]},
+                    "outer_bandwidth": [0.5, 0.0, 0.25], "oscillator": 0.75},
       "blend_start": {"duration": 4.0, "max_speed": 0.375, "max_acceleration": 0.25,
                       "max_turn_rate": 1.25, "max_angular_acceleration": 2.5}}
 ESTIMATION = {"initial": 0.25, "min": 0.0625, "max": 1.25, "window": 1.0, "max_rate": 0.5,
@@ -110,8 +110,8 @@ def test_frame_sizes_match_the_documented_table():
     assert len(n.encode_host(POSE)) == 45
     assert len(n.encode_board(TELEMETRY)) == 138
     assert len(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 2})) == 32
-    assert len(n.encode_host({"type": "set_config", "cmd_seq": 1, "config": CONFIG})) == 187
-    assert n.PROTOCOL_VERSION == 6 and n.MAX_FRAME == 187
+    assert len(n.encode_host({"type": "set_config", "cmd_seq": 1, "config": CONFIG})) == 191
+    assert n.PROTOCOL_VERSION == 6 and n.MAX_FRAME == 191
 
 
 def test_nan_and_infinity_are_carried_for_the_board_to_reject():

@@ -188,7 +188,7 @@ def _sample_messages() -> dict[str, dict[str, Any]]:
         "delay_estimation": None,
         "stage_gain": [3.0, 3.0, 3.0], "error_prediction": "exponential", "blend_start": None,
         "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
-                      "outer_bandwidth": [0.0, 0.0, 0.0]},
+                      "outer_bandwidth": [0.0, 0.0, 0.0], "oscillator": 0.0},
     }
     host = {
         "PoseMessage": {"type": "pose", "seq": 1, "host_time_us": 2, "x": 0.0, "y": 0.0,

@@ -86,7 +86,10 @@ def test_the_board_gets_the_automatic_predictor_and_the_blended_start():
         board_config(validate_scenario(lab), StreamOptions())
 
 
-@pytest.mark.parametrize("extra", [(), ("--error-prediction", "in-flight")])
+@pytest.mark.parametrize("extra", [
+    (), ("--error-prediction", "in-flight"),
+    ("--error-prediction", "in-flight", "--predictor-oscillator", "0.3"),
+])
 def test_lab_disturbed_streamed_to_the_board_matches_simulate(cli, tmp_path, extra):
     """The shipped default scenario (automatic predictor, blended start) on the board's own
     code (``hostboard://``, the firmware's supervisor in process), in lockstep: the same

@@ -88,7 +88,7 @@ def paper_config(**changes: object) -> dict:
         # exponential error prediction, the curve from t = 0.
         "stage_gain": [3.0, 3.0, 3.0],
         "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
-                      "outer_bandwidth": [0.0, 0.0, 0.0]},
+                      "outer_bandwidth": [0.0, 0.0, 0.0], "oscillator": 0.0},
         "error_prediction": "exponential",
         "blend_start": None,
     }

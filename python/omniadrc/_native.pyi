@@ -611,6 +611,8 @@ class WirePredictor(TypedDict):
     """Filter bandwidth ω_f, rad/s (0 = none)."""
     outer_bandwidth: list[float]
     """Outer filter bandwidth ω_0, rad/s (0 = none)."""
+    oscillator: float
+    """Frequency ω of the oscillator disturbance model, rad/s (0 = off)."""
 
 class WireBlendStart(TypedDict):
     """``BoardConfig.blend_start``: the core's ``BlendLimits``."""

@@ -194,6 +194,7 @@ pub trait RandomBits {
                         terms: [0; 3].map(|_: u8| usize::from(self.small_u8())),
                         filter_bandwidth: self.f32x3(),
                         outer_bandwidth: self.f32x3(),
+                        oscillator: self.f32(),
                     },
                     error_prediction: if self.one_in(2) {
                         crate::controller::ErrorPrediction::InFlight

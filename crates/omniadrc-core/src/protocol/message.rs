@@ -173,7 +173,7 @@ pub const POSE_BODY_LEN: usize = 25;
 /// Body length of [`MessageType::StartTrajectory`].
 pub const START_TRAJECTORY_BODY_LEN: usize = 61;
 /// Body length of [`MessageType::SetConfig`].
-pub const SET_CONFIG_BODY_LEN: usize = 167;
+pub const SET_CONFIG_BODY_LEN: usize = 171;
 /// Body length of [`MessageType::Telemetry`] (the largest message).
 pub const TELEMETRY_BODY_LEN: usize = 130;
 /// Body length of [`MessageType::StatusReport`].
@@ -469,7 +469,7 @@ pub struct BoardConfig {
     /// The disturbance predictor's settings (`ControllerConfig::predictor`): Taylor terms q
     /// per axis (three `u8`, 1 ..= `MAX_EXTENDED_STATES`, clamped to p; a count above 255 is
     /// sent as 255), then the filter and outer-filter bandwidths, rad/s (3 + 3 `f32`, ≥ 0,
-    /// 0 = none). The host resolves `predictor.mode = auto` with the core's rule
+    /// 0 = none), then the oscillator model's frequency ω, rad/s (`f32`, 0 = off). The host resolves `predictor.mode = auto` with the core's rule
     /// (`predictor_design::automatic_settings`) and sends the result, so board and simulator
     /// run the same predictor.
     pub predictor: PredictorSettings,
@@ -1223,20 +1223,22 @@ impl Zeroed for PredictorSettings {
             terms: [0; 3],
             filter_bandwidth: [0.0; 3],
             outer_bandwidth: [0.0; 3],
+            oscillator: 0.0,
         }
     }
 }
 
 impl Schema for PredictorSettings {
     /// `terms` (three `u8`; a count above 255, which validation refuses anyway, as 255),
-    /// `filter_bandwidth`, `outer_bandwidth` (three `f32` each).
+    /// `filter_bandwidth`, `outer_bandwidth` (three `f32` each), `oscillator` (`f32`, rad/s).
     #[inline]
     fn visit<V: Visitor>(&mut self, v: &mut V) -> Result<(), V::Error> {
         let mut terms = self.terms.map(|q| u8::try_from(q).unwrap_or(u8::MAX));
         v.u8x3("terms", &mut terms)?;
         self.terms = terms.map(usize::from);
         v.f32x3("filter_bandwidth", &mut self.filter_bandwidth)?;
-        v.f32x3("outer_bandwidth", &mut self.outer_bandwidth)
+        v.f32x3("outer_bandwidth", &mut self.outer_bandwidth)?;
+        v.f32("oscillator", &mut self.oscillator)
     }
 }
 

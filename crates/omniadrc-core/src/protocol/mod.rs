@@ -35,8 +35,8 @@
 //!   CRC-32 it is 2⁻³², on top of the exact length check. Errors inside the payload of up to
 //!   4 bits, and bursts of up to 32 bits, are always detected (Hamming distance 5 up to 2974
 //!   data bits).
-//! - **Sizes**: [`MAX_PAYLOAD`] = 185 bytes (largest message: a signed SetConfig, 185;
-//!   telemetry 136), [`MAX_FRAME`] = 187 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
+//! - **Sizes**: [`MAX_PAYLOAD`] = 189 bytes (largest message: a signed SetConfig, 189;
+//!   telemetry 136), [`MAX_FRAME`] = 191 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
 //! - **Delimiters**: the encoder writes only the trailing `0x00`. Extra zeros are idle fill and
 //!   are ignored, so a sender may also send a leading `0x00` after opening the port to close any
 //!   garbage the receiver holds.
@@ -53,7 +53,7 @@
 //! | Disarm | `0x11` | host → board | 2 | 20 | 22 | Ack |
 //! | StartTrajectory | `0x12` | host → board | 61 | 79 | 81 | Ack |
 //! | Stop | `0x13` | host → board | 2 | 20 | 22 | Ack |
-//! | SetConfig | `0x14` | host → board | 167 | 185 | 187 | Ack |
+//! | SetConfig | `0x14` | host → board | 171 | 189 | 191 | Ack |
 //! | Telemetry | `0x81` | board → host | 130 | 136 | 138 | — |
 //! | HeartbeatEcho | `0x82` | board → host | 14 | 20 | 22 | — |
 //! | Ack | `0x83` | board → host | 4 | 10 | 12 | — |
@@ -92,8 +92,9 @@
 //! m/s (the seven `DelayEstimationSettings`, `docs/delay-estimation.md`; all-zero bits when
 //! `has_delay_estimation` is 0) · 106 `stage_gain` 3 × f32 1/s (sub-predictors) · 118
 //! `predictor` (`PredictorSettings`: `terms` 3 × u8, `filter_bandwidth` and `outer_bandwidth`
-//! 3 × f32 rad/s each, 0 = no filter) · 145 `error_prediction` u8 (0 exponential, 1 in-flight)
-//! · 146 `has_blend_start` bool · 147 `blend_start` (`BlendLimits`: `duration` f32 s,
+//! 3 × f32 rad/s each, 0 = no filter, `oscillator` f32 rad/s, 0 = off) · 149 `error_prediction`
+//! u8 (0 exponential, 1 in-flight) · 150 `has_blend_start` bool · 151 `blend_start`
+//! (`BlendLimits`: `duration` f32 s,
 //! `max_speed` m/s, `max_acceleration` m/s², `max_turn_rate` rad/s, `max_angular_acceleration`
 //! rad/s²; all-zero bits when `has_blend_start` is 0).
 //!
@@ -224,8 +225,8 @@ pub const HEADER_LEN: usize = 2;
 /// Smallest possible payload: header and CRC, empty body (no message is that short).
 pub const MIN_PAYLOAD: usize = HEADER_LEN + crc::CRC_LEN;
 /// Largest payload in bytes (version … CRC). The largest message, a signed `SetConfig`, has
-/// 185 (telemetry, the largest board → host message, 136).
-pub const MAX_PAYLOAD: usize = 185;
+/// 189 (telemetry, the largest board → host message, 136).
+pub const MAX_PAYLOAD: usize = 189;
 /// Largest frame in bytes: COBS of [`MAX_PAYLOAD`] bytes (one overhead byte) plus the `0x00`.
 pub const MAX_FRAME: usize = cobs::max_encoded_len(MAX_PAYLOAD) + 1;
 

@@ -137,7 +137,7 @@ fn sizes_match_the_reference_table() {
         (MessageType::Disarm, 2),
         (MessageType::StartTrajectory, 61),
         (MessageType::Stop, 2),
-        (MessageType::SetConfig, 167),
+        (MessageType::SetConfig, 171),
         (MessageType::Telemetry, 130),
         (MessageType::HeartbeatEcho, 14),
         (MessageType::Ack, 4),
@@ -150,10 +150,10 @@ fn sizes_match_the_reference_table() {
         assert_eq!(MessageType::from_code(t.code()), Some(t));
         assert!(HEADER_LEN + len + 4 <= MAX_PAYLOAD);
     }
-    assert_eq!(MAX_PAYLOAD, 185);
-    assert_eq!(MAX_FRAME, 187);
-    // The largest payload is a signed SetConfig: 2 header + 167 body + 12 trailer + 4 CRC.
-    assert_eq!(HEADER_LEN + 167 + 12 + 4, MAX_PAYLOAD);
+    assert_eq!(MAX_PAYLOAD, 189);
+    assert_eq!(MAX_FRAME, 191);
+    // The largest payload is a signed SetConfig: 2 header + 171 body + 12 trailer + 4 CRC.
+    assert_eq!(HEADER_LEN + 171 + 12 + 4, MAX_PAYLOAD);
     assert_eq!(MIN_PAYLOAD, 6);
     // Random messages of every kind: payload = body + 6 (+ 12 for the authentication trailer
     // of a host frame), frame = payload + 2.
@@ -247,13 +247,14 @@ fn documented_offsets() {
         body[121..].iter().all(|&b| b == 0),
         "no filter, curve start"
     );
-    assert_eq!(body.len(), 167);
+    assert_eq!(body.len(), 171);
     let blended = BoardConfig {
         stage_gain: [1.0, 2.0, 4.0],
         predictor: crate::predictor::PredictorSettings {
             terms: [2, 3, 1],
             filter_bandwidth: [5.0, 6.0, 7.0],
             outer_bandwidth: [0.5, 0.0, 0.25],
+            oscillator: 0.75,
         },
         error_prediction: crate::controller::ErrorPrediction::InFlight,
         blend_start: Some(crate::reference::BlendLimits {
@@ -281,20 +282,21 @@ fn documented_offsets() {
         (133, 0.5),
         (137, 0.0),
         (141, 0.25),
-        (147, 4.0),
-        (151, 0.3),
-        (155, 0.2),
-        (159, 1.25),
-        (163, 2.5),
+        (145, 0.75),
+        (151, 4.0),
+        (155, 0.3),
+        (159, 0.2),
+        (163, 1.25),
+        (167, 2.5),
     ] {
         assert_eq!(&body[at..at + 4], &v.to_le_bytes(), "offset {at}");
     }
     assert_eq!(&body[118..121], &[2, 3, 1]);
-    assert_eq!((body[145], body[146]), (1, 1));
+    assert_eq!((body[149], body[150]), (1, 1));
     assert_eq!(decode_host(&p), Ok(m));
     // An error-prediction code other than 0/1, a blend flag other than 0/1, or a blend slot
     // that is not zero bits without the flag: refused by offset.
-    for (at, byte, offset) in [(145usize, 2u8, 145usize), (146, 2, 146), (150, 0x3f, 147)] {
+    for (at, byte, offset) in [(149usize, 2u8, 149usize), (150, 2, 150), (154, 0x3f, 151)] {
         let mut bad = host_payload(&HostMessage::SetConfig {
             cmd_seq: 9,
             config: c,
