@@ -52,7 +52,6 @@ const TS: f32 = 0.005;
 
 static APP_P3: StaticSlot<App> = StaticSlot::new();
 static APP_P5: StaticSlot<App> = StaticSlot::new();
-static APP_EST: StaticSlot<App> = StaticSlot::new();
 static ESTIMATING: StaticSlot<PredictiveAdrc<BOARD_DELAY_CAPACITY>> = StaticSlot::new();
 static ESTIMATOR: StaticSlot<DelayEstimator<DELAY_CANDIDATES, BOARD_DELAY_CAPACITY>> =
     StaticSlot::new();
@@ -320,9 +319,9 @@ fn main() -> ! {
     let _ = writeln!(out, "fw_instructions_per_step: {mean5}");
     let verify = verify_cost(&board);
     let _ = writeln!(out, "fw_verify_instructions_per_frame: {verify}");
-    let app_est = APP_EST.put(App::new());
-    app_est.start_with_key(&mut board, LinkKey::Key(KEY));
-    let (mean_est, max_est) = run(app_est, &mut board, 5, true, Prediction::Exponential);
+    // The p = 5 board again (disarmed after its run; a new session): the image keeps two
+    // boards' RAM, and the stack its room.
+    let (mean_est, max_est) = run(app5, &mut board, 5, true, Prediction::Exponential);
     let (controller_step, estimator) = run_estimating(&mut board);
     let _ = writeln!(
         out,
@@ -334,8 +333,7 @@ fn main() -> ! {
         out,
         "fw_instructions_per_step_with_estimator_max: {max_est}"
     );
-    // The p = 3 board again (disarmed after its run; a new session), so the image keeps three
-    // boards' RAM.
+    // The p = 3 board again (disarmed after its run; a new session).
     let (mean_in_flight, max_in_flight) =
         run(app3, &mut board, 5, false, Prediction::InFlight);
     let _ = writeln!(
