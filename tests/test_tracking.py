@@ -121,14 +121,18 @@ def test_lab_disturbed_streamed_to_the_board_matches_simulate(cli, tmp_path, ext
 
 
 @needs_emulator
-def test_the_emulated_firmware_runs_lab_disturbed_as_simulate_does(cli, tmp_path):
+@pytest.mark.parametrize("extra", [
+    (), ("--error-prediction", "in-flight", "--predictor-oscillator", "0.3"),
+])
+def test_the_emulated_firmware_runs_lab_disturbed_as_simulate_does(cli, tmp_path, extra):
     """The same on the firmware image in QEMU (a short lockstep run): the automatic
-    predictor's settings and the blended start reach the chip through ``SetConfig``."""
+    predictor's settings, the oscillator model and the blended start reach the chip through
+    ``SetConfig``."""
     lab = load_scenario("lab-disturbed")
     del lab["plant"]["delay"]
     path = tmp_path / "lab-steady-link.toml"
     path.write_text(_native.scenario_to_toml(validate_scenario(lab)))
-    args = ["--scenario", str(path), "--tau", "0.3", "--duration", "2"]
+    args = ["--scenario", str(path), "--tau", "0.3", "--duration", "2", *extra]
     ref = json.loads(cli(["simulate", *args, "--json"]).stdout)
     p = cli(["stream", "--port", "emulator", "--link-model", "ideal", "--source", "sim", *args,
              "--json", "--no-status"])
