@@ -977,3 +977,47 @@ fn message_direction_is_the_high_bit_of_the_type_code() {
     }
     assert!(MessageType::Telemetry.code() == 0x81 && !MessageType::Telemetry.is_host_to_board());
 }
+
+#[test]
+fn a_verified_frame_reports_its_counter_and_its_boundaries() {
+    // Host frames: the counter of the trailer, 1, 2, 3 … per signed frame; board frames: 0.
+    let mut host = HostAuth::new(&[0x42; 32]);
+    for expected in 1..=3u32 {
+        let mut p = [0u8; MAX_PAYLOAD];
+        let n = encode_host_payload_signed(&HostMessage::Arm { cmd_seq: 9 }, &mut host, &mut p)
+            .unwrap();
+        let frame = Frame::verify(&p[..n]).unwrap();
+        assert_eq!(frame.counter(), expected);
+        assert_eq!(frame.decode_host(), Ok(HostMessage::Arm { cmd_seq: 9 }));
+    }
+    let ack = board_payload(&BoardMessage::Ack {
+        cmd_seq: 1,
+        accepted: true,
+        reason: AckReason::Ok,
+    });
+    assert_eq!(Frame::verify(&ack).unwrap().counter(), 0);
+    // A host payload just long enough for header, trailer and CRC (an empty body) verifies;
+    // its body is then too short for the type (BadLength), not the frame (TooShort).
+    let mut empty = vec![PROTOCOL_VERSION, MessageType::Arm.code()];
+    empty.extend_from_slice(&[0u8; 12]);
+    let crc = crc::crc32(&empty).to_le_bytes();
+    empty.extend_from_slice(&crc);
+    assert_eq!(empty.len(), MIN_PAYLOAD + 12);
+    let frame = Frame::verify(&empty).unwrap();
+    assert_eq!(frame.body(), &[] as &[u8]);
+    assert!(matches!(
+        frame.decode_host(),
+        Err(ProtocolError::BadLength { actual: 0, .. })
+    ));
+    // 0x80 is the first board → host code: a six-byte payload of that type is a frame (no
+    // trailer to make room for), of an unknown type.
+    let mut board = vec![PROTOCOL_VERSION, 0x80];
+    let crc = crc::crc32(&board).to_le_bytes();
+    board.extend_from_slice(&crc);
+    let frame = Frame::verify(&board).unwrap();
+    assert_eq!(frame.counter(), 0);
+    assert_eq!(
+        frame.decode_board(),
+        Err(ProtocolError::UnknownType { message_type: 0x80 })
+    );
+}
