@@ -334,12 +334,8 @@ fn main() -> ! {
         "fw_instructions_per_step_with_estimator_max: {max_est}"
     );
     // The p = 3 board again (disarmed after its run; a new session).
-    let (mean_in_flight, max_in_flight) =
-        run(app3, &mut board, 5, false, Prediction::InFlight);
-    let _ = writeln!(
-        out,
-        "fw_instructions_per_step_in_flight: {mean_in_flight}"
-    );
+    let (mean_in_flight, max_in_flight) = run(app3, &mut board, 5, false, Prediction::InFlight);
+    let _ = writeln!(out, "fw_instructions_per_step_in_flight: {mean_in_flight}");
     let _ = writeln!(
         out,
         "fw_instructions_per_step_in_flight_max: {max_in_flight}"
