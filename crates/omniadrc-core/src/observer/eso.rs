@@ -39,6 +39,21 @@ pub(crate) fn is_finite_pose(y: &Pose) -> bool {
     y.x.is_finite() && y.y.is_finite() && y.z.is_finite()
 }
 
+/// The innovation `y − ξ̂` of a measurement against the pose estimate `(x̂, ŷ, ψ̂)` (m, m,
+/// rad), its ψ component wrapped to (−π, π] so that ψ̂ stays continuous; zero without a
+/// measurement (the observer then runs open loop). Shared by both observers.
+#[inline]
+pub(crate) fn innovation(estimate: [f32; 3], measured: Option<&Pose>) -> [f32; 3] {
+    match measured {
+        Some(y) => [
+            y.x - estimate[0],
+            y.y - estimate[1],
+            wrap_angle(y.z - estimate[2]),
+        ],
+        None => [0.0; 3],
+    }
+}
+
 /// One observer step of order `n` (≤ `MAX_ORDER`) on the three axes, in place:
 /// `next_i = Σ_(j=i)^(n−1) Φ[j − i] x_j + L_i e` (the sum in increasing `j`), then
 /// `next_0 += Γ v`. `Φ` is upper-triangular Toeplitz (first row `phi`); the axes share `Φ`
@@ -172,14 +187,10 @@ impl ExtendedStateObserver {
         }
         // v = R(ψ̂_k) U with ψ̂ at the start of the step.
         let v = body_to_world(self.state[2][0], applied);
-        let innovation = match measured {
-            Some(y) => [
-                y.x - self.state[0][0],
-                y.y - self.state[1][0],
-                wrap_angle(y.z - self.state[2][0]),
-            ],
-            None => [0.0; 3],
-        };
+        let innovation = innovation(
+            [self.state[0][0], self.state[1][0], self.state[2][0]],
+            measured,
+        );
         let input = [
             self.input_gain * v.x,
             self.input_gain * v.y,

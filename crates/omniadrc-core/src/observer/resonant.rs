@@ -27,8 +27,8 @@
 use nalgebra::{Matrix4, Vector3, Vector4};
 
 use super::design::{ObserverDesign, ObserverError};
-use super::eso::is_finite_pose;
-use crate::angle::{body_to_world, wrap_angle, BodyVelocity, Pose};
+use super::eso::{innovation, is_finite_pose};
+use crate::angle::{body_to_world, BodyVelocity, Pose};
 
 /// The constant-plus-oscillator observer of the [module documentation](self), three axes.
 #[derive(Debug, Clone, PartialEq)]
@@ -174,14 +174,10 @@ impl OscillatorObserver {
             }
         }
         let v = body_to_world(self.state[2][0], applied);
-        let innovation = match measured {
-            Some(y) => [
-                y.x - self.state[0][0],
-                y.y - self.state[1][0],
-                wrap_angle(y.z - self.state[2][0]),
-            ],
-            None => [0.0; 3],
-        };
+        let innovation = innovation(
+            [self.state[0][0], self.state[1][0], self.state[2][0]],
+            measured,
+        );
         let input = [v.x, v.y, v.z];
         for axis in 0..3 {
             let x = self.state[axis];
