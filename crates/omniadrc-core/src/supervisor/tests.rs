@@ -404,6 +404,38 @@ fn rule_a_new_session_is_accepted_only_while_disarmed() {
 }
 
 #[test]
+fn rule_a_host_clock_that_goes_back_after_arm_is_a_lost_link_on_the_emulator() {
+    // Same session: Arm resets the pose gate, so the next pose is taken whatever its time.
+    // Stamped as the last one (a host that repeats its clock), it is an ordinary pose; stamped
+    // far behind (a host whose clock went back), the emulator's clock restarts from it and
+    // the link counts as lost: disarmed at once, not kept armed on the old clock.
+    let mut rig = Rig::<true>::new();
+    rig.arm_and_run();
+    let rearm = |rig: &mut Rig<true>| {
+        assert_eq!(
+            rig.command(|cmd_seq| HostMessage::Disarm { cmd_seq }),
+            AckReason::Ok
+        );
+        rig.pose(TS_US, true);
+        assert_eq!(
+            rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
+            AckReason::Ok
+        );
+    };
+    rearm(&mut rig);
+    let out = rig.pose(0, true);
+    assert!(reports(&out).is_empty(), "{out:?}");
+    assert_ne!(rig.status_report().state_flags & ARMED, 0, "the same time");
+    rearm(&mut rig);
+    assert!(rig.host_us > 50_000);
+    rig.host_us = 1_000;
+    rig.pose(TS_US, true);
+    let st = rig.status_report();
+    assert_eq!(st.state_flags & (ARMED | LOST), LOST, "an earlier time");
+    assert!(!rig.board.motors.is_enabled());
+}
+
+#[test]
 fn rule_a_new_session_restarts_the_host_clock_on_the_emulator() {
     let mut rig = Rig::<true>::new();
     rig.arm_and_run();
