@@ -2,7 +2,7 @@
 # Mutation testing of the safety-critical code (make mutants; opt-in, not part of make test).
 #
 #   cargo-mutants on the core crate: frame decoding and validation (protocol/{cobs,crc,frame,
-#     decoder,validate,message}.rs, the pose gate is validate.rs) and the controllers
+#     decoder,validate,message,schema}.rs, the pose gate is validate.rs) and the controllers
 #     (controller/*.rs), against the core's tests.
 #   mutmut on the host session's safety paths (omniadrc.link.session: stop/disarm, commands
 #     and their acks, telemetry bookkeeping, the pose verdicts owed, the live metrics) and the
@@ -236,7 +236,7 @@ if [[ "$what" == rust || "$what" == all ]]; then
     command -v cargo-mutants >/dev/null 2>&1 || cargo install --locked cargo-mutants ||
         die "cannot install cargo-mutants (cargo install --locked cargo-mutants)"
     run_cargo protocol/cobs.rs protocol/crc.rs protocol/frame.rs protocol/decoder.rs \
-        protocol/validate.rs protocol/message.rs controller/mod.rs controller/proposed.rs \
+        protocol/validate.rs protocol/message.rs protocol/schema.rs controller/mod.rs controller/proposed.rs \
         controller/no_prediction.rs controller/state_predictor.rs controller/sub_predictors.rs \
         supervisor/mod.rs
 fi
