@@ -1006,6 +1006,29 @@ mod tests {
         m
     }
 
+    /// Steps `world` to its end with the scenario's controller, as a board in lockstep does:
+    /// each step's measurement in, the controller's delayed `applied` out. `each` sees the
+    /// world after the step, the controller's output and whether the world advanced. Returns
+    /// the steps run.
+    fn drive(
+        s: &Scenario,
+        world: &mut SimWorld,
+        mut each: impl FnMut(&SimWorld, &ControlOutput, bool),
+    ) -> usize {
+        let mut controller = build_controller(s).unwrap();
+        let mut steps = 0;
+        while !world.done() {
+            let m = world
+                .measure()
+                .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
+            let out = controller.step(world.time() as f32, m.as_ref());
+            let advanced = world.advance(v3(&out.applied));
+            each(world, &out, advanced);
+            steps += 1;
+        }
+        steps
+    }
+
     #[test]
     fn world_stepped_from_outside_reproduces_run() {
         // A caller that applies the controller's own delayed command (ControlOutput::applied,
@@ -1017,16 +1040,7 @@ mod tests {
         s.plant.max_wheel_speed = Some(12.0);
         let expected = without_effort(run_metrics_only(&s).unwrap());
         let mut world = SimWorld::new(&s).unwrap();
-        let mut controller = build_controller(&s).unwrap();
-        let mut steps = 0;
-        while !world.done() {
-            let m = world
-                .measure()
-                .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
-            let out = controller.step(world.time() as f32, m.as_ref());
-            assert!(world.advance(v3(&out.applied)));
-            steps += 1;
-        }
+        let steps = drive(&s, &mut world, |_, _, advanced| assert!(advanced));
         assert_eq!(steps, s.steps());
         assert!(
             !world.advance([0.0; 3]),
@@ -1042,13 +1056,8 @@ mod tests {
             omniadrc_core::reference::ReferenceStart::Blend(_)
         ));
         let mut world = SimWorld::new(&lab).unwrap();
-        let mut controller = build_controller(&lab).unwrap();
-        while !world.done() {
-            let m = world
-                .measure()
-                .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
-            let out = controller.step(world.time() as f32, m.as_ref());
-            assert!(world.advance(v3(&out.applied)));
+        drive(&lab, &mut world, |world, out, advanced| {
+            assert!(advanced);
             let r = world.reference();
             assert_eq!(
                 [r[0] as f32, r[1] as f32],
@@ -1056,7 +1065,7 @@ mod tests {
             );
             let heading = omniadrc_core::angle::wrap_angle(r[2] as f32 - out.reference.pose.z);
             assert!(heading.abs() < 1e-6, "{heading}");
-        }
+        });
         let first = world.metrics();
         // Against the bare curve instead, the start (5 cm and π/2 rad away) would dominate.
         assert!(first.overall.rmse[0] < 0.01, "{:?}", first.overall);
@@ -1095,26 +1104,12 @@ mod tests {
             let expected = without_effort(run_metrics_only(&s).unwrap());
             let mut world = SimWorld::with_board_delay(&s, s.delay_samples()).unwrap();
             assert_eq!(world.board_delay_samples(), Some(20));
-            let mut controller = build_controller(&s).unwrap();
-            while !world.done() {
-                let m = world
-                    .measure()
-                    .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
-                let out = controller.step(world.time() as f32, m.as_ref());
-                world.advance(v3(&out.applied));
-            }
+            drive(&s, &mut world, |_, _, _| {});
             assert_eq!(world.metrics(), expected, "plant delay {model:?}");
             // Applied at once instead (SimWorld::new), the plant's own model is lost.
             if model.is_some() {
                 let mut held = SimWorld::new(&s).unwrap();
-                let mut controller = build_controller(&s).unwrap();
-                while !held.done() {
-                    let m = held
-                        .measure()
-                        .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
-                    let out = controller.step(held.time() as f32, m.as_ref());
-                    held.advance(v3(&out.applied));
-                }
+                drive(&s, &mut held, |_, _, _| {});
                 assert_ne!(held.metrics(), expected, "plant delay {model:?}");
             }
         }

@@ -271,11 +271,14 @@ impl<const HOST_TIME: bool> Rig<HOST_TIME> {
     }
 
     fn arm_and_run(&mut self) {
+        self.arm_and_run_with(config());
+    }
+
+    /// Configures the board with `config`, arms it and runs the paper's experiment for ten
+    /// steps.
+    fn arm_and_run_with(&mut self, config: BoardConfig) {
         assert_eq!(
-            self.command(|cmd_seq| HostMessage::SetConfig {
-                cmd_seq,
-                config: config()
-            }),
+            self.command(|cmd_seq| HostMessage::SetConfig { cmd_seq, config }),
             AckReason::Ok
         );
         self.pose(TS_US, true);
@@ -612,29 +615,11 @@ fn rule_the_wheel_loop_measures_speed_over_the_boards_own_step() {
     rig.board.encoders = Some([0; 3]);
     let mut c = config();
     c.speed_kp = 0.01;
-    assert_eq!(
-        rig.command(|cmd_seq| HostMessage::SetConfig { cmd_seq, config: c }),
-        AckReason::Ok
-    );
+    rig.arm_and_run_with(c);
     let turn = |rig: &mut Rig<false>| {
         let e = rig.board.encoders.as_mut().unwrap();
         *e = e.map(|n| n.wrapping_add(10));
     };
-    turn(&mut rig);
-    rig.pose(TS_US, true);
-    assert_eq!(
-        rig.command(|cmd_seq| HostMessage::Arm { cmd_seq }),
-        AckReason::Ok
-    );
-    assert_eq!(
-        rig.command(|cmd_seq| HostMessage::StartTrajectory {
-            cmd_seq,
-            start_time_us: 0,
-            kind: TrajectoryKind::PaperExperiment,
-            initial_estimate: Some([0.5, 0.0, 0.0]),
-        }),
-        AckReason::Ok
-    );
     let measured = 10.0 / 1920.0 * core::f32::consts::TAU / 0.005;
     let mut checked = 0;
     for _ in 0..60 {
