@@ -176,3 +176,22 @@ def test_live_metrics_steady_window_is_the_second_half_hand_computed():
     no_run = realtime_metrics({1: _telemetry(0, [1.0, 1.0, 1.0], running=False)}, {},
                               scenario, TS)
     assert no_run["steps"] == 0 and math.isnan(no_run["rmse_steady"]["x"])
+
+
+def test_live_metrics_place_a_blended_start_where_the_board_began():
+    """`lab-disturbed` starts its reference at the robot (``[start] reference = "blend"``).
+    A board whose estimate is the start pose at step 0 and on the curve after the join
+    (10 s: the join takes ≥ 5 s) has tracked perfectly; measured against the bare curve
+    instead, step 0 is 5 cm and π/2 rad off. The curve comes from ``Reference`` (no blend)."""
+    lab = omniadrc.validate_scenario(omniadrc.load_scenario("lab-disturbed"))
+    assert lab["start"]["reference"] == "blend"
+    start = [0.55, 0.061, math.pi / 2]
+    curve, _ = _native.Reference.of_scenario(lab).sample(10.0)
+    replies = {1: _telemetry(0, start), 2: _telemetry(2000, [float(v) for v in curve])}
+    placed = realtime_metrics(replies, {}, lab, TS, start=(start, 0.0))
+    for axis in ("x", "y", "psi"):
+        assert placed["rmse"][axis] < 1e-5, (axis, placed["rmse"])
+    bare = realtime_metrics(replies, {}, lab, TS)
+    c0, _ = _native.Reference.of_scenario(lab).sample(0.0)
+    assert bare["rmse"]["x"] == pytest.approx(abs(start[0] - c0[0]) / math.sqrt(2), rel=1e-4)
+    assert bare["rmse"]["psi"] > 0.5
