@@ -428,18 +428,27 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
         t and t["counters"],
     )
 
-    # A corrupted frame is counted and the next one decodes.
+    # A corrupted frame is counted and the next one decodes. The counters are compared with
+    # the last telemetry's, not with zero: the first status request above may have reached
+    # the USART while the firmware was enabling it, and the tail of that frame is then (rightly)
+    # counted as one bad frame of up to 23 bytes before this check.
+    before = t["counters"] if t else {}
     frame = bytearray(native.encode_host({"type": "heartbeat", "seq": 5, "host_time_us": 0}))
     frame[3] ^= 0x40
     link.sock.sendall(bytes(frame))
     link.pose(*x)
     t = link.answer()
+
+    def grew(name: str) -> int:
+        return t["counters"][name] - before.get(name, 0) if t else -1
+
     c.check(
         "corrupted_frame_counted_then_resync",
         bool(t)
         and t["type"] == "telemetry"
-        and t["counters"]["crc_errors"] + t["counters"]["decode_errors"] == 1,
-        t and t["counters"],
+        and grew("crc_errors") + grew("decode_errors") == 1
+        and grew("dropped_bytes") == len(frame),
+        t and (before, t["counters"]),
     )
 
     c.check(
