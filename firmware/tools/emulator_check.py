@@ -447,7 +447,7 @@ def run_checks(link: Link, steps: int, c: Checks) -> None:
         bool(t)
         and t["type"] == "telemetry"
         and grew("crc_errors") + grew("decode_errors") == 1
-        and grew("dropped_bytes") == len(frame),
+        and grew("dropped_bytes") == len(frame) - 1,  # all but the closing delimiter
         t and (before, t["counters"]),
     )
 
