@@ -155,18 +155,20 @@ def test_a_second_ctrl_c_leaves_at_once_with_stop_and_disarm_sent():
 
 
 class BrokenSource(RealtimeSource):
-    """A 200 Hz pose source that raises after ``fail_after`` samples of the run."""
+    """A pose source that raises after ``fail_after`` samples of the run. It is paced by the
+    board (lockstep, like a log replayed with ``lockstep=True``): the board's safety clock is
+    then the host's virtual time, so a stalled host on a loaded machine cannot make the board
+    disarm itself before the host's own disarm, which is what the test checks."""
 
     name = "broken"
+    lockstep = True
 
     def __init__(self, fail_after: int) -> None:
-        super().__init__()
+        # a sample's time is the run's own (from 0 at the first sample of the run, 200 Hz)
+        super().__init__(clock=lambda: 0.005 * max(0, self.samples - 1))
         self.fail_after = fail_after
-        self.next_t = time.monotonic()
 
     def _pose(self) -> Sample:
-        self.next_t += 0.005
-        time.sleep(max(0.0, self.next_t - time.monotonic()))
         return Sample(self.clock(), 0.55, 0.061, math.pi / 2, True)
 
     def preroll_sample(self) -> Sample:
