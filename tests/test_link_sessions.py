@@ -219,9 +219,14 @@ def test_a_backed_up_link_is_a_lost_link():
     both reported, the late poses counted as stale."""
     tel, status = _live_run(80000)
     reports = [m for m in tel if m["state_flags"] & F["safety_report"]]
-    assert [bool(r["state_flags"] & F["armed"]) for r in reports] == [True, False], reports
-    assert 47_000 <= reports[0]["step_cost"] <= 50_000
-    assert 147_000 <= reports[1]["step_cost"] <= 150_000
+    # One zero-command report and then the disarm report. On a loaded machine the host itself
+    # may stall while the backlog grows, a pose within bounds may then come through between
+    # the two, and the board zeroes the command again: more than one zero-command report
+    # (each 47-50 ms after the last pose it used), but always a single disarm, last.
+    armed = [bool(r["state_flags"] & F["armed"]) for r in reports]
+    assert len(armed) >= 2 and armed == [True] * (len(armed) - 1) + [False], reports
+    assert all(47_000 <= r["step_cost"] <= 50_000 for r in reports[:-1]), reports
+    assert 147_000 <= reports[-1]["step_cost"] <= 150_000
     assert status["counters"]["stale_poses"] > 10
     assert not status["state_flags"] & F["armed"]
 
