@@ -195,3 +195,33 @@ def test_live_metrics_place_a_blended_start_where_the_board_began():
     c0, _ = _native.Reference.of_scenario(lab).sample(0.0)
     assert bare["rmse"]["x"] == pytest.approx(abs(start[0] - c0[0]) / math.sqrt(2), rel=1e-4)
     assert bare["rmse"]["psi"] > 0.5
+
+
+def test_the_floor_with_noise_is_the_kalman_filters_prediction_error_solved_by_scipy():
+    """``floor_with_noise`` against an independent solution: the discrete algebraic Riccati
+    equation of the position-and-walk model by ``scipy.linalg.solve_discrete_are``, its
+    posterior covariance, and the prediction error over τ (docs/method.md)."""
+    from scipy.linalg import solve_discrete_are
+
+    lab = omniadrc.load_scenario("lab-disturbed")
+    for tau in (0.2, 0.5, 2.0):
+        sc = omniadrc.validate_scenario({**lab, "controller": {**lab["controller"],
+                                                               "delay": tau}})
+        sc["run"]["duration"] = 1.0
+        (m,) = _native.simulate_batch([sc], True)
+        sigma = 0.003
+        for axis, r in (("x", 0.0002), ("psi", 0.002)):
+            t = sc["run"]["sample_time"]
+            a = np.array([[1.0, t], [0.0, 1.0]])
+            c = np.array([[1.0, 0.0]])
+            q = sigma**2 * np.array([[t**3 / 3, t**2 / 2], [t**2 / 2, t]])
+            prior = solve_discrete_are(a.T, c.T, q, np.array([[r * r]]))
+            post = prior - prior @ c.T @ c @ prior / (c @ prior @ c.T + r * r)
+            h = np.array([1.0, tau])
+            expected = math.sqrt(h @ post @ h + sigma**2 * tau**3 / 3)
+            assert m["floor_with_noise"][axis] == pytest.approx(expected, rel=1e-6), (tau, axis)
+            assert m["floor_with_noise"][axis] > m["floor"][axis]
+    # no random walk, no floor
+    clean = omniadrc.load_scenario("paper-experiment")
+    (m,) = _native.simulate_batch([{**clean, "run": {**clean["run"], "duration": 1.0}}], True)
+    assert m["floor_with_noise"] == {"x": 0.0, "y": 0.0, "psi": 0.0}

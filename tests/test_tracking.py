@@ -146,7 +146,7 @@ def test_the_emulated_firmware_runs_lab_disturbed_as_simulate_does(cli, tmp_path
 
 def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):
     args = ["tune", "--scenario", "lab-disturbed", "--tau", "0.5", "--budget", "3",
-            "--duration", "8", "--train-seeds", "1", "--holdout-seeds", "7",
+            "--duration", "8", "--train-seeds", "1", "--holdout-seeds", "7,8",
             "--out", str(tmp_path), "--json"]
     r = cli(args)
     assert r.returncode == 0, r.stderr
@@ -154,18 +154,25 @@ def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):
     assert {"params", "train", "holdout", "floor", "seconds"} <= set(out)
     for part in ("train", "holdout"):
         assert set(out[part]["rmse_steady"]) == {"x", "y", "psi"}
-    assert out["evaluations"] == 3 and out["holdout_seeds"] == [7]
+    assert out["evaluations"] == 3 and out["holdout_seeds"] == [7, 8]
     assert set(out["holdout_mismatch"]) == {"-0.3", "+0.3"}
     tuned = tmp_path / "tuned.toml"
     run = cli(["simulate", "--scenario", str(tuned), "--json"])
     assert run.returncode == 0, run.stderr
     again = json.loads(run.stdout)
     assert again["tau"] == 0.5 and again["predictor"]["mode"] == "fixed"
-    # The tuned file's seed is the scenario's; held-out seed 7 through the file reproduces
-    # the report exactly (results do not depend on where a run ran).
-    rerun = cli(["simulate", "--scenario", str(tuned), "--seed", "7", "--json"])
-    assert json.loads(rerun.stdout)["rmse_steady"] == pytest.approx(
-        out["holdout"]["rmse_steady"], rel=1e-12)
+    # The tuned file's seed is the scenario's; held-out seeds 7 and 8 through the file
+    # reproduce the report exactly (results do not depend on where a run ran): the RMS over
+    # the two runs, and its standard error, for two runs |a² − b²| / (4 √((a² + b²) / 2)).
+    runs = [json.loads(cli(["simulate", "--scenario", str(tuned), "--seed", str(seed),
+                            "--json"]).stdout)["rmse_steady"] for seed in (7, 8)]
+    for axis in ("x", "y", "psi"):
+        a, b = runs[0][axis], runs[1][axis]
+        rms = math.sqrt((a * a + b * b) / 2)
+        assert out["holdout"]["rmse_steady"][axis] == pytest.approx(rms, rel=1e-12)
+        assert out["holdout"]["rmse_steady_se"][axis] == pytest.approx(
+            abs(a * a - b * b) / (4 * rms), rel=1e-9)
+    assert a != b  # two seeds, two different runs: the standard error is not trivially 0
     help_text = cli(["tune", "--help"]).stdout
     assert "objective" in help_text and "lambda" in help_text
     bad = cli(["tune", "--train-seeds", "1", "--holdout-seeds", "1", "--out", str(tmp_path)])

@@ -52,6 +52,9 @@ class Metrics(TypedDict):
     """The same over the steady window."""
     floor: AxisValues
     """σ √(τ³/3) of the scenario's random walk (0 without one)."""
+    floor_with_noise: AxisValues
+    """The floor with the measurement noise counted: the RMS error of the best possible
+    prediction over τ from the noisy poses (steady-state Kalman filter; ≥ ``floor``)."""
     delay_estimate: DelayEstimateMetrics | None
     """With ``[controller.delay_estimation]``: how the estimate followed the plant's delay."""
 

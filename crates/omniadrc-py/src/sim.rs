@@ -63,8 +63,8 @@ fn axis_dict<'py>(py: Python<'py>, v: &[f64; 3]) -> PyResult<Bound<'py, PyDict>>
 
 /// The metrics dict: `rmse`, `iae`, `peak`, `rmse_steady`, `iae_steady`, `peak_steady`
 /// (each `{"x", "y", "psi"}`), `diverged`, `divergence_time`, `horizon_s`, `steady_start_s`,
-/// `steps`, `effort`, `effort_steady` (RMS command rate of change) and `floor` (`σ √(τ³/3)`),
-/// each `{"x", "y", "psi"}`, and `delay_estimate` (`{"final_s", "converged_at_s",
+/// `steps`, `effort`, `effort_steady` (RMS command rate of change), `floor` (`σ √(τ³/3)`) and
+/// `floor_with_noise` (`Scenario::prediction_floor_with_noise`), each `{"x", "y", "psi"}`, and `delay_estimate` (`{"final_s", "converged_at_s",
 /// "max_error_s"}` with `[controller.delay_estimation]`, else `None`).
 pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
@@ -84,6 +84,7 @@ pub(crate) fn metrics_dict<'py>(py: Python<'py>, m: &RunMetrics) -> PyResult<Bou
     d.set_item("effort", axis_dict(py, &m.effort)?)?;
     d.set_item("effort_steady", axis_dict(py, &m.effort_steady)?)?;
     d.set_item("floor", axis_dict(py, &m.floor)?)?;
+    d.set_item("floor_with_noise", axis_dict(py, &m.floor_with_noise)?)?;
     match &m.delay_estimate {
         Some(e) => {
             let de = PyDict::new(py);

@@ -84,6 +84,9 @@ pub struct RunMetrics {
     pub effort_steady: [f64; 3],
     /// The scenario's physical floor `σ √(τ³/3)` per axis ([`Scenario::prediction_floor`]).
     pub floor: [f64; 3],
+    /// The floor with the measurement noise counted
+    /// ([`Scenario::prediction_floor_with_noise`]), per axis.
+    pub floor_with_noise: [f64; 3],
     /// With `[controller.delay_estimation]`: how the estimate followed the plant's delay.
     pub delay_estimate: Option<DelayEstimateMetrics>,
 }
@@ -411,6 +414,8 @@ pub struct SimWorld {
     board: Option<BoardDelay>,
     /// [`Scenario::prediction_floor`].
     floor: [f64; 3],
+    /// [`Scenario::prediction_floor_with_noise`].
+    floor_with_noise: [f64; 3],
 }
 
 /// The lockstep hand-over of [`SimWorld::with_board_delay`].
@@ -454,6 +459,7 @@ impl SimWorld {
             hold: CommandChannel::new([0.0; 3], 2),
             board: None,
             floor: scenario.prediction_floor(),
+            floor_with_noise: scenario.prediction_floor_with_noise(),
         })
     }
 
@@ -673,6 +679,7 @@ impl SimWorld {
             effort: [0.0; 3],
             effort_steady: [0.0; 3],
             floor: self.floor,
+            floor_with_noise: self.floor_with_noise,
             delay_estimate: None,
         }
     }

@@ -955,6 +955,19 @@ impl Scenario {
             .map(|s| s * (tau * tau * tau / 3.0).sqrt())
     }
 
+    /// The floor once the sensor is counted too: the RMS of the best possible prediction of
+    /// the position `τ` ahead from noisy measurements, per axis (m, m, rad; 0 without a random
+    /// walk). See [`noisy_prediction_floor`]; the noise is the scenario's measurement noise
+    /// (position for x and y, heading for ψ) at its sample time. Always ≥
+    /// [`prediction_floor`](Self::prediction_floor).
+    pub fn prediction_floor_with_noise(&self) -> [f64; 3] {
+        let sigma = self.random_walk_sigma();
+        let m = &self.measurement;
+        let noise = [m.position_noise, m.position_noise, m.heading_noise];
+        let (ts, tau) = (self.run.sample_time, self.controller.delay);
+        core::array::from_fn(|axis| noisy_prediction_floor(sigma[axis], noise[axis], ts, tau))
+    }
+
     /// The noise level the automatic predictor rule assumes (see [`PredictorConfig::noise`]).
     pub fn predictor_noise(&self) -> [f64; 3] {
         self.predictor.noise.unwrap_or([
@@ -1298,11 +1311,92 @@ impl Scenario {
     }
 }
 
+/// The RMS error of the best possible prediction of a position `tau` (s, ≥ 0) ahead, when its
+/// rate carries a random walk of intensity `sigma²` (`sigma` ≥ 0, per √s) and the position is
+/// measured every `sample_time` (s, > 0) with white noise of standard deviation `noise` (≥ 0):
+/// a lower bound of the tracking error of any controller whose commands take `tau` to act.
+///
+/// Model per axis: `ξ̇ = u + d`, `ḋ = w` (white, intensity `σ²`), `y_k = ξ_k + v_k`,
+/// `v_k ~ N(0, r²)`; the known input `u` drops out. Sampled exactly,
+/// `Φ = [[1, T], [0, 1]]` and `Q = σ² [[T³/3, T²/2], [T²/2, T]]`. The steady-state Kalman
+/// filter (the Riccati recursion `P ← Φ (P − P Cᵀ (C P Cᵀ + r²)⁻¹ C P) Φᵀ + Q`, `C = [1, 0]`,
+/// iterated to its fixed point) is the minimum-variance estimator for this linear Gaussian
+/// model, so its posterior covariance `P⁺` of `(ξ, d)` bounds every estimator's. Then
+/// `ξ(t + τ) = ξ(t) + τ d(t) + ∫_0^τ W + (known input)` and the best prediction leaves
+///
+/// ```text
+/// e² = P⁺_ξξ + 2τ P⁺_ξd + τ² P⁺_dd + σ² τ³/3
+/// ```
+///
+/// With `noise = 0` this is [`Scenario::prediction_floor`]'s `σ √(τ³/3)` plus the little the
+/// last sample leaves unknown about `d`. What the model leaves out (a walk's limit, dropouts,
+/// link jitter, the slow parts of the disturbance, which a controller must also learn) only
+/// makes the real task harder, so the bound holds for them too.
+pub fn noisy_prediction_floor(sigma: f64, noise: f64, sample_time: f64, tau: f64) -> f64 {
+    let q = sigma * sigma;
+    if q == 0.0 || !q.is_finite() {
+        return 0.0;
+    }
+    let (t, r) = (sample_time, noise * noise);
+    let (q11, q12, q22) = (q * t * t * t / 3.0, q * t * t / 2.0, q * t);
+    // Prior covariance (p11, p12, p22) and the posterior of the last iteration.
+    let (mut p11, mut p12, mut p22) = (q11, q12, q22);
+    let mut post = (0.0, 0.0, 0.0);
+    for _ in 0..1_000_000 {
+        let s = p11 + r;
+        post = if s > 0.0 {
+            (
+                p11 - p11 * p11 / s,
+                p12 - p11 * p12 / s,
+                p22 - p12 * p12 / s,
+            )
+        } else {
+            (p11, p12, p22)
+        };
+        let (a11, a12, a22) = post;
+        let n11 = a11 + 2.0 * t * a12 + t * t * a22 + q11;
+        let n12 = a12 + t * a22 + q12;
+        let n22 = a22 + q22;
+        let change = (n11 - p11).abs() / n11 + (n22 - p22).abs() / n22;
+        (p11, p12, p22) = (n11, n12, n22);
+        if change < 1e-14 {
+            break;
+        }
+    }
+    let (a11, a12, a22) = post;
+    (a11 + 2.0 * tau * a12 + tau * tau * a22 + q * tau * tau * tau / 3.0)
+        .max(0.0)
+        .sqrt()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::delay::JitterDistribution;
     use crate::disturbance::DisturbanceTerm;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The noisy floor is never below the walk's own `σ √(τ³/3)`, grows with the noise,
+        /// and without noise exceeds it only by what one sample leaves unknown about `d`
+        /// (of order `σ √T τ`, the walk over one sample carried over τ).
+        #[test]
+        fn noisy_floor_bounds(
+            sigma in 1e-4f64..0.1,
+            noise in 0.0f64..0.01,
+            ts in 1e-3f64..0.05,
+            tau in 0.0f64..3.0,
+        ) {
+            let bare = sigma * (tau * tau * tau / 3.0).sqrt();
+            let noisy = noisy_prediction_floor(sigma, noise, ts, tau);
+            prop_assert!(noisy >= bare * (1.0 - 1e-9), "{noisy} < {bare}");
+            let more = noisy_prediction_floor(sigma, 2.0 * noise + 1e-4, ts, tau);
+            prop_assert!(more >= noisy * (1.0 - 1e-9), "{more} < {noisy}");
+            let clean = noisy_prediction_floor(sigma, 0.0, ts, tau);
+            let slack = sigma * (ts * ts * ts).sqrt() + sigma * ts.sqrt() * tau;
+            prop_assert!(clean <= bare + 2.0 * slack, "{clean} vs {bare} + {slack}");
+        }
+    }
 
     fn field_of(text: &str) -> Option<String> {
         match Scenario::from_toml_str(text) {
@@ -1342,6 +1436,16 @@ mod tests {
         let floor = lab.with_delay(1.0).unwrap().prediction_floor();
         assert!((floor[0] - 0.003 / 3f64.sqrt()).abs() < 1e-12, "{floor:?}");
         assert_eq!(Scenario::default().prediction_floor(), [0.0; 3]);
+        assert_eq!(Scenario::default().prediction_floor_with_noise(), [0.0; 3]);
+        // With the sensor counted the floor is higher, by less as τ grows (the walk's own
+        // τ³ term dominates); at τ = 1 s, 0.2 mm of noise at 200 Hz: 1.145 × (a figure of the
+        // discrete Riccati equation solved independently, scipy's solve_discrete_are, in
+        // tests/test_oracles.py).
+        let noisy = lab.with_delay(1.0).unwrap().prediction_floor_with_noise();
+        assert!((noisy[0] / floor[0] - 1.145).abs() < 0.002, "{noisy:?}");
+        let short = lab.with_delay(0.5).unwrap();
+        let ratio = short.prediction_floor_with_noise()[0] / short.prediction_floor()[0];
+        assert!(ratio > noisy[0] / floor[0], "{ratio}");
         let dist = Scenario::builtin("paper-experiment-disturbed").unwrap();
         assert_eq!(dist.measurement.position_noise, 0.0002);
         assert!(dist.disturbance.terms.len() >= 2);

@@ -292,6 +292,7 @@ mod tests {
             effort: [0.0; 3],
             effort_steady: [0.0; 3],
             floor: [0.0; 3],
+            floor_with_noise: [0.0; 3],
             delay_estimate: None,
         };
         let c = TrackingCriterion::default();

@@ -9,7 +9,10 @@ values. With ``--json`` one JSON object is printed with the keys ``rmse``, ``iae
 estimate, the first time after which it stays within two samples of the plant's delay or
 ``null``, the largest error over the steady window; else ``null``), ``floor``
 (``{"x", "y"}``: ``σ √(τ³/3)``, the error that no controller can avoid under the scenario's
-random-walk disturbance of intensity σ over the delay τ; 0 without one), ``effort``
+random-walk disturbance of intensity σ over the delay τ; 0 without one),
+``floor_with_noise`` (``{"x", "y"}``: the same bound once the measurement noise is counted,
+the error of the best possible prediction from the noisy poses, a steady-state Kalman filter;
+see ``docs/method.md``), ``effort``
 (``{"x", "y", "psi"}``: the RMS of the command's rate of change, body frame, m/s² and
 rad/s²), ``predictor`` (the prediction settings in use) and more; without it a readable table.
 ``--view`` shows the run in the Rerun viewer, ``--rrd FILE`` saves that recording
@@ -259,7 +262,8 @@ def format_table(scenario: Mapping[str, Any], metrics: Mapping[str, Any]) -> str
     labels = (
         ("rmse", "RMSE"), ("iae", "IAE [·s]"), ("peak", "peak |e|"),
         ("rmse_steady", "RMSE (steady)"), ("peak_steady", "peak |e| (steady)"),
-        ("floor", "floor σ√(τ³/3)"), ("effort", "effort [/s]"),
+        ("floor", "floor σ√(τ³/3)"), ("floor_with_noise", "floor with noise"),
+        ("effort", "effort [/s]"),
     )
     no_steady = all(math.isnan(v) for v in metrics["rmse_steady"].values())
     for key, label in labels:
@@ -313,6 +317,8 @@ def run(args: argparse.Namespace) -> int:
         out["controller"] = scenario["controller"]["kind"]
         out["tau"] = scenario["controller"]["delay"]
         out["floor"] = {"x": metrics["floor"]["x"], "y": metrics["floor"]["y"]}
+        noisy = metrics["floor_with_noise"]
+        out["floor_with_noise"] = {"x": noisy["x"], "y": noisy["y"]}
         out["predictor"] = _native.predictor_settings(scenario)
         out["delay_estimate"] = metrics.get("delay_estimate")
         print(json.dumps(json_safe(out), allow_nan=False))

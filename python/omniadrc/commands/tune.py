@@ -35,6 +35,9 @@ HELP = "tune observer, gain and predictor for one delay (Dask); writes DIR/tuned
 DEFAULT_BUDGET = 96
 #: Weight λ of the command roughness in the objective, s² (m of error per m/s² of effort).
 DEFAULT_EFFORT_WEIGHT = 1e-3
+#: Held-out seeds of the final report by default: 16 (a few seconds of the run; see
+#: ``--holdout-seeds``).
+HOLDOUT_SEEDS = list(range(101, 117))
 #: The tracking-error predictions searched (controller.error_prediction).
 ERROR_PREDICTIONS = ("exponential", "in-flight")
 #: Cost of a run that diverged, m.
@@ -85,8 +88,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="seeds of the search (default 1,2)",
     )
     parser.add_argument(
-        "--holdout-seeds", type=int_list, default=[101, 102, 103], metavar="LIST",
-        help="seeds of the final report, never used by the search (default 101,102,103)",
+        "--holdout-seeds", type=int_list, default=HOLDOUT_SEEDS, metavar="LIST",
+        help="seeds of the final report, never used by the search (default 101:116:1, "
+        "16 seeds: one run's steady RMSE varies by about 10 %% from seed to seed, so the "
+        "report's standard error, also printed, is about 2 %%)",
     )
     parser.add_argument(
         "--effort-weight", type=float, default=DEFAULT_EFFORT_WEIGHT, metavar="LAMBDA",
@@ -237,7 +242,11 @@ def _run_cost(metrics: dict[str, Any], weight: float) -> float:
 
 
 def _summary(metrics: list[dict[str, Any]]) -> dict[str, Any]:
-    """RMS over runs of the steady RMSE and effort per axis; divergences counted."""
+    """RMS over runs of the steady RMSE and effort per axis; divergences counted.
+
+    ``rmse_steady_se``: the standard error of that RMS, ``R = √(mean eᵢ²)``, by the delta
+    method, ``se(R) = sd(eᵢ²) / (2 R √n)`` (n runs that did not diverge; None for n < 2). It
+    says how far another set of seeds may put the figure."""
     ok = [m for m in metrics if not m["diverged"]]
     out: dict[str, Any] = {"runs": len(metrics), "diverged": len(metrics) - len(ok)}
     for key in ("rmse_steady", "effort_steady"):
@@ -245,7 +254,22 @@ def _summary(metrics: list[dict[str, Any]]) -> dict[str, Any]:
             a: (math.sqrt(sum(m[key][a] ** 2 for m in ok) / len(ok)) if ok else None)
             for a in ("x", "y", "psi")
         }
+    out["rmse_steady_se"] = {a: _rms_standard_error([m["rmse_steady"][a] for m in ok])
+                             for a in ("x", "y", "psi")}
     return out
+
+
+def _rms_standard_error(values: list[float]) -> float | None:
+    """Standard error of ``√(mean vᵢ²)`` over ``values`` (see :func:`_summary`)."""
+    n = len(values)
+    if n < 2:
+        return None
+    squares = [v * v for v in values]
+    mean = sum(squares) / n
+    if mean <= 0.0:
+        return 0.0
+    sd = math.sqrt(sum((q - mean) ** 2 for q in squares) / (n - 1))
+    return sd / (2.0 * math.sqrt(mean) * math.sqrt(n))
 
 
 # -- the command -------------------------------------------------------------------------------
@@ -323,6 +347,7 @@ def run(args: argparse.Namespace) -> int:
     tuned["description"] = f"omniadrc tune on {args.scenario} for tau = {tau:g} s"
     holdout = _summary(hold[0])
     floor = hold[0][0]["floor"] if hold[0] else {"x": 0.0, "y": 0.0}
+    noisy = hold[0][0]["floor_with_noise"] if hold[0] else {"x": 0.0, "y": 0.0}
     result: dict[str, Any] = {
         "scenario": str(args.scenario),
         "tau": tau,
@@ -332,6 +357,7 @@ def run(args: argparse.Namespace) -> int:
         "holdout": holdout,
         "holdout_mismatch": {f"{m:+g}": _summary(h) for m, h in zip(hold_m, hold[1:], strict=True)},
         "floor": {"x": floor["x"], "y": floor["y"]},
+        "floor_with_noise": {"x": noisy["x"], "y": noisy["y"]},
         "evaluations": len(scored),
         "train_seeds": args.train_seeds,
         "holdout_seeds": args.holdout_seeds,
@@ -365,6 +391,11 @@ def _mm(v: float | None) -> str:
     return "–" if v is None else f"{v * 1e3:.3f} mm"
 
 
+def _pm(se: float | None) -> str:
+    """`` ± s.e.`` (mm), or nothing without one."""
+    return "" if se is None else f" ± {se * 1e3:.3f}"
+
+
 def _report(r: dict[str, Any]) -> str:
     p = r["params"]
     lines = [
@@ -378,10 +409,10 @@ def _report(r: dict[str, Any]) -> str:
         f"  objective (train) {r['objective']:.6g}",
     ]
     for label, s in (("train", r["train"]), ("holdout", r["holdout"])):
-        st = s["rmse_steady"]
+        st, se = s["rmse_steady"], s["rmse_steady_se"]
         lines.append(
-            f"  {label:<8} steady RMSE x {_mm(st['x'])}, y {_mm(st['y'])} "
-            f"({s['runs']} runs, {s['diverged']} diverged)"
+            f"  {label:<8} steady RMSE x {_mm(st['x'])}{_pm(se['x'])}, "
+            f"y {_mm(st['y'])}{_pm(se['y'])} ({s['runs']} runs, {s['diverged']} diverged)"
         )
     for m, s in r["holdout_mismatch"].items():
         st = s["rmse_steady"]
@@ -389,6 +420,9 @@ def _report(r: dict[str, Any]) -> str:
             f"  holdout, plant delay tau(1{m}): x {_mm(st['x'])}, y {_mm(st['y'])} "
             f"({s['diverged']} diverged)"
         )
-    lines.append(f"  floor sigma sqrt(tau^3/3): {_mm(r['floor']['x'])}")
+    lines.append(
+        f"  floor sigma sqrt(tau^3/3): {_mm(r['floor']['x'])}; with the measurement noise: "
+        f"{_mm(r['floor_with_noise']['x'])}"
+    )
     lines.append(f"wrote {r['tuned']}")
     return "\n".join(lines)
