@@ -8,6 +8,9 @@ only (``--mismatch 0``). Prints, on lines of their own::
     tune_seconds: S              wall time of the default tune (search + held-out report)
     floor_ratio_tau1: R          its held-out steady RMSE (worse of x, y) / σ √(τ³/3)
     floor_ratio_tau1_matched: R  the same for the matched-only tune
+    floor_with_noise_ratio_tau1_matched: R
+                                 the matched-only tune's over ``floor_with_noise`` (the best
+                                 possible prediction from the noisy poses)
 """
 
 from __future__ import annotations
@@ -30,11 +33,11 @@ def _tune(out: Path, *extra: str) -> tuple[dict, float]:
     return json.loads(text), time.perf_counter() - started
 
 
-def _ratio(r: dict) -> float:
+def _ratio(r: dict, floor: str = "floor") -> float:
     h = r["holdout"]["rmse_steady"]
     if h["x"] is None or h["y"] is None:
         return float("inf")
-    return max(h["x"], h["y"]) / r["floor"]["x"]
+    return max(h["x"], h["y"]) / r[floor]["x"]
 
 
 def main() -> int:
@@ -48,6 +51,7 @@ def main() -> int:
     print(f"tune_seconds: {seconds:.1f}")
     print(f"floor_ratio_tau1: {_ratio(default):.2f}")
     print(f"floor_ratio_tau1_matched: {_ratio(matched):.2f}")
+    print(f"floor_with_noise_ratio_tau1_matched: {_ratio(matched, 'floor_with_noise'):.2f}")
     return 0
 
 
