@@ -54,7 +54,10 @@ def test_mock_mocap_metrics_are_those_of_the_boards_telemetry(tmp_path):
     for key, e in (("iae", err), ("iae_steady", steady)):
         got = [out[key][a] for a in ("x", "y", "psi")]
         assert got == pytest.approx(np.abs(e).sum(axis=0) * ts, rel=1e-5, abs=1e-9), key
-    # the two halves differ: a window mixed up would show
+    # The two halves differ by far more than the tolerance above (rel 1e-5) on some axis, so
+    # a steady window computed over the first half would fail it. (Which axis and by how much
+    # depends on where in the curve the 2 s fell: 0.1 % on x alone in one run.)
     first = np.sqrt(np.mean(err[: len(err) // 2] ** 2, axis=0))
-    assert abs(first[0] - out["rmse_steady"]["x"]) > 1e-4
+    second = np.sqrt(np.mean(steady**2, axis=0))
+    assert np.max(np.abs(first - second) / np.maximum(np.abs(second), 1e-9)) > 1e-4, (first, second)
     assert out["link"]["rejected"] == 0 and out["error_of"] == "board estimate"
