@@ -153,8 +153,8 @@ def test_status_of_a_port_without_a_board_is_one_clear_line(tmp_path):
 
 def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
     """A live (real-time) session by hand over the emulated UART at ``baud``: poses stamped
-    with the host's clock at 200 Hz, before and during the trajectory. Returns the board's
-    telemetry during the run and its status after."""
+    with the host's clock, 50 Hz while setting up and 200 Hz during the trajectory. Returns
+    the board's telemetry during the run and its status after."""
     from omniadrc.link.linkmodel import LinkModel
 
     config = {**_config(), "telemetry_divider": 8}  # what a slow UART can carry back
@@ -181,7 +181,8 @@ def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
                     if m["type"] == kind:
                         got.remove(m)
                         return m
-                pose_and_pump(time.monotonic() + 0.005)
+                # 50 Hz while setting up: within the UART's rate (no backlog before the run)
+                pose_and_pump(time.monotonic() + 0.02)
             raise AssertionError(f"no {kind}")
 
         try:
@@ -212,12 +213,12 @@ def _live_run(baud: int, poses: int = 600) -> tuple[list[dict], dict]:
 
 
 def test_a_backed_up_link_is_a_lost_link():
-    """200 Hz of 46-byte signed poses need 9,200 bytes/s: an 80000-baud UART carries 8,000
-    (13 % less, as 57600 baud did for the unsigned 33-byte poses of protocol 3), so the
-    poses queue up in order, ever later. The board bounds how much the latency may grow
-    (50 ms beyond the session's own) and then acts as on a lost link: zero command, disarm,
-    both reported, the late poses counted as stale."""
-    tel, status = _live_run(80000)
+    """200 Hz of 46-byte signed poses need 9,200 bytes/s: a 57600-baud UART carries 5,760
+    (37 % less), so the poses queue up in order, ever later. (At 80000 baud, 13 % less, a host
+    slowed by a loaded machine may not send fast enough to build a backlog at all.) The board
+    bounds how much the latency may grow (50 ms beyond the session's own) and then acts as on
+    a lost link: zero command, disarm, both reported, the late poses counted as stale."""
+    tel, status = _live_run(57600)
     reports = [m for m in tel if m["state_flags"] & F["safety_report"]]
     # One zero-command report and then the disarm report. On a loaded machine the host itself
     # may stall while the backlog grows, a pose within bounds may then come through between
