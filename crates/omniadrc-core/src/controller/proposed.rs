@@ -2,8 +2,8 @@
 //! (`docs/method.md` §4, §5).
 
 use super::{
-    predict_pose, predict_pose_turning, ConfigError, ControlOutput, ControllerConfig,
-    ErrorPrediction, LoopCore, TrackingController,
+    predict_pose_turning, ConfigError, ControlOutput, ControllerConfig, ErrorPrediction, LoopCore,
+    TrackingController,
 };
 use crate::angle::{pose_error, world_to_body, Pose};
 use crate::observer::ExtendedStateObserver;
@@ -120,28 +120,23 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
                 // ξ̂(t + τ): the nominal model over U_(k−d) … U_(k−1), plus ∫ F̂ over the delay.
                 let recent = self.core.commands.recent(self.core.delay_samples);
                 let ts = self.core.sample_time;
-                let pose = match &self.core.oscillator {
-                    // The heading's drift turns the commands in flight (average rate over τ);
-                    // the position drift is added in the world frame.
-                    Some(o) => {
-                        let drift = o.integral(tau);
-                        let rate = if tau > 0.0 { drift.z / tau } else { 0.0 };
-                        let estimate = o.pose_estimate();
-                        let moved = match recent {
-                            Ok(commands) => predict_pose_turning(&estimate, commands, ts, rate),
-                            Err(_) => estimate + Vector3::new(0.0, 0.0, drift.z),
-                        };
-                        moved + Vector3::new(drift.x, drift.y, 0.0)
-                    }
-                    None => {
-                        let drift = self.predictor.integral(&self.core.observer, tau);
-                        let moved = match recent {
-                            Ok(commands) => predict_pose(&start.estimate, commands, ts),
-                            Err(_) => start.estimate,
-                        };
-                        moved + drift
-                    }
+                // ∫ F̂ over the delay: the oscillator model's exact integral, or the Taylor
+                // series' (through its filters).
+                let (estimate, drift) = match &self.core.oscillator {
+                    Some(o) => (o.pose_estimate(), o.integral(tau)),
+                    None => (
+                        start.estimate,
+                        self.predictor.integral(&self.core.observer, tau),
+                    ),
                 };
+                // The heading's drift turns the commands in flight (at its average rate over
+                // τ); the position drift is added in the world frame.
+                let rate = if tau > 0.0 { drift.z / tau } else { 0.0 };
+                let moved = match recent {
+                    Ok(commands) => predict_pose_turning(&estimate, commands, ts, rate),
+                    Err(_) => estimate + Vector3::new(0.0, 0.0, drift.z),
+                };
+                let pose = moved + Vector3::new(drift.x, drift.y, 0.0);
                 pose_error(&pose, &ahead.pose)
             }
             ErrorPrediction::InFlight => Vector3::zeros(),
@@ -298,6 +293,53 @@ mod tests {
         cfg.predictor.oscillator = 1000.0;
         let err = PredictiveAdrc::<256>::new(&cfg, reference).unwrap_err();
         assert!(err.to_string().contains("oscillator"), "{err}");
+    }
+
+    /// The in-flight law under a constant drift, heading included, at τ = 0.5 s: the
+    /// disturbance's integral over the delay is added to the predicted pose (a sign error
+    /// leaves an offset of 2τF, 2 cm here), and with the oscillator model the heading's drift
+    /// turns the commands in flight at its average rate over τ (∫F̂_ψ / τ; at τ ≠ 1 s a
+    /// wrong scaling of that rate shows as a position error).
+    #[test]
+    fn in_flight_law_has_no_offset_under_a_constant_drift() {
+        use crate::predictor::PredictorSettings;
+        let reference = Reference::paper_experiment();
+        let d = 100;
+        let x0 = Vector3::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
+        let drift = |_t: f64| [0.02, -0.015, 0.2];
+        let mut cfg = config(ObserverDesign::new(5, 1.0, 0.3, 24.0).unwrap(), d);
+        cfg.tracking_gain = [4.0; 3];
+        cfg.error_prediction = ErrorPrediction::InFlight;
+        cfg.predictor = PredictorSettings {
+            terms: [1; 3],
+            ..PredictorSettings::taylor()
+        };
+        for oscillator in [0.0f32, 0.3] {
+            cfg.predictor.oscillator = oscillator;
+            let mut c = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
+            let tail = run(&mut c, &reference, x0, d, drift, 60.0, 20.0)
+                .tail
+                .rmse();
+            std::println!("oscillator {oscillator}: tail RMSE {tail:?}");
+            for (j, e) in tail.iter().enumerate().take(2) {
+                assert!(*e < 2e-4, "oscillator {oscillator}, axis {j}: {tail:?}");
+            }
+        }
+        // No delay: nothing in flight and no drift to integrate: the commands are finite.
+        let mut cfg0 = config(ObserverDesign::new(5, 1.0, 0.3, 24.0).unwrap(), 0);
+        cfg0.error_prediction = ErrorPrediction::InFlight;
+        cfg0.predictor = cfg.predictor;
+        for oscillator in [0.0f32, 0.3] {
+            cfg0.predictor.oscillator = oscillator;
+            let mut c = PredictiveAdrc::<256>::new(&cfg0, reference).unwrap();
+            for k in 0..3 {
+                let out = c.step(k as f32 * TS, Some(&x0));
+                assert!(
+                    out.command.iter().all(|v| v.is_finite()),
+                    "{oscillator}: {out:?}"
+                );
+            }
+        }
     }
 
     #[test]
