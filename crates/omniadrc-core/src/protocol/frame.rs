@@ -214,8 +214,10 @@ pub fn encode_frame(payload: &[u8], out: &mut [u8]) -> Result<usize, ProtocolErr
             *d = 0;
             Ok(n + 1)
         }
+        // Not reached (`out` holds `needed` bytes and the encoding at most `needed − 1`):
+        // kept so that no index can panic.
         None => Err(ProtocolError::BufferTooSmall {
-            needed: n + 1,
+            needed,
             available: out.len(),
         }),
     }

@@ -645,6 +645,8 @@ fn buffers_too_small_are_errors() {
 fn config_check() {
     let c = sample_config();
     assert_eq!(c.check(256, 6), Ok(()));
+    // 40 samples: a delay line of exactly 40 holds it, one of 39 does not.
+    assert_eq!(c.check(40, 6), Ok(()));
     assert_eq!(c.check(39, 6), Err(AckReason::DelayTooLong));
     let bad: [fn(&mut BoardConfig); 9] = [
         |c| c.sample_time = 0.0,
@@ -1020,4 +1022,92 @@ fn a_verified_frame_reports_its_counter_and_its_boundaries() {
         frame.decode_board(),
         Err(ProtocolError::UnknownType { message_type: 0x80 })
     );
+}
+
+/// The names are the protocol's documented spellings (a message dict's `"type"`, an ack's
+/// `"reason"`, a safety event's kind, the scenario's `error_prediction`), written out here by
+/// hand; each type's inherent `name` and its [`Code`] name agree, and every ack reason reads
+/// as a sentence of its own.
+#[test]
+fn code_names_are_the_documented_spellings() {
+    use super::schema::Code;
+    fn names<C: Code>() -> Vec<&'static str> {
+        C::ALL.iter().map(|c| c.name()).collect()
+    }
+    let types: Vec<_> = MessageType::ALL.iter().map(|t| t.name()).collect();
+    assert_eq!(
+        types,
+        [
+            "pose",
+            "heartbeat",
+            "hello",
+            "status_request",
+            "arm",
+            "disarm",
+            "start_trajectory",
+            "stop",
+            "set_config",
+            "telemetry",
+            "heartbeat_echo",
+            "ack",
+            "session",
+            "status",
+        ]
+    );
+    let reasons = [
+        "ok",
+        "bad_version",
+        "unknown_type",
+        "bad_length",
+        "bad_field",
+        "not_armed",
+        "already_armed",
+        "not_configured",
+        "invalid_config",
+        "delay_too_long",
+        "busy",
+        "not_running",
+        "fault",
+        "link_down",
+        "no_session",
+        "session_busy",
+        "cmd_seq_reused",
+        "unauthenticated",
+        "no_key",
+    ];
+    let inherent: Vec<_> = AckReason::ALL.iter().map(|r| r.name()).collect();
+    assert_eq!(inherent, reasons);
+    assert_eq!(names::<AckReason>(), reasons);
+    for r in AckReason::ALL {
+        let text = std::format!("{r}");
+        assert!(text.len() > 1 && text != "xyzzy", "{r:?}: {text:?}");
+    }
+    assert_eq!(
+        std::format!("{}", AckReason::DelayTooLong),
+        "delay longer than the delay line"
+    );
+    assert_eq!(names::<SafetyEventKind>(), ["zero_command", "disarm"]);
+    assert_eq!(
+        names::<crate::controller::ErrorPrediction>(),
+        ["exponential", "in-flight"]
+    );
+}
+
+/// `encode_frame` asks for room for the worst case, `max_encoded_len + 1` bytes, and says how
+/// much; with exactly that much it fits any payload of that length.
+#[test]
+fn encode_frame_asks_for_the_worst_case_room() {
+    let payload = [7u8; 20]; // no zero: COBS adds one byte, the worst case adds one too
+    let needed = cobs::max_encoded_len(payload.len()) + 1;
+    let mut short = std::vec![0u8; needed - 1];
+    assert_eq!(
+        encode_frame(&payload, &mut short),
+        Err(ProtocolError::BufferTooSmall {
+            needed,
+            available: needed - 1
+        })
+    );
+    let mut exact = std::vec![0u8; needed];
+    let n = encode_frame(&payload, &mut exact).unwrap();
+    assert_eq!((n, exact[n - 1]), (payload.len() + 2, 0));
 }
