@@ -337,8 +337,9 @@ fn documented_offsets() {
         assert_eq!(&body[at..at + 4], &v.to_le_bytes(), "offset {at}");
     }
     assert_eq!(decode_host(&p), Ok(m));
-    // Absent estimation with a non-zero slot, or a flag other than 0/1: refused by offset.
-    for (at, byte) in [(80usize, 0x3f), (77, 2)] {
+    // Absent estimation with a non-zero slot (in its first field or its last, 102..106), or
+    // a flag other than 0/1: refused by offset.
+    for (at, byte) in [(80usize, 0x3f), (105, 0x3f), (77, 2)] {
         let mut bad = host_payload(&HostMessage::SetConfig {
             cmd_seq: 9,
             config: c,
@@ -349,7 +350,11 @@ fn documented_offsets() {
             decode_host(&bad),
             Err(ProtocolError::BadField {
                 message_type: 0x14,
-                offset: if at == 77 { 77 } else { 78 }
+                offset: match at {
+                    77 => 77,
+                    105 => 102,
+                    _ => 78,
+                }
             }),
             "offset {at}"
         );
@@ -1110,4 +1115,65 @@ fn encode_frame_asks_for_the_worst_case_room() {
     let mut exact = std::vec![0u8; needed];
     let n = encode_frame(&payload, &mut exact).unwrap();
     assert_eq!((n, exact[n - 1]), (payload.len() + 2, 0));
+}
+
+/// An absent `initial_estimate` (an optional array of three f32) must be zero bits in every
+/// element: a non-zero byte anywhere in its slot is refused at the offset of the element
+/// that holds it, and the slot's bytes all zero decode as `None`.
+#[test]
+fn an_absent_array_is_zero_in_every_element() {
+    let s = HostMessage::StartTrajectory {
+        cmd_seq: 3,
+        kind: TrajectoryKind::PaperExperiment,
+        start_time_us: 5,
+        initial_estimate: None,
+    };
+    let p = host_payload(&s);
+    assert_eq!(decode_host(&p), Ok(s));
+    // body offsets: the flag at 48, the elements at 49, 53 and 57 (payload = 2 + body)
+    assert_eq!(p[2 + 48], 0);
+    for (byte, element) in [(49usize, 49usize), (52, 49), (53, 53), (56, 53), (60, 57)] {
+        let mut bad = p.clone();
+        bad[2 + byte] = 0x3f;
+        assert_eq!(
+            decode_host(&with_crc(bad)),
+            Err(ProtocolError::BadField {
+                message_type: 0x12,
+                offset: element
+            }),
+            "byte {byte}"
+        );
+    }
+}
+
+/// The layout of `SetConfig`'s body: groups (the predictor settings, the delay estimation,
+/// the blended start) have their fields one level deeper, and the body's own fields after a
+/// group are back at depth 0; the layout is empty before a visit and the body's length
+/// after.
+#[test]
+fn a_layout_nests_groups_one_level_and_comes_back() {
+    use super::schema::{FieldLayout, Layout, Schema, Zeroed};
+    let mut entries: std::vec::Vec<FieldLayout> = std::vec::Vec::new();
+    let mut layout = Layout::new(|f: FieldLayout| entries.push(f));
+    assert!(layout.is_empty());
+    let _ = BoardConfig::zeroed().visit(&mut layout);
+    assert!(!layout.is_empty());
+    assert_eq!(layout.len(), SET_CONFIG_BODY_LEN - 2); // the body less its cmd_seq (u16)
+    let groups = entries.iter().filter(|f| f.group).count();
+    assert!(groups >= 3, "{groups} groups");
+    let mut inside: Option<usize> = None; // the end offset of the group being walked
+    let mut back_at_zero = 0;
+    for f in &entries {
+        match inside {
+            Some(end) if f.offset < end => assert_eq!(f.depth, 1, "{}", f.name),
+            _ => {
+                assert_eq!(f.depth, 0, "{}", f.name);
+                if entries.first().is_some_and(|first| first.offset < f.offset) && !f.group {
+                    back_at_zero += 1;
+                }
+                inside = f.group.then_some(f.offset + f.width);
+            }
+        }
+    }
+    assert!(back_at_zero > 0);
 }
