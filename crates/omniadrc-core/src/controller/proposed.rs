@@ -247,12 +247,24 @@ mod tests {
         }
     }
 
+    /// The in-flight law with a slow observer (ω_n = 0.3, p_d = 24 rad/s), K = 4 and F̂ = ρ̂0
+    /// (q = 1), delay `d` samples: the oscillator tests' design.
+    fn slow_in_flight_config(d: usize) -> ControllerConfig {
+        let mut cfg = config(ObserverDesign::new(5, 1.0, 0.3, 24.0).unwrap(), d);
+        cfg.tracking_gain = [4.0; 3];
+        cfg.error_prediction = ErrorPrediction::InFlight;
+        cfg.predictor = crate::predictor::PredictorSettings {
+            terms: [1; 3],
+            ..crate::predictor::PredictorSettings::taylor()
+        };
+        cfg
+    }
+
     #[test]
     fn an_oscillator_model_predicts_a_slow_sinusoid_that_q1_cannot() {
         // τ = 1 s, in-flight law, K = 4: a constant plus a slow sinusoid (0.3 rad/s) on every
         // axis, heading included. F̂ = ρ̂0 (q = 1) misses the sinusoid's change over τ; the
         // constant-plus-oscillator model predicts it exactly.
-        use crate::predictor::PredictorSettings;
         let reference = Reference::paper_experiment();
         let d = 200;
         let x0 = Vector3::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
@@ -265,13 +277,7 @@ mod tests {
                 0.02 + 0.03 * s,
             ]
         };
-        let mut cfg = config(ObserverDesign::new(5, 1.0, 0.3, 24.0).unwrap(), d);
-        cfg.tracking_gain = [4.0; 3];
-        cfg.error_prediction = ErrorPrediction::InFlight;
-        cfg.predictor = PredictorSettings {
-            terms: [1; 3],
-            ..PredictorSettings::taylor()
-        };
+        let mut cfg = slow_in_flight_config(d);
         let mut q1 = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
         let a = run(&mut q1, &reference, x0, d, f, 100.0, 50.0);
         cfg.predictor.oscillator = w as f32;
@@ -302,18 +308,11 @@ mod tests {
     /// wrong scaling of that rate shows as a position error).
     #[test]
     fn in_flight_law_has_no_offset_under_a_constant_drift() {
-        use crate::predictor::PredictorSettings;
         let reference = Reference::paper_experiment();
         let d = 100;
         let x0 = Vector3::new(0.55, 0.061, core::f32::consts::FRAC_PI_2);
         let drift = |_t: f64| [0.02, -0.015, 0.2];
-        let mut cfg = config(ObserverDesign::new(5, 1.0, 0.3, 24.0).unwrap(), d);
-        cfg.tracking_gain = [4.0; 3];
-        cfg.error_prediction = ErrorPrediction::InFlight;
-        cfg.predictor = PredictorSettings {
-            terms: [1; 3],
-            ..PredictorSettings::taylor()
-        };
+        let mut cfg = slow_in_flight_config(d);
         for oscillator in [0.0f32, 0.3] {
             cfg.predictor.oscillator = oscillator;
             let mut c = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
