@@ -294,9 +294,17 @@ fn documented_offsets() {
     assert_eq!(&body[118..121], &[2, 3, 1]);
     assert_eq!((body[149], body[150]), (1, 1));
     assert_eq!(decode_host(&p), Ok(m));
-    // An error-prediction code other than 0/1, a blend flag other than 0/1, or a blend slot
-    // that is not zero bits without the flag: refused by offset.
-    for (at, byte, offset) in [(149usize, 2u8, 149usize), (150, 2, 150), (154, 0x3f, 151)] {
+    // Refused by offset: an error-prediction code other than 0/1; a blend flag or an
+    // estimation flag other than 0/1; a blend slot, or an estimation slot (in its first field
+    // or its last, 102..106), that is not zero bits without its flag.
+    for (at, byte, offset) in [
+        (149usize, 2u8, 149usize),
+        (150, 2, 150),
+        (154, 0x3f, 151),
+        (77, 2, 77),
+        (80, 0x3f, 78),
+        (105, 0x3f, 102),
+    ] {
         let mut bad = host_payload(&HostMessage::SetConfig {
             cmd_seq: 9,
             config: c,
@@ -337,28 +345,6 @@ fn documented_offsets() {
         assert_eq!(&body[at..at + 4], &v.to_le_bytes(), "offset {at}");
     }
     assert_eq!(decode_host(&p), Ok(m));
-    // Absent estimation with a non-zero slot (in its first field or its last, 102..106), or
-    // a flag other than 0/1: refused by offset.
-    for (at, byte) in [(80usize, 0x3f), (105, 0x3f), (77, 2)] {
-        let mut bad = host_payload(&HostMessage::SetConfig {
-            cmd_seq: 9,
-            config: c,
-        });
-        bad[2 + at] = byte;
-        let bad = with_crc(bad);
-        assert_eq!(
-            decode_host(&bad),
-            Err(ProtocolError::BadField {
-                message_type: 0x14,
-                offset: match at {
-                    77 => 77,
-                    105 => 102,
-                    _ => 78,
-                }
-            }),
-            "offset {at}"
-        );
-    }
 
     let s = HostMessage::StartTrajectory {
         cmd_seq: 3,
