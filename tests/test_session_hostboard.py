@@ -101,6 +101,38 @@ def test_two_sessions_in_a_row_on_one_board(keyed_board):
         assert not board.armed
 
 
+def test_a_session_built_on_one_thread_runs_on_another(keyed_board):
+    """The native objects (the in-process board, the simulated world) move between threads:
+    a session set up on the main thread and run on a worker, as a GUI or a server would,
+    gives the same run as on the main thread, and the board is read back from the main one."""
+    url, key, board = keyed_board
+    sc = scenario(duration=0.3)
+    link, session = open_session(url, key, sc)
+    outcome: dict = {}
+
+    def work():
+        try:
+            outcome["result"] = session.run()
+        except BaseException as exc:  # reported on the main thread below
+            outcome["error"] = exc
+        finally:
+            link.close()
+
+    worker = threading.Thread(target=work)
+    worker.start()
+    worker.join(timeout=60)
+    assert not worker.is_alive()
+    assert "error" not in outcome, outcome.get("error")
+    link, same = open_session(url, key, sc)
+    try:
+        ref = same.run()
+    finally:
+        link.close()
+    assert outcome["result"].metrics["rmse"] == ref.metrics["rmse"]
+    assert outcome["result"].metrics["horizon_s"] == pytest.approx(0.3)
+    assert not board.armed
+
+
 # -- commands and their acknowledgements ----------------------------------------------------
 
 

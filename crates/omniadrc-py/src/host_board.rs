@@ -90,7 +90,7 @@ impl BoardIo for HostIo {
 /// ``key``: the 32 bytes of its key sector (a key file, or the insecure marker); ``None`` is
 /// an erased sector: the board has no key and refuses to arm.
 /// Time is the caller's: ``now_us`` (µs, any origin, never decreasing) in every call.
-#[pyclass(name = "HostBoard", module = "omniadrc._native", unsendable)]
+#[pyclass(name = "HostBoard", module = "omniadrc._native")]
 pub struct HostBoard {
     supervisor: Box<Supervisor>,
     io: HostIo,

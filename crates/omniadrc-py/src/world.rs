@@ -28,7 +28,7 @@ use crate::sim::metrics_dict;
 /// j = k − D its own delay τ_plant(t_j) as `simulate` does, an extra τ_plant − τ_b on top of
 /// the board's; a plant delay model that can be shorter than τ_b is refused (ValueError
 /// naming `plant.delay`).
-#[pyclass(name = "SimWorld", module = "omniadrc._native", unsendable)]
+#[pyclass(name = "SimWorld", module = "omniadrc._native")]
 pub struct PySimWorld {
     world: SimWorld,
     /// The step `measure` was last called at.

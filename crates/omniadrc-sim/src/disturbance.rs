@@ -10,7 +10,7 @@
 //! [`WALK_WINDOW`] knots, so a run's memory does not grow with its duration; the knots are the
 //! same, draw for draw, as drawing the whole path at once.
 
-use std::cell::RefCell;
+use std::sync::{Mutex, PoisonError};
 
 use serde::{Deserialize, Serialize};
 
@@ -255,7 +255,9 @@ const WALK_HISTORY: usize = 16;
 /// [`WALK_HISTORY`] knots behind), asking for one before the window redraws from `W_0`
 /// (deterministic, the same numbers, O(j): the simulator never does it, it moves forward in
 /// time).
-#[derive(Clone, Debug)]
+/// The window sits behind a `Mutex` (uncontended: one run evaluates its field on one thread)
+/// so that a field, and the Python objects that hold one, may move between threads.
+#[derive(Debug)]
 struct RandomWalkPath {
     dt: f64,
     /// `σ·√dt` per axis.
@@ -265,7 +267,7 @@ struct RandomWalkPath {
     knots: usize,
     seed: u64,
     stream: u64,
-    window: RefCell<WalkWindow>,
+    window: Mutex<WalkWindow>,
 }
 
 #[derive(Clone, Debug)]
@@ -275,6 +277,25 @@ struct WalkWindow {
     /// Index of `path[0]`.
     first: usize,
     path: Vec<[f64; 3]>,
+}
+
+impl Clone for RandomWalkPath {
+    fn clone(&self) -> Self {
+        let window = self
+            .window
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .clone();
+        Self {
+            dt: self.dt,
+            step: self.step,
+            limit: self.limit,
+            knots: self.knots,
+            seed: self.seed,
+            stream: self.stream,
+            window: Mutex::new(window),
+        }
+    }
 }
 
 impl RandomWalkPath {
@@ -288,7 +309,7 @@ impl RandomWalkPath {
             knots: knots.max(2),
             seed,
             stream,
-            window: RefCell::new(Self::start(seed, stream)),
+            window: Mutex::new(Self::start(seed, stream)),
         }
     }
 
@@ -305,7 +326,9 @@ impl RandomWalkPath {
 
     /// Knots `j` and `j + 1` (`j + 1 < knots`).
     fn pair(&self, j: usize) -> ([f64; 3], [f64; 3]) {
-        let mut w = self.window.borrow_mut();
+        // A panic while the window was held leaves it whole (each step pushes a complete
+        // knot), so a poisoned lock is used as it is.
+        let mut w = self.window.lock().unwrap_or_else(PoisonError::into_inner);
         if j < w.first {
             *w = Self::start(self.seed, self.stream);
         }
@@ -462,6 +485,22 @@ mod tests {
         let d = Disturbance { terms };
         d.validate().unwrap();
         DisturbanceField::new(&d, 20.0, TS, 11)
+    }
+
+    #[test]
+    fn a_field_and_its_clone_may_move_between_threads() {
+        fn send_and_sync<T: Send + Sync>() {}
+        send_and_sync::<DisturbanceField>();
+        let walk = DisturbanceTerm::RandomWalk {
+            sigma: [0.003; 3],
+            limit: Some([1.0; 3]),
+        };
+        let f = field(vec![walk]);
+        let g = f.clone();
+        let here: Vec<[f64; 3]> = (0..400).map(|k| f.eval(k as f64 * TS)).collect();
+        let there =
+            std::thread::spawn(move || (0..400).map(|k| g.eval(k as f64 * TS)).collect::<Vec<_>>());
+        assert_eq!(here, there.join().unwrap());
     }
 
     fn close(a: [f64; 3], b: [f64; 3]) -> bool {
