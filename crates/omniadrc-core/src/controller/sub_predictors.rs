@@ -346,6 +346,51 @@ mod tests {
     }
 
     #[test]
+    fn last_stage_follows_its_recurrence_with_its_own_value_one_horizon_back() {
+        // Oracle, step by step (k ≥ 2 n_h after the chain started): the last stage m obeys
+        //   z_m(t_k) = z_m(t_(k−1)) + T_s [R(ψ_m(t_(k−1))) U_(k−1)
+        //              + K_m ∘ (z_(m−1)(t_(k−1)) ⊖ z_m(t_(k−1−n_h)))],
+        // its input the newest command (m n_h = d) and its innovation against its own value
+        // exactly n_h = d / m samples back (the per-stage history ring).
+        let d = 60;
+        let cfg = config(ObserverDesign::paper_simulation(), d);
+        let design = SubPredictorDesign {
+            stages: 3,
+            stage_gain: DEFAULT_STAGE_GAIN,
+        };
+        let nh = d / design.stages;
+        let reference = Reference::paper_simulation();
+        let mut c = SubPredictorController::<128>::with_design(&cfg, &design, reference).unwrap();
+        let gain = Vector3::from(DEFAULT_STAGE_GAIN);
+        let mut last: std::vec::Vec<Pose> = std::vec::Vec::new();
+        let mut before_last: std::vec::Vec<Pose> = std::vec::Vec::new();
+        let mut commands: std::vec::Vec<BodyVelocity> = std::vec::Vec::new();
+        let mut checked = 0;
+        for k in 0..400 {
+            let t = k as f32 * TS;
+            // Any measured path does: the recurrence does not depend on the plant.
+            let measured = Pose::new(0.3 * (0.7 * t).sin(), 0.2 * t, 0.5 * (0.4 * t).cos());
+            let out = c.step(t, Some(&measured));
+            last.push(c.stage_estimate(3).unwrap());
+            before_last.push(c.stage_estimate(2).unwrap());
+            commands.push(out.command);
+            if k >= 2 * nh + 2 {
+                let z = last[k - 1];
+                let innovation = pose_error(&before_last[k - 1], &last[k - 1 - nh]);
+                let expected = z
+                    + (body_to_world(z.z, &commands[k - 1]) + gain.component_mul(&innovation)) * TS;
+                let got = last[k];
+                assert!(
+                    (got - expected).abs().max() <= 1e-6,
+                    "step {k}: {got:?} vs {expected:?}"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 200);
+    }
+
+    #[test]
     fn tracks_the_paper_simulation_curve_at_half_a_second() {
         let reference = Reference::paper_simulation();
         let d = 100;

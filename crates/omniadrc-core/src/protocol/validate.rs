@@ -213,6 +213,31 @@ mod tests {
             )),
             Err(PoseRejection::Implausible)
         );
+        // A time step one µs past the limit, the seq step 1, from a late base (a ratio of the
+        // two times would pass it): implausible; exactly at the limit it passes.
+        let base = 6_000 + MAX_TIME_STEP_US;
+        assert_eq!(
+            g.check(&pose(
+                12 + MAX_SEQ_STEP,
+                base + MAX_TIME_STEP_US + 1,
+                0.0,
+                0.0,
+                0.0,
+                true
+            )),
+            Err(PoseRejection::Implausible)
+        );
+        assert_eq!(
+            g.check(&pose(
+                12 + MAX_SEQ_STEP,
+                base + MAX_TIME_STEP_US,
+                0.0,
+                0.0,
+                0.0,
+                true
+            )),
+            Ok(PoseUse::Measured)
+        );
     }
 
     #[test]
