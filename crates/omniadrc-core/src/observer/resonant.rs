@@ -333,7 +333,9 @@ mod tests {
             // The last update used y(30 s): the state is the estimate at 30 s + T_s.
             let t = 30.0f32 + TS;
             let p = o.predict(tau);
-            let tol = 2e-4 + 2e-3 * a;
+            // f32: the positions reach |b|·30 s, so their rounding (and the estimate's, which
+            // differences them) grows with |b| as the sinusoid's part grows with a.
+            let tol = 2e-4 + 2e-3 * (a + b.abs());
             prop_assert!((p.x - f(t + tau)).abs() < tol, "F̂ {} vs {}", p.x, f(t + tau));
             let exact = b * tau
                 + a * (libm::cosf(w * t + phase) - libm::cosf(w * (t + tau) + phase)) / w;
