@@ -10,8 +10,17 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import pytest
+from hypothesis import HealthCheck, settings
 
 from omniadrc.cli import main
+
+# Property tests check what is accepted and refused, never how fast: on a loaded CI machine an
+# example may take longer than hypothesis's 200 ms deadline or its generation budget, which
+# must not fail the suite.
+settings.register_profile(
+    "omniadrc", deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+settings.load_profile("omniadrc")
 
 
 def emulator_missing() -> str | None:
