@@ -191,6 +191,16 @@ def test_live_metrics_place_a_blended_start_where_the_board_began():
     placed = realtime_metrics(replies, {}, lab, TS, start=(start, 0.0))
     for axis in ("x", "y", "psi"):
         assert placed["rmse"][axis] < 1e-5, (axis, placed["rmse"])
+    # A board whose first measured pose came at 0.5 s holds the start pose until then and
+    # blends from there: the curve is reached 0.5 s later than from a start at 0.
+    late, _ = _native.Reference.of_scenario(lab).sample(10.5)
+    replies_late = {1: _telemetry(0, start), 2: _telemetry(100, start),
+                    3: _telemetry(2100, [float(v) for v in late])}
+    placed_late = realtime_metrics(replies_late, {}, lab, TS, start=(start, 0.5))
+    for axis in ("x", "y", "psi"):
+        assert placed_late["rmse"][axis] < 1e-5, (axis, placed_late["rmse"])
+    from_zero = realtime_metrics(replies_late, {}, lab, TS, start=(start, 0.0))
+    assert from_zero["rmse"]["psi"] > 1e-3
     bare = realtime_metrics(replies, {}, lab, TS)
     c0, _ = _native.Reference.of_scenario(lab).sample(0.0)
     assert bare["rmse"]["x"] == pytest.approx(abs(start[0] - c0[0]) / math.sqrt(2), rel=1e-4)

@@ -324,6 +324,8 @@ def test_predictor_and_start_overrides_land_in_their_tables():
     assert s["predictor"]["mode"] == "fixed"
     assert (s["predictor"]["terms"], s["predictor"]["filter"],
             s["predictor"]["outer_filter"]) == (2, 30.0, 8.0)
+    s = apply_overrides(base, predictor_oscillator=0.8)
+    assert s["predictor"] == {**base["predictor"], "oscillator": 0.8}
     s = apply_overrides(base, start="blend")
     assert s["start"]["reference"] == "blend"
     # an override of one table leaves the others as they were
@@ -366,6 +368,9 @@ def test_estimate_delay_overrides_split_the_plants_delay_from_the_guess():
     jitter = {"kind": "jitter", "nominal": 0.2, "spread": 0.01, "seed": 3}
     s = apply_overrides({**base, "plant": {"delay": jitter}}, estimate_delay=True, tau=0.4)
     assert s["plant"]["delay"] == {**jitter, "nominal": 0.4}
+    # a plant without delay is allowed (the boundary of the rule below)
+    s = apply_overrides(base, estimate_delay=True, tau=0.0)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": 0.0}
     for bad in (-0.1, math.nan, math.inf):
         with pytest.raises(ValueError, match="tau must be a finite number of seconds >= 0"):
             apply_overrides(base, estimate_delay=True, tau=bad)
@@ -384,11 +389,22 @@ def test_with_mismatch_of_a_scenario_without_a_delay_is_zero():
     assert s["plant"]["delay"] == {"kind": "constant", "value": 0.0}
 
 
-def test_an_answer_to_a_pose_the_session_never_sent_is_recorded_as_unexpected(keyed_board):
+@pytest.mark.parametrize("with_view", [False, True])
+def test_an_answer_to_a_pose_the_session_never_sent_is_recorded_as_unexpected(
+    keyed_board, tmp_path, with_view
+):
     """Another writer on the port (or a board answering what it should not): its answer is
-    kept, marked ``unexpected``, and the session goes on."""
+    kept, marked ``unexpected``, and the session goes on (with a live view too: the answer
+    has no round trip to show)."""
     url, key, _ = keyed_board
     link, session = open_session(url, key, scenario())
+    if with_view:
+        view = pytest.importorskip("omniadrc.view")
+        pytest.importorskip("rerun", reason="pip install 'omniadrc[viz]'")
+        sc = session.scenario
+        rec = view.Recording("unexpected", view=False, rrd=str(tmp_path / "u.rrd"),
+                             stream=True, path=view.reference_path(sc))
+        session.view = view.LiveView(rec, sc, truth=False)
     try:
         session.open_session()
         seq = 4242
@@ -404,6 +420,9 @@ def test_an_answer_to_a_pose_the_session_never_sent_is_recorded_as_unexpected(ke
     assert rec["verdict"] == "unexpected"
     assert rec["telemetry"]["pose_seq"] == seq
     assert session.rtt == []  # no round trip for a pose this session never timed
+    if with_view:
+        session.view.close()
+        assert session.view.failed is None
 
 
 def test_a_blackout_past_the_end_still_ends_with_the_hosts_disarm(keyed_board):
@@ -470,6 +489,29 @@ def test_stream_to_the_in_process_board_records_the_view(tmp_path):
     rtt = _scalars(rows["series/link/rtt_ms"]["values"])
     assert np.all(rtt > 0) and np.all(rtt < 1e3)
     assert _scalars(rows["series/link/missing_replies"]["values"]).max() == 0
+
+
+def test_a_blackout_streamed_with_the_view_records_the_boards_reports(tmp_path):
+    """The board's safety reports (a blackout: the board zeroes its command, then disarms)
+    reach the view too, beside the run's steps; the stream still ends as without a view."""
+    pytest.importorskip("rerun", reason="pip install 'omniadrc[viz]'")
+    from conftest import run_cli
+    from test_view import _scalars, read_rrd
+
+    key = keys.generate(tmp_path / "k")
+    rrd = tmp_path / "b.rrd"
+    r = run_cli(["stream", "--port", f"hostboard://b{next(_names)}?key={key}", "--key", str(key),
+                 "--source", "sim", "--duration", "2", "--no-status", "--json",
+                 "--faults", "blackout=0.4@1", "--rrd", str(rrd)])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    (blackout,) = out["safety"]["blackouts"]
+    assert blackout["zero_command_ms"] == 48.0 and blackout["disarm_ms"] == 148.0
+    rows, _ = read_rrd(rrd)
+    missing = _scalars(rows["series/link/missing_replies"]["values"])
+    assert 0 < len(missing) <= out["steps"]
+    events = [v[0] for v in rows["events"]["values"]]
+    assert any("disarm" in e for e in events), events
 
 
 def test_bad_poses_and_duplicates_are_refused_as_the_host_expects(keyed_board):
