@@ -86,6 +86,13 @@ def test_a_lockstep_session_matches_simulate_and_leaves_the_board_disarmed(keyed
     assert result.link["acks_lost"] == 0
     assert session.acks_owed == {1: 1, 2: 1, 3: 1, 4: 1, 5: 1}
     assert all(session.acks_received.get(k) == 1 for k in session.acks_owed)
+    # In lockstep a pose is a step: while the stop's ack comes, no pose is sent (a live
+    # session keeps the link alive with hold poses instead).
+    i_stop = next(i for i, r in enumerate(records)
+                  if r.get("kind") == "tx" and r["msg"]["type"] == "stop")
+    i_ack = next(i for i, r in enumerate(records) if i > i_stop and r.get("kind") == "rx"
+                 and r["msg"]["type"] == "ack" and r["msg"]["cmd_seq"] == 4)
+    assert [r for r in records[i_stop:i_ack] if r.get("kind") == "pose"] == []
 
 
 def test_two_sessions_in_a_row_on_one_board(keyed_board):
@@ -324,6 +331,8 @@ def test_predictor_and_start_overrides_land_in_their_tables():
     assert s["predictor"]["mode"] == "fixed"
     assert (s["predictor"]["terms"], s["predictor"]["filter"],
             s["predictor"]["outer_filter"]) == (2, 30.0, 8.0)
+    s = apply_overrides(base, error_prediction="in-flight")
+    assert s["controller"] == {**base["controller"], "error_prediction": "in-flight"}
     s = apply_overrides(base, predictor_oscillator=0.8)
     assert s["predictor"] == {**base["predictor"], "oscillator": 0.8}
     s = apply_overrides(base, start="blend")
@@ -368,6 +377,12 @@ def test_estimate_delay_overrides_split_the_plants_delay_from_the_guess():
     jitter = {"kind": "jitter", "nominal": 0.2, "spread": 0.01, "seed": 3}
     s = apply_overrides({**base, "plant": {"delay": jitter}}, estimate_delay=True, tau=0.4)
     assert s["plant"]["delay"] == {**jitter, "nominal": 0.4}
+    # the file's own estimation settings stay; only the guess is set
+    unknown = load_scenario("unknown-delay")
+    s = apply_overrides(unknown, estimate_delay=True, tau=0.5, tau_guess=0.3)
+    mine = unknown["controller"]["delay_estimation"]
+    assert s["controller"]["delay_estimation"] == {**mine, "initial": 0.3}
+    assert mine["probe_amplitude"] == 0.02 and mine["min"] == 0.05
     # a plant without delay is allowed (the boundary of the rule below)
     s = apply_overrides(base, estimate_delay=True, tau=0.0)
     assert s["plant"]["delay"] == {"kind": "constant", "value": 0.0}
