@@ -17,7 +17,9 @@
 #
 #   scripts/mutants.sh [rust|python|all]     (default all)
 #   MUTANTS_SHARD=k/n   cargo-mutants runs only shard k of n (a sample, for a quick figure)
-#   MUTANTS_JOBS=N      parallel cargo-mutants builds / mutmut workers (default 1)
+#   MUTANTS_JOBS=N      parallel cargo-mutants builds (default 1: each rebuild already uses
+#                       both cores; two jobs measured 10 % slower than one on a 2-core machine)
+#   MUTANTS_PY_JOBS=N   parallel mutmut workers (default 2)
 #   MUTANTS_PY_PATTERNS="p1 p2"  mutmut runs only the mutants whose names match these globs
 #
 # Build artifacts are reused: cargo-mutants copies target/ once (--copy-target) and then builds
@@ -28,7 +30,7 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT="$ROOT/out/mutants"
 what="${1:-all}"
-jobs="${MUTANTS_JOBS:-2}"
+jobs="${MUTANTS_JOBS:-1}"
 py_jobs="${MUTANTS_PY_JOBS:-2}"
 py="$ROOT/.venv/bin/python"
 mkdir -p "$OUT"

@@ -389,8 +389,26 @@ def test_estimate_delay_overrides_split_the_plants_delay_from_the_guess():
     for bad in (-0.1, math.nan, math.inf):
         with pytest.raises(ValueError, match="tau must be a finite number of seconds >= 0"):
             apply_overrides(base, estimate_delay=True, tau=bad)
-    with pytest.raises(ValueError, match="--tau-guess needs --estimate-delay"):
+    with pytest.raises(ValueError, match=r"^--tau-guess needs --estimate-delay \(or "
+                       r"\[controller.delay_estimation\]\)$"):
         apply_overrides(base, tau_guess=0.3)
+    # without --tau-guess the guess is the file's initial, else its controller.delay, else 0
+    s = apply_overrides(unknown, estimate_delay=True, tau=0.5)
+    assert s["controller"]["delay_estimation"]["initial"] == mine["initial"] == 0.25
+    assert s["controller"]["delay"] == pytest.approx(0.25)
+    s = apply_overrides(base, estimate_delay=True)
+    assert s["controller"]["delay_estimation"]["initial"] == base["controller"]["delay"]
+    no_delay = {**base, "controller": {k: v for k, v in base["controller"].items()
+                                       if k != "delay"}}
+    s = apply_overrides(no_delay, estimate_delay=True)
+    assert s["controller"]["delay"] == 0.0 and s["controller"]["delay_estimation"]["initial"] == 0.0
+    # the guess is put on the scenario's own sample grid (0.005 s when the file gives none)
+    coarse = {**base, "run": {**base["run"], "sample_time": 0.01}}
+    s = apply_overrides(coarse, estimate_delay=True, tau_guess=0.2562)
+    assert s["controller"]["delay"] == pytest.approx(0.26)
+    no_ts = {**base, "run": {k: v for k, v in base["run"].items() if k != "sample_time"}}
+    s = apply_overrides(no_ts, estimate_delay=True, tau_guess=0.2562)
+    assert s["controller"]["delay"] == pytest.approx(0.255)
     with pytest.raises(ValueError, match="tau_guess must be a finite number of seconds"):
         apply_overrides(base, estimate_delay=True, tau_guess=-1.0)
     # without the option, --tau is the delay of both, as always
