@@ -15,7 +15,8 @@
 # those judged equivalent (scripts/mutants-equivalent.txt, one line each: the mutant's text,
 # " -- ", the reason) marked with their reason.
 #
-#   scripts/mutants.sh [rust|python|all]     (default all)
+#   scripts/mutants.sh [rust|python|all|report]     (default all; report: the survivors and
+#                       figures of the latest runs again, e.g. after editing the equivalents)
 #   MUTANTS_SHARD=k/n   cargo-mutants runs only shard k of n (a sample, for a quick figure)
 #   MUTANTS_JOBS=N      parallel cargo-mutants builds (default 1: each rebuild already uses
 #                       both cores; two jobs measured 10 % slower than one on a 2-core machine)
@@ -40,7 +41,7 @@ equivalent="$ROOT/scripts/mutants-equivalent.txt"
 say() { echo "mutants: $*" >&2; }
 die() { echo "mutants: error: $*" >&2; exit 2; }
 
-case "$what" in rust | python | all) ;; *) die "unknown part '$what' (rust, python, all)" ;; esac
+case "$what" in rust | python | all | report) ;; *) die "unknown part '$what' (rust, python, all, report)" ;; esac
 
 # The reason a survivor is judged equivalent, from scripts/mutants-equivalent.txt (or empty).
 reason_for() {
@@ -245,8 +246,17 @@ fi
 if [[ "$what" == python || "$what" == all ]]; then
     run_mutmut
 fi
-if [[ "$what" == rust || "$what" == all ]]; then cargo_survivors >"$OUT/survivors-rust.md"; fi
-if [[ "$what" == python || "$what" == all ]]; then mutmut_survivors >"$OUT/survivors-python.md"; fi
+# `report`: the parts that have a latest run.
+report_rust=false report_python=false
+if [[ "$what" == rust || "$what" == all ]]; then report_rust=true; fi
+if [[ "$what" == python || "$what" == all ]]; then report_python=true; fi
+if [[ "$what" == report ]]; then
+    [[ -d "$OUT/cargo/mutants.out" ]] && report_rust=true
+    [[ -f "$OUT/mutmut-results.txt" ]] && report_python=true
+    $report_rust || $report_python || die "no earlier run in $OUT to report"
+fi
+if $report_rust; then cargo_survivors >"$OUT/survivors-rust.md"; fi
+if $report_python; then mutmut_survivors >"$OUT/survivors-python.md"; fi
 # survivors.md and summary.txt gather the parts' latest runs (`rust` and `python` may run apart).
 {
     echo "# Surviving mutants"
@@ -256,7 +266,7 @@ if [[ "$what" == python || "$what" == all ]]; then mutmut_survivors >"$OUT/survi
     echo
     cat "$OUT"/survivors-rust.md "$OUT"/survivors-python.md 2>/dev/null
 } >"$survivors"
-if [[ "$what" == rust || "$what" == all ]]; then cargo_figures; fi
-if [[ "$what" == python || "$what" == all ]]; then mutmut_figures; fi
+if $report_rust; then cargo_figures; fi
+if $report_python; then mutmut_figures; fi
 cat "$OUT"/summary-rust.txt "$OUT"/summary-python.txt 2>/dev/null >"$OUT/summary.txt"
 say "survivors: $survivors ($((SECONDS - start)) s)"

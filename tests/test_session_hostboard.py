@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import socket
 import threading
 import time
@@ -319,6 +320,41 @@ def test_with_mismatch_sets_the_plant_delay_and_keeps_the_controllers():
     for bad in (-1.0, -2, "0.1", None):
         with pytest.raises(ValueError, match="mismatch must be a number > -1"):
             with_mismatch(base, bad)
+
+
+def test_load_scenario_reads_names_and_paths_and_names_each_problem(tmp_path, monkeypatch):
+    """A shipped name, a path (by its .toml suffix, a separator, or because it exists), and the
+    exact error of each problem."""
+    import tomllib
+
+    from omniadrc.scenario import scenario_names
+
+    shipped = load_scenario("paper-experiment")
+    text = n.builtin_scenario_text("paper-experiment")
+    assert shipped == tomllib.loads(text) and shipped["reference"]
+    plain = tmp_path / "mine"  # no suffix: a path because it exists
+    plain.write_text(text)
+    monkeypatch.chdir(tmp_path)
+    assert load_scenario("mine") == shipped
+    assert load_scenario(plain) == shipped
+    names = ", ".join(scenario_names())
+    with pytest.raises(ValueError) as e:
+        load_scenario("no-such-scenario")
+    assert str(e.value) == (
+        f"unknown scenario 'no-such-scenario': not a file, and not one of {names}")
+    for missing in ("gone.toml", f"sub{os.sep}gone"):
+        with pytest.raises(ValueError) as e:
+            load_scenario(missing)
+        assert str(e.value) == f"scenario file {missing!r} does not exist"
+    (tmp_path / "dir.toml").mkdir()
+    with pytest.raises(ValueError, match=r"^scenario file 'dir.toml' does not exist$"):
+        load_scenario("dir.toml")
+    (tmp_path / "broken.toml").write_text("[observer\n")
+    with pytest.raises(ValueError, match=r"^broken.toml: invalid TOML: "):
+        load_scenario("broken.toml")
+    (tmp_path / "latin.toml").write_bytes(b"name = '\xe9'\n")
+    with pytest.raises(ValueError, match=r"^latin.toml: invalid TOML: "):
+        load_scenario("latin.toml")
 
 
 def test_predictor_and_start_overrides_land_in_their_tables():
