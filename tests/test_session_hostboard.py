@@ -305,6 +305,15 @@ def test_live_metrics_without_a_running_step_are_empty_not_zero():
 # -- scenario helpers the session and the sweeps use ----------------------------------------
 
 
+def test_the_mismatch_override_is_applied_after_the_delay():
+    base = load_scenario("paper-experiment")
+    s = apply_overrides(base, tau=0.2, mismatch=0.3)
+    assert s["controller"]["delay"] == pytest.approx(0.2)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": pytest.approx(0.26)}
+    with pytest.raises(ValueError, match="mismatch must be a number > -1"):
+        apply_overrides(base, mismatch=-1.0)
+
+
 def test_with_mismatch_sets_the_plant_delay_and_keeps_the_controllers():
     base = load_scenario("paper-experiment")
     base = apply_overrides(base, tau=0.2)
@@ -429,7 +438,8 @@ def test_estimate_delay_overrides_split_the_plants_delay_from_the_guess():
                        r"\[controller.delay_estimation\]\)$"):
         apply_overrides(base, tau_guess=0.3)
     # without --tau-guess the guess is the file's initial, else its controller.delay, else 0
-    s = apply_overrides(unknown, estimate_delay=True, tau=0.5)
+    later = {**unknown, "controller": {**unknown["controller"], "delay": 0.4}}
+    s = apply_overrides(later, estimate_delay=True, tau=0.5)
     assert s["controller"]["delay_estimation"]["initial"] == mine["initial"] == 0.25
     assert s["controller"]["delay"] == pytest.approx(0.25)
     s = apply_overrides(base, estimate_delay=True)
