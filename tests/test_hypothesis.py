@@ -92,7 +92,7 @@ def test_design_observer_gains_refuses_each_value_outside_it(field, data):
     _design(**{**BASE, field: data.draw(GOOD[field])})
 
 
-@settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow], deadline=None)
+@settings(max_examples=300, suppress_health_check=[HealthCheck.too_slow])
 @given(order=anything, zeta=anything, wn=anything, pd=anything, ts=anything, disc=anything)
 def test_design_observer_gains_garbage(order, zeta, wn, pd, ts, disc):
     kw = {"order": order, "zeta": zeta, "wn": wn, "pd": pd, "ts": ts, "discretization": disc}
@@ -128,7 +128,7 @@ def test_observer_constructor_refuses_what_the_design_refuses(field, data):
     assert obs.order == (good if field == "order" else 3)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200)
 @given(measured=st.one_of(st.none(), vectors), applied=vectors, horizon=anything, i=anything)
 def test_observer_methods_garbage(measured, applied, horizon, i):
     obs = omniadrc.ExtendedStateObserver(3, 1.0, 2.0, 20.0, 0.005)
@@ -139,13 +139,13 @@ def test_observer_methods_garbage(measured, applied, horizon, i):
     assert obs.pose_estimate.shape == (3,)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=200)
 @given(kind=anything, tau=anything, k=anything, order=anything, ts=anything, stages=anything)
 def test_controller_garbage(kind, tau, k, order, ts, stages):
     calls(omniadrc.Controller, kind, tau=tau, k=k, order=order, ts=ts, stages=stages)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150)
 @given(t=anything, measured=st.one_of(st.none(), vectors))
 def test_controller_step_garbage(t, measured):
     c = omniadrc.Controller("proposed", tau=0.1)
@@ -159,7 +159,7 @@ def test_controller_step_garbage(t, measured):
     assert np.all(np.abs(out["command"]) <= np.array([0.4, 0.4, 3.5]) + 1e-6)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150)
 @given(a=anything, b=anything, c=anything)
 def test_kinematics_delay_reference_garbage(a, b, c):
     calls(omniadrc.OmniKinematics, a, b, c)

@@ -478,8 +478,8 @@ def test_an_answer_to_a_pose_the_session_never_sent_is_recorded_as_unexpected(
     url, key, _ = keyed_board
     link, session = open_session(url, key, scenario())
     if with_view:
-        view = pytest.importorskip("omniadrc.view")
         pytest.importorskip("rerun", reason="pip install 'omniadrc[viz]'")
+        from omniadrc import view
         sc = session.scenario
         rec = view.Recording("unexpected", view=False, rrd=str(tmp_path / "u.rrd"),
                              stream=True, path=view.reference_path(sc))
@@ -571,8 +571,9 @@ def test_stream_to_the_in_process_board_records_the_view(tmp_path):
 
 
 def test_a_blackout_streamed_with_the_view_records_the_boards_reports(tmp_path):
-    """The board's safety reports (a blackout: the board zeroes its command, then disarms)
-    reach the view too, beside the run's steps; the stream still ends as without a view."""
+    """A blackout streamed with the view: the board's safety reports (zero command at 48 ms,
+    disarm at 148 ms) pass the view's telemetry hook without breaking the stream, and the
+    recording shows them and the board's own disarm as events."""
     pytest.importorskip("rerun", reason="pip install 'omniadrc[viz]'")
     from conftest import run_cli
     from test_view import _scalars, read_rrd
@@ -590,7 +591,10 @@ def test_a_blackout_streamed_with_the_view_records_the_boards_reports(tmp_path):
     missing = _scalars(rows["series/link/missing_replies"]["values"])
     assert 0 < len(missing) <= out["steps"]
     events = [v[0] for v in rows["events"]["values"]]
-    assert any("disarm" in e for e in events), events
+    reports = [e for e in events if e.startswith("safety_report:")]
+    assert reports == ["safety_report: zero command, 48.0 ms after the last valid pose",
+                       "safety_report: disarmed, 148.0 ms after the last valid pose"], events
+    assert any(e.startswith("board_disarmed:") for e in events), events
 
 
 def test_bad_poses_and_duplicates_are_refused_as_the_host_expects(keyed_board):
