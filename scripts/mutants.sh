@@ -5,7 +5,8 @@
 #     decoder,validate,message,schema}.rs, the pose gate is validate.rs) and the controllers
 #     (controller/*.rs), against the core's tests.
 #   mutmut on the host session's safety paths (omniadrc.link.session: stop/disarm, commands
-#     and their acks, telemetry bookkeeping, the pose verdicts owed, the live metrics) and the
+#     and their acks, telemetry bookkeeping, the pose verdicts owed, the live metrics, the
+#     receive path with its faults on the board's frames in omniadrc.link.faults) and the
 #     scenario overrides (omniadrc.scenario), against the fast tests that exercise them
 #     (the emulator-board check of test_link_board_state.py included; the minute-long
 #     tests/test_link_emulator.py is not used).
@@ -121,6 +122,11 @@ PY_PATTERNS=(
     "omniadrc.link.session.xǁSessionǁ_on_telemetry__mutmut_*"
     "omniadrc.link.session.xǁSessionǁ_expect__mutmut_*"
     "omniadrc.link.session.x_realtime_metrics__mutmut_*"
+    "omniadrc.link.session.xǁSessionǁpoll__mutmut_*"
+    "omniadrc.link.session.xǁSessionǁ_answered_since__mutmut_*"
+    "omniadrc.link.faults.xǁFaultInjectorǁreceive__mutmut_*"
+    "omniadrc.link.faults.xǁFaultInjectorǁrelease__mutmut_*"
+    "omniadrc.link.faults.x_check_receive_side__mutmut_*"
 )
 # MUTANTS_PY_PATTERNS (space-separated) replaces the list, e.g. for one function.
 if [[ -n "${MUTANTS_PY_PATTERNS:-}" ]]; then read -r -a PY_PATTERNS <<<"$MUTANTS_PY_PATTERNS"; fi
@@ -160,7 +166,7 @@ EOF
     cat >"$stage/pyproject.toml" <<'EOF'
 [tool.mutmut]
 source_paths = ["src/omniadrc/"]
-only_mutate = ["src/omniadrc/scenario.py", "src/omniadrc/link/session.py"]
+only_mutate = ["src/omniadrc/scenario.py", "src/omniadrc/link/session.py", "src/omniadrc/link/faults.py"]
 pytest_add_cli_args = ["-q", "-p", "no:cacheprovider", "-x"]
 pytest_add_cli_args_test_selection = ["tests"]
 also_copy = ["scenarios"]

@@ -50,10 +50,17 @@ def test_a_lockstep_stream_with_delay_estimation_matches_simulate(tmp_path):
     sim = n.simulate(sc)
     ref = sim["metrics"]
     assert ours["horizon_s"] == ref["horizon_s"] == 6.0 and not ours["diverged"]
-    for metric in ("rmse", "iae", "peak", "rmse_steady"):
+    for metric in ("rmse", "iae", "peak", "rmse_steady", "effort", "effort_steady"):
         for axis in ("x", "y", "psi"):
             assert ours[metric][axis] == pytest.approx(ref[metric][axis], rel=1e-3, abs=1e-7), (
                 metric, axis)
+    assert ours["effort"]["x"] > 0.0
+    # The summary of the board's estimate, scored as simulate scores its own.
+    mine, theirs = ours["delay_estimate"], ref["delay_estimate"]
+    assert mine["final_s"] == pytest.approx(theirs["final_s"], abs=1e-5)
+    assert mine["converged_at_s"] == pytest.approx(theirs["converged_at_s"], abs=1e-9)
+    assert mine["max_error_s"] == pytest.approx(theirs["max_error_s"], abs=1e-5)
+    assert mine["converged_at_s"] < 5.0
     # The telemetry's estimate follows simulate's step by step, from the guess to the truth.
     tel = running_telemetry(log)
     assert len(tel) == len(sim["t"]) == 1200

@@ -7,7 +7,8 @@ import math
 import pytest
 
 from omniadrc import _native as n
-from omniadrc.link.faults import FaultInjector, Window, parse_faults
+from omniadrc.link.faults import FaultInjector, Window, check_receive_side, parse_faults
+from omniadrc.link.serial_link import Received
 
 POSE = {"type": "pose", "seq": 1, "host_time_us": 0, "x": 0.5, "y": 0.0, "psi": 0.0,
         "valid": True}
@@ -23,6 +24,22 @@ def test_parse_full_spec():
     assert s.blackouts == (Window(2.0, 10.0), Window(1.0, 20.0))
     assert s.occlusions == (Window(0.1, 5.0),)
     assert s.active and not parse_faults("").active
+    assert not s.receive_side
+
+
+def test_parse_the_faults_on_what_the_board_sends():
+    s = parse_faults("rx-drop=0.2, rx-blackout=0.5@3, rx-blackout=0.1@1, rx-delay=0.25")
+    assert (s.rx_drop, s.rx_delay) == (0.2, 0.25)
+    assert s.rx_blackouts == (Window(0.1, 1.0), Window(0.5, 3.0))  # in time order
+    assert s.receive_side and s.active
+    assert s.blackouts == () and s.drop == 0.0
+    for one in ("rx-drop=0.1", "rx-blackout=1@2", "rx-delay=0.01"):
+        assert parse_faults(one).receive_side and parse_faults(one).active
+    # a delay of zero is no fault
+    assert not parse_faults("rx-delay=0").active
+    assert parse_faults("rx-blackout=1@2").to_dict()["rx_blackouts"] == [
+        {"duration": 1.0, "start": 2.0}
+    ]
 
 
 @pytest.mark.parametrize(
@@ -45,6 +62,14 @@ def test_parse_full_spec():
         ("garbage=0.1:0", "1..1024"),
         ("seed=-1", "must be >= 0"),
         ("seed=1.5", "not an integer"),
+        ("rx-drop=2", "probability must be in"),
+        ("rx-drop=0.1,rx-drop=0.2", "given twice"),
+        ("rx-delay=1.5", r"rx-delay=1.5: the delay must be in 0 … 1 s"),
+        ("rx-delay=-0.1", "the delay must be in"),
+        ("rx-delay=soon", "not a number"),
+        ("rx-delay=0.1,rx-delay=0.2", "given twice"),
+        ("rx-blackout=1", "DURATION@START"),
+        ("rx-blackout=1@1,rx-blackout=1@1.5", "rx-blackout windows overlap"),
     ],
 )
 def test_parse_errors_name_the_item(spec, text):
@@ -129,3 +154,74 @@ def test_pose_faults_and_occlusion():
     assert tags == ["occluded"] and occluded["valid"] is False
     assert POSE["valid"] is True  # the original is not modified
     assert n.PoseGate().check(bad) == "non_finite"
+
+
+def _received(count, t0=10.0, dt=0.01):
+    return [Received(t0 + i * dt, {"type": "telemetry", "pose_seq": i}) for i in range(count)]
+
+
+def test_what_the_board_sends_is_lost_only_while_the_faults_act():
+    inj = FaultInjector(parse_faults("rx-drop=1"))
+    items = _received(5)
+    assert inj.receive(items, 0.0, 10.0) == items  # not enabled: all of it
+    inj.enabled = True
+    assert inj.receive(items, 0.0, 10.0) == []
+    c = inj.counters
+    assert (c.rx_frames, c.rx_dropped, c.rx_blackout_frames, c.rx_delayed) == (5, 5, 0, 0)
+
+    inj = FaultInjector(parse_faults("rx-blackout=0.5@2"))
+    inj.enabled = True
+    assert inj.receive(items, 1.99, 0.0) == items
+    assert inj.receive(items, 2.0, 0.0) == [] and inj.receive(items, 2.49, 0.0) == []
+    assert inj.receive(items, 2.5, 0.0) == items
+    assert inj.counters.rx_blackout_frames == 10 and inj.counters.rx_dropped == 0
+
+
+def test_a_drop_probability_loses_that_share_and_leaves_the_host_side_draws_alone():
+    frames = _frames(200)
+    spec = "drop=0.3,flip=0.01,reorder=0.1,seed=9"
+
+    def host_side(inj):
+        inj.enabled = True
+        return b"".join(inj.process(f, 0.0).data for f in frames)
+
+    plain = FaultInjector(parse_faults(spec))
+    both = FaultInjector(parse_faults(spec + ",rx-drop=0.25"))
+    both.enabled = True
+    kept = sum(len(both.receive(_received(1), 0.0, 0.0)) for _ in range(4000))
+    assert abs(kept - 3000) < 4 * math.sqrt(4000 * 0.25 * 0.75)
+    # the board → host draws come from their own generator
+    assert host_side(plain) == host_side(both)
+
+
+def test_a_delay_holds_each_frame_its_time_in_order_whatever_the_faults_state():
+    inj = FaultInjector(parse_faults("rx-delay=0.2"))
+    items = _received(3)  # read at 10.00, 10.01, 10.02
+    assert inj.receive(items[:2], 0.0, 10.01) == []
+    assert inj.next_release() == pytest.approx(10.2)
+    assert inj.receive(items[2:], 0.0, 10.02) == []
+    assert inj.release(10.19) == []
+    got = inj.release(10.215)
+    assert [r.message["pose_seq"] for r in got] == [0, 1]
+    assert [r.t for r in got] == pytest.approx([10.2, 10.21])  # received when delivered
+    assert inj.next_release() == pytest.approx(10.22)
+    assert [r.message["pose_seq"] for r in inj.receive([], 0.0, 10.3)] == [2]
+    assert inj.next_release() is None and inj.counters.rx_delayed == 3
+    # due at its time exactly, not one instant later
+    inj.receive([Received(20.0, {"type": "ack"})], 0.0, 20.0)
+    due = inj.next_release()
+    assert [r.message["type"] for r in inj.release(due)] == ["ack"]
+
+
+def test_faults_on_what_the_board_sends_are_refused_in_lockstep():
+    check_receive_side(parse_faults("drop=0.5,blackout=1@1"), lockstep=True)
+    check_receive_side(parse_faults("rx-drop=0.5"), lockstep=False)
+    for spec in ("rx-drop=0.5", "rx-blackout=1@1", "rx-delay=0.1"):
+        with pytest.raises(ValueError) as refused:
+            check_receive_side(parse_faults(spec), lockstep=True)
+        assert str(refused.value) == (
+            f"faults [{spec}]: rx-drop, rx-blackout and rx-delay need a live source "
+            "(--source mocap, vicon, or replay at --replay-speed > 0): in lockstep the "
+            "simulated robot moves by the board's answers, so losing or delaying them would "
+            "change the robot, not just the link"
+        )

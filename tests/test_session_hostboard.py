@@ -26,11 +26,17 @@ from omniadrc.link.faults import parse_faults
 from omniadrc.link.logfile import LogWriter
 from omniadrc.link.serial_link import SerialLink
 from omniadrc.link.session import Session, StreamOptions, realtime_metrics
-from omniadrc.link.sources import SimSource
+from omniadrc.link.sources import RealtimeSource, Sample, SimSource
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario, with_mismatch
 
 FLAGS = n.STATE_FLAGS
 _names = itertools.count()
+#: The pre-roll's healthy period for these sessions (s; ``--healthy`` on the command line),
+#: shortened from the default second: these tests are about what comes after it, and the
+#: in-process board answers at once.
+PREROLL_S = 0.1
+#: The command line's options for such a session.
+QUICK = ("--no-status", "--healthy", str(PREROLL_S))
 
 
 def scenario(duration: float = 0.5, tau: float = 0.1) -> dict:
@@ -46,9 +52,46 @@ def keyed_board(tmp_path):
     return url, keys.load(path), protocol_hostboard.board(url)
 
 
+class StillRobot(RealtimeSource):
+    """A live pose source for these tests: the robot standing at the origin, one sample every
+    ``sample_time`` s of the monotonic clock (what a motion-capture system delivers)."""
+
+    name = "still"
+
+    def __init__(self, sample_time: float) -> None:
+        super().__init__()
+        self.sample_time = sample_time
+        self._next: float | None = None
+
+    def next_sample(self) -> Sample:
+        now = self.clock()
+        if self._next is None:
+            self._next = now
+        if self._next > now:
+            time.sleep(self._next - now)
+        t, self._next = self._next, self._next + self.sample_time
+        self.samples += 1
+        return Sample(t, 0.0, 0.0, 0.0, True)
+
+
+def live_session(keyed_board, faults, duration=1.0):
+    """A real-time session of ``duration`` s with the robot standing still, under ``faults``;
+    (result, session, native board)."""
+    url, key, board = keyed_board
+    sc = scenario(duration=duration)
+    link = SerialLink(url, key=key).open()
+    session = Session(link, StillRobot(sc["run"]["sample_time"]), sc,
+                      StreamOptions(status=False, healthy_s=PREROLL_S), parse_faults(faults), None)
+    try:
+        result = session.run()
+    finally:
+        link.close()
+    return result, session, board
+
+
 def open_session(url, key, sc, log=None, **options):
     link = SerialLink(url, key=key).open()
-    opts = StreamOptions(status=False, **options)
+    opts = StreamOptions(status=False, healthy_s=PREROLL_S, **options)
     return link, Session(link, SimSource(sc), sc, opts, parse_faults(""), log)
 
 
@@ -69,6 +112,10 @@ def test_a_lockstep_session_matches_simulate_and_leaves_the_board_disarmed(keyed
     sim = n.simulate(sc)["metrics"]
     for axis in ("x", "y", "psi"):
         assert result.metrics["rmse"][axis] == pytest.approx(sim["rmse"][axis], rel=1e-3)
+        # the command effort of the board's own commands (its telemetry), as simulate's
+        assert result.metrics["effort"][axis] == pytest.approx(sim["effort"][axis], rel=1e-3)
+    assert sim["effort"]["x"] > 0.0
+    assert result.metrics["delay_estimate"] is None  # no estimation in the scenario
     # The board itself is disarmed, its motors off, no trajectory running, and it ran the
     # 200 steps of the run.
     assert not board.armed and not board.motors_enabled and not board.running
@@ -201,7 +248,7 @@ def test_no_acknowledgement_is_a_link_error_naming_the_tries():
     peer = SilentPeer()
     sc = scenario()
     link = SerialLink(peer.url, key=bytes(range(32))).open()
-    opts = StreamOptions(status=False, ack_retries=3, ack_timeout=0.0125)
+    opts = StreamOptions(status=False, healthy_s=PREROLL_S, ack_retries=3, ack_timeout=0.0125)
     session = Session(link, SimSource(sc), sc, opts, parse_faults(""), None)
     try:
         started = time.monotonic()
@@ -392,7 +439,7 @@ def test_a_blackout_on_the_in_process_board_zeroes_at_48_and_disarms_at_148_ms(k
     url, key, board = keyed_board
     sc = scenario(duration=2.0)
     link = SerialLink(url, key=key).open()
-    session = Session(link, SimSource(sc), sc, StreamOptions(status=False),
+    session = Session(link, SimSource(sc), sc, StreamOptions(status=False, healthy_s=PREROLL_S),
                       parse_faults("blackout=0.4@1"), None)
     try:
         result = session.run()
@@ -509,7 +556,7 @@ def test_a_blackout_past_the_end_still_ends_with_the_hosts_disarm(keyed_board):
     url, key, board = keyed_board
     sc = scenario(duration=1.0)
     link = SerialLink(url, key=key).open()
-    session = Session(link, SimSource(sc), sc, StreamOptions(status=False),
+    session = Session(link, SimSource(sc), sc, StreamOptions(status=False, healthy_s=PREROLL_S),
                       parse_faults("blackout=5@0.5"), None)
     try:
         result = session.run()
@@ -536,7 +583,8 @@ def test_a_second_ctrl_c_during_the_shutdown_still_disarms_the_board(keyed_board
     url, key, board = keyed_board
     sc = scenario(duration=0.5)
     link = SerialLink(url, key=key).open()
-    session = InterruptedShutdown(link, SimSource(sc), sc, StreamOptions(status=False),
+    session = InterruptedShutdown(link, SimSource(sc), sc,
+                                  StreamOptions(status=False, healthy_s=PREROLL_S),
                                   parse_faults(""), None)
     try:
         with pytest.raises(KeyboardInterrupt):
@@ -558,7 +606,7 @@ def test_stream_to_the_in_process_board_records_the_view(tmp_path):
     key = keys.generate(tmp_path / "k")
     rrd = tmp_path / "s.rrd"
     r = run_cli(["stream", "--port", f"hostboard://v{next(_names)}?key={key}", "--key", str(key),
-                 "--source", "sim", "--duration", "0.5", "--no-status", "--json",
+                 "--source", "sim", "--duration", "0.5", *QUICK, "--json",
                  "--rrd", str(rrd)])
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
@@ -581,7 +629,7 @@ def test_a_blackout_streamed_with_the_view_records_the_boards_reports(tmp_path):
     key = keys.generate(tmp_path / "k")
     rrd = tmp_path / "b.rrd"
     r = run_cli(["stream", "--port", f"hostboard://b{next(_names)}?key={key}", "--key", str(key),
-                 "--source", "sim", "--duration", "2", "--no-status", "--json",
+                 "--source", "sim", "--duration", "2", *QUICK, "--json",
                  "--faults", "blackout=0.4@1", "--rrd", str(rrd)])
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
@@ -604,7 +652,7 @@ def test_bad_poses_and_duplicates_are_refused_as_the_host_expects(keyed_board):
     url, key, _ = keyed_board
     sc = scenario(duration=2.0)
     link = SerialLink(url, key=key).open()
-    session = Session(link, SimSource(sc), sc, StreamOptions(status=False),
+    session = Session(link, SimSource(sc), sc, StreamOptions(status=False, healthy_s=PREROLL_S),
                       parse_faults("nan=0.03,range=0.03,dup=0.05,reorder=0.05,seed=4"), None)
     try:
         result = session.run()
@@ -616,3 +664,126 @@ def test_bad_poses_and_duplicates_are_refused_as_the_host_expects(keyed_board):
     assert lk["unauthenticated"] == lk["expected_unauthenticated"] > 0
     assert lk["duplicates_refused"] == lk["expected_duplicates_refused"]
     assert lk["corrupted_used"] == []
+
+
+# -- faults on what the board sends (live sessions, on the wall clock) ------------------------
+
+
+def test_a_slow_return_path_still_ends_with_the_hosts_disarm(keyed_board):
+    """Every frame from the board 200 ms late: the link still gets healthy (answers to poses
+    sent up to 0.5 s ago count), and while each command waits for its late ack the host keeps
+    sending hold poses, so the board never hears 150 ms of silence and never disarms itself:
+    no safety report at all, and the board disarmed by the host's command."""
+    result, session, board = live_session(keyed_board, "rx-delay=0.2")
+    events = [e["event"] for e in session.events]
+    assert events[:5] == ["session", "link_healthy", "configured", "armed", "started"]
+    assert "stopped" in events and "disarmed" in events
+    assert "board_disarmed" not in events
+    assert session.safety_reports == []
+    assert result.safety["board_disarmed_at_s"] is None
+    assert result.link["acks_lost"] == 0
+    # the delay is real: every answer comes 200 ms or more after its pose
+    assert result.timing["rtt_ms"]["p50"] >= 200.0
+    # held back over the whole session, more than those of the trajectory alone
+    assert result.link["faults"]["rx_delayed"] > result.link["faults"]["rx_frames"] > 0
+    assert not board.armed and not board.motors_enabled
+
+
+def test_a_whole_link_outage_is_measured_from_the_first_answers_after_it(keyed_board):
+    """Nothing either way for 0.4 s: the board zeroes and disarms on its own, and its safety
+    reports are lost with the rest. The host measures both from the first pose answers after
+    the outage (an upper bound, on the poses' timestamps): at least 48 / 148 ms, and no
+    more than the outage plus a few answer periods."""
+    result, session, board = live_session(
+        keyed_board, "blackout=0.4@0.3,rx-blackout=0.4@0.3", duration=1.2
+    )
+    assert session.safety_reports == []
+    assert result.link["faults"]["rx_blackout_frames"] > 0
+    (b,) = result.safety["blackouts"]
+    assert b["armed_at_start"] and b["measured_by"] == "pose_reply"
+    assert b["clock"] in ("host_timestamps", "board_timer")
+    assert 48.0 <= b["zero_command_ms"] <= b["disarm_ms"]
+    assert 148.0 <= b["disarm_ms"] <= 400.0 + 150.0
+    assert b["stayed_disarmed"]
+    assert "board_disarmed" in [e["event"] for e in session.events]
+    assert not board.armed and not board.motors_enabled
+
+
+def test_a_lost_share_of_the_boards_frames_is_counted_and_the_session_ends_cleanly(keyed_board):
+    result, session, board = live_session(keyed_board, "rx-drop=0.3,seed=4")
+    f = result.link["faults"]
+    assert 0.15 * f["rx_frames"] < f["rx_dropped"] < 0.45 * f["rx_frames"]
+    # commands are retried until their ack gets through; the run ends with the host's disarm
+    assert "disarmed" in [e["event"] for e in session.events]
+    assert not board.armed
+
+
+def test_faults_on_the_boards_frames_are_refused_for_a_lockstep_session(keyed_board):
+    url, key, _ = keyed_board
+    sc = scenario()
+    link = SerialLink(url, key=key).open()
+    try:
+        with pytest.raises(ValueError, match=r"rx-delay=0.1\]: .*need a live source"):
+            Session(link, SimSource(sc), sc, StreamOptions(status=False, healthy_s=PREROLL_S),
+                    parse_faults("rx-delay=0.1"), None)
+    finally:
+        link.close()
+    from conftest import run_cli
+
+    r = run_cli(["stream", "--port", url, "--source", "sim", "--duration", "0.5",
+                 *QUICK, "--faults", "rx-drop=0.1"])
+    assert r.returncode != 0 and "need a live source" in r.stderr
+
+
+def test_a_poll_returns_when_a_delayed_frame_is_due_not_at_its_timeout(keyed_board):
+    """With ``rx-delay`` nothing else arrives while the echo is held: the poll wakes for it
+    (after the delay, long before the 5 s timeout) and hands it to the session."""
+    url, key, _ = keyed_board
+    sc = scenario()
+    link = SerialLink(url, key=key).open()
+    try:
+        session = Session(link, StillRobot(sc["run"]["sample_time"]), sc,
+                          StreamOptions(status=False), parse_faults("rx-delay=0.2"), None)
+        session.open_session()
+        seq = session.send_heartbeat()
+        start = time.monotonic()
+        session.poll(5.0)
+        took = time.monotonic() - start
+    finally:
+        link.close()
+    assert session.hb_echoed == seq
+    assert 0.19 <= took < 2.5  # the delay, not the timeout
+    assert session.hb_rtt[-1] >= 0.2
+
+
+def test_the_pre_rolls_answer_window_counts_recent_poses_only(keyed_board):
+    """``_answered_since``: an answer to a pose sent within the window (the newest, the
+    oldest in it, the very first pose), not to one sent before it, and no answer is no
+    answer; a pose the gate refuses (no reply owed) is skipped."""
+    url, key, _ = keyed_board
+    sc = scenario()
+    link = SerialLink(url, key=key).open()
+    try:
+        session = Session(link, StillRobot(sc["run"]["sample_time"]), sc,
+                          StreamOptions(status=False), parse_faults(""), None)
+    finally:
+        link.close()
+    answered = {"verdict": "measured", "telemetry": {}}
+    owed = {"verdict": "measured"}
+    session.seq = 5
+    session.tx_time = {1: 9.0, 2: 9.2, 3: 10.0, 4: 10.1, 5: 10.2}
+    session.replies = {1: dict(answered), 2: dict(owed), 3: dict(owed), 5: dict(owed)}
+    assert not session._answered_since(9.5)  # only pose 1, sent before the window, answered
+    assert session._answered_since(8.5)  # pose 1 inside the window
+    session.replies[3] = dict(answered)  # the oldest in the window; pose 4 has no reply
+    assert session._answered_since(9.5) and session._answered_since(10.0)
+    assert not session._answered_since(10.05)
+    session.replies[3] = dict(owed)
+    session.replies[4] = dict(answered)  # one before the newest
+    assert session._answered_since(10.05) and not session._answered_since(10.15)
+    session.seq, session.tx_time, session.replies = 1, {1: 10.0}, {1: dict(answered)}
+    assert session._answered_since(9.9)  # the very first pose counts
+    session.replies = {1: dict(owed)}
+    assert not session._answered_since(9.9)
+    session.seq, session.tx_time, session.replies = 0, {}, {}
+    assert not session._answered_since(0.0)

@@ -492,6 +492,10 @@ class SimWorld:
     def done(self) -> bool: ...
     def measure(self) -> list[float] | None:
         """The sensor's sample of ξ(t_k) (ψ wrapped) or None (dropped); once per step."""
+    def record_controller_output(self, command: ArrayLike, delay_estimate: float) -> None:
+        """The controller's body command (m/s, m/s, rad/s) and delay estimate τ̂ (s) of this
+        step, before ``advance``: the metrics' ``effort`` and ``delay_estimate`` (a step
+        without it has no output)."""
     def advance(self, applied: ArrayLike) -> bool:
         """Records the error at t_k, integrates to t_(k+1); False once diverged or done."""
     def metrics(self) -> Metrics: ...

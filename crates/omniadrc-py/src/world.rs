@@ -126,6 +126,21 @@ impl PySimWorld {
         Ok(self.world.measure())
     }
 
+    /// What the controller put out at this step, for the effort and delay-estimate metrics
+    /// (call it before `advance`; a step without it has no output, e.g. a missing answer):
+    /// `command`, the body command it computed (m/s, m/s, rad/s, before the motor clamp; the
+    /// telemetry's `command`), and its delay estimate τ̂ (s; scored with
+    /// `[controller.delay_estimation]` against the plant's delay, ignored otherwise).
+    fn record_controller_output(
+        &mut self,
+        command: ArrayLike1<'_>,
+        delay_estimate: f64,
+    ) -> PyResult<()> {
+        let u = vec3_f64(&command, "command")?;
+        self.world.record_controller_output(u, delay_estimate);
+        Ok(())
+    }
+
     /// Records the error at t_k and integrates to t_(k+1) with the body command `applied`
     /// (m/s, m/s, rad/s; see the class for how it reaches the wheels). Returns False (and does
     /// not integrate) once the run diverged or every step ran.
@@ -135,8 +150,10 @@ impl PySimWorld {
     }
 
     /// The metrics so far, with the keys of `simulate`'s `metrics`: rmse, iae, peak,
-    /// rmse_steady, iae_steady, peak_steady (each {x, y, psi}), diverged, divergence_time,
-    /// horizon_s, steady_start_s, steps.
+    /// rmse_steady, iae_steady, peak_steady, effort, effort_steady, floor, floor_with_noise
+    /// (each {x, y, psi}; the effort from `record_controller_output`), diverged,
+    /// divergence_time, horizon_s, steady_start_s, steps, and delay_estimate (None without
+    /// `[controller.delay_estimation]`).
     fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         metrics_dict(py, &self.world.metrics())
     }

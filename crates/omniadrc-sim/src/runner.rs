@@ -25,7 +25,7 @@ use omniadrc_core::metrics::{DelayTracking, TrackingMetrics};
 use omniadrc_core::wire_config::AnyController;
 use serde::{Deserialize, Serialize};
 
-use crate::delay::{CommandChannel, DelaySampler};
+use crate::delay::{CommandChannel, DelayModel, DelaySampler};
 use crate::disturbance::DisturbanceField;
 use crate::error::SimError;
 use crate::measurement::{wrap_angle, PoseSensor};
@@ -416,6 +416,56 @@ pub struct SimWorld {
     floor: [f64; 3],
     /// [`Scenario::prediction_floor_with_noise`].
     floor_with_noise: [f64; 3],
+    /// The controller's command effort, from [`SimWorld::record_controller_output`].
+    effort: CommandEffort,
+    /// With `[controller.delay_estimation]`: the plant's delay model (the truth) and how the
+    /// controller's estimate followed it.
+    delay_tracking: Option<(DelayModel, DelayTracking)>,
+}
+
+/// The RMS rate of change of the controller's command, `√(mean ((U_k − U_(k−1)) / T_s)²)` per
+/// axis, over the run and over the steady window (the steps from `steps / 2` on); a pair of
+/// steps counts when both have a command (a lockstep step without the board's answer has
+/// none).
+#[derive(Clone, Debug, Default)]
+struct CommandEffort {
+    /// The step and command of the last [`CommandEffort::update`].
+    previous: Option<(usize, [f64; 3])>,
+    sum_all: [f64; 3],
+    sum_steady: [f64; 3],
+    n_all: usize,
+    n_steady: usize,
+}
+
+impl CommandEffort {
+    fn update(&mut self, k: usize, command: [f64; 3], sample_time: f64, steady: bool) {
+        if let Some((j, prev)) = self.previous {
+            if j + 1 == k {
+                self.n_all += 1;
+                if steady {
+                    self.n_steady += 1;
+                }
+                for a in 0..3 {
+                    let r = (command[a] - prev[a]) / sample_time;
+                    self.sum_all[a] += r * r;
+                    if steady {
+                        self.sum_steady[a] += r * r;
+                    }
+                }
+            }
+        }
+        self.previous = Some((k, command));
+    }
+
+    /// (over the run, over the steady window); zero without a pair of steps.
+    fn rms(&self) -> ([f64; 3], [f64; 3]) {
+        let rms =
+            |sum: [f64; 3], n: usize| sum.map(|v| if n > 0 { (v / n as f64).sqrt() } else { 0.0 });
+        (
+            rms(self.sum_all, self.n_all),
+            rms(self.sum_steady, self.n_steady),
+        )
+    }
 }
 
 /// The lockstep hand-over of [`SimWorld::with_board_delay`].
@@ -460,6 +510,11 @@ impl SimWorld {
             board: None,
             floor: scenario.prediction_floor(),
             floor_with_noise: scenario.prediction_floor_with_noise(),
+            effort: CommandEffort::default(),
+            delay_tracking: scenario
+                .controller
+                .delay_estimation
+                .map(|_| (scenario.plant_delay(), DelayTracking::new(2.0 * ts))),
         })
     }
 
@@ -665,9 +720,31 @@ impl SimWorld {
         true
     }
 
+    /// What the controller put out at step `k` (call it before [`SimWorld::advance`] of the
+    /// step; a step without a call has no output), for the metrics beside the tracking error:
+    /// `command`, the body command it computed (m/s, m/s, rad/s; before the motor clamp), for
+    /// the command effort (RMS rate of change, `RunMetrics::effort`), and its delay estimate
+    /// τ̂ (s), which with `[controller.delay_estimation]` is scored against the plant's
+    /// nominal delay at `t_k` (`RunMetrics::delay_estimate`; ignored otherwise). `simulate`
+    /// calls it with its own controller's output; in lockstep the caller passes the board's
+    /// (its telemetry's `command` and `delay_estimate`), so both report the same figures.
+    pub fn record_controller_output(&mut self, command: [f64; 3], delay_estimate: f64) {
+        if self.done() {
+            return;
+        }
+        let steady = self.k >= self.steps / 2;
+        self.effort
+            .update(self.k, command, self.sample_time, steady);
+        let t = self.time();
+        if let Some((model, tracking)) = &mut self.delay_tracking {
+            tracking.update(t, delay_estimate, model.nominal_at(t), steady);
+        }
+    }
+
     /// The metrics of the steps run so far.
     pub fn metrics(&self) -> RunMetrics {
         let steps = self.k.min(self.steps);
+        let (effort, effort_steady) = self.effort.rms();
         RunMetrics {
             overall: AxisMetrics::from_core(&self.overall),
             steady: AxisMetrics::from_core(&self.steady),
@@ -676,11 +753,17 @@ impl SimWorld {
             horizon_s: steps as f64 * self.sample_time,
             steady_start_s: (self.steps / 2) as f64 * self.sample_time,
             steps,
-            effort: [0.0; 3],
-            effort_steady: [0.0; 3],
+            effort,
+            effort_steady,
             floor: self.floor,
             floor_with_noise: self.floor_with_noise,
-            delay_estimate: None,
+            delay_estimate: self.delay_tracking.as_ref().map(|(_, tracking)| {
+                DelayEstimateMetrics {
+                    final_s: tracking.final_estimate(),
+                    converged_at_s: tracking.converged_at(),
+                    max_error_s: tracking.max_error(),
+                }
+            }),
         }
     }
 }
@@ -694,51 +777,26 @@ fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMet
     let mut delays = DelaySampler::new(&delay_model, seed);
     let in_flight = (delay_model.max_delay() / ts).ceil() as usize + 2;
     let mut channel = CommandChannel::new([0.0; 3], in_flight);
-    // Command rate of change: Σ ((U_k − U_(k−1)) / T_s)² over the run and the steady window.
-    let steady_from = world.steps() / 2;
-    let mut previous: Option<[f64; 3]> = None;
-    let (mut rate_all, mut rate_steady) = ([0.0f64; 3], [0.0f64; 3]);
-    let (mut n_all, mut n_steady) = (0usize, 0usize);
     let estimation = scenario.controller.delay_estimation;
     let oracle = estimation.is_some_and(|e| e.oracle);
-    let mut tracking = DelayTracking::new(2.0 * ts);
 
     while !world.done() {
         let t = world.time();
         let pose = world.pose();
         let measured = world.measure();
         let measured_f32 = measured.map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
-        let truth = delay_model.nominal_at(t);
         if oracle {
-            controller.tell_delay(truth as f32);
+            controller.tell_delay(delay_model.nominal_at(t) as f32);
         }
         let out = controller.step(t as f32, measured_f32.as_ref());
-        if estimation.is_some() {
-            let steady = world.k() >= steady_from;
-            tracking.update(t, f64::from(out.delay_estimate), truth, steady);
-        }
+        // The effort and the delay estimate's tracking, as for a board in lockstep.
+        world.record_controller_output(v3(&out.command), f64::from(out.delay_estimate));
 
         // Send: the command reaches the wheels after its delay, through the motor clamp.
         let sent = world.motor_clamp(v3(&out.command));
         channel.send(t + delays.delay_at(t), sent);
         channel.deliver_until(t);
 
-        let command = v3(&out.command);
-        if let Some(prev) = previous {
-            let k = world.k();
-            n_all += 1;
-            if k >= steady_from {
-                n_steady += 1;
-            }
-            for j in 0..3 {
-                let r = (command[j] - prev[j]) / ts;
-                rate_all[j] += r * r;
-                if k >= steady_from {
-                    rate_steady[j] += r * r;
-                }
-            }
-        }
-        previous = Some(command);
         let finite = out.command.iter().all(|v| v.is_finite())
             && out.pose_estimate.iter().all(|v| v.is_finite());
         let running = world.record(&out.reference.pose, finite);
@@ -757,19 +815,7 @@ fn simulate<R: Recorder>(scenario: &Scenario, recorder: &mut R) -> Result<RunMet
         }
         world.integrate(&mut channel);
     }
-    let rms =
-        |sum: [f64; 3], n: usize| sum.map(|v| if n > 0 { (v / n as f64).sqrt() } else { 0.0 });
-    let mut metrics = world.metrics();
-    metrics.effort = rms(rate_all, n_all);
-    metrics.effort_steady = rms(rate_steady, n_steady);
-    if estimation.is_some() {
-        metrics.delay_estimate = Some(DelayEstimateMetrics {
-            final_s: tracking.final_estimate(),
-            converged_at_s: tracking.converged_at(),
-            max_error_s: tracking.max_error(),
-        });
-    }
-    Ok(metrics)
+    Ok(world.metrics())
 }
 
 #[cfg(test)]
@@ -1006,13 +1052,6 @@ mod tests {
     }
 
     /// A world driven from outside does not see the commands: its effort is zero.
-    fn without_effort(mut m: RunMetrics) -> RunMetrics {
-        assert!(m.effort.iter().all(|e| e.is_finite() && *e >= 0.0));
-        m.effort = [0.0; 3];
-        m.effort_steady = [0.0; 3];
-        m
-    }
-
     /// Steps `world` to its end with the scenario's controller, as a board in lockstep does:
     /// each step's measurement in, the controller's delayed `applied` out. `each` sees the
     /// world after the step, the controller's output and whether the world advanced. Returns
@@ -1029,6 +1068,7 @@ mod tests {
                 .measure()
                 .map(|m| Pose::new(m[0] as f32, m[1] as f32, m[2] as f32));
             let out = controller.step(world.time() as f32, m.as_ref());
+            world.record_controller_output(v3(&out.command), f64::from(out.delay_estimate));
             let advanced = world.advance(v3(&out.applied));
             each(world, &out, advanced);
             steps += 1;
@@ -1045,7 +1085,7 @@ mod tests {
         s.measurement.position_noise = 0.0005;
         s.measurement.dropout_probability = 0.05;
         s.plant.max_wheel_speed = Some(12.0);
-        let expected = without_effort(run_metrics_only(&s).unwrap());
+        let expected = run_metrics_only(&s).unwrap();
         let mut world = SimWorld::new(&s).unwrap();
         let steps = drive(&s, &mut world, |_, _, advanced| assert!(advanced));
         assert_eq!(steps, s.steps());
@@ -1086,6 +1126,66 @@ mod tests {
     }
 
     #[test]
+    fn world_reports_the_effort_and_delay_estimate_of_the_outputs_it_is_given() {
+        // The effort by hand: a command alternating between 0 and 0.01 m/s changes by
+        // 0.01 m/s every T_s = 5 ms, a rate of 2 m/s² at every pair of steps.
+        let mut s = scenario("paper-experiment");
+        s.run.duration = 1.0;
+        let mut world = SimWorld::new(&s).unwrap();
+        for k in 0..s.steps() {
+            // step 60 without an output: the pairs (59, 60) and (60, 61) do not count, and
+            // (59, 61) is not one (two samples apart)
+            if k != 60 {
+                let x = if k % 2 == 0 { 0.0 } else { 0.01 };
+                world.record_controller_output([x, 0.0, -2.0 * x], 0.1);
+            }
+            assert!(world.advance([0.0; 3]));
+        }
+        let m = world.metrics();
+        for (effort, expected) in [
+            (m.effort, [2.0, 0.0, 4.0]),
+            (m.effort_steady, [2.0, 0.0, 4.0]),
+        ] {
+            for a in 0..3 {
+                assert!((effort[a] - expected[a]).abs() < 1e-9, "{effort:?}");
+            }
+        }
+        assert_eq!(m.delay_estimate, None, "no estimation in the scenario");
+        // Nothing recorded: no effort (not a made-up value).
+        let mut idle = SimWorld::new(&s).unwrap();
+        while idle.advance([0.0; 3]) {}
+        assert_eq!(idle.metrics().effort, [0.0; 3]);
+        // With [controller.delay_estimation] the estimate is scored against the plant's delay,
+        // here as the core's DelayTracking does with a two-sample tolerance: 0.4 s until
+        // t = 0.5 s, then the truth (0.5 s) to the end.
+        let mut est = scenario("unknown-delay");
+        est.run.duration = 1.0;
+        let mut world = SimWorld::new(&est).unwrap();
+        let truth = est.plant_delay().nominal_at(0.0);
+        assert!((truth - 0.5).abs() < 1e-12, "{truth}");
+        for k in 0..est.steps() {
+            let t = k as f64 * est.run.sample_time;
+            world.record_controller_output([0.0; 3], if t < 0.5 - 1e-9 { 0.4 } else { truth });
+            assert!(world.advance([0.0; 3]));
+        }
+        let d = world.metrics().delay_estimate.unwrap();
+        assert_eq!(d.final_s, truth);
+        assert!((d.converged_at_s.unwrap() - 0.5).abs() < 1e-9, "{d:?}");
+        assert_eq!(d.max_error_s, 0.0);
+    }
+
+    #[test]
+    fn lockstep_world_reports_simulates_delay_estimate() {
+        let mut s = scenario("unknown-delay");
+        s.run.duration = 12.0;
+        let expected = run_metrics_only(&s).unwrap();
+        assert!(expected.delay_estimate.unwrap().converged_at_s.is_some());
+        let mut world = SimWorld::with_board_delay(&s, s.delay_samples()).unwrap();
+        drive(&s, &mut world, |_, _, _| {});
+        assert_eq!(world.metrics(), expected);
+    }
+
+    #[test]
     fn lockstep_world_adds_the_plants_extra_delay_to_the_boards() {
         // A board in lockstep applies U(t − τ) from its delay line (the controller's own
         // `applied`); the world adds τ_plant − τ and so reproduces `run` with the plant's delay
@@ -1108,7 +1208,7 @@ mod tests {
         for model in models {
             let mut s = base.clone();
             s.plant.delay = model.clone();
-            let expected = without_effort(run_metrics_only(&s).unwrap());
+            let expected = run_metrics_only(&s).unwrap();
             let mut world = SimWorld::with_board_delay(&s, s.delay_samples()).unwrap();
             assert_eq!(world.board_delay_samples(), Some(20));
             drive(&s, &mut world, |_, _, _| {});

@@ -187,7 +187,12 @@ def _stream_args(p: argparse.ArgumentParser) -> None:
         "adding tau_plant - tau_board to the board's delay (refused if that could be "
         "negative); 'board' drops plant.delay, the board's delay is the plant's",
     )
-    p.add_argument("--faults", default="", metavar="SPEC", help="faults to inject (see docs)")
+    p.add_argument(
+        "--faults", default="", metavar="SPEC",
+        help="faults to inject, comma-separated NAME=VALUE (docs/link.md): flip, drop, dup, "
+        "reorder, garbage, truncate, nan, inf, range, blackout, occlude; on what the board "
+        "sends: rx-drop, rx-blackout, rx-delay; seed",
+    )
     p.add_argument("--log", default=None, metavar="FILE", help="session log (JSON Lines)")
     p.add_argument("--plot", default=None, metavar="FILE.png", help="figure of the run")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -283,7 +288,7 @@ def run_stream(args: argparse.Namespace) -> int:
     """``omniadrc stream``."""
     from omniadrc.commands.simulate import json_metrics, scenario_from_args
     from omniadrc.link.emulator import Emulator, Terminated
-    from omniadrc.link.faults import describe, parse_faults
+    from omniadrc.link.faults import check_receive_side, describe, parse_faults
     from omniadrc.link.logfile import LogWriter
     from omniadrc.link.serial_link import SerialLink
     from omniadrc.link.session import Session, StreamOptions
@@ -308,6 +313,7 @@ def run_stream(args: argparse.Namespace) -> int:
                          "`omniadrc emulate --key FILE` and stream to its URL instead)")
     key = load_key_arg(args)
     faults = parse_faults(args.faults)
+    check_receive_side(faults, lockstep)
     scenario = scenario_from_args(args)
     if args.source == "sim":
         scenario = _sim_plant_delay(scenario, args.plant_delay)

@@ -1,7 +1,8 @@
-"""Fault injection on what the host sends: a tool for testing a link, and the basis of the
+"""Fault injection on the link, both ways: a tool for testing a link, and the basis of the
 link tests.
 
-A fault specification is a comma-separated list of ``name=value`` items (``--faults SPEC``):
+A fault specification is a comma-separated list of ``name=value`` items (``--faults SPEC``).
+On what the host sends:
 
 - ``flip=R``: every byte sent has one random bit flipped with probability ``R``;
 - ``drop=P``: each frame is not sent with probability ``P``;
@@ -22,10 +23,26 @@ A fault specification is a comma-separated list of ``name=value`` items (``--fau
   be repeated);
 - ``seed=N``: seed of the injector's random generator (default 0).
 
-Probabilities are in [0, 1]. Faults act only while the trajectory runs (from the start
-acknowledgement to the end of the duration), so that configuring, arming and the final stop
-go through; times ``T`` are relative to the trajectory's start. Injected faults are counted in
-:class:`FaultCounters`; the board's own counters say how many frames it rejected.
+On what the board sends (its telemetry, safety reports, acknowledgements, echoes), applied
+to the decoded frames as the host receives them, before the session sees them:
+
+- ``rx-drop=P``: each frame from the board is lost with probability ``P``;
+- ``rx-blackout=D@T``: nothing from the board arrives for ``D`` s from ``T`` s (may be
+  repeated); with ``blackout`` on the same window it is a whole-link outage, in which the
+  board's safety reports are lost too and the host measures the board's reaction from the
+  first answers after it (``"measured_by": "pose_reply"``, an upper bound);
+- ``rx-delay=S``: every frame from the board arrives ``S`` seconds late (0 … 1 s), for the
+  whole session: a slow return path (a USB-serial adapter's latency timer, a Bluetooth
+  bridge's buffering). The board's safety rules do not see it (they watch what the host
+  sends); the host must keep the link alive while an acknowledgement is on its way.
+
+Probabilities are in [0, 1]. Faults other than ``rx-delay`` act only while the trajectory
+runs (from the start acknowledgement to the end of the duration), so that configuring,
+arming and the final stop go through; times ``T`` are relative to the trajectory's start.
+Faults on what the board sends need a live source: in lockstep the simulated robot is driven
+by the board's answers, so losing one would change the plant, not just the link. Injected
+faults are counted in :class:`FaultCounters`; the board's own counters say how many frames
+it rejected.
 
 Every frame the injector lets through, corrupted or not, is also fed to a *shadow* decoder,
 the core's own frame decoder for host messages (:class:`omniadrc._native.FrameDecoder`), so
@@ -37,14 +54,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from omniadrc.link.serial_link import Received
+
 #: Value put in a pose field by ``range=P`` (beyond the board's 100 m / 1000 rad limits).
 OUT_OF_RANGE_VALUE = 1.0e4
+#: Longest ``rx-delay``, s: beyond it every acknowledgement would need several tries.
+MAX_RX_DELAY_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -80,6 +102,10 @@ class FaultSpec:
     out_of_range: float = 0.0
     blackouts: tuple[Window, ...] = ()
     occlusions: tuple[Window, ...] = ()
+    #: Board → host: loss probability, outage windows, delay (s).
+    rx_drop: float = 0.0
+    rx_blackouts: tuple[Window, ...] = ()
+    rx_delay: float = 0.0
     seed: int = 0
     text: str = ""
 
@@ -90,15 +116,20 @@ class FaultSpec:
             (
                 self.flip, self.drop, self.duplicate, self.reorder, self.garbage,
                 self.truncate, self.nan, self.inf, self.out_of_range,
-                self.blackouts, self.occlusions,
+                self.blackouts, self.occlusions, self.receive_side,
             )
         )
+
+    @property
+    def receive_side(self) -> bool:
+        """True when it acts on what the board sends (``rx-…``)."""
+        return bool(self.rx_drop or self.rx_blackouts or self.rx_delay)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly form (for the log header)."""
         d = dataclasses.asdict(self)
-        d["blackouts"] = [dataclasses.asdict(w) for w in self.blackouts]
-        d["occlusions"] = [dataclasses.asdict(w) for w in self.occlusions]
+        for key in ("blackouts", "occlusions", "rx_blackouts"):
+            d[key] = [dataclasses.asdict(w) for w in getattr(self, key)]
         return d
 
 
@@ -112,8 +143,10 @@ _PROBABILITIES = {
     "nan": "nan",
     "inf": "inf",
     "range": "out_of_range",
+    "rx-drop": "rx_drop",
 }
-_NAMES = sorted({*_PROBABILITIES, "garbage", "blackout", "occlude", "seed"})
+_WINDOWS = {"blackout": "blackouts", "occlude": "occlusions", "rx-blackout": "rx_blackouts"}
+_NAMES = sorted({*_PROBABILITIES, *_WINDOWS, "garbage", "rx-delay", "seed"})
 
 
 def _number(name: str, text: str) -> float:
@@ -154,8 +187,7 @@ def parse_faults(text: str) -> FaultSpec:
     An empty string gives the specification that injects nothing.
     """
     values: dict[str, Any] = {}
-    blackouts: list[Window] = []
-    occlusions: list[Window] = []
+    windows: dict[str, list[Window]] = {name: [] for name in _WINDOWS}
     seen: set[str] = set()
     for raw in text.split(","):
         item = raw.strip()
@@ -168,11 +200,8 @@ def parse_faults(text: str) -> FaultSpec:
             raise ValueError(f"faults: {item!r}: expected NAME=VALUE")
         if name not in _NAMES:
             raise ValueError(f"faults: unknown fault {name!r} (known: {', '.join(_NAMES)})")
-        if name == "blackout":
-            blackouts.append(_window(name, value))
-            continue
-        if name == "occlude":
-            occlusions.append(_window(name, value))
+        if name in _WINDOWS:
+            windows[name].append(_window(name, value))
             continue
         key = _PROBABILITIES.get(name, name)
         if key in seen:
@@ -186,6 +215,13 @@ def parse_faults(text: str) -> FaultSpec:
             if seed < 0:
                 raise ValueError(f"faults: seed={value}: must be >= 0")
             values["seed"] = seed
+        elif name == "rx-delay":
+            delay = _number(name, value)
+            if not 0.0 <= delay <= MAX_RX_DELAY_S:
+                raise ValueError(
+                    f"faults: rx-delay={value}: the delay must be in 0 … {MAX_RX_DELAY_S:g} s"
+                )
+            values["rx_delay"] = delay
         elif name == "garbage":
             p_text, _, n_text = value.partition(":")
             values["garbage"] = _probability(name, p_text)
@@ -201,18 +237,27 @@ def parse_faults(text: str) -> FaultSpec:
                 values["garbage_len"] = n
         else:
             values[key] = _probability(name, value)
-    for windows, label in ((blackouts, "blackout"), (occlusions, "occlude")):
-        ordered = sorted(windows, key=lambda w: w.start)
+    for label, found in windows.items():
+        ordered = sorted(found, key=lambda w: w.start)
         for a, b in zip(ordered, ordered[1:], strict=False):
             if b.start < a.end:
                 raise ValueError(
                     f"faults: {label} windows overlap ({a.duration}@{a.start} and "
                     f"{b.duration}@{b.start})"
                 )
-        windows[:] = ordered
-    return FaultSpec(
-        **values, blackouts=tuple(blackouts), occlusions=tuple(occlusions), text=text.strip()
-    )
+        values[_WINDOWS[label]] = tuple(ordered)
+    return FaultSpec(**values, text=text.strip())
+
+
+def check_receive_side(spec: FaultSpec, lockstep: bool) -> None:
+    """``ValueError`` when faults on what the board sends are asked of a lockstep session."""
+    if spec.receive_side and lockstep:
+        raise ValueError(
+            f"faults [{spec.text}]: rx-drop, rx-blackout and rx-delay need a live source "
+            "(--source mocap, vicon, or replay at --replay-speed > 0): in lockstep the "
+            "simulated robot moves by the board's answers, so losing or delaying them would "
+            "change the robot, not just the link"
+        )
 
 
 @dataclass
@@ -232,6 +277,13 @@ class FaultCounters:
     bad_poses: int = 0
     occluded_poses: int = 0
     blackout_frames: int = 0
+    #: Board → host: frames received from the link while the faults act, lost
+    #: (``rx-drop``), lost in an ``rx-blackout``, and held back by ``rx-delay`` (this one
+    #: over the whole session).
+    rx_frames: int = 0
+    rx_dropped: int = 0
+    rx_blackout_frames: int = 0
+    rx_delayed: int = 0
 
     def to_dict(self) -> dict[str, int]:
         """Plain dict of the counters."""
@@ -266,6 +318,10 @@ class FaultInjector:
         self.counters = FaultCounters()
         self.enabled = False
         self._held: bytes | None = None
+        # The board → host faults draw from a generator of their own, so that adding them
+        # leaves the host → board faults of a seed as they were.
+        self._rx_rng = np.random.default_rng([spec.seed, 1])
+        self._rx_held: deque[Received] = deque()
 
     def in_blackout(self, t: float) -> bool:
         """True when ``t`` (s after the trajectory's start) is inside a blackout."""
@@ -372,6 +428,42 @@ class FaultInjector:
         out.chunks.extend(copies)
         c.sent += len(copies)
         return out
+
+    def receive(self, items: list[Received], t: float, now: float) -> list[Received]:
+        """What the host gets now of the board's frames ``items`` (just read from the link at
+        host time ``now``, monotonic s; ``t`` s after the trajectory's start): without those
+        lost to ``rx-drop`` and ``rx-blackout``, and with ``rx-delay`` those due by ``now``
+        (their receive time moved to when they are delivered), in the order they came."""
+        s = self.spec
+        c = self.counters
+        kept: list[Received] = []
+        for r in items:
+            if self.enabled:
+                c.rx_frames += 1
+                if any(w.contains(t) for w in s.rx_blackouts):
+                    c.rx_blackout_frames += 1
+                    continue
+                if s.rx_drop > 0.0 and self._rx_rng.random() < s.rx_drop:
+                    c.rx_dropped += 1
+                    continue
+            kept.append(r)
+        if s.rx_delay <= 0.0:
+            return kept
+        for r in kept:
+            self._rx_held.append(Received(r.t + s.rx_delay, r.message))
+            c.rx_delayed += 1
+        return self.release(now)
+
+    def release(self, now: float) -> list[Received]:
+        """The delayed frames due by ``now`` (host monotonic s), oldest first."""
+        out: list[Received] = []
+        while self._rx_held and self._rx_held[0].t <= now:
+            out.append(self._rx_held.popleft())
+        return out
+
+    def next_release(self) -> float | None:
+        """When the next delayed frame is due (host monotonic s), or None."""
+        return self._rx_held[0].t if self._rx_held else None
 
     def flush(self) -> bytes:
         """A frame still held back by a reorder (sent when faults end), or b""."""

@@ -10,9 +10,11 @@ Sequence (:meth:`Session.run`):
    a moving robot.
 1. **Pre-roll.** Poses are sent (the robot's initial pose for ``--source sim``, live samples
    otherwise) with a heartbeat every ``heartbeat_interval``. The link is **healthy** when, for
-   ``healthy_s`` seconds without a break, every pose got its telemetry (at most one missing
-   reply tolerated), heartbeats were echoed, no frame from the board failed to decode and the
-   port was not lost. No answer for ``connect_timeout`` s is an error that says what to check.
+   ``healthy_s`` seconds without a break, the poses got their telemetry (at most one missing
+   reply tolerated; with a live source an answer to a pose sent within the last
+   :data:`PREROLL_ANSWER_WINDOW_S` counts, so a slow return path passes), heartbeats were
+   echoed, no frame from the board failed to decode and the port was not lost. No answer for
+   ``connect_timeout`` s is an error that says what to check.
 2. **Configure** (``set_config`` from the scenario), **arm**, **start** the trajectory. Every
    command is retried with the same ``cmd_seq`` until acknowledged (``ack_retries`` times
    ``ack_timeout``); a refusal raises :class:`BoardRefused` with the board's reason.
@@ -20,7 +22,8 @@ Sequence (:meth:`Session.run`):
    telemetry for pose k → the plant advances one T_s with the board's ``applied`` command, held
    when no answer is due; the plant adds τ_plant − τ_board when the scenario's plant delay
    differs from the board's, see :mod:`omniadrc.link.sources`), or at the source's own rate.
-   Faults (``--faults``) act in this phase only. The board disarming itself (link loss) is
+   Faults (``--faults``) act in this phase only (but ``rx-delay``, a slow return path, for
+   the whole session; see :mod:`omniadrc.link.faults`). The board disarming itself (link loss) is
    recorded, never re-armed automatically.
    **Blackouts.** A blackout cuts every pose and command, but the host keeps sending
    **time-only frames** (heartbeats carrying its clock, ``host_time_us``; never a pose) past
@@ -73,7 +76,7 @@ import numpy as np
 
 from omniadrc import _native
 from omniadrc.link.errors import BoardRefused, LinkError
-from omniadrc.link.faults import FaultInjector, FaultSpec
+from omniadrc.link.faults import FaultInjector, FaultSpec, check_receive_side
 from omniadrc.link.linkmodel import hold_pose_interval, telemetry_divider_for
 from omniadrc.link.logfile import LogWriter, percentile_summary
 from omniadrc.link.serial_link import LinkEvent, Received, SerialLink
@@ -86,9 +89,10 @@ REPORT_NO_VALID_POSE = 0xFFFF_FFFF
 #: board checks its rules every millisecond (SysTick), so the emulated board sees the same
 #: granularity.
 BLACKOUT_TICK_US = 1000
-#: Pre-roll with a live source: the link is answering when one of the last this many poses
-#: got its telemetry (a board configured earlier answers every ``telemetry_divider``-th).
-PREROLL_WINDOW = 8
+#: Pre-roll with a live source: the link is answering when a pose sent within this many
+#: seconds got its telemetry (a board configured earlier answers every
+#: ``telemetry_divider``-th; a slow return path answers late): round trips up to it pass.
+PREROLL_ANSWER_WINDOW_S = 0.5
 
 
 @dataclass
@@ -261,6 +265,7 @@ class Session:
         #: timestamps are the robot's (or the log's) time, not real time, and the emulated
         #: board's safety clock follows them.
         self.virtual_time = self.lockstep
+        check_receive_side(self.faults, self.lockstep)
         self.ts = float(scenario["run"]["sample_time"])
         duration = self.options.duration
         if duration is None:
@@ -615,8 +620,27 @@ class Session:
                     b.disarm = info
 
     def poll(self, timeout: float) -> None:
-        """Receives for up to ``timeout`` s (returns at the first frames)."""
-        self.handle(self.link.poll(timeout))
+        """Receives for up to ``timeout`` s (returns at the first frames; with faults on what
+        the board sends, at the first that survive them and are due)."""
+        if not self.faults.receive_side:
+            self.handle(self.link.poll(timeout))
+            return
+        inj = self.injector
+        deadline = self.clock() + timeout
+        while True:
+            # Up to the deadline or the next delayed frame; the injector then hands out what
+            # survives of the frames read and the delayed ones now due.
+            now = self.clock()
+            wait = deadline - now
+            due = inj.next_release()
+            if due is not None:
+                wait = min(wait, due - now)
+            got = inj.receive(self.link.poll(max(0.0, wait)), self.run_t, self.clock())
+            if got:
+                self.handle(got)
+                return
+            if self.clock() >= deadline:
+                return
 
     # -- commands --------------------------------------------------------------------------
 
@@ -787,7 +811,6 @@ class Session:
             if now >= next_hb:
                 self.send_heartbeat()
                 next_hb = now + o.heartbeat_interval
-            seq_before = self.seq
             self._preroll_pose()
             deadline = self.clock() + (o.reply_timeout if self.lockstep else self.ts)
             got = False
@@ -799,9 +822,9 @@ class Session:
                         break
             if not self.lockstep:
                 # A board still configured by an earlier session answers every n-th pose
-                # only (its telemetry_divider): any answer among the last poses counts.
-                window = range(max(1, seq_before - PREROLL_WINDOW + 2), self.seq + 1)
-                got = any("telemetry" in self.replies.get(s, {}) for s in window)
+                # only (its telemetry_divider), a slow link late: an answer to any pose sent
+                # within the window counts.
+                got = self._answered_since(self.clock() - PREROLL_ANSWER_WINDOW_S)
             bad = self.rx_errors > 0 or not self.link.connected
             if got and not bad:
                 if healthy_since is None:
@@ -819,6 +842,18 @@ class Session:
             if self.lockstep:
                 # The emulator's clock follows the pose timestamps; keep the wall pace gentle.
                 time.sleep(0.0005)
+
+    def _answered_since(self, since: float) -> bool:
+        """A pose sent at or after ``since`` (host monotonic s) has its telemetry."""
+        seq = self.seq
+        while seq > 0:
+            sent = self.tx_time.get(seq)
+            if sent is None or sent < since:
+                return False
+            if "telemetry" in self.replies.get(seq, {}):
+                return True
+            seq -= 1
+        return False
 
     def setup(self) -> None:
         """Configure, arm, start."""
@@ -911,6 +946,8 @@ class Session:
                     applied = self.report_applied
             if telemetry is not None:
                 applied = list(telemetry["applied"])
+                # the board's controller output, for the effort and delay-estimate metrics
+                world.record_controller_output(telemetry["command"], telemetry["delay_estimate"])
             pose = list(world.pose)
             ok = world.advance(applied)
             self._record(
