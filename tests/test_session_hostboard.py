@@ -307,13 +307,21 @@ def test_live_metrics_are_the_board_estimate_against_the_reference_by_hand():
         ref, _ = reference.sample(k * ts)
         dx, dy, dpsi = offsets[k]
         est = [ref[0] + dx, ref[1] + dy, ref[2] + dpsi + 2 * math.pi]
+        # the board's command: a ramp of 1 mm/s per step in x (0.2 m/s²), ψ alternating
+        # between 0 and 0.01 rad/s (2 rad/s²)
+        command = [0.001 * k, 0.0, 0.01 * (k % 2)]
         replies[seq] = {"verdict": "measured", "telemetry": {
-            "state_flags": FLAGS["running"], "step": k, "estimate": est}}
+            "state_flags": FLAGS["running"], "step": k, "estimate": est, "command": command}}
     # not running, and unanswered: neither counts
     replies[30] = {"verdict": "measured", "telemetry": {"state_flags": 0, "step": 9,
-                                                        "estimate": [9.0, 9.0, 9.0]}}
+                                                        "estimate": [9.0, 9.0, 9.0],
+                                                        "command": [5.0, 5.0, 5.0]}}
     replies[31] = {"verdict": "measured"}
     m = realtime_metrics(replies, {}, sc, ts)
+    for key in ("effort", "effort_steady"):
+        assert m[key]["x"] == pytest.approx(0.2, rel=1e-9)
+        assert m[key]["y"] == 0.0
+        assert m[key]["psi"] == pytest.approx(2.0, rel=1e-9)
     assert m["steps"] == 8 and m["horizon_s"] == pytest.approx(8 * ts)
     assert m["diverged"] is False and m["divergence_time"] is None
     assert m["error_of"] == "board estimate"
@@ -333,9 +341,17 @@ def test_live_metrics_are_the_board_estimate_against_the_reference_by_hand():
     for seq, (k, dx) in enumerate([(0, 0.02), (1, 0.05)], start=1):
         ref = np.asarray(reference.sample(k * ts)[0], dtype=float)
         two[seq] = {"verdict": "measured", "telemetry": {
-            "state_flags": FLAGS["running"], "step": k, "estimate": list(ref + [dx, 0, 0])}}
+            "state_flags": FLAGS["running"], "step": k, "estimate": list(ref + [dx, 0, 0]),
+            "command": [0.0, 0.003 * k, 0.0]}}
     m2 = realtime_metrics(two, {}, sc, ts)
     assert m2["steps"] == 2 and m2["rmse_steady"]["x"] == pytest.approx(0.05, abs=1e-6)
+    assert m2["effort"]["y"] == m2["effort_steady"]["y"] == pytest.approx(0.6)
+    # a step answered twice counts once; a step without an answer breaks the series
+    gap = {seq: {"verdict": "measured", "telemetry": {
+        "state_flags": FLAGS["running"], "step": k, "estimate": [0.0, 0.0, 0.0],
+        "command": [0.001 * k, 0.0, 0.0]}} for seq, k in enumerate([0, 1, 1, 3, 4], start=1)}
+    m3 = realtime_metrics(gap, {}, sc, ts)
+    assert m3["effort"]["x"] == pytest.approx(0.2)  # the pairs (0, 1) and (3, 4) only
 
 
 def test_live_metrics_without_a_running_step_are_empty_not_zero():

@@ -78,6 +78,15 @@ def tracking_metrics(errors: ArrayLike, sample_time: float) -> dict[str, Any]:
     series (m, m, rad, ψ wrapped) sampled every ``sample_time`` s: keys ``rmse``, ``iae``,
     ``peak`` (each ``{"x", "y", "psi"}``) and ``samples``."""
 
+def command_effort(
+    steps: ArrayLike, commands: ArrayLike, sample_time: float, steady_from: int
+) -> dict[str, Any]:
+    """The command effort (the core's ``CommandEffort``): RMS of (U_k − U_(k−1)) / T_s per axis
+    over the pairs of consecutive steps of ``steps`` (increasing indices; a missing step breaks
+    the series) with ``commands`` (n, 3) (m/s, m/s, rad/s): ``{"effort", "effort_steady"}``
+    (each ``{"x", "y", "psi"}``, m/s² and rad/s², 0 without a pair; steady: the steps from
+    ``steady_from``). ``ValueError`` for a bad shape or steps that do not increase."""
+
 def unwrap_near(a: float, previous: float) -> float:
     """``a + 2πk`` closest to ``previous`` (rad)."""
 

@@ -164,11 +164,117 @@ impl DelayTracking {
     }
 }
 
+/// The command effort: the RMS rate of change of a command series per axis,
+///
+/// ```text
+/// effort_j = sqrt( (1/n) Σ ((U_j,k − U_j,k−1) / T_s)² )
+/// ```
+///
+/// over the `n` pairs of consecutive steps `(k − 1, k)` fed (`docs/method.md` §7, "the
+/// command effort"), and the same over the pairs whose later step is in the steady window.
+/// Units: m/s² for x and y when `U` is in m/s, rad/s² for ψ. A step without a command (not
+/// fed) breaks the series: the pairs on either side of it do not count, and no rate is taken
+/// across it. Zero until a pair was fed.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CommandEffort {
+    /// The step and command of the last update.
+    previous: Option<(u64, [f64; 3])>,
+    sum_all: [f64; 3],
+    sum_steady: [f64; 3],
+    pairs: u64,
+    steady_pairs: u64,
+}
+
+impl CommandEffort {
+    /// No command yet.
+    pub const fn new() -> Self {
+        Self {
+            previous: None,
+            sum_all: [0.0; 3],
+            sum_steady: [0.0; 3],
+            pairs: 0,
+            steady_pairs: 0,
+        }
+    }
+
+    /// The command of step `step` (body frame; `sample_time` s after step `step − 1`);
+    /// `steady`: whether the step is in the steady window. Steps must come in increasing
+    /// order; a step that does not follow the previous one starts a new series.
+    pub fn update(&mut self, step: u64, command: [f64; 3], sample_time: f64, steady: bool) {
+        if let Some((previous_step, previous)) = self.previous {
+            if previous_step.checked_add(1) == Some(step) {
+                self.pairs += 1;
+                if steady {
+                    self.steady_pairs += 1;
+                }
+                for axis in 0..3 {
+                    let rate = (command[axis] - previous[axis]) / sample_time;
+                    self.sum_all[axis] += rate * rate;
+                    if steady {
+                        self.sum_steady[axis] += rate * rate;
+                    }
+                }
+            }
+        }
+        self.previous = Some((step, command));
+    }
+
+    /// The effort over every pair fed, per axis (0 without a pair).
+    pub fn rms(&self) -> [f64; 3] {
+        rms_of(self.sum_all, self.pairs)
+    }
+
+    /// The effort over the steady window's pairs, per axis (0 without one).
+    pub fn rms_steady(&self) -> [f64; 3] {
+        rms_of(self.sum_steady, self.steady_pairs)
+    }
+}
+
+fn rms_of(sum: [f64; 3], n: u64) -> [f64; 3] {
+    sum.map(|v| if n > 0 { libm::sqrt(v / n as f64) } else { 0.0 })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use nalgebra::Vector3;
     use proptest::prelude::*;
+
+    #[test]
+    fn command_effort_by_hand() {
+        // A command alternating 0, 0.01 m/s every T_s = 5 ms: a rate of 2 m/s² at each pair.
+        let mut e = CommandEffort::new();
+        assert_eq!(e.rms(), [0.0; 3]);
+        for k in 0..10u64 {
+            let x = if k % 2 == 0 { 0.0 } else { 0.01 };
+            e.update(k, [x, 0.0, -2.0 * x], 0.005, k >= 6);
+        }
+        for (got, want) in [
+            (e.rms(), [2.0, 0.0, 4.0]),
+            (e.rms_steady(), [2.0, 0.0, 4.0]),
+        ] {
+            for a in 0..3 {
+                assert!((got[a] - want[a]).abs() < 1e-12, "{got:?}");
+            }
+        }
+        // 9 pairs, 4 of them steady (later step 6..9); a ramp in the steady part only.
+        let mut r = CommandEffort::new();
+        for k in 0..10u64 {
+            let x = if k >= 6 { 0.001 * (k - 5) as f64 } else { 0.0 };
+            r.update(k, [x, 0.0, 0.0], 0.01, k >= 6);
+        }
+        // 4 pairs at 0.1 m/s² (steps 6..9), 5 at 0 (steps 1..5).
+        assert!((r.rms_steady()[0] - 0.1).abs() < 1e-12);
+        assert!((r.rms()[0] - libm::sqrt(4.0 * 0.01 / 9.0)).abs() < 1e-12);
+        // A missing step: (3, 5) is not a pair; (5, 6) is.
+        let mut g = CommandEffort::new();
+        g.update(3, [0.0; 3], 0.1, false);
+        g.update(5, [1.0, 0.0, 0.0], 0.1, false);
+        assert_eq!(g.rms(), [0.0; 3]);
+        g.update(6, [1.1, 0.0, 0.0], 0.1, false);
+        assert!((g.rms()[0] - 1.0).abs() < 1e-12);
+        assert_eq!(g.rms_steady(), [0.0; 3]);
+    }
 
     #[test]
     fn empty() {

@@ -1,9 +1,10 @@
-//! Tracking metrics of an error series, computed by the core's streaming `TrackingMetrics`
-//! (the same accumulator the simulator uses), for series the host records itself.
+//! Tracking metrics of an error series and the command effort of a command series, computed
+//! by the core's streaming `TrackingMetrics` and `CommandEffort` (the accumulators the
+//! simulator uses), for series the host records itself.
 
-use numpy::{PyArrayLike2, PyReadonlyArray2};
+use numpy::{PyArrayLike1, PyArrayLike2, PyReadonlyArray1, PyReadonlyArray2};
 use omniadrc_core::angle::Pose;
-use omniadrc_core::metrics::TrackingMetrics;
+use omniadrc_core::metrics::{CommandEffort, TrackingMetrics};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -50,5 +51,56 @@ pub fn tracking_metrics<'py>(
     out.set_item("iae", axes(py, m.iae())?)?;
     out.set_item("peak", axes(py, m.peak())?)?;
     out.set_item("samples", m.samples())?;
+    Ok(out)
+}
+
+/// The command effort (the core's `CommandEffort`: RMS of `(U_k − U_(k−1)) / T_s` per axis over
+/// the pairs of consecutive steps) of the commands `commands` ((n, 3): m/s, m/s, rad/s) of the
+/// control steps `steps` (n step indices, increasing; a missing step breaks the series),
+/// `sample_time` s apart; the steady window is the steps from `steady_from`:
+/// `{"effort": {x, y, psi}, "effort_steady": {x, y, psi}}` (m/s², rad/s²; 0 without a pair).
+#[pyfunction]
+pub fn command_effort<'py>(
+    py: Python<'py>,
+    steps: PyArrayLike1<'py, i64>,
+    commands: PyArrayLike2<'py, f64>,
+    sample_time: f64,
+    steady_from: i64,
+) -> PyResult<Bound<'py, PyDict>> {
+    if !(sample_time.is_finite() && sample_time > 0.0) {
+        return Err(PyValueError::new_err(format!(
+            "sample_time must be a positive number of seconds, got {sample_time}"
+        )));
+    }
+    let steps: &PyReadonlyArray1<'py, i64> = &steps;
+    let commands: &PyReadonlyArray2<'py, f64> = &commands;
+    let (k, u) = (steps.as_array(), commands.as_array());
+    if u.ncols() != 3 || u.nrows() != k.len() {
+        return Err(PyValueError::new_err(format!(
+            "commands must have shape (n, 3) with n = len(steps) = {}, got ({}, {})",
+            k.len(),
+            u.nrows(),
+            u.ncols()
+        )));
+    }
+    let mut effort = CommandEffort::new();
+    let mut last: Option<i64> = None;
+    for (step, row) in k.iter().zip(u.rows()) {
+        if *step < 0 || last.is_some_and(|l| *step <= l) {
+            return Err(PyValueError::new_err(format!(
+                "steps must be increasing step indices >= 0, got {step} after {last:?}"
+            )));
+        }
+        last = Some(*step);
+        effort.update(
+            *step as u64,
+            [row[0], row[1], row[2]],
+            sample_time,
+            *step >= steady_from,
+        );
+    }
+    let out = PyDict::new(py);
+    out.set_item("effort", axes(py, effort.rms())?)?;
+    out.set_item("effort_steady", axes(py, effort.rms_steady())?)?;
     Ok(out)
 }

@@ -21,7 +21,7 @@ use omniadrc_core::controller::{
     HOST_DELAY_CAPACITY,
 };
 use omniadrc_core::kinematics::OmniKinematics;
-use omniadrc_core::metrics::{DelayTracking, TrackingMetrics};
+use omniadrc_core::metrics::{CommandEffort, DelayTracking, TrackingMetrics};
 use omniadrc_core::wire_config::AnyController;
 use serde::{Deserialize, Serialize};
 
@@ -416,56 +416,12 @@ pub struct SimWorld {
     floor: [f64; 3],
     /// [`Scenario::prediction_floor_with_noise`].
     floor_with_noise: [f64; 3],
-    /// The controller's command effort, from [`SimWorld::record_controller_output`].
+    /// The controller's command effort (the core's rule), from
+    /// [`SimWorld::record_controller_output`].
     effort: CommandEffort,
     /// With `[controller.delay_estimation]`: the plant's delay model (the truth) and how the
     /// controller's estimate followed it.
     delay_tracking: Option<(DelayModel, DelayTracking)>,
-}
-
-/// The RMS rate of change of the controller's command, `√(mean ((U_k − U_(k−1)) / T_s)²)` per
-/// axis, over the run and over the steady window (the steps from `steps / 2` on); a pair of
-/// steps counts when both have a command (a lockstep step without the board's answer has
-/// none).
-#[derive(Clone, Debug, Default)]
-struct CommandEffort {
-    /// The step and command of the last [`CommandEffort::update`].
-    previous: Option<(usize, [f64; 3])>,
-    sum_all: [f64; 3],
-    sum_steady: [f64; 3],
-    n_all: usize,
-    n_steady: usize,
-}
-
-impl CommandEffort {
-    fn update(&mut self, k: usize, command: [f64; 3], sample_time: f64, steady: bool) {
-        if let Some((j, prev)) = self.previous {
-            if j + 1 == k {
-                self.n_all += 1;
-                if steady {
-                    self.n_steady += 1;
-                }
-                for a in 0..3 {
-                    let r = (command[a] - prev[a]) / sample_time;
-                    self.sum_all[a] += r * r;
-                    if steady {
-                        self.sum_steady[a] += r * r;
-                    }
-                }
-            }
-        }
-        self.previous = Some((k, command));
-    }
-
-    /// (over the run, over the steady window); zero without a pair of steps.
-    fn rms(&self) -> ([f64; 3], [f64; 3]) {
-        let rms =
-            |sum: [f64; 3], n: usize| sum.map(|v| if n > 0 { (v / n as f64).sqrt() } else { 0.0 });
-        (
-            rms(self.sum_all, self.n_all),
-            rms(self.sum_steady, self.n_steady),
-        )
-    }
 }
 
 /// The lockstep hand-over of [`SimWorld::with_board_delay`].
@@ -510,7 +466,7 @@ impl SimWorld {
             board: None,
             floor: scenario.prediction_floor(),
             floor_with_noise: scenario.prediction_floor_with_noise(),
-            effort: CommandEffort::default(),
+            effort: CommandEffort::new(),
             delay_tracking: scenario
                 .controller
                 .delay_estimation
@@ -734,7 +690,7 @@ impl SimWorld {
         }
         let steady = self.k >= self.steps / 2;
         self.effort
-            .update(self.k, command, self.sample_time, steady);
+            .update(self.k as u64, command, self.sample_time, steady);
         let t = self.time();
         if let Some((model, tracking)) = &mut self.delay_tracking {
             tracking.update(t, delay_estimate, model.nominal_at(t), steady);
@@ -744,7 +700,7 @@ impl SimWorld {
     /// The metrics of the steps run so far.
     pub fn metrics(&self) -> RunMetrics {
         let steps = self.k.min(self.steps);
-        let (effort, effort_steady) = self.effort.rms();
+        let (effort, effort_steady) = (self.effort.rms(), self.effort.rms_steady());
         RunMetrics {
             overall: AxisMetrics::from_core(&self.overall),
             steady: AxisMetrics::from_core(&self.steady),

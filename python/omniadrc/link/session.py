@@ -1340,8 +1340,16 @@ def realtime_metrics(
 
     rmse, iae, peak = block(err)
     rmse_s, iae_s, peak_s = block(err[half:])
+    # The effort of the board's commands over the steps it answered (the core's rule; a step
+    # without telemetry, e.g. with a telemetry divider, breaks the series; a step answered
+    # twice counts once).
+    steps, first = np.unique(np.array([m["step"] for m in rows], dtype=np.int64),
+                             return_index=True)
+    commands = np.array([rows[i]["command"] for i in first], dtype=float)
+    effort = _native.command_effort(steps, commands, ts, int(rows[half]["step"]))
     return {
         "rmse": rmse, "iae": iae, "peak": peak, "rmse_steady": rmse_s, "iae_steady": iae_s,
         "peak_steady": peak_s, "diverged": False, "divergence_time": None,
         "horizon_s": float(len(t) * ts), "steps": len(t), "error_of": "board estimate",
+        "effort": effort["effort"], "effort_steady": effort["effort_steady"],
     }
