@@ -352,6 +352,12 @@ def test_live_metrics_are_the_board_estimate_against_the_reference_by_hand():
         "command": [0.001 * k, 0.0, 0.0]}} for seq, k in enumerate([0, 1, 1, 3, 4], start=1)}
     m3 = realtime_metrics(gap, {}, sc, ts)
     assert m3["effort"]["x"] == pytest.approx(0.2)  # the pairs (0, 1) and (3, 4) only
+    # telemetry of every other step: no pair, no effort (not a zero)
+    sparse = {seq: {"verdict": "measured", "telemetry": {
+        "state_flags": FLAGS["running"], "step": k, "estimate": [0.0, 0.0, 0.0],
+        "command": [0.001 * k, 0.0, 0.0]}} for seq, k in enumerate([0, 2, 4, 6], start=1)}
+    m4 = realtime_metrics(sparse, {}, sc, ts)
+    assert m4["effort"] is None and m4["effort_steady"] is None and m4["steps"] == 4
 
 
 def test_live_metrics_without_a_running_step_are_empty_not_zero():

@@ -83,9 +83,10 @@ def command_effort(
 ) -> dict[str, Any]:
     """The command effort (the core's ``CommandEffort``): RMS of (U_k − U_(k−1)) / T_s per axis
     over the pairs of consecutive steps of ``steps`` (increasing indices; a missing step breaks
-    the series) with ``commands`` (n, 3) (m/s, m/s, rad/s): ``{"effort", "effort_steady"}``
-    (each ``{"x", "y", "psi"}``, m/s² and rad/s², 0 without a pair; steady: the steps from
-    ``steady_from``). ``ValueError`` for a bad shape or steps that do not increase."""
+    the series) with ``commands`` (n, 3) (m/s, m/s, rad/s): ``{"effort", "effort_steady",
+    "pairs"}`` (each effort ``{"x", "y", "psi"}`` in m/s² and rad/s², or None without a pair,
+    e.g. telemetry of every n-th step only; steady: the steps from ``steady_from``; ``pairs``
+    the pairs counted). ``ValueError`` for a bad shape or steps that do not increase."""
 
 def unwrap_near(a: float, previous: float) -> float:
     """``a + 2πk`` closest to ``previous`` (rad)."""

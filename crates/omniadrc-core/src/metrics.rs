@@ -228,6 +228,11 @@ impl CommandEffort {
     pub fn rms_steady(&self) -> [f64; 3] {
         rms_of(self.sum_steady, self.steady_pairs)
     }
+
+    /// The pairs of consecutive steps fed: (all, in the steady window).
+    pub fn pairs(&self) -> (u64, u64) {
+        (self.pairs, self.steady_pairs)
+    }
 }
 
 fn rms_of(sum: [f64; 3], n: u64) -> [f64; 3] {
@@ -271,9 +276,11 @@ mod tests {
         g.update(3, [0.0; 3], 0.1, false);
         g.update(5, [1.0, 0.0, 0.0], 0.1, false);
         assert_eq!(g.rms(), [0.0; 3]);
+        assert_eq!(g.pairs(), (0, 0));
         g.update(6, [1.1, 0.0, 0.0], 0.1, false);
         assert!((g.rms()[0] - 1.0).abs() < 1e-12);
         assert_eq!(g.rms_steady(), [0.0; 3]);
+        assert_eq!(g.pairs(), (1, 0));
     }
 
     #[test]

@@ -58,7 +58,8 @@ pub fn tracking_metrics<'py>(
 /// the pairs of consecutive steps) of the commands `commands` ((n, 3): m/s, m/s, rad/s) of the
 /// control steps `steps` (n step indices, increasing; a missing step breaks the series),
 /// `sample_time` s apart; the steady window is the steps from `steady_from`:
-/// `{"effort": {x, y, psi}, "effort_steady": {x, y, psi}}` (m/s², rad/s²; 0 without a pair).
+/// `{"effort": {x, y, psi}, "effort_steady": {x, y, psi}, "pairs": n}` (m/s², rad/s²; `None`
+/// without a pair, e.g. telemetry of every n-th step only).
 #[pyfunction]
 pub fn command_effort<'py>(
     py: Python<'py>,
@@ -99,8 +100,18 @@ pub fn command_effort<'py>(
             *step >= steady_from,
         );
     }
+    let (pairs, steady_pairs) = effort.pairs();
     let out = PyDict::new(py);
-    out.set_item("effort", axes(py, effort.rms())?)?;
-    out.set_item("effort_steady", axes(py, effort.rms_steady())?)?;
+    if pairs > 0 {
+        out.set_item("effort", axes(py, effort.rms())?)?;
+    } else {
+        out.set_item("effort", py.None())?;
+    }
+    if steady_pairs > 0 {
+        out.set_item("effort_steady", axes(py, effort.rms_steady())?)?;
+    } else {
+        out.set_item("effort_steady", py.None())?;
+    }
+    out.set_item("pairs", pairs)?;
     Ok(out)
 }

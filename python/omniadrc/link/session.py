@@ -1341,8 +1341,8 @@ def realtime_metrics(
     rmse, iae, peak = block(err)
     rmse_s, iae_s, peak_s = block(err[half:])
     # The effort of the board's commands over the steps it answered (the core's rule; a step
-    # without telemetry, e.g. with a telemetry divider, breaks the series; a step answered
-    # twice counts once).
+    # without telemetry breaks the series, so with a telemetry divider above 1 there is no
+    # pair and the effort is None; a step answered twice counts once).
     steps, first = np.unique(np.array([m["step"] for m in rows], dtype=np.int64),
                              return_index=True)
     commands = np.array([rows[i]["command"] for i in first], dtype=float)
