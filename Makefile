@@ -7,7 +7,8 @@
 #                  firmware cost, fuzzing)
 #   make fuzz-long the protocol fuzz campaign at 10^8 cases (opt-in, long)
 #   make wheel     the wheel (dist/) with the firmware images; wheel-install-check: fresh venv
-#   make test-under-load  the emulator tests 5 times beside two busy loops (opt-in)
+#   make test-under-load  the emulator and real-time session tests 5 times beside two busy
+#                  loops (opt-in)
 #   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~2 h;
 #                  MUTANTS_SHARD=k/n for a sample, MUTANTS_ITERATE=1 to retest only survivors)
 #

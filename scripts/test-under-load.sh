@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# The emulator tests on a loaded machine: tests/test_link_emulator.py and the firmware link
-# check (scripts/firmware.sh link-check), 5 runs in a row, with two busy-loop processes beside
-# them. The busy loops are started here and always stopped by their pids (on success, failure,
+# The emulator tests on a loaded machine: tests/test_link_emulator.py, the firmware link
+# check (scripts/firmware.sh link-check) and the host session's real-time tests on the
+# in-process board, 5 runs in a row, with two busy-loop processes beside them. The busy loops are started here and always stopped by their pids (on success, failure,
 # Ctrl-C or SIGTERM; setpriv --pdeathsig stops them even if this script is killed outright).
 #   scripts/test-under-load.sh [RUNS]      (default 5; make test-under-load)
 set -uo pipefail
@@ -12,6 +12,8 @@ py="${PYTHON:-.venv/bin/python}"
 guard=()
 if setpriv --help 2>/dev/null | grep -q -- --pdeathsig; then guard=(setpriv --pdeathsig KILL --); fi
 
+# The host session's tests that run on the wall clock (the in-process board in real time).
+realtime="slow_return_path or whole_link_outage or lost_share or poll_returns"
 busy=()
 child=""
 stop_all() {
@@ -48,6 +50,10 @@ for ((i = 1; i <= runs; i++)); do
     fi
     if ! run bash scripts/firmware.sh link-check; then
         echo "test-under-load: FAILED in run $i/$runs (firmware link check)"
+        exit 1
+    fi
+    if ! run "$py" -m pytest -q -p no:cacheprovider tests/test_session_hostboard.py -k "$realtime"; then
+        echo "test-under-load: FAILED in run $i/$runs (real-time session tests)"
         exit 1
     fi
     echo "test-under-load: run $i/$runs passed ($((SECONDS - start)) s)"
