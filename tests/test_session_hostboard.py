@@ -74,14 +74,21 @@ class StillRobot(RealtimeSource):
         return Sample(t, 0.0, 0.0, 0.0, True)
 
 
-def live_session(keyed_board, faults, duration=1.0):
-    """A real-time session of ``duration`` s with the robot standing still, under ``faults``;
-    (result, session, native board)."""
-    url, key, board = keyed_board
+def still_session(url, key, faults, duration=0.5):
+    """(open link, session) of a real-time session with the robot standing still, under
+    ``faults``, not yet run."""
     sc = scenario(duration=duration)
     link = SerialLink(url, key=key).open()
     session = Session(link, StillRobot(sc["run"]["sample_time"]), sc,
                       StreamOptions(status=False, healthy_s=PREROLL_S), parse_faults(faults), None)
+    return link, session
+
+
+def live_session(keyed_board, faults, duration=1.0):
+    """A real-time session of ``duration`` s with the robot standing still, under ``faults``;
+    (result, session, native board)."""
+    url, key, board = keyed_board
+    link, session = still_session(url, key, faults, duration)
     try:
         result = session.run()
     finally:
@@ -761,11 +768,8 @@ def test_a_poll_returns_when_a_delayed_frame_is_due_not_at_its_timeout(keyed_boa
     """With ``rx-delay`` nothing else arrives while the echo is held: the poll wakes for it
     (after the delay, long before the 5 s timeout) and hands it to the session."""
     url, key, _ = keyed_board
-    sc = scenario()
-    link = SerialLink(url, key=key).open()
+    link, session = still_session(url, key, "rx-delay=0.2")
     try:
-        session = Session(link, StillRobot(sc["run"]["sample_time"]), sc,
-                          StreamOptions(status=False), parse_faults("rx-delay=0.2"), None)
         session.open_session()
         seq = session.send_heartbeat()
         start = time.monotonic()
@@ -783,13 +787,8 @@ def test_the_pre_rolls_answer_window_counts_recent_poses_only(keyed_board):
     oldest in it, the very first pose), not to one sent before it, and no answer is no
     answer; a pose the gate refuses (no reply owed) is skipped."""
     url, key, _ = keyed_board
-    sc = scenario()
-    link = SerialLink(url, key=key).open()
-    try:
-        session = Session(link, StillRobot(sc["run"]["sample_time"]), sc,
-                          StreamOptions(status=False), parse_faults(""), None)
-    finally:
-        link.close()
+    link, session = still_session(url, key, "")
+    link.close()
     answered = {"verdict": "measured", "telemetry": {}}
     owed = {"verdict": "measured"}
     session.seq = 5
