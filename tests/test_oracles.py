@@ -140,8 +140,11 @@ def test_simulate_loop_matches_solve_ivp_with_motor_clamp_and_jittered_delay():
 
 
 def _telemetry(step: int, estimate: list[float], running: bool = True) -> dict:
+    """A board answer as the session keeps it (the fields the live metrics read; the board's
+    command held constant, so the live effort is 0)."""
     flags = _native.STATE_FLAGS["armed"] | (_native.STATE_FLAGS["running"] if running else 0)
-    return {"telemetry": {"step": step, "estimate": estimate, "state_flags": flags}}
+    return {"telemetry": {"step": step, "estimate": estimate, "state_flags": flags,
+                          "command": [0.1, 0.0, 0.0]}}
 
 
 def test_live_metrics_steady_window_is_the_second_half_hand_computed():
