@@ -9,6 +9,17 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
+/// `ValueError` unless `sample_time` is a positive number of seconds.
+fn check_sample_time(sample_time: f64) -> PyResult<()> {
+    if sample_time.is_finite() && sample_time > 0.0 {
+        Ok(())
+    } else {
+        Err(PyValueError::new_err(format!(
+            "sample_time must be a positive number of seconds, got {sample_time}"
+        )))
+    }
+}
+
 fn axes<'py>(py: Python<'py>, v: [f64; 3]) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
     d.set_item("x", v[0])?;
@@ -26,11 +37,7 @@ pub fn tracking_metrics<'py>(
     errors: PyArrayLike2<'py, f64>,
     sample_time: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    if !(sample_time.is_finite() && sample_time > 0.0) {
-        return Err(PyValueError::new_err(format!(
-            "sample_time must be a positive number of seconds, got {sample_time}"
-        )));
-    }
+    check_sample_time(sample_time)?;
     let errors: &PyReadonlyArray2<'py, f64> = &errors;
     let e = errors.as_array();
     if e.ncols() != 3 {
@@ -68,11 +75,7 @@ pub fn command_effort<'py>(
     sample_time: f64,
     steady_from: i64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    if !(sample_time.is_finite() && sample_time > 0.0) {
-        return Err(PyValueError::new_err(format!(
-            "sample_time must be a positive number of seconds, got {sample_time}"
-        )));
-    }
+    check_sample_time(sample_time)?;
     let steps: &PyReadonlyArray1<'py, i64> = &steps;
     let commands: &PyReadonlyArray2<'py, f64> = &commands;
     let (k, u) = (steps.as_array(), commands.as_array());
@@ -102,15 +105,16 @@ pub fn command_effort<'py>(
     }
     let (pairs, steady_pairs) = effort.pairs();
     let out = PyDict::new(py);
-    if pairs > 0 {
-        out.set_item("effort", axes(py, effort.rms())?)?;
-    } else {
-        out.set_item("effort", py.None())?;
-    }
-    if steady_pairs > 0 {
-        out.set_item("effort_steady", axes(py, effort.rms_steady())?)?;
-    } else {
-        out.set_item("effort_steady", py.None())?;
+    for (key, n, value) in [
+        ("effort", pairs, effort.rms()),
+        ("effort_steady", steady_pairs, effort.rms_steady()),
+    ] {
+        // None, not 0, without a pair
+        if n > 0 {
+            out.set_item(key, axes(py, value)?)?;
+        } else {
+            out.set_item(key, py.None())?;
+        }
     }
     out.set_item("pairs", pairs)?;
     Ok(out)
