@@ -21,19 +21,26 @@
 #   MUTANTS_SHARD=k/n   cargo-mutants runs only shard k of n (a sample, for a quick figure)
 #   MUTANTS_JOBS=N      parallel cargo-mutants builds (default 1: each rebuild already uses
 #                       both cores; two jobs measured 10 % slower than one on a 2-core machine)
-#   MUTANTS_PY_JOBS=N   parallel mutmut workers (default 2)
+#   MUTANTS_PY_JOBS=N   parallel mutmut workers (default 4: most of the selected tests are
+#                       real-time sessions that wait on the wall clock, so a worker mostly
+#                       sleeps; 33 mutants of FaultInjector.receive took 37 s with two workers,
+#                       8 s with six, with the same verdicts)
 #   MUTANTS_PY_PATTERNS="p1 p2"  mutmut runs only the mutants whose names match these globs
 #
 # Build artifacts are reused: cargo-mutants copies target/ once (--copy-target) and then builds
 # incrementally in its copy; mutmut works on a copy of the
 # package (with the already built native module) in out/mutants/python.
+#
+# The core's tests of predictor_design are skipped for the mutants: that module uses only the
+# observer and predictor modules, none of the mutated ones, so its tests cannot catch a mutant,
+# and one of them (a design search) took 1 of every mutant's 1.1 s of tests.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT="$ROOT/out/mutants"
 what="${1:-all}"
 jobs="${MUTANTS_JOBS:-1}"
-py_jobs="${MUTANTS_PY_JOBS:-2}"
+py_jobs="${MUTANTS_PY_JOBS:-4}"
 py="$ROOT/.venv/bin/python"
 mkdir -p "$OUT"
 survivors="$OUT/survivors.md"
@@ -66,7 +73,7 @@ run_cargo() {
     # doc-test step would compile the crate a second time for each mutant.
     PROPTEST_CASES=64 cargo mutants -p omniadrc-core --profile mutants --copy-target=true \
         --no-shuffle --jobs "$jobs" --timeout 20 --build-timeout 600 --cargo-test-arg=--lib "${shard[@]}" "${files[@]}" \
-        -o "$OUT/cargo" >"$OUT/cargo.log" 2>&1
+        -o "$OUT/cargo" -- -- --skip predictor_design:: >"$OUT/cargo.log" 2>&1
     local status=$?
     # 0: all caught; 2: some missed; 3: some timed out; other: the tool failed.
     [[ $status -eq 0 || $status -eq 2 || $status -eq 3 ]] ||
