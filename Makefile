@@ -10,7 +10,8 @@
 #   make test-under-load  the emulator and real-time session tests 5 times beside two busy
 #                  loops (opt-in)
 #   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~1 h 10;
-#                  MUTANTS_SHARD=k/n for a sample, MUTANTS_ITERATE=1 to retest only survivors)
+#                  MUTANTS_SHARD=k/n for a sample, MUTANTS_ITERATE=1: Rust retests only its
+#                  survivors)
 #
 # Set-up is idempotent: the system packages are installed only when missing
 # (scripts/install-system-deps.sh, silent otherwise), the venv is rebuilt only when

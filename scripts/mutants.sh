@@ -18,6 +18,9 @@
 #
 #   scripts/mutants.sh [rust|python|all|report]     (default all; report: the survivors and
 #                       figures of the latest runs again, e.g. after editing the equivalents)
+#   MUTANTS_ITERATE=1   cargo-mutants skips the mutants an earlier run caught or found
+#                       unviable (--iterate; a mutant whose line moved is tested again); the
+#                       figures count the earlier catches. mutmut's part runs whole.
 #   MUTANTS_SHARD=k/n   cargo-mutants runs only shard k of n (a sample, for a quick figure)
 #   MUTANTS_JOBS=N      parallel cargo-mutants builds (default 1: each rebuild already uses
 #                       both cores; two jobs measured 10 % slower than one on a 2-core machine)
@@ -65,7 +68,14 @@ run_cargo() {
     [[ -n "${MUTANTS_SHARD:-}" ]] && shard=(--shard "$MUTANTS_SHARD")
     # MUTANTS_ITERATE=1: skip the mutants an earlier run in out/mutants/cargo caught (after
     # tests were added for the survivors, only those and the untested run again).
-    [[ -n "${MUTANTS_ITERATE:-}" ]] && shard+=(--iterate)
+    # cargo-mutants lists the earlier unviable ones among its previously_caught.txt; they are
+    # kept apart in previously_unviable.txt so that the figures do not count them as caught.
+    local earlier_unviable=""
+    if [[ -n "${MUTANTS_ITERATE:-}" ]]; then
+        shard+=(--iterate)
+        earlier_unviable=$(cat "$OUT/cargo/mutants.out/unviable.txt" \
+            "$OUT/cargo/mutants.out/previously_unviable.txt" 2>/dev/null | sort -u)
+    fi
     say "cargo-mutants: $* (the core's tests)"
     # One invocation (one copy of the tree, one baseline build). Profile `mutants`
     # (Cargo.toml): opt-level 1, no debug info. Properties on proptest's default count run 64
@@ -75,6 +85,9 @@ run_cargo() {
         --no-shuffle --jobs "$jobs" --timeout 20 --build-timeout 600 --cargo-test-arg=--lib "${shard[@]}" "${files[@]}" \
         -o "$OUT/cargo" -- -- --skip predictor_design:: >"$OUT/cargo.log" 2>&1
     local status=$?
+    if [[ -n "${MUTANTS_ITERATE:-}" ]]; then
+        grep -v '^$' <<<"$earlier_unviable" >"$OUT/cargo/mutants.out/previously_unviable.txt"
+    fi
     # 0: all caught; 2: some missed; 3: some timed out; other: the tool failed.
     [[ $status -eq 0 || $status -eq 2 || $status -eq 3 ]] ||
         die "cargo-mutants failed (status $status), see $OUT/cargo.log"
@@ -87,6 +100,15 @@ cargo_figures() {
         missed=$(wc -l <"$dir/missed.txt")
         timeout=$(wc -l <"$dir/timeout.txt")
         unviable=$(wc -l <"$dir/unviable.txt")
+        # MUTANTS_ITERATE: the earlier runs' catches and unviable mutants, which this run skipped.
+        if [[ -f "$dir/previously_caught.txt" ]]; then
+            local earlier=0 earlier_unviable=0
+            earlier=$(wc -l <"$dir/previously_caught.txt")
+            [[ -f "$dir/previously_unviable.txt" ]] &&
+                earlier_unviable=$(wc -l <"$dir/previously_unviable.txt")
+            caught=$((caught + earlier - earlier_unviable))
+            unviable=$((unviable + earlier_unviable))
+        fi
     fi
     {
         echo "cargo-mutants (omniadrc-core: protocol decoding/validation, pose gate, controllers)"
