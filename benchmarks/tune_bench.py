@@ -2,8 +2,9 @@
 design comes to the physical floor.
 
 Runs ``omniadrc tune --scenario lab-disturbed --tau 1`` twice (a ``LocalCluster`` on this
-machine's cores, default budget): with the default objective (delay mismatch ±30 %) and matched
-only (``--mismatch 0``). Prints, on lines of their own::
+machine's cores, default budget): with the default objective (delay mismatch ±30 %, the design
+learning the delay online) and matched only (``--mismatch 0``, a fixed delay). Prints, on
+lines of their own::
 
     tune_seconds: S              wall time of the default tune (search + held-out report)
     floor_ratio_tau1: R          its held-out steady RMSE (worse of x, y) / σ √(τ³/3)

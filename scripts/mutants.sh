@@ -9,7 +9,10 @@
 #     receive path with its faults on the board's frames in omniadrc.link.faults) and the
 #     scenario overrides (omniadrc.scenario), against the fast tests that exercise them
 #     (the emulator-board check of test_link_board_state.py included; the minute-long
-#     tests/test_link_emulator.py is not used).
+#     tests/test_link_emulator.py is not used), each mutant's tests fastest first (by
+#     mutmut's own stats run), every failure under a mutant logged in
+#     out/mutants/mutmut-failures.tsv, and a mutant judged equivalent that was nevertheless
+#     reported caught listed in the survivors file with the test that failed.
 #
 # Prints `mutants_caught:`, `mutants_missed:` and `mutants_timeout:` per tool (and the
 # unviable / untested counts), and writes out/mutants/survivors.md: every surviving mutant,
@@ -180,17 +183,59 @@ stage_python() {
     cat >>"$stage/tests/conftest.py" <<'EOF'
 
 
+#: Wall-time limit of this run, s: 120 until the tests are known (see below).
+_WALL_LIMIT_S = [120]
+
+
 @pytest.fixture(autouse=True, scope="session")
 def _wall_clock_limit():
     """Mutation testing only: a mutant that makes the tests hang (waiting, not computing) ends
-    as a timeout (mutmut's exit status 36) after 120 s of wall time."""
+    as a timeout (mutmut's exit status 36) after the wall-time limit."""
     import os
     import signal
 
     signal.signal(signal.SIGALRM, lambda *_: os._exit(36))
-    signal.alarm(120)
+    signal.alarm(_WALL_LIMIT_S[0])
     yield
     signal.alarm(0)
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """Mutation testing only: the fastest tests first, by the durations of mutmut's stats run
+    (mutants/mutmut-stats.json), so that `-x` ends a caught mutant's run at its cheapest
+    failing test instead of wherever mutmut's unordered test set puts it. The same tests run
+    for a survivor, in another order; a test's verdict does not depend on the order. The
+    wall-time limit becomes 20 s plus three times the selected tests' durations (at most
+    120 s): a mutant that hangs a fast test costs that, not two minutes."""
+    import json
+    import math
+    import pathlib
+
+    _WALL_LIMIT_S[0] = 120
+    stats = pathlib.Path("mutmut-stats.json")
+    if not stats.is_file():
+        return
+    durations = json.loads(stats.read_text()).get("duration_by_test", {})
+    if not all(item.nodeid in durations for item in items):
+        return
+    items.sort(key=lambda item: durations[item.nodeid])
+    total = sum(durations[item.nodeid] for item in items)
+    _WALL_LIMIT_S[0] = min(120, math.ceil(20 + 3 * total))
+
+
+def pytest_runtest_logreport(report):
+    """Mutation testing only: which test caught which mutant, one line each in
+    $MUTANTS_FAILURES (mutant, test, phase, the error's last line), so that a catch can be
+    checked: a real-time test that failed for the machine's load, not for the mutant, shows."""
+    import os
+
+    path, mutant = os.environ.get("MUTANTS_FAILURES"), os.environ.get("MUTANT_UNDER_TEST")
+    if not (report.failed and path and mutant and "__mutmut_" in mutant):
+        return
+    crash = getattr(getattr(report.longrepr, "reprcrash", None), "message", None)
+    last = ((crash or str(report.longrepr)).strip().splitlines() or [""])[0][:300]
+    with open(path, "a", encoding="utf-8") as fh:  # one short append per failure
+        fh.write(f"{mutant}\t{report.nodeid}\t{report.when}\t{last}\n")
 EOF
     cat >"$stage/pyproject.toml" <<'EOF'
 [tool.mutmut]
@@ -208,8 +253,10 @@ EOF
 run_mutmut() {
     stage_python
     say "mutmut: ${PY_PATTERNS[*]}"
+    rm -f "$OUT/mutmut-failures.tsv"
     (
         cd "$OUT/python" &&
+            MUTANTS_FAILURES="$OUT/mutmut-failures.tsv" \
             OMNIADRC_EMULATOR_IMAGE="$ROOT/firmware/out/emulator/omniadrc.elf" \
                 "$ROOT/.venv/bin/mutmut" run --max-children "$py_jobs" "${PY_PATTERNS[@]}"
     ) >"$OUT/mutmut.log" 2>&1 || die "mutmut failed, see $OUT/mutmut.log"
@@ -266,6 +313,21 @@ mutmut_survivors() {
         fi
     done < <(mutmut_selected)
     echo
+    # A mutant judged equivalent cannot be caught: if one was, the catching test failed for
+    # another reason (a real-time test on a loaded machine), and its other verdicts are suspect.
+    local first=true test
+    while IFS=$'\t' read -r name status; do
+        [[ "$status" == killed && -n "$(reason_for "$name")" ]] || continue
+        if $first; then
+            echo "Listed as equivalent but reported caught (check the test that failed):"
+            echo
+            first=false
+        fi
+        test=$(awk -F '\t' -v m="$name" '$1 == m { print $2 " (" $4 ")"; exit }' \
+            "$OUT/mutmut-failures.tsv" 2>/dev/null)
+        echo "- \`$name\`: ${test:-no failing test recorded}"
+    done < <(mutmut_selected)
+    $first || echo
 }
 
 # ---------------------------------------------------------------------------------- run

@@ -8,6 +8,7 @@ tests start in milliseconds, so they are also what mutation testing runs against
 
 from __future__ import annotations
 
+import gc
 import itertools
 import json
 import math
@@ -693,6 +694,68 @@ def test_bad_poses_and_duplicates_are_refused_as_the_host_expects(keyed_board):
     assert lk["unauthenticated"] == lk["expected_unauthenticated"] > 0
     assert lk["duplicates_refused"] == lk["expected_duplicates_refused"]
     assert lk["corrupted_used"] == []
+
+
+# -- garbage collection during a real-time session ----------------------------------------
+
+
+class CollectingRobot(StillRobot):
+    """The still robot, whose source runs a full garbage collection in the session's loop
+    once, 0.3 s into the trajectory (as the interpreter does on its own when the allocations
+    since the last one pass its threshold); ``collect_s`` is how long that took."""
+
+    def __init__(self, sample_time: float) -> None:
+        super().__init__(sample_time)
+        self.collect_s: float | None = None
+        self.started_at: float | None = None
+
+    def next_sample(self) -> Sample:
+        sample = super().next_sample()
+        if self.started_at is None:
+            self.started_at = sample.t
+        elif self.collect_s is None and sample.t - self.started_at > 0.3:
+            t0 = time.perf_counter()
+            gc.collect()
+            self.collect_s = time.perf_counter() - t0
+        return sample
+
+
+def test_a_full_collection_of_a_large_heap_does_not_stall_a_real_time_session(keyed_board):
+    """A heap whose full collection takes longer than the board's 150 ms to disarm a silent
+    host (built here until it does: lists referring to each other, as a long-lived process
+    accumulates). The session freezes what exists when it starts, so the collection in its
+    loop scans only what the session allocated: fast, the board never disarms itself, and
+    the objects are unfrozen again afterwards (unless the process had frozen some itself)."""
+    heap: list[list] = []
+    previous: list = []
+    for _ in range(16):  # at most 8 million lists
+        heap.extend([previous] * 8 for _ in range(500_000))
+        t0 = time.perf_counter()
+        gc.collect()
+        full = time.perf_counter() - t0
+        if full > 0.3:
+            break
+    assert full > 0.3, f"a full collection of {len(heap)} lists took only {full:.3f} s"
+    url, key, _ = keyed_board
+    sc = scenario(duration=0.8)
+    source = CollectingRobot(sc["run"]["sample_time"])
+    link = SerialLink(url, key=key).open()
+    session = Session(link, source, sc, StreamOptions(status=False, healthy_s=PREROLL_S),
+                      parse_faults(""), None)
+    before = gc.get_freeze_count()
+    try:
+        result = session.run()
+    finally:
+        link.close()
+    if before == 0:
+        assert gc.get_freeze_count() == 0  # unfrozen again
+    else:  # the process had frozen objects of its own (mutmut's workers do): left frozen
+        assert gc.get_freeze_count() >= before
+    events = [e["event"] for e in session.events]
+    assert source.collect_s is not None and source.collect_s < 0.05, source.collect_s
+    assert "board_disarmed" not in events and "disarmed" in events, events
+    assert result.safety["board_disarmed_at_s"] is None
+    del heap
 
 
 # -- faults on what the board sends (live sessions, on the wall clock) ------------------------

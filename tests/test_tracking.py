@@ -173,7 +173,96 @@ def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):
         assert out["holdout"]["rmse_steady_se"][axis] == pytest.approx(
             abs(a * a - b * b) / (4 * rms), rel=1e-9)
     assert a != b  # two seeds, two different runs: the standard error is not trivially 0
+    # With the default mismatch (±0.3) the design learns the delay online, started from τ,
+    # bounded to [τ (1 − m) / 1.25, τ (1 + m) · 1.25]; the held-out mismatch report is the
+    # file run with the plant's delay moved.
+    assert out["delay"] == "estimating"
+    est = load_scenario(str(tuned))["controller"]["delay_estimation"]
+    assert est["initial"] == 0.5
+    assert est["min"] == pytest.approx(0.5 * 0.7 / 1.25) and est["max"] == pytest.approx(
+        0.5 * 1.3 * 1.25)
+    assert est["probe_amplitude"] == pytest.approx(out["params"]["probe_amplitude"], rel=1e-6)
+    late = [json.loads(cli(["simulate", "--scenario", str(tuned), "--seed", str(seed),
+                            "--mismatch", "0.3", "--json"]).stdout)["rmse_steady"]
+            for seed in (7, 8)]
+    assert out["holdout_mismatch"]["+0.3"]["rmse_steady"]["x"] == pytest.approx(
+        math.sqrt((late[0]["x"] ** 2 + late[1]["x"] ** 2) / 2), rel=1e-12)
     help_text = cli(["tune", "--help"]).stdout
     assert "objective" in help_text and "lambda" in help_text
     bad = cli(["tune", "--train-seeds", "1", "--holdout-seeds", "1", "--out", str(tmp_path)])
     assert bad.returncode == 2 and "must not share" in bad.stderr
+
+
+def test_tune_fixed_delay_writes_a_design_that_keeps_tau(cli, tmp_path):
+    r = cli(["tune", "--tau", "0.3", "--budget", "2", "--duration", "6", "--train-seeds", "1",
+             "--holdout-seeds", "7", "--fixed-delay", "--out", str(tmp_path), "--json"])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["delay"] == "fixed" and "probe_amplitude" not in out["params"]
+    assert "delay_estimation" not in load_scenario(str(tmp_path / "tuned.toml"))["controller"]
+    # Matched only: a fixed delay, whatever --fixed-delay says.
+    r = cli(["tune", "--tau", "0.3", "--budget", "1", "--duration", "6", "--train-seeds", "1",
+             "--holdout-seeds", "7", "--mismatch", "0", "--out", str(tmp_path), "--json"])
+    out = json.loads(r.stdout)
+    assert out["delay"] == "fixed" and out["holdout_mismatch"] == {}
+
+
+#: A design near the floor at τ = 1 s on lab-disturbed (found by `omniadrc tune --tau 1`:
+#: p = 5, in-flight error prediction, oscillator model). An input of the test, not a result.
+NEAR_FLOOR_TAU1 = {
+    "order": 5, "natural_frequency": 0.3469, "extra_pole": 15.53, "tracking_gain": 3.273,
+    "terms": 1, "filter": 0.0, "outer_filter": 0.0, "error_prediction": "in-flight",
+    "oscillator": 0.3242, "probe_amplitude": 0.0,
+}
+
+
+def test_a_design_near_the_floor_tolerates_a_30_percent_mismatch_only_by_learning_the_delay():
+    from omniadrc.commands.tune import apply_params, estimation_bounds
+
+    base = validate_scenario(apply_overrides(load_scenario("lab-disturbed"), tau=1.0))
+    fixed = apply_params(base, NEAR_FLOOR_TAU1)
+    learning = apply_params(base, NEAR_FLOOR_TAU1, estimation_bounds(1.0, 0.3))
+    runs = [fixed, with_mismatch(fixed, 0.3), with_mismatch(fixed, -0.3),
+            learning, with_mismatch(learning, 0.3), with_mismatch(learning, -0.3)]
+    m = _native.simulate_batch([validate_scenario(s) for s in runs], True)
+
+    def steady(metrics):
+        st = metrics["rmse_steady"]
+        return math.inf if metrics["diverged"] else max(st["x"], st["y"])
+
+    matched = steady(m[0])
+    # Matched, the design is within 2.2 x the floor sigma sqrt(tau^3/3) = 1.73 mm (one seed).
+    assert matched < 2.2 * 0.003 * math.sqrt(1 / 3)
+    # With the delay fixed, +-30 % ruins it (the observer-predictor loop around the
+    # difference); learning it, the matched accuracy stays and +-30 % costs what the longer
+    # delay costs (the floor grows as (1.3)^1.5 = 1.48).
+    assert steady(m[1]) > 10 * matched and steady(m[2]) > 10 * matched
+    assert steady(m[3]) < 1.05 * matched
+    assert steady(m[4]) < 2.0 * matched and steady(m[5]) < matched
+    assert abs(m[4]["delay_estimate"]["final_s"] - 1.3) < 0.01
+    assert abs(m[5]["delay_estimate"]["final_s"] - 0.7) < 0.01
+
+
+def test_sweep_follows_a_file_that_learns_the_delay(cli, tmp_path):
+    from omniadrc.commands.tune import apply_params, estimation_bounds
+
+    base = validate_scenario(apply_overrides(load_scenario("lab-disturbed"), tau=0.5,
+                                             duration=4.0))
+    design = apply_params(base, NEAR_FLOOR_TAU1, estimation_bounds(0.5, 0.3))
+    path = tmp_path / "learning.toml"
+    path.write_text(_native.scenario_to_toml(design))
+    r = cli(["sweep", "--scenario", str(path), "--tau", "0.5", "--mismatch=0,0.3",
+             "--controllers", "proposed,no-prediction", "--no-search", "--out", str(tmp_path)])
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert {(row["controller"], row["delay"]) for row in rows} == {
+        ("proposed", "estimating"), ("no-prediction", "fixed")}
+    r = cli(["sweep", "--scenario", str(path), "--tau", "0.5", "--delay", "fixed",
+             "--controllers", "proposed", "--no-search", "--out", str(tmp_path)])
+    with open(tmp_path / "sweep.csv") as fh:
+        assert [row["delay"] for row in csv.DictReader(fh)] == ["fixed"]
+    # A grid point outside the file's estimation bounds is refused, naming them.
+    bad = cli(["sweep", "--scenario", str(path), "--tau", "0.1", "--controllers", "proposed",
+               "--no-search", "--out", str(tmp_path)])
+    assert bad.returncode == 2 and "delay_estimation" in bad.stderr

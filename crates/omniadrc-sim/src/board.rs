@@ -27,7 +27,11 @@
 //! ([`host_only_settings`]): `controller.delay_estimation.oracle` (the simulator tells its
 //! controller the plant's true delay; nobody tells the board).
 
-use omniadrc_core::protocol::{controller_code, discretization_code, BoardConfig, TrajectoryKind};
+use omniadrc_core::controller::{ConfigError, BOARD_DELAY_CAPACITY};
+use omniadrc_core::protocol::{
+    controller_code, discretization_code, AckReason, BoardConfig, TrajectoryKind,
+};
+use omniadrc_core::wire_config::{BoardSettings, WireConfigError};
 
 use crate::error::SimError;
 use crate::scenario::{ControllerKind, DiscretizationConfig, ReferenceConfig, Scenario};
@@ -165,6 +169,14 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
         error_prediction: c.error_prediction.into(),
         blend_start: s.start.to_core().blend_limits(),
     };
+    // The board's own check (its supervisor runs the same before it acknowledges): what it
+    // would refuse with a bare `invalid configuration` is refused here, naming the field.
+    if let Err(e) = BoardSettings::from_wire::<BOARD_DELAY_CAPACITY>(&config) {
+        return Err(SimError::invalid(
+            board_field(&e),
+            format!("the board cannot run it ({BOARD_DELAY_CAPACITY}-sample delay line): {e}"),
+        ));
+    }
     let trajectory = match s.reference {
         ReferenceConfig::PaperExperiment => TrajectoryKind::PaperExperiment,
         ReferenceConfig::PaperSimulation => TrajectoryKind::PaperSimulation,
@@ -178,6 +190,20 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
         trajectory,
         initial_estimate,
     })
+}
+
+/// The scenario field behind a refusal of the board's configuration check.
+fn board_field(e: &WireConfigError) -> &'static str {
+    match e {
+        WireConfigError::Rejected(AckReason::DelayTooLong) => "controller.delay",
+        WireConfigError::Observer(_) | WireConfigError::UnknownDiscretization(_) => "observer",
+        WireConfigError::Kinematics(_) => "robot",
+        WireConfigError::Controller(
+            ConfigError::Estimation(_) | ConfigError::EstimationUnsupported(_),
+        ) => "controller.delay_estimation",
+        WireConfigError::Controller(ConfigError::Predictor(_)) => "predictor",
+        _ => "controller",
+    }
 }
 
 #[cfg(test)]
@@ -293,6 +319,16 @@ mod tests {
         let e = board_setup(&s, &BoardLinkSettings::default()).unwrap_err();
         assert_eq!(e.field(), Some("controller.delay_estimation.oracle"));
         assert!(e.to_string().contains("simulation only"), "{e}");
+        // A bound beyond the board's delay line (255 samples, 1.275 s at 200 Hz) is refused
+        // here, naming the field, not left to the board's bare acknowledgement.
+        let s = scenario(&text.replace("max = 1.0", "max = 1.5"));
+        let e = board_setup(&s, &BoardLinkSettings::default()).unwrap_err();
+        assert_eq!(e.field(), Some("controller.delay_estimation"), "{e}");
+        assert!(e.to_string().contains("1.275"), "{e}");
+        // So is a fixed delay beyond it.
+        let s = scenario("[predictor]\nmode = \"taylor\"\n[controller]\ndelay = 1.5\n");
+        let e = board_setup(&s, &BoardLinkSettings::default()).unwrap_err();
+        assert_eq!(e.field(), Some("controller.delay"), "{e}");
         // Without the table: none on the wire.
         let s = scenario("[predictor]\nmode = \"taylor\"\n");
         let b = board_setup(&s, &BoardLinkSettings::default()).unwrap();

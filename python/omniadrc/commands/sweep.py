@@ -13,7 +13,9 @@ each m of the list while the controller assumes τ; the figure then shows the me
 columns ``mismatch`` and ``plant_ratio``. ``--delay fixed,estimating`` runs every point both
 with the fixed delay and with the online estimation started from τ (the column ``delay``):
 with ``--mismatch`` that is the figure of the fixed-delay controller against the estimating
-one.
+one. Without ``--delay`` the proposed controller learns the delay when the scenario file says
+so (``[controller.delay_estimation]``, as the designs of ``omniadrc tune`` do), the baselines
+keep τ.
 
 With ``--scheduler ADDRESS`` the grid runs on that Dask cluster (one task per point, the seed
 inside the scenario), otherwise on this machine's cores through the simulator's own thread
@@ -122,7 +124,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--delay", type=choice_list(("fixed", "estimating")), default=None, metavar="LIST",
         help="fixed (the controller keeps tau) and/or estimating (it starts from tau and "
-        "learns the plant's delay online); default fixed",
+        "learns the plant's delay online); default: estimating with --estimate-delay, else as "
+        "the scenario says (its [controller.delay_estimation], for the proposed controller)",
     )
     parser.add_argument(
         "--mismatch", type=float_list, default=None, metavar="LIST",
@@ -144,14 +147,20 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
     gains = args.k or [None]
     disturbances = args.disturbance or [None]
     mismatches = getattr(args, "mismatch", None) or [None]
-    delays = getattr(args, "delay", None) or (
-        ["estimating"] if getattr(args, "estimate_delay", None) else ["fixed"]
-    )
+    # Without --delay: estimating with --estimate-delay; otherwise as the scenario file says
+    # (a file that learns the delay, such as a design of `omniadrc tune`, keeps learning it
+    # with the proposed controller; the baselines cannot estimate and keep τ).
+    file_estimates = isinstance(base.get("controller", {}).get("delay_estimation"), dict)
+    delays = getattr(args, "delay", None) or [None]
     guess = getattr(args, "tau_guess", None)
     points = []
     for c, tau, p, k, dist, mis, delay in itertools.product(
         args.controllers, args.tau, orders, gains, disturbances, mismatches, delays
     ):
+        if delay is None:
+            delay = "estimating" if getattr(args, "estimate_delay", None) or (
+                file_estimates and c == "proposed"
+            ) else "fixed"
         estimating = delay == "estimating"
         start = base
         if not estimating and "delay_estimation" in base.get("controller", {}):

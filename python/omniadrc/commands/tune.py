@@ -6,8 +6,20 @@ predictor (Taylor terms q, the low-pass on the derivative terms, the outer low-p
 constant-plus-oscillator disturbance model whose frequency is searched within a factor 3 of
 ``predictor.disturbance_frequency``) and the tracking-error prediction (the paper's
 ``exponential`` or ``in-flight``). Every candidate is simulated on the training seeds at the
-delays τ(1 − m), τ and τ(1 + m) of the plant (``--mismatch m``; the controller always assumes
-τ), on Dask: a ``LocalCluster`` on this machine's cores, or the cluster at ``--scheduler``.
+delays τ(1 − m), τ and τ(1 + m) of the plant (``--mismatch m``; the controller starts from τ),
+on Dask: a ``LocalCluster`` on this machine's cores, or the cluster at ``--scheduler``.
+
+With a mismatch to tolerate (m > 0, the default 0.3) the tuned design learns the delay online
+(``[controller.delay_estimation]``, started from τ, bounded to ``[τ(1 − m)/1.25, τ(1 + m)·1.25]``;
+the search also picks the amplitude of its probing doublets, 0 included). A fixed-delay design
+cannot be both close to the floor and tolerant of ±30 %: the observer is fed the commands of the
+assumed delay, the difference enters the disturbance estimate and the predictor feeds it back
+(docs/method.md §4), so the designs near the floor at τ = 1 s diverge at ±30 %, and the design
+that survives ±30 % is several times the floor. Learning the delay removes the difference
+itself; measured, the matched accuracy is that of the fixed design, and ±30 % costs what the
+longer or shorter delay costs physically (about 1.4 × at τ(1 + m)). ``--fixed-delay`` keeps the
+delay fixed and makes the design tolerate the mismatch by itself; ``--mismatch 0`` tunes a
+fixed-delay design for the matched delay only.
 The best design is then evaluated on the held-out seeds, which the search never saw, and
 written as a complete scenario file ``DIR/tuned.toml`` that
 ``omniadrc simulate --scenario DIR/tuned.toml`` runs.
@@ -42,13 +54,20 @@ HOLDOUT_SEEDS = list(range(101, 117))
 ERROR_PREDICTIONS = ("exponential", "in-flight")
 #: Cost of a run that diverged, m.
 DIVERGED_COST = 1.0
+#: Margin of the delay estimation's bounds beyond the mismatch to tolerate: the estimate may
+#: range over [τ(1 − m)/margin, τ(1 + m)·margin].
+ESTIMATION_MARGIN = 1.25
+#: The probing amplitude of the starting designs, m/s (0.25 × the estimator's default: at
+#: τ = 0.2–2 s on lab-disturbed it costs 0.5–16 % of the matched error, 0.02 m/s 3–150 %).
+START_PROBE_AMPLITUDE = 0.005
 
 OBJECTIVE = (
     "objective (minimised): the mean over the training seeds and the plant delays "
     "tau(1-m), tau, tau(1+m) of  e + lambda * r,  where e = sqrt((ex^2 + ey^2)/2) is the steady "
     "(second-half) position RMSE per axis, m, and r = sqrt((rx^2 + ry^2)/2) the steady RMS rate "
     "of change of the command, m/s^2 (lambda = --effort-weight, s^2); a run that diverges costs "
-    f"{DIVERGED_COST:g} m."
+    f"{DIVERGED_COST:g} m. With m > 0 the controller learns the delay online, started from tau "
+    "(--fixed-delay: it keeps tau)."
 )
 
 
@@ -77,7 +96,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mismatch", type=float, default=0.3, metavar="M",
         help="relative delay mismatch in the objective: plant delays tau(1-M), tau, tau(1+M) "
-        "(default 0.3; 0 = matched only)",
+        "(default 0.3; 0 = matched only); with M > 0 the design learns the delay online "
+        "within [tau(1-M)/1.25, tau(1+M)*1.25]",
+    )
+    parser.add_argument(
+        "--fixed-delay", action="store_true",
+        help="keep the controller's delay fixed at tau (no online estimation): the design "
+        "must tolerate the mismatch by itself (default with --mismatch > 0: the design learns "
+        "the delay online)",
     )
     parser.add_argument(
         "--orders", type=int_list, default=None, metavar="LIST",
@@ -135,6 +161,7 @@ def _sample(rng: random.Random, orders: list[int], prior: float) -> dict[str, An
         "outer_filter": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.2, 20.0),
         "error_prediction": "in-flight" if oscillator else rng.choice(ERROR_PREDICTIONS),
         "oscillator": _log_uniform(rng, prior / 3.0, prior * 3.0) if oscillator else 0.0,
+        "probe_amplitude": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.001, 0.02),
     }
 
 
@@ -155,6 +182,7 @@ def _oscillator_start(order: int, prior: float, tau: float) -> dict[str, Any]:
         "outer_filter": 0.0,
         "error_prediction": "in-flight",
         "oscillator": prior,
+        "probe_amplitude": START_PROBE_AMPLITUDE,
     }
 
 
@@ -183,6 +211,11 @@ def _mutate(
         out["oscillator"] = 0.0 if osc > 0 else prior
     elif osc > 0:
         out["oscillator"] = osc * math.exp(rng.gauss(0.0, 0.1))
+    probe = c.get("probe_amplitude", 0.0)
+    if rng.random() < 0.1:
+        out["probe_amplitude"] = 0.0 if probe > 0 else START_PROBE_AMPLITUDE
+    elif probe > 0:
+        out["probe_amplitude"] = probe * math.exp(rng.gauss(0.0, 0.3))
     return out
 
 
@@ -201,12 +234,40 @@ def _baseline(scenario: dict[str, Any]) -> dict[str, Any]:
         "outer_filter": float(ps["outer_filter"][0]),
         "error_prediction": scenario["controller"].get("error_prediction", "exponential"),
         "oscillator": float(scenario.get("predictor", {}).get("oscillator", 0.0)),
+        "probe_amplitude": START_PROBE_AMPLITUDE,
     }
 
 
-def apply_params(scenario: dict[str, Any], params: dict[str, Any]) -> dict[str, Any]:
-    """The scenario with a candidate's design (predictor ``fixed``), validated."""
+def estimation_bounds(
+    tau: float, mismatch: float, sample_time: float = 0.005
+) -> tuple[float, float]:
+    """The range ``[τ(1 − m)/margin, τ(1 + m)·margin]`` (s) a tuned design's delay estimate may
+    take, for the delay τ (s) and the mismatch m to tolerate (``ESTIMATION_MARGIN``); the upper
+    end at most what the host's delay line holds at ``sample_time`` (s)."""
+    longest = (_native.HOST_DELAY_CAPACITY - 1) * sample_time
+    return (
+        tau * (1.0 - mismatch) / ESTIMATION_MARGIN,
+        min(tau * (1.0 + mismatch) * ESTIMATION_MARGIN, longest),
+    )
+
+
+def apply_params(
+    scenario: dict[str, Any], params: dict[str, Any], estimation: tuple[float, float] | None = None
+) -> dict[str, Any]:
+    """The scenario with a candidate's design (predictor ``fixed``), validated.
+
+    With ``estimation`` = (min, max), s, the controller learns the delay online within those
+    bounds, started from the scenario's ``controller.delay``, probing with the candidate's
+    ``probe_amplitude`` (m/s); without it the delay is fixed (any estimation of the file is
+    switched off)."""
     s = json.loads(json.dumps(scenario))
+    s["controller"].pop("delay_estimation", None)
+    if estimation is not None:
+        lo, hi = estimation
+        s["controller"]["delay_estimation"] = {
+            "initial": s["controller"]["delay"], "min": lo, "max": hi,
+            "probe_amplitude": params.get("probe_amplitude", 0.0),
+        }
     s["observer"].update(
         order=params["order"], natural_frequency=params["natural_frequency"],
         extra_pole=params["extra_pole"],
@@ -305,8 +366,14 @@ def run(args: argparse.Namespace) -> int:
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
 
+    # Nothing to learn at τ = 0 (the commands act at once).
+    estimating = args.mismatch > 0 and not args.fixed_delay and tau > 0
+    estimation = estimation_bounds(
+        tau, args.mismatch, scenario["run"]["sample_time"]
+    ) if estimating else None
+
     def batch(params: dict[str, Any], seeds: list[int], mism: list[float]) -> list[dict]:
-        return _runs(apply_params(scenario, params), seeds, mism)
+        return _runs(apply_params(scenario, params, estimation), seeds, mism)
 
     first = max(1, args.budget // 2)
     candidates: list[dict[str, Any]] = []
@@ -342,7 +409,9 @@ def run(args: argparse.Namespace) -> int:
             client, [batch(best, args.holdout_seeds, [m]) for m in [0.0, *hold_m]]
         )
 
-    tuned = apply_params(scenario, best)
+    if not estimating:
+        best.pop("probe_amplitude", None)
+    tuned = apply_params(scenario, best, estimation)
     tuned["name"] = f"tuned-{scenario.get('name') or 'scenario'}-tau{tau:g}"
     tuned["description"] = f"omniadrc tune on {args.scenario} for tau = {tau:g} s"
     holdout = _summary(hold[0])
@@ -362,6 +431,7 @@ def run(args: argparse.Namespace) -> int:
         "train_seeds": args.train_seeds,
         "holdout_seeds": args.holdout_seeds,
         "mismatch": args.mismatch,
+        "delay": "estimating" if estimating else "fixed",
         "seconds": time.perf_counter() - started,
         "tuned": str(out_dir / "tuned.toml"),
     }
@@ -400,12 +470,14 @@ def _report(r: dict[str, Any]) -> str:
     p = r["params"]
     lines = [
         f"tuned for tau = {r['tau']:g} s on {r['scenario']} ({r['evaluations']} designs, "
-        f"mismatch ±{r['mismatch']:g}, {r['seconds']:.1f} s)",
+        f"mismatch ±{r['mismatch']:g}, {r['delay']} delay, {r['seconds']:.1f} s)",
         f"  observer p = {p['order']}, omega_n = {p['natural_frequency']:.4g} rad/s, "
         f"p_d = {p['extra_pole']:.4g} rad/s; K = {p['tracking_gain']:.4g} 1/s; predictor "
         f"q = {p['terms']}, filter {p['filter']:.4g} rad/s, outer {p['outer_filter']:.4g} rad/s; "
         f"error prediction {p['error_prediction']}; oscillator "
-        f"{p.get('oscillator', 0.0):.4g} rad/s",
+        f"{p.get('oscillator', 0.0):.4g} rad/s"
+        + (f"; delay learnt online, probe {p['probe_amplitude']:.3g} m/s"
+           if r["delay"] == "estimating" else ""),
         f"  objective (train) {r['objective']:.6g}",
     ]
     for label, s in (("train", r["train"]), ("holdout", r["holdout"])):

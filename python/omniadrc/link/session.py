@@ -44,6 +44,13 @@ Sequence (:meth:`Session.run`):
    leaves at once. Then the acknowledgements still owed are awaited (≤ 1 s) for
    ``acks_lost``.
 
+Garbage collection: a real-time session's loop must not stall. In a long-lived process (a
+notebook, a test run) a full collection of the interpreter's heap takes 100–300 ms, longer
+than the board's 150 ms to disarm a silent host. :meth:`Session.run` therefore freezes the
+objects that exist when it starts (``gc.freeze``: no collection scans them again) and
+unfreezes them at its end, so a collection during the session only looks at what the session
+allocated.
+
 Link budget: the poses the board answers one by one outside the trajectory (pre-roll, while a
 command waits, after the stop) go at a pace whose answers fit the baud rate, and the
 telemetry divider is chosen from it (see ``docs/link.md``).
@@ -64,6 +71,7 @@ heartbeats' ``host_time_us``, on the same time base).
 
 from __future__ import annotations
 
+import gc
 import math
 import secrets
 import sys
@@ -1140,7 +1148,20 @@ class Session:
     # -- the whole session -----------------------------------------------------------------
 
     def run(self) -> SessionResult:
-        """Runs the whole session; returns its result (also logged as the summary)."""
+        """Runs the whole session; returns its result (also logged as the summary).
+
+        The objects that exist when it starts are frozen for its duration (``gc.freeze``; see
+        the module's header, "Garbage collection"), and unfrozen at its end unless the caller
+        had frozen some already (``gc.get_freeze_count() > 0``; those stay as they were)."""
+        frozen_by_caller = gc.get_freeze_count() > 0
+        gc.freeze()
+        try:
+            return self._run()
+        finally:
+            if not frozen_by_caller:
+                gc.unfreeze()
+
+    def _run(self) -> SessionResult:
         if self.log is not None:
             self.log.header(
                 port=self.link.url, source=self.source.name, scenario=self.scenario,
