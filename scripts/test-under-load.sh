@@ -13,7 +13,7 @@ guard=()
 if setpriv --help 2>/dev/null | grep -q -- --pdeathsig; then guard=(setpriv --pdeathsig KILL --); fi
 
 # The host session's tests that run on the wall clock (the in-process board in real time).
-realtime="slow_return_path or whole_link_outage or lost_share or poll_returns"
+realtime="slow_return_path or whole_link_outage or lost_share or poll_returns or full_collection"
 busy=()
 child=""
 stop_all() {
