@@ -9,7 +9,7 @@
 #   make wheel     the wheel (dist/) with the firmware images; wheel-install-check: fresh venv
 #   make test-under-load  the emulator and real-time session tests 5 times beside two busy
 #                  loops (opt-in)
-#   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~1 h;
+#   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, ~35 min;
 #                  MUTANTS_SHARD=k/n for a sample, MUTANTS_ITERATE=1: Rust retests only its
 #                  survivors)
 #
@@ -94,8 +94,9 @@ firmware-link-check: develop
 test-under-load: develop firmware-emulator
 	bash scripts/test-under-load.sh 5
 
-# Mutation testing (opt-in): cargo-mutants on the core's protocol and controllers, mutmut on
-# the session's safety paths and the scenario overrides; survivors in out/mutants/survivors.md.
+# Mutation testing (opt-in): cargo-mutants on the protocol crate and the core's controllers and
+# supervisor, mutmut on the session's safety paths and the scenario overrides; survivors in
+# out/mutants/survivors.md.
 mutants: develop firmware-emulator
 	bash scripts/mutants.sh all
 

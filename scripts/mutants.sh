@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # Mutation testing of the safety-critical code (make mutants; opt-in, not part of make test).
 #
-#   cargo-mutants on the core crate: frame decoding and validation (protocol/{cobs,crc,frame,
-#     decoder,validate,message,schema}.rs, the pose gate is validate.rs) and the controllers
-#     (controller/*.rs), against the core's tests.
+#   cargo-mutants on frame decoding and validation, in the protocol crate (omniadrc-protocol:
+#     {cobs,crc,frame,decoder,validate,message,schema}.rs, the pose gate is validate.rs), against
+#     the protocol's tests, and on the controllers and the board supervisor in the core crate
+#     (omniadrc-core: controller/*.rs, supervisor/mod.rs), against the core's tests. A mutant
+#     rebuilds and tests only its own crate: a protocol mutant costs 1.2 s, against 2.9 s when
+#     the protocol was a module of the core.
 #   mutmut on the host session's safety paths (omniadrc.link.session: stop/disarm, commands
 #     and their acks, telemetry bookkeeping, the pose verdicts owed, the live metrics, the
 #     receive path with its faults on the board's frames in omniadrc.link.faults) and the
@@ -39,7 +42,9 @@
 #
 # The core's tests of predictor_design are skipped for the mutants: that module uses only the
 # observer and predictor modules, none of the mutated ones, so its tests cannot catch a mutant,
-# and one of them (a design search) took 1 of every mutant's 1.1 s of tests.
+# and one of them (a design search) took 1 of every mutant's 1.1 s of tests. So is the
+# supervisor's 400-second drift run (0.36 s of every core mutant's 0.8 s of tests): the same
+# latency rule is checked in milliseconds by rule_the_latency_bound_creeps_by_the_drift_allowance.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -66,7 +71,7 @@ reason_for() {
 # ---------------------------------------------------------------------------------- Rust
 run_cargo() {
     local files=() f
-    for f in "$@"; do files+=(-f "crates/omniadrc-core/src/$f"); done
+    for f in "$@"; do files+=(-f "crates/$f"); done
     local shard=()
     [[ -n "${MUTANTS_SHARD:-}" ]] && shard=(--shard "$MUTANTS_SHARD")
     # MUTANTS_ITERATE=1: skip the mutants an earlier run in out/mutants/cargo caught (after
@@ -79,14 +84,16 @@ run_cargo() {
         earlier_unviable=$(cat "$OUT/cargo/mutants.out/unviable.txt" \
             "$OUT/cargo/mutants.out/previously_unviable.txt" 2>/dev/null | sort -u)
     fi
-    say "cargo-mutants: $* (the core's tests)"
+    say "cargo-mutants: $* (each crate's own tests)"
     # One invocation (one copy of the tree, one baseline build). Profile `mutants`
     # (Cargo.toml): opt-level 1, no debug info. Properties on proptest's default count run 64
     # cases (make test keeps the full count). `--lib`: the core's tests are its unit tests; the
     # doc-test step would compile the crate a second time for each mutant.
-    PROPTEST_CASES=64 cargo mutants -p omniadrc-core --profile mutants --copy-target=true \
+    PROPTEST_CASES=64 cargo mutants -p omniadrc-protocol -p omniadrc-core --profile mutants --copy-target=true \
         --no-shuffle --jobs "$jobs" --timeout 20 --build-timeout 600 --cargo-test-arg=--lib "${shard[@]}" "${files[@]}" \
-        -o "$OUT/cargo" -- -- --skip predictor_design:: >"$OUT/cargo.log" 2>&1
+        -o "$OUT/cargo" -- -- --skip predictor_design:: \
+        --skip supervisor::tests::rule_a_link_at_its_own_pace_with_drift_is_not_a_backlog \
+        >"$OUT/cargo.log" 2>&1
     local status=$?
     if [[ -n "${MUTANTS_ITERATE:-}" ]]; then
         grep -v '^$' <<<"$earlier_unviable" >"$OUT/cargo/mutants.out/previously_unviable.txt"
@@ -114,7 +121,7 @@ cargo_figures() {
         fi
     fi
     {
-        echo "cargo-mutants (omniadrc-core: protocol decoding/validation, pose gate, controllers)"
+        echo "cargo-mutants (omniadrc-protocol: decoding/validation, pose gate; omniadrc-core: controllers, supervisor)"
         echo "  mutants_caught: $caught"
         echo "  mutants_missed: $missed"
         echo "  mutants_timeout: $timeout"
@@ -335,10 +342,11 @@ start=$SECONDS
 if [[ "$what" == rust || "$what" == all ]]; then
     command -v cargo-mutants >/dev/null 2>&1 || cargo install --locked cargo-mutants ||
         die "cannot install cargo-mutants (cargo install --locked cargo-mutants)"
-    run_cargo protocol/cobs.rs protocol/crc.rs protocol/frame.rs protocol/decoder.rs \
-        protocol/validate.rs protocol/message.rs protocol/schema.rs controller/mod.rs controller/proposed.rs \
-        controller/no_prediction.rs controller/state_predictor.rs controller/sub_predictors.rs \
-        supervisor/mod.rs
+    protocol=omniadrc-protocol/src core=omniadrc-core/src
+    run_cargo $protocol/cobs.rs $protocol/crc.rs $protocol/frame.rs $protocol/decoder.rs \
+        $protocol/validate.rs $protocol/message.rs $protocol/schema.rs \
+        $core/controller/mod.rs $core/controller/proposed.rs $core/controller/no_prediction.rs \
+        $core/controller/state_predictor.rs $core/controller/sub_predictors.rs $core/supervisor/mod.rs
 fi
 if [[ "$what" == python || "$what" == all ]]; then
     run_mutmut

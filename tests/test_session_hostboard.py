@@ -696,6 +696,45 @@ def test_bad_poses_and_duplicates_are_refused_as_the_host_expects(keyed_board):
     assert lk["corrupted_used"] == []
 
 
+class CaptureStampedStillRobot(StillRobot):
+    """:class:`StillRobot` whose samples carry their capture time, ``lag`` s before they reach
+    the host (a motion-capture system that stamps its frames)."""
+
+    def __init__(self, sample_time: float, lag: float) -> None:
+        super().__init__(sample_time)
+        self.lag = lag
+
+    def next_sample(self) -> Sample:
+        s = super().next_sample()
+        return Sample(s.t - self.lag, s.x, s.y, s.psi, s.valid)
+
+
+def test_run_poses_older_than_the_last_hold_pose_are_refused_as_the_host_expects(keyed_board):
+    """The hold poses before the run carry the host's clock; the run's poses the source's
+    stamps, here 30 ms older. So the run's first poses are older than the last hold pose: the
+    board's gate refuses each as stale (older), the host's copy of the gate expects exactly
+    those, and the run goes on with the next ones (the robot is never left without a pose for
+    the board's 48 ms)."""
+    url, key, board = keyed_board
+    sc = scenario(duration=1.0)
+    link = SerialLink(url, key=key).open()
+    session = Session(link, CaptureStampedStillRobot(sc["run"]["sample_time"], 0.03), sc,
+                      StreamOptions(status=False, healthy_s=PREROLL_S), parse_faults(""), None)
+    try:
+        result = session.run()
+    finally:
+        link.close()
+    lk = result.link
+    # About 30 ms of poses, 6 at 5 ms (more if the host fell behind as the run began).
+    assert 3 <= lk["duplicates_refused"] == lk["expected_duplicates_refused"] <= 40
+    assert lk["unauthenticated"] == lk["expected_unauthenticated"] == 0
+    assert lk["rejected_poses"] == lk["expected_rejected_poses"] == 0
+    events = [e["event"] for e in session.events]
+    assert "board_disarmed" not in events and session.safety_reports == []
+    assert "disarmed" in events
+    assert not board.armed and not board.motors_enabled
+
+
 # -- garbage collection during a real-time session ----------------------------------------
 
 

@@ -207,6 +207,37 @@ def test_tune_fixed_delay_writes_a_design_that_keeps_tau(cli, tmp_path):
     assert out["delay"] == "fixed" and out["holdout_mismatch"] == {}
 
 
+def test_tune_for_the_board_keeps_the_estimate_within_its_delay_line(cli, tmp_path):
+    # The board's line holds 256 samples (1.28 s at 200 Hz), an estimate at most 255 (1.275 s).
+    assert _native.BOARD_DELAY_CAPACITY == 256
+    common = ["tune", "--tau", "1.0", "--budget", "1", "--duration", "6", "--train-seeds", "1",
+              "--holdout-seeds", "7", "--json"]
+    r = cli([*common, "--board", "--out", str(tmp_path / "board")])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    # [τ(1 − m)/1.25, τ(1 + m)·1.25] = [0.56, 1.625] s, cut at the board's 1.275 s.
+    assert out["board"] is True and out["estimation_bounds"] == pytest.approx([0.56, 1.275])
+    tuned = load_scenario(str(tmp_path / "board" / "tuned.toml"))
+    assert tuned["controller"]["delay_estimation"]["max"] == pytest.approx(1.275)
+    wire = _native.board_setup(tuned)["config"]
+    assert wire["delay_samples"] == 200
+    assert wire["delay_estimation"]["max"] == pytest.approx(1.275)
+    # Without --board the bound is the host's, and the board's check refuses the file,
+    # naming the field and the limit.
+    r = cli([*common, "--out", str(tmp_path / "host")])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["board"] is False and out["estimation_bounds"] == pytest.approx([0.56, 1.625])
+    host = load_scenario(str(tmp_path / "host" / "tuned.toml"))
+    with pytest.raises(ValueError, match=r"controller\.delay_estimation.*1\.625.*1\.275"):
+        _native.board_setup(host)
+    # A delay the board cannot hold at all.
+    bad = cli(["tune", "--tau", "1.5", "--board", "--out", str(tmp_path / "bad")])
+    assert bad.returncode == 2
+    assert "--board: a delay of 1.5 s is longer than the board's delay line holds " \
+        "(256 samples, 1.28 s)" in bad.stderr
+
+
 #: A design near the floor at τ = 1 s on lab-disturbed (found by `omniadrc tune --tau 1`:
 #: p = 5, in-flight error prediction, oscillator model). An input of the test, not a result.
 NEAR_FLOOR_TAU1 = {

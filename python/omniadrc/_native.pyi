@@ -17,6 +17,9 @@ __version__: str
 MAX_EXTENDED_STATES: int
 #: Delay-line capacity of the host controllers (samples; 10.24 s at 200 Hz).
 HOST_DELAY_CAPACITY: int
+#: Delay-line capacity of the board's controllers (samples; 1.28 s at 200 Hz): a fixed delay
+#: of at most this many samples, an estimated one of at most one fewer.
+BOARD_DELAY_CAPACITY: int
 #: The controller kinds, as on the command line.
 CONTROLLER_KINDS: list[str]
 

@@ -34,10 +34,13 @@
 //! changes. Cost per step: one sine/cosine pair and about 20 flops per candidate; state:
 //! `7 C` floats. Everything is f32 and fixed-size (no heap).
 
+/// The estimator's settings and their errors, defined with the wire format that carries them
+/// (`omniadrc_protocol::settings`).
+pub use omniadrc_protocol::settings::{DelayEstimationSettings, EstimationError};
+
 use crate::angle::{wrap_angle, BodyVelocity, Pose};
 use crate::delay_line::DelayLine;
 use crate::fastmath::sin_cos;
-use core::fmt;
 
 /// Candidates of the controllers' estimator bank ([`DelayEstimator`] with `C = 48`).
 pub const DELAY_CANDIDATES: usize = 48;
@@ -65,150 +68,6 @@ pub const ACQUISITION_AGREEMENT_S: f32 = 0.02;
 
 /// Time constant with which the estimate follows the refined argmin at full confidence, s.
 pub const TRACKING_TIME_S: f32 = 0.5;
-
-/// Settings of the delay estimator (`[controller.delay_estimation]` in scenario files).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct DelayEstimationSettings {
-    /// The initial guess of τ, s, in `[min, max]`.
-    pub initial: f32,
-    /// Smallest delay the estimate can take, s, ≥ 0.
-    pub min: f32,
-    /// Largest delay the estimate can take, s, > `min`; at most `capacity − 1` samples of the
-    /// delay line.
-    pub max: f32,
-    /// Averaging time constant of the scores, s, > 0 (default 1 s).
-    pub window: f32,
-    /// Largest rate of change of the estimate (and so of the prediction horizon), s/s, in
-    /// `(0, 1]` (default 0.5): the delay in samples then moves by at most one per step.
-    pub max_rate: f32,
-    /// Contrast below which the estimate is held, in `[0, 1)` (default 0.7).
-    pub min_confidence: f32,
-    /// Amplitude of the probing signal added to the command, m/s, ≥ 0 (default 0.02; 0 = none;
-    /// see [`Probe`]).
-    pub probe_amplitude: f32,
-}
-
-impl DelayEstimationSettings {
-    /// Settings with the given guess and bounds and the default window, rate and threshold.
-    pub fn new(initial: f32, min: f32, max: f32) -> Self {
-        Self {
-            initial,
-            min,
-            max,
-            window: 1.0,
-            max_rate: 0.5,
-            min_confidence: 0.7,
-            probe_amplitude: 0.02,
-        }
-    }
-
-    /// Checks the settings for a sample time `T_s` (s) and a delay line of `capacity` samples.
-    pub fn validate(&self, sample_time: f32, capacity: usize) -> Result<(), EstimationError> {
-        if !(self.min.is_finite() && self.min >= 0.0) {
-            return Err(EstimationError::InvalidMin(self.min));
-        }
-        if !(self.max.is_finite() && self.max > self.min) {
-            return Err(EstimationError::InvalidMax {
-                min: self.min,
-                max: self.max,
-            });
-        }
-        let longest = (capacity.saturating_sub(1)) as f32 * sample_time;
-        if self.max > longest * (1.0 + 1e-6) {
-            return Err(EstimationError::MaxBeyondCapacity {
-                max: self.max,
-                longest,
-            });
-        }
-        if !(self.initial.is_finite() && self.initial >= self.min && self.initial <= self.max) {
-            return Err(EstimationError::InitialOutOfRange {
-                initial: self.initial,
-                min: self.min,
-                max: self.max,
-            });
-        }
-        if !(self.window.is_finite() && self.window > 0.0) {
-            return Err(EstimationError::InvalidWindow(self.window));
-        }
-        if !(self.max_rate.is_finite() && self.max_rate > 0.0 && self.max_rate <= 1.0) {
-            return Err(EstimationError::InvalidMaxRate(self.max_rate));
-        }
-        if !(self.min_confidence >= 0.0 && self.min_confidence < 1.0) {
-            return Err(EstimationError::InvalidMinConfidence(self.min_confidence));
-        }
-        if !(self.probe_amplitude.is_finite() && self.probe_amplitude >= 0.0) {
-            return Err(EstimationError::InvalidProbeAmplitude(self.probe_amplitude));
-        }
-        Ok(())
-    }
-}
-
-/// Delay-estimation settings that cannot run; each variant names the field.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum EstimationError {
-    /// `min` (s) is not finite and ≥ 0.
-    InvalidMin(f32),
-    /// `max` (s) is not finite and > `min`.
-    InvalidMax {
-        /// The lower bound, s.
-        min: f32,
-        /// The rejected upper bound, s.
-        max: f32,
-    },
-    /// `max` (s) is longer than the delay line can hold.
-    MaxBeyondCapacity {
-        /// The rejected upper bound, s.
-        max: f32,
-        /// The longest delay the line holds, s.
-        longest: f32,
-    },
-    /// `initial` (s) is outside `[min, max]`.
-    InitialOutOfRange {
-        /// The rejected guess, s.
-        initial: f32,
-        /// The lower bound, s.
-        min: f32,
-        /// The upper bound, s.
-        max: f32,
-    },
-    /// `window` (s) is not finite and > 0.
-    InvalidWindow(f32),
-    /// `max_rate` (s/s) is not finite and > 0.
-    InvalidMaxRate(f32),
-    /// `min_confidence` is not in `[0, 1)`.
-    InvalidMinConfidence(f32),
-    /// `probe_amplitude` (m/s) is not finite and ≥ 0.
-    InvalidProbeAmplitude(f32),
-}
-
-impl fmt::Display for EstimationError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Self::InvalidMin(v) => write!(f, "min must be finite and >= 0 s, got {v}"),
-            Self::InvalidMax { min, max } => {
-                write!(f, "max must be finite and > min ({min} s), got {max}")
-            }
-            Self::MaxBeyondCapacity { max, longest } => write!(
-                f,
-                "max of {max} s is longer than the delay line holds ({longest} s)"
-            ),
-            Self::InitialOutOfRange { initial, min, max } => {
-                write!(f, "initial must be in [{min}, {max}] s, got {initial}")
-            }
-            Self::InvalidWindow(v) => write!(f, "window must be finite and > 0 s, got {v}"),
-            Self::InvalidMaxRate(v) => write!(f, "max_rate must be in (0, 1] s/s, got {v}"),
-            Self::InvalidMinConfidence(v) => {
-                write!(f, "min_confidence must be in [0, 1), got {v}")
-            }
-            Self::InvalidProbeAmplitude(v) => {
-                write!(f, "probe_amplitude must be finite and >= 0 m/s, got {v}")
-            }
-        }
-    }
-}
-
-#[cfg(feature = "std")]
-impl std::error::Error for EstimationError {}
 
 /// Half-period of one probing doublet, s.
 pub const PROBE_HALF_PERIOD_S: f32 = 0.1;

@@ -25,9 +25,12 @@ pub mod metrics;
 pub mod observer;
 pub mod predictor;
 pub mod predictor_design;
-pub mod protocol;
 pub mod reference;
 pub mod stability;
 pub mod supervisor;
 pub mod wheel_speed;
 pub mod wire_config;
+
+/// The wire protocol between host and board (the `omniadrc-protocol` crate, re-exported: one
+/// implementation for the firmware, the simulator and the Python bindings).
+pub use omniadrc_protocol as protocol;

@@ -12,6 +12,10 @@ use nalgebra::Vector3;
 
 use crate::observer::{ExtendedStateObserver, MAX_EXTENDED_STATES};
 
+/// How the prediction is formed (the equations above) and its errors, defined with the wire
+/// format that carries them (`omniadrc_protocol::settings`).
+pub use omniadrc_protocol::settings::{PredictorError, PredictorSettings};
+
 /// `F̂(t + τ) = Σ_(i=0)^(p−1) ρ̂i τ^i / i!` from the observer's current extended states
 /// (world frame). `horizon` is `τ` in seconds (the input delay, `τ ≥ 0`; `τ = 0` returns `ρ̂0`).
 pub fn predict_disturbance(observer: &ExtendedStateObserver, horizon: f32) -> Vector3<f32> {
@@ -27,138 +31,6 @@ pub fn predict_disturbance(observer: &ExtendedStateObserver, horizon: f32) -> Ve
     }
     Vector3::new(sx, sy, sp)
 }
-
-/// How the disturbance prediction is formed from the observer's extended states: how many
-/// Taylor terms, and the low-pass filters on the higher-derivative part and on the whole
-/// prediction (per axis x, y, ψ).
-///
-/// ```text
-/// T_q(t)    = Σ_(i=1)^(q−1) c_i ρ̂i(t)                  (the derivative terms, q ≤ p)
-/// G(t)      = ρ̂0(t) + [ω_f² / (s + ω_f)²] T_q(t)        (low-pass on the derivative terms)
-/// F̂(t + τ)  = [ω_0² / (s + ω_0)²] G(t)                  (outer low-pass, or G when ω_0 = 0)
-/// c_i       = [s^i] ( (e^(sτ) (1 + s/ω_0)² − 1) (1 + s/ω_f)² )      (lead_coefficients)
-/// ```
-///
-/// (a factor `(1 + s/ω)²` is 1 when that filter is off). Each low-pass is two cascaded
-/// first-order stages (unit DC gain). The outer one slows the whole disturbance path, which
-/// is what makes the loop tolerate a delay mismatch (see [`crate::predictor_design`]); the
-/// derivative one removes the noise of the derivative estimates. The coefficients `c_i`
-/// predict both filters' low-frequency lag away: with `ρ̂i = f^(i)` the whole operator is
-/// `e^(sτ) + O(s^q)`, so in steady state `F̂(t + τ) = f(t + τ)` exactly for a disturbance
-/// polynomial of degree `< q`. Without filters `c_i = τ^i / i!` (the paper's series); with
-/// the outer filter only and q = 2, `c_1 = τ + 2/ω_0` (predicting `2/ω_0` further ahead).
-///
-/// `terms` = q ∈ `1..=MAX_EXTENDED_STATES` (clamped to the observer's p when used: q = 1 is
-/// `F̂ = ρ̂0`, q = p the paper's full series); `filter_bandwidth` = ω_f and
-/// `outer_bandwidth` = ω_0 in rad/s, 0 = no filter.
-/// [`PredictorSettings::taylor`] is the paper's predictor (every term, no filter). The
-/// automatic choice from τ, T_s, the observer design and the noise level is
-/// [`crate::predictor_design::automatic_settings`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PredictorSettings {
-    /// Taylor terms q per axis, `1..=MAX_EXTENDED_STATES` (clamped to p).
-    pub terms: [usize; 3],
-    /// ω_f per axis, rad/s, finite and ≥ 0 (0 = no filter).
-    pub filter_bandwidth: [f32; 3],
-    /// ω_0 per axis, rad/s, finite and ≥ 0 (0 = no outer filter).
-    pub outer_bandwidth: [f32; 3],
-    /// ω of an oscillator mode in the disturbance model (rad/s; 0 = none, the default).
-    /// When > 0, [`PredictiveAdrc`](crate::controller::PredictiveAdrc) runs an
-    /// [`OscillatorObserver`](crate::observer::OscillatorObserver) (a constant plus a
-    /// rotation at ω, with the observer design's poles) beside the ESO and takes `F̂(t + τ)`,
-    /// the drift over the delay and the in-flight law's pose from it (exact over τ for that
-    /// model); `terms` and the filters are then unused. Finite, ≥ 0 and below `π / T_s`.
-    pub oscillator: f32,
-}
-
-impl PredictorSettings {
-    /// The paper's predictor (method.md §4): all p terms, no filter.
-    pub const fn taylor() -> Self {
-        Self {
-            terms: [MAX_EXTENDED_STATES; 3],
-            filter_bandwidth: [0.0; 3],
-            outer_bandwidth: [0.0; 3],
-            oscillator: 0.0,
-        }
-    }
-
-    /// Checks the ranges (see the fields).
-    pub fn validate(&self) -> Result<(), PredictorError> {
-        if !(self.oscillator.is_finite() && self.oscillator >= 0.0) {
-            return Err(PredictorError::InvalidOscillator {
-                value: self.oscillator,
-            });
-        }
-        for axis in 0..3 {
-            let q = self.terms[axis];
-            if !(1..=MAX_EXTENDED_STATES).contains(&q) {
-                return Err(PredictorError::InvalidTerms { axis, terms: q });
-            }
-            for w in [self.filter_bandwidth[axis], self.outer_bandwidth[axis]] {
-                if !(w.is_finite() && w >= 0.0) {
-                    return Err(PredictorError::InvalidFilter { axis, value: w });
-                }
-            }
-        }
-        Ok(())
-    }
-}
-
-impl Default for PredictorSettings {
-    /// [`PredictorSettings::taylor`].
-    fn default() -> Self {
-        Self::taylor()
-    }
-}
-
-/// An invalid [`PredictorSettings`].
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum PredictorError {
-    /// `terms` must be in `1..=MAX_EXTENDED_STATES`.
-    InvalidTerms {
-        /// 0 = x, 1 = y, 2 = ψ.
-        axis: usize,
-        /// The rejected value.
-        terms: usize,
-    },
-    /// `filter_bandwidth` and `outer_bandwidth` must be finite and ≥ 0 rad/s.
-    InvalidFilter {
-        /// 0 = x, 1 = y, 2 = ψ.
-        axis: usize,
-        /// The rejected value.
-        value: f32,
-    },
-    /// `oscillator` must be finite and ≥ 0 rad/s.
-    InvalidOscillator {
-        /// The rejected value.
-        value: f32,
-    },
-}
-
-impl core::fmt::Display for PredictorError {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        let name = |a: usize| ["x", "y", "psi"].get(a).copied().unwrap_or("?");
-        match self {
-            Self::InvalidTerms { axis, terms } => write!(
-                f,
-                "predictor terms on axis {} must be in 1..={MAX_EXTENDED_STATES}, got {terms}",
-                name(*axis)
-            ),
-            Self::InvalidFilter { axis, value } => write!(
-                f,
-                "predictor filter on axis {} must be finite and >= 0 rad/s, got {value}",
-                name(*axis)
-            ),
-            Self::InvalidOscillator { value } => write!(
-                f,
-                "predictor oscillator frequency must be finite and >= 0 rad/s, got {value}"
-            ),
-        }
-    }
-}
-
-#[cfg(feature = "std")]
-impl std::error::Error for PredictorError {}
 
 /// The disturbance predictor in the loop: [`PredictorSettings`] applied to an observer, with
 /// the filter's state (f32, fixed size). The filter is the exact discretisation of each

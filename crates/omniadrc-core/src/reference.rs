@@ -27,10 +27,13 @@
 //! pose) use [`ReferenceSampler`] or [`Reference::sample_continuous`], which add the multiple of
 //! `2π` that keeps `ψ*` within `π` of the previous value.
 
+/// The start blend's limits and the reference's errors, defined with the wire format that
+/// carries the limits (`omniadrc_protocol::settings`).
+pub use omniadrc_protocol::settings::{BlendLimits, ReferenceError};
+
 use crate::angle::{unwrap_near, Pose};
 use crate::fastmath::{atan2, sin_cos};
 use core::f32::consts::PI;
-use core::fmt;
 use nalgebra::Vector3;
 
 /// Below this squared planar speed (m²/s²) the tangent heading is treated as undefined.
@@ -53,39 +56,6 @@ pub enum Heading {
     /// Tangent to the path: `ψ* = atan2(ẏ*, ẋ*)`.
     Tangent,
 }
-
-/// Invalid reference parameters.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum ReferenceError {
-    /// A parameter is not finite.
-    NonFinite {
-        /// Which parameter.
-        name: &'static str,
-        /// Its value.
-        value: f32,
-    },
-    /// A start-blend limit (duration, speed, acceleration) is not finite and > 0.
-    InvalidBlend(f32),
-}
-
-impl fmt::Display for ReferenceError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            Self::NonFinite { name, value } => {
-                write!(f, "reference parameter {name} must be finite, got {value}")
-            }
-            Self::InvalidBlend(v) => {
-                write!(
-                    f,
-                    "reference start blend limits must be finite and > 0, got {v}"
-                )
-            }
-        }
-    }
-}
-
-#[cfg(feature = "std")]
-impl std::error::Error for ReferenceError {}
 
 /// A reference trajectory, evaluated at any time `t` (s) by [`Reference::sample`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -334,51 +304,6 @@ pub enum ReferenceStart {
     Curve,
     /// Begin at the robot's first measured pose and join the curve smoothly.
     Blend(BlendLimits),
-}
-
-/// The join of [`ReferenceStart::Blend`]: a nominal (shortest) join time and the limits that
-/// the blended reference must respect (total speed and acceleration, the curve's included).
-/// Every field finite and > 0.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct BlendLimits {
-    /// Shortest join time T (s).
-    pub duration: f32,
-    /// Largest planar speed of the blended reference (m/s).
-    pub max_speed: f32,
-    /// Largest planar acceleration of the blended reference (m/s²).
-    pub max_acceleration: f32,
-    /// Largest heading rate of the blended reference (rad/s).
-    pub max_turn_rate: f32,
-    /// Largest heading acceleration of the blended reference (rad/s²).
-    pub max_angular_acceleration: f32,
-}
-
-impl BlendLimits {
-    /// Defaults: T ≥ 5 s, 0.35 m/s, 0.3 m/s², 1.5 rad/s, 2 rad/s² (under the experiment's
-    /// command limits 0.4 m/s and 3.5 rad/s, with a margin for the feedback).
-    pub const DEFAULT: Self = Self {
-        duration: 5.0,
-        max_speed: 0.35,
-        max_acceleration: 0.3,
-        max_turn_rate: 1.5,
-        max_angular_acceleration: 2.0,
-    };
-
-    /// Every field finite and > 0.
-    pub fn validate(&self) -> Result<(), ReferenceError> {
-        for v in [
-            self.duration,
-            self.max_speed,
-            self.max_acceleration,
-            self.max_turn_rate,
-            self.max_angular_acceleration,
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(ReferenceError::InvalidBlend(v));
-            }
-        }
-        Ok(())
-    }
 }
 
 impl ReferenceStart {

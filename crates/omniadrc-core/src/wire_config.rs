@@ -76,7 +76,7 @@ impl WireConfigError {
 impl fmt::Display for WireConfigError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Self::Rejected(reason) => write!(f, "configuration refused: {reason:?}"),
+            Self::Rejected(reason) => write!(f, "configuration refused: {reason}"),
             Self::UnknownDiscretization(c) => write!(f, "unknown discretization code {c}"),
             Self::UnknownController(c) => write!(f, "unknown controller code {c}"),
             Self::StagesMismatch { controller, stages } => write!(
@@ -535,6 +535,10 @@ mod tests {
         let e = BoardSettings::from_wire::<32>(&wire()).unwrap_err();
         assert_eq!(e, WireConfigError::Rejected(AckReason::DelayTooLong));
         assert_eq!(e.ack_reason(), AckReason::DelayTooLong);
+        assert_eq!(
+            e.to_string(),
+            "configuration refused: delay longer than the delay line"
+        );
         let mut w = wire();
         w.damping = f32::NAN;
         let e = BoardSettings::from_wire::<256>(&w).unwrap_err();

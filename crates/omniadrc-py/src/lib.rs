@@ -71,6 +71,10 @@ mod _native {
             "HOST_DELAY_CAPACITY",
             omniadrc_core::controller::HOST_DELAY_CAPACITY,
         )?;
+        m.add(
+            "BOARD_DELAY_CAPACITY",
+            omniadrc_core::controller::BOARD_DELAY_CAPACITY,
+        )?;
         m.add("CONTROLLER_KINDS", super::controller::controller_kinds())?;
         super::protocol::register(m)?;
         Ok(())

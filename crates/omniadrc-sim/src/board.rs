@@ -172,10 +172,20 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
     // The board's own check (its supervisor runs the same before it acknowledges): what it
     // would refuse with a bare `invalid configuration` is refused here, naming the field.
     if let Err(e) = BoardSettings::from_wire::<BOARD_DELAY_CAPACITY>(&config) {
-        return Err(SimError::invalid(
-            board_field(&e),
-            format!("the board cannot run it ({BOARD_DELAY_CAPACITY}-sample delay line): {e}"),
-        ));
+        let why = match e {
+            WireConfigError::Rejected(AckReason::DelayTooLong) => {
+                let ts = f64::from(config.sample_time);
+                format!(
+                    "a delay of {} samples ({:.3} s) is longer than the board's delay line \
+                     holds ({BOARD_DELAY_CAPACITY} samples, {:.3} s)",
+                    config.delay_samples,
+                    f64::from(config.delay_samples) * ts,
+                    BOARD_DELAY_CAPACITY as f64 * ts
+                )
+            }
+            _ => format!("the board cannot run it: {e}"),
+        };
+        return Err(SimError::invalid(board_field(&e), why));
     }
     let trajectory = match s.reference {
         ReferenceConfig::PaperExperiment => TrajectoryKind::PaperExperiment,
@@ -329,6 +339,11 @@ mod tests {
         let s = scenario("[predictor]\nmode = \"taylor\"\n[controller]\ndelay = 1.5\n");
         let e = board_setup(&s, &BoardLinkSettings::default()).unwrap_err();
         assert_eq!(e.field(), Some("controller.delay"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("300 samples (1.500 s) is longer than the board's delay line holds (256 samples, 1.280 s)"),
+            "{e}"
+        );
         // Without the table: none on the wire.
         let s = scenario("[predictor]\nmode = \"taylor\"\n");
         let b = board_setup(&s, &BoardLinkSettings::default()).unwrap();

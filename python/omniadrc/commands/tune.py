@@ -106,6 +106,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "the delay online)",
     )
     parser.add_argument(
+        "--board", action="store_true",
+        help="the design must run on the board: the delay and the bounds of its estimate "
+        "within the board's delay line (256 samples, 1.28 s at 200 Hz; the upper bound is cut "
+        "there), and the written file passes the board's configuration check",
+    )
+    parser.add_argument(
         "--orders", type=int_list, default=None, metavar="LIST",
         help="observer orders p to search (default: the scenario's p only)",
     )
@@ -239,12 +245,16 @@ def _baseline(scenario: dict[str, Any]) -> dict[str, Any]:
 
 
 def estimation_bounds(
-    tau: float, mismatch: float, sample_time: float = 0.005
+    tau: float, mismatch: float, sample_time: float = 0.005, capacity: int | None = None
 ) -> tuple[float, float]:
     """The range ``[τ(1 − m)/margin, τ(1 + m)·margin]`` (s) a tuned design's delay estimate may
     take, for the delay τ (s) and the mismatch m to tolerate (``ESTIMATION_MARGIN``); the upper
-    end at most what the host's delay line holds at ``sample_time`` (s)."""
-    longest = (_native.HOST_DELAY_CAPACITY - 1) * sample_time
+    end at most what a delay line of ``capacity`` samples (default the host's,
+    ``_native.HOST_DELAY_CAPACITY``; the board's is ``_native.BOARD_DELAY_CAPACITY``) lets an
+    estimate reach at ``sample_time`` (s): ``capacity − 1`` samples."""
+    if capacity is None:
+        capacity = _native.HOST_DELAY_CAPACITY
+    longest = (capacity - 1) * sample_time
     return (
         tau * (1.0 - mismatch) / ESTIMATION_MARGIN,
         min(tau * (1.0 + mismatch) * ESTIMATION_MARGIN, longest),
@@ -356,6 +366,13 @@ def run(args: argparse.Namespace) -> int:
         apply_overrides(base, tau=args.tau, duration=args.duration, controller="proposed")
     )
     tau = scenario["controller"]["delay"]
+    sample_time = scenario["run"]["sample_time"]
+    capacity = _native.BOARD_DELAY_CAPACITY if args.board else _native.HOST_DELAY_CAPACITY
+    if args.board and round(tau / sample_time) > capacity:
+        raise ValueError(
+            f"--board: a delay of {tau:g} s is longer than the board's delay line holds "
+            f"({capacity} samples, {capacity * sample_time:g} s)"
+        )
     orders = args.orders or [scenario["observer"]["order"]]
     if any(not 1 <= p <= 6 for p in orders):
         raise ValueError(f"--orders must be in 1..6, got {orders}")
@@ -368,9 +385,9 @@ def run(args: argparse.Namespace) -> int:
 
     # Nothing to learn at τ = 0 (the commands act at once).
     estimating = args.mismatch > 0 and not args.fixed_delay and tau > 0
-    estimation = estimation_bounds(
-        tau, args.mismatch, scenario["run"]["sample_time"]
-    ) if estimating else None
+    estimation = (
+        estimation_bounds(tau, args.mismatch, sample_time, capacity) if estimating else None
+    )
 
     def batch(params: dict[str, Any], seeds: list[int], mism: list[float]) -> list[dict]:
         return _runs(apply_params(scenario, params, estimation), seeds, mism)
@@ -414,6 +431,9 @@ def run(args: argparse.Namespace) -> int:
     tuned = apply_params(scenario, best, estimation)
     tuned["name"] = f"tuned-{scenario.get('name') or 'scenario'}-tau{tau:g}"
     tuned["description"] = f"omniadrc tune on {args.scenario} for tau = {tau:g} s"
+    if args.board:
+        # The board's own configuration check (ValueError naming the field if it refused).
+        _native.board_setup(tuned)
     holdout = _summary(hold[0])
     floor = hold[0][0]["floor"] if hold[0] else {"x": 0.0, "y": 0.0}
     noisy = hold[0][0]["floor_with_noise"] if hold[0] else {"x": 0.0, "y": 0.0}
@@ -432,6 +452,8 @@ def run(args: argparse.Namespace) -> int:
         "holdout_seeds": args.holdout_seeds,
         "mismatch": args.mismatch,
         "delay": "estimating" if estimating else "fixed",
+        "board": bool(args.board),
+        "estimation_bounds": list(estimation) if estimation else None,
         "seconds": time.perf_counter() - started,
         "tuned": str(out_dir / "tuned.toml"),
     }

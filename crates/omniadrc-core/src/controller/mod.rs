@@ -75,6 +75,10 @@ pub use sub_predictors::{
     MAX_SUB_PREDICTOR_STAGES,
 };
 
+/// The controller table and the error-prediction choice, defined with the wire format that
+/// carries them (`omniadrc_protocol::settings`).
+pub use omniadrc_protocol::settings::{ControllerKind, ErrorPrediction};
+
 use crate::angle::{pose_error, BodyVelocity, Pose};
 use crate::delay_estimator::{
     DelayEstimationSettings, DelayEstimator, EstimationError, Probe, DELAY_CANDIDATES,
@@ -89,63 +93,6 @@ use crate::predictor::{PredictorError, PredictorSettings};
 use crate::reference::{Reference, ReferenceError, ReferenceSample, ReferenceStart, StartBlend};
 use core::fmt;
 use nalgebra::Vector3;
-
-/// Which of the four controllers: the one table of their names (command line, scenario files,
-/// Python) and wire codes (`protocol::controller_code`), used by the simulator, the bindings
-/// and the board alike.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
-pub enum ControllerKind {
-    /// The paper's predictive ADRC ([`PredictiveAdrc`]), `proposed`.
-    #[default]
-    Proposed,
-    /// B0, the same ADRC without prediction ([`AdrcNoPrediction`]), `no-prediction`.
-    NoPrediction,
-    /// B1, the model-based state predictor ([`StatePredictorController`]), `state-predictor`.
-    StatePredictor,
-    /// B2, sequential sub-predictors ([`SubPredictorController`]), `sub-predictors`.
-    SubPredictors,
-}
-
-impl ControllerKind {
-    /// All kinds, in the order of the reports.
-    pub const ALL: [ControllerKind; 4] = [
-        Self::Proposed,
-        Self::NoPrediction,
-        Self::StatePredictor,
-        Self::SubPredictors,
-    ];
-
-    /// The name on the command line, in scenario files and in Python (`"sub-predictors"`).
-    pub const fn name(self) -> &'static str {
-        match self {
-            Self::Proposed => "proposed",
-            Self::NoPrediction => "no-prediction",
-            Self::StatePredictor => "state-predictor",
-            Self::SubPredictors => "sub-predictors",
-        }
-    }
-
-    /// The kind of a [`name`](Self::name), `None` for any other text.
-    pub fn from_name(name: &str) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.name() == name)
-    }
-
-    /// The wire code (`protocol::controller_code`).
-    pub const fn wire_code(self) -> u8 {
-        use crate::protocol::controller_code;
-        match self {
-            Self::Proposed => controller_code::PREDICTIVE_ADRC,
-            Self::NoPrediction => controller_code::ADRC_NO_PREDICTION,
-            Self::StatePredictor => controller_code::STATE_PREDICTOR,
-            Self::SubPredictors => controller_code::SUB_PREDICTOR,
-        }
-    }
-
-    /// The kind of a wire code, `None` for an unknown code.
-    pub fn from_wire_code(code: u8) -> Option<Self> {
-        Self::ALL.into_iter().find(|k| k.wire_code() == code)
-    }
-}
 
 /// Delay-line capacity for host runs: 2048 samples, 10.24 s at 200 Hz.
 pub const HOST_DELAY_CAPACITY: usize = 2048;
@@ -203,23 +150,6 @@ pub struct ControllerConfig {
     /// and follows the [`DelayEstimator`]'s τ̂ in the observer's input (`U_(k−round(τ̂/T_s))`),
     /// `e^(−Kτ̂)`, the Taylor horizon and the reference ahead, `ξ*(t + τ̂)`.
     pub delay_estimation: Option<DelayEstimationSettings>,
-}
-
-/// How [`PredictiveAdrc`] predicts the tracking error `ε(t + τ)`.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub enum ErrorPrediction {
-    /// `ε(t + τ) = e^(−Kτ) ε(t)` (the spec's decision for the paper's law; the default). The
-    /// ideal loop is `ė = −K e^(−Kτ) e(t − τ)`: its effective gain is at most `1/(eτ)`.
-    #[default]
-    Exponential,
-    /// `ε(t + τ) = ξ̂(t + τ) − ξ*(t + τ)` with `ξ̂(t + τ)` integrated from `ξ̂(t)` over the `d`
-    /// commands in flight (the nominal model, as baseline B1) plus the predicted disturbance's
-    /// integral ([`DisturbancePredictor::integral`](crate::predictor::DisturbancePredictor::integral):
-    /// `Σ_(i<q) ρ̂i τ^(i+1)/(i+1)!` without filters, through the predictor's filters with their
-    /// lags predicted away otherwise). The ideal loop is `ė = −K e` without delay, so K is
-    /// not limited by `1/τ`; cost: `d` sine/cosine pairs per step (on the board a few hundred
-    /// instructions per delay sample, against a 5 ms step).
-    InFlight,
 }
 
 impl ControllerConfig {

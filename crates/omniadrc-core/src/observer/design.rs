@@ -29,8 +29,9 @@
 
 use nalgebra::{SMatrix, SVector};
 
-/// Largest number of extended states `p` per axis. The per-axis observer order is `p + 1 ≤ 7`.
-pub const MAX_EXTENDED_STATES: usize = 6;
+/// Largest number of extended states `p` per axis (the per-axis observer order is `p + 1 ≤ 7`),
+/// defined with the wire format whose configuration carries `p`.
+pub use omniadrc_protocol::settings::MAX_EXTENDED_STATES;
 
 /// Largest per-axis observer order `p + 1`.
 pub(crate) const MAX_ORDER: usize = MAX_EXTENDED_STATES + 1;

@@ -1135,6 +1135,38 @@ fn rule_a_link_at_its_own_pace_with_drift_is_not_a_backlog() {
 }
 
 #[test]
+fn rule_the_latency_bound_creeps_by_the_drift_allowance() {
+    // The latency rule alone (`arrives_late`, without the controller steps, so that 80,000
+    // poses take milliseconds; `make mutants` runs this one instead of the test above): poses
+    // stamped every 5 ms that arrive every 5 ms × (1 + drift).
+    fn first_late(drift_ppm: u64, poses: u64) -> Option<u64> {
+        let mut rig = Rig::<false>::new();
+        for k in 0..poses {
+            let host = k * TS_US;
+            rig.board.now_us = 1_000 + host + host * drift_ppm / 1_000_000;
+            let pose = PoseSample {
+                seq: k as u32 + 1,
+                host_time_us: host,
+                x: 0.5,
+                y: 0.0,
+                psi: 0.0,
+                valid: true,
+            };
+            if rig.sup.arrives_late(&rig.board, &pose) {
+                return Some(k);
+            }
+        }
+        None
+    }
+    // 150 ppm for 400 s: 60 ms of drift, more than the 50 ms bound, within the 200 ppm allowance.
+    assert_eq!(first_late(150, 80_000), None);
+    // 1000 ppm: the latency outgrows the allowance by 800 ppm (of the board's time), so by 50 ms
+    // after 50 ms / (1000 − 200 · 1.001) ppm = 62.52 s, pose 12,504.
+    let k = first_late(1_000, 20_000).expect("a drift beyond the allowance ends late");
+    assert!((12_500..=12_508).contains(&k), "first late pose {k}");
+}
+
+#[test]
 fn rule_the_controller_never_runs_ahead_of_the_board_clock() {
     // A source faster than 1/T_s: poses stamped and delivered every 2.5 ms. The host's stamps
     // round to every other step, and a pose whose step has run takes the next one: without the

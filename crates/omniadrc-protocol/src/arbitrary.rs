@@ -177,7 +177,7 @@ pub trait RandomBits {
                     speed_ff: self.f32(),
                     telemetry_divider: self.small_u8(),
                     delay_estimation: if self.one_in(2) {
-                        Some(crate::delay_estimator::DelayEstimationSettings {
+                        Some(crate::settings::DelayEstimationSettings {
                             initial: self.f32(),
                             min: self.f32(),
                             max: self.f32(),
@@ -190,19 +190,19 @@ pub trait RandomBits {
                         None
                     },
                     stage_gain: self.f32x3(),
-                    predictor: crate::predictor::PredictorSettings {
+                    predictor: crate::settings::PredictorSettings {
                         terms: [0; 3].map(|_: u8| usize::from(self.small_u8())),
                         filter_bandwidth: self.f32x3(),
                         outer_bandwidth: self.f32x3(),
                         oscillator: self.f32(),
                     },
                     error_prediction: if self.one_in(2) {
-                        crate::controller::ErrorPrediction::InFlight
+                        crate::settings::ErrorPrediction::InFlight
                     } else {
-                        crate::controller::ErrorPrediction::Exponential
+                        crate::settings::ErrorPrediction::Exponential
                     },
                     blend_start: if self.one_in(2) {
-                        Some(crate::reference::BlendLimits {
+                        Some(crate::settings::BlendLimits {
                             duration: self.f32(),
                             max_speed: self.f32(),
                             max_acceleration: self.f32(),

@@ -17,10 +17,9 @@
 
 use super::schema::{width_of, Code, FieldLayout, Layout, Schema, Visitor, Zeroed};
 use super::ProtocolError;
-use crate::controller::{ControllerKind, ErrorPrediction};
-use crate::delay_estimator::DelayEstimationSettings;
-use crate::predictor::PredictorSettings;
-use crate::reference::BlendLimits;
+use crate::settings::{
+    BlendLimits, ControllerKind, DelayEstimationSettings, ErrorPrediction, PredictorSettings,
+};
 
 /// Message type codes (second payload byte). Host → board codes are below `0x80`, board → host
 /// codes at or above, so a frame sent the wrong way is [`ProtocolError::UnknownType`].
@@ -518,7 +517,7 @@ pub mod state_flags {
     /// µs (`u32::MAX`: no valid pose to measure from).
     pub const SAFETY_REPORT: u16 = 1 << 13;
     /// The board holds a link key (its key sector is programmed): every host frame is checked
-    /// against it ([`auth`](super::super::auth)).
+    /// against it ([`auth`](crate::auth)).
     pub const KEYED: u16 = 1 << 14;
     /// The board was started insecure on purpose (the key sector holds the insecure marker):
     /// frames are checked against the public all-zero key and the board arms. Neither

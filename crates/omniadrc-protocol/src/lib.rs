@@ -185,6 +185,8 @@
 //! Any change of a layout, a code or a meaning increments [`PROTOCOL_VERSION`]; a frame of
 //! another version is refused as a whole ([`AckReason::BadVersion`]).
 
+#![cfg_attr(not(any(test, feature = "std")), no_std)]
+
 #[cfg(any(test, feature = "arbitrary"))]
 pub mod arbitrary;
 pub mod auth;
@@ -194,6 +196,7 @@ mod decoder;
 mod frame;
 mod message;
 pub mod schema;
+pub mod settings;
 mod validate;
 
 pub use auth::{AuthError, BoardAuth, HostAuth, LinkKey};

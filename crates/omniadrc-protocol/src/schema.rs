@@ -308,12 +308,12 @@ impl<F: FnMut(FieldLayout)> Visitor for Layout<F> {
 
 #[cfg(test)]
 mod tests {
-    use super::super::{MessageType, HEADER_LEN, MAX_PAYLOAD};
     use super::FieldLayout;
+    use crate::{MessageType, HEADER_LEN, MAX_PAYLOAD};
     use std::vec::Vec;
 
     /// The protocol reference: the module header of `protocol/mod.rs`.
-    const HEADER: &str = include_str!("mod.rs");
+    const HEADER: &str = include_str!("lib.rs");
 
     fn layout(t: MessageType) -> (Vec<FieldLayout>, usize) {
         let mut fields = Vec::new();

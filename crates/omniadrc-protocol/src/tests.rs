@@ -72,9 +72,9 @@ fn sample_config() -> BoardConfig {
         speed_ff: 0.01,
         telemetry_divider: 1,
         delay_estimation: None,
-        stage_gain: crate::controller::DEFAULT_STAGE_GAIN,
-        predictor: crate::predictor::PredictorSettings::taylor(),
-        error_prediction: crate::controller::ErrorPrediction::Exponential,
+        stage_gain: [3.0, 3.0, 3.0],
+        predictor: crate::settings::PredictorSettings::taylor(),
+        error_prediction: crate::settings::ErrorPrediction::Exponential,
         blend_start: None,
     }
 }
@@ -241,7 +241,7 @@ fn documented_offsets() {
     }
     assert_eq!(
         &body[118..121],
-        &[crate::observer::MAX_EXTENDED_STATES as u8; 3]
+        &[crate::settings::MAX_EXTENDED_STATES as u8; 3]
     );
     assert!(
         body[121..].iter().all(|&b| b == 0),
@@ -250,14 +250,14 @@ fn documented_offsets() {
     assert_eq!(body.len(), 171);
     let blended = BoardConfig {
         stage_gain: [1.0, 2.0, 4.0],
-        predictor: crate::predictor::PredictorSettings {
+        predictor: crate::settings::PredictorSettings {
             terms: [2, 3, 1],
             filter_bandwidth: [5.0, 6.0, 7.0],
             outer_bandwidth: [0.5, 0.0, 0.25],
             oscillator: 0.75,
         },
-        error_prediction: crate::controller::ErrorPrediction::InFlight,
-        blend_start: Some(crate::reference::BlendLimits {
+        error_prediction: crate::settings::ErrorPrediction::InFlight,
+        blend_start: Some(crate::settings::BlendLimits {
             duration: 4.0,
             max_speed: 0.3,
             max_acceleration: 0.2,
@@ -320,7 +320,7 @@ fn documented_offsets() {
             "offset {at}"
         );
     }
-    let mut e = crate::delay_estimator::DelayEstimationSettings::new(0.25, 0.05, 1.2);
+    let mut e = crate::settings::DelayEstimationSettings::new(0.25, 0.05, 1.2);
     e.probe_amplitude = 0.03;
     let with = BoardConfig {
         delay_estimation: Some(e),
@@ -742,6 +742,48 @@ proptest! {
     }
 
     #[test]
+    fn a_signed_frame_is_one_frame_the_board_verifies(m in host_msg()) {
+        // A host and a board with a session between them (as after Hello / SessionReply).
+        let (mut board, mut host) = super::auth::tests::pair(&[0x5A; 32], &[0x5A; 32], 0x5678);
+        let mut out = [0u8; MAX_FRAME];
+        let n = encode_host_signed(&m, &mut host, &mut out).unwrap();
+        // The length returned is the frame's: COBS bytes (never 0) and the delimiter last.
+        prop_assert!((MIN_PAYLOAD + 2..=MAX_FRAME).contains(&n));
+        prop_assert_eq!(out[n - 1], 0);
+        prop_assert!(out[..n - 1].iter().all(|&b| b != 0));
+        let mut d = PayloadDecoder::new();
+        let mut frames = 0;
+        for (i, &b) in out[..n].iter().enumerate() {
+            if let Some(r) = d.push(b) {
+                prop_assert_eq!(i, n - 1, "the frame ends at its delimiter");
+                let frame = r.unwrap();
+                prop_assert_eq!(board.verify(&frame), Ok(()));
+                let back = frame.decode_host().unwrap();
+                prop_assert_eq!(host_payload(&back), host_payload(&m));
+                frames += 1;
+            }
+        }
+        prop_assert_eq!(frames, 1);
+    }
+
+    #[test]
+    fn a_commands_cmd_seq_is_the_first_field_of_its_body(m in host_msg()) {
+        // Arm, Disarm, Stop, StartTrajectory and SetConfig carry a cmd_seq, the u16 at body
+        // offset 0 (the reference in the crate header); the other host messages none.
+        let p = host_payload(&m);
+        let command = matches!(
+            m.message_type(),
+            MessageType::Arm
+                | MessageType::Disarm
+                | MessageType::Stop
+                | MessageType::StartTrajectory
+                | MessageType::SetConfig
+        );
+        let on_wire = u16::from_le_bytes([p[HEADER_LEN], p[HEADER_LEN + 1]]);
+        prop_assert_eq!(m.cmd_seq(), command.then_some(on_wire));
+    }
+
+    #[test]
     fn board_round_trip(m in board_msg()) {
         let f = board_frame(&m);
         prop_assert!(f.len() <= MAX_FRAME);
@@ -1079,7 +1121,7 @@ fn code_names_are_the_documented_spellings() {
     );
     assert_eq!(names::<SafetyEventKind>(), ["zero_command", "disarm"]);
     assert_eq!(
-        names::<crate::controller::ErrorPrediction>(),
+        names::<crate::settings::ErrorPrediction>(),
         ["exponential", "in-flight"]
     );
 }

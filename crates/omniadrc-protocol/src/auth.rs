@@ -460,9 +460,12 @@ impl HostAuth {
         }
     }
 
-    /// Signs a host payload in place (see [`write_trailer`]): the key its type needs (the
-    /// static key for every type before a session), the next counter.
-    pub(crate) fn sign(&mut self, type_code: u8, payload: &mut [u8]) -> bool {
+    /// Signs a host payload in place: `payload` holds version, type, body and room for the
+    /// trailer ([`AUTH_LEN`] bytes, no CRC); the next counter and the tag go in the trailer,
+    /// with the key the type needs (the static key for every type before a session). False
+    /// when `payload` is too short for the trailer. The framing functions sign for themselves; this is for a payload
+    /// built by hand (a test of the board's answer to a genuine frame whose body does not parse).
+    pub fn sign(&mut self, type_code: u8, payload: &mut [u8]) -> bool {
         let key = match (key_use(type_code), self.session.as_ref()) {
             (KeyUse::Session, Some(k)) => *k,
             _ => self.static_key,
@@ -473,10 +476,10 @@ impl HostAuth {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use crate::protocol::crc::crc32;
-    use crate::protocol::{
+    use crate::crc::crc32;
+    use crate::{
         encode_host_payload, encode_host_payload_signed, AckReason, HostMessage, PoseSample,
         MAX_PAYLOAD,
     };
@@ -506,7 +509,7 @@ mod tests {
     }
 
     /// A board and a host with a session between them (boot nonce `boot`).
-    fn pair(
+    pub(crate) fn pair(
         board_psk: &[u8; KEY_LEN],
         host_psk: &[u8; KEY_LEN],
         boot: u64,
@@ -691,7 +694,7 @@ mod tests {
         t.extend_from_slice(&crc32(&t).to_le_bytes());
         assert!(matches!(
             Frame::verify(&t),
-            Err(crate::protocol::ProtocolError::TooShort { .. })
+            Err(crate::ProtocolError::TooShort { .. })
         ));
     }
 
