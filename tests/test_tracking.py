@@ -234,8 +234,9 @@ def test_tune_for_the_board_keeps_the_estimate_within_its_delay_line(cli, tmp_pa
     # A delay the board cannot hold at all.
     bad = cli(["tune", "--tau", "1.5", "--board", "--out", str(tmp_path / "bad")])
     assert bad.returncode == 2
-    assert "--board: a delay of 1.5 s is longer than the board's delay line holds " \
-        "(256 samples, 1.28 s)" in bad.stderr
+    assert "controller.delay" in bad.stderr
+    assert "a delay of 300 samples (1.500 s) is longer than the board's delay line holds " \
+        "(256 samples, 1.280 s)" in bad.stderr
 
 
 #: A design near the floor at τ = 1 s on lab-disturbed (found by `omniadrc tune --tau 1`:

@@ -108,8 +108,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--board", action="store_true",
         help="the design must run on the board: the delay and the bounds of its estimate "
-        "within the board's delay line (256 samples, 1.28 s at 200 Hz; the upper bound is cut "
-        "there), and the written file passes the board's configuration check",
+        f"within the board's delay line ({_native.BOARD_DELAY_CAPACITY} samples, 1.28 s at "
+        "200 Hz; the upper bound is cut there), checked by the board's configuration check "
+        "before the search and on the written file",
     )
     parser.add_argument(
         "--orders", type=int_list, default=None, metavar="LIST",
@@ -368,11 +369,6 @@ def run(args: argparse.Namespace) -> int:
     tau = scenario["controller"]["delay"]
     sample_time = scenario["run"]["sample_time"]
     capacity = _native.BOARD_DELAY_CAPACITY if args.board else _native.HOST_DELAY_CAPACITY
-    if args.board and round(tau / sample_time) > capacity:
-        raise ValueError(
-            f"--board: a delay of {tau:g} s is longer than the board's delay line holds "
-            f"({capacity} samples, {capacity * sample_time:g} s)"
-        )
     orders = args.orders or [scenario["observer"]["order"]]
     if any(not 1 <= p <= 6 for p in orders):
         raise ValueError(f"--orders must be in 1..6, got {orders}")
@@ -388,6 +384,11 @@ def run(args: argparse.Namespace) -> int:
     estimation = (
         estimation_bounds(tau, args.mismatch, sample_time, capacity) if estimating else None
     )
+    if args.board:
+        # The board's own configuration check before the search, on the first design with its
+        # delay fixed: a delay the board's line cannot hold is refused here, naming the field
+        # (the bounds of the estimate are checked on the written file).
+        _native.board_setup(apply_params(scenario, _baseline(scenario)))
 
     def batch(params: dict[str, Any], seeds: list[int], mism: list[float]) -> list[dict]:
         return _runs(apply_params(scenario, params, estimation), seeds, mism)
