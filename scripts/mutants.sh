@@ -33,7 +33,8 @@
 #   MUTANTS_PY_JOBS=N   parallel mutmut workers (default 4: most of the selected tests are
 #                       real-time sessions that wait on the wall clock, so a worker mostly
 #                       sleeps; 33 mutants of FaultInjector.receive took 37 s with two workers,
-#                       8 s with six, with the same verdicts)
+#                       8 s with six, with the same verdicts; with eight the load failed a
+#                       real-time test under two mutants judged equivalent)
 #   MUTANTS_PY_PATTERNS="p1 p2"  mutmut runs only the mutants whose names match these globs
 #
 # Build artifacts are reused: cargo-mutants copies target/ once (--copy-target) and then builds
@@ -90,7 +91,7 @@ run_cargo() {
     # cases (make test keeps the full count). `--lib`: the core's tests are its unit tests; the
     # doc-test step would compile the crate a second time for each mutant.
     PROPTEST_CASES=64 cargo mutants -p omniadrc-protocol -p omniadrc-core --profile mutants --copy-target=true \
-        --no-shuffle --jobs "$jobs" --timeout 20 --build-timeout 600 --cargo-test-arg=--lib "${shard[@]}" "${files[@]}" \
+        --no-shuffle --jobs "$jobs" --timeout 10 --build-timeout 600 --cargo-test-arg=--lib "${shard[@]}" "${files[@]}" \
         -o "$OUT/cargo" -- -- --skip predictor_design:: \
         --skip supervisor::tests::rule_a_link_at_its_own_pace_with_drift_is_not_a_backlog \
         >"$OUT/cargo.log" 2>&1

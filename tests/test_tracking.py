@@ -237,6 +237,19 @@ def test_tune_for_the_board_keeps_the_estimate_within_its_delay_line(cli, tmp_pa
     assert "controller.delay" in bad.stderr
     assert "a delay of 300 samples (1.500 s) is longer than the board's delay line holds " \
         "(256 samples, 1.280 s)" in bad.stderr
+    # The board's whole line: the delay fits, fixed, but an estimate started at it has no room.
+    edge = cli(["tune", "--tau", "1.28", "--board", "--out", str(tmp_path / "edge")])
+    assert edge.returncode == 2
+    assert "at most 1.275 s" in edge.stderr and "tau = 1.28 s" in edge.stderr
+    assert "--fixed-delay" in edge.stderr and "Traceback" not in edge.stderr
+    assert not (tmp_path / "edge" / "tuned.toml").exists()
+    common_edge = [c if c != "1.0" else "1.28" for c in common]
+    r = cli([*common_edge, "--board", "--fixed-delay", "--out", str(tmp_path / "edge")])
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["estimation_bounds"] is None
+    fixed = load_scenario(str(tmp_path / "edge" / "tuned.toml"))
+    assert "delay_estimation" not in fixed["controller"]
+    assert _native.board_setup(fixed)["config"]["delay_samples"] == 256
 
 
 #: A design near the floor at τ = 1 s on lab-disturbed (found by `omniadrc tune --tau 1`:
@@ -294,7 +307,72 @@ def test_sweep_follows_a_file_that_learns_the_delay(cli, tmp_path):
              "--controllers", "proposed", "--no-search", "--out", str(tmp_path)])
     with open(tmp_path / "sweep.csv") as fh:
         assert [row["delay"] for row in csv.DictReader(fh)] == ["fixed"]
-    # A grid point outside the file's estimation bounds is refused, naming them.
-    bad = cli(["sweep", "--scenario", str(path), "--tau", "0.1", "--controllers", "proposed",
-               "--no-search", "--out", str(tmp_path)])
+    # The file's bounds [0.28, 0.8125] s belong to its τ₀ = 0.5 s: at another τ of the grid they
+    # scale with it (at τ = 0.1: [0.056, 0.1625] s), and at τ = 0 there is nothing to learn.
+    moved = _native.scenario_with_delay(design, 0.1)["controller"]
+    assert moved["delay"] == pytest.approx(0.1)
+    assert moved["delay_estimation"]["min"] == pytest.approx(0.056)
+    assert moved["delay_estimation"]["max"] == pytest.approx(0.1625)
+    assert _native.scenario_with_delay(design, 0.0)["controller"].get("delay_estimation") is None
+    r = cli(["sweep", "--scenario", str(path), "--tau", "0,0.1,1", "--controllers", "proposed",
+             "--max-delay", "1.5", "--out", str(tmp_path)])
+    assert r.returncode == 0, r.stderr
+    assert "they scale by tau/0.5" in r.stdout
+    with open(tmp_path / "sweep.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [(float(row["tau"]), row["delay"]) for row in rows] == [
+        (0.0, "fixed"), (0.1, "estimating"), (1.0, "estimating")]
+    assert all(row["diverged"] == "False" for row in rows)
+    # The delay search moves the learnt delay the same way: the design tracks far beyond the
+    # file's own upper bound (0.8125 s) instead of failing at the first delay tried.
+    with open(tmp_path / "largest_tracked_delay.csv") as fh:
+        (found,) = list(csv.DictReader(fh))
+    assert float(found["largest_tracked_delay_s"]) > 1.0
+    # Both ways at τ = 0 are the same fixed run, listed once.
+    r = cli(["sweep", "--scenario", str(path), "--tau", "0,0.5", "--delay", "fixed,estimating",
+             "--controllers", "proposed", "--no-search", "--out", str(tmp_path)])
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "sweep.csv") as fh:
+        assert [(float(row["tau"]), row["delay"]) for row in csv.DictReader(fh)] == [
+            (0.0, "fixed"), (0.5, "fixed"), (0.5, "estimating")]
+    # A guess outside the bounds at its τ is refused, naming them.
+    bad = cli(["sweep", "--scenario", str(path), "--tau", "0.1", "--tau-guess", "0.5",
+               "--controllers", "proposed", "--no-search", "--out", str(tmp_path)])
     assert bad.returncode == 2 and "delay_estimation" in bad.stderr
+
+
+#: The design `omniadrc tune --tau 0.5 --effort-weight 0 --mismatch 0` found (docs/method.md
+#: §7, "What the tracking gain K adds to it"). An input of the test, not a result.
+TRACKING_ALONE_TAU05 = {
+    "order": 5, "natural_frequency": 0.24, "extra_pole": 21.0, "tracking_gain": 9.4,
+    "terms": 1, "filter": 0.0, "outer_filter": 0.0, "error_prediction": "in-flight",
+    "oscillator": 0.32, "probe_amplitude": 0.0,
+}
+
+
+def test_a_finite_tracking_gain_adds_sigma2_tau2_over_2k_to_the_floor_with_noise():
+    """The in-flight law works off each new increment of the predicted error at the rate K,
+    which adds about σ² τ² / (2K) to the variance of the floor with noise (docs/method.md §7).
+    Checked at τ = 0.5 s where the term is large (K = 3: 0.80 → 1.00 mm) and where it is
+    small (K = 9.4: 0.87 mm): the measured steady error is the formula plus the few per cent
+    the constant, the sinusoid, dropouts and jitter add, and clearly above the floor with noise
+    alone at K = 3."""
+    from omniadrc.commands.tune import apply_params
+
+    base = validate_scenario(apply_overrides(load_scenario("lab-disturbed"), tau=0.5))
+    sigma, tau = 0.003, 0.5
+    for k in (3.0, 9.4):
+        runs = []
+        for seed in (101, 102, 103, 104):
+            s = apply_params(base, {**TRACKING_ALONE_TAU05, "tracking_gain": k})
+            s["run"]["seed"] = seed
+            runs.append(s)
+        metrics = _native.simulate_batch(runs, True)
+        assert not any(m["diverged"] for m in metrics)
+        measured = math.sqrt(sum(
+            m["rmse_steady"][a] ** 2 for m in metrics for a in ("x", "y")) / (2 * len(metrics)))
+        with_noise = metrics[0]["floor_with_noise"]["x"]
+        formula = math.sqrt(with_noise ** 2 + sigma ** 2 * tau ** 2 / (2 * k))
+        assert 0.97 * formula < measured < 1.12 * formula, (k, measured, formula)
+        if k == 3.0:
+            assert measured > 1.2 * with_noise

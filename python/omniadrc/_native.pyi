@@ -413,7 +413,10 @@ def predictor_settings(scenario: Mapping[str, Any]) -> dict[str, Any]:
     0 = none), ``oscillator`` (rad/s, 0 = none)."""
 
 def scenario_with_delay(scenario: Mapping[str, Any], tau: float) -> dict[str, Any]:
-    """The scenario with controller delay τ, the plant's delay moved with it."""
+    """The scenario with controller delay τ (s), the plant's delay moved with it, normalised.
+    A controller that learns the delay (``[controller.delay_estimation]``) keeps learning it
+    around τ: its guess and bounds are scaled by τ / the old delay (the upper bound at most
+    what the delay line lets an estimate reach); at τ = 0 the delay is fixed instead."""
 
 def disturbance_preset(name: str, magnitude: float | None = None) -> dict[str, Any]:
     """The ``disturbance`` table of a preset (none, constant, sinusoid, step, slope,

@@ -260,7 +260,7 @@ pub(crate) mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(3000))]
+        #![proptest_config(crate::tests::cases(3000))]
 
         #[test]
         fn round_trip_and_no_zero_in_encoding(

@@ -157,7 +157,7 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(2000))]
+        #![proptest_config(crate::tests::cases(2000))]
 
         #[test]
         fn table_matches_bitwise_reference(data in proptest::collection::vec(any::<u8>(), 0..300)) {

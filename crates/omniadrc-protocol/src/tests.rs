@@ -6,6 +6,16 @@ use super::cobs::tests::biased_bytes;
 use super::*;
 use proptest::prelude::*;
 
+/// proptest's configuration running `cases` cases per property, or the count the
+/// `PROPTEST_CASES` environment variable gives when it is set (`make mutants` sets 64: a
+/// property only has to fail once under a mutant; `make test` runs the counts written here).
+pub(crate) fn cases(cases: u32) -> ProptestConfig {
+    let from_env = std::env::var("PROPTEST_CASES")
+        .ok()
+        .and_then(|v| v.parse().ok());
+    ProptestConfig::with_cases(from_env.unwrap_or(cases))
+}
+
 fn host_frame(m: &HostMessage) -> Vec<u8> {
     let mut out = [0u8; MAX_FRAME];
     let n = encode_host(m, &mut out).unwrap();
@@ -720,7 +730,7 @@ fn has_nan<T: core::fmt::Debug>(m: &T) -> bool {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(3000))]
+    #![proptest_config(cases(3000))]
 
     #[test]
     fn host_round_trip(m in host_msg(), lead in 0usize..3) {
@@ -826,7 +836,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(cases(48))]
 
     /// Every single-bit flip anywhere in a frame (delimiter included): the corrupted frame is
     /// never accepted, and the next frame is recovered (also the one after it when the
@@ -873,7 +883,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(2000))]
+    #![proptest_config(cases(2000))]
 
     /// Bursts of 2–32 bits anywhere in the frame.
     #[test]

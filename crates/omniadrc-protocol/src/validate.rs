@@ -368,7 +368,7 @@ mod tests {
     }
 
     proptest! {
-        #![proptest_config(ProptestConfig::with_cases(2000))]
+        #![proptest_config(crate::tests::cases(2000))]
 
         /// Whatever arrives (any bits, any order, duplicates), the poses the gate lets through
         /// as measurements are finite, within the limits, and strictly increasing in seq.

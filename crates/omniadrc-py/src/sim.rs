@@ -234,7 +234,9 @@ pub fn scenario_from_toml<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'p
 }
 
 /// The scenario with controller delay `tau` (s) and the plant's delay moved with it (a
-/// constant becomes `tau`, a jitter nominal follows; a trace is an error), normalised.
+/// constant becomes `tau`, a jitter nominal follows; a trace is an error), normalised. A
+/// controller that learns the delay keeps learning it around `tau`: its guess and bounds are
+/// scaled by `tau` / the old delay (at `tau` = 0 the delay is fixed instead).
 #[pyfunction]
 pub fn scenario_with_delay<'py>(
     py: Python<'py>,

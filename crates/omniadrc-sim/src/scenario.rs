@@ -1024,9 +1024,28 @@ impl Scenario {
     /// The same scenario with controller delay τ, and the plant's delay moved with it: a
     /// constant plant delay becomes τ, a jitter model's nominal becomes τ, an absent one
     /// (or a jitter model without nominal) follows the controller anyway. A trace cannot be moved (error naming `plant.delay`).
+    ///
+    /// A controller that learns the delay (`[controller.delay_estimation]`) goes on learning it
+    /// around τ: its guess and bounds belong to the old delay τ₀ (`controller.delay`; a design
+    /// of `omniadrc tune` learns within `[τ₀(1 − m)/1.25, τ₀(1 + m)·1.25]`), so they are scaled
+    /// by τ/τ₀, the upper bound at most the `HOST_DELAY_CAPACITY − 1` samples an estimate can
+    /// reach. At τ = 0 there is nothing to learn (the commands act at once): the table is
+    /// dropped and the delay is fixed. With τ₀ = 0 the bounds stay as they are.
     pub fn with_delay(&self, tau: f64) -> Result<Self, SimError> {
         let mut s = self.clone();
+        let tau0 = s.controller.delay;
         s.controller.delay = tau;
+        if tau == 0.0 {
+            s.controller.delay_estimation = None;
+        } else if let Some(e) = &mut s.controller.delay_estimation {
+            if tau0 > 0.0 && tau != tau0 {
+                let ratio = tau / tau0;
+                let longest = (HOST_DELAY_CAPACITY - 1) as f64 * s.run.sample_time;
+                e.initial = e.initial.map(|guess| guess * ratio);
+                e.min *= ratio;
+                e.max = (e.max * ratio).min(longest);
+            }
+        }
         match &mut s.plant.delay {
             None => {}
             Some(DelayModel::Constant { value }) => *value = tau,
@@ -1644,6 +1663,46 @@ mod tests {
         let e = s.validate().unwrap_err();
         assert_eq!(e.field(), Some("run.duration"));
         assert!(e.to_string().contains("20000000 steps"), "{e}");
+    }
+
+    #[test]
+    fn with_delay_moves_a_learnt_delays_guess_and_bounds_with_it() {
+        let mut s = Scenario::default().with_delay(1.0).unwrap();
+        s.controller.delay_estimation = Some(DelayEstimationConfig {
+            initial: Some(0.9),
+            min: 0.56,
+            max: 1.625,
+            ..DelayEstimationConfig::default()
+        });
+        let half = s.with_delay(0.5).unwrap();
+        let e = half.controller.delay_estimation.unwrap();
+        assert_eq!(half.controller.delay, 0.5);
+        assert_eq!(half.plant_delay(), DelayModel::Constant { value: 0.5 });
+        assert!((e.initial.unwrap() - 0.45).abs() < 1e-12);
+        assert!((e.min - 0.28).abs() < 1e-12 && (e.max - 0.8125).abs() < 1e-12);
+        // The other settings stay.
+        assert_eq!(e.window, DelayEstimationConfig::default().window);
+        half.validate().unwrap();
+        // The upper bound at most what the host's delay line lets an estimate reach.
+        let long = s.with_delay(8.0).unwrap();
+        let e = long.controller.delay_estimation.unwrap();
+        let longest = (HOST_DELAY_CAPACITY - 1) as f64 * s.run.sample_time;
+        assert!((e.min - 4.48).abs() < 1e-12 && e.max == longest);
+        long.validate().unwrap();
+        // Nothing to learn at τ = 0; the same delay changes nothing.
+        let zero = s.with_delay(0.0).unwrap();
+        assert!(zero.controller.delay_estimation.is_none());
+        zero.validate().unwrap();
+        assert_eq!(s.with_delay(1.0).unwrap(), s);
+        // A guess left to default follows the controller's delay; τ₀ = 0 keeps the bounds.
+        let mut from_zero = s.with_delay(0.0).unwrap();
+        from_zero.controller.delay_estimation = Some(DelayEstimationConfig::default());
+        let moved = from_zero.with_delay(0.4).unwrap();
+        assert_eq!(
+            moved.controller.delay_estimation,
+            Some(DelayEstimationConfig::default())
+        );
+        moved.validate().unwrap();
     }
 
     #[test]

@@ -15,7 +15,13 @@ with the fixed delay and with the online estimation started from τ (the column 
 with ``--mismatch`` that is the figure of the fixed-delay controller against the estimating
 one. Without ``--delay`` the proposed controller learns the delay when the scenario file says
 so (``[controller.delay_estimation]``, as the designs of ``omniadrc tune`` do), the baselines
-keep τ.
+keep τ. The guess and bounds of such a file's estimate belong to its own delay τ₀
+(``controller.delay``; a design of ``omniadrc tune`` learns within
+``[τ₀(1 − m)/1.25, τ₀(1 + m)·1.25]``), so at a grid point τ, and at each delay the search
+tries, they are scaled by τ/τ₀ (``scenario_with_delay``; the upper one at most what the
+simulator's delay line lets an estimate reach); at τ = 0 there is nothing to learn and the
+point runs with the delay fixed (column ``delay`` = ``fixed``), as ``omniadrc tune`` does,
+unless ``--tau-guess`` asks to learn it from a guess (the file's bounds then stay).
 
 With ``--scheduler ADDRESS`` the grid runs on that Dask cluster (one task per point, the seed
 inside the scenario), otherwise on this machine's cores through the simulator's own thread
@@ -154,6 +160,7 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
     delays = getattr(args, "delay", None) or [None]
     guess = getattr(args, "tau_guess", None)
     points = []
+    seen: set[str] = set()
     for c, tau, p, k, dist, mis, delay in itertools.product(
         args.controllers, args.tau, orders, gains, disturbances, mismatches, delays
     ):
@@ -161,6 +168,10 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
             delay = "estimating" if getattr(args, "estimate_delay", None) or (
                 file_estimates and c == "proposed"
             ) else "fixed"
+        if delay == "estimating" and tau == 0 and guess is None:
+            # Nothing to learn at τ = 0 (the commands act at once), unless a guess elsewhere
+            # was asked for (--tau-guess).
+            delay = "fixed"
         estimating = delay == "estimating"
         start = base
         if not estimating and "delay_estimation" in base.get("controller", {}):
@@ -168,6 +179,9 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
             start = {**base, "controller": {
                 k: v for k, v in base["controller"].items() if k != "delay_estimation"
             }}
+        elif estimating and file_estimates and tau > 0:
+            # The file's guess and bounds moved to this τ (scaled by τ/τ₀).
+            start = _native.scenario_with_delay(base, tau)
         scenario = validate_scenario(
             apply_overrides(
                 start, controller=c, tau=tau, order=p, k=k, disturbance=dist,
@@ -188,6 +202,11 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
         if mis is not None:
             params["mismatch"] = mis
             params["plant_ratio"] = round(1.0 + mis, 12)
+        key = repr((c, tau, p, k, dist, mis, delay))
+        if key in seen:
+            # --delay fixed,estimating at τ = 0: both are the fixed run.
+            continue
+        seen.add(key)
         points.append((params, scenario))
     return points
 
@@ -200,6 +219,18 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = load_scenario(args.scenario)
     points = _grid(args, base)
+    estimation = base.get("controller", {}).get("delay_estimation")
+    if isinstance(estimation, dict) and any(par["delay"] == "estimating" for par, _ in points):
+        tau0 = float(base["controller"].get("delay", 0.0))
+        window = ", ".join(
+            f"{b} {estimation[b]:g} s" for b in ("min", "max") if b in estimation
+        )
+        print(
+            f"sweep: {args.scenario} learns the delay ({window or 'default bounds'}) around "
+            f"its tau = {tau0:g} s; at each tau of the grid and of the search they scale by "
+            f"tau/{tau0:g}",
+            flush=True,
+        )
     print(f"sweep: {len(points)} runs on {args.scenario} …", flush=True)
     scenarios = [s for _, s in points]
     if args.scheduler:

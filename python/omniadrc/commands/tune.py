@@ -389,6 +389,15 @@ def run(args: argparse.Namespace) -> int:
         # delay fixed: a delay the board's line cannot hold is refused here, naming the field
         # (the bounds of the estimate are checked on the written file).
         _native.board_setup(apply_params(scenario, _baseline(scenario)))
+    if estimation is not None and estimation[1] < tau:
+        # The estimate starts at τ: a line that holds τ but not one sample more (the board's
+        # whole line) leaves it no room. Refused before the search, not after its first batch.
+        raise ValueError(
+            f"a delay estimate can reach at most {estimation[1]:.3f} s here ({capacity - 1} "
+            f"samples of {sample_time * 1e3:g} ms: it needs one sample of the "
+            f"{capacity}-sample delay line to spare), below tau = {tau:g} s; tune for a shorter "
+            "delay, or keep the delay fixed (--fixed-delay)"
+        )
 
     def batch(params: dict[str, Any], seeds: list[int], mism: list[float]) -> list[dict]:
         return _runs(apply_params(scenario, params, estimation), seeds, mism)
