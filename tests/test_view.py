@@ -144,9 +144,10 @@ def test_live_stream_rrd_shows_the_measured_pose_and_the_boards_error(tmp_path):
     out = json.loads(r.stdout)
     rows, _ = read_rrd(path)
     # one row per running step the board answered (the metrics' steps), the robot being the
-    # measured pose sent for it. A real-time second: about 190 steps on an idle machine, 15 seen
-    # with four mutation-testing workers loading two cores; the rows must match whatever came.
-    assert out["steps"] >= 5
+    # measured pose sent for it. A real-time second: about 190 steps on an idle machine, 2 to 15
+    # seen with four to eight mutation-testing workers loading two cores (the emulator's start
+    # takes the second); the rows must match whatever came, and something must have.
+    assert out["steps"] >= 1
     for entity in ("plane/estimate", "plane/robot", "series/error/x", "series/link/rtt_ms"):
         assert len(rows[entity]["values"]) == out["steps"], entity
     err = _scalars(rows["series/error/x"]["values"])
