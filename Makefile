@@ -9,7 +9,7 @@
 #   make wheel     the wheel (dist/) with the firmware images; wheel-install-check: fresh venv
 #   make test-under-load  the emulator and real-time session tests 5 times beside two busy
 #                  loops (opt-in)
-#   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, 35–40 min;
+#   make mutants   mutation testing of the safety-critical code, survivors listed (opt-in, 24–28 min;
 #                  MUTANTS_SHARD=k/n for a sample, MUTANTS_ITERATE=1: Rust retests only its
 #                  survivors)
 #

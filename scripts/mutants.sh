@@ -5,8 +5,8 @@
 #     {cobs,crc,frame,decoder,validate,message,schema}.rs, the pose gate is validate.rs), against
 #     the protocol's tests, and on the controllers and the board supervisor in the core crate
 #     (omniadrc-core: controller/*.rs, supervisor/mod.rs), against the core's tests. A mutant
-#     rebuilds and tests only its own crate: a protocol mutant costs 1.2 s, against 2.9 s when
-#     the protocol was a module of the core.
+#     rebuilds and tests only its own crate: a protocol mutant costs 0.9 s + 0.2 s of tests,
+#     against 2.9 s when the protocol was a module of the core.
 #   mutmut on the host session's safety paths (omniadrc.link.session: stop/disarm, commands
 #     and their acks, telemetry bookkeeping, the pose verdicts owed, the live metrics, the
 #     receive path with its faults on the board's frames in omniadrc.link.faults) and the
@@ -24,12 +24,16 @@
 #
 #   scripts/mutants.sh [rust|python|all|report]     (default all; report: the survivors and
 #                       figures of the latest runs again, e.g. after editing the equivalents)
+#   `all` runs the two tools side by side, cargo-mutants niced (nice 10): the Python part's
+#   workers mostly wait on real-time sessions, and the Rust part's builds take the CPU they
+#   leave (a whole run 24–28 minutes on a 2-core machine, about 31 one after the other).
+#   MUTANTS_SERIAL=1    one tool after the other instead (a quiet machine for each part)
 #   MUTANTS_ITERATE=1   cargo-mutants skips the mutants an earlier run caught or found
 #                       unviable (--iterate; a mutant whose line moved is tested again); the
 #                       figures count the earlier catches. mutmut's part runs whole.
 #   MUTANTS_SHARD=k/n   cargo-mutants runs only shard k of n (a sample, for a quick figure)
 #   MUTANTS_JOBS=N      parallel cargo-mutants builds (default 1: each rebuild already uses
-#                       both cores; two jobs measured 10 % slower than one on a 2-core machine)
+#                       both cores, and the Python part runs beside it)
 #   MUTANTS_PY_JOBS=N   parallel mutmut workers (default 4: most of the selected tests are
 #                       real-time sessions that wait on the wall clock, so a worker mostly
 #                       sleeps; 33 mutants of FaultInjector.receive took 37 s with two workers,
@@ -37,15 +41,17 @@
 #                       real-time test under two mutants judged equivalent)
 #   MUTANTS_PY_PATTERNS="p1 p2"  mutmut runs only the mutants whose names match these globs
 #
-# Build artifacts are reused: cargo-mutants copies target/ once (--copy-target) and then builds
-# incrementally in its copy; mutmut works on a copy of the
-# package (with the already built native module) in out/mutants/python.
+# Build artifacts are reused: cargo-mutants builds in out/mutants/target, which keeps the
+# dependencies built from one run to the next, and incrementally from one mutant to the next;
+# mutmut works on a copy of the package (with the already built native module) in
+# out/mutants/python.
 #
 # The core's tests of predictor_design are skipped for the mutants: that module uses only the
 # observer and predictor modules, none of the mutated ones, so its tests cannot catch a mutant,
 # and one of them (a design search) took 1 of every mutant's 1.1 s of tests. So is the
 # supervisor's 400-second drift run (0.36 s of every core mutant's 0.8 s of tests): the same
 # latency rule is checked in milliseconds by rule_the_latency_bound_creeps_by_the_drift_allowance.
+# So are the tests of the core's modules that use neither controller/ nor supervisor/ (below).
 set -uo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$PWD
@@ -53,6 +59,15 @@ OUT="$ROOT/out/mutants"
 what="${1:-all}"
 jobs="${MUTANTS_JOBS:-1}"
 py_jobs="${MUTANTS_PY_JOBS:-4}"
+# `all` runs the two parts side by side (MUTANTS_SERIAL=1: one after the other), the Rust
+# part niced so that the Python part's real-time tests keep the CPU they wait for.
+serial="${MUTANTS_SERIAL:-}"
+rust_nice=0
+[[ "$what" == _rust_run ]] && rust_nice=10
+# cargo-mutants' time limit per mutant's tests, s (the baseline's take 0.4 s; 20 leaves room
+# for the niced part when the Python part fills both cores).
+rust_timeout=10
+[[ $rust_nice -gt 0 ]] && rust_timeout=20
 py="$ROOT/.venv/bin/python"
 mkdir -p "$OUT"
 survivors="$OUT/survivors.md"
@@ -61,7 +76,9 @@ equivalent="$ROOT/scripts/mutants-equivalent.txt"
 say() { echo "mutants: $*" >&2; }
 die() { echo "mutants: error: $*" >&2; exit 2; }
 
-case "$what" in rust | python | all | report) ;; *) die "unknown part '$what' (rust, python, all, report)" ;; esac
+case "$what" in rust | python | all | report | _rust_run | _python_run) ;;
+*) die "unknown part '$what' (rust, python, all, report)" ;;
+esac
 
 # The reason a survivor is judged equivalent, from scripts/mutants-equivalent.txt (or empty).
 reason_for() {
@@ -88,12 +105,39 @@ run_cargo() {
     say "cargo-mutants: $* (each crate's own tests)"
     # One invocation (one copy of the tree, one baseline build). Profile `mutants`
     # (Cargo.toml): opt-level 1, no debug info. Properties on proptest's default count run 64
-    # cases (make test keeps the full count). `--lib`: the core's tests are its unit tests; the
-    # doc-test step would compile the crate a second time for each mutant.
-    PROPTEST_CASES=64 cargo mutants -p omniadrc-protocol -p omniadrc-core --profile mutants --copy-target=true \
-        --no-shuffle --jobs "$jobs" --timeout 10 --build-timeout 600 --cargo-test-arg=--lib "${shard[@]}" "${files[@]}" \
-        -o "$OUT/cargo" -- -- --skip predictor_design:: \
+    # cases (make test keeps the full count) and do not shrink a failure
+    # (PROPTEST_MAX_SHRINK_ITERS=0: a caught mutant needs a failure, not the smallest one).
+    # RUST_BACKTRACE=0: with it set to 1 (as in many shells and CI images) every failing test
+    # symbolises a backtrace, 0.12 s each, and a caught mutant fails several. `--lib`: the
+    # core's tests are its unit tests; the doc-test step would compile the crate a second time
+    # for each mutant. The core's tests of modules that use none of the mutated ones (the
+    # mutated files are controller/ and supervisor/; of the core's other modules only
+    # wire_config uses them) cannot catch a mutant and are skipped: 0.12 s of every core
+    # mutant's 0.36 s of tests. (predictor:: stays: the pattern would also skip
+    # controller::state_predictor.) Niced: in `all` the Python part runs beside it, and its
+    # real-time tests come first.
+    #
+    # The build artifacts live in a target directory of their own, out/mutants/target, which
+    # cargo-mutants does not copy (--gitignore=true: it copies what git tracks): its copy of
+    # a file gets a new modification time, so cargo found every copied dependency "rebuilt"
+    # and the baseline rebuilt them all (40 s, after copying 9.5 GB for 30 s). The
+    # dependencies stay built from one run to the next; the two crates, whose artifacts are
+    # named after the path of cargo-mutants' temporary copy, are dropped from it first.
+    local target="$OUT/target" d
+    for d in deps incremental .fingerprint; do
+        rm -rf "$target/mutants/$d"/omniadrc_core-* "$target/mutants/$d"/omniadrc_protocol-* \
+            "$target/mutants/$d"/libomniadrc_core-* "$target/mutants/$d"/libomniadrc_protocol-* \
+            "$target/mutants/$d"/omniadrc-core-* "$target/mutants/$d"/omniadrc-protocol-*
+    done
+    CARGO_TARGET_DIR="$target" RUST_BACKTRACE=0 PROPTEST_CASES=64 PROPTEST_MAX_SHRINK_ITERS=0 \
+        nice -n "$rust_nice" \
+        cargo mutants -p omniadrc-protocol -p omniadrc-core --profile mutants --gitignore=true \
+        --no-shuffle --jobs "$jobs" --timeout "$rust_timeout" --build-timeout 600 --cargo-test-arg=--lib \
+        "${shard[@]}" "${files[@]}" -o "$OUT/cargo" -- -- --skip predictor_design:: \
         --skip supervisor::tests::rule_a_link_at_its_own_pace_with_drift_is_not_a_backlog \
+        --skip angle:: --skip delay_estimator:: --skip delay_line:: --skip fastmath:: \
+        --skip kinematics:: --skip metrics:: --skip observer:: --skip reference:: \
+        --skip stability:: --skip wheel_speed:: \
         >"$OUT/cargo.log" 2>&1
     local status=$?
     if [[ -n "${MUTANTS_ITERATE:-}" ]]; then
@@ -340,17 +384,50 @@ mutmut_survivors() {
 
 # ---------------------------------------------------------------------------------- run
 start=$SECONDS
-if [[ "$what" == rust || "$what" == all ]]; then
-    command -v cargo-mutants >/dev/null 2>&1 || cargo install --locked cargo-mutants ||
-        die "cannot install cargo-mutants (cargo install --locked cargo-mutants)"
+rust_part() {
     protocol=omniadrc-protocol/src core=omniadrc-core/src
     run_cargo $protocol/cobs.rs $protocol/crc.rs $protocol/frame.rs $protocol/decoder.rs \
         $protocol/validate.rs $protocol/message.rs $protocol/schema.rs \
         $core/controller/mod.rs $core/controller/proposed.rs $core/controller/no_prediction.rs \
         $core/controller/state_predictor.rs $core/controller/sub_predictors.rs $core/supervisor/mod.rs
+}
+# The internal parts `_rust_run` and `_python_run` run one tool only (no report): `all` starts
+# them side by side, each in a session of its own, so that both end with this script however
+# it ends (an error, Ctrl-C, SIGTERM) with everything they started: cargo-mutants works on a
+# copy of the tree and mutmut on out/mutants/python, so stopping them loses only the run.
+case "$what" in
+_rust_run) rust_part; exit 0 ;;
+_python_run) run_mutmut; exit 0 ;;
+esac
+if [[ "$what" == rust || "$what" == all ]]; then
+    command -v cargo-mutants >/dev/null 2>&1 || cargo install --locked cargo-mutants ||
+        die "cannot install cargo-mutants (cargo install --locked cargo-mutants)"
 fi
-if [[ "$what" == python || "$what" == all ]]; then
-    run_mutmut
+if [[ "$what" == all && -z "$serial" ]]; then
+    pids=()
+    stop_parts() {
+        local pid
+        for pid in "${pids[@]}"; do kill -TERM -- "-$pid" 2>/dev/null; done
+        for pid in "${pids[@]}"; do wait "$pid" 2>/dev/null; done
+    }
+    trap stop_parts EXIT
+    trap 'exit 130' INT
+    trap 'exit 143' TERM
+    setsid bash "$0" _rust_run &
+    rust_pid=$!
+    pids+=("$rust_pid")
+    setsid bash "$0" _python_run &
+    py_pid=$!
+    pids+=("$py_pid")
+    # `wait` returns when a signal arrives, so the traps run at once.
+    wait "$py_pid" || exit $?
+    say "mutmut done ($((SECONDS - start)) s)"
+    wait "$rust_pid" || exit $?
+    say "cargo-mutants done ($((SECONDS - start)) s)"
+    pids=()
+else
+    if [[ "$what" == rust || "$what" == all ]]; then rust_part; fi
+    if [[ "$what" == python || "$what" == all ]]; then run_mutmut; fi
 fi
 # `report`: the parts that have a latest run.
 report_rust=false report_python=false

@@ -406,6 +406,28 @@ def test_with_mismatch_sets_the_plant_delay_and_keeps_the_controllers():
     for bad in (-1.0, -2, "0.1", None):
         with pytest.raises(ValueError, match="mismatch must be a number > -1"):
             with_mismatch(base, bad)
+    assert with_mismatch(base, 0.5, tau=0.4)["plant"]["delay"]["nominal"] == pytest.approx(0.6)
+
+
+def test_a_mismatch_is_against_tau_when_the_controller_starts_from_a_guess():
+    """Learning the delay from a guess, the plant's delay is τ (1 + m) for the τ asked for,
+    not the guess's; the controller starts from the guess (on the sample grid)."""
+    base = load_scenario("paper-experiment")
+    s = apply_overrides(base, tau=0.5, estimate_delay=True, tau_guess=0.3, mismatch=0.2)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": pytest.approx(0.6)}
+    assert s["controller"]["delay"] == pytest.approx(0.3)
+    assert s["controller"]["delay_estimation"]["initial"] == pytest.approx(0.3)
+    # Without a guess it starts from the file's delay (0.1 s), and the plant's is still
+    # τ (1 + m); with the delay fixed the controller's delay is τ.
+    s = apply_overrides(base, tau=0.5, estimate_delay=True, mismatch=-0.2)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": pytest.approx(0.4)}
+    assert s["controller"]["delay"] == pytest.approx(0.1)
+    s = apply_overrides(base, tau=0.5, mismatch=-0.2)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": pytest.approx(0.4)}
+    assert s["controller"]["delay"] == pytest.approx(0.5)
+    # Learning without a τ asked for: the mismatch is against the controller's (the file's).
+    s = apply_overrides(base, estimate_delay=True, mismatch=0.2)
+    assert s["plant"]["delay"] == {"kind": "constant", "value": pytest.approx(0.12)}
 
 
 def test_load_scenario_reads_names_and_paths_and_names_each_problem(tmp_path, monkeypatch):

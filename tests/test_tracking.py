@@ -335,6 +335,15 @@ def test_sweep_follows_a_file_that_learns_the_delay(cli, tmp_path):
     with open(tmp_path / "sweep.csv") as fh:
         assert [(float(row["tau"]), row["delay"]) for row in csv.DictReader(fh)] == [
             (0.0, "fixed"), (0.5, "fixed"), (0.5, "estimating")]
+    # With --tau-guess the grid's τ stays in the `tau` column (the plant's delay), the guess
+    # the controller starts from in `tau_guess`.
+    r = cli(["sweep", "--scenario", "lab-disturbed", "--tau", "0.4,0.5", "--tau-guess", "0.45",
+             "--delay", "estimating", "--controllers", "proposed", "--duration", "2",
+             "--no-search", "--out", str(tmp_path)])
+    assert r.returncode == 0, r.stderr
+    with open(tmp_path / "sweep.csv") as fh:
+        assert [(float(row["tau"]), float(row["tau_guess"])) for row in csv.DictReader(fh)] == [
+            (0.4, 0.45), (0.5, 0.45)]
     # A guess outside the bounds at its τ is refused, naming them.
     bad = cli(["sweep", "--scenario", str(path), "--tau", "0.1", "--tau-guess", "0.5",
                "--controllers", "proposed", "--no-search", "--out", str(tmp_path)])

@@ -128,7 +128,8 @@ def apply_overrides(
     switch the predictor to ``fixed`` (other fixed values from the file, else p terms and no
     filter); ``predictor_oscillator`` sets ``predictor.oscillator`` in any mode. ``mismatch`` m
     makes the plant's delay ``τ (1 + m)`` while the controller keeps τ: a jitter model's
-    nominal, otherwise a constant.
+    nominal, otherwise a constant. When the controller learns the delay, τ is ``tau`` (when
+    given), not the controller's starting guess.
 
     ``estimate_delay`` turns on the online delay estimation (``[controller.delay_estimation]``,
     defaults for what the file does not give). Then ``tau`` sets the plant's delay only and the
@@ -193,7 +194,8 @@ def apply_overrides(
     elif tau is not None:
         s = _native.scenario_with_delay(s, tau)
     if mismatch is not None:
-        s = with_mismatch(s, mismatch)
+        # Learning the delay, the controller's is the guess: the mismatch is against τ.
+        s = with_mismatch(s, mismatch, tau=float(tau) if estimating and tau is not None else None)
     return s
 
 
@@ -212,14 +214,17 @@ def _with_plant_delay(scenario: dict[str, Any], value: float) -> dict[str, Any]:
     return scenario
 
 
-def with_mismatch(scenario: Mapping[str, Any], mismatch: float) -> dict[str, Any]:
-    """A copy of ``scenario`` whose plant delay is ``τ (1 + mismatch)`` (τ = the controller's
-    delay), the controller unchanged: a jitter model keeps its spread around the new nominal,
-    any other model becomes a constant. ``mismatch`` must be > −1."""
+def with_mismatch(
+    scenario: Mapping[str, Any], mismatch: float, *, tau: float | None = None
+) -> dict[str, Any]:
+    """A copy of ``scenario`` whose plant delay is ``τ (1 + mismatch)`` (τ = ``tau`` s, else
+    the controller's delay), the controller unchanged: a jitter model keeps its spread around
+    the new nominal, any other model becomes a constant. ``mismatch`` must be > −1."""
     if not (isinstance(mismatch, int | float) and mismatch > -1.0):
         raise ValueError(f"mismatch must be a number > -1, got {mismatch!r}")
     s = copy.deepcopy(dict(scenario))
-    tau = float(_table(s, "controller").get("delay", 0.0))
+    if tau is None:
+        tau = float(_table(s, "controller").get("delay", 0.0))
     plant = _table(s, "plant")
     model = plant.get("delay")
     value = tau * (1.0 + float(mismatch))

@@ -21,7 +21,9 @@ keep τ. The guess and bounds of such a file's estimate belong to its own delay 
 tries, they are scaled by τ/τ₀ (``scenario_with_delay``; the upper one at most what the
 simulator's delay line lets an estimate reach); at τ = 0 there is nothing to learn and the
 point runs with the delay fixed (column ``delay`` = ``fixed``), as ``omniadrc tune`` does,
-unless ``--tau-guess`` asks to learn it from a guess (the file's bounds then stay).
+unless ``--tau-guess`` asks to learn it from a guess (the file's bounds then stay). The
+CSV's ``tau`` is the grid's delay (the plant's, before a ``--mismatch``); with
+``--tau-guess`` the controller starts from the guess, in a column ``tau_guess`` of its own.
 
 With ``--scheduler ADDRESS`` the grid runs on that Dask cluster (one task per point, the seed
 inside the scenario), otherwise on this machine's cores through the simulator's own thread
@@ -191,14 +193,22 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
                 tau_guess=(tau if guess is None else guess) if estimating else guess,
             )
         )
+        # τ: the grid's delay (the plant's before a mismatch; the controller's too unless it
+        # starts from --tau-guess, which gets a column of its own).
+        grid_tau = scenario["controller"]["delay"]
+        if estimating and guess is not None:
+            ts = float(scenario["run"]["sample_time"])
+            grid_tau = round(float(tau) / ts) * ts
         params = {
             "controller": c,
-            "tau": scenario["controller"]["delay"],
+            "tau": grid_tau,
             "order": scenario["observer"]["order"],
             "k": scenario["controller"]["tracking_gain"],
             "disturbance": dist or "scenario",
             "delay": delay,
         }
+        if guess is not None:
+            params["tau_guess"] = guess if estimating else ""
         if mis is not None:
             params["mismatch"] = mis
             params["plant_ratio"] = round(1.0 + mis, 12)
