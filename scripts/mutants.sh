@@ -413,10 +413,10 @@ if [[ "$what" == all && -z "$serial" ]]; then
     trap stop_parts EXIT
     trap 'exit 130' INT
     trap 'exit 143' TERM
-    setsid bash "$0" _rust_run &
+    setsid bash "$ROOT/scripts/mutants.sh" _rust_run &
     rust_pid=$!
     pids+=("$rust_pid")
-    setsid bash "$0" _python_run &
+    setsid bash "$ROOT/scripts/mutants.sh" _python_run &
     py_pid=$!
     pids+=("$py_pid")
     # `wait` returns when a signal arrives, so the traps run at once.
