@@ -194,8 +194,8 @@ def apply_overrides(
     elif tau is not None:
         s = _native.scenario_with_delay(s, tau)
     if mismatch is not None:
-        # Learning the delay, the controller's is the guess: the mismatch is against τ.
-        s = with_mismatch(s, mismatch, tau=float(tau) if estimating and tau is not None else None)
+        # Against the τ asked for (learning the delay, the controller's is only the guess).
+        s = with_mismatch(s, mismatch, tau=tau)
     return s
 
 

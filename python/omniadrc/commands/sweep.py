@@ -193,15 +193,11 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
                 tau_guess=(tau if guess is None else guess) if estimating else guess,
             )
         )
-        # τ: the grid's delay (the plant's before a mismatch; the controller's too unless it
-        # starts from --tau-guess, which gets a column of its own).
-        grid_tau = scenario["controller"]["delay"]
-        if estimating and guess is not None:
-            ts = float(scenario["run"]["sample_time"])
-            grid_tau = round(float(tau) / ts) * ts
         params = {
             "controller": c,
-            "tau": grid_tau,
+            # The grid's delay: the plant's before a mismatch, and the controller's unless it
+            # starts from --tau-guess (a column of its own).
+            "tau": tau,
             "order": scenario["observer"]["order"],
             "k": scenario["controller"]["tracking_gain"],
             "disturbance": dist or "scenario",
