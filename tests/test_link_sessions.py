@@ -96,6 +96,7 @@ def _config() -> dict:
         "telemetry_divider": 1,
         "delay_estimation": None,
         "stage_gain": [3.0, 3.0, 3.0], "error_prediction": "exponential", "blend_start": None,
+        "command_filter": 0.0,
         "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
                       "outer_bandwidth": [0.0, 0.0, 0.0], "oscillator": 0.0},
     }

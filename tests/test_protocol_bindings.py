@@ -23,12 +23,14 @@ CONFIG = {
     "wheel_radius": 0.03125, "base_radius": 0.15625, "wheel_angle": 0.5, "speed_kp": 0.0,
     "speed_ki": 0.0, "speed_ff": 0.125, "telemetry_divider": 1, "delay_estimation": None,
     "stage_gain": [3.0, 3.0, 3.0], "error_prediction": "exponential", "blend_start": None,
+    "command_filter": 0.0,
     "predictor": {"terms": [6, 6, 6], "filter_bandwidth": [0.0, 0.0, 0.0],
                   "outer_bandwidth": [0.0, 0.0, 0.0], "oscillator": 0.0},
 }
-#: The v6 settings with values everywhere: stage gain, a filtered predictor, the in-flight
-#: error prediction and a blended start (all exactly representable in f32).
-V6 = {"stage_gain": [2.0, 2.5, 4.0], "error_prediction": "in-flight",
+#: The v6 and v7 settings with values everywhere: stage gain, a filtered predictor, the
+#: in-flight error prediction, a blended start and a command filter (all exactly
+#: representable in f32).
+V7 = {"stage_gain": [2.0, 2.5, 4.0], "error_prediction": "in-flight", "command_filter": 40.0,
       "predictor": {"terms": [2, 3, 1], "filter_bandwidth": [5.0, 6.0, 7.0],
                     "outer_bandwidth": [0.5, 0.0, 0.25], "oscillator": 0.75},
       "blend_start": {"duration": 4.0, "max_speed": 0.375, "max_acceleration": 0.25,
@@ -47,7 +49,7 @@ HOST_MESSAGES = [
     {"type": "stop", "cmd_seq": 3},
     {"type": "set_config", "cmd_seq": 9, "config": CONFIG},
     {"type": "set_config", "cmd_seq": 9, "config": {**CONFIG, "delay_estimation": ESTIMATION}},
-    {"type": "set_config", "cmd_seq": 9, "config": {**CONFIG, **V6}},
+    {"type": "set_config", "cmd_seq": 9, "config": {**CONFIG, **V7}},
     {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 0,
      "trajectory": {"kind": "paper_experiment"}, "initial_estimate": None},
     {"type": "start_trajectory", "cmd_seq": 2, "start_time_us": 5,
@@ -110,8 +112,8 @@ def test_frame_sizes_match_the_documented_table():
     assert len(n.encode_host(POSE)) == 45
     assert len(n.encode_board(TELEMETRY)) == 138
     assert len(n.encode_host({"type": "heartbeat", "seq": 1, "host_time_us": 2})) == 32
-    assert len(n.encode_host({"type": "set_config", "cmd_seq": 1, "config": CONFIG})) == 191
-    assert n.PROTOCOL_VERSION == 6 and n.MAX_FRAME == 191
+    assert len(n.encode_host({"type": "set_config", "cmd_seq": 1, "config": CONFIG})) == 195
+    assert n.PROTOCOL_VERSION == 7 and n.MAX_FRAME == 195
 
 
 def test_nan_and_infinity_are_carried_for_the_board_to_reject():
@@ -157,10 +159,10 @@ def test_a_flipped_bit_is_a_crc_or_framing_error():
         ({"type": "set_config", "cmd_seq": 1, "config": {**CONFIG, "error_prediction": "pid"}},
          ValueError, "error_prediction"),
         ({"type": "set_config", "cmd_seq": 1,
-          "config": {**CONFIG, "predictor": {**V6["predictor"], "terms": [1, 2]}}},
+          "config": {**CONFIG, "predictor": {**V7["predictor"], "terms": [1, 2]}}},
          ValueError, r"field \"terms\" must have 3 components"),
         ({"type": "set_config", "cmd_seq": 1,
-          "config": {**CONFIG, "predictor": {**V6["predictor"], "terms": [1, 2, 300]}}},
+          "config": {**CONFIG, "predictor": {**V7["predictor"], "terms": [1, 2, 300]}}},
          ValueError, r"field \"terms\" must hold ints in 0..=255"),
         ({"type": "set_config", "cmd_seq": 1,
           "config": {**CONFIG, "blend_start": {"duration": 4.0}}},

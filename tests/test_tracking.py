@@ -89,6 +89,7 @@ def test_the_board_gets_the_automatic_predictor_and_the_blended_start():
 @pytest.mark.parametrize("extra", [
     (), ("--error-prediction", "in-flight"),
     ("--error-prediction", "in-flight", "--predictor-oscillator", "0.3"),
+    ("--error-prediction", "in-flight", "--command-filter", "5"),
 ])
 def test_lab_disturbed_streamed_to_the_board_matches_simulate(cli, tmp_path, extra):
     """The shipped default scenario (automatic predictor, blended start) on the board's own
@@ -122,12 +123,13 @@ def test_lab_disturbed_streamed_to_the_board_matches_simulate(cli, tmp_path, ext
 
 @needs_emulator
 @pytest.mark.parametrize("extra", [
-    (), ("--error-prediction", "in-flight", "--predictor-oscillator", "0.3"),
+    (), ("--error-prediction", "in-flight", "--predictor-oscillator", "0.3",
+         "--command-filter", "5"),
 ])
 def test_the_emulated_firmware_runs_lab_disturbed_as_simulate_does(cli, tmp_path, extra):
     """The same on the firmware image in QEMU (a short lockstep run): the automatic
-    predictor's settings, the oscillator model and the blended start reach the chip through
-    ``SetConfig``."""
+    predictor's settings, the oscillator model, the command filter and the blended start
+    reach the chip through ``SetConfig``."""
     lab = load_scenario("lab-disturbed")
     del lab["plant"]["delay"]
     path = tmp_path / "lab-steady-link.toml"
@@ -142,6 +144,28 @@ def test_the_emulated_firmware_runs_lab_disturbed_as_simulate_does(cli, tmp_path
     for axis in ("x", "y", "psi"):
         assert ours["rmse"][axis] == pytest.approx(ref["rmse"][axis], rel=1e-3), axis
     assert ours["rmse"]["x"] < 0.01
+
+
+def test_the_command_filter_smooths_the_command_at_the_same_accuracy(cli):
+    """``--command-filter`` (controller.command_filter): at τ = 0.5 s with the in-flight law
+    and a fast gain, the noisy poses make the command rough; a 30 rad/s low-pass on its
+    feedback part cuts the command's rate of change by more than half, the tracking error
+    stays within 10 %. A cut-off the controller cannot take is refused naming the field."""
+    args = ["simulate", "--scenario", "lab-disturbed", "--tau", "0.5", "--error-prediction",
+            "in-flight", "--predictor-oscillator", "0.3", "--k", "9", "--duration", "40",
+            "--json"]
+    runs = {}
+    for cutoff in ("0", "30"):
+        r = cli([*args, "--command-filter", cutoff])
+        assert r.returncode == 0, r.stderr
+        runs[cutoff] = json.loads(r.stdout)
+    for axis in ("x", "y"):
+        assert runs["30"]["effort_steady"][axis] < 0.5 * runs["0"]["effort_steady"][axis], axis
+        assert runs["30"]["rmse_steady"][axis] < 1.1 * runs["0"]["rmse_steady"][axis], axis
+    for bad in (["--command-filter", "-1"], ["--command-filter", "nan"],
+                ["--controller", "no-prediction", "--command-filter", "30"]):
+        r = cli([*args, *bad])
+        assert r.returncode == 2 and "controller.command_filter" in r.stderr, (bad, r.stderr)
 
 
 def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):

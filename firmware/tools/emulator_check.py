@@ -91,6 +91,7 @@ def paper_config(**changes: object) -> dict:
                       "outer_bandwidth": [0.0, 0.0, 0.0], "oscillator": 0.0},
         "error_prediction": "exponential",
         "blend_start": None,
+        "command_filter": 0.0,
     }
     config.update(changes)
     return config

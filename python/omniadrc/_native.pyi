@@ -624,6 +624,8 @@ class BoardConfig(TypedDict):
     """``controller.error_prediction``."""
     blend_start: WireBlendStart | None
     """``[start] reference = "blend"`` and its limits; ``None``: the curve from t = 0."""
+    command_filter: float
+    """``controller.command_filter``: the command filter's cut-off, rad/s (0 = none)."""
 
 class WirePredictor(TypedDict):
     """``BoardConfig.predictor``: the core's ``PredictorSettings`` per axis (x, y, ψ)."""

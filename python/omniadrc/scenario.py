@@ -48,6 +48,8 @@ OVERRIDE_FIELDS = {
     "disturbance model, predicted exactly over tau",
     "start": "start.reference (curve, blend)",
     "error_prediction": "controller.error_prediction (exponential, in-flight)",
+    "command_filter": "controller.command_filter, rad/s (0 = none): a first-order low-pass on "
+    "the feedback part of the proposed command",
     "mismatch": "plant delay = tau (1 + m): plant.delay's nominal (or constant value)",
     "estimate_delay": "controller.delay_estimation (present: the delay is learnt online; "
     "--tau is then the plant's delay only)",
@@ -115,6 +117,7 @@ def apply_overrides(
     start: str | None = None,
     mismatch: float | None = None,
     error_prediction: str | None = None,
+    command_filter: float | None = None,
     estimate_delay: bool | None = None,
     tau_guess: float | None = None,
 ) -> dict[str, Any]:
@@ -170,6 +173,8 @@ def apply_overrides(
         _table(s, "start")["reference"] = start
     if error_prediction is not None:
         _table(s, "controller")["error_prediction"] = error_prediction
+    if command_filter is not None:
+        _table(s, "controller")["command_filter"] = command_filter
     controller_table = _table(s, "controller")
     if estimate_delay:
         estimation = controller_table.get("delay_estimation")

@@ -19,7 +19,7 @@
 //! | `controller` ([`controller_code`](crate::protocol::controller_code)), `predictor_stages` | [`ControllerKind`], stages ([`controller_from_codes`]) |
 //! | `speed_kp`, `speed_ki`, `speed_ff` | [`WheelSpeedGains`] |
 //! | `stage_gain` | [`SubPredictorDesign::stage_gain`] ([`BoardSettings::stage_gain`]) |
-//! | `predictor` (3 × u8 + 6 × f32), `error_prediction` (code), `blend_start` (flag + 5 × f32) | [`ControllerConfig::predictor`], [`ControllerConfig::error_prediction`], [`ControllerConfig::reference_start`] (checked by [`ControllerConfig::validate`]) |
+//! | `predictor` (3 × u8 + 6 × f32), `error_prediction` (code), `blend_start` (flag + 5 × f32), `command_filter` (f32) | [`ControllerConfig::predictor`], [`ControllerConfig::error_prediction`], [`ControllerConfig::reference_start`], [`ControllerConfig::command_filter`] (checked by [`ControllerConfig::validate`]) |
 //! | `delay_estimation` (flag + 7 × f32) | [`ControllerConfig::delay_estimation`] (same settings; checked by [`ControllerConfig::validate`], the capacity and the controller kind by the controller: [`ConfigError::Estimation`], [`ConfigError::EstimationUnsupported`]) |
 
 use core::fmt;
@@ -162,6 +162,7 @@ impl TryFrom<&BoardConfig> for ControllerConfig {
             reference_start: config.blend_start.into(),
             error_prediction: config.error_prediction,
             delay_estimation: config.delay_estimation,
+            command_filter: config.command_filter,
         };
         controller.validate()?;
         Ok(controller)
@@ -398,6 +399,7 @@ mod tests {
             predictor: crate::predictor::PredictorSettings::taylor(),
             error_prediction: crate::controller::ErrorPrediction::Exponential,
             blend_start: None,
+            command_filter: 0.0,
         }
     }
 

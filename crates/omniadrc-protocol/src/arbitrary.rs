@@ -212,6 +212,7 @@ pub trait RandomBits {
                     } else {
                         None
                     },
+                    command_filter: self.f32(),
                 },
             },
         }

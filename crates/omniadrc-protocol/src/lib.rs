@@ -18,7 +18,7 @@
 //!
 //! | field | bytes | meaning |
 //! |---|---|---|
-//! | version | 1 | [`PROTOCOL_VERSION`] = 6 |
+//! | version | 1 | [`PROTOCOL_VERSION`] = 7 |
 //! | type | 1 | [`MessageType`] code; host → board `< 0x80`, board → host `≥ 0x80` |
 //! | body | fixed per type | little-endian fields, tables below |
 //! | counter, tag | 4 + 8 | host → board only: [`auth`] |
@@ -35,8 +35,8 @@
 //!   CRC-32 it is 2⁻³², on top of the exact length check. Errors inside the payload of up to
 //!   4 bits, and bursts of up to 32 bits, are always detected (Hamming distance 5 up to 2974
 //!   data bits).
-//! - **Sizes**: [`MAX_PAYLOAD`] = 189 bytes (largest message: a signed SetConfig, 189;
-//!   telemetry 136), [`MAX_FRAME`] = 191 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
+//! - **Sizes**: [`MAX_PAYLOAD`] = 193 bytes (largest message: a signed SetConfig, 193;
+//!   telemetry 136), [`MAX_FRAME`] = 195 bytes; [`MIN_PAYLOAD`] = 6. Every message has one exact body length.
 //! - **Delimiters**: the encoder writes only the trailing `0x00`. Extra zeros are idle fill and
 //!   are ignored, so a sender may also send a leading `0x00` after opening the port to close any
 //!   garbage the receiver holds.
@@ -53,7 +53,7 @@
 //! | Disarm | `0x11` | host → board | 2 | 20 | 22 | Ack |
 //! | StartTrajectory | `0x12` | host → board | 61 | 79 | 81 | Ack |
 //! | Stop | `0x13` | host → board | 2 | 20 | 22 | Ack |
-//! | SetConfig | `0x14` | host → board | 171 | 189 | 191 | Ack |
+//! | SetConfig | `0x14` | host → board | 175 | 193 | 195 | Ack |
 //! | Telemetry | `0x81` | board → host | 130 | 136 | 138 | — |
 //! | HeartbeatEcho | `0x82` | board → host | 14 | 20 | 22 | — |
 //! | Ack | `0x83` | board → host | 4 | 10 | 12 | — |
@@ -96,7 +96,8 @@
 //! u8 (0 exponential, 1 in-flight) · 150 `has_blend_start` bool · 151 `blend_start`
 //! (`BlendLimits`: `duration` f32 s,
 //! `max_speed` m/s, `max_acceleration` m/s², `max_turn_rate` rad/s, `max_angular_acceleration`
-//! rad/s²; all-zero bits when `has_blend_start` is 0).
+//! rad/s²; all-zero bits when `has_blend_start` is 0) · 171 `command_filter` f32 rad/s (0 = no
+//! filter).
 //!
 //! **Telemetry** ([`Telemetry`]): 0 `pose_seq` u32 · 4 `step` u32 · 8 `board_time_us` u64 ·
 //! 16 `estimate` · 28 `predicted_disturbance` · 40 `command_unsaturated` · 52 `command` ·
@@ -222,14 +223,14 @@ pub use validate::{
 };
 
 /// Protocol version, first byte of every payload.
-pub const PROTOCOL_VERSION: u8 = 6;
+pub const PROTOCOL_VERSION: u8 = 7;
 /// Header bytes before the body: version and type.
 pub const HEADER_LEN: usize = 2;
 /// Smallest possible payload: header and CRC, empty body (no message is that short).
 pub const MIN_PAYLOAD: usize = HEADER_LEN + crc::CRC_LEN;
 /// Largest payload in bytes (version … CRC). The largest message, a signed `SetConfig`, has
-/// 189 (telemetry, the largest board → host message, 136).
-pub const MAX_PAYLOAD: usize = 189;
+/// 193 (telemetry, the largest board → host message, 136).
+pub const MAX_PAYLOAD: usize = 193;
 /// Largest frame in bytes: COBS of [`MAX_PAYLOAD`] bytes (one overhead byte) plus the `0x00`.
 pub const MAX_FRAME: usize = cobs::max_encoded_len(MAX_PAYLOAD) + 1;
 

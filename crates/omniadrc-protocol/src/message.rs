@@ -172,7 +172,7 @@ pub const POSE_BODY_LEN: usize = 25;
 /// Body length of [`MessageType::StartTrajectory`].
 pub const START_TRAJECTORY_BODY_LEN: usize = 61;
 /// Body length of [`MessageType::SetConfig`].
-pub const SET_CONFIG_BODY_LEN: usize = 171;
+pub const SET_CONFIG_BODY_LEN: usize = 175;
 /// Body length of [`MessageType::Telemetry`] (the largest message).
 pub const TELEMETRY_BODY_LEN: usize = 130;
 /// Body length of [`MessageType::StatusReport`].
@@ -480,6 +480,11 @@ pub struct BoardConfig {
     /// flag and the five [`BlendLimits`] `f32` (s, m/s, m/s², rad/s, rad/s²), all-zero bits
     /// for the curve.
     pub blend_start: Option<BlendLimits>,
+    /// Cut-off of the proposed controller's command filter, rad/s
+    /// (`ControllerConfig::command_filter`: a first-order low-pass on the feedback part of
+    /// the command, `K ε(t + τ) + F̂(t + τ)`); 0 = no filter. One `f32`, checked by the core
+    /// (finite and ≥ 0).
+    pub command_filter: f32,
 }
 
 /// Bits of `state_flags` in [`Telemetry`] and `HeartbeatEcho`. Unknown bits are reserved
@@ -1206,6 +1211,7 @@ schema!(BoardConfig {
     predictor: nested,
     error_prediction: code,
     blend_start: option("has_blend_start"),
+    command_filter: f32,
 });
 
 schema!(BlendLimits {

@@ -86,6 +86,7 @@ fn sample_config() -> BoardConfig {
         predictor: crate::settings::PredictorSettings::taylor(),
         error_prediction: crate::settings::ErrorPrediction::Exponential,
         blend_start: None,
+        command_filter: 0.0,
     }
 }
 
@@ -97,8 +98,8 @@ fn golden_vectors() {
     let vectors: [(HostMessage, &str, &str); 3] = [
         (
             arm(0x1234),
-            "06103412000000000000000000000000c065699d",
-            "0506103412010101010101010101010105c065699d00",
+            "0710341200000000000000000000000051f40133",
+            "050710341201010101010101010101010551f4013300",
         ),
         (
             HostMessage::Pose(PoseSample {
@@ -109,16 +110,16 @@ fn golden_vectors() {
                 psi: 1.0,
                 valid: true,
             }),
-            "060101000000e8030000000000000000003f000080be0000803f010000000000000000000000007878e058",
-            "04060101010103e8030101010101010101023f010380be0104803f010101010101010101010101057878e05800",
+            "070101000000e8030000000000000000003f000080be0000803f01000000000000000000000000d1736916",
+            "04070101010103e8030101010101010101023f010380be0104803f01010101010101010101010105d173691600",
         ),
         (
             HostMessage::Heartbeat {
                 seq: 7,
                 host_time_us: 123_456_789,
             },
-            "06020700000015cd5b0700000000000000000000000000000000898e5953",
-            "0406020701010515cd5b0701010101010101010101010101010105898e595300",
+            "07020700000015cd5b07000000000000000000000000000000001e2844b4",
+            "0407020701010515cd5b07010101010101010101010101010101051e2844b400",
         ),
     ];
     let hex = |b: &[u8]| b.iter().map(|x| format!("{x:02x}")).collect::<String>();
@@ -132,8 +133,8 @@ fn golden_vectors() {
         accepted: false,
         reason: AckReason::DelayTooLong,
     };
-    assert_eq!(hex(&board_payload(&ack)), "068307000009e108d675");
-    assert_eq!(hex(&board_frame(&ack)), "04068307010609e108d67500");
+    assert_eq!(hex(&board_payload(&ack)), "07830700000944db8abe");
+    assert_eq!(hex(&board_frame(&ack)), "0407830701060944db8abe00");
 }
 
 #[test]
@@ -147,7 +148,7 @@ fn sizes_match_the_reference_table() {
         (MessageType::Disarm, 2),
         (MessageType::StartTrajectory, 61),
         (MessageType::Stop, 2),
-        (MessageType::SetConfig, 171),
+        (MessageType::SetConfig, 175),
         (MessageType::Telemetry, 130),
         (MessageType::HeartbeatEcho, 14),
         (MessageType::Ack, 4),
@@ -160,10 +161,10 @@ fn sizes_match_the_reference_table() {
         assert_eq!(MessageType::from_code(t.code()), Some(t));
         assert!(HEADER_LEN + len + 4 <= MAX_PAYLOAD);
     }
-    assert_eq!(MAX_PAYLOAD, 189);
-    assert_eq!(MAX_FRAME, 191);
-    // The largest payload is a signed SetConfig: 2 header + 171 body + 12 trailer + 4 CRC.
-    assert_eq!(HEADER_LEN + 171 + 12 + 4, MAX_PAYLOAD);
+    assert_eq!(MAX_PAYLOAD, 193);
+    assert_eq!(MAX_FRAME, 195);
+    // The largest payload is a signed SetConfig: 2 header + 175 body + 12 trailer + 4 CRC.
+    assert_eq!(HEADER_LEN + 175 + 12 + 4, MAX_PAYLOAD);
     assert_eq!(MIN_PAYLOAD, 6);
     // Random messages of every kind: payload = body + 6 (+ 12 for the authentication trailer
     // of a host frame), frame = payload + 2.
@@ -245,7 +246,8 @@ fn documented_offsets() {
         "no estimation: zero bits"
     );
     // The stage gain (default 3 1/s per axis), the paper's predictor (every term, no
-    // filters), the exponential error prediction, the curve start: zero bits from 145 on.
+    // filters), the exponential error prediction, the curve start, no command filter: zero
+    // bits from 121 on.
     for i in 0..3 {
         assert_eq!(&body[106 + 4 * i..110 + 4 * i], &3.0f32.to_le_bytes());
     }
@@ -255,9 +257,9 @@ fn documented_offsets() {
     );
     assert!(
         body[121..].iter().all(|&b| b == 0),
-        "no filter, curve start"
+        "no filter, curve start, no command filter"
     );
-    assert_eq!(body.len(), 171);
+    assert_eq!(body.len(), 175);
     let blended = BoardConfig {
         stage_gain: [1.0, 2.0, 4.0],
         predictor: crate::settings::PredictorSettings {
@@ -274,6 +276,7 @@ fn documented_offsets() {
             max_turn_rate: 1.25,
             max_angular_acceleration: 2.5,
         }),
+        command_filter: 40.0,
         ..c
     };
     let m = HostMessage::SetConfig {
@@ -298,6 +301,7 @@ fn documented_offsets() {
         (159, 0.2),
         (163, 1.25),
         (167, 2.5),
+        (171, 40.0),
     ] {
         assert_eq!(&body[at..at + 4], &v.to_le_bytes(), "offset {at}");
     }

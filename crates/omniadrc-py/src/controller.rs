@@ -121,6 +121,7 @@ impl Controller {
             reference_start: omniadrc_core::reference::ReferenceStart::Curve,
             error_prediction: omniadrc_core::controller::ErrorPrediction::Exponential,
             delay_estimation: None,
+            command_filter: 0.0,
         };
         let reference = reference
             .map(|r| r.inner)

@@ -19,6 +19,7 @@
 //! | `estimator.initial_estimate` (absent: none, the observer starts at the first valid measurement, as in the simulator) | `initial_estimate` |
 //! | `[predictor]` (`mode = auto` resolved by the core's rule, [`Scenario::predictor_settings`]) | `predictor` (terms and filter bandwidths per axis) |
 //! | `controller.error_prediction` | `error_prediction` |
+//! | `controller.command_filter` (0 = none) | `command_filter` |
 //! | `[start]` (`reference = blend` and its limits) | `blend_start` |
 //! | `[controller.delay_estimation]` `initial` (absent: `controller.delay`), `min`, `max`, `window`, `max_rate`, `min_confidence`, `probe_amplitude` | `delay_estimation` (the simulator's `DelayEstimationConfig::to_core`) |
 //!
@@ -168,6 +169,7 @@ pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<Boar
         predictor: s.predictor_settings()?,
         error_prediction: c.error_prediction.into(),
         blend_start: s.start.to_core().blend_limits(),
+        command_filter: c.command_filter as f32,
     };
     // The board's own check (its supervisor runs the same before it acknowledges): what it
     // would refuse with a bare `invalid configuration` is refused here, naming the field.
@@ -373,6 +375,12 @@ mod tests {
         assert_eq!(settings.controller.predictor, sim.predictor);
         assert_eq!(settings.controller.reference_start, sim.reference_start);
         assert_eq!(settings.controller.error_prediction, sim.error_prediction);
+        assert_eq!(settings.controller.command_filter, sim.command_filter);
+        let filtered = scenario("[controller]\ndelay = 0.2\ncommand_filter = 40.0\n");
+        let b = board_setup(&filtered, &BoardLinkSettings::default()).unwrap();
+        assert_eq!(b.config.command_filter, 40.0);
+        let settings = BoardSettings::from_wire::<256>(&b.config).unwrap();
+        assert_eq!(settings.controller.command_filter, 40.0);
         let s = scenario("[controller]\ndelay = 0.2\nerror_prediction = \"in-flight\"\n");
         let b = board_setup(&s, &BoardLinkSettings::default()).unwrap();
         assert_eq!(

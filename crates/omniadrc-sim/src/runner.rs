@@ -273,6 +273,7 @@ fn config_error(e: ConfigError) -> SimError {
         }
         ConfigError::InvalidSampleTime(_) => "run.sample_time",
         ConfigError::InvalidTrackingGain { .. } => "controller.tracking_gain",
+        ConfigError::InvalidCommandFilter(_) => "controller.command_filter",
         ConfigError::InvalidStageGain { .. } => "controller.stage_gain",
         ConfigError::InvalidStageCount { .. } | ConfigError::StagesDoNotDivideDelay { .. } => {
             "controller.stages"
@@ -305,6 +306,7 @@ pub fn controller_config(scenario: &Scenario) -> Result<ControllerConfig, SimErr
         predictor: scenario.predictor_settings()?,
         reference_start: scenario.start.to_core(),
         error_prediction: scenario.controller.error_prediction.into(),
+        command_filter: scenario.controller.command_filter as f32,
         delay_estimation: scenario
             .controller
             .delay_estimation

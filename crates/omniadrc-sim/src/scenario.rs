@@ -15,7 +15,7 @@
 //! | `[robot]` | `wheel_radius` (0.03 m), `base_radius` (0.15 m), `delta` (π/6 rad) |
 //! | `[reference]` | `kind` (`paper-experiment`) + the kind's parameters, see [`ReferenceConfig`] |
 //! | `[observer]` | `order` p (5), `damping` ζ (1), `natural_frequency` ω_n (2 rad/s), `extra_pole` p_d (20 rad/s), `discretization` (`exact`) |
-//! | `[controller]` | `kind` (`proposed`), `tracking_gain` (1.5 1/s, scalar or `[kx, ky, kpsi]`), `delay` τ (0 s), `stages` m (automatic), `stage_gain` (3 1/s), `error_prediction` (`exponential`; `in-flight`) |
+//! | `[controller]` | `kind` (`proposed`), `tracking_gain` (1.5 1/s, scalar or `[kx, ky, kpsi]`), `delay` τ (0 s), `stages` m (automatic), `stage_gain` (3 1/s), `error_prediction` (`exponential`; `in-flight`), `command_filter` ω_c (0 rad/s = none) |
 //! | `[limits]` | `max_vx`, `max_vy` (m/s), `max_w` (rad/s), `max_wheel_speed` (rad/s): all absent = unlimited |
 //! | `[plant]` | `delay` (absent = constant, equal to `controller.delay`; else a [`DelayModel`] table), `substeps` (4), `initial_pose` (absent = `ξ*(0)`), `max_wheel_speed` (absent = no motor clamp) |
 //! | `[estimator]` | `initial_estimate` (absent = the observer starts at the first valid measurement, extended states zero) |
@@ -518,6 +518,11 @@ pub struct ControllerSettings {
     /// `[controller.delay_estimation]`: learn the delay online (proposed controller only).
     /// Absent: the delay is `controller.delay`, fixed.
     pub delay_estimation: Option<DelayEstimationConfig>,
+    /// Cut-off of the proposed controller's command filter, rad/s, finite and ≥ 0 (default 0
+    /// = none, the paper's law): a first-order low-pass on the feedback part of the command,
+    /// `K ε(t + τ) + F̂(t + τ)` (the core's `CommandFilter`; the board runs it too). Proposed
+    /// controller only.
+    pub command_filter: f64,
 }
 
 /// `[controller.delay_estimation]` (`docs/delay-estimation.md`): the core's
@@ -1155,6 +1160,24 @@ impl Scenario {
                 ),
             ));
         }
+        if !(c.command_filter.is_finite() && c.command_filter >= 0.0) {
+            return Err(SimError::invalid(
+                "controller.command_filter",
+                format!(
+                    "must be a finite cut-off >= 0 rad/s (0 = none), got {}",
+                    c.command_filter
+                ),
+            ));
+        }
+        if c.command_filter > 0.0 && c.kind != ControllerKind::Proposed {
+            return Err(SimError::invalid(
+                "controller.command_filter",
+                format!(
+                    "is available for the proposed controller only, not {}",
+                    c.kind.name()
+                ),
+            ));
+        }
         if let Some(e) = &c.delay_estimation {
             if c.kind != ControllerKind::Proposed {
                 return Err(SimError::invalid(
@@ -1545,6 +1568,18 @@ mod tests {
             (
                 "[controller]\ntracking_gain = -2\n",
                 "controller.tracking_gain",
+            ),
+            (
+                "[controller]\ncommand_filter = -1.0\n",
+                "controller.command_filter",
+            ),
+            (
+                "[controller]\ncommand_filter = inf\n",
+                "controller.command_filter",
+            ),
+            (
+                "[controller]\nkind = \"no-prediction\"\ncommand_filter = 30.0\n",
+                "controller.command_filter",
             ),
             (
                 "[controller]\ndelay = 0.1\nstages = 3\n",

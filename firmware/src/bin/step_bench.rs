@@ -142,6 +142,7 @@ fn config(p: u8) -> BoardConfig {
         predictor: omniadrc_core::predictor::PredictorSettings::taylor(),
         error_prediction: omniadrc_core::controller::ErrorPrediction::Exponential,
         blend_start: None,
+        command_filter: 0.0,
     }
 }
 

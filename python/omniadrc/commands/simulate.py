@@ -114,6 +114,12 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, default: str) -> Non
         "or over the commands in flight",
     )
     parser.add_argument(
+        "--command-filter", type=float, default=None, metavar="RAD_S",
+        help="first-order low-pass on the feedback part of the proposed command, K e(t+tau) + "
+        "F(t+tau): smoother commands from noisy poses, rad/s, 0 = none "
+        "(controller.command_filter)",
+    )
+    parser.add_argument(
         "--estimate-delay", action="store_true", default=None,
         help="learn the delay online (controller.delay_estimation); --tau then sets the "
         "plant's true delay only",
@@ -175,7 +181,7 @@ def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
             "controller", "tau", "order", "k", "discretization", "disturbance", "noise",
             "duration", "seed", "predictor", "predictor_terms", "predictor_filter",
             "predictor_outer_filter", "predictor_oscillator",
-            "start", "mismatch", "error_prediction",
+            "start", "mismatch", "error_prediction", "command_filter",
             "estimate_delay", "tau_guess",
         )
     }

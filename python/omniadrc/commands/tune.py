@@ -1,11 +1,12 @@
-"""Tune the proposed controller for one delay: observer design, tracking gain and predictor.
+"""Tune the proposed controller for one delay: observer, gain, predictor, command filter.
 
 The search (seeded random sampling, then local refinement around the best candidates) varies
 the observer's ω_n and p_d (and its order p with ``--orders``), the tracking gain K, the
 predictor (Taylor terms q, the low-pass on the derivative terms, the outer low-pass, or a
 constant-plus-oscillator disturbance model whose frequency is searched within a factor 3 of
-``predictor.disturbance_frequency``) and the tracking-error prediction (the paper's
-``exponential`` or ``in-flight``). Every candidate is simulated on the training seeds at the
+``predictor.disturbance_frequency``), the tracking-error prediction (the paper's
+``exponential`` or ``in-flight``) and the cut-off of the command filter
+(``controller.command_filter``, 0 = none). Every candidate is simulated on the training seeds at the
 delays τ(1 − m), τ and τ(1 + m) of the plant (``--mismatch m``; the controller starts from τ),
 on Dask: a ``LocalCluster`` on this machine's cores, or the cluster at ``--scheduler``.
 
@@ -41,7 +42,7 @@ from omniadrc.commands.sweep import int_list
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario, with_mismatch
 
 NAME = "tune"
-HELP = "tune observer, gain and predictor for one delay (Dask); writes DIR/tuned.toml"
+HELP = "tune observer, gain, predictor, command filter for one delay (Dask); writes DIR/tuned.toml"
 
 #: Designs evaluated by default (about a minute on two cores at τ = 1 s, 100 s runs).
 DEFAULT_BUDGET = 96
@@ -60,6 +61,10 @@ ESTIMATION_MARGIN = 1.25
 #: The probing amplitude of the starting designs, m/s (0.25 × the estimator's default: at
 #: τ = 0.2–2 s on lab-disturbed it costs 0.5–16 % of the matched error, 0.02 m/s 3–150 %).
 START_PROBE_AMPLITUDE = 0.005
+#: The command filter's cut-off of the starting design, as a multiple of its tracking gain K
+#: (``controller.command_filter`` = 5 K rad/s: the nominal loop ``s² + ω_c s + K ω_c`` then
+#: has damping 1.1; docs/method.md §5, "A command filter").
+START_COMMAND_FILTER_PER_GAIN = 5.0
 
 OBJECTIVE = (
     "objective (minimised): the mean over the training seeds and the plant delays "
@@ -169,6 +174,7 @@ def _sample(rng: random.Random, orders: list[int], prior: float) -> dict[str, An
         "error_prediction": "in-flight" if oscillator else rng.choice(ERROR_PREDICTIONS),
         "oscillator": _log_uniform(rng, prior / 3.0, prior * 3.0) if oscillator else 0.0,
         "probe_amplitude": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 0.001, 0.02),
+        "command_filter": 0.0 if rng.random() < 0.3 else _log_uniform(rng, 5.0, 100.0),
     }
 
 
@@ -177,19 +183,21 @@ def _oscillator_start(order: int, prior: float, tau: float) -> dict[str, Any]:
     frequency at ``prior``, the observer's slow pair there too (ω_n = prior: a faster pair
     splits the random walk's steps between the constant and the oscillator, whose predicted
     rotation then differentiates the walk), p_d = 60 ω_n, and K = 4/τ with the in-flight law
-    (whose gain is not capped by 1/(e τ)). On lab-disturbed the best designs found by hand at
-    τ = 0.5–2 s lie near it (docs/method.md §7)."""
+    (whose gain is not capped by 1/(e τ)), its command filtered at 5 K. On lab-disturbed the
+    best designs found by hand at τ = 0.5–2 s lie near it (docs/method.md §7)."""
+    gain = 4.0 / tau if tau > 0 else 1.0
     return {
         "order": order,
         "natural_frequency": prior,
         "extra_pole": 60.0 * prior,
-        "tracking_gain": 4.0 / tau if tau > 0 else 1.0,
+        "tracking_gain": gain,
         "terms": 1,
         "filter": 0.0,
         "outer_filter": 0.0,
         "error_prediction": "in-flight",
         "oscillator": prior,
         "probe_amplitude": START_PROBE_AMPLITUDE,
+        "command_filter": START_COMMAND_FILTER_PER_GAIN * gain,
     }
 
 
@@ -218,6 +226,13 @@ def _mutate(
         out["oscillator"] = 0.0 if osc > 0 else prior
     elif osc > 0:
         out["oscillator"] = osc * math.exp(rng.gauss(0.0, 0.1))
+    cutoff = c.get("command_filter", 0.0)
+    if rng.random() < 0.1:
+        out["command_filter"] = (
+            0.0 if cutoff > 0 else START_COMMAND_FILTER_PER_GAIN * out["tracking_gain"]
+        )
+    elif cutoff > 0:
+        out["command_filter"] = cutoff * math.exp(rng.gauss(0.0, 0.3))
     probe = c.get("probe_amplitude", 0.0)
     if rng.random() < 0.1:
         out["probe_amplitude"] = 0.0 if probe > 0 else START_PROBE_AMPLITUDE
@@ -242,6 +257,7 @@ def _baseline(scenario: dict[str, Any]) -> dict[str, Any]:
         "error_prediction": scenario["controller"].get("error_prediction", "exponential"),
         "oscillator": float(scenario.get("predictor", {}).get("oscillator", 0.0)),
         "probe_amplitude": START_PROBE_AMPLITUDE,
+        "command_filter": float(scenario["controller"].get("command_filter", 0.0)),
     }
 
 
@@ -286,6 +302,7 @@ def apply_params(
     s["controller"]["kind"] = "proposed"
     s["controller"]["tracking_gain"] = params["tracking_gain"]
     s["controller"]["error_prediction"] = params["error_prediction"]
+    s["controller"]["command_filter"] = params.get("command_filter", 0.0)
     s.setdefault("predictor", {}).update(
         mode="fixed", terms=params["terms"], filter=params["filter"],
         outer_filter=params["outer_filter"], oscillator=params.get("oscillator", 0.0),
@@ -507,7 +524,8 @@ def _report(r: dict[str, Any]) -> str:
         f"p_d = {p['extra_pole']:.4g} rad/s; K = {p['tracking_gain']:.4g} 1/s; predictor "
         f"q = {p['terms']}, filter {p['filter']:.4g} rad/s, outer {p['outer_filter']:.4g} rad/s; "
         f"error prediction {p['error_prediction']}; oscillator "
-        f"{p.get('oscillator', 0.0):.4g} rad/s"
+        f"{p.get('oscillator', 0.0):.4g} rad/s; command filter "
+        f"{p.get('command_filter', 0.0):.4g} rad/s"
         + (f"; delay learnt online, probe {p['probe_amplitude']:.3g} m/s"
            if r["delay"] == "estimating" else ""),
         f"  objective (train) {r['objective']:.6g}",

@@ -68,7 +68,7 @@ mod state_predictor;
 mod sub_predictors;
 
 pub use no_prediction::AdrcNoPrediction;
-pub use proposed::PredictiveAdrc;
+pub use proposed::{CommandFilter, PredictiveAdrc};
 pub use state_predictor::{predict_pose, predict_pose_turning, StatePredictorController};
 pub use sub_predictors::{
     SubPredictorController, SubPredictorDesign, DEFAULT_STAGE_GAIN, DEFAULT_STAGE_HORIZON,
@@ -150,6 +150,10 @@ pub struct ControllerConfig {
     /// and follows the [`DelayEstimator`]'s τ̂ in the observer's input (`U_(k−round(τ̂/T_s))`),
     /// `e^(−Kτ̂)`, the Taylor horizon and the reference ahead, `ξ*(t + τ̂)`.
     pub delay_estimation: Option<DelayEstimationSettings>,
+    /// Cut-off ω_c (rad/s) of [`PredictiveAdrc`]'s command filter, a first-order low-pass on
+    /// the feedback part of the command, `K ε(t + τ) + F̂(t + τ)` ([`CommandFilter`]); finite
+    /// and ≥ 0, 0 = no filter (the paper's law). The other controllers ignore it.
+    pub command_filter: f32,
 }
 
 impl ControllerConfig {
@@ -174,6 +178,7 @@ impl ControllerConfig {
             reference_start: ReferenceStart::Curve,
             error_prediction: ErrorPrediction::Exponential,
             delay_estimation: None,
+            command_filter: 0.0,
         }
     }
 
@@ -192,6 +197,9 @@ impl ControllerConfig {
             if !(k.is_finite() && k > 0.0) {
                 return Err(ConfigError::InvalidTrackingGain { axis, value: k });
             }
+        }
+        if !(self.command_filter.is_finite() && self.command_filter >= 0.0) {
+            return Err(ConfigError::InvalidCommandFilter(self.command_filter));
         }
         self.kinematics.validate()?;
         self.limits.validate()?;
@@ -232,6 +240,8 @@ pub enum ConfigError {
         /// The rejected value.
         value: f32,
     },
+    /// The command filter's cut-off (rad/s) is not finite and ≥ 0.
+    InvalidCommandFilter(f32),
     /// A sub-predictor stage gain (1/s) is not finite and > 0.
     InvalidStageGain {
         /// 0 = x, 1 = y, 2 = ψ.
@@ -274,6 +284,10 @@ impl fmt::Display for ConfigError {
                 f,
                 "tracking gain on axis {} must be finite and > 0 1/s, got {value}",
                 axis_name(*axis)
+            ),
+            Self::InvalidCommandFilter(w) => write!(
+                f,
+                "command filter cut-off must be finite and >= 0 rad/s (0 = none), got {w}"
             ),
             Self::InvalidStageGain { axis, value } => write!(
                 f,

@@ -23,7 +23,9 @@ use nalgebra::Vector3;
 /// ε(t + τ)  = e^(−K τ) ε(t)                                (per axis; decision of the spec;
 ///                                                          or over the commands in flight,
 ///                                                          ErrorPrediction::InFlight)
-/// U(t)      = U*(t) − R(ψ*(t + τ))ᵀ [K ε(t + τ) + F̂(t + τ)]
+/// c(t)      = K ε(t + τ) + F̂(t + τ)                        (world frame)
+/// U(t)      = U*(t) − R(ψ*(t + τ))ᵀ LPF_ω_c[c](t)          (CommandFilter; ω_c = 0, the
+///                                                          paper's: no filter)
 /// ```
 ///
 /// then saturation, and `U(t)` enters the delay line; the ESO is fed the applied `U(t − τ)`.
@@ -39,6 +41,70 @@ pub struct PredictiveAdrc<const N: usize> {
     error_prediction: ErrorPrediction,
     /// The τ (s) `decay` was computed for (estimation: recomputed, in f32, when τ̂ moves).
     decay_delay: f32,
+    /// The low-pass on `c(t)` ([`ControllerConfig::command_filter`]).
+    filter: CommandFilter,
+}
+
+/// First-order low-pass on the feedback part `c = K ε(t + τ) + F̂(t + τ)` of the proposed
+/// command (m/s, m/s, rad/s, world frame), `ċ_f = ω_c (c − c_f)`, discretised exactly for an
+/// input held over each sample:
+///
+/// ```text
+/// c_f,k = c_f,(k−1) + α (c_k − c_f,(k−1)),    α = 1 − e^(−ω_c T_s)   (computed in f64)
+/// ```
+///
+/// started at the first input (`c_f = c`, no transient) and restarted by
+/// [`CommandFilter::reset`]. `ω_c = 0` is no filter ([`CommandFilter::is_active`] false: the
+/// controller then computes the paper's law exactly as without this filter, bit for bit).
+///
+/// Why: the noise of the pose and disturbance estimates reaches the command through `K` and
+/// `F̂` and makes it rough (its rate of change, [`crate::metrics::CommandEffort`], is what the
+/// tuner penalises) while the tracking needs only the band up to about `K`. With the in-flight
+/// error prediction the filter's lag is seen by the loop, since the commands in flight are the
+/// filtered ones: the nominal loop `ė = −K e` becomes `s² + ω_c s + K ω_c = 0`, well damped
+/// for `ω_c ≥ 4 K` and slower but stable below. Measured on `lab-disturbed` at τ = 0.5 s
+/// (`docs/method.md` §5, "A command filter"): at K = 9.7 1/s, ω_c = 50 rad/s cuts the
+/// command's rate by 3.4 × at the same error, and at K = 14 1/s ω_c = 100 rad/s lowers the
+/// error too (the noise a fast gain passes on is filtered out).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandFilter {
+    /// `α = 1 − e^(−ω_c T_s)`, in (0, 1].
+    alpha: f32,
+    /// `c_f` of the last step; `None` before the first input.
+    state: Option<Vector3<f32>>,
+}
+
+impl CommandFilter {
+    /// The filter of cut-off `cutoff` (ω_c, rad/s, finite and ≥ 0; 0 = none) at the sample
+    /// time `sample_time` (s, > 0). Both are checked by [`ControllerConfig::validate`].
+    pub fn new(cutoff: f32, sample_time: f32) -> Self {
+        let alpha = if cutoff > 0.0 {
+            (1.0 - libm::exp(-f64::from(cutoff) * f64::from(sample_time))) as f32
+        } else {
+            1.0
+        };
+        Self { alpha, state: None }
+    }
+
+    /// False for `ω_c = 0` (no filter).
+    pub fn is_active(&self) -> bool {
+        self.alpha < 1.0
+    }
+
+    /// The filtered value of `input` for this sample (the first input passes unchanged).
+    pub fn apply(&mut self, input: &Vector3<f32>) -> Vector3<f32> {
+        let out = match self.state {
+            Some(previous) => previous + (input - previous) * self.alpha,
+            None => *input,
+        };
+        self.state = Some(out);
+        out
+    }
+
+    /// Forgets the state: the next input passes unchanged.
+    pub fn reset(&mut self) {
+        self.state = None;
+    }
 }
 
 impl<const N: usize> PredictiveAdrc<N> {
@@ -63,6 +129,7 @@ impl<const N: usize> PredictiveAdrc<N> {
             error_prediction: config.error_prediction,
             // NaN: with estimation, the f32 `e^(−K τ̂)` is computed now (as after a reset).
             decay_delay: f32::NAN,
+            filter: CommandFilter::new(config.command_filter, config.sample_time),
         };
         controller.follow_delay();
         Ok(controller)
@@ -141,12 +208,23 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
             }
             ErrorPrediction::InFlight => Vector3::zeros(),
         };
-        let world = LoopCore::<N>::feedback(
-            &ahead.velocity,
-            &self.core.gain,
-            &predicted_error,
-            &predicted,
-        );
+        let world = if self.filter.is_active() && start.estimated {
+            // c(t) = K ε(t + τ) + F̂(t + τ), filtered (it starts with the first estimate).
+            let k = &self.core.gain;
+            let c = Vector3::new(
+                k.x * predicted_error.x + predicted.x,
+                k.y * predicted_error.y + predicted.y,
+                k.z * predicted_error.z + predicted.z,
+            );
+            ahead.velocity - self.filter.apply(&c)
+        } else {
+            LoopCore::<N>::feedback(
+                &ahead.velocity,
+                &self.core.gain,
+                &predicted_error,
+                &predicted,
+            )
+        };
         let command = world_to_body(ahead.pose.z, &world);
         self.core.finish(&start, command, predicted)
     }
@@ -154,6 +232,7 @@ impl<const N: usize> TrackingController for PredictiveAdrc<N> {
     fn reset(&mut self, initial_estimate: &Pose) {
         self.core.reset(initial_estimate);
         self.predictor.reset();
+        self.filter.reset();
         self.follow_delay();
     }
 
@@ -167,7 +246,7 @@ mod tests {
     use super::super::test_support::*;
     use super::super::AdrcNoPrediction;
     use super::*;
-    use crate::angle::{integrate_body_velocity, pose_error};
+    use crate::angle::{integrate_body_velocity, pose_error, BodyVelocity};
     use crate::kinematics::VelocityLimits;
     use crate::observer::ObserverDesign;
 
@@ -527,11 +606,20 @@ mod tests {
 
     /// The paper's law at the first step, computed here in f64 from the reference alone:
     /// `U = R(ψ*(t+τ))ᵀ [ξ̇*(t+τ) − K e^(−Kτ) (ξ̂(t) − ξ*(t))]` with `ξ̂ = y` and `F̂ = 0`.
+    /// The same with the command filter: it starts at its first input, so the first command
+    /// is the law unfiltered.
     #[test]
     fn first_step_command_is_the_law_by_hand() {
+        for cutoff in [0.0f32, 30.0] {
+            first_step_command_with_filter(cutoff);
+        }
+    }
+
+    fn first_step_command_with_filter(cutoff: f32) {
         let mut cfg = config(ObserverDesign::paper_simulation(), 40);
         cfg.tracking_gain = [1.5, 0.8, 2.0];
         cfg.limits = VelocityLimits::unlimited();
+        cfg.command_filter = cutoff;
         let r = Reference::paper_experiment();
         let mut c = PredictiveAdrc::<256>::new(&cfg, r).unwrap();
         let y = Pose::new(0.55, 0.04, 0.1);
@@ -576,5 +664,104 @@ mod tests {
         let mut c = PredictiveAdrc::<256>::new(&cfg, r).unwrap();
         let out = c.step(0.0, Some(&Pose::new(0.7, 0.2, 0.3)));
         assert!((out.command_unsaturated - feed_forward).norm() > 1e-3);
+    }
+
+    /// `CommandFilter` against its equation, in f64: a step from 0 to `v` reaches
+    /// `v (1 − e^(−ω_c k T_s))` after k samples; the first input passes; `reset` restarts;
+    /// `ω_c = 0` passes every input unchanged.
+    #[test]
+    fn command_filter_is_the_exact_first_order_low_pass() {
+        let w = 20.0f32;
+        let mut f = CommandFilter::new(w, TS);
+        assert!(f.is_active());
+        let zero = Vector3::zeros();
+        let v = Vector3::new(0.1f32, -0.2, 0.3);
+        assert_eq!(f.apply(&zero), zero);
+        for k in 1..=200 {
+            let out = f.apply(&v);
+            let want = 1.0 - (-f64::from(w) * f64::from(TS) * k as f64).exp();
+            for i in 0..3 {
+                let expected = f64::from(v[i]) * want;
+                assert!(
+                    (f64::from(out[i]) - expected).abs() < 1e-6,
+                    "step {k} axis {i}: {} vs {expected}",
+                    out[i]
+                );
+            }
+        }
+        f.reset();
+        assert_eq!(f.apply(&(v * 2.0)), v * 2.0);
+        let mut none = CommandFilter::new(0.0, TS);
+        assert!(!none.is_active());
+        for x in [v, zero, -v] {
+            assert_eq!(none.apply(&x), x);
+        }
+        // A bad cut-off is a configuration error naming the field.
+        let mut cfg = config(ObserverDesign::paper_simulation(), 40);
+        for bad in [-1.0f32, f32::NAN, f32::INFINITY] {
+            cfg.command_filter = bad;
+            let err = PredictiveAdrc::<256>::new(&cfg, Reference::paper_experiment()).unwrap_err();
+            assert!(err.to_string().contains("command filter"), "{err}");
+        }
+    }
+
+    /// Closed loop with noisy poses (uniform ±0.35 mm, ±3.5 mrad), a constant drift, τ = 0.5 s,
+    /// the in-flight law with a fast gain (K = 9.4 1/s): the filter (ω_c = 50 rad/s) cuts the
+    /// command's rate of change by more than half and the tracking error stays within 10 %.
+    #[test]
+    fn a_command_filter_smooths_noisy_commands_and_keeps_tracking() {
+        let reference = Reference::paper_experiment();
+        let d = 100;
+        let run_noisy = |cutoff: f32| {
+            let mut cfg = slow_in_flight_config(d);
+            cfg.tracking_gain = [9.4; 3];
+            cfg.command_filter = cutoff;
+            let mut c = PredictiveAdrc::<256>::new(&cfg, reference).unwrap();
+            let mut x = [0.55f64, 0.061, core::f64::consts::FRAC_PI_2];
+            let mut queue: std::collections::VecDeque<BodyVelocity> =
+                std::iter::repeat_n(BodyVelocity::zeros(), d).collect();
+            let mut seed = 12345u64;
+            let mut noise = move || {
+                seed = seed
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((seed >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
+            };
+            let (mut err2, mut rate2, mut n) = (0.0f64, 0.0f64, 0usize);
+            let mut last = BodyVelocity::zeros();
+            let steps = 12_000;
+            for k in 0..steps {
+                let t = k as f32 * TS;
+                let y = Pose::new(
+                    (x[0] + 3.5e-4 * noise()) as f32,
+                    (x[1] + 3.5e-4 * noise()) as f32,
+                    (x[2] + 3.5e-3 * noise()) as f32,
+                );
+                let out = c.step(t, Some(&y));
+                queue.push_back(out.command);
+                let u = queue.pop_front().unwrap();
+                if k >= steps / 2 {
+                    let r = reference.sample(t).pose;
+                    err2 += (x[0] - f64::from(r.x)).powi(2) + (x[1] - f64::from(r.y)).powi(2);
+                    let du = (out.command - last) / TS;
+                    rate2 += f64::from(du.x * du.x + du.y * du.y);
+                    n += 1;
+                }
+                last = out.command;
+                let (s, co) = x[2].sin_cos();
+                let (ux, uy, uw) = (f64::from(u.x), f64::from(u.y), f64::from(u.z));
+                let ts = f64::from(TS);
+                x[0] += (co * ux - s * uy + 0.02) * ts;
+                x[1] += (s * ux + co * uy - 0.015) * ts;
+                x[2] += (uw + 0.02) * ts;
+            }
+            ((err2 / n as f64).sqrt(), (rate2 / n as f64).sqrt())
+        };
+        let (e0, r0) = run_noisy(0.0);
+        let (e1, r1) = run_noisy(50.0);
+        std::println!("unfiltered: {e0:.2e} m, rate {r0:.3} m/s2; filtered: {e1:.2e} m, {r1:.3}");
+        assert!(e0 < 2e-3, "the unfiltered loop tracks: {e0}");
+        assert!(r1 < 0.5 * r0, "rate {r1} vs {r0}");
+        assert!(e1 < 1.1 * e0, "error {e1} vs {e0}");
     }
 }

@@ -112,6 +112,7 @@ fn config() -> BoardConfig {
         predictor: crate::predictor::PredictorSettings::taylor(),
         error_prediction: crate::controller::ErrorPrediction::Exponential,
         blend_start: None,
+        command_filter: 0.0,
     }
 }
 
