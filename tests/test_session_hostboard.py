@@ -477,6 +477,9 @@ def test_predictor_and_start_overrides_land_in_their_tables():
             s["predictor"]["outer_filter"]) == (2, 30.0, 8.0)
     s = apply_overrides(base, error_prediction="in-flight")
     assert s["controller"] == {**base["controller"], "error_prediction": "in-flight"}
+    s = apply_overrides(base, command_filter=40.0)
+    assert s["controller"] == {**base["controller"], "command_filter": 40.0}
+    assert "command_filter" not in apply_overrides(base)["controller"]
     s = apply_overrides(base, predictor_oscillator=0.8)
     assert s["predictor"] == {**base["predictor"], "oscillator": 0.8}
     s = apply_overrides(base, start="blend")

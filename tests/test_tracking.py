@@ -206,6 +206,9 @@ def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):
     assert est["min"] == pytest.approx(0.5 * 0.7 / 1.25) and est["max"] == pytest.approx(
         0.5 * 1.3 * 1.25)
     assert est["probe_amplitude"] == pytest.approx(out["params"]["probe_amplitude"], rel=1e-6)
+    # The command filter is searched and written with the design (0 = none).
+    assert load_scenario(str(tuned))["controller"]["command_filter"] == out["params"][
+        "command_filter"] >= 0
     late = [json.loads(cli(["simulate", "--scenario", str(tuned), "--seed", str(seed),
                             "--mismatch", "0.3", "--json"]).stdout)["rmse_steady"]
             for seed in (7, 8)]

@@ -607,12 +607,31 @@ mod tests {
     /// The paper's law at the first step, computed here in f64 from the reference alone:
     /// `U = R(ψ*(t+τ))ᵀ [ξ̇*(t+τ) − K e^(−Kτ) (ξ̂(t) − ξ*(t))]` with `ξ̂ = y` and `F̂ = 0`.
     /// The same with the command filter: it starts at its first input, so the first command
-    /// is the law unfiltered.
+    /// is the law unfiltered, also when steps without a measurement (pure feedforward, no
+    /// filtering) came before it.
     #[test]
     fn first_step_command_is_the_law_by_hand() {
         for cutoff in [0.0f32, 30.0] {
             first_step_command_with_filter(cutoff);
         }
+        let mut cfg = config(ObserverDesign::paper_simulation(), 40);
+        cfg.limits = VelocityLimits::unlimited();
+        let r = Reference::paper_experiment();
+        let y = Pose::new(0.55, 0.04, 0.1);
+        let mut first = [Vector3::zeros(); 2];
+        for (i, cutoff) in [0.0f32, 30.0].into_iter().enumerate() {
+            cfg.command_filter = cutoff;
+            let mut c = PredictiveAdrc::<256>::new(&cfg, r).unwrap();
+            c.step(0.0, None);
+            c.step(TS, None);
+            first[i] = c.step(2.0 * TS, Some(&y)).command_unsaturated;
+        }
+        assert!(
+            (first[0] - first[1]).norm() < 1e-6,
+            "unfiltered {:?} vs filtered {:?}",
+            first[0],
+            first[1]
+        );
     }
 
     fn first_step_command_with_filter(cutoff: f32) {
@@ -705,7 +724,8 @@ mod tests {
         }
     }
 
-    /// Closed loop with noisy poses (uniform ±0.35 mm, ±3.5 mrad), a constant drift, τ = 0.5 s,
+    /// Closed loop with noisy poses (uniform ±0.35 mm, ±3.5 mrad), a constant drift (0.2 rad/s
+    /// on the heading), τ = 0.5 s,
     /// the in-flight law with a fast gain (K = 9.4 1/s): the filter (ω_c = 50 rad/s) cuts the
     /// command's rate of change by more than half and the tracking error stays within 10 %.
     #[test]
@@ -727,7 +747,7 @@ mod tests {
                     .wrapping_add(1442695040888963407);
                 ((seed >> 33) as f64 / (1u64 << 31) as f64) * 2.0 - 1.0
             };
-            let (mut err2, mut rate2, mut n) = (0.0f64, 0.0f64, 0usize);
+            let (mut err2, mut rate2, mut heading2, mut n) = (0.0f64, 0.0f64, 0.0f64, 0usize);
             let mut last = BodyVelocity::zeros();
             let steps = 12_000;
             for k in 0..steps {
@@ -743,6 +763,7 @@ mod tests {
                 if k >= steps / 2 {
                     let r = reference.sample(t).pose;
                     err2 += (x[0] - f64::from(r.x)).powi(2) + (x[1] - f64::from(r.y)).powi(2);
+                    heading2 += (x[2] - f64::from(r.z)).powi(2);
                     let du = (out.command - last) / TS;
                     rate2 += f64::from(du.x * du.x + du.y * du.y);
                     n += 1;
@@ -753,15 +774,24 @@ mod tests {
                 let ts = f64::from(TS);
                 x[0] += (co * ux - s * uy + 0.02) * ts;
                 x[1] += (s * ux + co * uy - 0.015) * ts;
-                x[2] += (uw + 0.02) * ts;
+                x[2] += (uw + 0.2) * ts;
             }
-            ((err2 / n as f64).sqrt(), (rate2 / n as f64).sqrt())
+            let n = n as f64;
+            ((err2 / n).sqrt(), (rate2 / n).sqrt(), (heading2 / n).sqrt())
         };
-        let (e0, r0) = run_noisy(0.0);
-        let (e1, r1) = run_noisy(50.0);
-        std::println!("unfiltered: {e0:.2e} m, rate {r0:.3} m/s2; filtered: {e1:.2e} m, {r1:.3}");
-        assert!(e0 < 2e-3, "the unfiltered loop tracks: {e0}");
+        let (e0, r0, h0) = run_noisy(0.0);
+        let (e1, r1, h1) = run_noisy(50.0);
+        std::println!(
+            "unfiltered: {e0:.2e} m, {h0:.2e} rad, rate {r0:.3} m/s2; \
+             filtered: {e1:.2e} m, {h1:.2e} rad, {r1:.3}"
+        );
+        assert!(
+            e0 < 2e-3 && h0 < 1e-2,
+            "the unfiltered loop tracks: {e0}, {h0}"
+        );
         assert!(r1 < 0.5 * r0, "rate {r1} vs {r0}");
         assert!(e1 < 1.1 * e0, "error {e1} vs {e0}");
+        // The heading row of the filtered law (its drift, 0.2 rad/s, is compensated too).
+        assert!(h1 < 1.1 * h0, "heading {h1} vs {h0}");
     }
 }
