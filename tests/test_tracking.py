@@ -63,6 +63,26 @@ def test_mismatch_moves_only_the_plant_and_sweep_plots_against_the_ratio(cli, tm
     assert (tmp_path / "sweep.png").stat().st_size > 0
 
 
+def test_sweep_applies_the_scenario_options_it_takes(cli, tmp_path):
+    """``sweep`` takes ``simulate``'s scenario options (the predictor's, ``--start``,
+    ``--error-prediction``, ``--command-filter``) and applies them at every point: a grid
+    point is the ``simulate`` run with the same options (they used to be accepted and
+    ignored)."""
+    common = ["--scenario", "lab-disturbed", "--duration", "10"]
+    opts = ["--error-prediction", "in-flight", "--command-filter", "5",
+            "--predictor-oscillator", "0.3", "--start", "curve"]
+    r = cli(["sweep", *common, "--controllers", "proposed", "--tau", "0.3", "--no-search",
+             "--out", str(tmp_path), *opts])
+    assert r.returncode == 0, r.stderr
+    row = list(csv.DictReader(open(tmp_path / "sweep.csv")))[0]
+    sim = json.loads(cli(["simulate", *common, "--tau", "0.3", "--json", *opts]).stdout)
+    assert float(row["rmse_steady_y"]) == pytest.approx(sim["rmse_steady"]["y"], rel=1e-9)
+    for option in range(0, len(opts), 2):  # each option on its own changes the run
+        plain = json.loads(cli(["simulate", *common, "--tau", "0.3", "--json",
+                                *opts[:option], *opts[option + 2:]]).stdout)
+        assert plain["rmse"]["y"] != pytest.approx(sim["rmse"]["y"], rel=1e-3), opts[option]
+
+
 def test_the_board_gets_the_automatic_predictor_and_the_blended_start():
     lab = validate_scenario(load_scenario("lab-disturbed"))
     config = board_config(lab, StreamOptions())

@@ -172,18 +172,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     view.add_arguments(parser)
 
 
+#: The options of :func:`add_scenario_arguments` that set a scenario field as given
+#: (``apply_overrides``' keywords of the same names). Its delay options (``--estimate-delay``,
+#: ``--tau-guess``) depend on the delay of each run and are applied by each command.
+SCENARIO_FIELD_OPTIONS = (
+    "discretization", "noise", "duration", "seed", "predictor", "predictor_terms",
+    "predictor_filter", "predictor_outer_filter", "predictor_oscillator", "start",
+    "error_prediction", "command_filter",
+)
+
+
+def scenario_field_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    """The :data:`SCENARIO_FIELD_OPTIONS` given on the command line, as ``apply_overrides``
+    keywords (None: not given, the file's value stays)."""
+    return {key: getattr(args, key, None) for key in SCENARIO_FIELD_OPTIONS}
+
+
 def scenario_from_args(args: argparse.Namespace) -> dict[str, Any]:
     """Loads ``args.scenario`` and applies every override given on the command line."""
     base = load_scenario(args.scenario)
     overrides = {
-        key: getattr(args, key, None)
-        for key in (
-            "controller", "tau", "order", "k", "discretization", "disturbance", "noise",
-            "duration", "seed", "predictor", "predictor_terms", "predictor_filter",
-            "predictor_outer_filter", "predictor_oscillator",
-            "start", "mismatch", "error_prediction", "command_filter",
-            "estimate_delay", "tau_guess",
-        )
+        **scenario_field_overrides(args),
+        **{key: getattr(args, key, None) for key in (
+            "controller", "tau", "order", "k", "disturbance", "mismatch", "estimate_delay",
+            "tau_guess",
+        )},
     }
     return validate_scenario(apply_overrides(base, **overrides))
 

@@ -43,7 +43,12 @@ from typing import Any
 
 from omniadrc import _native
 from omniadrc.commands.reproduce import _flat_metrics, _markdown_table
-from omniadrc.commands.simulate import CONTROLLERS, DISTURBANCES, add_scenario_arguments
+from omniadrc.commands.simulate import (
+    CONTROLLERS,
+    DISTURBANCES,
+    add_scenario_arguments,
+    scenario_field_overrides,
+)
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
 
 NAME = "sweep"
@@ -186,9 +191,8 @@ def _grid(args: argparse.Namespace, base: dict[str, Any]) -> list[tuple[dict[str
             start = _native.scenario_with_delay(base, tau)
         scenario = validate_scenario(
             apply_overrides(
-                start, controller=c, tau=tau, order=p, k=k, disturbance=dist,
-                discretization=args.discretization, noise=args.noise,
-                duration=args.duration, seed=args.seed, mismatch=mis,
+                start, controller=c, tau=tau, order=p, k=k, disturbance=dist, mismatch=mis,
+                **scenario_field_overrides(args),
                 estimate_delay=estimating or None,
                 tau_guess=(tau if guess is None else guess) if estimating else guess,
             )
@@ -286,9 +290,8 @@ def run(args: argparse.Namespace) -> int:
         for order in args.order or [None]:
             scenario = validate_scenario(
                 apply_overrides(
-                    base, disturbance=dist, order=order,
-                    k=(args.k or [None])[0], discretization=args.discretization,
-                    noise=args.noise, duration=args.duration, seed=args.seed,
+                    base, disturbance=dist, order=order, k=(args.k or [None])[0],
+                    **scenario_field_overrides(args),
                 )
             )
             p = scenario["observer"]["order"]
