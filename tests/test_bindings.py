@@ -261,3 +261,49 @@ def test_tracking_metrics_match_direct_computation():
         omniadrc._native.tracking_metrics(np.zeros((4, 2)), 0.005)
     with pytest.raises(ValueError, match="sample_time"):
         omniadrc._native.tracking_metrics(e, 0.0)
+
+
+@pytest.mark.parametrize("name, overrides", [
+    ("lab-disturbed", {"error_prediction": "in-flight", "command_filter": 30.0,
+                       "predictor_oscillator": 0.3}),
+    ("lab-disturbed", {}),
+    ("paper-experiment-disturbed", {"controller": "no-prediction"}),
+    ("unknown-delay", {}),
+])
+def test_a_controller_from_a_scenario_steps_exactly_as_the_simulator(name, overrides):
+    """``Controller.from_scenario``: fed the measurements of a ``simulate`` run, step by step,
+    it sends the run's commands bit for bit (automatic or oscillator predictor, command
+    filter, blended start, the paper's initial estimate, a baseline, a delay learnt online);
+    a host script driving its own robot gets the simulator's controller."""
+    from omniadrc import _native
+    from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario
+
+    s = validate_scenario(apply_overrides(load_scenario(name), duration=4.0, **overrides))
+    run = _native.simulate(s)
+    c = omniadrc.Controller.from_scenario(s)
+    assert c.kind == s["controller"]["kind"]
+    assert c.ts == pytest.approx(s["run"]["sample_time"], rel=1e-6)
+    assert c.tau == pytest.approx(s["controller"]["delay"])
+    dropouts = 0
+    for k, t in enumerate(run["t"]):
+        m = run["measured"][k]
+        dropouts += bool(np.isnan(m[0]))
+        out = c.step(float(t), None if np.isnan(m[0]) else m)
+        assert np.array_equal(out["command"], run["command"][k]), k
+        assert out["delay_estimate"] == pytest.approx(run["delay_estimate"][k], abs=1e-7), k
+    assert len(run["t"]) == 800
+    if s.get("measurement", {}).get("dropout_probability", 0.0) > 0:
+        assert dropouts > 0  # the steps without a measurement were stepped too
+
+
+def test_a_controller_from_a_scenario_refuses_what_only_a_simulation_has():
+    from omniadrc.scenario import load_scenario
+
+    s = load_scenario("unknown-delay")
+    s["controller"]["delay_estimation"]["oracle"] = True
+    with pytest.raises(ValueError, match=r"controller\.delay_estimation\.oracle"):
+        omniadrc.Controller.from_scenario(s)
+    s = load_scenario("lab-disturbed")
+    s["controller"]["command_filter"] = -1.0
+    with pytest.raises(ValueError, match=r"controller\.command_filter"):
+        omniadrc.Controller.from_scenario(s)

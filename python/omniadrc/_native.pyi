@@ -343,6 +343,13 @@ class Controller:
         stages: int | None = None,
         stage_gain: float | Sequence[float] | None = None,
     ) -> None: ...
+    @staticmethod
+    def from_scenario(scenario: Mapping[str, Any]) -> Controller:
+        """The scenario's controller exactly as ``simulate`` steps it (every controller,
+        observer, predictor, start, limits and robot setting, its reference and initial
+        estimate): a tuned design (``tuned.toml``) for a host script's own robot. Refuses an
+        invalid scenario and simulation-only settings (the delay-estimation oracle), naming
+        the field."""
     def step(self, t: float, measured: ArrayLike | None = None) -> dict[str, Vec3]:
         """One control step; keys ``command_unsaturated``, ``command``, ``applied``,
         ``wheel_speeds``, ``pose_estimate``, ``disturbance_estimate``,

@@ -146,6 +146,36 @@ impl Controller {
         })
     }
 
+    /// The controller of a scenario dict (TOML structure, as `load_scenario` returns it),
+    /// exactly as `simulate` steps it: every `[controller]`, `[observer]`, `[predictor]`,
+    /// `[start]`, `[limits]` and `[robot]` setting (the automatic predictor resolved, the
+    /// command filter, a delay learnt online), the scenario's reference and its initial
+    /// estimate if it gives one. For a host script that drives its own robot with a tuned
+    /// design (`omniadrc tune`'s `tuned.toml`). Refused, naming the field: an invalid
+    /// scenario, and the settings only a simulation can have (the board's rule,
+    /// `host_only_settings`: the delay-estimation oracle, told the plant's true delay).
+    #[staticmethod]
+    fn from_scenario(scenario: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let s = crate::sim::scenario(scenario)?;
+        let host_only = omniadrc_sim::board::host_only_settings(&s);
+        if !host_only.is_empty() {
+            let texts: Vec<&str> = host_only.iter().map(|(_, t)| t.as_str()).collect();
+            return Err(PyValueError::new_err(format!(
+                "scenario {}: simulation-only settings: {}",
+                host_only[0].0,
+                texts.join("; ")
+            )));
+        }
+        let sim_error = |e: omniadrc_sim::error::SimError| value_error(format!("scenario {e}"));
+        let config = omniadrc_sim::runner::controller_config(&s).map_err(sim_error)?;
+        let inner = Box::new(omniadrc_sim::runner::scenario_controller(&s).map_err(sim_error)?);
+        Ok(Self {
+            inner,
+            kind: s.controller.kind,
+            config,
+        })
+    }
+
     /// One control step at time `t` (s, `k·ts`) with the measured pose (or None: no
     /// measurement). Returns a dict of float64 (3,) arrays: `command_unsaturated`, `command`,
     /// `applied`, `wheel_speeds`, `pose_estimate`, `disturbance_estimate`,

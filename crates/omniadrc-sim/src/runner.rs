@@ -316,8 +316,18 @@ pub fn controller_config(scenario: &Scenario) -> Result<ControllerConfig, SimErr
 
 /// Builds the scenario's controller (capacity [`HOST_DELAY_CAPACITY`]) and resets it to the
 /// initial estimate if the scenario gives one (else the observer starts at the first valid
-/// measurement). The scenario must be valid.
+/// measurement). The scenario must be valid. The simulator's: [`scenario_controller`], boxed.
 pub fn build_controller(scenario: &Scenario) -> Result<BoxedController, SimError> {
+    Ok(Box::new(scenario_controller(scenario)?))
+}
+
+/// The scenario's controller as the core builds it (one of the four, capacity
+/// [`HOST_DELAY_CAPACITY`]), reset to the scenario's initial estimate if it gives one: what
+/// the simulator steps, and what the bindings' `Controller.from_scenario` returns. The
+/// scenario must be valid.
+pub fn scenario_controller(
+    scenario: &Scenario,
+) -> Result<AnyController<HOST_DELAY_CAPACITY>, SimError> {
     const N: usize = HOST_DELAY_CAPACITY;
     let config = controller_config(scenario)?;
     let reference = scenario.reference.to_reference();
@@ -327,10 +337,9 @@ pub fn build_controller(scenario: &Scenario) -> Result<BoxedController, SimError
         stage_gain: scenario.controller.stage_gain().map(|k| k as f32),
     };
     // The core's one controller factory (the board and the bindings use it too).
-    let mut controller: BoxedController = Box::new(
+    let mut controller =
         AnyController::<N>::build(scenario.controller.kind, &config, &design, reference)
-            .map_err(config_error)?,
-    );
+            .map_err(config_error)?;
     if let Some(e) = scenario.initial_estimate() {
         controller.reset(&Pose::new(e[0] as f32, e[1] as f32, e[2] as f32));
     }
