@@ -153,20 +153,12 @@ impl Controller {
     /// estimate if it gives one. For a host script that drives its own robot with a tuned
     /// design (`omniadrc tune`'s `tuned.toml`). Refused, naming the field: an invalid
     /// scenario, and the settings only a simulation can have (the board's rule,
-    /// `host_only_settings`: the delay-estimation oracle, told the plant's true delay).
+    /// `refuse_host_only_settings`: the delay-estimation oracle, told the plant's true delay).
     #[staticmethod]
     fn from_scenario(scenario: &Bound<'_, PyAny>) -> PyResult<Self> {
+        use crate::sim::sim_error;
         let s = crate::sim::scenario(scenario)?;
-        let host_only = omniadrc_sim::board::host_only_settings(&s);
-        if !host_only.is_empty() {
-            let texts: Vec<&str> = host_only.iter().map(|(_, t)| t.as_str()).collect();
-            return Err(PyValueError::new_err(format!(
-                "scenario {}: simulation-only settings: {}",
-                host_only[0].0,
-                texts.join("; ")
-            )));
-        }
-        let sim_error = |e: omniadrc_sim::error::SimError| value_error(format!("scenario {e}"));
+        omniadrc_sim::board::refuse_host_only_settings(&s).map_err(sim_error)?;
         let config = omniadrc_sim::runner::controller_config(&s).map_err(sim_error)?;
         let inner = Box::new(omniadrc_sim::runner::scenario_controller(&s).map_err(sim_error)?);
         Ok(Self {

@@ -38,7 +38,7 @@ fn from_py<T: DeserializeOwned>(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<
     })
 }
 
-fn sim_error(e: SimError) -> PyErr {
+pub(crate) fn sim_error(e: SimError) -> PyErr {
     value_error(format!("scenario {e}"))
 }
 

@@ -57,6 +57,22 @@ pub fn host_only_settings(scenario: &Scenario) -> Vec<(&'static str, String)> {
     found
 }
 
+/// An error naming the first of the [`host_only_settings`] and listing them all, if the
+/// scenario has any: what neither the board nor a controller outside the simulator can run.
+pub fn refuse_host_only_settings(scenario: &Scenario) -> Result<(), SimError> {
+    let host_only = host_only_settings(scenario);
+    match host_only.first() {
+        None => Ok(()),
+        Some((field, _)) => {
+            let texts: Vec<&str> = host_only.iter().map(|(_, t)| t.as_str()).collect();
+            Err(SimError::invalid(
+                *field,
+                format!("simulation-only settings: {}", texts.join("; ")),
+            ))
+        }
+    }
+}
+
 /// What an absent box limit (`limits.max_vx`, `max_vy`, `max_w`) is sent as: a bound no
 /// command reaches (m/s, rad/s). The wire field must be finite and positive.
 pub const UNLIMITED_ON_WIRE: f32 = 1.0e9;
@@ -102,14 +118,7 @@ pub struct BoardSetup {
 /// errors name the scenario field). See the module table.
 pub fn board_setup(scenario: &Scenario, link: &BoardLinkSettings) -> Result<BoardSetup, SimError> {
     scenario.validate()?;
-    let host_only = host_only_settings(scenario);
-    if let Some((field, _)) = host_only.first() {
-        let texts: Vec<&str> = host_only.iter().map(|(_, t)| t.as_str()).collect();
-        return Err(SimError::invalid(
-            *field,
-            format!("simulation-only settings: {}", texts.join("; ")),
-        ));
-    }
+    refuse_host_only_settings(scenario)?;
     let s = scenario;
     let c = &s.controller;
     let delay_samples = u16::try_from(s.delay_samples()).map_err(|_| {
