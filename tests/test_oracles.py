@@ -4,15 +4,18 @@ and hand-computed metrics of the live-session (board estimate) path."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
+from scipy.linalg import solve_discrete_lyapunov
 
 import omniadrc
 from omniadrc import _native
 from omniadrc.link.session import realtime_metrics
+from omniadrc.scenario import load_scenario, validate_scenario
 
 MASK64 = (1 << 64) - 1
 
@@ -238,3 +241,81 @@ def test_the_floor_with_noise_is_the_kalman_filters_prediction_error_solved_by_s
     clean = omniadrc.load_scenario("paper-experiment")
     (m,) = _native.simulate_batch([{**clean, "run": {**clean["run"], "duration": 1.0}}], True)
     assert m["floor_with_noise"] == {"x": 0.0, "y": 0.0, "psi": 0.0}
+
+
+def _linear_gaussian_loop(tau: float, pole: float, gain: float, cutoff: float, sigma: float,
+                          noise: float, sample_time: float) -> tuple[float, float]:
+    """Oracle (written here from the model, not from the simulator's code): one axis of the
+    loop as a linear-Gaussian system, ``x⁺ = x + T (d + u_(k−N))``, ``d⁺ = d + w`` (the random
+    walk of intensity σ², sampled exactly), ``y = x + v`` (white, sd ``noise``), an observer of
+    ``(x, d)`` with the double pole ``e^(−pole T)`` (filtered form), and the proposed law with
+    the in-flight pose prediction and the command filter,
+    ``u_k = (1 − α) u_(k−1) − α (K ẑ_k + d̂_k)``, ``ẑ = x̂ + N T d̂ + T Σ_(j=1..N) u_(k−j)``,
+    ``α = 1 − e^(−ω_c T)``. The stationary covariance of plant and observer together (a
+    discrete Lyapunov equation) gives the position RMSE (m) and the RMS command rate (m/s²)."""
+    t, n_delay = sample_time, round(tau / sample_time)
+    n = n_delay + 2  # x, d, u_(k−1) … u_(k−N)
+    a = np.zeros((n, n))
+    a[0, 0], a[0, 1], a[1, 1], a[0, n - 1] = 1.0, t, 1.0 - 1e-7, t  # d: a walk, barely stable
+    for i in range(3, n):
+        a[i, i - 1] = 1.0
+    b = np.zeros((n, 1))
+    b[2, 0] = 1.0
+    q = np.zeros((n, n))
+    q[:2, :2] = sigma**2 * np.array([[t**3 / 3, t**2 / 2], [t**2 / 2, t]])
+    z = math.exp(-pole * t)
+    l1 = 1.0 - z * z  # (I − L C) A has the double eigenvalue z
+    gain_obs = np.zeros((n, 1))
+    gain_obs[:2, 0] = [l1, (2.0 - l1 - 2.0 * z) / t]
+    c = np.zeros((1, n))
+    c[0, 0] = 1.0
+    alpha = 1.0 - math.exp(-cutoff * t)
+    g = np.zeros((1, n))  # u_k = −g x̂_k
+    g[0, 0] = alpha * gain
+    g[0, 1] = alpha * gain * n_delay * t + alpha
+    g[0, 2:] = alpha * gain * t
+    g[0, 2] -= 1.0 - alpha
+    eye = np.eye(n)
+    f = np.block([[a, -b @ g], [gain_obs @ c @ a, (eye - gain_obs @ c) @ a - b @ g]])
+    h = np.block([[eye, np.zeros((n, 1))], [gain_obs @ c, gain_obs]])
+    noise_cov = np.zeros((n + 1, n + 1))
+    noise_cov[:n, :n] = q
+    noise_cov[n, n] = noise**2
+    cov = solve_discrete_lyapunov(f, h @ noise_cov @ h.T)
+    rate = np.zeros((1, 2 * n))
+    rate[0, n:] = -g[0] / t
+    rate[0, 2] -= 1.0 / t
+    return math.sqrt(cov[0, 0]), math.sqrt((rate @ cov @ rate.T)[0, 0])
+
+
+def test_the_simulated_loop_matches_the_linear_gaussian_analysis_of_the_same_design():
+    # The analysis behind the tuner's noise-limited start (docs/method.md §7): with only the
+    # random walk and the position noise, the simulated loop (RK4 plant, f32 core, observer
+    # order 1 with a double pole at 20 rad/s, in-flight law, K = 14, ω_c = 16 rad/s) has the
+    # steady error that the linear-Gaussian model of the same loop predicts.
+    s = load_scenario("lab-disturbed")
+    s["disturbance"]["terms"] = [dict(t, limit=[10.0, 10.0, 10.0]) for t in
+                                 s["disturbance"]["terms"] if t["kind"] == "random-walk"]
+    s["plant"]["delay"] = {"kind": "constant", "value": 0.5}
+    s["measurement"].update(dropout_probability=0.0, heading_noise=0.0)
+    s["observer"].update(order=1, damping=1.0, natural_frequency=20.0)
+    s["controller"].update(delay=0.5, tracking_gain=14.0, error_prediction="in-flight",
+                           command_filter=16.0)
+    s["predictor"] = {"mode": "fixed", "terms": 1}
+    runs = []
+    for seed in range(101, 117):
+        s["run"]["seed"] = seed
+        runs.append(validate_scenario(json.loads(json.dumps(s))))
+    metrics = _native.simulate_batch(runs)
+    assert not any(m["diverged"] for m in metrics)
+    measured = math.sqrt(np.mean([m["rmse_steady"][a] ** 2 for m in metrics for a in "xy"]))
+    predicted, rate = _linear_gaussian_loop(0.5, 20.0, 14.0, 16.0, 0.003, 2e-4, 0.005)
+    floor = metrics[0]["floor"]["x"]
+    assert predicted / floor == pytest.approx(1.47, abs=0.01)
+    # 16 seeds × 2 axes of 50 s: the measured RMS is good to about ±1.5 % (measured 1.484 ×
+    # the floor against the model's 1.473 ×).
+    assert measured == pytest.approx(predicted, rel=0.03), (measured / floor, predicted / floor)
+    # The simulated command also carries the reference's own acceleration: its rate is the
+    # model's and that, in quadrature.
+    effort = math.sqrt(np.mean([m["effort_steady"][a] ** 2 for m in metrics for a in "xy"]))
+    assert rate < effort < math.hypot(rate, 0.1), (rate, effort)

@@ -6,11 +6,14 @@ from __future__ import annotations
 import csv
 import json
 import math
+from typing import Any
 
+import numpy as np
 import pytest
 
 from conftest import needs_emulator
 from omniadrc import _native
+from omniadrc.commands import tune
 from omniadrc.link.session import StreamOptions, board_config
 from omniadrc.scenario import apply_overrides, load_scenario, validate_scenario, with_mismatch
 
@@ -199,6 +202,16 @@ def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):
     for part in ("train", "holdout"):
         assert set(out[part]["rmse_steady"]) == {"x", "y", "psi"}
     assert out["evaluations"] == 3 and out["holdout_seeds"] == [7, 8]
+    # The check of the best designs on more seeds, at every delay of the objective.
+    check = out["check"]
+    assert check["seeds"] == list(range(51, 59)) and check["peak_limit"] == 0.8
+    assert len(check["finalists"]) == 3 and all(v["runs"] == 8 * 3 for v in check["finalists"])
+    assert check["finalists"][check["chosen"]]["passed"]
+    # 8 s hold fewer than three periods of anything the search could identify: it starts from
+    # the scenario's guess and says so.
+    assert out["disturbance_frequency"] == {"guess": 0.3, "identified": None,
+                                            "searched_from": 0.3}
+    assert "not identified in a run" in (tmp_path / "tuned.toml").read_text()
     assert set(out["holdout_mismatch"]) == {"-0.3", "+0.3"}
     tuned = tmp_path / "tuned.toml"
     run = cli(["simulate", "--scenario", str(tuned), "--json"])
@@ -238,6 +251,92 @@ def test_tune_on_dask_writes_a_runnable_scenario(cli, tmp_path):
     assert "objective" in help_text and "lambda" in help_text
     bad = cli(["tune", "--train-seeds", "1", "--holdout-seeds", "1", "--out", str(tmp_path)])
     assert bad.returncode == 2 and "must not share" in bad.stderr
+
+
+def test_tune_identifies_the_disturbance_frequency_in_a_run_and_searches_the_damping(
+        cli, tmp_path):
+    s = validate_scenario(apply_overrides(load_scenario("lab-disturbed"), tau=0.5,
+                                          controller="proposed"))
+    # lab-disturbed's sinusoid: 0.05 Hz (0.314 rad/s), 0.03 m/s on x and y. Found in the
+    # disturbance estimate of a run of the scenario's own design.
+    found = tune.identify_disturbance_frequency(s, 0.3, 1)
+    assert found is not None
+    assert found["frequency"] == pytest.approx(2 * math.pi * 0.05, rel=0.01)
+    assert found["amplitude"] == pytest.approx([0.03, 0.03], rel=0.1)
+    assert found["explained"] > 0.5 and found["prominence"] >= 2
+    # Without the sinusoid there is nothing to find (the random walk's wander is no peak).
+    flat = json.loads(json.dumps(s))
+    flat["disturbance"]["terms"] = [t for t in flat["disturbance"]["terms"]
+                                    if t["kind"] != "sinusoid"]
+    assert tune.identify_disturbance_frequency(validate_scenario(flat), 0.3, 1) is None
+    # Where the scenario's design diverges at its delay (no prediction, K τ = 5 > π/2), the
+    # run without the delay shows the same disturbance.
+    wild = validate_scenario(apply_overrides(s, controller="no-prediction", k=10.0))
+    assert _native.simulate_batch([wild])[0]["diverged"]
+    assert tune.identify_disturbance_frequency(wild, 0.3, 1)["frequency"] == pytest.approx(
+        found["frequency"], rel=0.005)
+    # A run that counts as diverged without the delay too (a threshold of 0.1 mm) identifies
+    # nothing.
+    hopeless = json.loads(json.dumps(s))
+    hopeless["run"]["divergence_threshold"] = 1e-4
+    hopeless = validate_scenario(hopeless)
+    assert _native.simulate_batch([_native.scenario_with_delay(hopeless, 0.0)])[0]["diverged"]
+    assert tune.identify_disturbance_frequency(hopeless, 0.3, 1) is None
+    # The search starts from the identified frequency, and the damping it picks is written.
+    r = cli(["tune", "--tau", "0.5", "--budget", "3", "--train-seeds", "1", "--holdout-seeds",
+             "7", "--mismatch", "0", "--out", str(tmp_path), "--json"])
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["disturbance_frequency"]["identified"] == found
+    assert out["disturbance_frequency"]["searched_from"] == found["frequency"]
+    tuned = load_scenario(str(tmp_path / "tuned.toml"))
+    assert tuned["observer"]["damping"] == out["params"]["damping"]
+    assert "identified in a run: 0.31" in (tmp_path / "tuned.toml").read_text()
+
+
+def test_the_check_keeps_the_first_finalist_that_neither_diverges_nor_comes_near_it():
+    def run(diverged, peak):
+        return {"diverged": diverged, "peak": {"x": peak, "y": peak / 2, "psi": 9.0}}
+
+    calm = tune.check_verdict([run(False, 0.1), run(False, 0.3)], 1.0)
+    assert calm == {"runs": 2, "diverged": 0, "peak": 0.3, "passed": True}
+    # One diverged run, or one peak above 0.8 × the threshold, fails the check.
+    lost = tune.check_verdict([run(False, 0.1), run(True, 5.0)], 1.0)
+    assert lost == {"runs": 2, "diverged": 1, "peak": 0.1, "passed": False}
+    near = tune.check_verdict([run(False, 0.81)], 1.0)
+    assert not near["passed"] and tune.check_verdict([run(False, 0.81)], 2.0)["passed"]
+    gone = tune.check_verdict([run(True, 2.0)], 1.0)
+    assert gone["peak"] is None and not gone["passed"]
+    # The finalists come in the order of the objective: the first that passed is kept...
+    assert tune.choose_checked([near, lost, calm, calm]) == 2
+    # ... and when none passed, the one with the fewest diverged runs, then the lowest peak.
+    assert tune.choose_checked([gone, lost, near]) == 2
+    assert tune.choose_checked([gone, lost]) == 1
+    with pytest.raises(ValueError, match="--check-seeds and --holdout-seeds"):
+        tune.run(tune_args(["--check-seeds", "7", "--holdout-seeds", "7,8"]))
+
+
+def tune_args(extra: list[str]) -> Any:
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    tune.add_arguments(parser)
+    return parser.parse_args(["--out", "/nonexistent/never-written", *extra])
+
+
+def test_identify_oscillation_refuses_bad_input_naming_it():
+    t = np.arange(0.0, 60.0, 0.005)
+    y = np.column_stack([np.sin(0.5 * t), np.cos(0.5 * t)])
+    assert _native.identify_oscillation(t, y, 0.2, 2.0)["frequency"] == pytest.approx(0.5)
+    for args, match in (((t, y[:-1], 0.2, 2.0), "one row per time"),
+                        ((t, y, 0.0, 2.0), "lo"),
+                        ((t, y, 0.5, 0.4), "hi"),
+                        ((t, y, 0.2, 1000.0), "Nyquist"),
+                        ((t[:1000], y[:1000], 0.2, 2.0), "fewer than 3 periods"),
+                        ((t[::-1].copy(), y, 0.2, 2.0), "must increase"),
+                        ((t, np.where(t > 30, np.nan, y.T).T, 0.2, 2.0), "not finite")):
+        with pytest.raises(ValueError, match=match):
+            _native.identify_oscillation(*args)
 
 
 def test_tune_fixed_delay_writes_a_design_that_keeps_tau(cli, tmp_path):

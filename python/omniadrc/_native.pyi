@@ -91,6 +91,19 @@ def command_effort(
     e.g. telemetry of every n-th step only; steady: the steps from ``steady_from``; ``pairs``
     the pairs counted). ``ValueError`` for a bad shape or steps that do not increase."""
 
+def identify_oscillation(
+    t: ArrayLike, signals: ArrayLike, lo: float, hi: float
+) -> dict[str, Any] | None:
+    """The dominant oscillation of the columns of ``signals`` ((n, k), e.g. a run's
+    ``disturbance_estimate[:, :2]``, m/s) at the times ``t`` ((n,), s, increasing), with a
+    frequency in ``[lo, hi]`` rad/s: per column the least-squares fit
+    ``a + b (t − t̄) + c cos ωt + s sin ωt``, ω minimising the summed residual.
+    ``{"frequency": rad/s, "amplitude": [per column], "explained": 0–1, "prominence": ≥ 2}``,
+    or ``None`` when the range holds no clear peak (none inside it, one explaining under 20 %
+    of what a line leaves, or one under twice what any frequency outside its neighbourhood
+    explains). The search starts where the record holds three periods. ``ValueError`` naming
+    the argument for bad input (too short a record, lengths, non-finite values, the range)."""
+
 def unwrap_near(a: float, previous: float) -> float:
     """``a + 2πk`` closest to ``previous`` (rad)."""
 

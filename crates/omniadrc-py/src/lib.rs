@@ -41,7 +41,7 @@ mod _native {
     #[pymodule_export]
     use super::kinematics::{OmniKinematics, VelocityLimits};
     #[pymodule_export]
-    use super::metrics::{command_effort, tracking_metrics};
+    use super::metrics::{command_effort, identify_oscillation, tracking_metrics};
     #[pymodule_export]
     use super::observer::{design_observer_gains, ExtendedStateObserver};
     #[pymodule_export]

@@ -1,6 +1,7 @@
 //! Tracking metrics of an error series and the command effort of a command series, computed
 //! by the core's streaming `TrackingMetrics` and `CommandEffort` (the accumulators the
-//! simulator uses), for series the host records itself.
+//! simulator uses), for series the host records itself, and the dominant oscillation of a
+//! recorded disturbance estimate (the simulator's `identify_oscillation`).
 
 use numpy::{PyArrayLike1, PyArrayLike2, PyReadonlyArray1, PyReadonlyArray2};
 use omniadrc_core::angle::Pose;
@@ -118,4 +119,46 @@ pub fn command_effort<'py>(
     }
     out.set_item("pairs", pairs)?;
     Ok(out)
+}
+
+/// The dominant oscillation of the columns of `signals` ((n, k), e.g. a run's
+/// `disturbance_estimate[:, :2]`, m/s) sampled at the times `t` ((n,), s, increasing), with a
+/// frequency in `[lo, hi]` rad/s (the simulator's `identify_oscillation`: per column the
+/// least-squares fit `a + b (t − t̄) + c cos ωt + s sin ωt`, ω minimising the summed
+/// residual): `{"frequency": ω rad/s, "amplitude": [per column], "explained": share 0–1,
+/// "prominence": ≥ 2}`, or `None` when there is no clear peak inside the range. The search
+/// starts where the record holds three periods. `ValueError` naming the argument for bad input.
+#[pyfunction]
+pub fn identify_oscillation<'py>(
+    py: Python<'py>,
+    t: PyArrayLike1<'py, f64>,
+    signals: PyArrayLike2<'py, f64>,
+    lo: f64,
+    hi: f64,
+) -> PyResult<Option<Bound<'py, PyDict>>> {
+    let t: &PyReadonlyArray1<'py, f64> = &t;
+    let signals: &PyReadonlyArray2<'py, f64> = &signals;
+    let t: Vec<f64> = t.as_array().iter().copied().collect();
+    let s = signals.as_array();
+    if s.nrows() != t.len() {
+        return Err(PyValueError::new_err(format!(
+            "signals must have one row per time, got {} rows for {} times",
+            s.nrows(),
+            t.len()
+        )));
+    }
+    let columns: Vec<Vec<f64>> = s.columns().into_iter().map(|c| c.to_vec()).collect();
+    let refs: Vec<&[f64]> = columns.iter().map(Vec::as_slice).collect();
+    let found = omniadrc_sim::identify_oscillation(&t, &refs, lo, hi)
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    found
+        .map(|o| {
+            let d = PyDict::new(py);
+            d.set_item("frequency", o.frequency)?;
+            d.set_item("amplitude", o.amplitude)?;
+            d.set_item("explained", o.explained)?;
+            d.set_item("prominence", o.prominence)?;
+            Ok(d)
+        })
+        .transpose()
 }

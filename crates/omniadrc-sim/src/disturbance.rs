@@ -240,7 +240,7 @@ enum PreparedTerm {
     },
 }
 
-/// Knots of a random walk kept in memory (24 bytes each): the window of [`RandomWalkPath`].
+/// Knots of a random walk kept in memory (24 bytes each): the window of the (private) `RandomWalkPath`.
 pub const WALK_WINDOW: usize = 1024;
 
 /// Knots kept behind the newest one asked for when the window slides forward: evaluations

@@ -11,8 +11,10 @@
 //! the controller's and vary in time ([`delay`]), external disturbances ([`disturbance`]),
 //! motion-capture noise and dropouts ([`measurement`]), all described by a [`Scenario`] read
 //! from TOML ([`scenario`]). [`run`] returns the time series and metrics of one run,
-//! [`run_metrics_only`] the metrics alone, [`run_batch`] many runs in parallel (rayon), and
-//! [`largest_tracked_delay`] searches the largest delay a controller tracks ([`sweep`]).
+//! [`run_metrics_only`] the metrics alone, [`run_batch`] many runs in parallel (rayon),
+//! [`largest_tracked_delay`] searches the largest delay a controller tracks ([`sweep`]), and
+//! [`identify_oscillation`] finds the dominant oscillation of a recorded disturbance estimate
+//! ([`identify`]), where `omniadrc tune` starts its oscillator model.
 //!
 //! Every random source is seeded from `run.seed`: a run is a pure function of its scenario.
 
@@ -20,6 +22,7 @@ pub mod board;
 pub mod delay;
 pub mod disturbance;
 pub mod error;
+pub mod identify;
 pub mod measurement;
 pub mod plant;
 pub mod rng;
@@ -31,6 +34,7 @@ pub use board::{board_setup, BoardLinkSettings, BoardSetup};
 pub use delay::{DelayModel, JitterDistribution};
 pub use disturbance::{Disturbance, DisturbanceTerm};
 pub use error::SimError;
+pub use identify::{identify_oscillation, Oscillation};
 pub use measurement::MeasurementConfig;
 pub use runner::{run, run_metrics_only, AxisMetrics, RunMetrics, RunResult, SimWorld, TimeSeries};
 pub use scenario::{ControllerKind, Scenario};
