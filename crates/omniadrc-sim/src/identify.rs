@@ -20,9 +20,11 @@
 //! random walk's wander over the record) that would otherwise leak into the lowest
 //! frequencies. The answer is `None`, not a guess, when the best frequency is an end of the
 //! range (no peak inside it), when the peak does not stand out (it explains less than
-//! [`MIN_PROMINENCE`] times what any frequency outside its neighbourhood explains: a random
-//! walk's broad low-frequency spectrum has no such peak), or when the oscillation explains
-//! less than [`MIN_EXPLAINED_FRACTION`] of what the line leaves.
+//! [`MIN_PROMINENCE`] times what any frequency outside its neighbourhood explains: white
+//! noise's flat spectrum has no such peak, and two oscillations of a size have no dominant
+//! one), or when it explains less than [`MIN_EXPLAINED_FRACTION`] of what the line leaves. A
+//! random walk's broad low-frequency spectrum has chance bumps that stand out by 2–3 × but
+//! explain a few per cent; an oscillation that small is of no use to the predictor either.
 
 use nalgebra::{Matrix4, Vector4};
 
@@ -166,8 +168,8 @@ impl<'a> Fit<'a> {
 }
 
 /// The dominant oscillation of `signals` (each sampled at the times `t`, s) with a frequency in
-/// `[lo, hi]` rad/s, or `None` when there is none (module doc: no peak inside the range, or
-/// one that does not stand out, or one explaining less than [`MIN_EXPLAINED_FRACTION`]).
+/// `[lo, hi]` rad/s, or `None` when there is none (module doc: no peak inside the range, one
+/// that does not stand out, or one explaining less than [`MIN_EXPLAINED_FRACTION`]).
 ///
 /// The search starts at `max(lo, MIN_PERIODS · 2π / span)` ([`MIN_PERIODS`]).
 ///
@@ -368,6 +370,124 @@ mod tests {
             assert!(found.explained > 0.5, "{}", found.explained);
             assert!(found.prominence >= MIN_PROMINENCE);
         }
+    }
+
+    #[test]
+    fn uneven_times_and_a_gap_are_fitted_at_the_times_given() {
+        // Telemetry loses samples: 20 s, a 30 s gap, 40 s, and the sinusoid's phase such that
+        // the sums over the record do not cancel by symmetry. No noise: the fit is exact.
+        let omega = 0.4;
+        let t: Vec<f64> = (0..4000)
+            .map(|i| i as f64 * 0.005)
+            .chain((0..8000).map(|i| 50.0 + i as f64 * 0.005))
+            .collect();
+        let y: Vec<f64> = t
+            .iter()
+            .map(|&ti| 0.01 + 0.002 * ti + 0.03 * (omega * ti + 0.3).sin())
+            .collect();
+        let z: Vec<f64> = t.iter().map(|&ti| 0.02 * (omega * ti).cos()).collect();
+        let found = identify_oscillation(&t, &[&y, &z], 0.2, 2.0)
+            .unwrap()
+            .expect("an oscillation");
+        assert!(
+            (found.frequency / omega - 1.0).abs() < 1e-5,
+            "{}",
+            found.frequency
+        );
+        assert!(
+            (found.amplitude[0] - 0.03).abs() < 1e-6,
+            "{:?}",
+            found.amplitude
+        );
+        assert!(
+            (found.amplitude[1] - 0.02).abs() < 1e-6,
+            "{:?}",
+            found.amplitude
+        );
+        assert!(found.explained > 0.999_999, "{}", found.explained);
+    }
+
+    /// 90 s at 200 Hz of `Σ a_i sin(ω_i t + i)` plus white noise of standard deviation
+    /// `noise`.
+    fn tones(parts: &[(f64, f64)], noise: f64) -> (Vec<f64>, Vec<f64>) {
+        let mut rng = SimRng::new(7, 0);
+        let t: Vec<f64> = (0..18_000).map(|i| i as f64 * 0.005).collect();
+        let y = t
+            .iter()
+            .map(|&ti| {
+                parts
+                    .iter()
+                    .enumerate()
+                    .map(|(i, (w, a))| a * (w * ti + i as f64).sin())
+                    .sum::<f64>()
+                    + noise * rng.normal()
+            })
+            .collect();
+        (t, y)
+    }
+
+    #[test]
+    fn two_oscillations_of_a_size_have_no_dominant_one() {
+        let (t, y) = tones(&[(0.3, 0.03), (0.6, 0.03)], 0.0);
+        assert_eq!(identify_oscillation(&t, &[&y], 0.1, 0.9).unwrap(), None);
+        // Twice the amplitude explains four times as much: that one dominates.
+        let (t, y) = tones(&[(0.3, 0.03), (0.6, 0.06)], 0.0);
+        let found = identify_oscillation(&t, &[&y], 0.1, 0.9).unwrap().unwrap();
+        assert!(
+            (found.frequency / 0.6 - 1.0).abs() < 0.01,
+            "{}",
+            found.frequency
+        );
+        assert!(
+            (3.0..5.0).contains(&found.prominence),
+            "{}",
+            found.prominence
+        );
+    }
+
+    #[test]
+    fn white_noise_has_no_peak_and_a_tone_must_be_a_fifth_of_the_record() {
+        let (t, y) = tones(&[], 0.05);
+        assert_eq!(identify_oscillation(&t, &[&y], 0.1, 0.9).unwrap(), None);
+        // 1 cm/s under 5 cm/s of noise is 2 % of the record: not reported. 3 cm/s under
+        // 4 cm/s is 22 %: reported, and it stands out by far.
+        let (t, y) = tones(&[(0.45, 0.01)], 0.05);
+        assert_eq!(identify_oscillation(&t, &[&y], 0.1, 0.9).unwrap(), None);
+        let (t, y) = tones(&[(0.45, 0.03)], 0.04);
+        let found = identify_oscillation(&t, &[&y], 0.1, 0.9).unwrap().unwrap();
+        assert!(
+            (found.frequency / 0.45 - 1.0).abs() < 0.01,
+            "{}",
+            found.frequency
+        );
+        assert!((0.2..0.3).contains(&found.explained), "{}", found.explained);
+        assert!(found.prominence > 20.0, "{}", found.prominence);
+    }
+
+    #[test]
+    fn a_peak_at_the_end_of_the_range_is_not_reported() {
+        // 0.92 rad/s lies just above the range: its peak's flank reaches in, highest at 0.9.
+        let (t, y) = tones(&[(0.92, 0.03)], 0.0);
+        assert_eq!(identify_oscillation(&t, &[&y], 0.1, 0.9).unwrap(), None);
+        assert!(identify_oscillation(&t, &[&y], 0.1, 0.95)
+            .unwrap()
+            .is_some());
+    }
+
+    #[test]
+    fn the_range_may_reach_just_below_the_nyquist_frequency() {
+        // 200 Hz: π / 0.005 s = 628.3 rad/s.
+        let (t, y) = tones(&[(0.3, 0.03)], 0.0);
+        assert!(identify_oscillation(&t, &[&y], 0.1, 620.0).is_ok());
+        let e = identify_oscillation(&t, &[&y], 0.1, 630.0).unwrap_err();
+        assert_eq!(e.field(), Some("hi"));
+        // Seven samples are too few however long they span; eight are enough to be read.
+        let sparse: Vec<f64> = (0..8).map(|i| i as f64 * 100.0).collect();
+        let flat = [0.0; 8];
+        // (700 s: three periods from 0.0269 rad/s, the Nyquist frequency 0.0314 rad/s.)
+        let e = identify_oscillation(&sparse[..7], &[&flat[..7]], 0.001, 0.03).unwrap_err();
+        assert!(e.to_string().contains("at least 8 samples, got 7"), "{e}");
+        assert!(identify_oscillation(&sparse, &[&flat], 0.001, 0.03).is_ok());
     }
 
     #[test]
