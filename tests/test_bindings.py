@@ -296,6 +296,43 @@ def test_a_controller_from_a_scenario_steps_exactly_as_the_simulator(name, overr
         assert dropouts > 0  # the steps without a measurement were stepped too
 
 
+def test_the_keyword_controller_takes_the_error_prediction_and_the_command_filter():
+    """The keywords ``error_prediction`` and ``command_filter`` give the controller that
+    ``simulate`` runs with those settings, bit for bit; they are refused for the baselines
+    and for bad values, naming the setting."""
+    from omniadrc import _native
+    from omniadrc.scenario import load_scenario, validate_scenario
+
+    s = load_scenario("paper-experiment")
+    s.pop("estimator")  # the keyword controller starts at the first measurement
+    s["controller"].update(tracking_gain=4.0, delay=0.3, error_prediction="in-flight",
+                           command_filter=30.0)
+    s["run"]["duration"] = 3.0
+    run = _native.simulate(validate_scenario(s))
+    c = omniadrc.Controller("proposed", tau=0.3, order=5, k=4.0, error_prediction="in-flight",
+                            command_filter=30.0)
+    plain = omniadrc.Controller("proposed", tau=0.3, order=5, k=4.0)
+    assert (c.error_prediction, c.command_filter) == ("in-flight", 30.0)
+    assert (plain.error_prediction, plain.command_filter) == ("exponential", 0.0)
+    differs = False
+    for k, t in enumerate(run["t"]):
+        out = c.step(float(t), run["measured"][k])
+        assert np.array_equal(out["command"], run["command"][k]), k
+        differs |= not np.array_equal(plain.step(float(t), run["measured"][k])["command"],
+                                      out["command"])
+    assert differs
+    for bad, match in ((dict(error_prediction="later"), "error_prediction"),
+                       (dict(command_filter=-1.0), "command filter"),
+                       (dict(command_filter=float("nan")), "command filter")):
+        with pytest.raises(ValueError, match=match):
+            omniadrc.Controller("proposed", tau=0.3, **bad)
+    for kind in ("no-prediction", "state-predictor", "sub-predictors"):
+        with pytest.raises(ValueError, match="proposed controller only"):
+            omniadrc.Controller(kind, tau=0.3, command_filter=30.0)
+        with pytest.raises(ValueError, match="proposed controller only"):
+            omniadrc.Controller(kind, tau=0.3, error_prediction="in-flight")
+
+
 def test_a_controller_from_a_scenario_refuses_what_only_a_simulation_has():
     from omniadrc.scenario import load_scenario
 

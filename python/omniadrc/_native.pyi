@@ -355,7 +355,12 @@ class Controller:
         kinematics: OmniKinematics | None = None,
         stages: int | None = None,
         stage_gain: float | Sequence[float] | None = None,
-    ) -> None: ...
+        error_prediction: Literal["exponential", "in-flight"] = "exponential",
+        command_filter: float = 0.0,
+    ) -> None:
+        """``error_prediction`` and ``command_filter`` (rad/s, 0 = none) apply to the proposed
+        controller only; the predictor settings, the blended start and a delay learnt online
+        come from a scenario (``from_scenario``)."""
     @staticmethod
     def from_scenario(scenario: Mapping[str, Any]) -> Controller:
         """The scenario's controller exactly as ``simulate`` steps it (every controller,
@@ -383,6 +388,10 @@ class Controller:
     def k(self) -> list[float]: ...
     @property
     def discretization(self) -> Discretization: ...
+    @property
+    def error_prediction(self) -> Literal["exponential", "in-flight"]: ...
+    @property
+    def command_filter(self) -> float: ...
     @property
     def stages(self) -> int | None: ...
     @property

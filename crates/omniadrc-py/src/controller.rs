@@ -2,8 +2,8 @@
 //! class, configured by keywords.
 
 use omniadrc_core::controller::{
-    ControlOutput, ControllerConfig, ControllerKind, SubPredictorDesign, TrackingController,
-    DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
+    ControlOutput, ControllerConfig, ControllerKind, ErrorPrediction, SubPredictorDesign,
+    TrackingController, DEFAULT_STAGE_GAIN, DEFAULT_TRACKING_GAIN, HOST_DELAY_CAPACITY,
 };
 use omniadrc_core::delay_line::delay_samples;
 use omniadrc_core::kinematics as core_kin;
@@ -57,7 +57,13 @@ fn gain3(obj: Option<&Bound<'_, PyAny>>, default: [f32; 3], name: &str) -> PyRes
 ///   samples), tracking gain `k` (1/s, one float or three);
 /// * `limits`: `VelocityLimits` (default: the paper's experimental limits), `kinematics`:
 ///   `OmniKinematics` (default r = 0.03 m, L = 0.15 m, δ = π/6);
-/// * B2 only: `stages` m (default: h = τ/m ≤ 0.1 s), `stage_gain` (1/s, default 3).
+/// * B2 only: `stages` m (default: h = τ/m ≤ 0.1 s), `stage_gain` (1/s, default 3);
+/// * the proposed controller only: `error_prediction` (`"exponential"`, the paper's
+///   `e^(−Kτ) ε(t)`, or `"in-flight"`, over the commands in flight) and `command_filter`
+///   ω_c (rad/s, the cut-off of the low-pass on the feedback part of the command; 0 = none).
+///
+/// The predictor settings, the blended start and a delay learnt online come from a scenario:
+/// `Controller.from_scenario`.
 #[pyclass(module = "omniadrc._native")]
 pub struct Controller {
     inner: Box<AnyController<HOST_DELAY_CAPACITY>>,
@@ -68,7 +74,7 @@ pub struct Controller {
 #[pymethods]
 impl Controller {
     #[new]
-    #[pyo3(signature = (kind = "proposed", reference = None, *, order = None, zeta = 1.0, wn = 2.0, pd = 20.0, ts = 0.005, tau = 0.0, k = None, discretization = "exact", limits = None, kinematics = None, stages = None, stage_gain = None))]
+    #[pyo3(signature = (kind = "proposed", reference = None, *, order = None, zeta = 1.0, wn = 2.0, pd = 20.0, ts = 0.005, tau = 0.0, k = None, discretization = "exact", limits = None, kinematics = None, stages = None, stage_gain = None, error_prediction = "exponential", command_filter = 0.0))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         py: Python<'_>,
@@ -86,6 +92,8 @@ impl Controller {
         kinematics: Option<PyRef<'_, OmniKinematics>>,
         stages: Option<usize>,
         stage_gain: Option<&Bound<'_, PyAny>>,
+        error_prediction: &str,
+        command_filter: f64,
     ) -> PyResult<Self> {
         let kind = ControllerKind::from_name(kind).ok_or_else(|| {
             PyValueError::new_err(format!(
@@ -93,6 +101,22 @@ impl Controller {
                 controller_kinds().join(", ")
             ))
         })?;
+        let error_prediction = match error_prediction {
+            "exponential" => ErrorPrediction::Exponential,
+            "in-flight" => ErrorPrediction::InFlight,
+            other => {
+                return Err(PyValueError::new_err(format!(
+                    "error_prediction must be \"exponential\" or \"in-flight\", got {other:?}"
+                )))
+            }
+        };
+        if kind != ControllerKind::Proposed
+            && (error_prediction != ErrorPrediction::Exponential || command_filter != 0.0)
+        {
+            return Err(PyValueError::new_err(
+                "error_prediction and command_filter apply to the proposed controller only",
+            ));
+        }
         let default_order = 5usize.into_pyobject(py)?.into_any();
         let observer = design(order.unwrap_or(&default_order), zeta, wn, pd)?;
         let disc = crate::convert::discretization(discretization)?;
@@ -119,9 +143,9 @@ impl Controller {
             kinematics: kin,
             predictor: omniadrc_core::predictor::PredictorSettings::taylor(),
             reference_start: omniadrc_core::reference::ReferenceStart::Curve,
-            error_prediction: omniadrc_core::controller::ErrorPrediction::Exponential,
+            error_prediction,
             delay_estimation: None,
-            command_filter: 0.0,
+            command_filter: command_filter as f32,
         };
         let reference = reference
             .map(|r| r.inner)
@@ -232,6 +256,21 @@ impl Controller {
     #[getter]
     fn discretization(&self) -> &'static str {
         discretization_name(self.config.discretization)
+    }
+
+    /// How the tracking error is predicted over τ: `"exponential"` or `"in-flight"`.
+    #[getter]
+    fn error_prediction(&self) -> &'static str {
+        match self.config.error_prediction {
+            ErrorPrediction::Exponential => "exponential",
+            ErrorPrediction::InFlight => "in-flight",
+        }
+    }
+
+    /// The command filter's cut-off ω_c, rad/s (0 = none).
+    #[getter]
+    fn command_filter(&self) -> f64 {
+        f64::from(self.config.command_filter)
     }
 
     /// Number of sub-predictor stages m (None for the other controllers).
