@@ -7,6 +7,7 @@ use omniadrc_core::controller::{
 };
 use omniadrc_core::delay_line::delay_samples;
 use omniadrc_core::kinematics as core_kin;
+use omniadrc_core::protocol::Code;
 use omniadrc_core::wire_config::AnyController;
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -101,15 +102,20 @@ impl Controller {
                 controller_kinds().join(", ")
             ))
         })?;
-        let error_prediction = match error_prediction {
-            "exponential" => ErrorPrediction::Exponential,
-            "in-flight" => ErrorPrediction::InFlight,
-            other => {
-                return Err(PyValueError::new_err(format!(
-                    "error_prediction must be \"exponential\" or \"in-flight\", got {other:?}"
-                )))
-            }
-        };
+        // The names are the protocol's (`Code::name`, the scenario's spelling).
+        let error_prediction = *ErrorPrediction::ALL
+            .iter()
+            .find(|e| e.name() == error_prediction)
+            .ok_or_else(|| {
+                let names: Vec<String> = ErrorPrediction::ALL
+                    .iter()
+                    .map(|e| format!("{:?}", e.name()))
+                    .collect();
+                PyValueError::new_err(format!(
+                    "error_prediction must be {}, got {error_prediction:?}",
+                    names.join(" or ")
+                ))
+            })?;
         if kind != ControllerKind::Proposed
             && (error_prediction != ErrorPrediction::Exponential || command_filter != 0.0)
         {
@@ -261,10 +267,7 @@ impl Controller {
     /// How the tracking error is predicted over τ: `"exponential"` or `"in-flight"`.
     #[getter]
     fn error_prediction(&self) -> &'static str {
-        match self.config.error_prediction {
-            ErrorPrediction::Exponential => "exponential",
-            ErrorPrediction::InFlight => "in-flight",
-        }
+        self.config.error_prediction.name()
     }
 
     /// The command filter's cut-off ω_c, rad/s (0 = none).

@@ -68,14 +68,17 @@ pub struct Oscillation {
 struct Fit<'a> {
     /// Times relative to their mean, s.
     t: Vec<f64>,
-    /// Signals minus their line fit (the line's regressors are orthogonal after centring, so
-    /// the oscillation is fitted to these residuals together with a re-fit of the line).
+    /// The signals as given (the line is re-fitted with the oscillation at each `ω`).
     signals: &'a [&'a [f64]],
+    /// Number of samples, and Σ (t − t̄)² (s²): the line's normal equations, diagonal after
+    /// centring.
     n: f64,
     sum_tt: f64,
     /// Σ y_j and Σ (t − t̄) y_j per signal.
     sum_y: Vec<f64>,
     sum_ty: Vec<f64>,
+    /// Σ y_j² summed over the signals.
+    sum_yy: f64,
     /// The residual of the line fit summed over the signals.
     line_residual: f64,
 }
@@ -88,6 +91,7 @@ impl<'a> Fit<'a> {
         let sum_tt: f64 = t.iter().map(|ti| ti * ti).sum();
         let mut sum_y = Vec::new();
         let mut sum_ty = Vec::new();
+        let mut sum_yy = 0.0;
         let mut line_residual = 0.0;
         for y in signals {
             let sy: f64 = y.iter().sum();
@@ -95,6 +99,7 @@ impl<'a> Fit<'a> {
             let syy: f64 = y.iter().map(|yi| yi * yi).sum();
             // Centred times: the line's normal equations are diagonal.
             line_residual += syy - sy * sy / n - sty * sty / sum_tt;
+            sum_yy += syy;
             sum_y.push(sy);
             sum_ty.push(sty);
         }
@@ -105,6 +110,7 @@ impl<'a> Fit<'a> {
             sum_tt,
             sum_y,
             sum_ty,
+            sum_yy,
             line_residual,
         }
     }
@@ -159,11 +165,7 @@ impl<'a> Fit<'a> {
             explained += rhs.dot(&coef);
             amplitude.push(coef[2].hypot(coef[3]));
         }
-        let line_explained: f64 = (0..k)
-            .map(|j| self.sum_y[j].powi(2) / self.n + self.sum_ty[j].powi(2) / self.sum_tt)
-            .sum();
-        // Residual = Σ y² − explained = line residual − (explained − line explained).
-        Some((self.line_residual - (explained - line_explained), amplitude))
+        Some((self.sum_yy - explained, amplitude))
     }
 }
 
